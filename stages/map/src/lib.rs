@@ -1,0 +1,235 @@
+//! The map every stage and the sim-driver share.
+//!
+//! A map is a rectangular workspace (its walls are obstacles too) holding
+//! static obstacles: discs, oriented boxes and simple polygons. Every query
+//! is a closed-form signed distance with its gradient, so the prediction
+//! stage can slide particles along boundaries and the planner can linearise
+//! clearance without a collision library. `grid` rasterises the map into an
+//! occupancy grid (inflated by a footprint) for A*.
+
+pub mod grid;
+pub mod shape;
+
+pub use grid::{GridError, OccupancyGrid};
+pub use shape::{Shape, ShapeError};
+
+use serde::{Deserialize, Serialize};
+
+/// Planar vector in metres (or metres per second).
+pub type Vec2 = nalgebra::Vector2<f64>;
+
+/// Rectangular workspace `[min, max]` plus static obstacles.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Map {
+    /// Lower-left corner of the workspace, metres.
+    pub min: [f64; 2],
+    /// Upper-right corner of the workspace, metres.
+    pub max: [f64; 2],
+    /// Static obstacles.
+    #[serde(default)]
+    pub obstacles: Vec<Shape>,
+}
+
+/// Signed distance to the nearest surface and the unit outward normal there
+/// (the gradient of the distance with respect to the query point).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Clearance {
+    /// Metres; negative inside an obstacle or outside the workspace.
+    pub distance: f64,
+    /// Unit gradient of `distance` at the query point.
+    pub normal: Vec2,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum MapError {
+    #[error("map bounds are empty or not finite: min {min:?}, max {max:?}")]
+    BadBounds { min: [f64; 2], max: [f64; 2] },
+    #[error("obstacle {index}: {source}")]
+    BadObstacle { index: usize, source: ShapeError },
+}
+
+impl Map {
+    /// An empty workspace.
+    pub fn open(min: [f64; 2], max: [f64; 2]) -> Self {
+        Self {
+            min,
+            max,
+            obstacles: Vec::new(),
+        }
+    }
+
+    /// Checks bounds and every obstacle; call after loading from a file.
+    pub fn validate(&self) -> Result<(), MapError> {
+        let finite = self.min.iter().chain(self.max.iter()).all(|v| v.is_finite());
+        if !finite || self.max[0] <= self.min[0] || self.max[1] <= self.min[1] {
+            return Err(MapError::BadBounds {
+                min: self.min,
+                max: self.max,
+            });
+        }
+        for (index, s) in self.obstacles.iter().enumerate() {
+            s.validate()
+                .map_err(|source| MapError::BadObstacle { index, source })?;
+        }
+        Ok(())
+    }
+
+    /// Signed distance from `p` to the workspace walls (positive inside).
+    pub fn wall_clearance(&self, p: Vec2) -> Clearance {
+        let candidates = [
+            (p.x - self.min[0], Vec2::new(1.0, 0.0)),
+            (self.max[0] - p.x, Vec2::new(-1.0, 0.0)),
+            (p.y - self.min[1], Vec2::new(0.0, 1.0)),
+            (self.max[1] - p.y, Vec2::new(0.0, -1.0)),
+        ];
+        let (distance, normal) = candidates
+            .into_iter()
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .expect("four walls");
+        Clearance { distance, normal }
+    }
+
+    /// Signed distance to the nearest obstacle or wall, with its gradient.
+    pub fn clearance(&self, p: Vec2) -> Clearance {
+        let mut best = self.wall_clearance(p);
+        for s in &self.obstacles {
+            let c = s.clearance(p);
+            if c.distance < best.distance {
+                best = c;
+            }
+        }
+        best
+    }
+
+    /// Signed distance only (cheaper than `clearance` for polygons).
+    pub fn distance(&self, p: Vec2) -> f64 {
+        let mut best = self.wall_clearance(p).distance;
+        for s in &self.obstacles {
+            best = best.min(s.distance(p));
+        }
+        best
+    }
+
+    /// True when a disc of `radius` at `p` touches nothing.
+    pub fn is_free(&self, p: Vec2, radius: f64) -> bool {
+        self.distance(p) >= radius
+    }
+
+    /// Moves `from` towards `to` but never into the map inflated by
+    /// `radius`: the part of the step that would enter an obstacle is
+    /// projected onto the obstacle's tangent (the point slides along the
+    /// boundary). `from` must itself be free. Returns the new point, which
+    /// is always free.
+    pub fn slide(&self, from: Vec2, to: Vec2, radius: f64) -> Vec2 {
+        let c = self.clearance(to);
+        if c.distance >= radius {
+            return to;
+        }
+        // Remove the normal component of the penetration, then push out.
+        let push = radius - c.distance;
+        let candidate = to + c.normal * push;
+        if self.distance(candidate) >= radius {
+            return candidate;
+        }
+        // Two surfaces at once (a corner): step along the better of the two
+        // tangents, else stay.
+        let step = to - from;
+        let tangent = Vec2::new(-c.normal.y, c.normal.x);
+        let along = tangent * step.dot(&tangent);
+        let candidate = from + along;
+        if self.distance(candidate) >= radius {
+            candidate
+        } else {
+            from
+        }
+    }
+
+    /// Map with extra obstacles appended (e.g. obstacles sensed at run time).
+    pub fn with_obstacles(&self, extra: impl IntoIterator<Item = Shape>) -> Self {
+        let mut m = self.clone();
+        m.obstacles.extend(extra);
+        m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn room() -> Map {
+        let mut m = Map::open([0.0, 0.0], [10.0, 6.0]);
+        m.obstacles.push(Shape::Disc {
+            center: Vec2::new(5.0, 3.0),
+            radius: 1.0,
+        });
+        m.obstacles.push(Shape::Box {
+            center: Vec2::new(8.0, 3.0),
+            half_extents: Vec2::new(0.5, 1.0),
+            angle: 0.0,
+        });
+        m
+    }
+
+    #[test]
+    fn clearance_picks_the_nearest_surface() {
+        let m = room();
+        let c = m.clearance(Vec2::new(3.5, 3.0));
+        assert!((c.distance - 0.5).abs() < 1e-12);
+        assert!((c.normal - Vec2::new(-1.0, 0.0)).norm() < 1e-12);
+        let c = m.clearance(Vec2::new(1.0, 0.2));
+        assert!((c.distance - 0.2).abs() < 1e-12);
+        assert!((c.normal - Vec2::new(0.0, 1.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn slide_never_enters_an_obstacle() {
+        let m = room();
+        let r = 0.25;
+        let from = Vec2::new(3.6, 2.9);
+        for k in 0..50 {
+            let to = Vec2::new(4.5 + 0.01 * k as f64, 3.0 - 0.02 * k as f64);
+            let p = m.slide(from, to, r);
+            assert!(m.distance(p) >= r - 1e-9, "step {k} ended at {p:?}");
+        }
+    }
+
+    #[test]
+    fn slide_moves_along_a_wall() {
+        let m = room();
+        let p = m.slide(Vec2::new(1.0, 0.5), Vec2::new(1.5, 0.1), 0.25);
+        assert!((p.y - 0.25).abs() < 1e-9);
+        assert!((p.x - 1.5).abs() < 1e-9);
+    }
+
+    #[test]
+    fn bad_bounds_are_rejected() {
+        let m = Map::open([0.0, 0.0], [f64::NAN, 1.0]);
+        assert!(matches!(m.validate(), Err(MapError::BadBounds { .. })));
+        let mut m = Map::open([0.0, 0.0], [1.0, 1.0]);
+        m.obstacles.push(Shape::Disc {
+            center: Vec2::new(0.5, 0.5),
+            radius: -1.0,
+        });
+        assert!(matches!(
+            m.validate(),
+            Err(MapError::BadObstacle { index: 0, .. })
+        ));
+    }
+
+    #[test]
+    fn map_reads_from_toml() {
+        let text = r#"
+            min = [0.0, 0.0]
+            max = [10.0, 6.0]
+            obstacles = [
+                { shape = "disc", center = [5.0, 3.0], radius = 1.0 },
+                { shape = "box", center = [8.0, 3.0], half_extents = [0.5, 1.0], angle = 0.0 },
+                { shape = "polygon", vertices = [[1.0, 1.0], [2.0, 1.0], [1.5, 2.0]] },
+            ]
+        "#;
+        let m: Map = toml::from_str(text).unwrap();
+        m.validate().unwrap();
+        assert_eq!(m.obstacles.len(), 3);
+    }
+}

@@ -1,0 +1,299 @@
+//! Obstacle shapes with closed-form signed distances.
+
+use crate::{Clearance, Vec2};
+use serde::{Deserialize, Serialize};
+
+/// A static obstacle. Serialised with a `shape` tag, e.g.
+/// `{ shape = "disc", center = [5.0, 3.0], radius = 1.0 }`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "shape", rename_all = "lowercase", deny_unknown_fields)]
+pub enum Shape {
+    Disc {
+        center: Vec2,
+        radius: f64,
+    },
+    /// Rectangle of half sizes `half_extents`, rotated by `angle` radians.
+    Box {
+        center: Vec2,
+        half_extents: Vec2,
+        #[serde(default)]
+        angle: f64,
+    },
+    /// Simple polygon (convex or not), vertices in either winding order.
+    Polygon { vertices: Vec<Vec2> },
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ShapeError {
+    #[error("a value is not finite")]
+    NotFinite,
+    #[error("radius or half extent must be positive")]
+    NonPositiveSize,
+    #[error("a polygon needs at least 3 vertices")]
+    TooFewVertices,
+}
+
+impl Shape {
+    pub fn validate(&self) -> Result<(), ShapeError> {
+        let finite = |v: &Vec2| v.x.is_finite() && v.y.is_finite();
+        match self {
+            Shape::Disc { center, radius } => {
+                if !finite(center) || !radius.is_finite() {
+                    return Err(ShapeError::NotFinite);
+                }
+                if *radius <= 0.0 {
+                    return Err(ShapeError::NonPositiveSize);
+                }
+            }
+            Shape::Box {
+                center,
+                half_extents,
+                angle,
+            } => {
+                if !finite(center) || !finite(half_extents) || !angle.is_finite() {
+                    return Err(ShapeError::NotFinite);
+                }
+                if half_extents.x <= 0.0 || half_extents.y <= 0.0 {
+                    return Err(ShapeError::NonPositiveSize);
+                }
+            }
+            Shape::Polygon { vertices } => {
+                if vertices.len() < 3 {
+                    return Err(ShapeError::TooFewVertices);
+                }
+                if !vertices.iter().all(finite) {
+                    return Err(ShapeError::NotFinite);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Signed distance from `p` to the shape's surface (negative inside).
+    pub fn distance(&self, p: Vec2) -> f64 {
+        match self {
+            Shape::Disc { center, radius } => (p - center).norm() - radius,
+            _ => self.clearance(p).distance,
+        }
+    }
+
+    /// Signed distance and its unit gradient (outward normal).
+    pub fn clearance(&self, p: Vec2) -> Clearance {
+        match self {
+            Shape::Disc { center, radius } => {
+                let d = p - center;
+                let n = d.norm();
+                let normal = if n > 1e-12 {
+                    d / n
+                } else {
+                    Vec2::new(1.0, 0.0)
+                };
+                Clearance {
+                    distance: n - radius,
+                    normal,
+                }
+            }
+            Shape::Box {
+                center,
+                half_extents,
+                angle,
+            } => box_clearance(p, *center, *half_extents, *angle),
+            Shape::Polygon { vertices } => polygon_clearance(p, vertices),
+        }
+    }
+
+    /// Centre of the shape's bounding box.
+    pub fn center(&self) -> Vec2 {
+        match self {
+            Shape::Disc { center, .. } | Shape::Box { center, .. } => *center,
+            Shape::Polygon { vertices } => {
+                let (lo, hi) = self.aabb();
+                let _ = vertices;
+                (lo + hi) / 2.0
+            }
+        }
+    }
+
+    /// Axis-aligned bounding box `(min, max)`.
+    pub fn aabb(&self) -> (Vec2, Vec2) {
+        match self {
+            Shape::Disc { center, radius } => {
+                let r = Vec2::new(*radius, *radius);
+                (center - r, center + r)
+            }
+            Shape::Box {
+                center,
+                half_extents,
+                angle,
+            } => {
+                let (s, c) = angle.sin_cos();
+                let ex = (c * half_extents.x).abs() + (s * half_extents.y).abs();
+                let ey = (s * half_extents.x).abs() + (c * half_extents.y).abs();
+                let e = Vec2::new(ex, ey);
+                (center - e, center + e)
+            }
+            Shape::Polygon { vertices } => {
+                let mut lo = Vec2::new(f64::INFINITY, f64::INFINITY);
+                let mut hi = -lo;
+                for v in vertices {
+                    lo = lo.inf(v);
+                    hi = hi.sup(v);
+                }
+                (lo, hi)
+            }
+        }
+    }
+
+    /// The same shape moved by `offset`.
+    pub fn translated(&self, offset: Vec2) -> Shape {
+        match self {
+            Shape::Disc { center, radius } => Shape::Disc {
+                center: center + offset,
+                radius: *radius,
+            },
+            Shape::Box {
+                center,
+                half_extents,
+                angle,
+            } => Shape::Box {
+                center: center + offset,
+                half_extents: *half_extents,
+                angle: *angle,
+            },
+            Shape::Polygon { vertices } => Shape::Polygon {
+                vertices: vertices.iter().map(|v| v + offset).collect(),
+            },
+        }
+    }
+}
+
+fn box_clearance(p: Vec2, center: Vec2, half: Vec2, angle: f64) -> Clearance {
+    let (s, c) = angle.sin_cos();
+    let d = p - center;
+    // Into the box frame.
+    let q = Vec2::new(c * d.x + s * d.y, -s * d.x + c * d.y);
+    let a = Vec2::new(q.x.abs() - half.x, q.y.abs() - half.y);
+    let (distance, local) = if a.x > 0.0 || a.y > 0.0 {
+        let out = Vec2::new(a.x.max(0.0), a.y.max(0.0));
+        let n = out.norm();
+        (n, Vec2::new(out.x * q.x.signum(), out.y * q.y.signum()) / n)
+    } else if a.x > a.y {
+        (a.x, Vec2::new(q.x.signum(), 0.0))
+    } else {
+        (a.y, Vec2::new(0.0, q.y.signum()))
+    };
+    let normal = Vec2::new(c * local.x - s * local.y, s * local.x + c * local.y);
+    Clearance { distance, normal }
+}
+
+fn polygon_clearance(p: Vec2, vertices: &[Vec2]) -> Clearance {
+    let mut best_sq = f64::INFINITY;
+    let mut best_vec = Vec2::new(1.0, 0.0);
+    let mut inside = false;
+    let n = vertices.len();
+    for i in 0..n {
+        let a = vertices[i];
+        let b = vertices[(i + 1) % n];
+        let e = b - a;
+        let t = ((p - a).dot(&e) / e.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+        let v = p - (a + e * t);
+        let dsq = v.norm_squared();
+        if dsq < best_sq {
+            best_sq = dsq;
+            best_vec = v;
+        }
+        // Crossing-number test.
+        if (a.y > p.y) != (b.y > p.y) && p.x < a.x + (p.y - a.y) / (b.y - a.y) * e.x {
+            inside = !inside;
+        }
+    }
+    let d = best_sq.sqrt();
+    let dir = if d > 1e-12 {
+        best_vec / d
+    } else {
+        Vec2::new(1.0, 0.0)
+    };
+    if inside {
+        Clearance {
+            distance: -d,
+            normal: -dir,
+        }
+    } else {
+        Clearance {
+            distance: d,
+            normal: dir,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn finite_difference(s: &Shape, p: Vec2) -> Vec2 {
+        let h = 1e-6;
+        let dx = (s.distance(p + Vec2::new(h, 0.0)) - s.distance(p - Vec2::new(h, 0.0))) / (2.0 * h);
+        let dy = (s.distance(p + Vec2::new(0.0, h)) - s.distance(p - Vec2::new(0.0, h))) / (2.0 * h);
+        Vec2::new(dx, dy)
+    }
+
+    #[test]
+    fn normals_are_distance_gradients() {
+        let shapes = [
+            Shape::Disc {
+                center: Vec2::new(1.0, 2.0),
+                radius: 0.5,
+            },
+            Shape::Box {
+                center: Vec2::new(0.0, 0.0),
+                half_extents: Vec2::new(1.0, 0.4),
+                angle: 0.6,
+            },
+            Shape::Polygon {
+                vertices: vec![
+                    Vec2::new(0.0, 0.0),
+                    Vec2::new(2.0, 0.0),
+                    Vec2::new(2.0, 2.0),
+                    Vec2::new(1.0, 0.8),
+                    Vec2::new(0.0, 2.0),
+                ],
+            },
+        ];
+        let points = [
+            Vec2::new(2.3, -0.7),
+            Vec2::new(0.1, 0.05),
+            Vec2::new(1.3, 3.1),
+            Vec2::new(-1.3, 0.9),
+            Vec2::new(1.4, 0.3),
+        ];
+        for s in &shapes {
+            for &p in &points {
+                let c = s.clearance(p);
+                let g = finite_difference(s, p);
+                assert!((c.normal - g).norm() < 1e-5, "{s:?} at {p:?}: {:?} vs {g:?}", c.normal);
+            }
+        }
+    }
+
+    #[test]
+    fn box_distance_is_exact() {
+        let s = Shape::Box {
+            center: Vec2::new(0.0, 0.0),
+            half_extents: Vec2::new(1.0, 0.5),
+            angle: std::f64::consts::FRAC_PI_2,
+        };
+        // Rotated 90 degrees: extends 0.5 in x and 1.0 in y.
+        assert!((s.distance(Vec2::new(1.5, 0.0)) - 1.0).abs() < 1e-12);
+        assert!((s.distance(Vec2::new(0.0, 1.5)) - 0.5).abs() < 1e-12);
+        assert!((s.distance(Vec2::new(0.0, 0.0)) + 0.5).abs() < 1e-12);
+    }
+
+    #[test]
+    fn polygon_sign_follows_inside() {
+        let s = Shape::Polygon {
+            vertices: vec![Vec2::new(0.0, 0.0), Vec2::new(0.0, 2.0), Vec2::new(2.0, 0.0)],
+        };
+        assert!(s.distance(Vec2::new(0.3, 0.3)) < 0.0);
+        assert!(s.distance(Vec2::new(1.5, 1.5)) > 0.0);
+    }
+}
