@@ -1,0 +1,23 @@
+//! tandem's runtime. It knows iceoryx2, clocks, deadlines, stamps,
+//! histograms and processes, and nothing of humans or robots beyond the
+//! message layouts it carries.
+//!
+//! - [`messages`]: every sample layout and its service.
+//! - [`ipc`]: a run's isolated iceoryx2 namespace, publishers/subscribers
+//!   with wake-up events, opened with one set of settings.
+//! - [`runtime`]: the stage loop (wait, deadline, stamp, health, control).
+//! - [`latency`]: hdrhistogram recording and HdrHistogram logs.
+//! - [`clock`]: monotonic stamps and the clock modes.
+//! - [`process`]: child processes for the launcher (spawn, watch, restart).
+//! - [`registry`]: which runs are alive, for `tandem status` / `swap`.
+
+pub mod clock;
+pub mod ipc;
+pub mod latency;
+pub mod messages;
+pub mod runtime;
+
+pub use clock::{monotonic_ns, ClockMode};
+pub use ipc::{In, IpcError, Out, RunContext};
+pub use messages::*;
+pub use runtime::{Cycle, Event, Runtime, SeqGuard, StageArgs, WaitStrategy};
