@@ -1,0 +1,287 @@
+//! The simulated person: walks a route (roadmap or replayed track) with a
+//! speed profile, and reacts to the protocol like a cooperative partner:
+//! stops on wait, walks to their own goal on redirect, follows the guide
+//! path behind the team on role reversal, and resumes when the supervisor
+//! returns to following.
+
+use crate::route::{Polyline, Roadmap};
+use crate::scenario::{read_track, RouteKind, Scenario, ScenarioError};
+use crate::Vec2;
+
+/// What the person is doing.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Activity {
+    /// Before `start_delay_s`.
+    Standing,
+    Walking,
+    /// Chose wait: stands still until the team rejoins.
+    Waiting { since_s: f64 },
+    /// Chose redirect: walks to the goal they gave.
+    Redirecting,
+    /// Chose role reversal: follows the guide path behind the team.
+    FollowingGuide,
+    /// Reached the end of the route.
+    Arrived,
+}
+
+pub struct Person {
+    pub position: Vec2,
+    pub velocity: Vec2,
+    pub radius: f64,
+    pub activity: Activity,
+    route: Polyline,
+    s: f64,
+    /// Replayed walk and the replay clock.
+    track: Option<Vec<(f64, Vec2)>>,
+    track_t: f64,
+    goal: Vec2,
+    roadmap: Option<Roadmap>,
+    guide: Option<Polyline>,
+    /// Keep this far behind the formation centre along the guide path.
+    guide_gap_m: f64,
+    max_wait_s: f64,
+}
+
+impl Person {
+    pub fn new(scenario: &Scenario) -> Result<Self, ScenarioError> {
+        let p = &scenario.person;
+        let track = match &p.track {
+            Some(path) => Some(read_track(path)?),
+            None => None,
+        };
+        let roadmap = Some(Roadmap::new(&scenario.map, 0.1, p.radius_m));
+        let (route, start, goal) = if let Some(track) = &track {
+            let pts: Vec<Vec2> = track.iter().map(|(_, q)| *q).collect();
+            (Polyline::new(pts.clone()), pts[0], *pts.last().expect("track has 2+ points"))
+        } else {
+            let mut pts = vec![p.start];
+            let mut from = p.start;
+            for &w in &p.waypoints {
+                let leg = match (p.route, &roadmap) {
+                    (RouteKind::Roadmap, Some(r)) => r.path(from, w).unwrap_or_else(|| vec![from, w]),
+                    _ => vec![from, w],
+                };
+                pts.extend(leg.into_iter().skip(1));
+                from = w;
+            }
+            let goal = *pts.last().expect("start is in");
+            (Polyline::new(pts), p.start, goal)
+        };
+        Ok(Self {
+            position: start,
+            velocity: Vec2::zeros(),
+            radius: p.radius_m,
+            activity: Activity::Standing,
+            route,
+            s: 0.0,
+            track,
+            track_t: 0.0,
+            goal,
+            roadmap,
+            guide: None,
+            guide_gap_m: 1.5,
+            max_wait_s: 60.0,
+        })
+    }
+
+    pub fn goal(&self) -> Vec2 {
+        self.goal
+    }
+
+    pub fn route(&self) -> &[Vec2] {
+        &self.route.points
+    }
+
+    /// The person answers an alert with `wait`.
+    pub fn wait(&mut self, t: f64) {
+        self.activity = Activity::Waiting { since_s: t };
+    }
+
+    /// The person answers with `redirect` and walks to `goal`.
+    pub fn redirect(&mut self, goal: Vec2) {
+        let path = self.plan(self.position, goal);
+        self.route = Polyline::new(path);
+        self.s = 0.0;
+        self.track = None;
+        self.activity = Activity::Redirecting;
+    }
+
+    /// The person answers with `role reversal`; `guide` arrives later on
+    /// the GuidePath service.
+    pub fn follow_guide(&mut self) {
+        self.activity = Activity::FollowingGuide;
+    }
+
+    pub fn set_guide(&mut self, path: Vec<Vec2>) {
+        if path.len() >= 2 {
+            self.guide = Some(Polyline::new(path));
+        }
+    }
+
+    /// The supervisor is back to following: continue to the goal.
+    pub fn resume(&mut self) {
+        if matches!(self.activity, Activity::Arrived | Activity::Walking | Activity::Standing) {
+            return;
+        }
+        let path = self.plan(self.position, self.goal);
+        self.route = Polyline::new(path);
+        self.s = 0.0;
+        self.track = None;
+        self.guide = None;
+        self.activity = Activity::Walking;
+    }
+
+    fn plan(&self, from: Vec2, to: Vec2) -> Vec<Vec2> {
+        self.roadmap
+            .as_ref()
+            .and_then(|r| r.path(from, to))
+            .unwrap_or_else(|| vec![from, to])
+    }
+
+    /// Advances by `dt` at sim time `t`; `speed` is the profile's speed now
+    /// and `team_center` the formation centre (for following the guide).
+    pub fn step(&mut self, t: f64, dt: f64, speed: f64, start_delay: f64, team_center: Vec2) {
+        let before = self.position;
+        match self.activity.clone() {
+            Activity::Standing => {
+                if t >= start_delay {
+                    self.activity = Activity::Walking;
+                }
+            }
+            Activity::Walking | Activity::Redirecting => {
+                if let Some(track) = &self.track {
+                    self.track_t += dt;
+                    let t0 = track[0].0;
+                    self.position = interpolate(track, t0 + self.track_t);
+                    if t0 + self.track_t >= track.last().expect("2+ points").0 {
+                        self.activity = Activity::Arrived;
+                    }
+                } else {
+                    self.s += speed * dt;
+                    self.position = self.route.at(self.s).0;
+                    if self.s >= self.route.length() {
+                        self.activity = if self.activity == Activity::Redirecting {
+                            Activity::Waiting { since_s: t }
+                        } else {
+                            Activity::Arrived
+                        };
+                    }
+                }
+            }
+            Activity::Waiting { since_s } => {
+                if t - since_s > self.max_wait_s {
+                    self.resume();
+                }
+            }
+            Activity::FollowingGuide => {
+                if let Some(g) = &self.guide {
+                    let mine = g.project(self.position);
+                    let team = g.project(team_center);
+                    let target = (team - self.guide_gap_m).max(mine);
+                    let s = (mine + speed * dt).min(target);
+                    if s > mine {
+                        let (p, _) = g.at(s);
+                        // Join the path smoothly from wherever the person stands.
+                        let step = p - self.position;
+                        let max = speed * dt;
+                        self.position += if step.norm() > max { step * (max / step.norm()) } else { step };
+                    }
+                }
+            }
+            Activity::Arrived => {}
+        }
+        self.velocity = (self.position - before) / dt.max(1e-9);
+    }
+
+    pub fn arrived(&self) -> bool {
+        self.activity == Activity::Arrived
+    }
+}
+
+/// Linear interpolation in a `(t, position)` track, clamped at the ends.
+pub fn interpolate(track: &[(f64, Vec2)], t: f64) -> Vec2 {
+    if t <= track[0].0 {
+        return track[0].1;
+    }
+    for w in track.windows(2) {
+        let ((t0, p0), (t1, p1)) = (w[0], w[1]);
+        if t <= t1 {
+            let a = (t - t0) / (t1 - t0);
+            return p0 + (p1 - p0) * a;
+        }
+    }
+    track.last().expect("non-empty").1
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn walks_the_route_at_the_profile_speed_then_arrives() {
+        let s = Scenario::built_in("dropped-obstacle").unwrap();
+        let mut p = Person::new(&s).unwrap();
+        let dt = 0.02;
+        let mut t = 0.0;
+        while t < 10.0 {
+            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0));
+            t += dt;
+        }
+        // 8 s of walking at 0.8 m/s from x = 3.5.
+        assert!((p.position.x - (3.5 + 0.8 * 8.0)).abs() < 0.05, "{:?}", p.position);
+        assert!((p.velocity.norm() - 0.8).abs() < 1e-6);
+        while t < 60.0 {
+            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0));
+            t += dt;
+        }
+        assert!(p.arrived());
+        assert!((p.position - Vec2::new(30.0, 8.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn waits_then_resumes_towards_the_goal() {
+        let s = Scenario::built_in("dropped-obstacle").unwrap();
+        let mut p = Person::new(&s).unwrap();
+        let mut t = 0.0;
+        for _ in 0..500 {
+            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros());
+            t += 0.02;
+        }
+        p.wait(t);
+        let here = p.position;
+        for _ in 0..100 {
+            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros());
+            t += 0.02;
+        }
+        assert_eq!(p.position, here);
+        p.resume();
+        for _ in 0..100 {
+            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros());
+            t += 0.02;
+        }
+        assert!(p.position.x > here.x + 1.0);
+    }
+
+    #[test]
+    fn follows_the_guide_behind_the_team() {
+        let s = Scenario::built_in("dropped-obstacle").unwrap();
+        let mut p = Person::new(&s).unwrap();
+        p.follow_guide();
+        p.set_guide(vec![Vec2::new(3.5, 8.0), Vec2::new(3.5, 14.0)]);
+        let mut t = 0.0;
+        // Team 3 m along the guide: the person goes up to 1.5 m behind it.
+        for _ in 0..500 {
+            p.step(t, 0.02, 1.0, 0.0, Vec2::new(3.5, 11.0));
+            t += 0.02;
+        }
+        assert!((p.position.y - 9.5).abs() < 0.05, "{:?}", p.position);
+    }
+
+    #[test]
+    fn track_interpolation_is_linear_and_clamped() {
+        let tr = vec![(0.0, Vec2::new(0.0, 0.0)), (2.0, Vec2::new(2.0, 4.0))];
+        assert_eq!(interpolate(&tr, 1.0), Vec2::new(1.0, 2.0));
+        assert_eq!(interpolate(&tr, 5.0), Vec2::new(2.0, 4.0));
+        assert_eq!(interpolate(&tr, -1.0), Vec2::new(0.0, 0.0));
+    }
+}

@@ -1,0 +1,248 @@
+//! The person's route: a roadmap from the Voronoi partition of the free
+//! space (cells equidistant from two different obstacles, i.e. the
+//! clearance-maximising ridges), A* on it between waypoints, smoothed.
+//! The robots never see this route.
+
+use crate::Vec2;
+use tandem_map::Map;
+
+/// Grid-based generalised Voronoi roadmap of a map.
+pub struct Roadmap {
+    origin: Vec2,
+    res: f64,
+    w: usize,
+    h: usize,
+    /// Clearance minus the person's radius (free when >= 0).
+    margin: Vec<f64>,
+    /// True on Voronoi ridges.
+    ridge: Vec<bool>,
+}
+
+/// Index of the nearest obstacle (walls are -1..-4) and its distance.
+fn nearest_feature(map: &Map, p: Vec2) -> (i64, f64) {
+    let walls = [
+        p.x - map.min[0],
+        map.max[0] - p.x,
+        p.y - map.min[1],
+        map.max[1] - p.y,
+    ];
+    let mut best = (-1i64, walls[0]);
+    for (i, d) in walls.iter().enumerate().skip(1) {
+        if *d < best.1 {
+            best = (-(i as i64) - 1, *d);
+        }
+    }
+    for (i, s) in map.obstacles.iter().enumerate() {
+        let d = s.distance(p);
+        if d < best.1 {
+            best = (i as i64, d);
+        }
+    }
+    best
+}
+
+impl Roadmap {
+    pub fn new(map: &Map, resolution: f64, person_radius: f64) -> Self {
+        let w = ((map.max[0] - map.min[0]) / resolution).ceil() as usize;
+        let h = ((map.max[1] - map.min[1]) / resolution).ceil() as usize;
+        let origin = Vec2::new(map.min[0], map.min[1]);
+        let mut label = vec![0i64; w * h];
+        let mut margin = vec![0.0; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let c = origin + Vec2::new((x as f64 + 0.5) * resolution, (y as f64 + 0.5) * resolution);
+                let (l, d) = nearest_feature(map, c);
+                label[y * w + x] = l;
+                margin[y * w + x] = d - person_radius;
+            }
+        }
+        let mut ridge = vec![false; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                let i = y * w + x;
+                if margin[i] < 0.0 {
+                    continue;
+                }
+                let l = label[i];
+                let differs = (x + 1 < w && label[i + 1] != l) || (y + 1 < h && label[i + w] != l);
+                ridge[i] = differs;
+            }
+        }
+        Self {
+            origin,
+            res: resolution,
+            w,
+            h,
+            margin,
+            ridge,
+        }
+    }
+
+    fn cell(&self, p: Vec2) -> (usize, usize) {
+        let q = (p - self.origin) / self.res;
+        (
+            (q.x.max(0.0) as usize).min(self.w - 1),
+            (q.y.max(0.0) as usize).min(self.h - 1),
+        )
+    }
+
+    fn center(&self, (x, y): (usize, usize)) -> Vec2 {
+        self.origin + Vec2::new((x as f64 + 0.5) * self.res, (y as f64 + 0.5) * self.res)
+    }
+
+    fn free(&self, (x, y): (usize, usize)) -> bool {
+        self.margin[y * self.w + x] >= 0.0
+    }
+
+    /// A* from `a` to `b`: moving along ridges costs the path length,
+    /// elsewhere five times as much, so the route joins the nearest ridge
+    /// and follows it (clearance-maximising) wherever the map allows.
+    pub fn path(&self, a: Vec2, b: Vec2) -> Option<Vec<Vec2>> {
+        let (s, g) = (self.cell(a), self.cell(b));
+        let scale = 1000.0;
+        let (cells, _) = pathfinding::prelude::astar(
+            &s,
+            |&(x, y)| {
+                let mut out = Vec::with_capacity(8);
+                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)] {
+                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+                    if nx < 0 || ny < 0 || nx >= self.w as i64 || ny >= self.h as i64 {
+                        continue;
+                    }
+                    let n = (nx as usize, ny as usize);
+                    if !self.free(n) && n != g {
+                        continue;
+                    }
+                    let len = if dx != 0 && dy != 0 { std::f64::consts::SQRT_2 } else { 1.0 } * self.res;
+                    let factor = if self.ridge[n.1 * self.w + n.0] { 1.0 } else { 5.0 };
+                    out.push((n, (len * factor * scale) as u64));
+                }
+                out
+            },
+            |&(x, y)| {
+                let d = ((x as f64 - g.0 as f64).powi(2) + (y as f64 - g.1 as f64).powi(2)).sqrt();
+                (d * self.res * scale) as u64
+            },
+            |&c| c == g,
+        )?;
+        let mut pts: Vec<Vec2> = Vec::with_capacity(cells.len());
+        pts.push(a);
+        pts.extend(cells.iter().skip(1).take(cells.len().saturating_sub(2)).map(|&c| self.center(c)));
+        pts.push(b);
+        Some(smooth(&pts, 4))
+    }
+}
+
+/// Moving-average smoothing that keeps the endpoints, then thins points
+/// closer than 0.2 m.
+pub fn smooth(pts: &[Vec2], passes: usize) -> Vec<Vec2> {
+    let mut p = pts.to_vec();
+    for _ in 0..passes {
+        if p.len() < 3 {
+            break;
+        }
+        let mut q = p.clone();
+        for i in 1..p.len() - 1 {
+            q[i] = (p[i - 1] + p[i] * 2.0 + p[i + 1]) / 4.0;
+        }
+        p = q;
+    }
+    let mut out = vec![p[0]];
+    for &v in &p[1..] {
+        if (v - *out.last().expect("non-empty")).norm() >= 0.2 {
+            out.push(v);
+        }
+    }
+    if out.last() != p.last() {
+        out.push(*p.last().expect("non-empty"));
+    }
+    out
+}
+
+/// A polyline with arc-length lookup.
+#[derive(Clone, Debug)]
+pub struct Polyline {
+    pub points: Vec<Vec2>,
+    cum: Vec<f64>,
+}
+
+impl Polyline {
+    pub fn new(points: Vec<Vec2>) -> Self {
+        let mut cum = Vec::with_capacity(points.len());
+        let mut s = 0.0;
+        for (i, p) in points.iter().enumerate() {
+            if i > 0 {
+                s += (p - points[i - 1]).norm();
+            }
+            cum.push(s);
+        }
+        Self { points, cum }
+    }
+
+    pub fn length(&self) -> f64 {
+        self.cum.last().copied().unwrap_or(0.0)
+    }
+
+    /// Point and unit direction at arc length `s` (clamped).
+    pub fn at(&self, s: f64) -> (Vec2, Vec2) {
+        let n = self.points.len();
+        if n == 1 {
+            return (self.points[0], Vec2::new(1.0, 0.0));
+        }
+        let s = s.clamp(0.0, self.length());
+        let i = match self.cum.binary_search_by(|c| c.total_cmp(&s)) {
+            Ok(i) => i.min(n - 2),
+            Err(i) => i.saturating_sub(1).min(n - 2),
+        };
+        let (a, b) = (self.points[i], self.points[i + 1]);
+        let seg = (b - a).norm();
+        let dir = if seg > 1e-12 { (b - a) / seg } else { Vec2::new(1.0, 0.0) };
+        let t = if seg > 1e-12 { (s - self.cum[i]) / seg } else { 0.0 };
+        (a + (b - a) * t, dir)
+    }
+
+    /// Arc length of the point of the polyline nearest to `p`.
+    pub fn project(&self, p: Vec2) -> f64 {
+        let mut best = (f64::INFINITY, 0.0);
+        for i in 0..self.points.len().saturating_sub(1) {
+            let (a, b) = (self.points[i], self.points[i + 1]);
+            let e = b - a;
+            let t = ((p - a).dot(&e) / e.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            let d = (a + e * t - p).norm();
+            if d < best.0 {
+                best = (d, self.cum[i] + t * e.norm());
+            }
+        }
+        best.1
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tandem_map::Shape;
+
+    #[test]
+    fn roadmap_route_keeps_clear_of_obstacles() {
+        let mut m = Map::open([0.0, 0.0], [20.0, 10.0]);
+        m.obstacles.push(Shape::Disc {
+            center: Vec2::new(10.0, 5.0),
+            radius: 2.0,
+        });
+        let r = Roadmap::new(&m, 0.1, 0.25);
+        let path = r.path(Vec2::new(2.0, 5.0), Vec2::new(18.0, 5.0)).unwrap();
+        let min_clear = path.iter().map(|p| m.distance(*p)).fold(f64::INFINITY, f64::min);
+        // The ridge between the disc and the walls is 1.5 m from both.
+        assert!(min_clear > 1.0, "route passes {min_clear} m from an obstacle");
+    }
+
+    #[test]
+    fn polyline_lookup_and_projection_agree() {
+        let p = Polyline::new(vec![Vec2::new(0.0, 0.0), Vec2::new(3.0, 0.0), Vec2::new(3.0, 4.0)]);
+        assert!((p.length() - 7.0).abs() < 1e-12);
+        let (q, d) = p.at(5.0);
+        assert!((q - Vec2::new(3.0, 2.0)).norm() < 1e-12);
+        assert!((d - Vec2::new(0.0, 1.0)).norm() < 1e-12);
+        assert!((p.project(Vec2::new(3.5, 2.0)) - 5.0).abs() < 1e-12);
+    }
+}

@@ -1,0 +1,515 @@
+//! Scenario files (TOML): the map, the team's start, the person's route and
+//! speed, moving obstacles, scripted events, the sensor noise and the
+//! scripted answers to alerts. The shipped scenarios live in `scenarios/`
+//! at the repository root and are built into the binary, so
+//! `--scenario NAME` works anywhere; `--scenario-file PATH` reads a user's.
+
+use crate::uwb::UwbConfig;
+use crate::Vec2;
+use serde::{Deserialize, Serialize};
+use std::path::{Path, PathBuf};
+use tandem_map::{Map, Shape};
+
+/// The scenarios shipped with tandem, by name.
+pub const BUILT_IN: &[(&str, &str)] = &[
+    ("nominal", include_str!("../../scenarios/nominal.toml")),
+    ("narrow-gap", include_str!("../../scenarios/narrow-gap.toml")),
+    ("dropped-obstacle", include_str!("../../scenarios/dropped-obstacle.toml")),
+    ("fast-human", include_str!("../../scenarios/fast-human.toml")),
+    ("integrated", include_str!("../../scenarios/integrated.toml")),
+    ("perception", include_str!("../../scenarios/perception.toml")),
+];
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// The run ends after this much sim time at the latest, seconds.
+    pub duration_s: f64,
+    pub map: Map,
+    pub team: Team,
+    pub person: Person,
+    #[serde(default)]
+    pub moving: Vec<MovingObstacle>,
+    #[serde(default)]
+    pub events: Vec<Event>,
+    #[serde(default)]
+    pub uwb: UwbConfig,
+    #[serde(default)]
+    pub answers: Answers,
+    #[serde(default)]
+    pub task: Task,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Team {
+    pub robots: usize,
+    /// Formation centre at start, metres.
+    pub center: Vec2,
+    /// Direction the formation faces (and the bar is across), degrees.
+    pub heading_deg: f64,
+    pub bar_length_m: f64,
+    pub robot_radius_m: f64,
+    pub v_max_mps: f64,
+    pub a_max_mps2: f64,
+}
+
+impl Default for Team {
+    fn default() -> Self {
+        Self {
+            robots: 2,
+            center: Vec2::new(2.0, 5.0),
+            heading_deg: 0.0,
+            bar_length_m: 1.2,
+            robot_radius_m: 0.3,
+            v_max_mps: 0.8,
+            a_max_mps2: 1.0,
+        }
+    }
+}
+
+/// How the person's route is made from the waypoints.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum RouteKind {
+    /// A* on the Voronoi roadmap of the free space between waypoints.
+    #[default]
+    Roadmap,
+    /// Straight segments between the waypoints.
+    Direct,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SpeedChange {
+    /// From this sim time on…
+    pub from_s: f64,
+    /// …the person walks at this speed, m/s.
+    pub speed_mps: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Person {
+    pub start: Vec2,
+    /// Route waypoints after `start`; the last one is the goal.
+    pub waypoints: Vec<Vec2>,
+    pub route: RouteKind,
+    /// A recorded walk (CSV `t,x,y`, relative to the scenario file) to
+    /// replay instead of the waypoints.
+    pub track: Option<PathBuf>,
+    pub speed_mps: f64,
+    pub speed_profile: Vec<SpeedChange>,
+    /// The person starts walking after this delay, seconds.
+    pub start_delay_s: f64,
+    pub radius_m: f64,
+}
+
+impl Default for Person {
+    fn default() -> Self {
+        Self {
+            start: Vec2::new(3.5, 5.0),
+            waypoints: Vec::new(),
+            route: RouteKind::Roadmap,
+            track: None,
+            speed_mps: 1.0,
+            speed_profile: Vec::new(),
+            start_delay_s: 2.0,
+            radius_m: 0.25,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MovingObstacle {
+    /// A disc or a box; its `center` is the position at `from_s`.
+    pub obstacle: Shape,
+    /// Constant velocity, m/s (ignored when `waypoints` are given).
+    #[serde(default)]
+    pub velocity: Vec2,
+    /// Scripted path: moves through these at `speed_mps`, then stops.
+    #[serde(default)]
+    pub waypoints: Vec<Vec2>,
+    #[serde(default)]
+    pub speed_mps: f64,
+    /// Starts moving at this sim time.
+    #[serde(default)]
+    pub from_s: f64,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "kebab-case", deny_unknown_fields)]
+pub enum Event {
+    /// A static obstacle appears at `at_s`.
+    Appear { at_s: f64, obstacle: Shape },
+    /// At `at_s` a box appears across the line from the team to the
+    /// person, `fraction` of the way to the person (paper 4.2.2).
+    AppearBetween {
+        at_s: f64,
+        #[serde(default = "half")]
+        fraction: f64,
+        /// Half extents of the box: along the line, across it.
+        half_extents: Vec2,
+    },
+}
+
+fn half() -> f64 {
+    0.5
+}
+
+impl Event {
+    pub fn at_s(&self) -> f64 {
+        match self {
+            Event::Appear { at_s, .. } | Event::AppearBetween { at_s, .. } => *at_s,
+        }
+    }
+}
+
+/// The person's choice, as named in scenario files.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ChoiceName {
+    Wait,
+    Redirect,
+    RoleReversal,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Answers {
+    /// Answer to any alert unless overridden per trigger below.
+    pub choice: ChoiceName,
+    pub d_cost: Option<ChoiceName>,
+    pub d_prog: Option<ChoiceName>,
+    pub d_gap: Option<ChoiceName>,
+    /// Seconds between the alert and the answer.
+    pub reaction_s: f64,
+    /// The goal given with a redirect.
+    pub goal: Option<Vec2>,
+    /// When false the person never answers (tests the timeout default).
+    pub respond: bool,
+}
+
+impl Default for Answers {
+    fn default() -> Self {
+        Self {
+            choice: ChoiceName::Wait,
+            d_cost: None,
+            d_prog: None,
+            d_gap: None,
+            reaction_s: 1.5,
+            goal: None,
+            respond: true,
+        }
+    }
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Task {
+    /// Done when the person reached the goal and the formation centre is
+    /// within this distance of them, metres.
+    pub done_distance_m: f64,
+    /// Stuck: the formation moved less than `stuck_speed_mps` while the
+    /// task needed motion for at least this long at the end, seconds.
+    pub stuck_after_s: f64,
+    pub stuck_speed_mps: f64,
+}
+
+impl Default for Task {
+    fn default() -> Self {
+        Self {
+            done_distance_m: 3.0,
+            stuck_after_s: 8.0,
+            stuck_speed_mps: 0.05,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum ScenarioError {
+    #[error("scenario '{name}' is not built in; choose one of: {known}")]
+    Unknown { name: String, known: String },
+    #[error("reading scenario file {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    /// The TOML error names the line, column and key.
+    #[error("scenario file {path}: {message}")]
+    Parse { path: String, message: String },
+    #[error("scenario file {path}: {message}")]
+    Invalid { path: String, message: String },
+}
+
+impl Scenario {
+    pub fn built_in(name: &str) -> Result<Scenario, ScenarioError> {
+        let text = BUILT_IN
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, t)| *t)
+            .ok_or_else(|| ScenarioError::Unknown {
+                name: name.to_string(),
+                known: BUILT_IN.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+            })?;
+        Self::parse(text, &format!("<built-in {name}>"), None)
+    }
+
+    pub fn from_file(path: &Path) -> Result<Scenario, ScenarioError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::parse(&text, &path.display().to_string(), path.parent())
+    }
+
+    /// Parses and validates; `base` resolves a relative `person.track`.
+    pub fn parse(text: &str, origin: &str, base: Option<&Path>) -> Result<Scenario, ScenarioError> {
+        let mut s: Scenario = toml::from_str(text).map_err(|e| ScenarioError::Parse {
+            path: origin.to_string(),
+            message: e.to_string(),
+        })?;
+        if let (Some(track), Some(base)) = (&s.person.track, base) {
+            if track.is_relative() {
+                s.person.track = Some(base.join(track));
+            }
+        }
+        s.validate().map_err(|message| ScenarioError::Invalid {
+            path: origin.to_string(),
+            message,
+        })?;
+        Ok(s)
+    }
+
+    /// Checks every value a run depends on; the message names the key.
+    pub fn validate(&self) -> Result<(), String> {
+        let finite2 = |v: &Vec2| v.x.is_finite() && v.y.is_finite();
+        if !(self.duration_s.is_finite() && self.duration_s > 0.0) {
+            return Err(format!("duration_s must be > 0, got {}", self.duration_s));
+        }
+        self.map.validate().map_err(|e| format!("map: {e}"))?;
+        let t = &self.team;
+        if !(1..=tandem_pipeline::MAX_ROBOTS).contains(&t.robots) {
+            return Err(format!("team.robots must be 1..={}, got {}", tandem_pipeline::MAX_ROBOTS, t.robots));
+        }
+        for (k, v) in [
+            ("team.bar_length_m", t.bar_length_m),
+            ("team.robot_radius_m", t.robot_radius_m),
+            ("team.v_max_mps", t.v_max_mps),
+            ("team.a_max_mps2", t.a_max_mps2),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{k} must be > 0, got {v}"));
+            }
+        }
+        if !finite2(&t.center) || !t.heading_deg.is_finite() {
+            return Err("team.center and team.heading_deg must be finite".into());
+        }
+        let p = &self.person;
+        if !finite2(&p.start) || !p.waypoints.iter().all(finite2) {
+            return Err("person.start and person.waypoints must be finite".into());
+        }
+        if p.waypoints.is_empty() && p.track.is_none() {
+            return Err("person needs waypoints or a track".into());
+        }
+        if !(p.speed_mps.is_finite() && p.speed_mps > 0.0 && p.speed_mps < 3.0) {
+            return Err(format!("person.speed_mps must be in (0, 3), got {}", p.speed_mps));
+        }
+        for c in &p.speed_profile {
+            if !(c.speed_mps.is_finite() && c.speed_mps >= 0.0 && c.speed_mps < 3.0 && c.from_s.is_finite()) {
+                return Err(format!("person.speed_profile entry {c:?} is out of range"));
+            }
+        }
+        if !(p.radius_m.is_finite() && p.radius_m > 0.0) {
+            return Err("person.radius_m must be > 0".into());
+        }
+        for (i, m) in self.moving.iter().enumerate() {
+            m.obstacle.validate().map_err(|e| format!("moving[{i}].obstacle: {e}"))?;
+            if matches!(m.obstacle, Shape::Polygon { .. }) {
+                return Err(format!("moving[{i}]: only discs and boxes can move"));
+            }
+            if !finite2(&m.velocity) || !m.waypoints.iter().all(finite2) || !m.speed_mps.is_finite() {
+                return Err(format!("moving[{i}]: values must be finite"));
+            }
+        }
+        for (i, e) in self.events.iter().enumerate() {
+            match e {
+                Event::Appear { at_s, obstacle } => {
+                    obstacle.validate().map_err(|e| format!("events[{i}].obstacle: {e}"))?;
+                    if matches!(obstacle, Shape::Polygon { .. }) {
+                        return Err(format!("events[{i}]: an appearing obstacle must be a disc or a box"));
+                    }
+                    if !at_s.is_finite() {
+                        return Err(format!("events[{i}].at_s must be finite"));
+                    }
+                }
+                Event::AppearBetween {
+                    at_s,
+                    fraction,
+                    half_extents,
+                } => {
+                    if !at_s.is_finite() || !(0.0..=1.0).contains(fraction) || !(half_extents.x > 0.0 && half_extents.y > 0.0) {
+                        return Err(format!("events[{i}]: at_s finite, fraction in [0,1], half_extents > 0"));
+                    }
+                }
+            }
+        }
+        self.uwb.validate().map_err(|e| e.to_string())?;
+        let a = &self.answers;
+        if !(a.reaction_s.is_finite() && a.reaction_s >= 0.0) {
+            return Err("answers.reaction_s must be >= 0".into());
+        }
+        let redirect_named = [Some(a.choice), a.d_cost, a.d_prog, a.d_gap].contains(&Some(ChoiceName::Redirect));
+        if redirect_named && a.goal.is_none() {
+            return Err("answers: a redirect answer needs answers.goal".into());
+        }
+        Ok(())
+    }
+
+    /// Names of the scenarios shipped.
+    pub fn built_in_names() -> Vec<&'static str> {
+        BUILT_IN.iter().map(|(n, _)| *n).collect()
+    }
+
+    /// The formation's initial robot positions: the bar across the heading.
+    pub fn initial_robots(&self) -> Vec<Vec2> {
+        let t = &self.team;
+        let h = t.heading_deg.to_radians();
+        let across = Vec2::new(-h.sin(), h.cos());
+        let n = t.robots;
+        if n == 1 {
+            return vec![t.center];
+        }
+        if n == 2 {
+            return vec![
+                t.center - across * (t.bar_length_m / 2.0),
+                t.center + across * (t.bar_length_m / 2.0),
+            ];
+        }
+        // More robots: evenly spaced on the bar line.
+        (0..n)
+            .map(|i| t.center + across * (t.bar_length_m * (i as f64 / (n - 1) as f64 - 0.5)))
+            .collect()
+    }
+
+    /// The person's speed at sim time `t` (before the start delay: 0).
+    pub fn person_speed_at(&self, t: f64) -> f64 {
+        let mut v = self.person.speed_mps;
+        for c in &self.person.speed_profile {
+            if t >= c.from_s {
+                v = c.speed_mps;
+            }
+        }
+        v
+    }
+
+    /// Which answer the scripted person gives to an alert of `trigger`.
+    pub fn answer_for(&self, trigger: u32) -> ChoiceName {
+        let a = &self.answers;
+        let specific = match trigger {
+            tandem_pipeline::TRIGGER_D_COST => a.d_cost,
+            tandem_pipeline::TRIGGER_D_PROG => a.d_prog,
+            tandem_pipeline::TRIGGER_D_GAP => a.d_gap,
+            _ => None,
+        };
+        specific.unwrap_or(a.choice)
+    }
+}
+
+/// Reads a recorded walk: CSV lines `t,x,y` (a header line is allowed),
+/// times increasing.
+pub fn read_track(path: &Path) -> Result<Vec<(f64, Vec2)>, ScenarioError> {
+    let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
+        path: path.display().to_string(),
+        source,
+    })?;
+    let bad = |line: usize, what: &str| ScenarioError::Parse {
+        path: path.display().to_string(),
+        message: format!("line {line}: {what}"),
+    };
+    let mut out: Vec<(f64, Vec2)> = Vec::new();
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let fields: Vec<&str> = line.split(',').map(str::trim).collect();
+        if fields.len() != 3 {
+            return Err(bad(i + 1, "expected 3 comma-separated fields t,x,y"));
+        }
+        let parsed: Result<Vec<f64>, _> = fields.iter().map(|f| f.parse::<f64>()).collect();
+        let Ok(v) = parsed else {
+            if out.is_empty() && i == 0 {
+                continue; // header
+            }
+            return Err(bad(i + 1, "not a number"));
+        };
+        if !v.iter().all(|x| x.is_finite()) {
+            return Err(bad(i + 1, "values must be finite"));
+        }
+        if let Some((t_prev, _)) = out.last() {
+            if v[0] <= *t_prev {
+                return Err(bad(i + 1, "times must increase"));
+            }
+        }
+        out.push((v[0], Vec2::new(v[1], v[2])));
+    }
+    if out.len() < 2 {
+        return Err(bad(0, "a track needs at least two points"));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_built_in_scenario_parses_and_validates() {
+        for name in Scenario::built_in_names() {
+            let s = Scenario::built_in(name).unwrap_or_else(|e| panic!("{name}: {e}"));
+            assert_eq!(s.name, name);
+        }
+    }
+
+    #[test]
+    fn a_bad_key_is_reported_with_its_line() {
+        let text = "name = \"x\"\nduration_s = 10.0\nbogus_key = 1\n";
+        let e = Scenario::parse(text, "x.toml", None).unwrap_err().to_string();
+        assert!(e.contains("x.toml"), "{e}");
+        assert!(e.contains("line 3"), "{e}");
+        assert!(e.contains("bogus_key"), "{e}");
+    }
+
+    #[test]
+    fn a_bad_value_is_named() {
+        let mut text = BUILT_IN[0].1.to_string();
+        text = text.replacen("speed_mps = 1.0", "speed_mps = -1.0", 1);
+        let e = Scenario::parse(&text, "n.toml", None).unwrap_err().to_string();
+        assert!(e.contains("person.speed_mps"), "{e}");
+    }
+
+    #[test]
+    fn unknown_names_list_the_known_ones() {
+        let e = Scenario::built_in("nope").unwrap_err().to_string();
+        assert!(e.contains("narrow-gap"), "{e}");
+    }
+
+    #[test]
+    fn tracks_read_and_bad_tracks_fail_with_a_line() {
+        let dir = std::env::temp_dir().join(format!("tandem-track-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.csv");
+        std::fs::write(&good, "t,x,y\n0,0,0\n1,1,0\n2,2,1\n").unwrap();
+        assert_eq!(read_track(&good).unwrap().len(), 3);
+        let bad = dir.join("bad.csv");
+        std::fs::write(&bad, "0,0,0\n1,1,0\n0.5,2,1\n").unwrap();
+        let e = read_track(&bad).unwrap_err().to_string();
+        assert!(e.contains("line 3"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

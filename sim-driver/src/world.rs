@@ -1,0 +1,389 @@
+//! The world the sim-driver owns: holonomic robots carrying a rigid bar,
+//! the person, static/moving/appearing obstacles, the UWB sensor, and
+//! collision bookkeeping. Pure and deterministic for a seed: the process
+//! wrapper (`bin/sim-driver.rs`) only moves samples.
+
+use crate::person::Person;
+use crate::scenario::{Event, Scenario, ScenarioError};
+use crate::uwb::{UwbConfigError, UwbModel};
+use crate::Vec2;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use tandem_map::{Map, Shape};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Robot {
+    pub position: Vec2,
+    pub velocity: Vec2,
+}
+
+/// A moving obstacle's state.
+#[derive(Clone, Debug)]
+pub struct Mover {
+    pub shape: Shape,
+    pub velocity: Vec2,
+    waypoints: Vec<Vec2>,
+    next: usize,
+    speed: f64,
+    from_s: f64,
+}
+
+/// What the robots are told to do this step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Drive<'a> {
+    /// Track these velocity set-points (m/s per robot).
+    Velocities(&'a [Vec2]),
+    /// Ramp to a stop at the acceleration limit.
+    Brake,
+}
+
+/// Collision state of one step.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Contact {
+    pub robot_obstacle: bool,
+    pub bar_obstacle: bool,
+    pub team_person: bool,
+    pub robot_robot: bool,
+}
+
+impl Contact {
+    pub fn any(&self) -> bool {
+        self.robot_obstacle || self.bar_obstacle || self.team_person || self.robot_robot
+    }
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum WorldError {
+    #[error(transparent)]
+    Scenario(#[from] ScenarioError),
+    #[error(transparent)]
+    Uwb(#[from] UwbConfigError),
+}
+
+pub struct World {
+    pub scenario: Scenario,
+    pub dt: f64,
+    pub k: u64,
+    pub t: f64,
+    pub robots: Vec<Robot>,
+    pub person: Person,
+    pub movers: Vec<Mover>,
+    /// Obstacles that appeared during the run.
+    pub appeared: Vec<Shape>,
+    pending: Vec<Event>,
+    pub uwb: UwbModel,
+    pub rng: ChaCha8Rng,
+    /// Ranges of the last frame: `(robot id, range, nlos)`; `None` = dropout.
+    pub last_ranges: Vec<Option<(f64, bool)>>,
+}
+
+impl World {
+    pub fn new(scenario: Scenario, rate_hz: f64, seed: u64) -> Result<Self, WorldError> {
+        let person = Person::new(&scenario)?;
+        let uwb = UwbModel::new(scenario.uwb.clone())?;
+        let robots = scenario
+            .initial_robots()
+            .into_iter()
+            .map(|p| Robot {
+                position: p,
+                velocity: Vec2::zeros(),
+            })
+            .collect::<Vec<_>>();
+        let movers = scenario
+            .moving
+            .iter()
+            .map(|m| Mover {
+                shape: m.obstacle.clone(),
+                velocity: Vec2::zeros(),
+                waypoints: m.waypoints.clone(),
+                next: 0,
+                speed: m.speed_mps,
+                from_s: m.from_s,
+            })
+            .zip(scenario.moving.iter())
+            .map(|(mut mv, m)| {
+                if mv.waypoints.is_empty() {
+                    mv.velocity = m.velocity;
+                }
+                mv
+            })
+            .collect();
+        let mut pending = scenario.events.clone();
+        pending.sort_by(|a, b| a.at_s().total_cmp(&b.at_s()));
+        pending.reverse();
+        let n = robots.len();
+        Ok(Self {
+            dt: 1.0 / rate_hz,
+            k: 0,
+            t: 0.0,
+            robots,
+            person,
+            movers,
+            appeared: Vec::new(),
+            pending,
+            uwb,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+            last_ranges: vec![None; n],
+            scenario,
+        })
+    }
+
+    pub fn map(&self) -> &Map {
+        &self.scenario.map
+    }
+
+    /// Formation centre (mean of the robots).
+    pub fn center(&self) -> Vec2 {
+        self.robots.iter().map(|r| r.position).sum::<Vec2>() / self.robots.len() as f64
+    }
+
+    pub fn center_velocity(&self) -> Vec2 {
+        self.robots.iter().map(|r| r.velocity).sum::<Vec2>() / self.robots.len() as f64
+    }
+
+    /// The formation's front vector: across the bar, towards the person at
+    /// start; it keeps the side it faced before when the bar turns.
+    pub fn front(&self) -> Vec2 {
+        let h = self.scenario.team.heading_deg.to_radians();
+        let initial = Vec2::new(h.cos(), h.sin());
+        if self.robots.len() < 2 {
+            return initial;
+        }
+        let bar = self.robots[self.robots.len() - 1].position - self.robots[0].position;
+        let n = bar.norm();
+        if n < 1e-9 {
+            return initial;
+        }
+        // Robot 0 on the right of the travel direction at start: front is
+        // the bar rotated by -90 degrees.
+        Vec2::new(bar.y, -bar.x) / n
+    }
+
+    /// Applies the drive for one step with the speed and acceleration limits.
+    pub fn drive(&mut self, drive: Drive<'_>) {
+        let (v_max, a_max, dt) = (self.scenario.team.v_max_mps, self.scenario.team.a_max_mps2, self.dt);
+        for (i, r) in self.robots.iter_mut().enumerate() {
+            let mut target = match drive {
+                Drive::Velocities(v) => v.get(i).copied().unwrap_or_else(Vec2::zeros),
+                Drive::Brake => Vec2::zeros(),
+            };
+            if !(target.x.is_finite() && target.y.is_finite()) {
+                target = Vec2::zeros();
+            }
+            if target.norm() > v_max {
+                target *= v_max / target.norm();
+            }
+            let dv = target - r.velocity;
+            let max_dv = a_max * dt;
+            let dv = if dv.norm() > max_dv { dv * (max_dv / dv.norm()) } else { dv };
+            r.velocity += dv;
+            r.position += r.velocity * dt;
+        }
+    }
+
+    /// Advances the person, the obstacles and the events by one step.
+    pub fn advance(&mut self) {
+        self.k += 1;
+        self.t = self.k as f64 * self.dt;
+        let (t, dt) = (self.t, self.dt);
+        let speed = self.scenario.person_speed_at(t);
+        let center = self.center();
+        self.person
+            .step(t, dt, speed, self.scenario.person.start_delay_s, center);
+        for m in &mut self.movers {
+            if t < m.from_s {
+                continue;
+            }
+            if !m.waypoints.is_empty() {
+                m.velocity = Vec2::zeros();
+                if let Some(&w) = m.waypoints.get(m.next) {
+                    let c = m.shape.center();
+                    let d = w - c;
+                    if d.norm() <= m.speed * dt {
+                        m.next += 1;
+                    }
+                    if d.norm() > 1e-9 {
+                        m.velocity = d / d.norm() * m.speed;
+                    }
+                }
+            }
+            m.shape = m.shape.translated(m.velocity * dt);
+        }
+        while self.pending.last().is_some_and(|e| e.at_s() <= t) {
+            let e = self.pending.pop().expect("checked");
+            let shape = match e {
+                Event::Appear { obstacle, .. } => obstacle,
+                Event::AppearBetween {
+                    fraction,
+                    half_extents,
+                    ..
+                } => {
+                    let a = self.center();
+                    let b = self.person.position;
+                    let d = b - a;
+                    let angle = d.y.atan2(d.x);
+                    Shape::Box {
+                        center: a + d * fraction,
+                        half_extents,
+                        angle,
+                    }
+                }
+            };
+            self.appeared.push(shape);
+        }
+    }
+
+    /// Every obstacle the robots can sense now besides the static map.
+    pub fn sensed(&self) -> impl Iterator<Item = (&Shape, Vec2)> {
+        self.movers
+            .iter()
+            .map(|m| (&m.shape, m.velocity))
+            .chain(self.appeared.iter().map(|s| (s, Vec2::zeros())))
+    }
+
+    /// Draws this frame's UWB ranges.
+    pub fn measure(&mut self) {
+        let tag = self.person.position;
+        for (i, r) in self.robots.iter().enumerate() {
+            self.last_ranges[i] = self
+                .uwb
+                .measure(&mut self.rng, i as u32, tag, r.position)
+                .map(|m| (m.range_m, m.nlos));
+        }
+    }
+
+    fn clearance(&self, p: Vec2) -> f64 {
+        let mut d = self.map().distance(p);
+        for (s, _) in self.sensed() {
+            d = d.min(s.distance(p));
+        }
+        d
+    }
+
+    /// Collision state now: robot discs and the bar capsule against every
+    /// obstacle and wall, the team against the person, robots with each other.
+    pub fn contact(&self) -> Contact {
+        let rr = self.scenario.team.robot_radius_m;
+        let mut c = Contact::default();
+        for r in &self.robots {
+            if self.clearance(r.position) < rr {
+                c.robot_obstacle = true;
+            }
+        }
+        for i in 0..self.robots.len() {
+            for j in i + 1..self.robots.len() {
+                if (self.robots[i].position - self.robots[j].position).norm() < 2.0 * rr - 1e-9 {
+                    c.robot_robot = true;
+                }
+            }
+        }
+        if self.robots.len() >= 2 {
+            let (a, b) = (self.robots[0].position, self.robots[self.robots.len() - 1].position);
+            let steps = (((b - a).norm() / 0.05).ceil() as usize).max(1);
+            for s in 0..=steps {
+                let p = a + (b - a) * (s as f64 / steps as f64);
+                if self.clearance(p) < rr {
+                    c.bar_obstacle = true;
+                }
+            }
+        }
+        if self.team_person_distance() < 0.0 {
+            c.team_person = true;
+        }
+        c
+    }
+
+    /// Distance between the person's disc and the formation footprint
+    /// (capsule along the bar), metres; negative when they overlap.
+    pub fn team_person_distance(&self) -> f64 {
+        let h = self.person.position;
+        let rr = self.scenario.team.robot_radius_m;
+        let d = if self.robots.len() >= 2 {
+            let (a, b) = (self.robots[0].position, self.robots[self.robots.len() - 1].position);
+            let e = b - a;
+            let t = ((h - a).dot(&e) / e.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            (a + e * t - h).norm()
+        } else {
+            (self.robots[0].position - h).norm()
+        };
+        d - rr - self.person.radius
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn world(name: &str) -> World {
+        World::new(Scenario::built_in(name).unwrap(), 50.0, 7).unwrap()
+    }
+
+    #[test]
+    fn robots_respect_speed_and_acceleration_limits() {
+        let mut w = world("nominal");
+        let cmd = vec![Vec2::new(5.0, 0.0); 2];
+        w.drive(Drive::Velocities(&cmd));
+        // One step at a_max = 1 m/s² and dt = 0.02 s.
+        assert!((w.robots[0].velocity.norm() - 0.02).abs() < 1e-12);
+        for _ in 0..200 {
+            w.drive(Drive::Velocities(&cmd));
+        }
+        assert!((w.robots[0].velocity.norm() - 0.8).abs() < 1e-12);
+        // Braking from 0.8 m/s takes 0.8 s at 1 m/s².
+        for _ in 0..39 {
+            w.drive(Drive::Brake);
+        }
+        assert!(w.robots[0].velocity.norm() > 0.0);
+        w.drive(Drive::Brake);
+        assert!(w.robots[0].velocity.norm() < 1e-9);
+    }
+
+    #[test]
+    fn nan_commands_are_treated_as_zero() {
+        let mut w = world("nominal");
+        w.drive(Drive::Velocities(&[Vec2::new(f64::NAN, 0.0), Vec2::new(0.0, f64::INFINITY)]));
+        assert!(w.robots.iter().all(|r| r.position.x.is_finite() && r.velocity.norm() == 0.0));
+    }
+
+    #[test]
+    fn dropped_obstacle_appears_between_team_and_person() {
+        let mut w = world("dropped-obstacle");
+        while w.t < 14.05 {
+            w.advance();
+        }
+        assert_eq!(w.appeared.len(), 1);
+        let c = w.appeared[0].center();
+        assert!(c.x > w.center().x && c.x < w.person.position.x, "{c:?}");
+    }
+
+    #[test]
+    fn collisions_are_detected() {
+        let mut w = world("narrow-gap");
+        assert!(!w.contact().any());
+        // Put the bar across the wall.
+        w.robots[0].position = Vec2::new(19.5, 6.0);
+        w.robots[1].position = Vec2::new(20.5, 6.0);
+        let c = w.contact();
+        assert!(c.bar_obstacle);
+        // Person inside the team's footprint.
+        w.person.position = Vec2::new(20.0, 6.1);
+        assert!(w.contact().team_person);
+    }
+
+    #[test]
+    fn front_vector_points_towards_travel_at_start() {
+        let w = world("nominal");
+        assert!((w.front() - Vec2::new(1.0, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn movers_move() {
+        let mut w = world("fast-human");
+        let c0 = w.movers[0].shape.center();
+        for _ in 0..50 {
+            w.advance();
+        }
+        let c1 = w.movers[0].shape.center();
+        assert!((c1.y - (c0.y - 0.35)).abs() < 1e-9);
+    }
+}
