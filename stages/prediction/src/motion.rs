@@ -1,0 +1,555 @@
+//! The map-aware motion model `p(x_t | x_{t-1}, M)` of eq. (3): velocity
+//! random walk, speed cap, steering along obstacles ahead, and sliding along
+//! any boundary a step would cross, so a particle never stands inside the
+//! map inflated by the person's radius, nor inside a known moving disc.
+//!
+//! A clearance grid (signed distance and its normal at every cell centre,
+//! built once) answers the common case, a particle far from everything, in
+//! O(1); the exact closed-form distances of `tandem_map` are evaluated only
+//! near a surface.
+
+use crate::{MovingDisc, Vec2};
+use rand::Rng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use tandem_map::Map;
+
+/// A pushed-out particle is placed this far outside the inflated surface,
+/// so the `f32` tube still reads as free after rounding, metres.
+pub(crate) const PUSH_MARGIN_M: f64 = 1e-4;
+/// Cap on the grid size (cells); a bigger map gets coarser cells.
+const MAX_GRID_CELLS: usize = 1 << 20;
+
+#[derive(Clone, Copy, Debug)]
+struct Cell {
+    distance: f32,
+    nx: f32,
+    ny: f32,
+}
+
+/// Signed distance and normal of the map sampled at cell centres.
+#[derive(Clone, Debug)]
+struct ClearanceGrid {
+    origin: Vec2,
+    resolution: f64,
+    width: usize,
+    height: usize,
+    /// Half the cell diagonal: the distance at any point of a cell is at
+    /// least the centre's minus this (the distance is 1-Lipschitz).
+    half_diag: f64,
+    cells: Vec<Cell>,
+}
+
+impl ClearanceGrid {
+    fn new(map: &Map, resolution: f64) -> Self {
+        let size = Vec2::new(map.max[0] - map.min[0], map.max[1] - map.min[1]);
+        let mut res = resolution;
+        let cells_at =
+            |r: f64| ((size.x / r).ceil().max(1.0) * (size.y / r).ceil().max(1.0)) as usize;
+        while cells_at(res) > MAX_GRID_CELLS {
+            res *= 1.5;
+        }
+        let width = (size.x / res).ceil().max(1.0) as usize;
+        let height = (size.y / res).ceil().max(1.0) as usize;
+        let origin = Vec2::new(map.min[0], map.min[1]);
+        let mut cells = Vec::with_capacity(width * height);
+        for y in 0..height {
+            for x in 0..width {
+                let c = origin + Vec2::new((x as f64 + 0.5) * res, (y as f64 + 0.5) * res);
+                let cl = map.clearance(c);
+                cells.push(Cell {
+                    distance: cl.distance as f32,
+                    nx: cl.normal.x as f32,
+                    ny: cl.normal.y as f32,
+                });
+            }
+        }
+        Self {
+            origin,
+            resolution: res,
+            width,
+            height,
+            half_diag: res * std::f64::consts::FRAC_1_SQRT_2,
+            cells,
+        }
+    }
+
+    #[inline]
+    fn index(&self, p: Vec2) -> Option<usize> {
+        let q = (p - self.origin) / self.resolution;
+        // Also false for NaN.
+        if !(q.x >= 0.0 && q.y >= 0.0) {
+            return None;
+        }
+        let (x, y) = (q.x as usize, q.y as usize);
+        (x < self.width && y < self.height).then(|| y * self.width + x)
+    }
+
+    #[inline]
+    fn cell(&self, p: Vec2) -> Option<&Cell> {
+        self.index(p).map(|i| &self.cells[i])
+    }
+}
+
+/// Counts of what one propagation did.
+#[derive(Clone, Copy, Debug, Default)]
+pub(crate) struct StepCounts {
+    pub slid: u32,
+    pub pushed: u32,
+    pub unresolved: u32,
+}
+
+#[derive(Clone, Debug)]
+pub(crate) struct Motion {
+    map: Map,
+    grid: ClearanceGrid,
+    radius: f64,
+    max_speed: f64,
+    avoid_time: f64,
+    /// Longest sub-step in time: a sub-step moves at most `max_step_m`,
+    /// less than the thickness of any inflated obstacle (2 r), so a particle
+    /// cannot tunnel through one.
+    max_substep_s: f64,
+}
+
+impl Motion {
+    pub fn new(map: Map, radius: f64, max_speed: f64, avoid_time: f64, resolution: f64) -> Self {
+        let grid = ClearanceGrid::new(&map, resolution);
+        let max_step_m = radius.max(0.05);
+        Self {
+            map,
+            grid,
+            radius,
+            max_speed,
+            avoid_time,
+            max_substep_s: max_step_m / max_speed,
+        }
+    }
+
+    pub fn map(&self) -> &Map {
+        &self.map
+    }
+
+    /// Number of equal sub-steps `dt` must be cut into.
+    pub fn substeps(&self, dt: f64) -> usize {
+        ((dt / self.max_substep_s).ceil() as usize).max(1)
+    }
+
+    /// True when a disc of the person's radius at `p` touches no static
+    /// obstacle or wall.
+    #[inline]
+    pub fn is_free(&self, p: Vec2) -> bool {
+        if let Some(c) = self.grid.cell(p) {
+            if c.distance as f64 - self.grid.half_diag >= self.radius + 1e-6 {
+                return true;
+            }
+        }
+        self.map.distance(p) >= self.radius
+    }
+
+    /// The nearest free point to `p` found by pushing out along the
+    /// surface normal (a few times, for corners), else by searching the
+    /// grid in rings up to `max_search_m`.
+    pub fn project_free(&self, p: Vec2, max_search_m: f64) -> Option<Vec2> {
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return None;
+        }
+        let mut q = p;
+        for _ in 0..6 {
+            let c = self.map.clearance(q);
+            if c.distance >= self.radius {
+                return Some(q);
+            }
+            q += c.normal * (self.radius + PUSH_MARGIN_M - c.distance);
+        }
+        if self.is_free(q) {
+            return Some(q);
+        }
+        // Ring search over cell centres, nearest first within each ring.
+        let g = &self.grid;
+        let cx = ((p.x - g.origin.x) / g.resolution).floor() as i64;
+        let cy = ((p.y - g.origin.y) / g.resolution).floor() as i64;
+        let rings = (max_search_m / g.resolution).ceil() as i64;
+        for r in 0..=rings {
+            let mut best: Option<(f64, Vec2)> = None;
+            for dy in -r..=r {
+                for dx in -r..=r {
+                    if dx.abs() != r && dy.abs() != r {
+                        continue;
+                    }
+                    let (x, y) = (cx + dx, cy + dy);
+                    if x < 0 || y < 0 || x >= g.width as i64 || y >= g.height as i64 {
+                        continue;
+                    }
+                    let c = g.origin
+                        + Vec2::new(
+                            (x as f64 + 0.5) * g.resolution,
+                            (y as f64 + 0.5) * g.resolution,
+                        );
+                    if self.map.distance(c) >= self.radius {
+                        let d = (c - p).norm_squared();
+                        if best.is_none_or(|(bd, _)| d < bd) {
+                            best = Some((d, c));
+                        }
+                    }
+                }
+            }
+            if let Some((_, c)) = best {
+                return Some(c);
+            }
+        }
+        None
+    }
+
+    /// Advances one particle by `dt` (sub-stepped) with velocity noise of
+    /// `noise` m/s per sqrt(s). `t_rel` is the time of the start of the step
+    /// relative to the time at which the moving discs' centres are given.
+    /// `p` must be free on entry; it is free on exit.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn advance(
+        &self,
+        p: &mut Vec2,
+        v: &mut Vec2,
+        dt: f64,
+        substeps: usize,
+        noise: f64,
+        rng: &mut ChaCha8Rng,
+        moving: &[MovingDisc],
+        t_rel: f64,
+        counts: &mut StepCounts,
+    ) {
+        let h = dt / substeps as f64;
+        let sigma = noise * h.sqrt();
+        for s in 0..substeps {
+            let dv = gaussian2(rng, sigma);
+            self.step(p, v, h, dv, moving, t_rel + (s + 1) as f64 * h, counts);
+        }
+    }
+
+    /// As [`Self::advance`] for two particles driven by opposite noise
+    /// (antithetic pair): in open space their mean follows the noiseless
+    /// path exactly, so the tube's mean carries far less Monte Carlo error.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn advance_pair(
+        &self,
+        a: (&mut Vec2, &mut Vec2),
+        b: (&mut Vec2, &mut Vec2),
+        dt: f64,
+        substeps: usize,
+        noise: f64,
+        rng: &mut ChaCha8Rng,
+        moving: &[MovingDisc],
+        t_rel: f64,
+        counts: &mut StepCounts,
+    ) {
+        let h = dt / substeps as f64;
+        let sigma = noise * h.sqrt();
+        for s in 0..substeps {
+            let dv = gaussian2(rng, sigma);
+            let t = t_rel + (s + 1) as f64 * h;
+            self.step(a.0, a.1, h, dv, moving, t, counts);
+            self.step(b.0, b.1, h, -dv, moving, t, counts);
+        }
+    }
+
+    /// One motion step of length `h` with velocity increment `dv`; `t_end`
+    /// is the time of its end relative to the moving discs' stamp.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn step(
+        &self,
+        p: &mut Vec2,
+        v: &mut Vec2,
+        h: f64,
+        dv: Vec2,
+        moving: &[MovingDisc],
+        t_end: f64,
+        counts: &mut StepCounts,
+    ) {
+        // Velocity random walk (paper 2.2: noise on each particle's velocity
+        // at every step), capped at a human top speed.
+        *v += dv;
+        let speed_sq = v.norm_squared();
+        if speed_sq > self.max_speed * self.max_speed {
+            *v *= self.max_speed / speed_sq.sqrt();
+        }
+        self.steer(*p, v);
+        let to = *p + *v * h;
+        *p = self.slide(*p, to, v, counts);
+        if !moving.is_empty() {
+            self.avoid_moving(p, v, moving, t_end, counts);
+        }
+    }
+
+    /// Distance along the ray `p + s * dir` (unit `dir`) to the inflated
+    /// map, and the surface normal there, if it is within `max_len`. Sphere
+    /// tracing on the clearance grid's lower bound: cheap, and it reports a
+    /// hit up to half a cell diagonal early, which is fine for steering.
+    #[inline]
+    fn ray_hit(&self, p: Vec2, dir: Vec2, max_len: f64) -> Option<(f64, Vec2)> {
+        let g = &self.grid;
+        let mut s = 0.0;
+        for _ in 0..32 {
+            let q = p + dir * s;
+            let c = g.cell(q)?;
+            let free = c.distance as f64 - g.half_diag - self.radius;
+            if free <= 0.0 {
+                return Some((s, Vec2::new(c.nx as f64, c.ny as f64)));
+            }
+            s += free.max(0.5 * g.resolution);
+            if s > max_len {
+                return None;
+            }
+        }
+        None
+    }
+
+    /// People steer round an obstacle that lies on their course: when the
+    /// ray along the velocity meets the inflated map within `avoid_time`
+    /// seconds, the velocity's component into that surface is scaled by
+    /// `time_to_contact / avoid_time` and the speed is kept by turning the
+    /// rest along the surface. A particle passing beside an obstacle (ray
+    /// clear) is left alone.
+    #[inline]
+    fn steer(&self, p: Vec2, v: &mut Vec2) {
+        if self.avoid_time <= 0.0 {
+            return;
+        }
+        let speed_sq = v.norm_squared();
+        if speed_sq < 1e-12 {
+            return;
+        }
+        let speed = speed_sq.sqrt();
+        let reach = speed * self.avoid_time;
+        if let Some(c) = self.grid.cell(p) {
+            if c.distance as f64 - self.grid.half_diag - self.radius > reach {
+                return;
+            }
+        }
+        let dir = *v / speed;
+        let Some((len, n)) = self.ray_hit(p, dir, reach) else {
+            return;
+        };
+        let approach = -v.dot(&n);
+        if approach <= 0.0 {
+            return;
+        }
+        let ttc = len / speed;
+        let allowed = approach * (ttc / self.avoid_time);
+        let tangential = *v + n * approach;
+        let t_norm = tangential.norm();
+        if t_norm < 1e-9 {
+            // Head-on: slow the approach only; the velocity noise decides on
+            // which side the particle goes round.
+            *v = -n * allowed;
+            return;
+        }
+        let along = (speed_sq - allowed * allowed).max(0.0).sqrt();
+        *v = -n * allowed + tangential * (along / t_norm);
+    }
+
+    /// The step `from -> to` against the static map: a target inside the
+    /// inflated map is pushed out along the surface normal and the
+    /// velocity loses its component into the surface, so the particle
+    /// keeps moving along the wall.
+    #[inline]
+    fn slide(&self, from: Vec2, to: Vec2, v: &mut Vec2, counts: &mut StepCounts) -> Vec2 {
+        if self.is_free(to) {
+            return to;
+        }
+        counts.slid += 1;
+        let mut q = to;
+        for _ in 0..4 {
+            let c = self.map.clearance(q);
+            if c.distance >= self.radius {
+                return q;
+            }
+            let into = v.dot(&c.normal);
+            if into < 0.0 {
+                *v -= c.normal * into;
+            }
+            q += c.normal * (self.radius + PUSH_MARGIN_M - c.distance);
+        }
+        if self.map.distance(q) >= self.radius {
+            return q;
+        }
+        // Wedged in a corner: stay (from is free) and stop.
+        *v = Vec2::zeros();
+        from
+    }
+
+    /// Pushes `p` out of any moving disc (at its position at `t_rel`) while
+    /// staying outside the static map.
+    fn avoid_moving(
+        &self,
+        p: &mut Vec2,
+        v: &mut Vec2,
+        moving: &[MovingDisc],
+        t_rel: f64,
+        counts: &mut StepCounts,
+    ) {
+        for d in moving {
+            if !disc_usable(d) {
+                continue;
+            }
+            let c = d.center + d.velocity * t_rel;
+            let reach = d.radius + self.radius;
+            let off = *p - c;
+            let dist_sq = off.norm_squared();
+            if dist_sq >= reach * reach {
+                continue;
+            }
+            counts.pushed += 1;
+            let dist = dist_sq.sqrt();
+            let n = if dist > 1e-9 {
+                off / dist
+            } else if v.norm_squared() > 1e-18 {
+                -v.normalize()
+            } else {
+                Vec2::new(1.0, 0.0)
+            };
+            // Try the straight push first, then rotations of it either way.
+            let mut placed = false;
+            for k in 0..9 {
+                let angle = match k {
+                    0 => 0.0,
+                    k => {
+                        let step = ((k + 1) / 2) as f64 * 0.35;
+                        if k % 2 == 1 {
+                            step
+                        } else {
+                            -step
+                        }
+                    }
+                };
+                let (s, co) = angle.sin_cos();
+                let dir = Vec2::new(co * n.x - s * n.y, s * n.x + co * n.y);
+                let q = c + dir * (reach + PUSH_MARGIN_M);
+                if self.is_free(q) && outside_discs(q, moving, self.radius, t_rel) {
+                    *p = q;
+                    let rel = *v - d.velocity;
+                    let into = rel.dot(&dir);
+                    if into < 0.0 {
+                        *v -= dir * into;
+                    }
+                    placed = true;
+                    break;
+                }
+            }
+            if !placed {
+                counts.unresolved += 1;
+            }
+        }
+    }
+}
+
+#[inline]
+pub(crate) fn disc_usable(d: &MovingDisc) -> bool {
+    d.center.x.is_finite()
+        && d.center.y.is_finite()
+        && d.velocity.x.is_finite()
+        && d.velocity.y.is_finite()
+        && d.radius.is_finite()
+        && d.radius > 0.0
+}
+
+#[inline]
+fn gaussian2(rng: &mut ChaCha8Rng, sigma: f64) -> Vec2 {
+    if sigma > 0.0 {
+        let nx: f64 = rng.sample(StandardNormal);
+        let ny: f64 = rng.sample(StandardNormal);
+        Vec2::new(nx, ny) * sigma
+    } else {
+        Vec2::zeros()
+    }
+}
+
+fn outside_discs(q: Vec2, moving: &[MovingDisc], radius: f64, t_rel: f64) -> bool {
+    moving.iter().filter(|d| disc_usable(d)).all(|d| {
+        let c = d.center + d.velocity * t_rel;
+        (q - c).norm() >= d.radius + radius
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::SeedableRng;
+    use tandem_map::Shape;
+
+    fn room() -> Map {
+        let mut m = Map::open([0.0, 0.0], [10.0, 6.0]);
+        m.obstacles.push(Shape::Disc {
+            center: Vec2::new(5.0, 3.0),
+            radius: 1.0,
+        });
+        m
+    }
+
+    #[test]
+    fn grid_lower_bound_never_overstates_clearance() {
+        let m = room();
+        let motion = Motion::new(m.clone(), 0.25, 2.5, 1.0, 0.1);
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        for _ in 0..5000 {
+            let p = Vec2::new(rng.random_range(-0.5..10.5), rng.random_range(-0.5..6.5));
+            assert_eq!(motion.is_free(p), m.distance(p) >= 0.25, "at {p:?}");
+        }
+    }
+
+    #[test]
+    fn sliding_keeps_moving_along_a_wall() {
+        let motion = Motion::new(room(), 0.25, 2.5, 0.0, 0.1);
+        let mut rng = ChaCha8Rng::seed_from_u64(2);
+        let mut p = Vec2::new(1.0, 0.4);
+        // Heading down-right into the bottom wall.
+        let mut v = Vec2::new(1.0, -1.0);
+        let mut counts = StepCounts::default();
+        for _ in 0..10 {
+            motion.advance(&mut p, &mut v, 0.1, 1, 0.0, &mut rng, &[], 0.0, &mut counts);
+            assert!(motion.map().distance(p) >= 0.25);
+        }
+        assert!(counts.slid > 0);
+        assert!((p.y - 0.25).abs() < 1e-3, "{p:?}");
+        assert!(p.x > 1.8, "kept moving along the wall: {p:?}");
+        assert!(v.y.abs() < 1e-9 && (v.x - 1.0).abs() < 1e-9, "{v:?}");
+    }
+
+    #[test]
+    fn steering_turns_before_the_disc() {
+        let motion = Motion::new(room(), 0.25, 2.5, 1.0, 0.1);
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut p = Vec2::new(2.0, 3.3);
+        let mut v = Vec2::new(1.0, 0.0);
+        let mut counts = StepCounts::default();
+        for _ in 0..60 {
+            motion.advance(&mut p, &mut v, 0.1, 1, 0.0, &mut rng, &[], 0.0, &mut counts);
+            assert!(motion.map().distance(p) >= 0.25);
+        }
+        assert!(p.x > 6.0, "went round the disc: {p:?}");
+        assert!((v.norm() - 1.0).abs() < 0.05, "speed kept: {v:?}");
+    }
+
+    #[test]
+    fn project_free_leaves_a_box_and_a_corner() {
+        let mut m = room();
+        m.obstacles.push(Shape::Box {
+            center: Vec2::new(8.0, 3.0),
+            half_extents: Vec2::new(0.6, 0.6),
+            angle: 0.3,
+        });
+        let motion = Motion::new(m.clone(), 0.25, 2.5, 1.0, 0.1);
+        for p in [
+            Vec2::new(8.1, 3.05),
+            Vec2::new(0.05, 0.05),
+            Vec2::new(5.0, 3.0),
+            Vec2::new(12.0, -3.0),
+        ] {
+            let q = motion.project_free(p, 5.0).expect("free point nearby");
+            assert!(m.distance(q) >= 0.25, "{p:?} -> {q:?}");
+        }
+        assert!(motion.project_free(Vec2::new(f64::NAN, 1.0), 5.0).is_none());
+    }
+}

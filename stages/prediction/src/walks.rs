@@ -1,0 +1,367 @@
+//! Seeded synthetic walks with noisy fixes, to score the forecast
+//! (DESIGN section 4) in the tests and in `tandem-bench prediction`.
+//!
+//! A walk is a map plus a polyline around its obstacles; the person follows
+//! the polyline with a pure-pursuit carrot (so corners are rounded the way a
+//! walker rounds them) at a speed drawn in 0.6–1.3 m/s that drifts slowly
+//! (Ornstein–Uhlenbeck) inside that range. Fixes are the truth plus
+//! N(0, (0.05 m)²) per axis at 50 Hz, the pipeline rate.
+
+use crate::{Fix, FixStatus, Vec2};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::StandardNormal;
+use tandem_map::{Map, Shape};
+
+/// Sample period of truth and fixes, seconds (50 Hz).
+pub const WALK_DT_S: f64 = 0.02;
+/// Standard deviation of the fix noise per axis, metres (DESIGN section 2).
+pub const FIX_STD_M: f64 = 0.05;
+/// Standard deviation of the fix velocity noise per axis, m/s.
+pub const FIX_VELOCITY_STD_MPS: f64 = 0.1;
+/// Pure-pursuit look-ahead, metres.
+const LOOKAHEAD_M: f64 = 0.5;
+/// The walker's disc radius (DESIGN section 2), metres.
+const HUMAN_RADIUS_M: f64 = 0.25;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum WalkKind {
+    /// Straight line in open space.
+    Open,
+    /// Towards a large pillar, then round it.
+    Pillar,
+    /// Through a door in a wall across the room.
+    Doorway,
+    /// Weaving round three discs on the line of travel.
+    Slalom,
+    /// Along an L-shaped corridor, turning its corner.
+    Corner,
+}
+
+impl WalkKind {
+    pub const ALL: [WalkKind; 5] = [
+        WalkKind::Open,
+        WalkKind::Pillar,
+        WalkKind::Doorway,
+        WalkKind::Slalom,
+        WalkKind::Corner,
+    ];
+    /// The kinds whose route turns around obstacles or passes a doorway.
+    pub const TURNING: [WalkKind; 4] = [
+        WalkKind::Pillar,
+        WalkKind::Doorway,
+        WalkKind::Slalom,
+        WalkKind::Corner,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            WalkKind::Open => "open",
+            WalkKind::Pillar => "pillar",
+            WalkKind::Doorway => "doorway",
+            WalkKind::Slalom => "slalom",
+            WalkKind::Corner => "corner",
+        }
+    }
+}
+
+/// One walk: the map, the true path sampled every `dt_s`, and the fixes
+/// perception would have produced at the same instants.
+#[derive(Clone, Debug)]
+pub struct Walk {
+    pub kind: WalkKind,
+    pub map: Map,
+    /// Seconds between samples.
+    pub dt_s: f64,
+    /// True position at `t = i * dt_s`.
+    pub truth: Vec<Vec2>,
+    /// True velocity at `t = i * dt_s`.
+    pub truth_velocity: Vec<Vec2>,
+    /// Fix at `t = i * dt_s`.
+    pub fixes: Vec<Fix>,
+}
+
+impl Walk {
+    /// Duration of the walk, seconds.
+    pub fn duration_s(&self) -> f64 {
+        (self.truth.len().saturating_sub(1)) as f64 * self.dt_s
+    }
+
+    /// True position at `t` (linear between samples), `None` outside the walk.
+    pub fn truth_at(&self, t: f64) -> Option<Vec2> {
+        if !(t >= 0.0) || self.truth.is_empty() {
+            return None;
+        }
+        let x = t / self.dt_s;
+        let i = x.floor() as usize;
+        if i + 1 >= self.truth.len() {
+            return (i + 1 == self.truth.len() && (x - i as f64) < 1e-6).then(|| self.truth[i]);
+        }
+        let f = x - i as f64;
+        Some(self.truth[i] * (1.0 - f) + self.truth[i + 1] * f)
+    }
+
+    /// A walk from a recorded path (e.g. a pedestrian track resampled to a
+    /// fixed period), with fixes drawn from the same noise model.
+    pub fn from_path(map: Map, dt_s: f64, truth: Vec<Vec2>, seed: u64) -> Walk {
+        let mut velocity = Vec::with_capacity(truth.len());
+        for i in 0..truth.len() {
+            let (a, b) = match (i.checked_sub(1), truth.get(i + 1)) {
+                (_, Some(&next)) => (truth[i], next),
+                (Some(prev), None) => (truth[prev], truth[i]),
+                (None, None) => (truth[i], truth[i]),
+            };
+            velocity.push((b - a) / dt_s);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let fixes = noisy_fixes(&truth, &velocity, &mut rng);
+        Walk {
+            kind: WalkKind::Open,
+            map,
+            dt_s,
+            truth,
+            truth_velocity: velocity,
+            fixes,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum WalkError {
+    #[error("no collision-free {0:?} walk found for this seed")]
+    NoValidWalk(WalkKind),
+}
+
+fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rng.random::<f64>()
+}
+
+fn disc(center: Vec2, radius: f64) -> Shape {
+    Shape::Disc { center, radius }
+}
+
+/// Axis-aligned box from its corners.
+fn rect(lo: Vec2, hi: Vec2) -> Shape {
+    Shape::Box {
+        center: (lo + hi) / 2.0,
+        half_extents: (hi - lo) / 2.0,
+        angle: 0.0,
+    }
+}
+
+fn layout(kind: WalkKind, rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
+    match kind {
+        WalkKind::Open => {
+            let map = Map::open([0.0, 0.0], [30.0, 14.0]);
+            let start = Vec2::new(2.0, 7.0 + uniform(rng, -2.0, 2.0));
+            let a = uniform(rng, -0.15, 0.15);
+            (map, vec![start, start + Vec2::new(a.cos(), a.sin()) * 24.0])
+        }
+        WalkKind::Pillar => {
+            let mut map = Map::open([0.0, 0.0], [16.0, 10.0]);
+            let c = Vec2::new(8.0, 5.0 + uniform(rng, -0.5, 0.5));
+            let r = uniform(rng, 0.8, 1.3);
+            map.obstacles.push(disc(c, r));
+            let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            let path_r = r + HUMAN_RADIUS_M + uniform(rng, 0.35, 0.6);
+            let mut pts = vec![Vec2::new(1.5, c.y + uniform(rng, -1.0, 1.0))];
+            for deg in [160.0f64, 140.0, 120.0, 100.0, 80.0, 60.0, 40.0, 20.0] {
+                let th = deg.to_radians();
+                pts.push(c + Vec2::new(th.cos(), side * th.sin()) * path_r);
+            }
+            pts.push(Vec2::new(14.5, c.y + uniform(rng, -1.5, 1.5)));
+            (map, pts)
+        }
+        WalkKind::Doorway => {
+            let mut map = Map::open([0.0, 0.0], [16.0, 10.0]);
+            let yd = uniform(rng, 2.5, 7.5);
+            let half_w = uniform(rng, 0.6, 0.8);
+            map.obstacles
+                .push(rect(Vec2::new(7.9, 0.0), Vec2::new(8.1, yd - half_w)));
+            map.obstacles
+                .push(rect(Vec2::new(7.9, yd + half_w), Vec2::new(8.1, 10.0)));
+            let pts = vec![
+                Vec2::new(1.5, uniform(rng, 1.5, 8.5)),
+                Vec2::new(uniform(rng, 6.6, 7.0), yd),
+                Vec2::new(uniform(rng, 9.0, 9.4), yd),
+                Vec2::new(14.5, uniform(rng, 1.5, 8.5)),
+            ];
+            (map, pts)
+        }
+        WalkKind::Slalom => {
+            let mut map = Map::open([0.0, 0.0], [20.0, 10.0]);
+            let mut pts = vec![Vec2::new(1.5, 5.0 + uniform(rng, -0.5, 0.5))];
+            let mut side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+            for x in [5.0, 10.0, 15.0] {
+                let c = Vec2::new(x, 5.0 + uniform(rng, -0.3, 0.3));
+                let r = uniform(rng, 0.6, 0.9);
+                map.obstacles.push(disc(c, r));
+                pts.push(c + Vec2::new(0.0, side * (r + HUMAN_RADIUS_M + uniform(rng, 0.4, 0.6))));
+                side = -side;
+            }
+            pts.push(Vec2::new(18.5, 5.0 + uniform(rng, -0.5, 0.5)));
+            (map, pts)
+        }
+        WalkKind::Corner => {
+            let mut map = Map::open([0.0, 0.0], [11.0, 12.0]);
+            map.obstacles
+                .push(rect(Vec2::new(0.0, 2.5), Vec2::new(8.5, 12.0)));
+            let y = 1.25 + uniform(rng, -0.3, 0.3);
+            let x = 9.75 + uniform(rng, -0.3, 0.3);
+            let pts = vec![
+                Vec2::new(1.0, y),
+                Vec2::new(x, y),
+                Vec2::new(9.75 + uniform(rng, -0.3, 0.3), 11.0),
+            ];
+            (map, pts)
+        }
+    }
+}
+
+/// Point at arc length `s` along the polyline.
+fn point_at(pts: &[Vec2], cum: &[f64], s: f64) -> Vec2 {
+    let total = *cum.last().unwrap_or(&0.0);
+    let s = s.clamp(0.0, total);
+    let seg = cum.partition_point(|&c| c <= s).clamp(1, pts.len() - 1);
+    let len = cum[seg] - cum[seg - 1];
+    let f = if len > 0.0 {
+        (s - cum[seg - 1]) / len
+    } else {
+        0.0
+    };
+    pts[seg - 1] + (pts[seg] - pts[seg - 1]) * f
+}
+
+/// Pure pursuit along `pts`; returns positions and velocities every
+/// `WALK_DT_S`.
+fn follow(pts: &[Vec2], rng: &mut ChaCha8Rng) -> (Vec<Vec2>, Vec<Vec2>) {
+    let mut cum = vec![0.0];
+    for w in pts.windows(2) {
+        cum.push(cum.last().unwrap_or(&0.0) + (w[1] - w[0]).norm());
+    }
+    let total = *cum.last().unwrap_or(&0.0);
+    let base = uniform(rng, 0.6, 1.3);
+    let mut speed = base;
+    let mut p = pts[0];
+    let mut s_c = 0.0;
+    let (mut pos, mut vel) = (Vec::new(), Vec::new());
+    let dt = WALK_DT_S;
+    for _ in 0..200_000 {
+        while s_c < total && (point_at(pts, &cum, s_c) - p).norm() < LOOKAHEAD_M {
+            s_c = (s_c + 0.01).min(total);
+        }
+        let d = point_at(pts, &cum, s_c) - p;
+        let dist = d.norm();
+        if s_c >= total && dist < speed * dt {
+            break;
+        }
+        let v = d * (speed / dist.max(1e-9));
+        pos.push(p);
+        vel.push(v);
+        p += v * dt;
+        // Speed drifts around the walker's own pace, within 0.6–1.3 m/s.
+        let n: f64 = rng.sample(StandardNormal);
+        speed = (speed + 0.3 * (base - speed) * dt + 0.08 * dt.sqrt() * n).clamp(0.6, 1.3);
+    }
+    (pos, vel)
+}
+
+fn noisy_fixes(truth: &[Vec2], velocity: &[Vec2], rng: &mut ChaCha8Rng) -> Vec<Fix> {
+    let var = FIX_STD_M * FIX_STD_M;
+    truth
+        .iter()
+        .zip(velocity)
+        .map(|(p, v)| {
+            let n = Vec2::new(rng.sample(StandardNormal), rng.sample(StandardNormal));
+            let nv = Vec2::new(rng.sample(StandardNormal), rng.sample(StandardNormal));
+            Fix {
+                position: p + n * FIX_STD_M,
+                velocity: v + nv * FIX_VELOCITY_STD_MPS,
+                cov: [[var, 0.0], [0.0, var]],
+                status: FixStatus::Ok,
+            }
+        })
+        .collect()
+}
+
+/// The walk of `kind` for `seed`: the same seed always gives the same walk.
+pub fn generate(kind: WalkKind, seed: u64) -> Result<Walk, WalkError> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (kind as u64).wrapping_mul(0x51_7cc1_b727_220a));
+    for _ in 0..20 {
+        let (map, pts) = layout(kind, &mut rng);
+        let (truth, truth_velocity) = follow(&pts, &mut rng);
+        let clear = truth.len() > 10
+            && truth
+                .iter()
+                .all(|&p| map.distance(p) >= HUMAN_RADIUS_M + 0.02);
+        if clear {
+            let fixes = noisy_fixes(&truth, &truth_velocity, &mut rng);
+            return Ok(Walk {
+                kind,
+                map,
+                dt_s: WALK_DT_S,
+                truth,
+                truth_velocity,
+                fixes,
+            });
+        }
+    }
+    Err(WalkError::NoValidWalk(kind))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn walks_are_free_seeded_and_at_walking_speed() {
+        for kind in WalkKind::ALL {
+            for seed in 0..10 {
+                let w = generate(kind, seed).unwrap();
+                let again = generate(kind, seed).unwrap();
+                assert_eq!(w.truth, again.truth);
+                assert!(w.duration_s() > 8.0, "{kind:?} {seed}: {}", w.duration_s());
+                for (p, v) in w.truth.iter().zip(&w.truth_velocity) {
+                    assert!(w.map.distance(*p) >= 0.25);
+                    let s = v.norm();
+                    assert!(
+                        (0.6 - 1e-9..=1.3 + 1e-9).contains(&s),
+                        "{kind:?}: speed {s}"
+                    );
+                }
+                let err: f64 = w
+                    .fixes
+                    .iter()
+                    .zip(&w.truth)
+                    .map(|(f, p)| (f.position - p).norm_squared())
+                    .sum::<f64>()
+                    / w.truth.len() as f64;
+                // E|e|² = 2 σ² = 0.005 m².
+                assert!((err - 0.005).abs() < 0.001, "{kind:?}: {err}");
+            }
+        }
+    }
+
+    #[test]
+    fn turning_walks_turn() {
+        for kind in WalkKind::TURNING {
+            let w = generate(kind, 3).unwrap();
+            let first = w.truth_velocity[0].normalize();
+            let max_turn = w
+                .truth_velocity
+                .iter()
+                .map(|v| first.dot(&v.normalize()).clamp(-1.0, 1.0).acos())
+                .fold(0.0, f64::max);
+            assert!(max_turn > 0.5, "{kind:?} turns {max_turn} rad only");
+        }
+    }
+
+    #[test]
+    fn truth_interpolates() {
+        let w = generate(WalkKind::Open, 1).unwrap();
+        let mid = w.truth_at(0.5 * w.dt_s).unwrap();
+        assert!((mid - (w.truth[0] + w.truth[1]) / 2.0).norm() < 1e-12);
+        assert!(w.truth_at(w.duration_s() + 1.0).is_none());
+        assert!(w.truth_at(-1.0).is_none());
+    }
+}
