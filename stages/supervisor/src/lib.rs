@@ -1,1 +1,523 @@
-//! supervisor (in progress)
+//! Supervisor and shared autonomy (paper section 3, DESIGN section 6).
+//!
+//! `Supervisor::step` runs once per planner cycle with the newest person
+//! estimate and `PlannerStatus`. While following, it evaluates the
+//! dual-trigger failsafe over sliding windows in sim time (`triggers`:
+//! `D_cost` eq. 9, `D_prog` eq. 10, `D_gap` eq. 11). An active trigger opens
+//! an episode: one `Alert` with the paper's message and the three choices,
+//! then the person's choice (or, after the answer timeout, the safe default
+//! Wait) becomes a planner `Directive`: a rendezvous at the person's last
+//! position, a Track route to a goal (Redirect), or a Lead route with its
+//! `GuidePath` (role reversal). The episode ends when the team has rejoined
+//! the person or reached the route's end, and the triggers start afresh
+//! after a cooldown. Every transition is logged with its cause and sim time.
+//!
+//! Pure library code: no clock, no IPC, no printing. `step` allocates
+//! nothing, except on the step that plans a Redirect or role-reversal route
+//! (the A* search), which happens once per choice.
+
+pub mod config;
+pub mod hmi;
+pub mod protocol;
+mod reference;
+pub mod route;
+pub mod triggers;
+mod window;
+
+pub use config::{Config, ConfigError};
+pub use protocol::{
+    message_for, Alert, Cause, Choice, ChoiceKind, Directive, DirectiveKind, Mode, State,
+    Transition, Waypoints, MAX_WAYPOINTS, MSG_HIGH_EFFORT, MSG_STAGNATION, OFFERED_CHOICES,
+};
+pub use route::{RouteError, Router};
+pub use triggers::{TriggerKind, TriggerSet};
+
+use reference::PersonPath;
+use std::collections::VecDeque;
+use tandem_map::{GridError, Map, MapError, Shape};
+use triggers::{CostTrigger, GapTrigger, ProgressTrigger, FAILURE_COST};
+
+/// Planar vector in metres (or metres per second).
+pub type Vec2 = tandem_map::Vec2;
+
+/// Lookback over the person's path for their heading (role reversal), metres.
+const HEADING_LOOKBACK_M: f64 = 1.0;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum SupervisorError {
+    #[error("config: {0}")]
+    Config(#[from] ConfigError),
+    #[error("map: {0}")]
+    Map(#[from] MapError),
+    #[error("grid: {0}")]
+    Grid(#[from] GridError),
+    #[error("observation field {0} is not finite (or negative where it must not be)")]
+    BadObservation(&'static str),
+    #[error("sim time went backwards: {now} after {last}")]
+    TimeWentBackwards { last: f64, now: f64 },
+}
+
+/// What the supervisor sees each planner cycle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Observation {
+    /// Sim time of the cycle, seconds (non-decreasing).
+    pub t_sim: f64,
+    /// Estimated person position (`HumanFix`).
+    pub human: Vec2,
+    pub human_velocity: Vec2,
+    /// False while the estimate is coasting or lost: the person-based
+    /// triggers then take no evidence and the person's path is not extended.
+    pub human_status_ok: bool,
+    /// Formation centre `p_com` and its velocity.
+    pub formation_center: Vec2,
+    pub formation_velocity: Vec2,
+    /// The planner's total cost `J` of this cycle's solve. Non-finite or
+    /// negative is treated as a failure.
+    pub planner_cost: f64,
+    /// Neither the SQP nor the fallback solved (braking command).
+    pub planner_failed: bool,
+    /// The SQP failed and the fallback solver answered.
+    pub planner_fallback: bool,
+    /// `|p_com - p_ref|`, metres.
+    pub tracking_error: f64,
+    /// The person's answer, if one arrived this cycle.
+    pub choice: Option<Choice>,
+}
+
+/// Trigger quantities of this step, for logs and the timeline plot.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Diagnostics {
+    /// Lower median of the `D_cost` window (`f64::MAX` marks failures).
+    pub cost_median: Option<f64>,
+    /// Fraction of the `D_cost` window above `tau_sustained`.
+    pub cost_fraction: Option<f64>,
+    /// `d_prog`: progress along the person's path over the `D_prog` window, metres.
+    pub progress_m: Option<f64>,
+    /// `C_task` of eq. (10).
+    pub c_task: bool,
+    /// `|p_com - p_h|`, metres.
+    pub separation_m: f64,
+    /// Formation velocity towards the person, m/s.
+    pub v_towards_m_s: f64,
+    /// Fraction of the `D_gap` window showing the gap.
+    pub gap_fraction: Option<f64>,
+}
+
+/// Result of one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Output<'a> {
+    pub state: State,
+    /// The current directive (the same value and id until it changes).
+    pub directive: &'a Directive,
+    /// True on the step the directive (and its id) changed.
+    pub directive_changed: bool,
+    /// The alert raised on this step (at most one per episode).
+    pub new_alert: Option<Alert>,
+    /// The `GuidePath` for the wearable while leading (role reversal).
+    pub guide_path: Option<&'a [Vec2]>,
+    /// Triggers that fired (rising edge) on this step.
+    pub fired: TriggerSet,
+    /// Triggers currently latched active.
+    pub active: TriggerSet,
+    pub diagnostics: Diagnostics,
+}
+
+/// The supervisor: triggers, protocol state machine, routes.
+pub struct Supervisor {
+    cfg: Config,
+    router: Router,
+    person: PersonPath,
+    d_cost: CostTrigger,
+    d_prog: ProgressTrigger,
+    d_gap: GapTrigger,
+    state: State,
+    directive: Directive,
+    episode: u32,
+    alert: Option<Alert>,
+    exec_since: f64,
+    resolve_since: Option<f64>,
+    cooldown_until: f64,
+    last_t: Option<f64>,
+    last_human: Option<Vec2>,
+    log: VecDeque<Transition>,
+    log_dropped: u64,
+    ignored_choices: u64,
+}
+
+impl Supervisor {
+    pub fn new(cfg: Config, map: Map) -> Result<Self, SupervisorError> {
+        cfg.validate()?;
+        map.validate()?;
+        let router = Router::new(&cfg.route, map)?;
+        let rate = cfg.max_rate_hz;
+        Ok(Self {
+            router,
+            person: PersonPath::new(
+                cfg.d_prog.breadcrumb_spacing_m,
+                cfg.d_prog.breadcrumb_capacity,
+            ),
+            d_cost: CostTrigger::new(&cfg.d_cost, rate),
+            d_prog: ProgressTrigger::new(&cfg.d_prog, rate),
+            d_gap: GapTrigger::new(&cfg.d_gap, rate),
+            state: State::Following,
+            directive: Directive {
+                id: 0,
+                episode: 0,
+                kind: DirectiveKind::Follow,
+            },
+            episode: 0,
+            alert: None,
+            exec_since: 0.0,
+            resolve_since: None,
+            cooldown_until: f64::NEG_INFINITY,
+            last_t: None,
+            last_human: None,
+            log: VecDeque::with_capacity(cfg.protocol.log_capacity),
+            log_dropped: 0,
+            ignored_choices: 0,
+            cfg,
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    pub fn state(&self) -> State {
+        self.state
+    }
+
+    pub fn directive(&self) -> &Directive {
+        &self.directive
+    }
+
+    /// The alert of the current (or last) episode.
+    pub fn alert(&self) -> Option<&Alert> {
+        self.alert.as_ref()
+    }
+
+    /// Number of alerts raised so far (= episodes).
+    pub fn episodes(&self) -> u32 {
+        self.episode
+    }
+
+    /// Choices that arrived while no episode was open.
+    pub fn ignored_choices(&self) -> u64 {
+        self.ignored_choices
+    }
+
+    /// Transitions dropped because the log was full (drain it every cycle).
+    pub fn log_dropped(&self) -> u64 {
+        self.log_dropped
+    }
+
+    /// Takes the logged transitions, oldest first.
+    pub fn drain_log(&mut self) -> impl Iterator<Item = Transition> + '_ {
+        self.log.drain(..)
+    }
+
+    /// Obstacles found at run time (static ones, e.g. a dropped obstacle) for
+    /// the routes. Moving obstacles are the planner's business, not the routes'.
+    pub fn set_extra_obstacles(&mut self, extra: &[Shape]) {
+        self.router.set_extra_obstacles(extra);
+    }
+
+    fn validate(&self, o: &Observation) -> Result<(), SupervisorError> {
+        let fin = |v: &Vec2| v.x.is_finite() && v.y.is_finite();
+        if !o.t_sim.is_finite() {
+            return Err(SupervisorError::BadObservation("t_sim"));
+        }
+        if !fin(&o.human) {
+            return Err(SupervisorError::BadObservation("human"));
+        }
+        if !fin(&o.human_velocity) {
+            return Err(SupervisorError::BadObservation("human_velocity"));
+        }
+        if !fin(&o.formation_center) {
+            return Err(SupervisorError::BadObservation("formation_center"));
+        }
+        if !fin(&o.formation_velocity) {
+            return Err(SupervisorError::BadObservation("formation_velocity"));
+        }
+        if !(o.tracking_error.is_finite() && o.tracking_error >= 0.0) {
+            return Err(SupervisorError::BadObservation("tracking_error"));
+        }
+        if let Some(last) = self.last_t {
+            if o.t_sim < last {
+                return Err(SupervisorError::TimeWentBackwards { last, now: o.t_sim });
+            }
+        }
+        Ok(())
+    }
+
+    fn transition(&mut self, t: f64, to: State, cause: Cause) {
+        if self.log.len() == self.cfg.protocol.log_capacity {
+            self.log.pop_front();
+            self.log_dropped += 1;
+        }
+        self.log.push_back(Transition {
+            t_sim: t,
+            episode: self.episode,
+            from: self.state,
+            to,
+            cause,
+        });
+        self.state = to;
+    }
+
+    fn set_directive(&mut self, kind: DirectiveKind) {
+        self.directive = Directive {
+            id: self.directive.id.wrapping_add(1),
+            episode: self.episode,
+            kind,
+        };
+    }
+
+    fn reset_triggers(&mut self) {
+        self.d_cost.reset();
+        self.d_prog.reset();
+        self.d_gap.reset();
+    }
+
+    fn active(&self) -> TriggerSet {
+        let mut s = TriggerSet::EMPTY;
+        if self.d_cost.active() {
+            s.insert(TriggerKind::DCost);
+        }
+        if self.d_prog.active() {
+            s.insert(TriggerKind::DProg);
+        }
+        if self.d_gap.active() {
+            s.insert(TriggerKind::DGap);
+        }
+        s
+    }
+
+    /// One planner cycle. On an error nothing changes (the directive stays).
+    pub fn step(&mut self, o: &Observation) -> Result<Output<'_>, SupervisorError> {
+        self.validate(o)?;
+        let t = o.t_sim;
+        self.last_t = Some(t);
+        if o.human_status_ok {
+            self.person.observe(o.human);
+            self.last_human = Some(o.human);
+        }
+        let failed = o.planner_failed
+            || o.planner_fallback
+            || !o.planner_cost.is_finite()
+            || o.planner_cost < 0.0;
+        let cost = if failed { FAILURE_COST } else { o.planner_cost };
+
+        let to_h = o.human - o.formation_center;
+        let separation = to_h.norm();
+        let v_towards = if separation > 1e-9 {
+            o.formation_velocity.dot(&(to_h / separation))
+        } else {
+            0.0
+        };
+
+        let id_before = self.directive.id;
+        let mut fired = TriggerSet::EMPTY;
+        let mut new_alert = None;
+
+        if self.state == State::Following {
+            let arc = self.person.arc_length_of(o.formation_center);
+            if self.d_cost.update(t, cost) {
+                fired.insert(TriggerKind::DCost);
+            }
+            if self.d_prog.update(
+                t,
+                arc,
+                o.human_velocity.norm(),
+                o.tracking_error,
+                o.human_status_ok,
+            ) {
+                fired.insert(TriggerKind::DProg);
+            }
+            if self
+                .d_gap
+                .update(t, separation, v_towards, o.human_status_ok)
+            {
+                fired.insert(TriggerKind::DGap);
+            }
+        }
+        let diagnostics = Diagnostics {
+            cost_median: self.d_cost.median,
+            cost_fraction: self.d_cost.fraction,
+            progress_m: self.d_prog.progress,
+            c_task: self.d_prog.c_task,
+            separation_m: separation,
+            v_towards_m_s: v_towards,
+            gap_fraction: self.d_gap.fraction,
+        };
+        let active = self.active();
+
+        match self.state {
+            State::Following => {
+                if o.choice.is_some() {
+                    self.ignored_choices += 1;
+                }
+                if t >= self.cooldown_until {
+                    if let Some(kind) = active.primary() {
+                        self.episode += 1;
+                        let alert = Alert::new(self.episode, t, kind, active);
+                        self.alert = Some(alert);
+                        new_alert = Some(alert);
+                        self.transition(t, State::Alerted, Cause::Triggers(active));
+                    }
+                }
+            }
+            State::Alerted | State::AwaitingChoice => {
+                if self.state == State::Alerted {
+                    self.transition(t, State::AwaitingChoice, Cause::AlertDelivered);
+                }
+                let alert_t = self.alert.map_or(t, |a| a.t_sim);
+                if let Some(choice) = o.choice {
+                    self.execute(o, choice, Cause::Choice(choice.kind()));
+                } else if t - alert_t >= self.cfg.protocol.answer_timeout_s {
+                    self.execute(o, Choice::Wait, Cause::AnswerTimeout);
+                }
+            }
+            State::Executing(mode) => {
+                if let Some(choice) = o.choice {
+                    // The person changed their mind: the new choice replaces the mode.
+                    self.execute(o, choice, Cause::Choice(choice.kind()));
+                } else {
+                    self.supervise_execution(o, mode, cost, separation);
+                }
+            }
+        }
+
+        let guide_path = match &self.directive.kind {
+            DirectiveKind::Lead { path } => Some(path.as_slice()),
+            _ => None,
+        };
+        Ok(Output {
+            state: self.state,
+            directive: &self.directive,
+            directive_changed: self.directive.id != id_before,
+            new_alert,
+            guide_path,
+            fired,
+            active,
+            diagnostics,
+        })
+    }
+
+    /// The person's last valid position (the formation's centre if the
+    /// person was never seen, which makes Wait a stop).
+    fn rendezvous(&self, o: &Observation) -> Vec2 {
+        self.last_human.unwrap_or(o.formation_center)
+    }
+
+    fn execute(&mut self, o: &Observation, choice: Choice, cause: Cause) {
+        let t = o.t_sim;
+        let from = o.formation_center;
+        let routed = match choice {
+            Choice::Wait => Ok((
+                ChoiceKind::Wait,
+                DirectiveKind::Wait {
+                    target: self.rendezvous(o),
+                },
+            )),
+            Choice::Redirect { goal } => self.router.redirect(from, goal).map(|p| {
+                (
+                    ChoiceKind::Redirect,
+                    DirectiveKind::Track {
+                        path: Waypoints::from_route(&p),
+                    },
+                )
+            }),
+            Choice::RoleReversal { goal } => {
+                let person = self.rendezvous(o);
+                let heading = self
+                    .person
+                    .heading(HEADING_LOOKBACK_M)
+                    .or_else(|| {
+                        let d = person - from;
+                        (d.norm() > 1e-6).then(|| d / d.norm())
+                    })
+                    .unwrap_or(Vec2::new(1.0, 0.0));
+                self.router.lead(from, person, heading, goal).map(|p| {
+                    (
+                        ChoiceKind::RoleReversal,
+                        DirectiveKind::Lead {
+                            path: Waypoints::from_route(&p),
+                        },
+                    )
+                })
+            }
+        };
+        let (mode, kind, cause) = match routed {
+            Ok((mode, kind)) => (mode, kind, cause),
+            Err(error) => (
+                ChoiceKind::Wait,
+                DirectiveKind::Wait {
+                    target: self.rendezvous(o),
+                },
+                Cause::RouteFailed {
+                    choice: choice.kind(),
+                    error,
+                },
+            ),
+        };
+        self.set_directive(kind);
+        self.exec_since = t;
+        self.resolve_since = None;
+        self.transition(t, State::Executing(mode), cause);
+    }
+
+    fn finish(&mut self, t: f64, cause: Cause) {
+        self.set_directive(DirectiveKind::Follow);
+        self.cooldown_until = t + self.cfg.protocol.cooldown_s;
+        self.resolve_since = None;
+        // Evidence gathered under another directive says nothing about following.
+        self.reset_triggers();
+        self.transition(t, State::Following, cause);
+    }
+
+    fn supervise_execution(&mut self, o: &Observation, mode: Mode, cost: f64, separation: f64) {
+        let t = o.t_sim;
+        let p = self.cfg.protocol.clone();
+        match self.directive.kind {
+            DirectiveKind::Wait { target } => {
+                if o.human_status_ok && (o.human - target).norm() > p.wait_retarget_m {
+                    // The person did not stop where they were: meet them where they are.
+                    self.set_directive(DirectiveKind::Wait { target: o.human });
+                    self.resolve_since = None;
+                } else {
+                    // Rejoined within the distance with a healthy planner, for a while.
+                    let ok = o.human_status_ok
+                        && separation <= p.rejoin_distance_m
+                        && CostTrigger::healthy(cost, &self.cfg.d_cost);
+                    if ok {
+                        let since = *self.resolve_since.get_or_insert(t);
+                        if t - since >= p.resolve_hold_s {
+                            self.finish(t, Cause::Rejoined);
+                            return;
+                        }
+                    } else {
+                        self.resolve_since = None;
+                    }
+                }
+            }
+            DirectiveKind::Track { path } | DirectiveKind::Lead { path } => {
+                debug_assert!(mode != ChoiceKind::Wait);
+                if path
+                    .last()
+                    .is_some_and(|end| (o.formation_center - end).norm() <= p.goal_tolerance_m)
+                {
+                    self.finish(t, Cause::GoalReached);
+                    return;
+                }
+            }
+            DirectiveKind::Follow => {}
+        }
+        if t - self.exec_since >= p.execute_timeout_s {
+            self.finish(t, Cause::ExecutionTimeout);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,437 @@
+//! Supervisor configuration: trigger thresholds (paper eqs. 9-11), protocol
+//! timing and route planning. Every key, its default and the reason for the
+//! default are in this crate's README; the costs are in the planner's total
+//! cost units and are to be calibrated on the scenarios.
+
+use serde::{Deserialize, Serialize};
+
+/// `D_cost` (eq. 9): high-effort failure.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CostTriggerConfig {
+    /// Sliding window `N_w` in sim seconds.
+    pub window_s: f64,
+    /// Median cost over the window above this raises the condition.
+    pub tau_severe: f64,
+    /// A cost above this counts towards the sustained fraction.
+    pub tau_sustained: f64,
+    /// Fraction of window costs above `tau_sustained` that raises the condition.
+    pub p_sus: f64,
+    /// The condition must hold this long before the trigger fires (debounce).
+    pub hold_s: f64,
+    /// The condition must be clear this long before the trigger re-arms.
+    pub release_s: f64,
+}
+
+impl Default for CostTriggerConfig {
+    fn default() -> Self {
+        Self {
+            window_s: 1.0,
+            tau_severe: 150.0,
+            tau_sustained: 50.0,
+            p_sus: 0.6,
+            hold_s: 1.5,
+            release_s: 1.0,
+        }
+    }
+}
+
+/// `D_prog` (eq. 10): low-effort failure (no progress while the task needs motion).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProgressTriggerConfig {
+    /// Window over which progress `d_prog` is measured, sim seconds.
+    pub window_s: f64,
+    /// Progress along the reference path under this (metres per window) is negligible.
+    pub tau_p: f64,
+    /// `C_task`: the person counts as moving at or above this speed, m/s.
+    pub v_task: f64,
+    /// `C_task`: tracking error at or above this counts as high, metres.
+    pub e_task: f64,
+    /// Debounce, seconds.
+    pub hold_s: f64,
+    /// Re-arm delay, seconds.
+    pub release_s: f64,
+    /// A breadcrumb of the person's path is kept every this many metres.
+    pub breadcrumb_spacing_m: f64,
+    /// Number of breadcrumbs kept (path length = spacing x capacity).
+    pub breadcrumb_capacity: usize,
+}
+
+impl Default for ProgressTriggerConfig {
+    fn default() -> Self {
+        Self {
+            window_s: 3.0,
+            tau_p: 0.3,
+            v_task: 0.2,
+            e_task: 1.0,
+            hold_s: 1.5,
+            release_s: 1.0,
+            breadcrumb_spacing_m: 0.25,
+            breadcrumb_capacity: 512,
+        }
+    }
+}
+
+/// `D_gap` (eq. 11): coordination gap.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GapTriggerConfig {
+    /// Window over which the gap must be sustained, sim seconds.
+    pub window_s: f64,
+    /// `D_max`: separation formation centre to person above this, metres.
+    pub d_max: f64,
+    /// `v_min`: formation velocity towards the person below this, m/s.
+    pub v_min: f64,
+    /// Fraction of window samples that must show the gap.
+    pub fraction: f64,
+    /// Debounce, seconds.
+    pub hold_s: f64,
+    /// Re-arm delay, seconds.
+    pub release_s: f64,
+}
+
+impl Default for GapTriggerConfig {
+    fn default() -> Self {
+        Self {
+            window_s: 2.0,
+            d_max: 4.0,
+            v_min: 0.2,
+            fraction: 0.9,
+            hold_s: 0.8,
+            release_s: 1.0,
+        }
+    }
+}
+
+/// The protocol: answer timeout, resolution and cooldown.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ProtocolConfig {
+    /// No answer within this after the alert: the safe default, Wait.
+    pub answer_timeout_s: f64,
+    /// After an episode ends, no new alert for this long.
+    pub cooldown_s: f64,
+    /// Wait is resolved when the formation centre is within this of the person...
+    pub rejoin_distance_m: f64,
+    /// ...with a healthy planner, continuously for this long.
+    pub resolve_hold_s: f64,
+    /// Redirect / role reversal end when the centre is this close to the route's end.
+    pub goal_tolerance_m: f64,
+    /// An execution that has not resolved after this returns to following.
+    pub execute_timeout_s: f64,
+    /// In Wait, a person who walks this far from the rendezvous gets a new one.
+    pub wait_retarget_m: f64,
+    /// Transition log capacity; the oldest entries are dropped (and counted) when full.
+    pub log_capacity: usize,
+}
+
+impl Default for ProtocolConfig {
+    fn default() -> Self {
+        Self {
+            answer_timeout_s: 10.0,
+            cooldown_s: 5.0,
+            rejoin_distance_m: 2.5,
+            resolve_hold_s: 2.0,
+            goal_tolerance_m: 0.5,
+            execute_timeout_s: 60.0,
+            wait_retarget_m: 1.0,
+            log_capacity: 64,
+        }
+    }
+}
+
+/// Routes for Redirect and role reversal (A* on the inflated map).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RouteConfig {
+    /// Occupancy grid cell size, metres.
+    pub grid_resolution_m: f64,
+    /// Bar length `w` between the robot centres, metres.
+    pub bar_length_m: f64,
+    /// Robot (capsule) radius, metres.
+    pub robot_radius_m: f64,
+    /// Extra inflation; must cover the grid's discretisation (resolution x sqrt(2)/2).
+    pub route_margin_m: f64,
+    /// Clearance weight of the Redirect A* (0 = shortest route).
+    pub redirect_clearance_weight: f64,
+    /// Clearance weight of the role-reversal A* (risk-aware: keeps away from obstacles).
+    pub lead_clearance_weight: f64,
+    /// Margin beyond the inflation below which the clearance weight applies, metres.
+    pub preferred_margin_m: f64,
+    /// Role reversal leads to this far beyond the person along their heading, metres.
+    pub lead_ahead_m: f64,
+    /// A formation centre inside the inflated map starts from the nearest free cell within this.
+    pub start_snap_m: f64,
+}
+
+impl Default for RouteConfig {
+    fn default() -> Self {
+        Self {
+            grid_resolution_m: 0.1,
+            bar_length_m: 1.2,
+            robot_radius_m: 0.3,
+            route_margin_m: 0.1,
+            redirect_clearance_weight: 0.5,
+            lead_clearance_weight: 2.0,
+            preferred_margin_m: 0.5,
+            lead_ahead_m: 2.0,
+            start_snap_m: 2.5,
+        }
+    }
+}
+
+impl RouteConfig {
+    /// Inflation of the map for route planning: the circumscribed radius of
+    /// the formation's capsule (`w/2 + r`) plus the margin. Every point of a
+    /// route on free cells then admits the capsule in every orientation, so
+    /// the formation can pass with its bar held across the direction of
+    /// travel (as the planner's formation term wants) and can rotate anywhere.
+    pub fn inflation_m(&self) -> f64 {
+        0.5 * self.bar_length_m + self.robot_radius_m + self.route_margin_m
+    }
+}
+
+/// Everything the supervisor needs.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    pub d_cost: CostTriggerConfig,
+    pub d_prog: ProgressTriggerConfig,
+    pub d_gap: GapTriggerConfig,
+    pub protocol: ProtocolConfig,
+    pub route: RouteConfig,
+    /// Highest expected `step` rate, Hz; sizes the window ring buffers
+    /// (`window_s x max_rate_hz` samples). Faster calls shorten the windows.
+    pub max_rate_hz: f64,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("{key} = {value}: {reason}")]
+    Invalid {
+        key: &'static str,
+        value: f64,
+        reason: &'static str,
+    },
+}
+
+fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), ConfigError> {
+    if value.is_finite() && ok {
+        Ok(())
+    } else {
+        Err(ConfigError::Invalid { key, value, reason })
+    }
+}
+
+const POSITIVE: &str = "must be positive and finite";
+const NON_NEGATIVE: &str = "must be non-negative and finite";
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            d_cost: CostTriggerConfig::default(),
+            d_prog: ProgressTriggerConfig::default(),
+            d_gap: GapTriggerConfig::default(),
+            protocol: ProtocolConfig::default(),
+            route: RouteConfig::default(),
+            max_rate_hz: 200.0,
+        }
+    }
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let c = &self.d_cost;
+        check("d_cost.window_s", c.window_s, c.window_s > 0.0, POSITIVE)?;
+        check(
+            "d_cost.tau_severe",
+            c.tau_severe,
+            c.tau_severe > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "d_cost.tau_sustained",
+            c.tau_sustained,
+            c.tau_sustained > 0.0 && c.tau_sustained <= c.tau_severe,
+            "must be positive and at most tau_severe",
+        )?;
+        check(
+            "d_cost.p_sus",
+            c.p_sus,
+            c.p_sus > 0.0 && c.p_sus <= 1.0,
+            "must be in (0, 1]",
+        )?;
+        check("d_cost.hold_s", c.hold_s, c.hold_s >= 0.0, NON_NEGATIVE)?;
+        check(
+            "d_cost.release_s",
+            c.release_s,
+            c.release_s >= 0.0,
+            NON_NEGATIVE,
+        )?;
+
+        let p = &self.d_prog;
+        check("d_prog.window_s", p.window_s, p.window_s > 0.0, POSITIVE)?;
+        check("d_prog.tau_p", p.tau_p, p.tau_p > 0.0, POSITIVE)?;
+        check("d_prog.v_task", p.v_task, p.v_task > 0.0, POSITIVE)?;
+        check("d_prog.e_task", p.e_task, p.e_task > 0.0, POSITIVE)?;
+        check("d_prog.hold_s", p.hold_s, p.hold_s >= 0.0, NON_NEGATIVE)?;
+        check(
+            "d_prog.release_s",
+            p.release_s,
+            p.release_s >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "d_prog.breadcrumb_spacing_m",
+            p.breadcrumb_spacing_m,
+            p.breadcrumb_spacing_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "d_prog.breadcrumb_capacity",
+            p.breadcrumb_capacity as f64,
+            (2..=100_000).contains(&p.breadcrumb_capacity),
+            "must be in 2..=100000",
+        )?;
+
+        let g = &self.d_gap;
+        check("d_gap.window_s", g.window_s, g.window_s > 0.0, POSITIVE)?;
+        check("d_gap.d_max", g.d_max, g.d_max > 0.0, POSITIVE)?;
+        check("d_gap.v_min", g.v_min, true, "must be finite")?;
+        check(
+            "d_gap.fraction",
+            g.fraction,
+            g.fraction > 0.0 && g.fraction <= 1.0,
+            "must be in (0, 1]",
+        )?;
+        check("d_gap.hold_s", g.hold_s, g.hold_s >= 0.0, NON_NEGATIVE)?;
+        check(
+            "d_gap.release_s",
+            g.release_s,
+            g.release_s >= 0.0,
+            NON_NEGATIVE,
+        )?;
+
+        let q = &self.protocol;
+        check(
+            "protocol.answer_timeout_s",
+            q.answer_timeout_s,
+            q.answer_timeout_s > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "protocol.cooldown_s",
+            q.cooldown_s,
+            q.cooldown_s >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "protocol.rejoin_distance_m",
+            q.rejoin_distance_m,
+            q.rejoin_distance_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "protocol.resolve_hold_s",
+            q.resolve_hold_s,
+            q.resolve_hold_s >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "protocol.goal_tolerance_m",
+            q.goal_tolerance_m,
+            q.goal_tolerance_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "protocol.execute_timeout_s",
+            q.execute_timeout_s,
+            q.execute_timeout_s > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "protocol.wait_retarget_m",
+            q.wait_retarget_m,
+            q.wait_retarget_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "protocol.log_capacity",
+            q.log_capacity as f64,
+            (1..=100_000).contains(&q.log_capacity),
+            "must be in 1..=100000",
+        )?;
+
+        let r = &self.route;
+        check(
+            "route.grid_resolution_m",
+            r.grid_resolution_m,
+            r.grid_resolution_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "route.bar_length_m",
+            r.bar_length_m,
+            r.bar_length_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.robot_radius_m",
+            r.robot_radius_m,
+            r.robot_radius_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "route.route_margin_m",
+            r.route_margin_m,
+            r.route_margin_m >= r.grid_resolution_m * std::f64::consts::FRAC_1_SQRT_2,
+            "must cover the grid discretisation: at least grid_resolution_m x 0.7072",
+        )?;
+        check(
+            "route.redirect_clearance_weight",
+            r.redirect_clearance_weight,
+            r.redirect_clearance_weight >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.lead_clearance_weight",
+            r.lead_clearance_weight,
+            r.lead_clearance_weight >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.preferred_margin_m",
+            r.preferred_margin_m,
+            r.preferred_margin_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.lead_ahead_m",
+            r.lead_ahead_m,
+            r.lead_ahead_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.start_snap_m",
+            r.start_snap_m,
+            r.start_snap_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+
+        check(
+            "max_rate_hz",
+            self.max_rate_hz,
+            (1.0..=10_000.0).contains(&self.max_rate_hz),
+            "must be in [1, 10000]",
+        )?;
+        let longest = c.window_s.max(p.window_s).max(g.window_s);
+        check(
+            "max_rate_hz",
+            self.max_rate_hz,
+            longest * self.max_rate_hz <= 1.0e6,
+            "window_s x max_rate_hz must stay under 1e6 samples",
+        )?;
+        Ok(())
+    }
+}

@@ -1,0 +1,166 @@
+//! The reference path of `D_prog` (eq. 10): the person's estimated path.
+//!
+//! The formation follows the person, so the path it should progress along
+//! is the one the person walked. We keep it as a polyline of breadcrumbs
+//! (an estimated position every `spacing` metres, each with its cumulative
+//! arc length), in a ring of fixed capacity. The formation's progress is the
+//! change over the window of the arc length of its centre's projection onto
+//! this polyline (`arc_length_of`). The first and last segments are extended
+//! as lines, so a formation still behind the person's first breadcrumb (at
+//! start-up) gains arc length as it approaches, instead of being clamped.
+
+use crate::Vec2;
+
+#[derive(Clone, Debug)]
+pub(crate) struct PersonPath {
+    spacing: f64,
+    /// Ring of `(position, cumulative arc length)`.
+    buf: Vec<(Vec2, f64)>,
+    head: usize,
+    len: usize,
+}
+
+impl PersonPath {
+    pub fn new(spacing: f64, capacity: usize) -> Self {
+        Self {
+            spacing,
+            buf: vec![(Vec2::zeros(), 0.0); capacity.max(2)],
+            head: 0,
+            len: 0,
+        }
+    }
+
+    fn at(&self, i: usize) -> (Vec2, f64) {
+        self.buf[(self.head + i) % self.buf.len()]
+    }
+
+    /// Adds the person's estimated position when it is `spacing` from the
+    /// last breadcrumb (the first position is always kept).
+    pub fn observe(&mut self, p: Vec2) {
+        let cap = self.buf.len();
+        let s = match self.last() {
+            None => 0.0,
+            Some((q, s)) => {
+                let d = (p - q).norm();
+                if d < self.spacing {
+                    return;
+                }
+                s + d
+            }
+        };
+        if self.len == cap {
+            self.head = (self.head + 1) % cap;
+            self.len -= 1;
+        }
+        self.buf[(self.head + self.len) % cap] = (p, s);
+        self.len += 1;
+    }
+
+    pub fn last(&self) -> Option<(Vec2, f64)> {
+        (self.len > 0).then(|| self.at(self.len - 1))
+    }
+
+    /// Arc length of the projection of `q` onto the path (extended at both
+    /// ends); `None` before the first breadcrumb. With one breadcrumb, the
+    /// path is the point itself and the arc length is minus the distance to
+    /// it (approaching it is progress).
+    pub fn arc_length_of(&self, q: Vec2) -> Option<f64> {
+        match self.len {
+            0 => None,
+            1 => {
+                let (p, s) = self.at(0);
+                Some(s - (q - p).norm())
+            }
+            n => {
+                let mut best_d2 = f64::INFINITY;
+                let mut best_s = 0.0;
+                for i in 0..n - 1 {
+                    let (a, sa) = self.at(i);
+                    let (b, sb) = self.at(i + 1);
+                    let ab = b - a;
+                    let l2 = ab.norm_squared();
+                    let u = if l2 > 0.0 { (q - a).dot(&ab) / l2 } else { 0.0 };
+                    let uc = u.clamp(0.0, 1.0);
+                    let d2 = (a + ab * uc - q).norm_squared();
+                    if d2 < best_d2 {
+                        best_d2 = d2;
+                        // Extend the first segment backwards and the last forwards.
+                        let ue = if (i == 0 && u < 0.0) || (i == n - 2 && u > 1.0) {
+                            u
+                        } else {
+                            uc
+                        };
+                        best_s = sa + ue * (sb - sa);
+                    }
+                }
+                Some(best_s)
+            }
+        }
+    }
+
+    /// Unit direction of the person's last `lookback` metres of travel.
+    pub fn heading(&self, lookback: f64) -> Option<Vec2> {
+        let (end, s_end) = self.last()?;
+        let mut start = end;
+        for i in (0..self.len).rev() {
+            let (p, s) = self.at(i);
+            start = p;
+            if s_end - s >= lookback {
+                break;
+            }
+        }
+        let d = end - start;
+        let n = d.norm();
+        (n > 1e-6).then(|| d / n)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn projection_follows_an_l_shaped_path() {
+        let mut p = PersonPath::new(0.25, 64);
+        // Person walks 5 m along x, then 5 m along y.
+        for k in 0..=50 {
+            p.observe(Vec2::new(k as f64 * 0.1, 0.0));
+        }
+        for k in 1..=50 {
+            p.observe(Vec2::new(5.0, k as f64 * 0.1));
+        }
+        assert!((p.last().unwrap().1 - 10.0).abs() < 0.3);
+        let s = p.arc_length_of(Vec2::new(2.0, 0.4)).unwrap();
+        assert!((s - 2.0).abs() < 0.15, "s = {s}");
+        let s = p.arc_length_of(Vec2::new(4.6, 3.0)).unwrap();
+        assert!((s - 8.0).abs() < 0.3, "s = {s}");
+        // Behind the first breadcrumb: negative arc length, growing as it approaches.
+        let s1 = p.arc_length_of(Vec2::new(-2.0, 0.0)).unwrap();
+        let s2 = p.arc_length_of(Vec2::new(-1.0, 0.0)).unwrap();
+        assert!((s1 + 2.0).abs() < 1e-9 && (s2 + 1.0).abs() < 1e-9);
+        let h = p.heading(1.0).unwrap();
+        assert!((h - Vec2::new(0.0, 1.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_standing_person_leaves_one_breadcrumb() {
+        let mut p = PersonPath::new(0.25, 8);
+        for _ in 0..100 {
+            p.observe(Vec2::new(1.0, 1.0));
+        }
+        assert_eq!(p.len, 1);
+        assert_eq!(p.heading(1.0), None);
+        assert!((p.arc_length_of(Vec2::new(1.0, 4.0)).unwrap() + 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_ring_keeps_the_newest_breadcrumbs_and_absolute_arc_length() {
+        let mut p = PersonPath::new(1.0, 4);
+        for k in 0..10 {
+            p.observe(Vec2::new(k as f64, 0.0));
+        }
+        assert_eq!(p.len, 4);
+        // Oldest kept is x = 6; arc length stays absolute.
+        assert!((p.arc_length_of(Vec2::new(7.5, 1.0)).unwrap() - 7.5).abs() < 1e-9);
+    }
+}

@@ -1,0 +1,604 @@
+//! Protocol tests: the whole supervisor driven by a small kinematic world
+//! (person and formation moved by the test at 50 Hz).
+
+use super::*;
+use crate::route::tests::{gap_map, min_clearance, wall_crossings};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+const DT: f64 = 0.02;
+const D_SAFE: f64 = 1.5;
+
+struct World {
+    t: f64,
+    human: Vec2,
+    human_v: Vec2,
+    center: Vec2,
+    center_v: Vec2,
+    cost: f64,
+    failed: bool,
+    rng: ChaCha8Rng,
+}
+
+impl World {
+    fn new(human: Vec2, center: Vec2) -> Self {
+        Self {
+            t: 0.0,
+            human,
+            human_v: Vec2::zeros(),
+            center,
+            center_v: Vec2::zeros(),
+            cost: 5.0,
+            failed: false,
+            rng: ChaCha8Rng::seed_from_u64(42),
+        }
+    }
+
+    /// Moves the person with `human_v` and the formation with `center_v`.
+    fn advance(&mut self) {
+        self.t += DT;
+        self.human += self.human_v * DT;
+        self.center += self.center_v * DT;
+    }
+
+    fn obs(&mut self, choice: Option<Choice>) -> Observation {
+        let heading = if self.human_v.norm() > 1e-6 {
+            self.human_v.normalize()
+        } else {
+            Vec2::new(1.0, 0.0)
+        };
+        let p_ref = self.human - heading * D_SAFE;
+        let noise = Normal::new(0.0, 0.5).unwrap().sample(&mut self.rng);
+        Observation {
+            t_sim: self.t,
+            human: self.human,
+            human_velocity: self.human_v,
+            human_status_ok: true,
+            formation_center: self.center,
+            formation_velocity: self.center_v,
+            planner_cost: (self.cost + noise).max(0.0),
+            planner_failed: self.failed,
+            planner_fallback: false,
+            tracking_error: (self.center - p_ref).norm(),
+            choice,
+        }
+    }
+
+    /// Formation velocity that follows the person at `D_SAFE`, capped at `v_max`.
+    fn follow_velocity(&self, v_max: f64) -> Vec2 {
+        let heading = if self.human_v.norm() > 1e-6 {
+            self.human_v.normalize()
+        } else {
+            Vec2::new(1.0, 0.0)
+        };
+        let err = self.human - heading * D_SAFE - self.center;
+        let v = self.human_v + err * 2.0;
+        if v.norm() > v_max {
+            v.normalize() * v_max
+        } else {
+            v
+        }
+    }
+
+    /// Velocity along `path` at `speed`: pursue vertex `*next`, moving on
+    /// to the following one within 0.2 m.
+    fn along(&self, path: &[Vec2], next: &mut usize, speed: f64) -> Vec2 {
+        while *next + 1 < path.len() && (path[*next] - self.center).norm() < 0.2 {
+            *next += 1;
+        }
+        let d = path[*next] - self.center;
+        if d.norm() < 1e-9 {
+            Vec2::zeros()
+        } else {
+            d.normalize() * speed.min(d.norm() / DT)
+        }
+    }
+}
+
+/// Records what a run showed.
+#[derive(Default)]
+struct Record {
+    alerts: Vec<Alert>,
+    fired: Vec<(f64, TriggerSet)>,
+    transitions: Vec<Transition>,
+}
+
+impl Record {
+    fn take(&mut self, sup: &mut Supervisor, out_alert: Option<Alert>, fired: TriggerSet, t: f64) {
+        if let Some(a) = out_alert {
+            self.alerts.push(a);
+        }
+        if !fired.is_empty() {
+            self.fired.push((t, fired));
+        }
+        self.transitions.extend(sup.drain_log());
+    }
+}
+
+fn open_room() -> Map {
+    Map::open([0.0, 0.0], [60.0, 12.0])
+}
+
+/// Person walks +x at 1 m/s from x = 4; the formation follows until `stuck_at`
+/// (time), then stops with the given cost. Runs until the first alert.
+fn run_until_alert(
+    sup: &mut Supervisor,
+    w: &mut World,
+    stuck_at: f64,
+    stuck_cost: f64,
+    rec: &mut Record,
+) -> Alert {
+    w.human_v = Vec2::new(1.0, 0.0);
+    for _ in 0..5000 {
+        if w.t >= stuck_at {
+            w.center_v = Vec2::zeros();
+            w.cost = stuck_cost;
+        } else {
+            w.center_v = w.follow_velocity(1.2);
+        }
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        let (alert, fired) = (out.new_alert, out.fired);
+        rec.take(sup, alert, fired, o.t_sim);
+        if let Some(a) = alert {
+            return a;
+        }
+        w.advance();
+    }
+    panic!("no alert");
+}
+
+#[test]
+fn nominal_following_raises_no_alert() {
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(3.5, 6.0), Vec2::new(2.0, 6.0));
+    let mut rec = Record::default();
+    // Walk 50 s at speeds between 0.6 and 1.3 m/s, with a 2 s pause in the middle.
+    for k in 0..2500 {
+        let t = k as f64 * DT;
+        let speed = if (20.0..22.0).contains(&t) {
+            0.0
+        } else {
+            0.95 + 0.35 * (t * 0.3).sin()
+        };
+        w.human_v = Vec2::new(speed, 0.0);
+        w.center_v = w.follow_velocity(1.5);
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        assert_eq!(out.state, State::Following);
+        assert_eq!(out.directive.id, 0);
+        let (a, f) = (out.new_alert, out.fired);
+        rec.take(&mut sup, a, f, t);
+        w.advance();
+    }
+    assert!(rec.alerts.is_empty() && rec.fired.is_empty() && rec.transitions.is_empty());
+    assert!(w.human.x > 45.0);
+}
+
+#[test]
+fn stagnation_alerts_once_and_times_out_to_wait() {
+    let cfg = Config::default();
+    let mut sup = Supervisor::new(cfg.clone(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    let mut rec = Record::default();
+    // Scenario B: stuck behind a dropped obstacle at a low cost.
+    let a = run_until_alert(&mut sup, &mut w, 5.0, 5.0, &mut rec);
+    assert_eq!(a.kind, TriggerKind::DProg);
+    assert_eq!(a.message, "Alert: Planner Stagnation Detected");
+    assert_eq!(a.episode, 1);
+    assert_eq!(a.choices, OFFERED_CHOICES);
+    assert!(a.t_sim > 8.0 && a.t_sim < 10.0, "alert at {}", a.t_sim);
+    // Nobody answers; the person walks on, the formation stays stuck.
+    let mut timeout_t = None;
+    let t_alert = a.t_sim;
+    w.advance();
+    while w.t < t_alert + 15.0 {
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        let (al, f, st) = (out.new_alert, out.fired, out.state);
+        if matches!(out.directive.kind, DirectiveKind::Wait { .. }) && timeout_t.is_none() {
+            timeout_t = Some(o.t_sim);
+            // The rendezvous is the person's position on that step.
+            assert_eq!(out.directive.kind, DirectiveKind::Wait { target: w.human });
+            assert!(out.directive_changed);
+            assert_eq!(out.directive.episode, 1);
+        }
+        if timeout_t.is_some() {
+            assert_eq!(st, State::Executing(ChoiceKind::Wait));
+        }
+        rec.take(&mut sup, al, f, o.t_sim);
+        w.advance();
+    }
+    let timeout_t = timeout_t.expect("timed out to wait");
+    assert!((timeout_t - (t_alert + cfg.protocol.answer_timeout_s)).abs() <= DT + 1e-9);
+    assert_eq!(rec.alerts.len(), 1, "one alert per episode");
+    let causes: Vec<(State, State, Cause)> = rec
+        .transitions
+        .iter()
+        .map(|t| (t.from, t.to, t.cause))
+        .collect();
+    assert_eq!(
+        causes,
+        vec![
+            (
+                State::Following,
+                State::Alerted,
+                Cause::Triggers(a.triggers)
+            ),
+            (State::Alerted, State::AwaitingChoice, Cause::AlertDelivered),
+            (
+                State::AwaitingChoice,
+                State::Executing(ChoiceKind::Wait),
+                Cause::AnswerTimeout
+            ),
+        ]
+    );
+    assert!((rec.transitions[0].t_sim - t_alert).abs() < 1e-9);
+    assert!(rec.transitions.iter().all(|t| t.episode == 1));
+}
+
+#[test]
+fn wait_rendezvous_resolves_and_a_new_episode_waits_for_the_cooldown() {
+    let cfg = Config::default();
+    let mut sup = Supervisor::new(cfg.clone(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    let mut rec = Record::default();
+    let a = run_until_alert(&mut sup, &mut w, 5.0, 5.0, &mut rec);
+    // The person reads the alert for 2 s (still walking), then chooses wait and stops.
+    w.advance();
+    let mut target: Option<Vec2> = None;
+    let mut resolved_t = None;
+    let mut last_id = sup.directive().id;
+    while w.t < a.t_sim + 60.0 && resolved_t.is_none() {
+        let choice = (target.is_none() && w.t >= a.t_sim + 2.0).then_some(Choice::Wait);
+        if choice.is_some() {
+            w.human_v = Vec2::zeros();
+        }
+        w.cost = 5.0;
+        w.center_v = match target {
+            // The planner's rendezvous term: drive to the target, stop at D_safe.
+            Some(p) if (p - w.center).norm() > D_SAFE => (p - w.center).normalize() * 0.8,
+            _ => Vec2::zeros(),
+        };
+        let o = w.obs(choice);
+        let out = sup.step(&o).unwrap();
+        if choice.is_some() {
+            assert_eq!(out.state, State::Executing(ChoiceKind::Wait));
+            assert_eq!(out.directive.kind, DirectiveKind::Wait { target: w.human });
+            assert!(out.directive_changed);
+            target = Some(w.human);
+        } else if out.state == State::Following && target.is_some() {
+            resolved_t = Some(o.t_sim);
+            assert_eq!(out.directive.kind, DirectiveKind::Follow);
+            assert!(out.directive_changed);
+        } else {
+            // Stable between changes: same id, not flagged as changed.
+            assert_eq!(out.directive.id, last_id);
+            assert!(!out.directive_changed);
+        }
+        last_id = out.directive.id;
+        let (al, f) = (out.new_alert, out.fired);
+        rec.take(&mut sup, al, f, o.t_sim);
+        w.advance();
+    }
+    let resolved_t = resolved_t.expect("wait resolved");
+    let last = rec.transitions.last().unwrap();
+    assert_eq!(
+        (last.from, last.to, last.cause),
+        (
+            State::Executing(ChoiceKind::Wait),
+            State::Following,
+            Cause::Rejoined
+        )
+    );
+    assert!(last.t_sim > a.t_sim + 2.0 + cfg.protocol.resolve_hold_s);
+    assert!((w.center - w.human).norm() <= cfg.protocol.rejoin_distance_m);
+
+    // The person walks off again and the team is stuck again: a second
+    // episode, not before the cooldown and a fresh window.
+    w.human_v = Vec2::new(1.0, 0.0);
+    let a2 = run_until_alert(&mut sup, &mut w, 0.0, 5.0, &mut rec);
+    assert_eq!(a2.episode, 2);
+    assert!(
+        a2.t_sim - resolved_t >= cfg.protocol.cooldown_s,
+        "second alert {} s after",
+        a2.t_sim - resolved_t
+    );
+    assert_eq!(rec.alerts.len(), 2);
+}
+
+/// Scenario A on the gap map: the person walks through a 1 m gap at y = 3,
+/// the formation gets stuck before it with a high cost.
+fn narrow_gap_alert(wide: Option<f64>) -> (Supervisor, World, Alert) {
+    let mut sup = Supervisor::new(Config::default(), gap_map(1.0, wide)).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 3.0), Vec2::new(2.5, 3.0));
+    let mut rec = Record::default();
+    // Stuck at x = 8.5 (1.3 m before the wall) from t = 6 s.
+    let a = run_until_alert(&mut sup, &mut w, 6.0, 300.0, &mut rec);
+    assert_eq!(a.kind, TriggerKind::DCost);
+    assert_eq!(a.message, "Warning: High-Effort Maneuver Ahead");
+    assert!((w.center.x - 8.5).abs() < 0.1, "stuck at {:?}", w.center);
+    assert!(w.human.x > 10.5, "person through the gap at {:?}", w.human);
+    w.human_v = Vec2::zeros();
+    w.advance();
+    (sup, w, a)
+}
+
+#[test]
+fn redirect_tracks_an_a_star_route_around_the_narrow_gap_to_the_goal() {
+    let (mut sup, mut w, _) = narrow_gap_alert(Some(3.0));
+    let goal = Vec2::new(15.0, 3.0);
+    let o = w.obs(Some(Choice::Redirect { goal }));
+    let out = sup.step(&o).unwrap();
+    assert_eq!(out.state, State::Executing(ChoiceKind::Redirect));
+    assert!(out.guide_path.is_none());
+    let DirectiveKind::Track { path } = out.directive.kind else {
+        panic!("expected Track, got {:?}", out.directive.kind)
+    };
+    let path = path.as_slice().to_vec();
+    assert_eq!(path[0], w.center);
+    assert_eq!(*path.last().unwrap(), goal);
+    let cross = wall_crossings(&path);
+    assert_eq!(cross.len(), 1);
+    assert!(
+        (cross[0] - 10.0).abs() < 1.0,
+        "crossed the wall at y = {} (narrow gap at 3)",
+        cross[0]
+    );
+    let id = out.directive.id;
+    assert!(min_clearance(sup.router.map(), &path) >= 0.9 - 1e-9);
+    // The planner tracks it; the episode ends at the goal.
+    let mut done = None;
+    w.cost = 5.0;
+    let mut next = 0;
+    for _ in 0..3000 {
+        w.center_v = w.along(&path, &mut next, 0.8);
+        w.advance();
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if out.state == State::Following {
+            done = Some(o.t_sim);
+            assert_eq!(out.directive.kind, DirectiveKind::Follow);
+            assert_eq!(out.directive.id, id + 1);
+            break;
+        }
+        assert_eq!(out.directive.id, id);
+    }
+    assert!(done.is_some());
+    assert!((w.center - goal).norm() <= 0.5 + 1e-9);
+    let last = sup.drain_log().last().unwrap();
+    assert_eq!(last.cause, Cause::GoalReached);
+}
+
+#[test]
+fn role_reversal_leads_beyond_the_person_and_publishes_the_guide_path() {
+    let (mut sup, mut w, a) = narrow_gap_alert(Some(3.0));
+    let person = w.human;
+    let o = w.obs(Some(Choice::RoleReversal { goal: None }));
+    let out = sup.step(&o).unwrap();
+    assert_eq!(out.state, State::Executing(ChoiceKind::RoleReversal));
+    let DirectiveKind::Lead { path } = out.directive.kind else {
+        panic!("expected Lead, got {:?}", out.directive.kind)
+    };
+    assert_eq!(out.directive.episode, a.episode);
+    let guide = out.guide_path.expect("guide path");
+    assert_eq!(guide, path.as_slice());
+    assert!(guide.len() <= MAX_WAYPOINTS);
+    let end = *guide.last().unwrap();
+    // Beyond the person along their heading (+x) by lead_ahead_m.
+    assert!(
+        (end - (person + Vec2::new(2.0, 0.0))).norm() < 1e-9,
+        "end {end:?}, person {person:?}"
+    );
+    let cross = wall_crossings(guide);
+    assert_eq!(cross.len(), 1);
+    assert!((cross[0] - 10.0).abs() < 1.0);
+    // The guide path stays published, unchanged, while leading.
+    let id = out.directive.id;
+    let guide = guide.to_vec();
+    assert!(min_clearance(sup.router.map(), &guide) >= 0.9 - 1e-9);
+    w.advance();
+    let o = w.obs(None);
+    let out = sup.step(&o).unwrap();
+    assert_eq!(out.guide_path, Some(guide.as_slice()));
+    assert_eq!(out.directive.id, id);
+    assert!(!out.directive_changed);
+}
+
+#[test]
+fn a_choice_without_a_route_falls_back_to_wait() {
+    // Only the 1 m gap: no route for the formation at all.
+    let (mut sup, mut w, _) = narrow_gap_alert(None);
+    let o = w.obs(Some(Choice::Redirect {
+        goal: Vec2::new(15.0, 3.0),
+    }));
+    let out = sup.step(&o).unwrap();
+    assert_eq!(out.state, State::Executing(ChoiceKind::Wait));
+    assert_eq!(out.directive.kind, DirectiveKind::Wait { target: w.human });
+    let last = sup.drain_log().last().unwrap();
+    assert_eq!(
+        last.cause,
+        Cause::RouteFailed {
+            choice: ChoiceKind::Redirect,
+            error: RouteError::NoRoute
+        }
+    );
+    // Changing the mind to role reversal: still no route, still wait.
+    w.advance();
+    let o = w.obs(Some(Choice::RoleReversal { goal: None }));
+    let out = sup.step(&o).unwrap();
+    assert_eq!(out.state, State::Executing(ChoiceKind::Wait));
+    assert!(out.guide_path.is_none());
+    assert!(matches!(
+        sup.drain_log().last().unwrap().cause,
+        Cause::RouteFailed {
+            choice: ChoiceKind::RoleReversal,
+            ..
+        }
+    ));
+}
+
+#[test]
+fn a_falling_behind_team_gets_a_high_effort_gap_alert() {
+    // Scenario C: the person speeds up to 1.3 m/s; the team crawls at
+    // 0.15 m/s (progress 0.45 m per 3 s window, above tau_p) at a low cost.
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    w.human_v = Vec2::new(1.3, 0.0);
+    w.center_v = Vec2::new(0.15, 0.0);
+    let mut alert = None;
+    for _ in 0..2000 {
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if let Some(a) = out.new_alert {
+            alert = Some(a);
+            break;
+        }
+        w.advance();
+    }
+    let a = alert.expect("gap alert");
+    assert_eq!(a.kind, TriggerKind::DGap);
+    assert_eq!(a.triggers, TriggerSet::from_bits(4));
+    assert_eq!(a.message, "Warning: High-Effort Maneuver Ahead");
+}
+
+#[test]
+fn planner_failures_count_as_high_effort() {
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    w.human_v = Vec2::new(1.0, 0.0);
+    let mut alert = None;
+    for k in 0..1000 {
+        w.center_v = w.follow_velocity(1.2);
+        w.failed = k >= 100;
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        assert!(out.diagnostics.cost_median.is_none_or(f64::is_finite));
+        if let Some(a) = out.new_alert {
+            alert = Some(a);
+            break;
+        }
+        w.advance();
+    }
+    let a = alert.expect("alert on failures");
+    assert_eq!(a.kind, TriggerKind::DCost);
+    assert!(
+        a.t_sim > 2.0 + 1.5 && a.t_sim < 2.0 + 2.5,
+        "alert at {}",
+        a.t_sim
+    );
+}
+
+#[test]
+fn bad_observations_are_rejected_without_changing_anything() {
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    w.t = 1.0;
+    let good = w.obs(None);
+    sup.step(&good).unwrap();
+    let mut bad = good;
+    bad.human.x = f64::NAN;
+    assert_eq!(
+        sup.step(&bad).unwrap_err(),
+        SupervisorError::BadObservation("human")
+    );
+    let mut bad = good;
+    bad.tracking_error = -1.0;
+    assert_eq!(
+        sup.step(&bad).unwrap_err(),
+        SupervisorError::BadObservation("tracking_error")
+    );
+    let mut bad = good;
+    bad.t_sim = 0.5;
+    assert!(matches!(
+        sup.step(&bad),
+        Err(SupervisorError::TimeWentBackwards { .. })
+    ));
+    // A NaN cost is failure evidence, not an error; diagnostics stay finite.
+    let mut nan_cost = good;
+    nan_cost.t_sim = 1.02;
+    nan_cost.planner_cost = f64::NAN;
+    let out = sup.step(&nan_cost).unwrap();
+    assert_eq!(out.diagnostics.cost_fraction, Some(0.5));
+    assert!(out.diagnostics.cost_median.unwrap().is_finite());
+    assert_eq!(sup.state(), State::Following);
+    // A choice with no open episode is counted and ignored.
+    let mut c = good;
+    c.t_sim = 1.04;
+    c.choice = Some(Choice::Wait);
+    let out = sup.step(&c).unwrap();
+    assert_eq!(out.state, State::Following);
+    assert_eq!(sup.ignored_choices(), 1);
+}
+
+#[test]
+fn the_transition_log_is_bounded() {
+    let mut cfg = Config::default();
+    cfg.protocol.log_capacity = 1;
+    let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    let mut rec = Record::default();
+    let a = run_until_alert(&mut sup, &mut w, 5.0, 5.0, &mut rec);
+    assert_eq!(a.episode, 1);
+    // Not drained from here on: alerted -> awaiting, awaiting -> executing(wait).
+    for _ in 0..600 {
+        w.advance();
+        let o = w.obs(None);
+        sup.step(&o).unwrap();
+    }
+    assert_eq!(sup.log_dropped(), 1);
+    let kept: Vec<Cause> = sup.drain_log().map(|t| t.cause).collect();
+    assert_eq!(kept, vec![Cause::AnswerTimeout]);
+}
+
+#[test]
+fn config_reads_from_toml_and_rejects_bad_values() {
+    let cfg: Config = toml::from_str(
+        r#"
+        max_rate_hz = 100.0
+        [d_cost]
+        tau_severe = 200.0
+        [protocol]
+        answer_timeout_s = 5.0
+        "#,
+    )
+    .unwrap();
+    assert_eq!(cfg.d_cost.tau_severe, 200.0);
+    assert_eq!(cfg.d_cost.tau_sustained, 50.0);
+    assert_eq!(cfg.protocol.answer_timeout_s, 5.0);
+    cfg.validate().unwrap();
+    Config::default().validate().unwrap();
+    assert!(toml::from_str::<Config>("[d_cost]\ntau_sever = 1.0").is_err());
+    let text = toml::to_string(&Config::default()).unwrap();
+    assert_eq!(toml::from_str::<Config>(&text).unwrap(), Config::default());
+
+    let mut bad = Config::default();
+    bad.d_cost.p_sus = 1.5;
+    assert!(matches!(
+        bad.validate(),
+        Err(ConfigError::Invalid {
+            key: "d_cost.p_sus",
+            ..
+        })
+    ));
+    let mut bad = Config::default();
+    bad.d_cost.tau_sustained = 300.0;
+    assert!(bad.validate().is_err());
+    let mut bad = Config::default();
+    bad.route.route_margin_m = 0.01;
+    assert!(matches!(
+        bad.validate(),
+        Err(ConfigError::Invalid {
+            key: "route.route_margin_m",
+            ..
+        })
+    ));
+    let mut bad = Config::default();
+    bad.d_gap.d_max = f64::NAN;
+    assert!(Supervisor::new(bad, open_room()).is_err());
+    assert!(matches!(
+        Supervisor::new(Config::default(), Map::open([0.0, 0.0], [-1.0, 1.0])),
+        Err(SupervisorError::Map(_))
+    ));
+}
