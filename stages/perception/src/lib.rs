@@ -1,1 +1,908 @@
-//! perception (in progress)
+//! Perception (DESIGN section 3, paper section 2.1): UWB ranges from the
+//! robots to the person's tag in, one planar position with velocity,
+//! covariance and status out.
+//!
+//! Per update: validate every range ([`RangeReject`]) and the sample itself
+//! ([`UpdateReject`]); project each range to the plane
+//! ([`projection`]); form candidates, from the region of plausibility of a
+//! pair of robots ([`region`]) or, with three or more robots, from
+//! Gauss–Newton multilateration with rejection of an implausible range
+//! ([`multilateration`]); pick one with the two-phase filter
+//! ([`ambiguity`]: eq. 1 at start, eq. 2 afterwards); smooth it with a
+//! constant-velocity Kalman filter ([`kalman`]). The brittle baselines of
+//! the paper are the other [`Method`]s.
+//!
+//! Pure library code: no clock reads (the sim time comes in), no I/O, and
+//! after [`Perception::new`] an update allocates nothing.
+
+// `!(x > 0.0)` is used on purpose: a NaN must fail the check.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
+pub mod ambiguity;
+pub mod circle;
+pub mod config;
+pub mod crb;
+pub mod kalman;
+pub mod multilateration;
+pub mod projection;
+pub mod region;
+
+pub use config::{Config, ConfigError, Method, MAX_ROBOTS};
+pub use crb::{snapshot_crb, CRB_CAP_M};
+pub use region::{region_of_plausibility, Annulus, PairRegion, RegionPiece};
+pub use tandem_map::Vec2;
+
+use kalman::ConstantVelocityKf;
+use multilateration::{gauss_newton, normalised_residual, RangeObs, Solution};
+use serde::{Deserialize, Serialize};
+
+/// 2×2 matrix (covariances, m²).
+pub type Mat2 = nalgebra::Matrix2<f64>;
+
+/// Largest |coordinate| accepted for an anchor, `p_mid` or `v_front`:
+/// beyond it the geometry would overflow, so such input is refused.
+pub const MAX_COORD_M: f64 = 1.0e6;
+
+/// One UWB range from a robot's anchor to the person's tag.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangeMeasurement {
+    /// Robot id, `0..n_robots_max`.
+    pub robot_id: u32,
+    /// The robot's (anchor's) position in the plane, metres.
+    pub anchor: Vec2,
+    /// Measured 3D range, metres.
+    pub range_3d_m: f64,
+}
+
+/// Quality of the estimate (DESIGN 3.6).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Status {
+    /// A valid region this step; the estimate is measured.
+    Ok,
+    /// No valid region this step: the filter predicts and its covariance
+    /// grows.
+    Coasting,
+    /// Coasting for longer than `coast_to_lost_s`, or never initialised:
+    /// the position is held (zero velocity) and must not be trusted. The
+    /// next valid region re-initialises with eq. 1.
+    Lost,
+}
+
+/// Why one range was not used.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum RangeReject {
+    /// NaN or infinite range.
+    NonFinite,
+    /// Negative range.
+    Negative,
+    /// Range exactly zero.
+    Zero,
+    /// Longer than `max_range_m`.
+    TooLong,
+    /// `robot_id >= n_robots_max`.
+    UnknownRobot,
+    /// A second range from the same robot in one update (the first counts).
+    DuplicateRobot,
+    /// Anchor position not finite or beyond [`MAX_COORD_M`].
+    BadAnchor,
+    /// Rejected by the multilateration residual test (NLOS or faulty).
+    Residual,
+}
+
+/// Why a whole update was refused (the state is left as it was).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum UpdateReject {
+    /// `t_sim` is NaN or infinite.
+    NonFiniteTime,
+    /// Same `seq` as the last accepted update.
+    DuplicateSeq,
+    /// `seq` lower than the last accepted one.
+    OutOfOrderSeq,
+    /// `t_sim` earlier than the last accepted update.
+    TimeBackwards,
+    /// `v_front` or `p_mid` not finite or absurd.
+    BadFormation,
+}
+
+/// Range rejections by reason.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RangeRejectCounts {
+    pub non_finite: u64,
+    pub negative: u64,
+    pub zero: u64,
+    pub too_long: u64,
+    pub unknown_robot: u64,
+    pub duplicate_robot: u64,
+    pub bad_anchor: u64,
+    pub residual: u64,
+}
+
+impl RangeRejectCounts {
+    pub fn add(&mut self, r: RangeReject) {
+        *self.slot(r) += 1;
+    }
+
+    pub fn get(&self, r: RangeReject) -> u64 {
+        let mut c = *self;
+        *c.slot(r)
+    }
+
+    pub fn total(&self) -> u64 {
+        self.non_finite
+            + self.negative
+            + self.zero
+            + self.too_long
+            + self.unknown_robot
+            + self.duplicate_robot
+            + self.bad_anchor
+            + self.residual
+    }
+
+    fn merge(&mut self, o: &RangeRejectCounts) {
+        self.non_finite += o.non_finite;
+        self.negative += o.negative;
+        self.zero += o.zero;
+        self.too_long += o.too_long;
+        self.unknown_robot += o.unknown_robot;
+        self.duplicate_robot += o.duplicate_robot;
+        self.bad_anchor += o.bad_anchor;
+        self.residual += o.residual;
+    }
+
+    fn slot(&mut self, r: RangeReject) -> &mut u64 {
+        match r {
+            RangeReject::NonFinite => &mut self.non_finite,
+            RangeReject::Negative => &mut self.negative,
+            RangeReject::Zero => &mut self.zero,
+            RangeReject::TooLong => &mut self.too_long,
+            RangeReject::UnknownRobot => &mut self.unknown_robot,
+            RangeReject::DuplicateRobot => &mut self.duplicate_robot,
+            RangeReject::BadAnchor => &mut self.bad_anchor,
+            RangeReject::Residual => &mut self.residual,
+        }
+    }
+}
+
+/// Refused updates by reason.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct UpdateRejectCounts {
+    pub non_finite_time: u64,
+    pub duplicate_seq: u64,
+    pub out_of_order_seq: u64,
+    pub time_backwards: u64,
+    pub bad_formation: u64,
+}
+
+impl UpdateRejectCounts {
+    pub fn add(&mut self, r: UpdateReject) {
+        match r {
+            UpdateReject::NonFiniteTime => self.non_finite_time += 1,
+            UpdateReject::DuplicateSeq => self.duplicate_seq += 1,
+            UpdateReject::OutOfOrderSeq => self.out_of_order_seq += 1,
+            UpdateReject::TimeBackwards => self.time_backwards += 1,
+            UpdateReject::BadFormation => self.bad_formation += 1,
+        }
+    }
+}
+
+/// Which rule chose the candidate this step.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Pick {
+    /// No candidate this step.
+    None,
+    /// Only one candidate (merged region or unambiguous multilateration).
+    Single,
+    /// eq. (1): alignment with the front vector (or, for
+    /// [`Method::VelocityOnly`], with the formation's velocity).
+    FrontVector,
+    /// eq. (2): minimum displacement from the previous estimate.
+    MinDisplacement,
+}
+
+/// Everything one update produces. `Copy`, fixed size, never NaN.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Estimate {
+    /// Sim time of the filter state, seconds (the input's `t_sim` unless the
+    /// update was refused).
+    pub t_sim: f64,
+    /// The input's `seq`.
+    pub seq: u64,
+    pub status: Status,
+    /// False until the first valid region; then `position` is meaningless.
+    pub initialised: bool,
+    /// Smoothed position, metres.
+    pub position: Vec2,
+    /// Smoothed velocity, m/s.
+    pub velocity: Vec2,
+    /// Position covariance, m².
+    pub covariance: Mat2,
+    /// This step's candidates (first `n_candidates` valid).
+    pub candidates: [Vec2; 2],
+    pub n_candidates: usize,
+    /// Index of the chosen candidate in `candidates`.
+    pub chosen: Option<usize>,
+    pub pick: Pick,
+    /// The region reached the robots' line: one candidate on it.
+    pub merged: bool,
+    /// The chosen candidate before smoothing.
+    pub raw: Option<Vec2>,
+    /// Ranges that passed validation this step.
+    pub ranges_valid: u32,
+    /// Ranges that formed the candidates this step.
+    pub ranges_used: u32,
+    /// Bit `i` set: robot `i`'s range formed the candidates.
+    pub used_mask: u32,
+    /// This step's rejected ranges, by reason.
+    pub ranges_rejected: RangeRejectCounts,
+    /// Set when the whole update was refused.
+    pub rejected_update: Option<UpdateReject>,
+    /// Snapshot Cramér–Rao bound at the chosen candidate (or the estimate)
+    /// from the ranges used, metres; [`CRB_CAP_M`] when there is none.
+    pub crb_m: f64,
+    /// Time since the last valid region, seconds.
+    pub coast_s: f64,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PerceptionError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+}
+
+/// Up to two candidates with their measurement covariances.
+#[derive(Clone, Copy, Debug)]
+struct CandidateSet {
+    pos: [Vec2; 2],
+    cov: [Mat2; 2],
+    n: usize,
+    merged: bool,
+    used_mask: u32,
+    used: u32,
+}
+
+impl CandidateSet {
+    fn empty() -> Self {
+        Self {
+            pos: [Vec2::zeros(); 2],
+            cov: [Mat2::zeros(); 2],
+            n: 0,
+            merged: false,
+            used_mask: 0,
+            used: 0,
+        }
+    }
+
+    fn push(&mut self, p: Vec2, c: Mat2) {
+        let finite = p.iter().chain(c.iter()).all(|v| v.is_finite());
+        if self.n < 2 && finite {
+            self.pos[self.n] = p;
+            self.cov[self.n] = c;
+            self.n += 1;
+        }
+    }
+}
+
+/// The perception stage's algorithm: one per stage process.
+#[derive(Clone, Debug)]
+pub struct Perception {
+    cfg: Config,
+    n_robots_max: usize,
+    obs: Vec<RangeObs>,
+    active: Vec<usize>,
+    scratch: Vec<usize>,
+    seen: Vec<bool>,
+    kf: ConstantVelocityKf,
+    initialised: bool,
+    status: Status,
+    coast_s: f64,
+    last_seq: Option<u64>,
+    last_t: Option<f64>,
+    last_p_mid: Option<Vec2>,
+    formation_dir: Option<Vec2>,
+    range_rejects: RangeRejectCounts,
+    update_rejects: UpdateRejectCounts,
+    last: Option<Estimate>,
+}
+
+/// Formation speed below which its direction is not trusted
+/// ([`Method::VelocityOnly`]), m/s.
+const MIN_FORMATION_SPEED_MPS: f64 = 0.05;
+
+impl Perception {
+    /// `n_robots_max`: robot ids `0..n_robots_max` are known, at most
+    /// [`MAX_ROBOTS`].
+    pub fn new(cfg: Config, n_robots_max: usize) -> Result<Self, PerceptionError> {
+        cfg.validate()?;
+        if n_robots_max == 0 || n_robots_max > MAX_ROBOTS {
+            return Err(ConfigError::RobotCount(n_robots_max).into());
+        }
+        Ok(Self {
+            kf: ConstantVelocityKf::new(cfg.accel_psd),
+            cfg,
+            n_robots_max,
+            obs: Vec::with_capacity(n_robots_max),
+            active: Vec::with_capacity(n_robots_max),
+            scratch: Vec::with_capacity(n_robots_max),
+            seen: vec![false; n_robots_max],
+            initialised: false,
+            status: Status::Lost,
+            coast_s: 0.0,
+            last_seq: None,
+            last_t: None,
+            last_p_mid: None,
+            formation_dir: None,
+            range_rejects: RangeRejectCounts::default(),
+            update_rejects: UpdateRejectCounts::default(),
+            last: None,
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// Ranges rejected since construction, by reason.
+    pub fn range_rejects(&self) -> &RangeRejectCounts {
+        &self.range_rejects
+    }
+
+    /// Updates refused since construction, by reason.
+    pub fn update_rejects(&self) -> &UpdateRejectCounts {
+        &self.update_rejects
+    }
+
+    /// Forgets the track (the next valid region initialises with eq. 1);
+    /// counters and the seq/time order are kept.
+    pub fn reset_track(&mut self) {
+        self.initialised = false;
+        self.status = Status::Lost;
+        self.coast_s = 0.0;
+        self.kf = ConstantVelocityKf::new(self.cfg.accel_psd);
+    }
+
+    /// One perception step at sim time `t_sim` for sample `seq`.
+    /// `v_front`: the formation's front vector (any length > 0);
+    /// `p_mid`: the formation's midpoint. Never panics, never returns NaN.
+    pub fn update(
+        &mut self,
+        t_sim: f64,
+        seq: u64,
+        ranges: &[RangeMeasurement],
+        v_front: Vec2,
+        p_mid: Vec2,
+    ) -> Estimate {
+        if let Some(reason) = self.check_sample(t_sim, seq, v_front, p_mid) {
+            self.update_rejects.add(reason);
+            let mut e = self.state_estimate(self.last_t.unwrap_or(0.0), seq);
+            e.rejected_update = Some(reason);
+            return e;
+        }
+        let dt = self.last_t.map_or(0.0, |t| t_sim - t);
+        self.last_seq = Some(seq);
+        self.last_t = Some(t_sim);
+        self.track_formation(dt, p_mid);
+
+        let mut rejected = RangeRejectCounts::default();
+        self.validate_ranges(ranges, &mut rejected);
+
+        if self.initialised && self.status != Status::Lost && dt > self.cfg.coast_to_lost_s {
+            // A gap longer than the coast limit: extrapolating across it
+            // would be fiction.
+            self.status = Status::Lost;
+            self.kf.freeze_velocity();
+        }
+        if self.initialised {
+            self.kf.predict(dt);
+        }
+        let tracking = self.initialised && self.status != Status::Lost;
+        let prior = tracking.then(|| (self.kf.position(), self.kf.position_covariance()));
+
+        let cands = self.candidates(prior, &mut rejected);
+        let (chosen, pick) = self.choose(&cands, tracking, v_front, p_mid);
+
+        let mut measured = false;
+        if let Some(i) = chosen {
+            let (z, r) = (cands.pos[i], cands.cov[i]);
+            if tracking {
+                measured = self.kf.update(z, &r);
+            } else {
+                self.kf.reset(z, &r, self.cfg.init_velocity_std_mps);
+                self.initialised = true;
+                measured = true;
+            }
+        }
+        if measured {
+            self.status = Status::Ok;
+            self.coast_s = 0.0;
+        } else if self.initialised {
+            self.coast_s += dt;
+            if self.status == Status::Lost || self.coast_s > self.cfg.coast_to_lost_s {
+                self.status = Status::Lost;
+                self.kf.freeze_velocity();
+            } else {
+                self.status = Status::Coasting;
+            }
+        }
+
+        self.range_rejects.merge(&rejected);
+        let mut e = self.state_estimate(t_sim, seq);
+        e.candidates = cands.pos;
+        e.n_candidates = cands.n;
+        e.chosen = chosen.filter(|_| measured);
+        e.pick = if e.chosen.is_some() { pick } else { Pick::None };
+        e.merged = cands.merged;
+        e.raw = e.chosen.map(|i| cands.pos[i]);
+        e.ranges_valid = self.obs.len() as u32;
+        e.ranges_used = cands.used;
+        e.used_mask = cands.used_mask;
+        e.ranges_rejected = rejected;
+        let at = e.raw.unwrap_or(e.position);
+        let mask = cands.used_mask;
+        e.crb_m = if cands.used >= 2 {
+            snapshot_crb(
+                self.obs
+                    .iter()
+                    .filter(|o| mask & (1 << o.robot_id) != 0)
+                    .map(|o| o.anchor),
+                at,
+                self.cfg.sigma_m,
+                self.cfg.dz_m,
+            )
+        } else {
+            CRB_CAP_M
+        };
+        self.last = Some(e);
+        e
+    }
+
+    fn check_sample(
+        &self,
+        t_sim: f64,
+        seq: u64,
+        v_front: Vec2,
+        p_mid: Vec2,
+    ) -> Option<UpdateReject> {
+        if !t_sim.is_finite() {
+            return Some(UpdateReject::NonFiniteTime);
+        }
+        if let Some(last) = self.last_seq {
+            if seq == last {
+                return Some(UpdateReject::DuplicateSeq);
+            }
+            if seq < last {
+                return Some(UpdateReject::OutOfOrderSeq);
+            }
+        }
+        if self.last_t.is_some_and(|t| t_sim < t) {
+            return Some(UpdateReject::TimeBackwards);
+        }
+        if !(sane(v_front) && sane(p_mid)) {
+            return Some(UpdateReject::BadFormation);
+        }
+        None
+    }
+
+    fn track_formation(&mut self, dt: f64, p_mid: Vec2) {
+        if let Some(prev) = self.last_p_mid {
+            if dt > 0.0 {
+                let v = (p_mid - prev) / dt;
+                let speed = v.norm();
+                if speed.is_finite() && speed > MIN_FORMATION_SPEED_MPS {
+                    self.formation_dir = Some(v / speed);
+                }
+            }
+        }
+        self.last_p_mid = Some(p_mid);
+    }
+
+    fn validate_ranges(&mut self, ranges: &[RangeMeasurement], rejected: &mut RangeRejectCounts) {
+        self.obs.clear();
+        self.seen.iter_mut().for_each(|s| *s = false);
+        let buffer = self.cfg.buffer_m();
+        for m in ranges {
+            let reason = if (m.robot_id as usize) >= self.n_robots_max {
+                Some(RangeReject::UnknownRobot)
+            } else if !sane(m.anchor) {
+                Some(RangeReject::BadAnchor)
+            } else if !m.range_3d_m.is_finite() {
+                Some(RangeReject::NonFinite)
+            } else if m.range_3d_m < 0.0 {
+                Some(RangeReject::Negative)
+            } else if m.range_3d_m == 0.0 {
+                Some(RangeReject::Zero)
+            } else if m.range_3d_m > self.cfg.max_range_m {
+                Some(RangeReject::TooLong)
+            } else if self.seen[m.robot_id as usize] {
+                Some(RangeReject::DuplicateRobot)
+            } else {
+                None
+            };
+            if let Some(r) = reason {
+                rejected.add(r);
+                continue;
+            }
+            self.seen[m.robot_id as usize] = true;
+            let (r_in, r_out) = projection::project_shell(m.range_3d_m, self.cfg.dz_m, buffer);
+            self.obs.push(RangeObs {
+                robot_id: m.robot_id,
+                anchor: m.anchor,
+                range_3d_m: m.range_3d_m,
+                annulus: Annulus {
+                    center: m.anchor,
+                    r_in,
+                    r_out,
+                },
+            });
+        }
+    }
+
+    /// Forms this step's candidates (DESIGN 3.2, 3.3, 3.6).
+    fn candidates(
+        &mut self,
+        prior: Option<(Vec2, Mat2)>,
+        rejected: &mut RangeRejectCounts,
+    ) -> CandidateSet {
+        let n = self.obs.len();
+        self.active.clear();
+        self.active.extend(0..n);
+        if n < 2 {
+            return CandidateSet::empty();
+        }
+        if self.cfg.method == Method::CircleIntersection {
+            return self.circle_candidates();
+        }
+        loop {
+            if self.active.len() == 2 {
+                return self.pair_candidates(self.active[0], self.active[1]);
+            }
+            let mut sols = [None; 3];
+            let n_sols = self.solve_from_seeds(&self.active, prior, &mut sols);
+            let Some(best) = best_solution(&sols[..n_sols]) else {
+                return CandidateSet::empty();
+            };
+            if best.max_w > self.cfg.residual_threshold {
+                let k = self.identify_outlier(prior);
+                self.active.remove(k);
+                rejected.add(RangeReject::Residual);
+                continue;
+            }
+            return self.solutions_to_candidates(&sols[..n_sols], &best);
+        }
+    }
+
+    /// Gauss–Newton from the region candidates of the widest usable pair
+    /// and from the prior; returns how many distinct solutions were found.
+    fn solve_from_seeds(
+        &self,
+        idx: &[usize],
+        prior: Option<(Vec2, Mat2)>,
+        out: &mut [Option<Solution>; 3],
+    ) -> usize {
+        let mut seeds = [Vec2::zeros(); 3];
+        let mut n_seeds = 0;
+        if let Some((l, r)) = self.widest_pair_seeds(idx) {
+            seeds[0] = l;
+            seeds[1] = r;
+            n_seeds = 2;
+        }
+        if let Some((p, _)) = prior {
+            seeds[n_seeds] = p;
+            n_seeds += 1;
+        }
+        let mut n = 0;
+        for &seed in &seeds[..n_seeds] {
+            let Some(s) = gauss_newton(&self.obs, idx, seed, self.cfg.dz_m, self.cfg.sigma_m)
+            else {
+                continue;
+            };
+            let dup = out[..n]
+                .iter()
+                .flatten()
+                .any(|o| (o.position - s.position).norm() < 1e-3);
+            if !dup {
+                out[n] = Some(s);
+                n += 1;
+            }
+        }
+        n
+    }
+
+    /// Half-region centroids of the widest anchor pair (in `idx`) whose
+    /// annuli intersect.
+    fn widest_pair_seeds(&self, idx: &[usize]) -> Option<(Vec2, Vec2)> {
+        let mut best: Option<(f64, Vec2, Vec2)> = None;
+        for (a, &i) in idx.iter().enumerate() {
+            for &j in &idx[a + 1..] {
+                let sep = (self.obs[i].anchor - self.obs[j].anchor).norm();
+                if best.is_some_and(|(s, _, _)| s >= sep) {
+                    continue;
+                }
+                let halves = match region_of_plausibility(
+                    &self.obs[i].annulus,
+                    &self.obs[j].annulus,
+                    self.cfg.min_baseline_m,
+                ) {
+                    PairRegion::Empty => continue,
+                    PairRegion::Split { left, right } | PairRegion::Merged { left, right, .. } => {
+                        (left.centroid, right.centroid)
+                    }
+                };
+                best = Some((sep, halves.0, halves.1));
+            }
+        }
+        best.map(|(_, l, r)| (l, r))
+    }
+
+    /// Index (into `self.active`) of the range to drop: leave each out,
+    /// solve with the rest, and score the result by its χ² plus its
+    /// Mahalanobis distance to the filter's prediction (temporal
+    /// consistency, paper 2.1.2); without a prediction, by χ² minus the
+    /// left-out range's squared normalised residual.
+    fn identify_outlier(&mut self, prior: Option<(Vec2, Mat2)>) -> usize {
+        let (dz, sigma) = (self.cfg.dz_m, self.cfg.sigma_m);
+        let mut best = (f64::INFINITY, 0usize);
+        for k in 0..self.active.len() {
+            self.scratch.clear();
+            self.scratch.extend(
+                self.active
+                    .iter()
+                    .enumerate()
+                    .filter(|&(a, _)| a != k)
+                    .map(|(_, &i)| i),
+            );
+            let left_out = self.active[k];
+            let mut sols = [None; 3];
+            let n = if self.scratch.len() == 2 {
+                let c = self.pair_candidates(self.scratch[0], self.scratch[1]);
+                for (s, slot) in sols.iter_mut().enumerate().take(c.n) {
+                    let chi2 = self
+                        .scratch
+                        .iter()
+                        .map(|&i| normalised_residual(&self.obs[i], c.pos[s], dz, sigma).powi(2))
+                        .sum();
+                    *slot = Some(Solution {
+                        position: c.pos[s],
+                        covariance: c.cov[s],
+                        chi2,
+                        max_w: 0.0,
+                    });
+                }
+                c.n
+            } else {
+                let idx = std::mem::take(&mut self.scratch);
+                let n = self.solve_from_seeds(&idx, prior, &mut sols);
+                self.scratch = idx;
+                n
+            };
+            for s in sols[..n].iter().flatten() {
+                let score = match prior {
+                    Some((p, cov)) => {
+                        let d = s.position - p;
+                        let m = crb::inverse_floored(&(cov + s.covariance), 1e-12);
+                        s.chi2 + (d.transpose() * m * d)[(0, 0)]
+                    }
+                    None => {
+                        s.chi2
+                            - normalised_residual(&self.obs[left_out], s.position, dz, sigma)
+                                .powi(2)
+                    }
+                };
+                if score < best.0 {
+                    best = (score, k);
+                }
+            }
+        }
+        best.1
+    }
+
+    fn solutions_to_candidates(&self, sols: &[Option<Solution>], best: &Solution) -> CandidateSet {
+        let mut c = CandidateSet::empty();
+        c.push(best.position, best.covariance);
+        let merge_m = self.cfg.merge_separation_sigmas * self.cfg.sigma_m;
+        let second = sols
+            .iter()
+            .flatten()
+            .filter(|s| {
+                s.position != best.position && s.chi2 <= best.chi2 + self.cfg.ghost_chi2_margin
+            })
+            .filter(|s| (s.position - best.position).norm() >= merge_m)
+            .min_by(|a, b| a.chi2.total_cmp(&b.chi2));
+        if let Some(s) = second {
+            c.push(s.position, s.covariance);
+        }
+        self.mark_used(&mut c);
+        c
+    }
+
+    /// The two-robot method (DESIGN 3.2–3.3) on ranges `i`, `j`.
+    fn pair_candidates(&self, i: usize, j: usize) -> CandidateSet {
+        let mut c = CandidateSet::empty();
+        // A uniform distribution over a ±kσ band has variance k²σ²/3, so the
+        // region's covariance times 3/k² is the Gaussian-equivalent
+        // measurement covariance σ²(JᵀJ)⁻¹ for straight bands.
+        let scale = 3.0 / (self.cfg.buffer_sigmas * self.cfg.buffer_sigmas);
+        let floor = (0.2 * self.cfg.sigma_m).powi(2);
+        let meas = |p: &RegionPiece| floor_cov(&(p.covariance * scale), floor);
+        let (left, right, merged) = match region_of_plausibility(
+            &self.obs[i].annulus,
+            &self.obs[j].annulus,
+            self.cfg.min_baseline_m,
+        ) {
+            PairRegion::Empty => return c,
+            PairRegion::Split { left, right } => (left, right, None),
+            PairRegion::Merged {
+                merged,
+                left,
+                right,
+            } => (left, right, Some(merged)),
+        };
+        let gap = left.centroid - right.centroid;
+        if gap.norm() >= self.cfg.merge_separation_sigmas * self.cfg.sigma_m {
+            c.push(left.centroid, meas(&left));
+            c.push(right.centroid, meas(&right));
+        } else {
+            // Closer than the noise can separate: one candidate on the
+            // line, with the whole region's covariance (for a split region,
+            // that of the two halves' mixture).
+            let one = merged.unwrap_or_else(|| {
+                let g = left.area_centroid - right.area_centroid;
+                let mid = (left.centroid + right.centroid) * 0.5;
+                RegionPiece {
+                    centroid: mid,
+                    area_centroid: (left.area_centroid + right.area_centroid) * 0.5,
+                    covariance: (left.covariance + right.covariance) * 0.5
+                        + g * g.transpose() * 0.25,
+                    area_m2: left.area_m2 + right.area_m2,
+                }
+            });
+            c.push(one.centroid, meas(&one));
+            c.merged = true;
+        }
+        c.used = 2;
+        c.used_mask = (1 << self.obs[i].robot_id) | (1 << self.obs[j].robot_id);
+        c
+    }
+
+    /// The brittle baseline: plain circle intersection of the widest pair;
+    /// with more robots, least squares on all ranges from those crossings.
+    fn circle_candidates(&self) -> CandidateSet {
+        let n = self.obs.len();
+        let mut best: Option<(f64, usize, usize)> = None;
+        for i in 0..n {
+            for j in i + 1..n {
+                let sep = (self.obs[i].anchor - self.obs[j].anchor).norm();
+                if sep >= self.cfg.min_baseline_m && best.is_none_or(|(s, _, _)| sep > s) {
+                    best = Some((sep, i, j));
+                }
+            }
+        }
+        let Some((_, i, j)) = best else {
+            return CandidateSet::empty();
+        };
+        let (oi, oj) = (&self.obs[i], &self.obs[j]);
+        let (dz, sigma) = (self.cfg.dz_m, self.cfg.sigma_m);
+        let ri = projection::project_range(oi.range_3d_m, dz);
+        let rj = projection::project_range(oj.range_3d_m, dz);
+        let Some(crossings) = circle::circle_intersection(oi.anchor, ri, oj.anchor, rj) else {
+            return CandidateSet::empty();
+        };
+        if n == 2 {
+            let mut c = CandidateSet::empty();
+            for p in crossings {
+                let f = crb::fisher([oi.anchor, oj.anchor], p, sigma, dz);
+                c.push(p, crb::inverse_floored(&f, 1e-4));
+            }
+            c.used = 2;
+            c.used_mask = (1 << oi.robot_id) | (1 << oj.robot_id);
+            return c;
+        }
+        let mut sols = [None; 3];
+        let mut n_sols = 0;
+        for seed in crossings {
+            if let Some(s) = gauss_newton(&self.obs, &self.active, seed, dz, sigma) {
+                sols[n_sols] = Some(s);
+                n_sols += 1;
+            }
+        }
+        match best_solution(&sols[..n_sols]) {
+            Some(b) => self.solutions_to_candidates(&sols[..n_sols], &b),
+            None => CandidateSet::empty(),
+        }
+    }
+
+    fn mark_used(&self, c: &mut CandidateSet) {
+        c.used = self.active.len() as u32;
+        c.used_mask = self
+            .active
+            .iter()
+            .fold(0, |m, &i| m | (1 << self.obs[i].robot_id));
+    }
+
+    /// The two-phase filter (paper 2.1.2) or a baseline's rule.
+    fn choose(
+        &self,
+        c: &CandidateSet,
+        tracking: bool,
+        v_front: Vec2,
+        p_mid: Vec2,
+    ) -> (Option<usize>, Pick) {
+        let pos = &c.pos[..c.n];
+        if c.n == 0 {
+            return (None, Pick::None);
+        }
+        if c.n == 1 {
+            return (Some(0), Pick::Single);
+        }
+        let front = match self.cfg.method {
+            Method::RegionTwoPhase | Method::CircleIntersection => (!tracking).then_some(v_front),
+            Method::FrontVectorOnly => Some(v_front),
+            Method::VelocityOnly => Some(self.formation_dir.unwrap_or(v_front)),
+        };
+        if let Some(v) = front {
+            if let Some(i) = ambiguity::front_vector_pick(pos, p_mid, v) {
+                return (Some(i), Pick::FrontVector);
+            }
+        }
+        if tracking {
+            // eq. (2), with p̂(t−1) carried to t by the constant-velocity
+            // model (the same as eq. 2 for small dt).
+            if let Some(i) = ambiguity::min_displacement_pick(pos, self.kf.position()) {
+                return (Some(i), Pick::MinDisplacement);
+            }
+        }
+        (None, Pick::None)
+    }
+
+    /// The filter state as an estimate with no candidates.
+    fn state_estimate(&self, t_sim: f64, seq: u64) -> Estimate {
+        let (position, velocity, covariance) = if self.initialised {
+            (
+                self.kf.position(),
+                self.kf.velocity(),
+                self.kf.position_covariance(),
+            )
+        } else {
+            (Vec2::zeros(), Vec2::zeros(), Mat2::identity() * 1.0e6)
+        };
+        Estimate {
+            t_sim,
+            seq,
+            status: self.status,
+            initialised: self.initialised,
+            position,
+            velocity,
+            covariance,
+            candidates: [Vec2::zeros(); 2],
+            n_candidates: 0,
+            chosen: None,
+            pick: Pick::None,
+            merged: false,
+            raw: None,
+            ranges_valid: 0,
+            ranges_used: 0,
+            used_mask: 0,
+            ranges_rejected: RangeRejectCounts::default(),
+            rejected_update: None,
+            crb_m: self.last.map_or(CRB_CAP_M, |e| e.crb_m),
+            coast_s: self.coast_s,
+        }
+    }
+}
+
+fn sane(v: Vec2) -> bool {
+    v.iter().all(|c| c.is_finite() && c.abs() <= MAX_COORD_M)
+}
+
+fn best_solution(sols: &[Option<Solution>]) -> Option<Solution> {
+    sols.iter()
+        .flatten()
+        .copied()
+        .min_by(|a, b| a.chi2.total_cmp(&b.chi2))
+}
+
+/// Floors the eigenvalues of a symmetric covariance at `floor` (m²).
+fn floor_cov(c: &Mat2, floor: f64) -> Mat2 {
+    let (l1, l2, v1) = crb::sym_eigen(c);
+    let v2 = Vec2::new(-v1.y, v1.x);
+    v1 * v1.transpose() * l1.max(floor) + v2 * v2.transpose() * l2.max(floor)
+}

@@ -1,0 +1,196 @@
+//! Perception configuration: one place for every default (DESIGN section 3).
+//! Each key is documented in the crate's README with its reason.
+
+use serde::{Deserialize, Serialize};
+
+/// Most robots (anchors) one [`crate::Perception`] accepts; robot ids are
+/// `0..n_robots_max` and must fit the 32-bit masks of an
+/// [`crate::Estimate`].
+pub const MAX_ROBOTS: usize = 32;
+
+/// How candidates are formed and disambiguated. `RegionTwoPhase` is ours;
+/// the others exist only for comparison (paper 4.1).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Region of plausibility (intersection of the `r ± kσ` annuli), the
+    /// two-phase filter (eq. 1 at start, eq. 2 afterwards), Gauss–Newton
+    /// multilateration with residual rejection for three or more robots.
+    #[default]
+    RegionTwoPhase,
+    /// Brittle baseline: plain intersection of the noisy circles (no
+    /// estimate when they do not meet), two-phase disambiguation, plain
+    /// least squares without residual rejection for three or more robots.
+    CircleIntersection,
+    /// Region candidates, but eq. 1 with the front vector at every step.
+    FrontVectorOnly,
+    /// Region candidates, but eq. 1 with the formation's instantaneous
+    /// velocity (finite difference of `p_mid`) as the front vector.
+    VelocityOnly,
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Config {
+    /// Candidate formation and disambiguation method.
+    pub method: Method,
+    /// Standard deviation of one 3D UWB range, metres.
+    pub sigma_m: f64,
+    /// Height of the tag above the anchors (Δz), metres.
+    pub dz_m: f64,
+    /// Half-width of each annulus in units of `sigma_m` (paper: 3σ).
+    pub buffer_sigmas: f64,
+    /// Longest plausible 3D range, metres; longer ones are rejected.
+    pub max_range_m: f64,
+    /// Coasting longer than this (sim time) turns `Coasting` into `Lost`.
+    pub coast_to_lost_s: f64,
+    /// White-acceleration power spectral density of the constant-velocity
+    /// Kalman filter, m²/s³.
+    pub accel_psd: f64,
+    /// Standard deviation of the velocity when the filter (re)starts, m/s.
+    pub init_velocity_std_mps: f64,
+    /// Largest normalised range residual (Baarda w-test) accepted by the
+    /// multilateration before a range is rejected as NLOS or faulty.
+    pub residual_threshold: f64,
+    /// A second multilateration solution is kept as a candidate only if its
+    /// χ² exceeds the best one by less than this.
+    pub ghost_chi2_margin: f64,
+    /// Two anchors closer than this give no usable pair geometry, metres.
+    pub min_baseline_m: f64,
+    /// Two mirrored candidates whose centroids are closer than this many
+    /// `sigma_m` are reported as one merged candidate on the robots' line.
+    pub merge_separation_sigmas: f64,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        Self {
+            method: Method::RegionTwoPhase,
+            sigma_m: 0.05,
+            dz_m: 0.6,
+            buffer_sigmas: 3.0,
+            max_range_m: 50.0,
+            coast_to_lost_s: 1.0,
+            accel_psd: 1.0,
+            init_velocity_std_mps: 1.5,
+            residual_threshold: 4.0,
+            ghost_chi2_margin: 16.0,
+            min_baseline_m: 0.05,
+            merge_separation_sigmas: 2.0,
+        }
+    }
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("{key} = {value} is invalid: {why}")]
+    Invalid {
+        key: &'static str,
+        value: f64,
+        why: &'static str,
+    },
+    #[error("n_robots_max = {0} is outside 1..={MAX_ROBOTS}")]
+    RobotCount(usize),
+}
+
+impl Config {
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let positive: [(&'static str, f64); 8] = [
+            ("sigma_m", self.sigma_m),
+            ("buffer_sigmas", self.buffer_sigmas),
+            ("max_range_m", self.max_range_m),
+            ("coast_to_lost_s", self.coast_to_lost_s),
+            ("accel_psd", self.accel_psd),
+            ("init_velocity_std_mps", self.init_velocity_std_mps),
+            ("residual_threshold", self.residual_threshold),
+            ("ghost_chi2_margin", self.ghost_chi2_margin),
+        ];
+        for (key, value) in positive {
+            if !(value.is_finite() && value > 0.0) {
+                return Err(ConfigError::Invalid {
+                    key,
+                    value,
+                    why: "must be finite and > 0",
+                });
+            }
+        }
+        let non_negative: [(&'static str, f64); 3] = [
+            ("dz_m", self.dz_m),
+            ("min_baseline_m", self.min_baseline_m),
+            ("merge_separation_sigmas", self.merge_separation_sigmas),
+        ];
+        for (key, value) in non_negative {
+            if !(value.is_finite() && value >= 0.0) {
+                return Err(ConfigError::Invalid {
+                    key,
+                    value,
+                    why: "must be finite and >= 0",
+                });
+            }
+        }
+        if self.max_range_m <= self.dz_m {
+            return Err(ConfigError::Invalid {
+                key: "max_range_m",
+                value: self.max_range_m,
+                why: "must exceed dz_m",
+            });
+        }
+        Ok(())
+    }
+
+    /// Half-width of an annulus in 3D range, metres (`kσ`).
+    pub fn buffer_m(&self) -> f64 {
+        self.buffer_sigmas * self.sigma_m
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn default_is_valid_and_round_trips_through_toml() {
+        let cfg = Config::default();
+        cfg.validate().unwrap();
+        let text = toml::to_string(&cfg).unwrap();
+        let back: Config = toml::from_str(&text).unwrap();
+        assert_eq!(back, cfg);
+        let partial: Config =
+            toml::from_str("sigma_m = 0.1\nmethod = \"front_vector_only\"").unwrap();
+        assert_eq!(partial.sigma_m, 0.1);
+        assert_eq!(partial.method, Method::FrontVectorOnly);
+        assert_eq!(partial.dz_m, 0.6);
+    }
+
+    #[test]
+    fn unknown_keys_and_bad_values_are_rejected() {
+        assert!(toml::from_str::<Config>("sigma = 0.1").is_err());
+        let bad = Config {
+            sigma_m: f64::NAN,
+            ..Config::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(ConfigError::Invalid { key: "sigma_m", .. })
+        ));
+        let bad = Config {
+            dz_m: -0.1,
+            ..Config::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(ConfigError::Invalid { key: "dz_m", .. })
+        ));
+        let bad = Config {
+            max_range_m: 0.5,
+            ..Config::default()
+        };
+        assert!(matches!(
+            bad.validate(),
+            Err(ConfigError::Invalid {
+                key: "max_range_m",
+                ..
+            })
+        ));
+    }
+}
