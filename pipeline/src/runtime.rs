@@ -306,6 +306,17 @@ impl Runtime {
         self.epoch
     }
 
+    /// Stage-specific numbers for `Health::detail` (for processes that run
+    /// their own loop, like the sim-driver).
+    pub fn set_detail(&mut self, a: u64, b: u64) {
+        self.detail = (a, b);
+    }
+
+    /// Handles pending `Control` requests (for processes with their own loop).
+    pub fn poll_control_requests(&mut self) {
+        self.poll_control();
+    }
+
     /// Runs until SIGINT/SIGTERM or a `Control` stop. `f` sees every newest
     /// valid input sample and every missed deadline.
     pub fn run<T: Message>(
@@ -456,14 +467,14 @@ impl Runtime {
         matches!(self.takeover_from, Some((from, false)) if seq >= from)
     }
 
-    fn maybe_publish_health(&mut self) -> Result<(), IpcError> {
+    pub fn maybe_publish_health(&mut self) -> Result<(), IpcError> {
         if self.last_health.elapsed() >= self.health_every {
             self.publish_health()?;
         }
         Ok(())
     }
 
-    fn publish_health(&mut self) -> Result<(), IpcError> {
+    pub fn publish_health(&mut self) -> Result<(), IpcError> {
         let dt = self.last_health.elapsed().as_secs_f64().max(1e-9);
         let rate = (self.stats.cycles - self.cycles_at_last_health) as f64 / dt;
         self.last_health = Instant::now();

@@ -1,1 +1,330 @@
-//! (filled next)
+//! What a run is judged by: ground truth against what the pipeline said,
+//! collected by the sim-driver (the only process that knows the truth) and
+//! written as `world.json` (metrics) and `trace.json` (per-frame, for plots).
+//! The launcher merges `world.json` with the stages' reports into
+//! `summary.json` (DESIGN section 7).
+
+use crate::world::World;
+use crate::Vec2;
+use serde::{Deserialize, Serialize};
+use tandem_pipeline::latency::{Latency, PercentileTable};
+use tandem_pipeline::{Alert, HumanChoice, HumanFix, PlannerStatus, FIX_OK};
+
+/// One frame of the trace.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct FrameRecord {
+    pub t: f64,
+    pub human: [f64; 2],
+    pub center: [f64; 2],
+    pub robots: Vec<[f64; 2]>,
+    /// Filled when the `HumanFix` of this frame arrives.
+    pub estimate: Option<[f64; 2]>,
+    pub ghost: Option<[f64; 2]>,
+    pub fix_status: Option<u32>,
+    pub fix_error_m: Option<f64>,
+    pub cost: Option<f64>,
+    pub solve_us: Option<f64>,
+    /// Supervisor protocol state when the frame was published.
+    pub state: u32,
+    pub braking: bool,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct TriggerRecord {
+    pub kind: String,
+    pub t_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct AlertRecord {
+    pub id: u64,
+    pub kind: String,
+    pub text: String,
+    pub t_s: f64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct ChoiceRecord {
+    pub alert_id: u64,
+    pub choice: String,
+    pub t_s: f64,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct PerceptionSummary {
+    pub samples: u64,
+    pub rmse_m: f64,
+    pub p95_m: f64,
+    /// Frames with no estimate from a valid region (coasting or lost).
+    pub failures: u64,
+    /// Frames where the rejected candidate was nearer the truth.
+    pub ghost_picks: u64,
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct LatencySummary {
+    pub count: u64,
+    pub p50: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl LatencySummary {
+    /// From a nanosecond table to microseconds.
+    pub fn from_ns(t: &PercentileTable) -> Self {
+        let us = |v: u64| v as f64 / 1000.0;
+        Self {
+            count: t.count,
+            p50: us(t.p50),
+            p99: us(t.p99),
+            p999: us(t.p999),
+            max: us(t.max),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct PlannerSummary {
+    pub solves: u64,
+    pub fallbacks: u64,
+    pub failures: u64,
+    pub solve_us: LatencySummary,
+}
+
+/// The sim-driver's part of `summary.json`.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct WorldSummary {
+    pub scenario: String,
+    pub seed: u64,
+    pub sim_time_s: f64,
+    pub cycles: u64,
+    pub task_completed: bool,
+    pub completion_time_s: Option<f64>,
+    /// Collision episodes (rising edges) of any kind.
+    pub collisions: u64,
+    pub collision_frames: u64,
+    /// Minimum distance between the formation centre and the person.
+    pub min_human_distance_m: f64,
+    /// Minimum clearance between the formation footprint and the person.
+    pub min_footprint_clearance_m: f64,
+    pub max_separation_m: f64,
+    pub final_separation_m: f64,
+    pub time_stuck_s: f64,
+    pub stuck: bool,
+    pub perception: PerceptionSummary,
+    pub triggers: Vec<TriggerRecord>,
+    pub alerts: Vec<AlertRecord>,
+    pub choices: Vec<ChoiceRecord>,
+    /// Ticks at which the command of the previous frame had not arrived.
+    pub command_late: u64,
+    /// Ticks at which the newest command was older than `command_timeout`
+    /// (the robots braked).
+    pub command_stale: u64,
+    /// Largest change of a robot's commanded velocity between two frames
+    /// (m/s), to check that swaps do not make the trajectory jump.
+    pub max_command_step_mps: f64,
+    pub e2e_latency_us: LatencySummary,
+    pub planner: PlannerSummary,
+}
+
+pub fn trigger_name(kind: u32) -> &'static str {
+    match kind {
+        tandem_pipeline::TRIGGER_D_COST => "D_cost",
+        tandem_pipeline::TRIGGER_D_PROG => "D_prog",
+        tandem_pipeline::TRIGGER_D_GAP => "D_gap",
+        _ => "unknown",
+    }
+}
+
+pub fn choice_name(c: u32) -> &'static str {
+    match c {
+        tandem_pipeline::CHOICE_WAIT => "wait",
+        tandem_pipeline::CHOICE_REDIRECT => "redirect",
+        tandem_pipeline::CHOICE_ROLE_REVERSAL => "role-reversal",
+        _ => "unknown",
+    }
+}
+
+pub struct Recorder {
+    pub frames: Vec<FrameRecord>,
+    pub summary: WorldSummary,
+    errors: Vec<f64>,
+    pub e2e: Latency,
+    pub solve: Latency,
+    in_contact: bool,
+    stuck_run_s: f64,
+    last_command: Option<Vec<Vec2>>,
+}
+
+impl Recorder {
+    pub fn new(scenario: &str, seed: u64) -> Self {
+        Self {
+            frames: Vec::new(),
+            summary: WorldSummary {
+                scenario: scenario.to_string(),
+                seed,
+                min_human_distance_m: f64::INFINITY,
+                min_footprint_clearance_m: f64::INFINITY,
+                ..WorldSummary::default()
+            },
+            errors: Vec::new(),
+            e2e: Latency::new("e2e"),
+            solve: Latency::new("planner.solve"),
+            in_contact: false,
+            stuck_run_s: 0.0,
+            last_command: None,
+        }
+    }
+
+    /// Records the world right after frame `k` was measured.
+    pub fn frame(&mut self, w: &World, state: u32, braking: bool) {
+        let c = w.center();
+        let h = w.person.position;
+        self.frames.push(FrameRecord {
+            t: w.t,
+            human: [h.x, h.y],
+            center: [c.x, c.y],
+            robots: w.robots.iter().map(|r| [r.position.x, r.position.y]).collect(),
+            state,
+            braking,
+            ..FrameRecord::default()
+        });
+        let s = &mut self.summary;
+        s.cycles = w.k + 1;
+        s.sim_time_s = w.t;
+        let sep = (c - h).norm();
+        s.min_human_distance_m = s.min_human_distance_m.min(sep);
+        s.min_footprint_clearance_m = s.min_footprint_clearance_m.min(w.team_person_distance());
+        s.max_separation_m = s.max_separation_m.max(sep);
+        s.final_separation_m = sep;
+        let contact = w.contact().any();
+        if contact {
+            s.collision_frames += 1;
+            if !self.in_contact {
+                s.collisions += 1;
+            }
+        }
+        self.in_contact = contact;
+        // Motion is needed while the person walks or the team is far away.
+        let task = &w.scenario.task;
+        let needs_motion = w.person.velocity.norm() > 0.1 || sep > task.done_distance_m;
+        if needs_motion && w.center_velocity().norm() < task.stuck_speed_mps {
+            s.time_stuck_s += w.dt;
+            self.stuck_run_s += w.dt;
+        } else {
+            self.stuck_run_s = 0.0;
+        }
+        if !s.task_completed && w.person.arrived() && sep <= task.done_distance_m {
+            s.task_completed = true;
+            s.completion_time_s = Some(w.t);
+        }
+    }
+
+    /// A command was applied at a tick; `age` in frames.
+    pub fn command(&mut self, velocities: &[Vec2], age: u64, stale_after: u64) {
+        if age > 1 {
+            self.summary.command_late += 1;
+        }
+        if age > stale_after {
+            self.summary.command_stale += 1;
+        }
+        if let Some(prev) = &self.last_command {
+            for (a, b) in prev.iter().zip(velocities) {
+                self.summary.max_command_step_mps = self.summary.max_command_step_mps.max((a - b).norm());
+            }
+        }
+        self.last_command = Some(velocities.to_vec());
+    }
+
+    /// No command was usable at a tick (counted as stale).
+    pub fn no_command(&mut self) {
+        self.summary.command_late += 1;
+        self.summary.command_stale += 1;
+    }
+
+    pub fn fix(&mut self, fix: &HumanFix) {
+        let Some(f) = self.frames.get_mut(fix.header.seq as usize) else { return };
+        let truth = Vec2::new(f.human[0], f.human[1]);
+        let p = Vec2::new(fix.position[0], fix.position[1]);
+        if !(p.x.is_finite() && p.y.is_finite()) {
+            return;
+        }
+        let e = (p - truth).norm();
+        f.estimate = Some(fix.position);
+        f.fix_status = Some(fix.status);
+        f.fix_error_m = Some(e);
+        self.errors.push(e);
+        let ps = &mut self.summary.perception;
+        ps.samples += 1;
+        if fix.status != FIX_OK {
+            ps.failures += 1;
+        }
+        if fix.n_candidates == 2 {
+            let chosen = fix.chosen.min(1) as usize;
+            let a = Vec2::new(fix.candidates[chosen][0], fix.candidates[chosen][1]);
+            let b = Vec2::new(fix.candidates[1 - chosen][0], fix.candidates[1 - chosen][1]);
+            f.ghost = Some([b.x, b.y]);
+            // Only distinct candidates can be a wrong pick.
+            if (a - b).norm() > 0.3 && (b - truth).norm() < (a - truth).norm() {
+                ps.ghost_picks += 1;
+            }
+        }
+    }
+
+    pub fn planner(&mut self, st: &PlannerStatus) {
+        let p = &mut self.summary.planner;
+        p.solves += 1;
+        p.fallbacks += st.fallback as u64;
+        p.failures += st.failure as u64;
+        self.solve.record_ns((st.solve_us * 1000.0).max(1.0) as u64);
+        if let Some(f) = self.frames.get_mut(st.header.seq as usize) {
+            f.cost = Some(st.cost_total);
+            f.solve_us = Some(st.solve_us);
+        }
+    }
+
+    pub fn alert(&mut self, a: &Alert) {
+        let kind = trigger_name(a.trigger).to_string();
+        self.summary.triggers.push(TriggerRecord {
+            kind: kind.clone(),
+            t_s: a.header.t_sim,
+        });
+        self.summary.alerts.push(AlertRecord {
+            id: a.id,
+            kind,
+            text: a.text().to_string(),
+            t_s: a.header.t_sim,
+        });
+    }
+
+    pub fn choice(&mut self, c: &HumanChoice) {
+        self.summary.choices.push(ChoiceRecord {
+            alert_id: c.alert_id,
+            choice: choice_name(c.choice).to_string(),
+            t_s: c.header.t_sim,
+        });
+    }
+
+    /// Final numbers; call once at the end.
+    pub fn finish(&mut self, w: &World) -> &WorldSummary {
+        let s = &mut self.summary;
+        s.stuck = !s.task_completed && self.stuck_run_s >= w.scenario.task.stuck_after_s;
+        if !s.min_human_distance_m.is_finite() {
+            s.min_human_distance_m = 0.0;
+        }
+        if !s.min_footprint_clearance_m.is_finite() {
+            s.min_footprint_clearance_m = 0.0;
+        }
+        let n = self.errors.len();
+        if n > 0 {
+            s.perception.rmse_m = (self.errors.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
+            let mut sorted = self.errors.clone();
+            sorted.sort_by(f64::total_cmp);
+            s.perception.p95_m = sorted[((n as f64 * 0.95) as usize).min(n - 1)];
+        }
+        s.e2e_latency_us = LatencySummary::from_ns(&self.e2e.table());
+        s.planner.solve_us = LatencySummary::from_ns(&self.solve.table());
+        &self.summary
+    }
+}
