@@ -1,1 +1,622 @@
-//! planner (in progress)
+//! The planner: stochastic MPC of DESIGN section 5 (paper 2.3) and the
+//! deterministic baseline, solved by a custom SQP on faer.
+//!
+//! Files, split like Clarabel's solver:
+//! - `config`: the [`Config`] (README table);
+//! - `problem`: OCP data, obstacles, the borrowed particle [`Tube`];
+//! - `smd`: signed minimum distance capsule–obstacle (eq. 8) with gradients;
+//! - `linearisation`: cost terms, gradient, Gauss–Newton Hessian with the
+//!   risk curvature clipped per 2×2 block, linearised constraints;
+//! - `qp`: the project's dense primal-dual interior-point QP solver;
+//! - `line_search`: l1 merit backtracking;
+//! - `sqp`: the iteration loop, KKT test, budgets;
+//! - `fallback`: Clarabel on the sparse subproblem, braking;
+//! - `status`: what a solve reports;
+//! - `reference`: modes (follow, wait, track, lead) and `p_ref`;
+//! - `instance`: JSON instances.
+
+pub mod config;
+pub mod fallback;
+pub mod instance;
+pub mod line_search;
+pub mod linearisation;
+pub mod problem;
+pub mod qp;
+pub mod reference;
+pub mod smd;
+pub mod sqp;
+pub mod status;
+
+pub use config::{Config, ConfigError, Controller, Tolerances, Weights};
+pub use instance::{Instance, InstanceError, InstanceSolution, InstanceWeights};
+pub use problem::{Obstacle, Tube};
+pub use reference::Mode;
+pub use status::{CostTerms, Failure, QpBackend, SolveStatus};
+
+use fallback::braking_plan;
+use linearisation::com_of;
+use problem::{integrate, var, wall_boxes, CostWeights, Problem};
+use reference::{fill_reference, ReferenceInput};
+use serde::{Deserialize, Serialize};
+use sqp::{Sqp, SqpSettings};
+use std::time::Instant;
+pub use tandem_map::{Map, Vec2};
+
+/// Obstacles (input + map shapes + 4 walls) the planner holds without
+/// reallocating; more are accepted but grow the buffers once.
+pub const OBSTACLE_CAPACITY: usize = 64;
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PlanError {
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    #[error("{what}: got {got}, expected {expected}")]
+    Dimension {
+        what: &'static str,
+        expected: usize,
+        got: usize,
+    },
+    #[error("{0} holds a non-finite value")]
+    NotFinite(&'static str),
+    #[error(transparent)]
+    Instance(#[from] InstanceError),
+}
+
+/// One planning cycle's input; everything is borrowed.
+#[derive(Clone, Copy, Debug)]
+pub struct PlanInput<'a> {
+    /// Sim time of the sensor frame, seconds (drives the warm-start shift).
+    pub t_sim: f64,
+    /// Robot centres now.
+    pub positions: &'a [Vec2],
+    /// Measured robot velocities (cold-start guess).
+    pub velocities: &'a [Vec2],
+    /// Last applied command `u_{−1}`, one per robot.
+    pub u_prev: &'a [Vec2],
+    /// Forecast particles, `tube[k*m + i]` = particle i at step k+1.
+    pub tube: &'a [[f32; 2]],
+    pub m: usize,
+    /// Forecast mean per step (H entries); empty: computed from the tube.
+    pub mean: &'a [[f32; 2]],
+    pub human_position: Vec2,
+    pub human_velocity: Vec2,
+    /// Sensed obstacles (moving ones with their velocity).
+    pub obstacles: &'a [Obstacle],
+    /// Static map: its shapes and walls are obstacles too.
+    pub map: &'a Map,
+    /// Ignored by the baseline controller.
+    pub mode: &'a Mode,
+    /// Optional wall-clock budget; `None` = iteration cap only.
+    pub deadline: Option<Instant>,
+}
+
+/// The plan.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlanOutput {
+    /// First step's velocity per robot: the command to apply.
+    pub u0: Vec<Vec2>,
+    /// Whole plan, `u[k*N + i]`.
+    pub u: Vec<Vec2>,
+    /// Predicted formation centre at steps 1..=H.
+    pub com: Vec<Vec2>,
+    /// The reference `p_ref(1..H)` used.
+    pub reference: Vec<Vec2>,
+    pub status: SolveStatus,
+}
+
+/// A plan handed to a replacement planner process (`tandem swap`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct WarmStart {
+    pub t_sim: f64,
+    pub n_robots: usize,
+    pub horizon: usize,
+    /// `u[k*N + i]`.
+    pub u: Vec<[f64; 2]>,
+}
+
+/// Result of solving an [`Instance`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct InstanceResult {
+    pub solution: InstanceSolution,
+    pub status: SolveStatus,
+}
+
+/// The planner: owns every buffer; `plan` allocates nothing once warm
+/// (unless more than [`OBSTACLE_CAPACITY`] obstacles arrive).
+pub struct Planner {
+    cfg: Config,
+    n_robots: usize,
+    horizon: usize,
+    problem: Problem,
+    sqp: Sqp,
+    output: PlanOutput,
+    prediction: Vec<Vec2>,
+    warm: Vec<Vec2>,
+    warm_t: Option<f64>,
+    instance_tube: Vec<[f32; 2]>,
+}
+
+impl Planner {
+    /// `horizon` overrides `cfg.horizon`.
+    pub fn new(cfg: Config, n_robots: usize, horizon: usize) -> Result<Self, PlanError> {
+        let mut cfg = cfg;
+        cfg.horizon = horizon;
+        cfg.validate()?;
+        if !(1..=16).contains(&n_robots) {
+            return Err(PlanError::Dimension {
+                what: "n_robots (1..=16)",
+                expected: 2,
+                got: n_robots,
+            });
+        }
+        let z = Vec2::zeros();
+        Ok(Self {
+            problem: Problem::new(n_robots, horizon, OBSTACLE_CAPACITY),
+            sqp: Sqp::new(n_robots, horizon, OBSTACLE_CAPACITY, cfg.polygon_sides),
+            output: PlanOutput {
+                u0: vec![z; n_robots],
+                u: vec![z; n_robots * horizon],
+                com: vec![z; horizon],
+                reference: vec![z; horizon],
+                status: SolveStatus::default(),
+            },
+            prediction: vec![z; horizon],
+            warm: vec![z; n_robots * horizon],
+            warm_t: None,
+            instance_tube: Vec::new(),
+            cfg,
+            n_robots,
+            horizon,
+        })
+    }
+
+    pub fn config(&self) -> &Config {
+        &self.cfg
+    }
+
+    /// The last output (also returned by `plan`).
+    pub fn output(&self) -> &PlanOutput {
+        &self.output
+    }
+
+    fn settings(&self, backend: QpBackend, deadline: Option<Instant>) -> SqpSettings {
+        let t = &self.cfg.tolerances;
+        SqpSettings {
+            max_iterations: self.cfg.sqp_max_iterations,
+            qp_max_iterations: self.cfg.qp_max_iterations,
+            kkt_tol: t.kkt,
+            feasibility_tol: t.feasibility,
+            step_tol: t.step,
+            qp_tol: t.qp,
+            accept_violation: t.accept_violation_m,
+            activation: self.cfg.obstacle_activation_m,
+            backend,
+            deadline,
+        }
+    }
+
+    fn check_input(&self, input: &PlanInput<'_>) -> Result<(), PlanError> {
+        let (n, h) = (self.n_robots, self.horizon);
+        let dim = |what, expected, got| {
+            if expected == got {
+                Ok(())
+            } else {
+                Err(PlanError::Dimension {
+                    what,
+                    expected,
+                    got,
+                })
+            }
+        };
+        dim("positions", n, input.positions.len())?;
+        dim("velocities", n, input.velocities.len())?;
+        dim("u_prev", n, input.u_prev.len())?;
+        dim("tube (H*m)", h * input.m, input.tube.len())?;
+        if !input.mean.is_empty() {
+            dim("mean", h, input.mean.len())?;
+        }
+        let fin = |v: &[Vec2]| v.iter().all(|p| p.x.is_finite() && p.y.is_finite());
+        let fin32 = |v: &[[f32; 2]]| v.iter().all(|p| p[0].is_finite() && p[1].is_finite());
+        for (what, v) in [
+            ("positions", input.positions),
+            ("velocities", input.velocities),
+            ("u_prev", input.u_prev),
+        ] {
+            if !fin(v) {
+                return Err(PlanError::NotFinite(what));
+            }
+        }
+        if !fin32(input.tube) || !fin32(input.mean) {
+            return Err(PlanError::NotFinite("tube or mean"));
+        }
+        if !fin(&[input.human_position, input.human_velocity]) || !input.t_sim.is_finite() {
+            return Err(PlanError::NotFinite("human state or t_sim"));
+        }
+        if !input.obstacles.iter().all(|o| o.is_finite()) {
+            return Err(PlanError::NotFinite("obstacles"));
+        }
+        if input.map.validate().is_err() {
+            return Err(PlanError::NotFinite("map"));
+        }
+        if let Mode::Wait { target } = input.mode {
+            if !fin(&[*target]) {
+                return Err(PlanError::NotFinite("mode target"));
+            }
+        }
+        if let Mode::Track { path } | Mode::Lead { path } = input.mode {
+            if !fin(path) {
+                return Err(PlanError::NotFinite("mode path"));
+            }
+        }
+        Ok(())
+    }
+
+    fn base_weights(&self, w_track: f64) -> CostWeights {
+        let w = &self.cfg.weights;
+        CostWeights {
+            w_u: w.w_u,
+            w_rate: w.w_rate,
+            w_track,
+            w_f: w.w_f,
+            q_risk: if self.cfg.controller == Controller::Baseline {
+                0.0
+            } else {
+                w.q_risk
+            },
+            r_total: self.cfg.r_total_m,
+            hinge_eps: self.cfg.hinge_eps,
+        }
+    }
+
+    /// One planning cycle. Bad input returns an error (the caller brakes);
+    /// a plan the solvers cannot make feasible returns a braking plan with
+    /// `status.failure` set. Never returns NaN.
+    pub fn plan(&mut self, input: &PlanInput<'_>) -> Result<&PlanOutput, PlanError> {
+        let start = Instant::now();
+        self.check_input(input)?;
+        let (n, h) = (self.n_robots, self.horizon);
+        let baseline = self.cfg.controller == Controller::Baseline;
+        let dt = self.cfg.dt_s;
+
+        // Human prediction: forecast mean (S-MPC) or constant velocity (baseline).
+        for k in 0..h {
+            self.prediction[k] = if baseline || (input.mean.is_empty() && input.m == 0) {
+                input.human_position + input.human_velocity * (dt * (k + 1) as f64)
+            } else if !input.mean.is_empty() {
+                Vec2::new(input.mean[k][0] as f64, input.mean[k][1] as f64)
+            } else {
+                let s = &input.tube[k * input.m..(k + 1) * input.m];
+                let sum = s.iter().fold(Vec2::zeros(), |a, p| {
+                    a + Vec2::new(p[0] as f64, p[1] as f64)
+                });
+                sum / input.m as f64
+            };
+        }
+        let com = com_of(input.positions);
+        let bar = input.positions[n - 1] - input.positions[0];
+        let follow = Mode::Follow;
+        let mode = if baseline { &follow } else { input.mode };
+        let ref_in = ReferenceInput {
+            com,
+            bar,
+            human_position: input.human_position,
+            human_velocity: input.human_velocity,
+            prediction: &self.prediction,
+        };
+        let prob = &mut self.problem;
+        let w_track = fill_reference(
+            &self.cfg,
+            mode,
+            &ref_in,
+            &mut prob.reference,
+            &mut prob.formation_offset,
+        );
+        prob.weights = {
+            let w = &self.cfg.weights;
+            CostWeights {
+                w_u: w.w_u,
+                w_rate: w.w_rate,
+                w_track,
+                w_f: w.w_f,
+                q_risk: if baseline { 0.0 } else { w.q_risk },
+                r_total: self.cfg.r_total_m,
+                hinge_eps: self.cfg.hinge_eps,
+            }
+        };
+        prob.dt = dt;
+        prob.p0.copy_from_slice(input.positions);
+        prob.u_prev.copy_from_slice(input.u_prev);
+        prob.v_max = self.cfg.v_max_mps;
+        prob.a_max = self.cfg.a_max_mps2;
+        prob.robot_radius = self.cfg.robot_radius_m;
+        prob.margin = self.cfg.obstacle_margin_m;
+        prob.obstacles.clear();
+        prob.obstacles.extend_from_slice(input.obstacles);
+        prob.obstacles
+            .extend(input.map.obstacles.iter().map(Obstacle::from_shape));
+        prob.obstacles.extend(wall_boxes(input.map));
+        prob.hard_human_constraint = baseline;
+        prob.human_cv.copy_from_slice(&self.prediction);
+
+        // Warm start: the previous plan shifted by the elapsed sim time
+        // (interpolated, the pipeline runs faster than the model step).
+        let shift = self.warm_t.map(|t0| (input.t_sim - t0) / dt);
+        match shift {
+            Some(s) if (0.0..h as f64).contains(&s) => {
+                for k in 0..h {
+                    let f = k as f64 + s;
+                    let j = (f.floor() as usize).min(h - 1);
+                    let j1 = (j + 1).min(h - 1);
+                    let a = f - j as f64;
+                    for i in 0..n {
+                        let v = self.warm[j * n + i] * (1.0 - a.min(1.0))
+                            + self.warm[j1 * n + i] * a.min(1.0);
+                        let x = var(n, k, i);
+                        self.sqp.u[x] = v.x;
+                        self.sqp.u[x + 1] = v.y;
+                    }
+                }
+            }
+            _ => {
+                for k in 0..h {
+                    for i in 0..n {
+                        let x = var(n, k, i);
+                        self.sqp.u[x] = input.velocities[i].x;
+                        self.sqp.u[x + 1] = input.velocities[i].y;
+                    }
+                }
+            }
+        }
+
+        let tube = Tube {
+            data: if baseline { &[] } else { input.tube },
+            m: if baseline { 0 } else { input.m },
+        };
+        let settings = self.settings(QpBackend::Dense, input.deadline);
+        let mut status = self.sqp.solve(&self.problem, tube, &settings);
+        self.finish(&mut status, tube);
+        if status.failure.is_none() {
+            self.warm.copy_from_slice(&self.output.u);
+            self.warm_t = Some(input.t_sim);
+        } else {
+            self.warm_t = None;
+        }
+        status.solve_us = start.elapsed().as_micros() as u64;
+        self.output.status = status;
+        self.output
+            .reference
+            .copy_from_slice(&self.problem.reference);
+        Ok(&self.output)
+    }
+
+    /// Copies the SQP result into the output, or the braking plan on failure.
+    fn finish(&mut self, status: &mut SolveStatus, tube: Tube<'_>) {
+        let (n, h) = (self.n_robots, self.horizon);
+        if status.failure.is_none() {
+            for k in 0..h {
+                for i in 0..n {
+                    let x = var(n, k, i);
+                    self.output.u[k * n + i] = Vec2::new(self.sqp.u[x], self.sqp.u[x + 1]);
+                }
+            }
+        } else {
+            braking_plan(
+                &self.problem.u_prev,
+                self.problem.a_max,
+                self.problem.dt,
+                h,
+                &mut self.output.u,
+            );
+            for k in 0..h {
+                for i in 0..n {
+                    let x = var(n, k, i);
+                    self.sqp.u[x] = self.output.u[k * n + i].x;
+                    self.sqp.u[x + 1] = self.output.u[k * n + i].y;
+                }
+            }
+            status.cost = linearisation::Linearisation::cost(
+                &self.problem,
+                tube,
+                &self.sqp.u,
+                &mut self.sqp.lin.pos,
+            );
+            if !status.cost.total.is_finite() {
+                status.cost = CostTerms::default();
+            }
+        }
+        integrate(&self.problem, &self.sqp.u, &mut self.sqp.lin.pos);
+        for k in 0..h {
+            self.output.com[k] = com_of(&self.sqp.lin.pos[k * n..(k + 1) * n]);
+        }
+        self.output.u0.copy_from_slice(&self.output.u[..n]);
+    }
+
+    /// The current warm start, for a replacement process.
+    pub fn export_warm_start(&self) -> Option<WarmStart> {
+        self.warm_t.map(|t_sim| WarmStart {
+            t_sim,
+            n_robots: self.n_robots,
+            horizon: self.horizon,
+            u: self.warm.iter().map(|v| [v.x, v.y]).collect(),
+        })
+    }
+
+    pub fn import_warm_start(&mut self, ws: &WarmStart) -> Result<(), PlanError> {
+        if ws.n_robots != self.n_robots
+            || ws.horizon != self.horizon
+            || ws.u.len() != self.warm.len()
+        {
+            return Err(PlanError::Dimension {
+                what: "warm start",
+                expected: self.warm.len(),
+                got: ws.u.len(),
+            });
+        }
+        if !ws.t_sim.is_finite() || !ws.u.iter().all(|v| v[0].is_finite() && v[1].is_finite()) {
+            return Err(PlanError::NotFinite("warm start"));
+        }
+        for (w, v) in self.warm.iter_mut().zip(&ws.u) {
+            *w = Vec2::new(v[0], v[1]);
+        }
+        self.warm_t = Some(ws.t_sim);
+        Ok(())
+    }
+
+    /// The last planned problem as an instance (with its solution), given
+    /// the tube it was planned with. Allocates; for recording and benches.
+    pub fn export_instance(&self, tube: &[[f32; 2]], m: usize) -> Instance {
+        let p = &self.problem;
+        let (n, h) = (self.n_robots, self.horizon);
+        let a = |v: &Vec2| [v.x, v.y];
+        let s = &self.output.status;
+        Instance {
+            dt: p.dt,
+            horizon: h,
+            robot_radius: p.robot_radius,
+            v_max: p.v_max,
+            a_max: p.a_max,
+            positions: p.p0.iter().map(a).collect(),
+            u_prev: p.u_prev.iter().map(a).collect(),
+            reference: p.reference.iter().map(a).collect(),
+            formation_offset: p.formation_offset.iter().map(a).collect(),
+            particles: (0..h)
+                .map(|k| {
+                    tube.get(k * m..(k + 1) * m)
+                        .unwrap_or(&[])
+                        .iter()
+                        .map(|q| [q[0] as f64, q[1] as f64])
+                        .collect()
+                })
+                .collect(),
+            obstacles: p.obstacles.clone(),
+            weights: InstanceWeights {
+                w_u: p.weights.w_u,
+                w_rate: p.weights.w_rate,
+                w_e: p.weights.w_track,
+                w_f: p.weights.w_f,
+                q_risk: p.weights.q_risk,
+                r_total: p.weights.r_total,
+                hinge_eps: p.weights.hinge_eps,
+            },
+            solution: Some(InstanceSolution {
+                u: (0..h)
+                    .map(|k| (0..n).map(|i| a(&self.output.u[k * n + i])).collect())
+                    .collect(),
+                cost: s.cost.total,
+                iterations: s.sqp_iterations,
+                solve_us: s.solve_us,
+                converged: s.converged,
+            }),
+        }
+    }
+
+    /// Solves an instance from a cold start (`u = u_prev` held) with the
+    /// chosen QP backend. Sizes must match this planner's. The instance's
+    /// own dt, limits, radius and weights are used; margin, polygon,
+    /// tolerances and budgets come from the config. With the baseline
+    /// controller the per-step particle mean stands for the human.
+    pub fn solve_instance(
+        &mut self,
+        inst: &Instance,
+        backend: QpBackend,
+    ) -> Result<InstanceResult, PlanError> {
+        let start = Instant::now();
+        inst.validate()?;
+        let (n, h) = (self.n_robots, self.horizon);
+        if inst.n_robots() != n || inst.horizon != h {
+            return Err(PlanError::Dimension {
+                what: "instance robots*horizon",
+                expected: n * h,
+                got: inst.n_robots() * inst.horizon,
+            });
+        }
+        let baseline = self.cfg.controller == Controller::Baseline;
+        let m = inst.m();
+        self.instance_tube.clear();
+        for step in &inst.particles {
+            self.instance_tube
+                .extend(step.iter().map(|p| [p[0] as f32, p[1] as f32]));
+        }
+        let v = |p: &[f64; 2]| Vec2::new(p[0], p[1]);
+        let w = &inst.weights;
+        let mut weights = self.base_weights(w.w_e);
+        weights.w_u = w.w_u;
+        weights.w_rate = w.w_rate;
+        weights.w_f = w.w_f;
+        weights.q_risk = if baseline { 0.0 } else { w.q_risk };
+        weights.r_total = w.r_total;
+        weights.hinge_eps = w.hinge_eps;
+        let prob = &mut self.problem;
+        prob.weights = weights;
+        prob.dt = inst.dt;
+        prob.v_max = inst.v_max;
+        prob.a_max = inst.a_max;
+        prob.robot_radius = inst.robot_radius;
+        prob.margin = self.cfg.obstacle_margin_m;
+        for i in 0..n {
+            prob.p0[i] = v(&inst.positions[i]);
+            prob.u_prev[i] = v(&inst.u_prev[i]);
+        }
+        for k in 0..h {
+            prob.reference[k] = v(&inst.reference[k]);
+            prob.formation_offset[k] = v(&inst.formation_offset[k]);
+            let mean = inst.particles[k]
+                .iter()
+                .fold(Vec2::zeros(), |a, p| a + v(p));
+            prob.human_cv[k] = if m > 0 {
+                mean / m as f64
+            } else {
+                Vec2::new(1e6, 1e6)
+            };
+        }
+        prob.hard_human_constraint = baseline && m > 0;
+        prob.obstacles.clear();
+        prob.obstacles.extend_from_slice(&inst.obstacles);
+        for k in 0..h {
+            for i in 0..n {
+                let x = var(n, k, i);
+                self.sqp.u[x] = prob.u_prev[i].x;
+                self.sqp.u[x + 1] = prob.u_prev[i].y;
+            }
+        }
+        let tube_data = std::mem::take(&mut self.instance_tube);
+        let tube = Tube {
+            data: if baseline { &[] } else { &tube_data },
+            m: if baseline { 0 } else { m },
+        };
+        let settings = self.settings(backend, None);
+        let mut status = self.sqp.solve(&self.problem, tube, &settings);
+        self.finish(&mut status, tube);
+        self.instance_tube = tube_data;
+        status.solve_us = start.elapsed().as_micros() as u64;
+        self.output.status = status;
+        let solution = InstanceSolution {
+            u: (0..h)
+                .map(|k| {
+                    (0..n)
+                        .map(|i| [self.output.u[k * n + i].x, self.output.u[k * n + i].y])
+                        .collect()
+                })
+                .collect(),
+            cost: status.cost.total,
+            iterations: status.sqp_iterations,
+            solve_us: status.solve_us,
+            converged: status.converged,
+        };
+        Ok(InstanceResult { solution, status })
+    }
+}
+
+/// Solves `inst` with a planner sized for it (allocates; benches and tools).
+pub fn solve_instance(
+    cfg: &Config,
+    inst: &Instance,
+    backend: QpBackend,
+) -> Result<InstanceResult, PlanError> {
+    inst.validate()?;
+    let mut planner = Planner::new(cfg.clone(), inst.n_robots(), inst.horizon)?;
+    planner.solve_instance(inst, backend)
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,802 @@
+//! Cost, gradient, Gauss–Newton Hessian and linearised constraints of the
+//! OCP at an iterate `ū` (DESIGN section 5).
+//!
+//! Every cost term except effort and rate depends on positions only, and the
+//! position at step k+1 is `p0 + dt Σ_{j≤k} u(j)`. A position-space block
+//! `W_k` therefore enters the condensed Hessian as
+//! `H[(j,·),(l,·)] += dt² Σ_{k ≥ max(j,l)} W_k`, which [`scatter_suffix`]
+//! computes with suffix sums in O(H² (2N)²) instead of forming the dense
+//! integration matrix.
+
+use crate::problem::{integrate, var, Problem, Tube};
+use crate::smd::capsule_smd;
+use crate::status::CostTerms;
+use tandem_map::Vec2;
+
+/// The C¹ smoothed hinge `φ_ε` and its first two derivatives.
+///
+/// The paper's `max(0, z)` has a kink at z = 0: a Newton-type method whose
+/// iterate sits near the kink with many particles at distance ≈ R_total sees
+/// the gradient jump between iterations and cycles (IPOPT failed on 47 of 60
+/// solves, notes/solver-crates.md). `φ_ε` is 0 for z ≤ 0, `z²/(2ε)` on
+/// (0, ε) and `z − ε/2` beyond: continuous slope, bounded curvature `1/ε`.
+#[inline]
+pub fn hinge(z: f64, eps: f64) -> (f64, f64, f64) {
+    if z <= 0.0 {
+        (0.0, 0.0, 0.0)
+    } else if z < eps {
+        (z * z / (2.0 * eps), z / eps, 1.0 / eps)
+    } else {
+        (z - eps / 2.0, 1.0, 0.0)
+    }
+}
+
+/// Projects a symmetric 2×2 `[a b; b c]` onto the PSD cone (eigenvalues
+/// clipped at zero): the Gauss–Newton treatment of the risk term, whose exact
+/// Hessian `φ'' 4 d dᵀ − 2 φ' I` is indefinite inside the radius.
+pub fn clip_psd(m: [f64; 3]) -> [f64; 3] {
+    let [a, b, c] = m;
+    let half_tr = 0.5 * (a + c);
+    let r = (0.25 * (a - c) * (a - c) + b * b).sqrt();
+    let (l1, l2) = (half_tr + r, half_tr - r);
+    if l2 >= 0.0 {
+        return m;
+    }
+    if l1 <= 0.0 {
+        return [0.0; 3];
+    }
+    // Keep the positive eigenpair only.
+    let v = if b.abs() > 1e-300 {
+        Vec2::new(l1 - c, b)
+    } else if a >= c {
+        Vec2::new(1.0, 0.0)
+    } else {
+        Vec2::new(0.0, 1.0)
+    };
+    let v = v / v.norm();
+    [l1 * v.x * v.x, l1 * v.x * v.y, l1 * v.y * v.y]
+}
+
+/// Identifies a position-space constraint: obstacle `o` at step `k`, or the
+/// baseline's human-distance constraint at step `k` (`o == usize::MAX`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct RowId {
+    pub o: usize,
+    pub k: usize,
+}
+
+pub const HUMAN: usize = usize::MAX;
+
+/// The inscribed regular polygon replacing the speed and acceleration
+/// discs: `a_f · v ≤ limit · cos(π/S)` for S facet normals keeps `|v| ≤
+/// limit` exactly (conservative by at most `1 − cos(π/S)`, 1.9 % at S = 16)
+/// and keeps the QP linear, so our QP and Clarabel solve the same problem.
+#[derive(Clone, Debug)]
+pub struct Polygon {
+    pub normals: Vec<Vec2>,
+    pub inscribed: f64,
+}
+
+impl Polygon {
+    pub fn new(sides: usize) -> Self {
+        let s = sides as f64;
+        let normals = (0..sides)
+            .map(|f| {
+                let th = 2.0 * std::f64::consts::PI * (f as f64 + 0.5) / s;
+                Vec2::new(th.cos(), th.sin())
+            })
+            .collect();
+        Self {
+            normals,
+            inscribed: (std::f64::consts::PI / s).cos(),
+        }
+    }
+}
+
+/// Workspace and result of one linearisation.
+pub struct Linearisation {
+    pub n_robots: usize,
+    pub horizon: usize,
+    /// Positions `pos[k*N + i]` at step k+1.
+    pub pos: Vec<Vec2>,
+    pub terms: CostTerms,
+    /// Effort and rate gradient (the u-space part).
+    pub grad_u: Vec<f64>,
+    /// Position-space gradient `grad_p[k*N + i]`.
+    pub grad_p: Vec<Vec2>,
+    /// Condensed gradient.
+    pub grad: Vec<f64>,
+    /// Per step: com-space Hessian block `[xx, xy, yy]` (tracking + clipped risk).
+    pub com_blocks: Vec<[f64; 3]>,
+    /// Condensed Gauss–Newton Hessian, n × n column-major (symmetric).
+    pub hessian: Vec<f64>,
+    /// u-rows (speed then acceleration facets): constraint values `c ≤ 0`.
+    pub c_u: Vec<f64>,
+    /// Position rows in insertion order.
+    pub rows: Vec<RowId>,
+    pub row_c: Vec<f64>,
+    /// `2N` coefficients per row: ∂c/∂p(k+1, i).
+    pub row_coef: Vec<f64>,
+    /// Row index for pair `o*H + k` (obstacles) or `n_obs*H + k` (human).
+    pair_row: Vec<u32>,
+    /// Obstacles that survive coarse pruning for this solve.
+    pub candidates: Vec<usize>,
+    suffix: Vec<f64>,
+    blocks: Vec<f64>,
+}
+
+const NO_ROW: u32 = u32::MAX;
+
+impl Linearisation {
+    pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
+        let n = 2 * n_robots * horizon;
+        let q = 2 * n_robots;
+        let row_cap = (obstacle_capacity + 1) * horizon;
+        Self {
+            n_robots,
+            horizon,
+            pos: vec![Vec2::zeros(); n_robots * horizon],
+            terms: CostTerms::default(),
+            grad_u: vec![0.0; n],
+            grad_p: vec![Vec2::zeros(); n_robots * horizon],
+            grad: vec![0.0; n],
+            com_blocks: vec![[0.0; 3]; horizon],
+            hessian: vec![0.0; n * n],
+            c_u: vec![0.0; 2 * sides * n_robots * horizon],
+            rows: Vec::with_capacity(row_cap),
+            row_c: Vec::with_capacity(row_cap),
+            row_coef: Vec::with_capacity(row_cap * q),
+            pair_row: Vec::with_capacity(row_cap),
+            candidates: Vec::with_capacity(obstacle_capacity),
+            suffix: vec![0.0; horizon * q * q],
+            blocks: vec![0.0; horizon * q * q],
+        }
+    }
+
+    /// Starts a solve: clears the row set and prunes obstacles that cannot
+    /// come within `activation` of the formation during the horizon.
+    pub fn begin(&mut self, prob: &Problem, activation: f64) {
+        self.rows.clear();
+        self.row_c.clear();
+        self.row_coef.clear();
+        self.pair_row.clear();
+        let slots = (prob.obstacles.len() + 1) * prob.horizon;
+        self.pair_row.resize(slots, NO_ROW);
+        self.candidates.clear();
+        let n = prob.n_robots;
+        let t = prob.dt * prob.horizon as f64;
+        let (a, b) = (prob.p0[0], prob.p0[n - 1]);
+        for (o, obs) in prob.obstacles.iter().enumerate() {
+            let c = obs.center_at(0.0);
+            let e = b - a;
+            let tau = if e.norm_squared() > 1e-18 {
+                ((c - a).dot(&e) / e.norm_squared()).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let gap = (a + e * tau - c).norm() - obs.bounding_radius() - prob.robot_radius;
+            let reach = (prob.v_max + obs.velocity().norm()) * t;
+            if gap - reach <= activation {
+                self.candidates.push(o);
+            }
+        }
+    }
+
+    pub fn n_rows(&self) -> usize {
+        self.rows.len()
+    }
+
+    /// Cost terms at `u` (value only, for the line search). `pos` is scratch.
+    pub fn cost(prob: &Problem, tube: Tube<'_>, u: &[f64], pos: &mut [Vec2]) -> CostTerms {
+        integrate(prob, u, pos);
+        let mut t = CostTerms::default();
+        let n = prob.n_robots;
+        let w = &prob.weights;
+        for k in 0..prob.horizon {
+            for i in 0..n {
+                let j = var(n, k, i);
+                let uk = Vec2::new(u[j], u[j + 1]);
+                let um = if k == 0 {
+                    prob.u_prev[i]
+                } else {
+                    Vec2::new(u[j - 2 * n], u[j - 2 * n + 1])
+                };
+                t.effort += w.w_u * uk.norm_squared();
+                t.rate += w.w_rate * (uk - um).norm_squared();
+            }
+            let p = &pos[k * n..(k + 1) * n];
+            let com = com_of(p);
+            t.tracking += w.w_track * (com - prob.reference[k]).norm_squared();
+            t.formation += w.w_f * formation_error_sq(p, prob.formation_offset[k]);
+            if w.q_risk > 0.0 && tube.m > 0 {
+                t.risk += risk_value(
+                    com,
+                    &tube.data[k * tube.m..(k + 1) * tube.m],
+                    w.r_total,
+                    w.hinge_eps,
+                ) * w.q_risk
+                    / tube.m as f64;
+            }
+        }
+        t.total = t.effort + t.rate + t.tracking + t.formation + t.risk;
+        t
+    }
+
+    /// Full linearisation at `u`: cost, gradients, Hessian, constraint rows.
+    /// Pairs closer than `activation` join the row set (rows only grow
+    /// during one solve, so multipliers keep their meaning).
+    pub fn linearise(
+        &mut self,
+        prob: &Problem,
+        tube: Tube<'_>,
+        u: &[f64],
+        h_const: &[f64],
+        polygon: &Polygon,
+        activation: f64,
+    ) {
+        let n = prob.n_robots;
+        let h = prob.horizon;
+        let w = prob.weights;
+        integrate(prob, u, &mut self.pos);
+        let mut t = CostTerms::default();
+        self.grad_u.iter_mut().for_each(|g| *g = 0.0);
+        for k in 0..h {
+            for i in 0..n {
+                let j = var(n, k, i);
+                let uk = Vec2::new(u[j], u[j + 1]);
+                let um = if k == 0 {
+                    prob.u_prev[i]
+                } else {
+                    Vec2::new(u[j - 2 * n], u[j - 2 * n + 1])
+                };
+                t.effort += w.w_u * uk.norm_squared();
+                let d = uk - um;
+                t.rate += w.w_rate * d.norm_squared();
+                let ge = uk * (2.0 * w.w_u) + d * (2.0 * w.w_rate);
+                self.grad_u[j] += ge.x;
+                self.grad_u[j + 1] += ge.y;
+                if k > 0 {
+                    self.grad_u[j - 2 * n] -= 2.0 * w.w_rate * d.x;
+                    self.grad_u[j - 2 * n + 1] -= 2.0 * w.w_rate * d.y;
+                }
+            }
+        }
+        let inv_n = 1.0 / n as f64;
+        for k in 0..h {
+            let p = &self.pos[k * n..(k + 1) * n];
+            let com = com_of(p);
+            let e = com - prob.reference[k];
+            t.tracking += w.w_track * e.norm_squared();
+            let mut g_com = e * (2.0 * w.w_track);
+            let mut block = [2.0 * w.w_track, 0.0, 2.0 * w.w_track];
+            if w.q_risk > 0.0 && tube.m > 0 {
+                let scale = w.q_risk / tube.m as f64;
+                let (v, g, hb) = risk_derivatives(
+                    com,
+                    &tube.data[k * tube.m..(k + 1) * tube.m],
+                    w.r_total,
+                    w.hinge_eps,
+                );
+                t.risk += v * scale;
+                g_com += g * scale;
+                let hb = clip_psd([hb[0] * scale, hb[1] * scale, hb[2] * scale]);
+                block[0] += hb[0];
+                block[1] += hb[1];
+                block[2] += hb[2];
+            }
+            self.com_blocks[k] = block;
+            t.formation += w.w_f * formation_error_sq(p, prob.formation_offset[k]);
+            for i in 0..n {
+                self.grad_p[k * n + i] = g_com * inv_n;
+            }
+            let off = prob.formation_offset[k];
+            for i in 1..n {
+                let ei = p[i] - p[0] - off * (i as f64 / (n - 1) as f64);
+                self.grad_p[k * n + i] += ei * (2.0 * w.w_f);
+                self.grad_p[k * n] -= ei * (2.0 * w.w_f);
+            }
+        }
+        t.total = t.effort + t.rate + t.tracking + t.formation + t.risk;
+        self.terms = t;
+
+        // Condensed gradient: g = g_u + Sᵀ g_p.
+        for i in 0..n {
+            let mut acc = Vec2::zeros();
+            for k in (0..h).rev() {
+                acc += self.grad_p[k * n + i];
+                let j = var(n, k, i);
+                self.grad[j] = self.grad_u[j] + prob.dt * acc.x;
+                self.grad[j + 1] = self.grad_u[j + 1] + prob.dt * acc.y;
+            }
+        }
+
+        // Condensed Hessian: constant part plus com blocks spread to every
+        // robot pair with weight 1/N² (p_com is the mean position).
+        self.hessian.copy_from_slice(h_const);
+        let q = 2 * n;
+        let s = inv_n * inv_n;
+        for k in 0..h {
+            let b = self.com_blocks[k];
+            let blk = &mut self.blocks[k * q * q..(k + 1) * q * q];
+            for a in 0..n {
+                for bb in 0..n {
+                    blk[(2 * a) * q + 2 * bb] = b[0] * s;
+                    blk[(2 * a) * q + 2 * bb + 1] = b[1] * s;
+                    blk[(2 * a + 1) * q + 2 * bb] = b[1] * s;
+                    blk[(2 * a + 1) * q + 2 * bb + 1] = b[2] * s;
+                }
+            }
+        }
+        scatter_suffix(
+            &mut self.hessian,
+            &self.blocks,
+            &mut self.suffix,
+            n,
+            h,
+            prob.dt,
+        );
+
+        self.constraint_values_u(prob, u, polygon);
+        self.update_rows(prob, activation, true);
+    }
+
+    /// Values of the speed and acceleration facet rows at `u`.
+    pub fn constraint_values_u(&mut self, prob: &Problem, u: &[f64], polygon: &Polygon) {
+        let n = prob.n_robots;
+        let h = prob.horizon;
+        let sides = polygon.normals.len();
+        let ms = sides * n * h;
+        let v_lim = prob.v_max * polygon.inscribed;
+        let a_lim = prob.a_max * prob.dt * polygon.inscribed;
+        for k in 0..h {
+            for i in 0..n {
+                let j = var(n, k, i);
+                let uk = Vec2::new(u[j], u[j + 1]);
+                let um = if k == 0 {
+                    prob.u_prev[i]
+                } else {
+                    Vec2::new(u[j - 2 * n], u[j - 2 * n + 1])
+                };
+                let base = (k * n + i) * sides;
+                for (f, a) in polygon.normals.iter().enumerate() {
+                    self.c_u[base + f] = a.dot(&uk) - v_lim;
+                    self.c_u[ms + base + f] = a.dot(&(uk - um)) - a_lim;
+                }
+            }
+        }
+    }
+
+    /// Re-evaluates position rows at `self.pos` (which must be current).
+    /// With `grow`, candidate pairs nearer than `activation` join the set.
+    pub fn update_rows(&mut self, prob: &Problem, activation: f64, grow: bool) {
+        let n = prob.n_robots;
+        let h = prob.horizon;
+        let q = 2 * n;
+        let n_obs = prob.obstacles.len();
+        for ci in 0..self.candidates.len() {
+            let o = self.candidates[ci];
+            let obs = &prob.obstacles[o];
+            for k in 0..h {
+                let slot = o * h + k;
+                let row = self.pair_row[slot];
+                if row == NO_ROW && !grow {
+                    continue;
+                }
+                let a = self.pos[k * n];
+                let b = self.pos[k * n + n - 1];
+                let smd = capsule_smd(
+                    a,
+                    b,
+                    prob.robot_radius,
+                    obs,
+                    obs.center_at(prob.dt * (k + 1) as f64),
+                );
+                if row == NO_ROW && smd.distance >= activation {
+                    continue;
+                }
+                let r = self.slot_row(slot, RowId { o, k }, q);
+                self.row_c[r] = prob.margin - smd.distance;
+                let coef = &mut self.row_coef[r * q..(r + 1) * q];
+                coef.iter_mut().for_each(|c| *c = 0.0);
+                coef[0] -= smd.grad_a.x;
+                coef[1] -= smd.grad_a.y;
+                coef[q - 2] -= smd.grad_b.x;
+                coef[q - 1] -= smd.grad_b.y;
+            }
+        }
+        if prob.hard_human_constraint {
+            let inv_n = 1.0 / n as f64;
+            for k in 0..h {
+                let slot = n_obs * h + k;
+                let com = com_of(&self.pos[k * n..(k + 1) * n]);
+                let v = com - prob.human_cv[k];
+                let d = v.norm();
+                let row = self.pair_row[slot];
+                if row == NO_ROW && (!grow || d - prob.weights.r_total >= activation) {
+                    continue;
+                }
+                let dir = if d > 1e-9 { v / d } else { Vec2::new(1.0, 0.0) };
+                let r = self.slot_row(slot, RowId { o: HUMAN, k }, q);
+                self.row_c[r] = prob.weights.r_total - d;
+                let coef = &mut self.row_coef[r * q..(r + 1) * q];
+                for i in 0..n {
+                    coef[2 * i] = -dir.x * inv_n;
+                    coef[2 * i + 1] = -dir.y * inv_n;
+                }
+            }
+        }
+    }
+
+    fn slot_row(&mut self, slot: usize, id: RowId, q: usize) -> usize {
+        let row = self.pair_row[slot];
+        if row != NO_ROW {
+            return row as usize;
+        }
+        let r = self.rows.len();
+        self.pair_row[slot] = r as u32;
+        self.rows.push(id);
+        self.row_c.push(0.0);
+        self.row_coef.extend(std::iter::repeat_n(0.0, q));
+        r
+    }
+
+    /// Largest violation over u-rows and position rows currently stored.
+    pub fn max_violation(&self) -> f64 {
+        self.c_u
+            .iter()
+            .chain(self.row_c.iter())
+            .fold(0.0f64, |m, &c| m.max(c))
+    }
+
+    /// l1 sum of violations (the merit function's penalty part).
+    pub fn l1_violation(&self) -> f64 {
+        self.c_u
+            .iter()
+            .chain(self.row_c.iter())
+            .map(|&c| c.max(0.0))
+            .sum()
+    }
+
+    /// l1 violation at a trial point `u` with integrated positions `pos`,
+    /// over the facet rows and the current row set (the merit's penalty).
+    pub fn l1_violation_at(
+        &self,
+        prob: &Problem,
+        polygon: &Polygon,
+        u: &[f64],
+        pos: &[Vec2],
+    ) -> f64 {
+        let n = prob.n_robots;
+        let v_lim = prob.v_max * polygon.inscribed;
+        let a_lim = prob.a_max * prob.dt * polygon.inscribed;
+        let mut total = 0.0;
+        for k in 0..prob.horizon {
+            for i in 0..n {
+                let j = var(n, k, i);
+                let uk = Vec2::new(u[j], u[j + 1]);
+                let um = if k == 0 {
+                    prob.u_prev[i]
+                } else {
+                    Vec2::new(u[j - 2 * n], u[j - 2 * n + 1])
+                };
+                for a in &polygon.normals {
+                    total += (a.dot(&uk) - v_lim).max(0.0) + (a.dot(&(uk - um)) - a_lim).max(0.0);
+                }
+            }
+        }
+        for id in &self.rows {
+            let k = id.k;
+            let c = if id.o == HUMAN {
+                prob.weights.r_total - (com_of(&pos[k * n..(k + 1) * n]) - prob.human_cv[k]).norm()
+            } else {
+                let obs = &prob.obstacles[id.o];
+                let smd = capsule_smd(
+                    pos[k * n],
+                    pos[k * n + n - 1],
+                    prob.robot_radius,
+                    obs,
+                    obs.center_at(prob.dt * (k + 1) as f64),
+                );
+                prob.margin - smd.distance
+            };
+            total += c.max(0.0);
+        }
+        total
+    }
+
+    /// Largest violation over every candidate obstacle pair and the human
+    /// constraint, row set or not (for accepting a plan).
+    pub fn max_violation_all(&self, prob: &Problem) -> f64 {
+        let n = prob.n_robots;
+        let mut worst = self.c_u.iter().fold(0.0f64, |m, &c| m.max(c));
+        for &o in &self.candidates {
+            let obs = &prob.obstacles[o];
+            for k in 0..prob.horizon {
+                let smd = capsule_smd(
+                    self.pos[k * n],
+                    self.pos[k * n + n - 1],
+                    prob.robot_radius,
+                    obs,
+                    obs.center_at(prob.dt * (k + 1) as f64),
+                );
+                worst = worst.max(prob.margin - smd.distance);
+            }
+        }
+        if prob.hard_human_constraint {
+            for k in 0..prob.horizon {
+                let com = com_of(&self.pos[k * n..(k + 1) * n]);
+                worst = worst.max(prob.weights.r_total - (com - prob.human_cv[k]).norm());
+            }
+        }
+        worst
+    }
+}
+
+pub fn com_of(p: &[Vec2]) -> Vec2 {
+    p.iter().sum::<Vec2>() / p.len() as f64
+}
+
+/// `Σ_{i≥1} |p_i − p_0 − (i/(N−1)) offset|²`: the robots spread evenly along
+/// the bar; for two robots this is `|p_1 − p_0 − offset|²`.
+pub fn formation_error_sq(p: &[Vec2], offset: Vec2) -> f64 {
+    let n = p.len();
+    (1..n)
+        .map(|i| (p[i] - p[0] - offset * (i as f64 / (n - 1) as f64)).norm_squared())
+        .sum()
+}
+
+/// eq. (7) without the `Q_risk/M` factor: `Σ_i φ_ε(R² − |p_com − p_h^(i)|²)`.
+pub fn risk_value(com: Vec2, particles: &[[f32; 2]], r_total: f64, eps: f64) -> f64 {
+    let r2 = r_total * r_total;
+    let mut v = 0.0;
+    for p in particles {
+        let dx = com.x - p[0] as f64;
+        let dy = com.y - p[1] as f64;
+        v += hinge(r2 - dx * dx - dy * dy, eps).0;
+    }
+    v
+}
+
+/// Value, gradient and exact Hessian `[xx, xy, yy]` of [`risk_value`] with
+/// respect to `p_com`.
+pub fn risk_derivatives(
+    com: Vec2,
+    particles: &[[f32; 2]],
+    r_total: f64,
+    eps: f64,
+) -> (f64, Vec2, [f64; 3]) {
+    let r2 = r_total * r_total;
+    let (mut v, mut gx, mut gy, mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    for p in particles {
+        let dx = com.x - p[0] as f64;
+        let dy = com.y - p[1] as f64;
+        let z = r2 - dx * dx - dy * dy;
+        if z <= 0.0 {
+            continue;
+        }
+        let (f, f1, f2) = hinge(z, eps);
+        v += f;
+        gx -= 2.0 * f1 * dx;
+        gy -= 2.0 * f1 * dy;
+        hxx += 4.0 * f2 * dx * dx - 2.0 * f1;
+        hxy += 4.0 * f2 * dx * dy;
+        hyy += 4.0 * f2 * dy * dy - 2.0 * f1;
+    }
+    (v, Vec2::new(gx, gy), [hxx, hxy, hyy])
+}
+
+/// Adds `dt² Σ_{k ≥ max(j,l)} W_k[a,b]` to `m[j*q + a, l*q + b]`, where
+/// `blocks` holds H row-major `q × q` position-space blocks (q = 2N).
+pub fn scatter_suffix(
+    m: &mut [f64],
+    blocks: &[f64],
+    suffix: &mut [f64],
+    n_robots: usize,
+    horizon: usize,
+    dt: f64,
+) {
+    let q = 2 * n_robots;
+    let nv = q * horizon;
+    let qq = q * q;
+    let dt2 = dt * dt;
+    for k in (0..horizon).rev() {
+        for e in 0..qq {
+            let next = if k + 1 < horizon {
+                suffix[(k + 1) * qq + e]
+            } else {
+                0.0
+            };
+            suffix[k * qq + e] = blocks[k * qq + e] + next;
+        }
+    }
+    for l in 0..horizon {
+        for j in 0..horizon {
+            let s = &suffix[j.max(l) * qq..j.max(l) * qq + qq];
+            for b in 0..q {
+                let col = &mut m[(l * q + b) * nv + j * q..(l * q + b) * nv + j * q + q];
+                for (a, x) in col.iter_mut().enumerate() {
+                    *x += dt2 * s[a * q + b];
+                }
+            }
+        }
+    }
+}
+
+/// Constant part of the condensed Hessian: effort, rate and formation.
+pub fn constant_hessian(prob: &Problem) -> Vec<f64> {
+    let n = prob.n_robots;
+    let h = prob.horizon;
+    let nv = prob.n_vars();
+    let w = prob.weights;
+    let mut m = vec![0.0; nv * nv];
+    let at = |r: usize, c: usize| c * nv + r;
+    for k in 0..h {
+        for i in 0..n {
+            let j = var(n, k, i);
+            for d in 0..2 {
+                m[at(j + d, j + d)] += 2.0 * w.w_u + 2.0 * w.w_rate;
+                if k > 0 {
+                    let jm = j - 2 * n + d;
+                    m[at(jm, jm)] += 2.0 * w.w_rate;
+                    m[at(j + d, jm)] -= 2.0 * w.w_rate;
+                    m[at(jm, j + d)] -= 2.0 * w.w_rate;
+                }
+            }
+        }
+    }
+    let q = 2 * n;
+    let mut blocks = vec![0.0; h * q * q];
+    let form = formation_block(n, w.w_f);
+    for k in 0..h {
+        blocks[k * q * q..(k + 1) * q * q].copy_from_slice(&form);
+    }
+    let mut suffix = vec![0.0; h * q * q];
+    scatter_suffix(&mut m, &blocks, &mut suffix, n, h, prob.dt);
+    m
+}
+
+/// Position-space Hessian of the formation term (row-major q × q).
+pub fn formation_block(n: usize, w_f: f64) -> Vec<f64> {
+    let q = 2 * n;
+    let mut b = vec![0.0; q * q];
+    if n < 2 {
+        return b;
+    }
+    // The offset fraction i/(N−1) only shifts the gradient, not the Hessian.
+    for i in 1..n {
+        for d in 0..2 {
+            let (ii, i0) = (2 * i + d, d);
+            b[ii * q + ii] += 2.0 * w_f;
+            b[i0 * q + i0] += 2.0 * w_f;
+            b[ii * q + i0] -= 2.0 * w_f;
+            b[i0 * q + ii] -= 2.0 * w_f;
+        }
+    }
+    b
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::problem::{CostWeights, Obstacle};
+    use rand::{Rng, SeedableRng};
+    use rand_chacha::ChaCha8Rng;
+
+    #[test]
+    fn hinge_is_c1_and_matches_the_literal_hinge_beyond_eps() {
+        let eps = 0.05;
+        let (a, da, _) = hinge(eps - 1e-9, eps);
+        let (b, db, _) = hinge(eps + 1e-9, eps);
+        assert!((a - b).abs() < 1e-8 && (da - db).abs() < 1e-6);
+        assert_eq!(hinge(-0.3, eps), (0.0, 0.0, 0.0));
+        assert!((hinge(0.7, eps).0 - (0.7 - eps / 2.0)).abs() < 1e-15);
+    }
+
+    #[test]
+    fn clip_psd_keeps_psd_and_drops_negative_curvature() {
+        assert_eq!(clip_psd([2.0, 0.0, 1.0]), [2.0, 0.0, 1.0]);
+        assert_eq!(clip_psd([-2.0, 0.0, -1.0]), [0.0, 0.0, 0.0]);
+        let c = clip_psd([1.0, 0.0, -3.0]);
+        assert!((c[0] - 1.0).abs() < 1e-12 && c[1].abs() < 1e-12 && c[2].abs() < 1e-12);
+        let c = clip_psd([0.5, 2.0, -1.0]);
+        let det = c[0] * c[2] - c[1] * c[1];
+        assert!(det.abs() < 1e-9 && c[0] >= 0.0 && c[2] >= 0.0);
+    }
+
+    fn random_problem(rng: &mut ChaCha8Rng, n: usize, h: usize) -> (Problem, Vec<[f32; 2]>, usize) {
+        let mut p = Problem::new(n, h, 4);
+        p.dt = 0.1;
+        for i in 0..n {
+            p.p0[i] = Vec2::new(rng.random_range(-1.0..1.0), i as f64 * 1.2);
+            p.u_prev[i] = Vec2::new(rng.random_range(-0.5..0.5), rng.random_range(-0.5..0.5));
+        }
+        for k in 0..h {
+            p.reference[k] = Vec2::new(0.1 * k as f64, 0.6);
+            p.formation_offset[k] = Vec2::new(0.0, 1.2);
+        }
+        p.weights = CostWeights {
+            w_u: 0.1,
+            w_rate: 0.7,
+            w_track: 1.3,
+            w_f: 4.0,
+            q_risk: 20.0,
+            r_total: 1.0,
+            hinge_eps: 0.05,
+        };
+        let m = 32;
+        let tube = (0..h * m)
+            .map(|_| {
+                [
+                    rng.random_range(0.3..2.0) as f32,
+                    rng.random_range(-0.2..1.4) as f32,
+                ]
+            })
+            .collect();
+        p.obstacles.push(Obstacle::Disc {
+            center: Vec2::new(1.5, -0.8),
+            radius: 0.3,
+            velocity: Vec2::new(0.0, 0.2),
+        });
+        (p, tube, m)
+    }
+
+    #[test]
+    fn gradient_matches_finite_differences_of_the_cost() {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        for n in [2, 3] {
+            let h = 6;
+            let (prob, tube, m) = random_problem(&mut rng, n, h);
+            let tube = Tube { data: &tube, m };
+            let nv = prob.n_vars();
+            let u: Vec<f64> = (0..nv).map(|_| rng.random_range(-0.5..0.5)).collect();
+            let hc = constant_hessian(&prob);
+            let mut lin = Linearisation::new(n, h, 4, 8);
+            lin.begin(&prob, 1.0);
+            lin.linearise(&prob, tube, &u, &hc, &Polygon::new(8), 1.0);
+            let mut pos = vec![Vec2::zeros(); n * h];
+            let base = Linearisation::cost(&prob, tube, &u, &mut pos);
+            assert!((base.total - lin.terms.total).abs() < 1e-12);
+            for j in 0..nv {
+                let mut up = u.clone();
+                let mut um = u.clone();
+                up[j] += 1e-6;
+                um[j] -= 1e-6;
+                let fd = (Linearisation::cost(&prob, tube, &up, &mut pos).total
+                    - Linearisation::cost(&prob, tube, &um, &mut pos).total)
+                    / 2e-6;
+                assert!(
+                    (fd - lin.grad[j]).abs() < 1e-4 * (1.0 + fd.abs()),
+                    "n {n} var {j}: fd {fd} vs {}",
+                    lin.grad[j]
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn hessian_without_risk_is_exact() {
+        // With q_risk = 0 the cost is quadratic: H·e_j must equal the
+        // gradient difference along e_j.
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        let (mut prob, tube, m) = random_problem(&mut rng, 3, 5);
+        prob.weights.q_risk = 0.0;
+        let tube = Tube { data: &tube, m };
+        let nv = prob.n_vars();
+        let u: Vec<f64> = (0..nv).map(|_| rng.random_range(-0.5..0.5)).collect();
+        let hc = constant_hessian(&prob);
+        let poly = Polygon::new(8);
+        let mut lin = Linearisation::new(3, 5, 4, 8);
+        lin.begin(&prob, 1.0);
+        lin.linearise(&prob, tube, &u, &hc, &poly, 1.0);
+        let g0 = lin.grad.clone();
+        let hm = lin.hessian.clone();
+        for j in 0..nv {
+            let mut up = u.clone();
+            up[j] += 1.0;
+            lin.linearise(&prob, tube, &up, &hc, &poly, 1.0);
+            for i in 0..nv {
+                assert!((lin.grad[i] - g0[i] - hm[j * nv + i]).abs() < 1e-9);
+            }
+        }
+    }
+}

@@ -1,0 +1,311 @@
+//! Reference generation for the supervisor's modes (DESIGN sections 5 and
+//! 6, paper 3.3): `p_ref(k)` and the desired bar offset for every step.
+
+use crate::config::Config;
+use serde::{Deserialize, Serialize};
+use tandem_map::Vec2;
+
+/// What the supervisor's `Directive` asks of the planner.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "mode", rename_all = "lowercase")]
+pub enum Mode {
+    /// Follow the person at `d_safe_m` behind the forecast mean (default).
+    #[default]
+    Follow,
+    /// The person stopped: a rendezvous term towards their last position
+    /// replaces tracking (weight `w_rendezvous`); risk stays on (paper 3.3.1).
+    Wait { target: Vec2 },
+    /// Redirect: follow a given reference path (e.g. A* to the person's new
+    /// goal) at `track_speed_mps` (paper 3.3.2).
+    Track { path: Vec<Vec2> },
+    /// Role reversal: lead along the path at `lead_speed_mps`, slowing when
+    /// the person falls more than `lead_max_gap_m` behind; the person follows,
+    /// so risk still applies (paper 3.3.3).
+    Lead { path: Vec<Vec2> },
+}
+
+/// State the reference depends on.
+pub struct ReferenceInput<'a> {
+    /// Formation centre now.
+    pub com: Vec2,
+    /// Robot N−1 minus robot 0 now.
+    pub bar: Vec2,
+    pub human_position: Vec2,
+    pub human_velocity: Vec2,
+    /// Predicted human position at steps 1..=H (forecast mean, or the
+    /// constant-velocity prediction for the baseline).
+    pub prediction: &'a [Vec2],
+}
+
+fn unit_or(v: Vec2, fallback: Vec2) -> Vec2 {
+    let n = v.norm();
+    if n > 1e-9 {
+        v / n
+    } else {
+        fallback
+    }
+}
+
+/// Bar offset of length `w` across `dir`, on the side of the current bar so
+/// the formation never flips by 180°.
+fn across(dir: Vec2, bar: Vec2, w: f64) -> Vec2 {
+    let perp = Vec2::new(-dir.y, dir.x);
+    if perp.dot(&bar) >= 0.0 {
+        perp * w
+    } else {
+        -perp * w
+    }
+}
+
+/// Human steps shorter than this (m) give no direction of travel.
+const MIN_STEP_M: f64 = 2e-3;
+/// Human speeds below this (m/s) count as standing.
+const MIN_SPEED_MPS: f64 = 0.05;
+
+/// Fills `reference` and `offset` (H each) for `mode` and returns the
+/// tracking weight to use (`w_e`, or `w_rendezvous` in wait mode).
+pub fn fill_reference(
+    cfg: &Config,
+    mode: &Mode,
+    input: &ReferenceInput<'_>,
+    reference: &mut [Vec2],
+    offset: &mut [Vec2],
+) -> f64 {
+    let h = reference.len();
+    let w = cfg.bar_length_m;
+    let bar_dir = unit_or(input.bar, Vec2::new(0.0, 1.0));
+    match mode {
+        Mode::Follow => {
+            // p_ref(k) = mean(k) − D_safe · (direction of travel at k).
+            let standing = unit_or(
+                input.human_position - input.com,
+                Vec2::new(-bar_dir.y, bar_dir.x),
+            );
+            let mut dir_prev = unit_or(input.human_velocity, standing);
+            if input.human_velocity.norm() < MIN_SPEED_MPS {
+                dir_prev = standing;
+            }
+            let mut prev = input.human_position;
+            for k in 0..h {
+                let m = input.prediction[k];
+                let step = m - prev;
+                let dir = if step.norm() > MIN_STEP_M {
+                    step / step.norm()
+                } else if input.human_velocity.norm() >= MIN_SPEED_MPS {
+                    dir_prev
+                } else {
+                    unit_or(m - input.com, dir_prev)
+                };
+                reference[k] = m - dir * cfg.d_safe_m;
+                offset[k] = across(dir, input.bar, w);
+                dir_prev = dir;
+                prev = m;
+            }
+            cfg.weights.w_e
+        }
+        Mode::Wait { target } => {
+            // Rendezvous: stand D_safe short of the person's last position,
+            // bar held as it is.
+            let dir = unit_or(*target - input.com, Vec2::new(-bar_dir.y, bar_dir.x));
+            let stand = *target - dir * cfg.d_safe_m;
+            for k in 0..h {
+                reference[k] = stand;
+                offset[k] = bar_dir * w;
+            }
+            cfg.weights.w_rendezvous
+        }
+        Mode::Track { path } => {
+            follow_path(
+                path,
+                input.com,
+                input.bar,
+                cfg.track_speed_mps,
+                cfg.dt_s,
+                w,
+                reference,
+                offset,
+            );
+            cfg.weights.w_e
+        }
+        Mode::Lead { path } => {
+            let gap = (input.human_position - input.com).norm();
+            let slow = (1.0 - (gap - cfg.lead_max_gap_m) / cfg.lead_max_gap_m).clamp(0.0, 1.0);
+            follow_path(
+                path,
+                input.com,
+                input.bar,
+                cfg.lead_speed_mps * slow,
+                cfg.dt_s,
+                w,
+                reference,
+                offset,
+            );
+            cfg.weights.w_e
+        }
+    }
+}
+
+/// References advancing along `path` from the projection of `com` at
+/// `speed`, clamped at the path's end; the bar is held across the tangent.
+#[allow(clippy::too_many_arguments)]
+fn follow_path(
+    path: &[Vec2],
+    com: Vec2,
+    bar: Vec2,
+    speed: f64,
+    dt: f64,
+    w: f64,
+    reference: &mut [Vec2],
+    offset: &mut [Vec2],
+) {
+    let bar_dir = unit_or(bar, Vec2::new(0.0, 1.0));
+    if path.is_empty() {
+        for k in 0..reference.len() {
+            reference[k] = com;
+            offset[k] = bar_dir * w;
+        }
+        return;
+    }
+    if path.len() == 1 {
+        let dir = unit_or(path[0] - com, Vec2::new(-bar_dir.y, bar_dir.x));
+        for k in 0..reference.len() {
+            reference[k] = path[0];
+            offset[k] = across(dir, bar, w);
+        }
+        return;
+    }
+    // Arc length of the projection of com onto the polyline.
+    let (mut best, mut s0, mut acc) = (f64::INFINITY, 0.0, 0.0);
+    for seg in path.windows(2) {
+        let e = seg[1] - seg[0];
+        let l = e.norm();
+        let t = if l > 1e-12 {
+            ((com - seg[0]).dot(&e) / (l * l)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d = (seg[0] + e * t - com).norm();
+        if d < best {
+            best = d;
+            s0 = acc + t * l;
+        }
+        acc += l;
+    }
+    for k in 0..reference.len() {
+        let (p, tangent) = point_at(path, s0 + speed * dt * (k + 1) as f64);
+        reference[k] = p;
+        offset[k] = across(tangent, bar, w);
+    }
+}
+
+/// Point and unit tangent at arc length `s` (clamped to the path).
+fn point_at(path: &[Vec2], s: f64) -> (Vec2, Vec2) {
+    let mut acc = 0.0;
+    let mut last_dir = Vec2::new(1.0, 0.0);
+    for seg in path.windows(2) {
+        let e = seg[1] - seg[0];
+        let l = e.norm();
+        if l < 1e-12 {
+            continue;
+        }
+        last_dir = e / l;
+        if acc + l >= s {
+            let t = ((s - acc) / l).clamp(0.0, 1.0);
+            return (seg[0] + e * t, last_dir);
+        }
+        acc += l;
+    }
+    (*path.last().expect("non-empty path"), last_dir)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn input(pred: &[Vec2], vel: Vec2) -> ReferenceInput<'_> {
+        ReferenceInput {
+            com: Vec2::new(0.0, 0.0),
+            bar: Vec2::new(0.0, 1.2),
+            human_position: Vec2::new(2.0, 0.0),
+            human_velocity: vel,
+            prediction: pred,
+        }
+    }
+
+    #[test]
+    fn follow_sets_back_by_d_safe_along_travel_with_the_bar_across() {
+        let cfg = Config::default();
+        let pred: Vec<Vec2> = (1..=20)
+            .map(|k| Vec2::new(2.0 + 0.1 * k as f64, 0.0))
+            .collect();
+        let (mut r, mut o) = (vec![Vec2::zeros(); 20], vec![Vec2::zeros(); 20]);
+        let w = fill_reference(
+            &cfg,
+            &Mode::Follow,
+            &input(&pred, Vec2::new(1.0, 0.0)),
+            &mut r,
+            &mut o,
+        );
+        assert_eq!(w, cfg.weights.w_e);
+        for k in 0..20 {
+            assert!((r[k] - (pred[k] - Vec2::new(1.5, 0.0))).norm() < 1e-12);
+            assert!((o[k] - Vec2::new(0.0, 1.2)).norm() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn standing_person_is_approached_to_d_safe_from_our_side() {
+        let cfg = Config::default();
+        let pred = vec![Vec2::new(2.0, 0.0); 20];
+        let (mut r, mut o) = (vec![Vec2::zeros(); 20], vec![Vec2::zeros(); 20]);
+        fill_reference(
+            &cfg,
+            &Mode::Follow,
+            &input(&pred, Vec2::zeros()),
+            &mut r,
+            &mut o,
+        );
+        assert!((r[19] - Vec2::new(0.5, 0.0)).norm() < 1e-12);
+        let w = fill_reference(
+            &cfg,
+            &Mode::Wait {
+                target: Vec2::new(4.0, 0.0),
+            },
+            &input(&pred, Vec2::zeros()),
+            &mut r,
+            &mut o,
+        );
+        assert_eq!(w, cfg.weights.w_rendezvous);
+        assert!((r[0] - Vec2::new(2.5, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn track_advances_along_the_path_and_lead_waits_for_the_person() {
+        let cfg = Config::default();
+        let path = vec![
+            Vec2::new(0.0, 0.0),
+            Vec2::new(1.0, 0.0),
+            Vec2::new(1.0, 5.0),
+        ];
+        let pred = vec![Vec2::zeros(); 20];
+        let (mut r, mut o) = (vec![Vec2::zeros(); 20], vec![Vec2::zeros(); 20]);
+        fill_reference(
+            &cfg,
+            &Mode::Track { path: path.clone() },
+            &input(&pred, Vec2::zeros()),
+            &mut r,
+            &mut o,
+        );
+        assert!((r[0] - Vec2::new(0.06, 0.0)).norm() < 1e-12);
+        // 20 steps at 0.6 m/s = 1.2 m: 0.2 m up the second leg.
+        assert!((r[19] - Vec2::new(1.0, 0.2)).norm() < 1e-9);
+        assert!((o[19].norm() - 1.2).abs() < 1e-12 && o[19].y.abs() < 1e-12);
+        let mut far = input(&pred, Vec2::zeros());
+        far.human_position = Vec2::new(-7.0, 0.0);
+        fill_reference(&cfg, &Mode::Lead { path }, &far, &mut r, &mut o);
+        assert!(
+            r[19].norm() < 1e-12,
+            "leader stops when the person is 7 m behind"
+        );
+    }
+}

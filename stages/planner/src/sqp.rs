@@ -1,0 +1,276 @@
+//! The SQP iteration loop: linearise, solve the convex QP subproblem,
+//! test KKT residuals, line-search the l1 merit, repeat within the
+//! iteration cap and the optional deadline.
+
+use crate::fallback::solve_with_clarabel;
+use crate::line_search::{backtrack, directional_derivative, update_penalty};
+use crate::linearisation::{constant_hessian, Linearisation, Polygon};
+use crate::problem::{CostWeights, Problem, Tube};
+use crate::qp::{at_mul, DenseQp, QpData};
+use crate::status::{Failure, QpBackend, SolveStatus};
+use std::time::Instant;
+use tandem_map::Vec2;
+
+/// Budgets and tolerances of one solve.
+#[derive(Clone, Copy, Debug)]
+pub struct SqpSettings {
+    pub max_iterations: usize,
+    pub qp_max_iterations: usize,
+    pub kkt_tol: f64,
+    pub feasibility_tol: f64,
+    pub step_tol: f64,
+    pub qp_tol: f64,
+    pub accept_violation: f64,
+    pub activation: f64,
+    pub backend: QpBackend,
+    /// Stop iterating once this instant has passed (never used in tests).
+    pub deadline: Option<Instant>,
+}
+
+/// SQP workspace, sized for one (N, H) at construction.
+pub struct Sqp {
+    pub lin: Linearisation,
+    qp: DenseQp,
+    polygon: Polygon,
+    h_const: Vec<f64>,
+    h_key: Option<(CostWeights, f64)>,
+    /// Iterate; the caller writes the warm start here, the solve leaves the
+    /// solution here.
+    pub u: Vec<f64>,
+    trial: Vec<f64>,
+    delta: Vec<f64>,
+    lambda: Vec<f64>,
+    pos_trial: Vec<Vec2>,
+    scratch: Vec<f64>,
+    scratch2: Vec<f64>,
+}
+
+impl Sqp {
+    pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
+        let n = 2 * n_robots * horizon;
+        let m_cap = 2 * sides * n_robots * horizon + (obstacle_capacity + 1) * horizon;
+        Self {
+            lin: Linearisation::new(n_robots, horizon, obstacle_capacity, sides),
+            qp: DenseQp::new(n_robots, horizon, m_cap),
+            polygon: Polygon::new(sides),
+            h_const: vec![0.0; n * n],
+            h_key: None,
+            u: vec![0.0; n],
+            trial: vec![0.0; n],
+            delta: vec![0.0; n],
+            lambda: Vec::with_capacity(m_cap),
+            pos_trial: vec![Vec2::zeros(); n_robots * horizon],
+            scratch: vec![0.0; n],
+            scratch2: vec![0.0; n],
+        }
+    }
+
+    pub fn polygon(&self) -> &Polygon {
+        &self.polygon
+    }
+
+    fn qp_data<'a>(lin: &'a Linearisation, prob: &Problem, polygon: &'a Polygon) -> QpData<'a> {
+        QpData {
+            n_robots: prob.n_robots,
+            horizon: prob.horizon,
+            dt: prob.dt,
+            polygon,
+            hessian: &lin.hessian,
+            gradient: &lin.grad,
+            c_u: &lin.c_u,
+            rows: &lin.rows,
+            row_c: &lin.row_c,
+            row_coef: &lin.row_coef,
+        }
+    }
+
+    /// Relative KKT residual at the current linearisation with multipliers
+    /// `lambda`: max of stationarity, complementarity and violation.
+    fn kkt_residual(&mut self, prob: &Problem) -> (f64, f64) {
+        let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+        at_mul(&qp, &self.lambda, &mut self.scratch, &mut self.scratch2);
+        let g_inf = self.lin.grad.iter().fold(1.0f64, |a, &g| a.max(g.abs()));
+        let mut stat = 0.0f64;
+        for j in 0..self.scratch.len() {
+            stat = stat.max((self.lin.grad[j] + self.scratch[j]).abs());
+        }
+        let m = qp.m();
+        let mut comp = 0.0f64;
+        for r in 0..m {
+            comp = comp.max(self.lambda[r] * qp.rhs(r).abs());
+        }
+        ((stat.max(comp)) / g_inf, self.lin.max_violation())
+    }
+
+    /// Solves from the warm start in `self.u`. On return `self.u` holds the
+    /// plan (unless `failure` is set) and `self.lin.pos` its positions.
+    pub fn solve(&mut self, prob: &Problem, tube: Tube<'_>, s: &SqpSettings) -> SolveStatus {
+        let key = (prob.weights, prob.dt);
+        if self.h_key != Some(key) {
+            self.h_const = constant_hessian(prob);
+            self.h_key = Some(key);
+        }
+        let mut st = SolveStatus::default();
+        self.qp.max_iterations = s.qp_max_iterations;
+        self.qp.tolerance = s.qp_tol;
+        self.lin.begin(prob, s.activation);
+        self.lambda.clear();
+        let mut have_lambda = false;
+        let mut nu = 0.0f64;
+        let mut converged = false;
+
+        let mut it = 0;
+        while it < s.max_iterations + 1 {
+            self.lin.linearise(
+                prob,
+                tube,
+                &self.u,
+                &self.h_const,
+                &self.polygon,
+                s.activation,
+            );
+            let m = self.lin.c_u.len() + self.lin.n_rows();
+            self.lambda.resize(m, 0.0);
+            if have_lambda {
+                let (kkt, viol) = self.kkt_residual(prob);
+                st.kkt_residual = kkt;
+                if kkt <= s.kkt_tol && viol <= s.feasibility_tol {
+                    converged = true;
+                    break;
+                }
+            }
+            if it == s.max_iterations || s.deadline.is_some_and(|d| Instant::now() >= d) {
+                break;
+            }
+            it += 1;
+            let backend = if st.fallback_used {
+                QpBackend::Clarabel
+            } else {
+                s.backend
+            };
+            if !self.qp_step(prob, backend, s, &mut st) {
+                st.failure = Some(Failure::QpFailed);
+                break;
+            }
+            st.sqp_iterations += 1;
+            have_lambda = true;
+            let step_inf = self.delta.iter().fold(0.0f64, |a, &d| a.max(d.abs()));
+            let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
+            nu = update_penalty(nu, lambda_inf);
+            self.take_step(prob, tube, nu);
+            if step_inf <= s.step_tol && self.lin.max_violation() <= s.feasibility_tol {
+                converged = true;
+                break;
+            }
+        }
+
+        // Budget spent without convergence: one more subproblem through
+        // Clarabel (DESIGN section 5 fallback).
+        if !converged && st.failure.is_none() && !st.fallback_used && s.backend == QpBackend::Dense
+        {
+            self.lin.linearise(
+                prob,
+                tube,
+                &self.u,
+                &self.h_const,
+                &self.polygon,
+                s.activation,
+            );
+            st.fallback_used = true;
+            if self.qp_step(prob, QpBackend::Clarabel, s, &mut st) {
+                st.sqp_iterations += 1;
+                let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
+                nu = update_penalty(nu, lambda_inf);
+                self.take_step(prob, tube, nu);
+            } else {
+                st.failure = Some(Failure::QpFailed);
+            }
+        }
+
+        // Final evaluation of the returned iterate over every candidate pair.
+        st.converged = converged;
+        st.cost = Linearisation::cost(prob, tube, &self.u, &mut self.lin.pos);
+        self.lin.constraint_values_u(prob, &self.u, &self.polygon);
+        self.lin.update_rows(prob, s.activation, false);
+        st.max_violation = self.lin.max_violation_all(prob);
+        st.active_rows = self.lin.n_rows() as u32;
+        if st.failure.is_none() {
+            if !(st.cost.total.is_finite() && self.u.iter().all(|v| v.is_finite())) {
+                st.failure = Some(Failure::NotFinite);
+            } else if st.max_violation > s.accept_violation {
+                st.failure = Some(Failure::Infeasible);
+            }
+        }
+        if st.failure.is_some() {
+            st.converged = false;
+        }
+        st
+    }
+
+    /// Solves the QP at the current linearisation into `delta`/`lambda`.
+    fn qp_step(
+        &mut self,
+        prob: &Problem,
+        backend: QpBackend,
+        s: &SqpSettings,
+        st: &mut SolveStatus,
+    ) -> bool {
+        if backend == QpBackend::Dense {
+            let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+            match self.qp.solve(&qp) {
+                Ok(iters) => {
+                    st.qp_iterations += iters;
+                    self.delta.copy_from_slice(&self.qp.x);
+                    self.lambda.copy_from_slice(&self.qp.z);
+                    return true;
+                }
+                Err((_, iters)) => {
+                    st.qp_iterations += iters;
+                    st.fallback_used = true;
+                }
+            }
+        }
+        let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+        match solve_with_clarabel(prob, &self.lin, &qp, s.qp_max_iterations.max(50) as u32) {
+            Ok(step) => {
+                st.qp_iterations += step.iterations;
+                self.delta.copy_from_slice(&step.delta);
+                self.lambda.copy_from_slice(&step.multipliers);
+                true
+            }
+            Err((_, iters)) => {
+                st.qp_iterations += iters;
+                false
+            }
+        }
+    }
+
+    /// l1-merit backtracking along `delta`; updates `u`.
+    fn take_step(&mut self, prob: &Problem, tube: Tube<'_>, nu: f64) {
+        let l1 = self.lin.l1_violation();
+        let phi0 = self.lin.terms.total + nu * l1;
+        let gd: f64 = self
+            .lin
+            .grad
+            .iter()
+            .zip(&self.delta)
+            .map(|(g, d)| g * d)
+            .sum();
+        let deriv = directional_derivative(gd, nu, l1);
+        let (u, delta, trial, pos) = (&self.u, &self.delta, &mut self.trial, &mut self.pos_trial);
+        let lin = &self.lin;
+        let polygon = &self.polygon;
+        let step = backtrack(phi0, deriv, |alpha| {
+            for j in 0..u.len() {
+                trial[j] = u[j] + alpha * delta[j];
+            }
+            // `cost` leaves the trial positions in `pos`.
+            let cost = Linearisation::cost(prob, tube, trial, pos);
+            cost.total + nu * lin.l1_violation_at(prob, polygon, trial, pos)
+        });
+        let alpha = step.alpha;
+        for j in 0..self.u.len() {
+            self.u[j] += alpha * self.delta[j];
+        }
+    }
+}
