@@ -21,6 +21,9 @@ pub struct CostTriggerConfig {
     pub hold_s: f64,
     /// The condition must be clear this long before the trigger re-arms.
     pub release_s: f64,
+    /// Count a fallback solve (SQP failed, Clarabel answered) as failure
+    /// evidence like a failed solve.
+    pub count_fallbacks: bool,
 }
 
 impl Default for CostTriggerConfig {
@@ -32,6 +35,7 @@ impl Default for CostTriggerConfig {
             p_sus: 0.6,
             hold_s: 1.5,
             release_s: 1.0,
+            count_fallbacks: true,
         }
     }
 }
@@ -122,6 +126,12 @@ pub struct ProtocolConfig {
     pub execute_timeout_s: f64,
     /// In Wait, a person who walks this far from the rendezvous gets a new one.
     pub wait_retarget_m: f64,
+    /// An execution stalls when its progress (along the route, or towards the
+    /// rendezvous while farther than `rejoin_distance_m`) over this window...
+    pub stall_window_s: f64,
+    /// ...is under this many metres; the episode then ends (back to following,
+    /// where the triggers can raise a new alert).
+    pub stall_progress_m: f64,
     /// Transition log capacity; the oldest entries are dropped (and counted) when full.
     pub log_capacity: usize,
 }
@@ -136,6 +146,8 @@ impl Default for ProtocolConfig {
             goal_tolerance_m: 0.5,
             execute_timeout_s: 60.0,
             wait_retarget_m: 1.0,
+            stall_window_s: 8.0,
+            stall_progress_m: 0.3,
             log_capacity: 64,
         }
     }
@@ -357,6 +369,18 @@ impl Config {
             POSITIVE,
         )?;
         check(
+            "protocol.stall_window_s",
+            q.stall_window_s,
+            q.stall_window_s > 0.0,
+            POSITIVE,
+        )?;
+        check(
+            "protocol.stall_progress_m",
+            q.stall_progress_m,
+            q.stall_progress_m > 0.0,
+            POSITIVE,
+        )?;
+        check(
             "protocol.log_capacity",
             q.log_capacity as f64,
             (1..=100_000).contains(&q.log_capacity),
@@ -425,7 +449,11 @@ impl Config {
             (1.0..=10_000.0).contains(&self.max_rate_hz),
             "must be in [1, 10000]",
         )?;
-        let longest = c.window_s.max(p.window_s).max(g.window_s);
+        let longest = c
+            .window_s
+            .max(p.window_s)
+            .max(g.window_s)
+            .max(q.stall_window_s);
         check(
             "max_rate_hz",
             self.max_rate_hz,

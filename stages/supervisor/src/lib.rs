@@ -32,10 +32,11 @@ pub use protocol::{
 pub use route::{RouteError, Router};
 pub use triggers::{TriggerKind, TriggerSet};
 
-use reference::PersonPath;
+use reference::{arc_length_on, PersonPath};
 use std::collections::VecDeque;
 use tandem_map::{GridError, Map, MapError, Shape};
 use triggers::{CostTrigger, GapTrigger, ProgressTrigger, FAILURE_COST};
+use window::TimeWindow;
 
 /// Planar vector in metres (or metres per second).
 pub type Vec2 = tandem_map::Vec2;
@@ -135,6 +136,9 @@ pub struct Supervisor {
     episode: u32,
     alert: Option<Alert>,
     exec_since: f64,
+    /// Progress measure of the execution (route arc length, or minus the
+    /// distance to the rendezvous), for the stall rule.
+    exec_progress: TimeWindow<f64>,
     resolve_since: Option<f64>,
     cooldown_until: f64,
     last_t: Option<f64>,
@@ -168,6 +172,10 @@ impl Supervisor {
             episode: 0,
             alert: None,
             exec_since: 0.0,
+            exec_progress: TimeWindow::new(
+                cfg.protocol.stall_window_s,
+                TimeWindow::<f64>::capacity_for(cfg.protocol.stall_window_s, rate),
+            ),
             resolve_since: None,
             cooldown_until: f64::NEG_INFINITY,
             last_t: None,
@@ -463,6 +471,7 @@ impl Supervisor {
         };
         self.set_directive(kind);
         self.exec_since = t;
+        self.exec_progress.clear();
         self.resolve_since = None;
         self.transition(t, State::Executing(mode), cause);
     }
@@ -485,20 +494,27 @@ impl Supervisor {
                     // The person did not stop where they were: meet them where they are.
                     self.set_directive(DirectiveKind::Wait { target: o.human });
                     self.resolve_since = None;
-                } else {
-                    // Rejoined within the distance with a healthy planner, for a while.
-                    let ok = o.human_status_ok
-                        && separation <= p.rejoin_distance_m
-                        && CostTrigger::healthy(cost, &self.cfg.d_cost);
-                    if ok {
-                        let since = *self.resolve_since.get_or_insert(t);
-                        if t - since >= p.resolve_hold_s {
-                            self.finish(t, Cause::Rejoined);
-                            return;
-                        }
-                    } else {
-                        self.resolve_since = None;
+                    self.exec_progress.clear();
+                    return;
+                }
+                // Rejoined within the distance with a healthy planner, for a while.
+                let ok = o.human_status_ok
+                    && separation <= p.rejoin_distance_m
+                    && CostTrigger::healthy(cost, &self.cfg.d_cost);
+                if ok {
+                    let since = *self.resolve_since.get_or_insert(t);
+                    if t - since >= p.resolve_hold_s {
+                        self.finish(t, Cause::Rejoined);
+                        return;
                     }
+                } else {
+                    self.resolve_since = None;
+                }
+                let distance = (o.formation_center - target).norm();
+                if distance > p.rejoin_distance_m {
+                    self.exec_progress.push(t, -distance);
+                } else {
+                    self.exec_progress.clear();
                 }
             }
             DirectiveKind::Track { path } | DirectiveKind::Lead { path } => {
@@ -510,8 +526,20 @@ impl Supervisor {
                     self.finish(t, Cause::GoalReached);
                     return;
                 }
+                self.exec_progress
+                    .push(t, arc_length_on(path.as_slice(), o.formation_center));
             }
             DirectiveKind::Follow => {}
+        }
+        if self.exec_progress.covers(t) {
+            if let (Some((_, s0)), Some((_, s1))) =
+                (self.exec_progress.oldest(), self.exec_progress.newest())
+            {
+                if s1 - s0 < p.stall_progress_m {
+                    self.finish(t, Cause::ExecutionStalled);
+                    return;
+                }
+            }
         }
         if t - self.exec_since >= p.execute_timeout_s {
             self.finish(t, Cause::ExecutionTimeout);

@@ -24,6 +24,24 @@ pub enum ChoiceKind {
 }
 
 impl ChoiceKind {
+    /// Wire code: 0 wait, 1 redirect, 2 role reversal (the pipeline's `CHOICE_*`).
+    pub fn code(self) -> u32 {
+        match self {
+            ChoiceKind::Wait => 0,
+            ChoiceKind::Redirect => 1,
+            ChoiceKind::RoleReversal => 2,
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(ChoiceKind::Wait),
+            1 => Some(ChoiceKind::Redirect),
+            2 => Some(ChoiceKind::RoleReversal),
+            _ => None,
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             ChoiceKind::Wait => "wait",
@@ -79,6 +97,26 @@ pub enum State {
 }
 
 impl State {
+    /// Wire code: 0 following, 1 alerted, 2 awaiting choice, 3 executing
+    /// wait, 4 executing redirect, 5 executing role reversal.
+    pub fn code(self) -> u32 {
+        match self {
+            State::Following => 0,
+            State::Alerted => 1,
+            State::AwaitingChoice => 2,
+            State::Executing(m) => 3 + m.code(),
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        match code {
+            0 => Some(State::Following),
+            1 => Some(State::Alerted),
+            2 => Some(State::AwaitingChoice),
+            c => ChoiceKind::from_code(c.checked_sub(3)?).map(State::Executing),
+        }
+    }
+
     pub fn name(self) -> &'static str {
         match self {
             State::Following => "following",
@@ -239,6 +277,8 @@ pub enum Cause {
     Rejoined,
     /// Executing(Redirect | RoleReversal) -> Following: the route's end was reached.
     GoalReached,
+    /// Executing -> Following: no progress over `stall_window_s`.
+    ExecutionStalled,
     /// Executing -> Following: not resolved within `execute_timeout_s`.
     ExecutionTimeout,
 }
@@ -265,6 +305,7 @@ impl fmt::Display for Cause {
             }
             Cause::Rejoined => write!(f, "team rejoined the person"),
             Cause::GoalReached => write!(f, "route end reached"),
+            Cause::ExecutionStalled => write!(f, "execution stalled"),
             Cause::ExecutionTimeout => write!(f, "execution timed out"),
         }
     }
@@ -321,6 +362,24 @@ mod tests {
                 ChoiceKind::RoleReversal
             ]
         );
+    }
+
+    #[test]
+    fn wire_codes_round_trip() {
+        for c in OFFERED_CHOICES {
+            assert_eq!(ChoiceKind::from_code(c.code()), Some(c));
+            let s = State::Executing(c);
+            assert_eq!(State::from_code(s.code()), Some(s));
+        }
+        for s in [State::Following, State::Alerted, State::AwaitingChoice] {
+            assert_eq!(State::from_code(s.code()), Some(s));
+        }
+        assert_eq!(State::from_code(6), None);
+        assert_eq!(ChoiceKind::from_code(3), None);
+        for k in TriggerKind::ALL {
+            assert_eq!(TriggerKind::from_code(k.code()), Some(k));
+        }
+        assert_eq!(TriggerKind::from_code(3), None);
     }
 
     #[test]

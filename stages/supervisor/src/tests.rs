@@ -602,3 +602,145 @@ fn config_reads_from_toml_and_rejects_bad_values() {
         Err(SupervisorError::Map(_))
     ));
 }
+
+#[test]
+fn a_stalled_execution_ends_the_episode_and_the_triggers_ask_again() {
+    let cfg = Config::default();
+    let (mut sup, mut w, a) = narrow_gap_alert(Some(3.0));
+    let o = w.obs(Some(Choice::Redirect {
+        goal: Vec2::new(15.0, 3.0),
+    }));
+    let chose_t = o.t_sim;
+    assert_eq!(
+        sup.step(&o).unwrap().state,
+        State::Executing(ChoiceKind::Redirect)
+    );
+    // The planner never moves along the route (low cost, e.g. blocked).
+    w.cost = 5.0;
+    w.center_v = Vec2::zeros();
+    let mut ended = None;
+    let mut second = None;
+    for _ in 0..2000 {
+        w.advance();
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if out.state == State::Following && ended.is_none() {
+            ended = Some(o.t_sim);
+        }
+        if let Some(al) = out.new_alert {
+            second = Some(al);
+            break;
+        }
+    }
+    let ended = ended.expect("stall ended the episode");
+    assert!(
+        (ended - (chose_t + cfg.protocol.stall_window_s)).abs() < 0.1,
+        "ended at {ended}"
+    );
+    let causes: Vec<Cause> = sup.drain_log().map(|t| t.cause).collect();
+    assert!(causes.contains(&Cause::ExecutionStalled), "{causes:?}");
+    // The person stands beyond the gap, the team is still stuck: a new episode.
+    let second = second.expect("second alert");
+    assert_eq!(second.episode, a.episode + 1);
+    assert_eq!(second.kind, TriggerKind::DProg);
+    assert!(second.t_sim - ended >= cfg.protocol.cooldown_s);
+}
+
+mod allocations {
+    //! Counts heap allocations of the current thread, to show that `step`
+    //! allocates nothing while following, alerting, waiting and resolving.
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    pub struct Counting;
+
+    thread_local! {
+        static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    fn bump() {
+        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+    }
+
+    pub fn count() -> u64 {
+        COUNT.with(|c| c.get())
+    }
+
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            bump();
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            bump();
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+}
+
+#[test]
+fn step_allocates_nothing_outside_route_planning() {
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    w.human_v = Vec2::new(1.0, 0.0);
+    let mut allocs = 0;
+    let mut states = std::collections::HashSet::new();
+    let mut t_alert = None;
+    let mut rejoined = false;
+    for _ in 0..3000 {
+        // Follow, get stuck at 5 s, nobody answers (timeout -> wait), the
+        // person stops 2 s after the alert, the team comes and rejoins; then
+        // the person walks off and the team is stuck again.
+        let stop = !rejoined && t_alert.is_some_and(|ta: f64| w.t >= ta + 2.0);
+        if stop {
+            w.human_v = Vec2::zeros();
+            w.center_v = if (w.human - w.center).norm() > D_SAFE {
+                (w.human - w.center).normalize() * 0.8
+            } else {
+                Vec2::zeros()
+            };
+        } else if w.t >= 5.0 {
+            w.human_v = Vec2::new(1.0, 0.0);
+            w.center_v = Vec2::zeros();
+        } else {
+            w.center_v = w.follow_velocity(1.2);
+        }
+        let o = w.obs(None);
+        let before = allocations::count();
+        let out = sup.step(&o).unwrap();
+        let (state, alert) = (out.state, out.new_alert);
+        let n_rejoined = sup
+            .drain_log()
+            .filter(|t| t.cause == Cause::Rejoined)
+            .count();
+        allocs += allocations::count() - before;
+        rejoined |= n_rejoined > 0;
+        states.insert(state.code());
+        if let Some(a) = alert {
+            t_alert = Some(a.t_sim);
+        }
+        w.advance();
+    }
+    assert!(rejoined);
+    // The counter sees allocations on this thread.
+    let before = allocations::count();
+    let v = std::hint::black_box(vec![1u8; 16]);
+    assert!(allocations::count() > before && v.len() == 16);
+    // Every state but the routed modes was visited, including the way back.
+    assert!(
+        states.is_superset(&[0, 1, 2, 3].into_iter().collect()),
+        "{states:?}"
+    );
+    assert_eq!(
+        sup.episodes(),
+        2,
+        "stuck again after the rejoin: a second episode"
+    );
+    assert_eq!(allocs, 0);
+}

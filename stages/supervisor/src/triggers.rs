@@ -23,6 +23,19 @@ pub enum TriggerKind {
 impl TriggerKind {
     pub const ALL: [TriggerKind; 3] = [TriggerKind::DCost, TriggerKind::DProg, TriggerKind::DGap];
 
+    /// Wire code: 0 `D_cost`, 1 `D_prog`, 2 `D_gap` (the pipeline's `TRIGGER_*`).
+    pub fn code(self) -> u32 {
+        match self {
+            TriggerKind::DCost => 0,
+            TriggerKind::DProg => 1,
+            TriggerKind::DGap => 2,
+        }
+    }
+
+    pub fn from_code(code: u32) -> Option<Self> {
+        Self::ALL.get(code as usize).copied()
+    }
+
     /// The name used in logs and `summary.json`.
     pub fn name(self) -> &'static str {
         match self {
