@@ -15,6 +15,8 @@ pub mod clock;
 pub mod ipc;
 pub mod latency;
 pub mod messages;
+pub mod process;
+pub mod registry;
 pub mod runtime;
 
 pub use clock::{monotonic_ns, ClockMode};

@@ -1,0 +1,305 @@
+//! Child processes for the launcher: spawn, watch, stop, restart with a
+//! policy, and clean the iceoryx2 resources a dead process left behind.
+
+use crate::ipc::{RunContext, Svc};
+use iceoryx2::node::{NodeState, NodeView};
+use iceoryx2::prelude::*;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+#[derive(Debug, thiserror::Error)]
+pub enum ProcessError {
+    #[error("stage binary '{name}' not found; looked in: {looked}")]
+    NotFound { name: String, looked: String },
+    #[error("starting {name} ({path}): {source}")]
+    Spawn {
+        name: String,
+        path: String,
+        source: std::io::Error,
+    },
+}
+
+/// Finds a sibling binary of the running executable, then on `PATH`.
+pub fn find_binary(name: &str) -> Result<PathBuf, ProcessError> {
+    let mut looked = Vec::new();
+    if let Ok(exe) = std::env::current_exe() {
+        if let Some(dir) = exe.parent() {
+            for d in [Some(dir), dir.parent()].into_iter().flatten() {
+                let p = d.join(name);
+                looked.push(d.display().to_string());
+                if p.is_file() {
+                    return Ok(p);
+                }
+            }
+        }
+    }
+    if let Some(path) = std::env::var_os("PATH") {
+        for d in std::env::split_paths(&path) {
+            let p = d.join(name);
+            if p.is_file() {
+                return Ok(p);
+            }
+            looked.push(d.display().to_string());
+        }
+    }
+    Err(ProcessError::NotFound {
+        name: name.to_string(),
+        looked: looked.join(", "),
+    })
+}
+
+/// Restart policy of a supervised child.
+#[derive(Clone, Copy, Debug)]
+pub struct RestartPolicy {
+    pub max_restarts: u32,
+    /// First backoff; doubles per restart within `window`.
+    pub backoff: Duration,
+    pub max_backoff: Duration,
+}
+
+impl Default for RestartPolicy {
+    fn default() -> Self {
+        Self {
+            max_restarts: 20,
+            backoff: Duration::from_millis(50),
+            max_backoff: Duration::from_secs(2),
+        }
+    }
+}
+
+/// One supervised process.
+pub struct Supervised {
+    pub name: String,
+    pub path: PathBuf,
+    pub args: Vec<String>,
+    pub child: Option<Child>,
+    pub restarts: u32,
+    pub started: Instant,
+    pub epoch: u32,
+    /// Set while a restart is scheduled.
+    pub restart_at: Option<Instant>,
+    pub log: Option<PathBuf>,
+}
+
+impl Supervised {
+    pub fn new(name: &str, path: PathBuf, args: Vec<String>, log: Option<PathBuf>) -> Self {
+        Self {
+            name: name.to_string(),
+            path,
+            args,
+            child: None,
+            restarts: 0,
+            started: Instant::now(),
+            epoch: 0,
+            restart_at: None,
+            log,
+        }
+    }
+
+    pub fn spawn(&mut self, extra: &[String]) -> Result<u32, ProcessError> {
+        let mut cmd = Command::new(&self.path);
+        cmd.args(&self.args).args(extra).stdin(Stdio::null());
+        if let Some(log) = &self.log {
+            if let Ok(f) = std::fs::OpenOptions::new().create(true).append(true).open(log) {
+                if let Ok(f2) = f.try_clone() {
+                    cmd.stdout(f).stderr(f2);
+                }
+            }
+        }
+        let child = cmd.spawn().map_err(|source| ProcessError::Spawn {
+            name: self.name.clone(),
+            path: self.path.display().to_string(),
+            source,
+        })?;
+        let pid = child.id();
+        self.child = Some(child);
+        self.started = Instant::now();
+        Ok(pid)
+    }
+
+    pub fn pid(&self) -> Option<u32> {
+        self.child.as_ref().map(|c| c.id())
+    }
+
+    /// `Some(status)` once the child exited (reaped).
+    pub fn poll_exit(&mut self) -> Option<ExitStatus> {
+        let c = self.child.as_mut()?;
+        match c.try_wait() {
+            Ok(Some(s)) => {
+                self.child = None;
+                Some(s)
+            }
+            _ => None,
+        }
+    }
+
+    pub fn signal(&self, sig: i32) {
+        if let Some(pid) = self.pid() {
+            // SAFETY: kill on a pid we spawned and have not reaped.
+            unsafe { libc::kill(pid as i32, sig) };
+        }
+    }
+
+    /// SIGTERM, then SIGKILL after `grace`; reaps the child.
+    pub fn stop(&mut self, grace: Duration) -> Option<ExitStatus> {
+        self.signal(libc::SIGTERM);
+        let t0 = Instant::now();
+        while t0.elapsed() < grace {
+            if let Some(s) = self.poll_exit() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        self.signal(libc::SIGKILL);
+        let c = self.child.as_mut()?;
+        let s = c.wait().ok();
+        self.child = None;
+        s
+    }
+
+    /// Next backoff for the restart policy; `None` when exhausted.
+    pub fn schedule_restart(&mut self, policy: &RestartPolicy) -> Option<Duration> {
+        if self.restarts >= policy.max_restarts {
+            return None;
+        }
+        let factor = 1u32 << self.restarts.min(6);
+        let d = (policy.backoff * factor).min(policy.max_backoff);
+        self.restarts += 1;
+        self.restart_at = Some(Instant::now() + d);
+        Some(d)
+    }
+}
+
+/// Describes an exit for logs: `exit code 3` or `killed by signal 9`.
+pub fn describe_exit(s: &ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (s.code(), s.signal()) {
+        (Some(c), _) => format!("exit code {c}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        _ => "unknown exit".to_string(),
+    }
+}
+
+/// A dead node found and cleaned.
+#[derive(Clone, Debug, PartialEq)]
+pub struct CleanedNode {
+    pub name: String,
+    pub pid: i32,
+}
+
+/// Finds nodes of this run whose process died and removes their stale
+/// resources (iceoryx2 dead-node detection). Returns what was cleaned.
+pub fn clean_dead_nodes(ctx: &RunContext) -> Vec<CleanedNode> {
+    let mut dead = Vec::new();
+    let _ = Node::<Svc>::list(&ctx.config, |state| {
+        if let NodeState::Dead(view) = state {
+            let (name, pid) = match view.details() {
+                Some(d) => (d.name().as_str().to_string(), d.process_id().value()),
+                None => ("<unnamed>".to_string(), -1),
+            };
+            dead.push((view, name, pid));
+        }
+        CallbackProgression::Continue
+    });
+    let mut cleaned = Vec::new();
+    for (view, name, pid) in dead {
+        if view.try_remove_stale_resources().is_ok() {
+            cleaned.push(CleanedNode { name, pid });
+        }
+    }
+    cleaned
+}
+
+/// Alive nodes of this run: `(name, pid)`.
+pub fn alive_nodes(ctx: &RunContext) -> Vec<(String, i32)> {
+    let mut out = Vec::new();
+    let _ = Node::<Svc>::list(&ctx.config, |state| {
+        if let NodeState::Alive(view) = state {
+            if let Some(d) = view.details() {
+                out.push((d.name().as_str().to_string(), d.process_id().value()));
+            }
+        }
+        CallbackProgression::Continue
+    });
+    out
+}
+
+/// True when a process with this pid exists.
+pub fn pid_alive(pid: i32) -> bool {
+    // SAFETY: signal 0 only checks for existence.
+    pid > 0 && unsafe { libc::kill(pid, 0) } == 0
+}
+
+/// Removes leftover shared-memory files of a run whose processes are all
+/// gone (e.g. after `kill -9` of the whole run). Returns the files removed.
+pub fn remove_run_leftovers(run_id: &str) -> Vec<PathBuf> {
+    let prefix = RunContext::prefix_of(run_id);
+    let mut removed = Vec::new();
+    for dir in [Path::new("/dev/shm"), Path::new("/tmp/iceoryx2")] {
+        remove_matching(dir, &prefix, &mut removed);
+    }
+    removed
+}
+
+fn remove_matching(dir: &Path, prefix: &str, removed: &mut Vec<PathBuf>) {
+    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    for e in entries.flatten() {
+        let p = e.path();
+        let name = e.file_name().to_string_lossy().to_string();
+        if p.is_dir() {
+            remove_matching(&p, prefix, removed);
+        } else if name.starts_with(prefix) && std::fs::remove_file(&p).is_ok() {
+            removed.push(p);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_missing_binary_names_where_it_looked() {
+        let e = find_binary("tandem-no-such-binary").unwrap_err().to_string();
+        assert!(e.contains("tandem-no-such-binary"), "{e}");
+        assert!(e.contains("looked in"), "{e}");
+    }
+
+    #[test]
+    fn children_are_spawned_watched_and_restarted_with_backoff() {
+        let mut s = Supervised::new("sleeper", PathBuf::from("/bin/sh"), vec!["-c".into(), "exit 3".into()], None);
+        s.spawn(&[]).unwrap();
+        let t0 = Instant::now();
+        let status = loop {
+            if let Some(st) = s.poll_exit() {
+                break st;
+            }
+            assert!(t0.elapsed() < Duration::from_secs(10));
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        assert_eq!(describe_exit(&status), "exit code 3");
+        let p = RestartPolicy {
+            max_restarts: 2,
+            backoff: Duration::from_millis(10),
+            max_backoff: Duration::from_millis(15),
+        };
+        assert_eq!(s.schedule_restart(&p), Some(Duration::from_millis(10)));
+        assert_eq!(s.schedule_restart(&p), Some(Duration::from_millis(15)));
+        assert_eq!(s.schedule_restart(&p), None);
+    }
+
+    #[test]
+    fn stop_kills_a_child_that_ignores_sigterm() {
+        let mut s = Supervised::new(
+            "stubborn",
+            PathBuf::from("/bin/sh"),
+            vec!["-c".into(), "trap '' TERM; sleep 30".into()],
+            None,
+        );
+        s.spawn(&[]).unwrap();
+        std::thread::sleep(Duration::from_millis(50));
+        let st = s.stop(Duration::from_millis(100)).unwrap();
+        assert!(describe_exit(&st).contains("signal 9"), "{}", describe_exit(&st));
+    }
+}

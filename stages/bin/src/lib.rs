@@ -1,0 +1,57 @@
+//! The run configuration every process reads, and small helpers the stage
+//! binaries share. Each binary in `src/bin/` is a thin wrapper: it wires one
+//! algorithm from its stage crate to the pipeline's stage loop.
+
+pub mod config;
+
+pub use config::{ConfigFileError, PipelineConfig, TandemConfig};
+
+use std::path::{Path, PathBuf};
+use tandem_map::Map;
+
+/// Command line shared by the stage binaries beyond the runtime's own.
+#[derive(Clone, Debug, clap::Args)]
+pub struct StageFiles {
+    /// Run configuration (TOML); built-in defaults when absent.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// The map (TOML, `tandem_map::Map`), written by the launcher.
+    #[arg(long)]
+    pub map: Option<PathBuf>,
+    /// Seed for stages with randomness.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+}
+
+impl StageFiles {
+    pub fn load_config(&self) -> Result<TandemConfig, ConfigFileError> {
+        match &self.config {
+            Some(p) => TandemConfig::from_file(p),
+            None => Ok(TandemConfig::default()),
+        }
+    }
+
+    /// The map, or an open 200 m square when none is given.
+    pub fn load_map(&self) -> Result<Map, ConfigFileError> {
+        match &self.map {
+            Some(p) => load_map(p),
+            None => Ok(Map::open([-100.0, -100.0], [100.0, 100.0])),
+        }
+    }
+}
+
+pub fn load_map(path: &Path) -> Result<Map, ConfigFileError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigFileError::Read {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    let map: Map = toml::from_str(&text).map_err(|e| ConfigFileError::Parse {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    map.validate().map_err(|e| ConfigFileError::Invalid {
+        path: path.display().to_string(),
+        message: e.to_string(),
+    })?;
+    Ok(map)
+}
