@@ -173,6 +173,9 @@ pub struct RouteConfig {
     pub preferred_margin_m: f64,
     /// Role reversal leads to this far beyond the person along their heading, metres.
     pub lead_ahead_m: f64,
+    /// The person's disc radius for the role-reversal route (the route keeps
+    /// this plus the inflation from the person's centre when it can), metres.
+    pub lead_person_radius_m: f64,
     /// A formation centre inside the inflated map starts from the nearest free cell within this.
     pub start_snap_m: f64,
 }
@@ -188,6 +191,7 @@ impl Default for RouteConfig {
             lead_clearance_weight: 2.0,
             preferred_margin_m: 0.5,
             lead_ahead_m: 2.0,
+            lead_person_radius_m: 0.25,
             start_snap_m: 2.5,
         }
     }
@@ -434,6 +438,12 @@ impl Config {
             "route.lead_ahead_m",
             r.lead_ahead_m,
             r.lead_ahead_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.lead_person_radius_m",
+            r.lead_person_radius_m,
+            r.lead_person_radius_m >= 0.0,
             NON_NEGATIVE,
         )?;
         check(

@@ -106,44 +106,33 @@ impl Router {
         (0..=steps).all(|i| self.map.distance(a + (b - a) * (i as f64 / steps as f64)) >= clearance)
     }
 
-    fn cell_free(&self, p: Vec2) -> bool {
-        self.grid.cell_of(p).is_some_and(|c| self.grid.is_free(c))
-    }
-
-    /// A* from `from` to `goal` with the given clearance weight. A start
-    /// inside the inflated map (the team stuck at a gap) begins at the
+    /// A* from `from` to `goal` on `grid` with the given clearance weight. A
+    /// start inside the inflated map (the team stuck at a gap) begins at the
     /// nearest free cell within `start_snap_m`; a goal inside it is kept
     /// (the person asked for it) when the formation's robots fit there and
     /// the last leg stays a robot radius clear.
-    fn plan(&mut self, from: Vec2, goal: Vec2, weight: f64) -> Result<Vec<Vec2>, RouteError> {
+    fn plan(
+        &self,
+        grid: &OccupancyGrid,
+        from: Vec2,
+        goal: Vec2,
+        weight: f64,
+    ) -> Result<Vec<Vec2>, RouteError> {
         if !self.inside_map(goal) {
             return Err(RouteError::GoalOutsideMap);
-        }
-        if !(from.x.is_finite() && from.y.is_finite()) {
-            return Err(RouteError::StartBlocked);
         }
         let r = self.cfg.robot_radius_m;
         if self.map.distance(goal) < r {
             return Err(RouteError::GoalBlocked);
         }
-        let start_cell = self
-            .grid
-            .nearest_free(from, self.cfg.start_snap_m)
-            .ok_or(RouteError::StartBlocked)?;
-        let start = if self.cell_free(from) {
-            from
-        } else {
-            self.grid.center_of(start_cell)
-        };
-        let goal_cell = self
-            .grid
+        let start = self.start_point(grid, from)?;
+        let goal_cell = grid
             .nearest_free(goal, 1.0)
             .ok_or(RouteError::GoalBlocked)?;
-        if !self.cell_free(goal) && !self.segment_clear(self.grid.center_of(goal_cell), goal, r) {
+        if !cell_free(grid, goal) && !self.segment_clear(grid.center_of(goal_cell), goal, r) {
             return Err(RouteError::GoalBlocked);
         }
-        let mut path = self
-            .grid
+        let mut path = grid
             .astar(start, goal, weight, self.cfg.preferred_margin_m)
             .ok_or(RouteError::NoRoute)?;
         if start != from {
@@ -152,16 +141,35 @@ impl Router {
         Ok(path)
     }
 
+    /// Where a route from `from` starts on `grid`: `from` itself when free,
+    /// else the nearest free cell within `start_snap_m`.
+    fn start_point(&self, grid: &OccupancyGrid, from: Vec2) -> Result<Vec2, RouteError> {
+        if !(from.x.is_finite() && from.y.is_finite()) {
+            return Err(RouteError::StartBlocked);
+        }
+        if cell_free(grid, from) {
+            return Ok(from);
+        }
+        grid.nearest_free(from, self.cfg.start_snap_m)
+            .map(|c| grid.center_of(c))
+            .ok_or(RouteError::StartBlocked)
+    }
+
     /// Redirect: a route from the formation centre to the person's goal.
     pub fn redirect(&mut self, from: Vec2, goal: Vec2) -> Result<Vec<Vec2>, RouteError> {
         self.refresh();
-        self.plan(from, goal, self.cfg.redirect_clearance_weight)
+        self.plan(&self.grid, from, goal, self.cfg.redirect_clearance_weight)
     }
 
     /// Role reversal: a risk-aware route (clearance-weighted A*) from the
     /// formation centre to the person's `goal` if given, else to a free point
     /// beyond the person: `lead_ahead_m` along `heading`, else nearer or
-    /// farther along it, else the nearest free cell around those points.
+    /// farther along it, else the nearest free cell around those points. The
+    /// person is first an obstacle of radius `lead_person_radius_m` (so the
+    /// team overtakes them with the same clearance as any obstacle, beyond
+    /// `R_total`); when that leaves no route (the person stands in a
+    /// corridor), the route ignores the person and the planner's risk term
+    /// keeps the distance.
     pub fn lead(
         &mut self,
         from: Vec2,
@@ -170,35 +178,130 @@ impl Router {
         goal: Option<Vec2>,
     ) -> Result<Vec<Vec2>, RouteError> {
         self.refresh();
+        let with_person = self.grid_with_person(person);
+        let mut last = RouteError::NoRoute;
+        for grid in [&with_person, &self.grid] {
+            match self.lead_on(grid, from, person, heading, goal) {
+                Ok(p) => return Ok(p),
+                Err(e) => last = e,
+            }
+        }
+        Err(last)
+    }
+
+    fn lead_on(
+        &self,
+        grid: &OccupancyGrid,
+        from: Vec2,
+        person: Vec2,
+        heading: Vec2,
+        goal: Option<Vec2>,
+    ) -> Result<Vec<Vec2>, RouteError> {
         let w = self.cfg.lead_clearance_weight;
         if let Some(g) = goal {
-            return self.plan(from, g, w);
+            return self.plan(grid, from, g, w);
         }
+        // One flood fill, then one A* to the first reachable candidate,
+        // instead of an A* search exhausting the map per candidate.
+        let start = self.start_point(grid, from)?;
+        let reach = reachable(grid, start);
+        let reachable_at = |p: Vec2| {
+            grid.cell_of(p)
+                .is_some_and(|(x, y)| reach[y * grid.width + x])
+        };
         let a = self.cfg.lead_ahead_m;
-        let mut last = RouteError::NoRoute;
         for snap in [false, true] {
             for ahead in [a, 0.5 * a, 1.5 * a, 2.0 * a, 0.0] {
                 let mut target = person + heading * ahead;
                 if !self.inside_map(target) {
                     continue;
                 }
-                if !self.cell_free(target) {
+                if !cell_free(grid, target) {
                     if !snap {
                         continue;
                     }
-                    match self.grid.nearest_free(target, 1.0) {
-                        Some(c) => target = self.grid.center_of(c),
+                    match grid.nearest_free(target, 1.0) {
+                        Some(c) => target = grid.center_of(c),
                         None => continue,
                     }
                 }
-                match self.plan(from, target, w) {
-                    Ok(p) => return Ok(p),
-                    Err(e) => last = e,
+                if reachable_at(target) {
+                    return self.plan(grid, from, target, w);
                 }
             }
         }
-        Err(last)
+        Err(RouteError::NoRoute)
     }
+
+    /// The route grid with the person as a disc obstacle.
+    fn grid_with_person(&self, person: Vec2) -> OccupancyGrid {
+        let mut g = self.grid.clone();
+        let r_p = self.cfg.lead_person_radius_m;
+        let inflation = self.cfg.inflation_m();
+        // Cells whose margin (or clearance penalty) the disc can change.
+        let reach = r_p + inflation + self.cfg.preferred_margin_m + g.resolution;
+        let n = (reach / g.resolution).ceil() as i64;
+        let Some((cx, cy)) = g.cell_of(person) else {
+            return g;
+        };
+        for dy in -n..=n {
+            for dx in -n..=n {
+                let (x, y) = (cx as i64 + dx, cy as i64 + dy);
+                if x < 0 || y < 0 || x >= g.width as i64 || y >= g.height as i64 {
+                    continue;
+                }
+                let (x, y) = (x as usize, y as usize);
+                let m = (g.center_of((x, y)) - person).norm() - r_p - inflation;
+                let i = y * g.width + x;
+                g.margin[i] = g.margin[i].min(m);
+            }
+        }
+        g
+    }
+}
+
+fn cell_free(grid: &OccupancyGrid, p: Vec2) -> bool {
+    grid.cell_of(p).is_some_and(|c| grid.is_free(c))
+}
+
+/// Free cells reachable from `start` with the moves `OccupancyGrid::astar`
+/// makes (8-connected, no corner cutting), row-major.
+fn reachable(grid: &OccupancyGrid, start: Vec2) -> Vec<bool> {
+    let (w, h) = (grid.width, grid.height);
+    let mut seen = vec![false; w * h];
+    let Some(s) = grid.cell_of(start).filter(|&c| grid.is_free(c)) else {
+        return seen;
+    };
+    let mut queue = std::collections::VecDeque::new();
+    seen[s.1 * w + s.0] = true;
+    queue.push_back(s);
+    while let Some((x, y)) = queue.pop_front() {
+        for (dx, dy) in [
+            (-1i64, 0i64),
+            (1, 0),
+            (0, -1),
+            (0, 1),
+            (-1, -1),
+            (-1, 1),
+            (1, -1),
+            (1, 1),
+        ] {
+            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
+                continue;
+            }
+            let (nx, ny) = (nx as usize, ny as usize);
+            if seen[ny * w + nx] || !grid.is_free((nx, ny)) {
+                continue;
+            }
+            if dx != 0 && dy != 0 && (!grid.is_free((nx, y)) || !grid.is_free((x, ny))) {
+                continue;
+            }
+            seen[ny * w + nx] = true;
+            queue.push_back((nx, ny));
+        }
+    }
+    seen
 }
 
 #[cfg(test)]
@@ -318,6 +421,43 @@ pub(crate) mod tests {
         assert!((cross[0] - 10.0).abs() < 1.0);
         // All but the first leg (out of the tight spot) keep the capsule clear.
         assert!(min_clearance(r.map(), &path[1..]) >= 0.9 - 1e-9);
+    }
+
+    #[test]
+    fn lead_overtakes_the_person_with_clearance() {
+        let cfg = RouteConfig::default();
+        let mut r = Router::new(&cfg, Map::open([0.0, 0.0], [20.0, 12.0])).unwrap();
+        // Team 2 m behind the person on the line of travel.
+        let person = Vec2::new(8.0, 6.0);
+        let path = r
+            .lead(Vec2::new(6.0, 6.0), person, Vec2::new(1.0, 0.0), None)
+            .unwrap();
+        let end = *path.last().unwrap();
+        assert!((end - Vec2::new(10.0, 6.0)).norm() < 1e-9);
+        // The route passes the person at the obstacle clearance (1.25 m), not through them.
+        let closest = path
+            .windows(2)
+            .flat_map(|w| (0..=50).map(move |i| w[0] + (w[1] - w[0]) * (i as f64 / 50.0)))
+            .map(|p| (p - person).norm())
+            .fold(f64::INFINITY, f64::min);
+        let keep = cfg.lead_person_radius_m + cfg.inflation_m() - cfg.route_margin_m;
+        assert!(closest >= keep, "closest {closest}");
+        assert!(path.len() > 2, "{path:?}");
+        // In a corridor too narrow to pass the person, the route ignores them.
+        let mut m = Map::open([0.0, 0.0], [20.0, 12.0]);
+        for y in [4.4, 7.6] {
+            m.obstacles.push(Shape::Box {
+                center: Vec2::new(10.0, y),
+                half_extents: Vec2::new(10.0, 0.2),
+                angle: 0.0,
+            });
+        }
+        let mut r = Router::new(&cfg, m).unwrap();
+        let path = r
+            .lead(Vec2::new(6.0, 6.0), person, Vec2::new(1.0, 0.0), None)
+            .unwrap();
+        assert!((*path.last().unwrap() - Vec2::new(10.0, 6.0)).norm() < 1e-9);
+        assert_eq!(path.len(), 2, "{path:?}");
     }
 
     #[test]

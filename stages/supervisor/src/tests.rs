@@ -595,6 +595,15 @@ fn config_reads_from_toml_and_rejects_bad_values() {
         })
     ));
     let mut bad = Config::default();
+    bad.route.lead_person_radius_m = -0.1;
+    assert!(matches!(
+        bad.validate(),
+        Err(ConfigError::Invalid {
+            key: "route.lead_person_radius_m",
+            ..
+        })
+    ));
+    let mut bad = Config::default();
     bad.d_gap.d_max = f64::NAN;
     assert!(Supervisor::new(bad, open_room()).is_err());
     assert!(matches!(
