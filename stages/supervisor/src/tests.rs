@@ -404,6 +404,26 @@ fn role_reversal_leads_beyond_the_person_and_publishes_the_guide_path() {
     assert_eq!(out.guide_path, Some(guide.as_slice()));
     assert_eq!(out.directive.id, id);
     assert!(!out.directive_changed);
+    // The team leads along it; the episode ends at its end.
+    w.cost = 5.0;
+    let mut next = 0;
+    let mut done = false;
+    for _ in 0..3000 {
+        w.center_v = w.along(&guide, &mut next, 0.8);
+        w.advance();
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if out.state == State::Following {
+            assert_eq!(out.directive.kind, DirectiveKind::Follow);
+            assert!(out.guide_path.is_none());
+            done = true;
+            break;
+        }
+        assert_eq!(out.guide_path, Some(guide.as_slice()));
+    }
+    assert!(done);
+    assert!((w.center - *guide.last().unwrap()).norm() <= 0.5 + 1e-9);
+    assert_eq!(sup.drain_log().last().unwrap().cause, Cause::GoalReached);
 }
 
 #[test]

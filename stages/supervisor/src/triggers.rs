@@ -397,10 +397,23 @@ mod tests {
 
     /// Formation moving along x at `speed(t)`; the person walks ahead at 1 m/s.
     fn run_prog(total_s: f64, speed: impl Fn(f64) -> f64, person_speed: f64) -> Vec<f64> {
-        let cfg = ProgressTriggerConfig::default();
+        run_prog_with(
+            &ProgressTriggerConfig::default(),
+            total_s,
+            speed,
+            person_speed,
+        )
+    }
+
+    fn run_prog_with(
+        cfg: &ProgressTriggerConfig,
+        total_s: f64,
+        speed: impl Fn(f64) -> f64,
+        person_speed: f64,
+    ) -> Vec<f64> {
         let mut path =
             crate::reference::PersonPath::new(cfg.breadcrumb_spacing_m, cfg.breadcrumb_capacity);
-        let mut tr = ProgressTrigger::new(&cfg, 200.0);
+        let mut tr = ProgressTrigger::new(cfg, 200.0);
         let mut x = 0.0;
         let mut fired = Vec::new();
         let n = (total_s / DT) as usize;
@@ -445,6 +458,13 @@ mod tests {
                 v,
             );
             assert!(fired.is_empty(), "v = {v}: {fired:?}");
+            // The debounce is what keeps the pause out.
+            let no_hold = ProgressTriggerConfig {
+                hold_s: 0.0,
+                ..ProgressTriggerConfig::default()
+            };
+            let pause = |t: f64| if (5.0..5.0 + w).contains(&t) { 0.0 } else { v };
+            assert_eq!(run_prog_with(&no_hold, 20.0, pause, v).len(), 1);
         }
     }
 
@@ -482,7 +502,16 @@ mod tests {
     }
 
     fn run_gap(total_s: f64, sep: impl Fn(f64) -> f64, v_towards: impl Fn(f64) -> f64) -> Vec<f64> {
-        let mut tr = GapTrigger::new(&GapTriggerConfig::default(), 200.0);
+        run_gap_with(&GapTriggerConfig::default(), total_s, sep, v_towards)
+    }
+
+    fn run_gap_with(
+        cfg: &GapTriggerConfig,
+        total_s: f64,
+        sep: impl Fn(f64) -> f64,
+        v_towards: impl Fn(f64) -> f64,
+    ) -> Vec<f64> {
+        let mut tr = GapTrigger::new(cfg, 200.0);
         let mut fired = Vec::new();
         for k in 0..(total_s / DT) as usize {
             let t = k as f64 * DT;
@@ -511,18 +540,21 @@ mod tests {
     #[test]
     fn d_gap_ignores_a_gap_of_one_window_length_and_a_fast_catch_up() {
         let w = GapTriggerConfig::default().window_s;
-        let fired = run_gap(
-            20.0,
-            |t| {
-                if (5.0..5.0 + w).contains(&t) {
-                    6.0
-                } else {
-                    2.0
-                }
-            },
-            |_| 0.0,
-        );
+        let burst = |t: f64| {
+            if (5.0..5.0 + w).contains(&t) {
+                6.0
+            } else {
+                2.0
+            }
+        };
+        let fired = run_gap(20.0, burst, |_| 0.0);
         assert!(fired.is_empty(), "{fired:?}");
+        // The debounce is what keeps it out.
+        let no_hold = GapTriggerConfig {
+            hold_s: 0.0,
+            ..GapTriggerConfig::default()
+        };
+        assert_eq!(run_gap_with(&no_hold, 20.0, burst, |_| 0.0).len(), 1);
         // Far behind but closing in at 0.5 m/s: not a gap by eq. (11).
         let fired = run_gap(20.0, |_| 6.0, |_| 0.5);
         assert!(fired.is_empty());
