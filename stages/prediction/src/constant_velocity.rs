@@ -168,7 +168,7 @@ impl HumanPredictor for ConstantVelocity {
             return self.reject(RejectReason::BadCovariance);
         };
         let d2 = (innovation.transpose() * cov_inv * innovation)[0];
-        if !(d2 <= self.cfg.reinit_mahalanobis_sq) {
+        if d2.is_nan() || d2 > self.cfg.reinit_mahalanobis_sq {
             self.initialise(t_sim, fix, &s);
             self.counters.reinitialised += 1;
             self.counters.accepted += 1;
@@ -232,5 +232,78 @@ impl HumanPredictor for ConstantVelocity {
 
     fn counters(&self) -> &Counters {
         &self.counters
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fix(p: Vec2) -> Fix {
+        Fix {
+            position: p,
+            velocity: Vec2::new(1.0, 0.5),
+            cov: [[0.0025, 0.0], [0.0, 0.0025]],
+            status: FixStatus::Ok,
+        }
+    }
+
+    #[test]
+    fn exact_line_is_extrapolated_with_zero_spread_in_the_tube() {
+        let mut cv = ConstantVelocity::new(Config::default()).unwrap();
+        let v = Vec2::new(1.0, 0.5);
+        let mut t = 0.0;
+        for i in 0..200 {
+            t = i as f64 * 0.02;
+            cv.update(t, &fix(v * t));
+        }
+        let (m, h) = (256, 20);
+        let mut tube = vec![[0.0f32; 2]; m * h];
+        let mut mean = vec![[0.0f32; 2]; h];
+        let mut cov = vec![[0.0f32; 3]; h];
+        let info = cv
+            .forecast_into(t, &[], &mut tube, &mut mean, &mut cov)
+            .unwrap();
+        assert_eq!((info.m, info.h), (256, 20));
+        for k in 0..h {
+            let want = v * (t + (k + 1) as f64 * 0.1);
+            assert!(
+                ((mean[k][0] as f64) - want.x).abs() < 1e-3
+                    && ((mean[k][1] as f64) - want.y).abs() < 1e-3
+            );
+            assert!(tube[k * m..(k + 1) * m].iter().all(|p| *p == mean[k]));
+            if k > 0 {
+                assert!(cov[k][0] > cov[k - 1][0] && cov[k][2] > cov[k - 1][2]);
+            }
+        }
+    }
+
+    #[test]
+    fn rejects_nan_and_jumps_and_predicts_when_lost() {
+        let mut cv = ConstantVelocity::new(Config::default()).unwrap();
+        assert_eq!(
+            cv.update(0.0, &fix(Vec2::zeros())).outcome,
+            UpdateOutcome::Initialised
+        );
+        let before = cv.estimate().unwrap();
+        let nan = fix(Vec2::new(f64::NAN, 0.0));
+        assert_eq!(
+            cv.update(0.02, &nan).outcome,
+            UpdateOutcome::Rejected(RejectReason::NotFinite)
+        );
+        assert_eq!(
+            cv.update(0.02, &fix(Vec2::new(2.0, 0.0))).outcome,
+            UpdateOutcome::Rejected(RejectReason::Jump)
+        );
+        assert_eq!(cv.estimate().unwrap(), before);
+        let lost = Fix {
+            status: FixStatus::Lost,
+            ..nan
+        };
+        assert_eq!(cv.update(1.0, &lost).outcome, UpdateOutcome::Predicted);
+        let (p, _) = cv.estimate().unwrap();
+        assert!((p - Vec2::new(1.0, 0.5)).norm() < 1e-9, "coasted to {p:?}");
+        assert_eq!(cv.counters().rejected_jump, 1);
+        assert_eq!(cv.counters().rejected_not_finite, 1);
     }
 }

@@ -94,7 +94,7 @@ pub fn in_ellipse95(truth: Vec2, mean: [f32; 2], cov: [f32; 3]) -> bool {
     let e = Vec2::new(truth.x - mean[0] as f64, truth.y - mean[1] as f64);
     let (xx, xy, yy) = (cov[0] as f64, cov[1] as f64, cov[2] as f64);
     let det = xx * yy - xy * xy;
-    if !(det > 0.0) {
+    if det.is_nan() || det <= 0.0 {
         return e.norm() < 1e-9;
     }
     let d2 = (yy * e.x * e.x - 2.0 * xy * e.x * e.y + xx * e.y * e.y) / det;

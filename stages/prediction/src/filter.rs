@@ -240,6 +240,9 @@ impl Predictor {
                         &mut self.rng,
                         &[],
                         0.0,
+                        // The filter slides but does not steer: at 50 Hz the fixes
+                        // pin the state, and steering on the prior biased it.
+                        false,
                         &mut counts,
                     );
                 }
@@ -329,6 +332,7 @@ impl Predictor {
                 &mut self.forecast_rng,
                 moving,
                 t_rel,
+                true,
                 counts,
             );
         }
@@ -348,7 +352,7 @@ impl Predictor {
             let d2 = (e.transpose() * s_inv * e)[0];
             d2_min = d2_min.min(d2);
         }
-        if !(d2_min <= self.cfg.reinit_mahalanobis_sq) {
+        if d2_min.is_nan() || d2_min > self.cfg.reinit_mahalanobis_sq {
             if !self.initialise(t_sim, fix, s) {
                 return self.reject(RejectReason::NotFinite);
             }
@@ -562,5 +566,465 @@ impl HumanPredictor for Predictor {
 
     fn counters(&self) -> &Counters {
         &self.counters
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::evaluate::{evaluate_walk, Schedule, Scores};
+    use crate::walks::{generate, WalkKind};
+    use crate::ConstantVelocity;
+    use tandem_map::Shape;
+
+    const R: f64 = 0.25;
+
+    fn fix_at(p: Vec2, v: Vec2) -> Fix {
+        Fix {
+            position: p,
+            velocity: v,
+            cov: [[0.0025, 0.0], [0.0, 0.0025]],
+            status: FixStatus::Ok,
+        }
+    }
+
+    /// Feeds a straight walk from `start` at `v` for `secs` at 50 Hz with
+    /// N(0, 0.05²) noise; returns the last time.
+    fn walk_straight<P: HumanPredictor>(
+        pred: &mut P,
+        start: Vec2,
+        v: Vec2,
+        secs: f64,
+        seed: u64,
+    ) -> f64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let n = (secs / 0.02).round() as usize;
+        for i in 0..=n {
+            let t = i as f64 * 0.02;
+            let noise = Vec2::new(rng.sample(StandardNormal), rng.sample(StandardNormal)) * 0.05;
+            pred.update(t, &fix_at(start + v * t + noise, v));
+        }
+        n as f64 * 0.02
+    }
+
+    struct Out {
+        tube: Vec<[f32; 2]>,
+        mean: Vec<[f32; 2]>,
+        cov: Vec<[f32; 3]>,
+    }
+
+    fn buffers(m: usize, h: usize) -> Out {
+        Out {
+            tube: vec![[0.0; 2]; m * h],
+            mean: vec![[0.0; 2]; h],
+            cov: vec![[0.0; 3]; h],
+        }
+    }
+
+    fn forecast<P: HumanPredictor>(
+        pred: &mut P,
+        t: f64,
+        moving: &[MovingDisc],
+    ) -> (Out, ForecastInfo) {
+        let mut o = buffers(pred.particles_per_step(), pred.horizon());
+        let info = pred
+            .forecast_into(t, moving, &mut o.tube, &mut o.mean, &mut o.cov)
+            .unwrap();
+        (o, info)
+    }
+
+    fn room() -> Map {
+        let mut m = Map::open([0.0, 0.0], [10.0, 6.0]);
+        m.obstacles.push(Shape::Disc {
+            center: Vec2::new(6.0, 3.0),
+            radius: 0.8,
+        });
+        m.obstacles.push(Shape::Box {
+            center: Vec2::new(8.5, 1.0),
+            half_extents: Vec2::new(0.4, 0.6),
+            angle: 0.4,
+        });
+        m
+    }
+
+    fn open_map() -> Map {
+        Map::open([-20.0, -20.0], [40.0, 20.0])
+    }
+
+    fn assert_free(map: &Map, tube: &[[f32; 2]]) {
+        for (j, p) in tube.iter().enumerate() {
+            let d = map.distance(Vec2::new(p[0] as f64, p[1] as f64));
+            assert!(
+                d >= R,
+                "tube entry {j} at {p:?} is {d} m from the map (< {R})"
+            );
+        }
+    }
+
+    /// Default config (steering on) and pure sliding (`avoid_time_s = 0`).
+    fn configs() -> [Config; 2] {
+        [
+            Config::default(),
+            Config {
+                avoid_time_s: 0.0,
+                ..Config::default()
+            },
+        ]
+    }
+
+    #[test]
+    fn no_particle_inside_after_forecasting_into_a_wall() {
+        let map = room();
+        for cfg in configs() {
+            let steering = cfg.avoid_time_s > 0.0;
+            let mut pred = Predictor::new(cfg, map.clone(), 1).unwrap();
+            // Walking down-right into the bottom wall, 0.5 m above it.
+            let t = walk_straight(&mut pred, Vec2::new(1.0, 1.2), Vec2::new(0.8, -0.6), 1.0, 2);
+            let (o, info) = forecast(&mut pred, t, &[]);
+            if !steering {
+                assert!(info.slid > 0, "the forecast must have met the wall");
+            }
+            assert_free(&map, &o.tube);
+            // Slid or steered, not stopped: the cloud keeps moving along the wall.
+            let last = o.mean[19];
+            assert!(last[0] > 2.6, "mean at 2 s: {last:?}");
+            assert!((last[1] as f64) < 0.8, "mean at 2 s: {last:?}");
+        }
+    }
+
+    #[test]
+    fn no_particle_inside_after_forecasting_into_a_disc_and_a_moving_disc() {
+        let map = room();
+        for cfg in configs() {
+            let steering = cfg.avoid_time_s > 0.0;
+            let mut pred = Predictor::new(cfg, map.clone(), 3).unwrap();
+            // Head-on towards the static disc at (6, 3).
+            let t = walk_straight(&mut pred, Vec2::new(3.0, 3.05), Vec2::new(1.2, 0.0), 1.0, 4);
+            let moving = [MovingDisc {
+                center: Vec2::new(4.9, 5.2),
+                radius: 0.4,
+                velocity: Vec2::new(0.0, -1.0),
+            }];
+            let (o, info) = forecast(&mut pred, t, &moving);
+            assert!(info.pushed > 0, "{info:?}");
+            if !steering {
+                assert!(info.slid > 0, "{info:?}");
+            }
+            assert_eq!(info.unresolved, 0);
+            assert_free(&map, &o.tube);
+            let m = pred.particles_per_step();
+            for k in 0..20 {
+                let c = moving[0].center + moving[0].velocity * ((k + 1) as f64 * 0.1);
+                for p in &o.tube[k * m..(k + 1) * m] {
+                    let d = (Vec2::new(p[0] as f64, p[1] as f64) - c).norm();
+                    assert!(
+                        d >= 0.4 + R - 1e-5,
+                        "step {} particle {p:?} inside the moving disc",
+                        k + 1
+                    );
+                }
+            }
+            // Head-on, the cloud splits to go round the disc on both sides
+            // (more go below: the moving disc comes down on the upper side).
+            let last = &o.tube[19 * m..];
+            let above = last.iter().filter(|p| p[1] > 3.5).count();
+            let below = last.iter().filter(|p| p[1] < 2.5).count();
+            if steering {
+                assert!(
+                    above > m / 20 && below > m / 2,
+                    "{above} above, {below} below"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn tube_spread_grows_with_the_horizon() {
+        let mut pred = Predictor::new(Config::default(), open_map(), 5).unwrap();
+        let t = walk_straight(&mut pred, Vec2::zeros(), Vec2::new(1.0, 0.3), 2.0, 6);
+        let (o, _) = forecast(&mut pred, t, &[]);
+        let trace: Vec<f32> = o.cov.iter().map(|c| c[0] + c[2]).collect();
+        for k in 1..20 {
+            assert!(trace[k] > trace[k - 1], "trace {trace:?}");
+        }
+        assert!(trace[19] > 10.0 * trace[0], "trace {trace:?}");
+    }
+
+    #[test]
+    fn straight_walk_in_open_space_matches_constant_velocity() {
+        let cfg = Config {
+            particles: 4096,
+            ..Config::default()
+        };
+        let v = Vec2::new(1.1, -0.4);
+        let mut worst: f64 = 0.0;
+        for seed in 0..3 {
+            let mut pred = Predictor::new(cfg.clone(), open_map(), seed).unwrap();
+            let mut cv = ConstantVelocity::new(cfg.clone()).unwrap();
+            walk_straight(&mut pred, Vec2::zeros(), v, 3.0, 10 + seed);
+            let t = walk_straight(&mut cv, Vec2::zeros(), v, 3.0, 10 + seed);
+            let (a, _) = forecast(&mut pred, t, &[]);
+            let (b, _) = forecast(&mut cv, t, &[]);
+            for k in 0..20 {
+                let d = ((a.mean[k][0] - b.mean[k][0]) as f64)
+                    .hypot((a.mean[k][1] - b.mean[k][1]) as f64);
+                worst = worst.max(d);
+            }
+        }
+        assert!(worst < 0.05, "mean forecasts differ by up to {worst} m");
+    }
+
+    #[test]
+    fn filter_recovers_after_lost() {
+        let mut pred = Predictor::new(Config::default(), open_map(), 7).unwrap();
+        let v = Vec2::new(1.0, 0.0);
+        let t_lost = walk_straight(&mut pred, Vec2::zeros(), v, 2.0, 8);
+        // 3 s without a measurement while the person turns and walks on.
+        let lost = Fix {
+            status: FixStatus::Lost,
+            ..fix_at(Vec2::new(f64::NAN, f64::NAN), Vec2::zeros())
+        };
+        let mut t = t_lost;
+        for _ in 0..150 {
+            t += 0.02;
+            assert_eq!(pred.update(t, &lost).outcome, UpdateOutcome::Predicted);
+        }
+        assert_eq!(pred.counters().predicted_only, 150);
+        let turn_at = Vec2::new(2.0, 0.0);
+        let v2 = Vec2::new(0.0, 1.0);
+        let truth = |t: f64| {
+            if t < 2.0 {
+                v * t
+            } else {
+                turn_at + v2 * (t - 2.0)
+            }
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(9);
+        for _ in 0..50 {
+            t += 0.02;
+            let noise = Vec2::new(rng.sample(StandardNormal), rng.sample(StandardNormal)) * 0.05;
+            let info = pred.update(t, &fix_at(truth(t) + noise, Vec2::zeros()));
+            assert!(
+                !matches!(info.outcome, UpdateOutcome::Rejected(_)),
+                "{info:?}"
+            );
+        }
+        let (p, vel) = pred.estimate().unwrap();
+        assert!(
+            (p - truth(t)).norm() < 0.1,
+            "estimate {p:?} vs {:?}",
+            truth(t)
+        );
+        assert!((vel - v2).norm() < 0.5, "velocity {vel:?}");
+        let (o, _) = forecast(&mut pred, t, &[]);
+        let m10 = Vec2::new(o.mean[9][0] as f64, o.mean[9][1] as f64);
+        assert!(
+            (m10 - truth(t + 1.0)).norm() < 0.6,
+            "1 s ahead {m10:?} vs {:?}",
+            truth(t + 1.0)
+        );
+    }
+
+    #[test]
+    fn bad_fixes_are_rejected_and_the_last_good_state_kept() {
+        let mut pred = Predictor::new(Config::default(), open_map(), 11).unwrap();
+        let t = walk_straight(&mut pred, Vec2::zeros(), Vec2::new(1.0, 0.0), 1.0, 12);
+        let before = pred.particles().to_vec();
+        let good = pred.estimate().unwrap().0;
+        let nan = fix_at(Vec2::new(f64::NAN, 1.0), Vec2::zeros());
+        let inf = Fix {
+            cov: [[f64::INFINITY, 0.0], [0.0, 1.0]],
+            ..fix_at(good, Vec2::zeros())
+        };
+        let jump = fix_at(good + Vec2::new(0.0, 1.5), Vec2::zeros());
+        let bad_cov = Fix {
+            cov: [[0.01, 0.5], [0.5, 0.01]],
+            ..fix_at(good, Vec2::zeros())
+        };
+        let outcomes = [
+            pred.update(t + 0.02, &nan).outcome,
+            pred.update(t + 0.04, &inf).outcome,
+            pred.update(t + 0.06, &jump).outcome,
+            pred.update(t + 0.08, &bad_cov).outcome,
+            pred.update(t - 0.5, &fix_at(good, Vec2::zeros())).outcome,
+        ];
+        assert_eq!(
+            outcomes,
+            [
+                UpdateOutcome::Rejected(RejectReason::NotFinite),
+                UpdateOutcome::Rejected(RejectReason::NotFinite),
+                UpdateOutcome::Rejected(RejectReason::Jump),
+                UpdateOutcome::Rejected(RejectReason::BadCovariance),
+                UpdateOutcome::Rejected(RejectReason::TimeWentBack),
+            ]
+        );
+        assert_eq!(pred.particles(), &before[..]);
+        assert_eq!(pred.t_sim(), Some(t));
+        let c = pred.counters();
+        assert_eq!(
+            (
+                c.rejected_not_finite,
+                c.rejected_jump,
+                c.rejected_bad_cov,
+                c.rejected_time
+            ),
+            (2, 1, 1, 1)
+        );
+        // Still tracking: the next good fix is used.
+        let next = pred.update(t + 0.1, &fix_at(good + Vec2::new(0.1, 0.0), Vec2::zeros()));
+        assert_eq!(next.outcome, UpdateOutcome::Updated);
+        let (o, _) = forecast(&mut pred, t + 0.1, &[]);
+        assert!(o
+            .mean
+            .iter()
+            .chain(o.tube.iter())
+            .flatten()
+            .all(|x| x.is_finite()));
+        assert!(o.cov.iter().flatten().all(|x| x.is_finite()));
+    }
+
+    #[test]
+    fn a_long_gap_allows_a_long_move() {
+        // After 2 s without fixes a 4 m displacement is plausible (3 m/s).
+        let mut pred = Predictor::new(Config::default(), open_map(), 13).unwrap();
+        let t = walk_straight(&mut pred, Vec2::zeros(), Vec2::new(1.0, 0.0), 1.0, 14);
+        let far = pred.estimate().unwrap().0 + Vec2::new(0.0, 4.0);
+        let info = pred.update(t + 2.0, &fix_at(far, Vec2::zeros()));
+        assert!(
+            matches!(
+                info.outcome,
+                UpdateOutcome::Updated | UpdateOutcome::Reinitialised
+            ),
+            "{info:?}"
+        );
+        assert!((pred.estimate().unwrap().0 - far).norm() < 0.2);
+    }
+
+    #[test]
+    fn api_errors_instead_of_panics() {
+        let mut pred = Predictor::new(Config::default(), open_map(), 15).unwrap();
+        let mut o = buffers(256, 20);
+        assert_eq!(
+            pred.forecast_into(0.0, &[], &mut o.tube, &mut o.mean, &mut o.cov),
+            Err(ForecastError::NotInitialised)
+        );
+        let lost = Fix {
+            status: FixStatus::Coasting,
+            ..fix_at(Vec2::zeros(), Vec2::zeros())
+        };
+        assert_eq!(pred.update(0.0, &lost).outcome, UpdateOutcome::Ignored);
+        assert_eq!(
+            pred.update(0.0, &fix_at(Vec2::new(1.0, 1.0), Vec2::new(1.0, 0.0)))
+                .outcome,
+            UpdateOutcome::Initialised
+        );
+        let mut small = buffers(256, 19);
+        assert!(matches!(
+            pred.forecast_into(0.0, &[], &mut small.tube, &mut o.mean, &mut o.cov),
+            Err(ForecastError::BufferTooSmall { buffer: "tube", .. })
+        ));
+        assert_eq!(
+            pred.forecast_into(f64::NAN, &[], &mut o.tube, &mut o.mean, &mut o.cov),
+            Err(ForecastError::BadTime)
+        );
+        // A NaN moving disc is skipped and counted.
+        let bad = [MovingDisc {
+            center: Vec2::new(f64::NAN, 0.0),
+            radius: 1.0,
+            velocity: Vec2::zeros(),
+        }];
+        let info = pred
+            .forecast_into(0.0, &bad, &mut o.tube, &mut o.mean, &mut o.cov)
+            .unwrap();
+        assert_eq!(info.ignored_moving, 1);
+        assert!(o.tube.iter().flatten().all(|x| x.is_finite()));
+        let bad_map = Map::open([0.0, 0.0], [f64::NAN, 1.0]);
+        assert!(matches!(
+            Predictor::new(Config::default(), bad_map, 0),
+            Err(PredictorError::Map(_))
+        ));
+        let bad_cfg = Config {
+            particles: 0,
+            ..Config::default()
+        };
+        assert!(matches!(
+            Predictor::new(bad_cfg, open_map(), 0),
+            Err(PredictorError::Config(_))
+        ));
+    }
+
+    #[test]
+    fn seeded_forecasts_repeat_and_restore_hands_over_the_state() {
+        let map = room();
+        let run = |seed| {
+            let mut pred = Predictor::new(Config::default(), map.clone(), seed).unwrap();
+            let t = walk_straight(&mut pred, Vec2::new(1.0, 3.0), Vec2::new(1.0, 0.1), 1.5, 16);
+            let (o, _) = forecast(&mut pred, t, &[]);
+            (pred, t, o.tube)
+        };
+        let (a, t, tube_a) = run(17);
+        let (_, _, tube_b) = run(17);
+        assert_eq!(tube_a, tube_b);
+        // A replacement process restores the exported set and forecasts the
+        // same distribution (its own randomness, so not the same samples).
+        let mut b = Predictor::new(Config::default(), map.clone(), 99).unwrap();
+        b.restore(t, a.particles()).unwrap();
+        assert_eq!(b.t_sim(), Some(t));
+        let (pa, va) = a.estimate().unwrap();
+        let (pb, vb) = b.estimate().unwrap();
+        assert!((pa - pb).norm() < 0.02 && (va - vb).norm() < 0.05);
+        let mut a = a;
+        let (oa, _) = forecast(&mut a, t, &[]);
+        let (ob, _) = forecast(&mut b, t, &[]);
+        let d = ((oa.mean[19][0] - ob.mean[19][0]) as f64)
+            .hypot((oa.mean[19][1] - ob.mean[19][1]) as f64);
+        assert!(d < 0.1, "restored forecast differs by {d} m");
+        assert_eq!(b.restore(t, &[]), Err(RestoreError::Empty));
+        let mut bad = a.particles().to_vec();
+        bad[3].position.x = f64::NAN;
+        assert_eq!(b.restore(t, &bad), Err(RestoreError::BadParticle(3)));
+        // A set of another size is resampled to M.
+        b.restore(t, &a.particles()[..10]).unwrap();
+        assert_eq!(b.particles().len(), 256);
+    }
+
+    fn scores_on(kinds: &[WalkKind], seeds: std::ops::Range<u64>) -> (Scores, Scores) {
+        let cfg = Config::default();
+        let (mut ours, mut cv) = (Scores::default(), Scores::default());
+        for &kind in kinds {
+            for seed in seeds.clone() {
+                let walk = generate(kind, seed).unwrap();
+                let mut pred = Predictor::new(cfg.clone(), walk.map.clone(), seed).unwrap();
+                ours.merge(&evaluate_walk(&mut pred, &walk, Schedule::default(), R));
+                let mut base = ConstantVelocity::new(cfg.clone()).unwrap();
+                cv.merge(&evaluate_walk(&mut base, &walk, Schedule::default(), R));
+            }
+        }
+        (ours, cv)
+    }
+
+    #[test]
+    fn coverage_and_ade_on_walks_around_obstacles_and_through_doors() {
+        // Seeds 500.. were not used for tuning (tuning used 0..40).
+        let (ours, cv) = scores_on(&WalkKind::TURNING, 500..520);
+        assert!(ours.forecasts > 1500, "{} forecasts", ours.forecasts);
+        assert_eq!(ours.errors, 0);
+        for h in [5, 10, 20] {
+            let c = ours.coverage(h);
+            assert!((0.88..=0.99).contains(&c), "coverage at h = {h}: {c}");
+        }
+        assert_eq!(ours.inside, 0, "particles inside obstacles");
+        assert!(
+            ours.ade() < cv.ade(),
+            "ADE ours {} vs constant velocity {}",
+            ours.ade(),
+            cv.ade()
+        );
+        assert!(
+            ours.fde() < cv.fde(),
+            "FDE ours {} vs CV {}",
+            ours.fde(),
+            cv.fde()
+        );
     }
 }

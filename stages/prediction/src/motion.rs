@@ -217,13 +217,23 @@ impl Motion {
         rng: &mut ChaCha8Rng,
         moving: &[MovingDisc],
         t_rel: f64,
+        steering: bool,
         counts: &mut StepCounts,
     ) {
         let h = dt / substeps as f64;
         let sigma = noise * h.sqrt();
         for s in 0..substeps {
             let dv = gaussian2(rng, sigma);
-            self.step(p, v, h, dv, moving, t_rel + (s + 1) as f64 * h, counts);
+            self.step(
+                p,
+                v,
+                h,
+                dv,
+                moving,
+                t_rel + (s + 1) as f64 * h,
+                steering,
+                counts,
+            );
         }
     }
 
@@ -249,8 +259,8 @@ impl Motion {
         for s in 0..substeps {
             let dv = gaussian2(rng, sigma);
             let t = t_rel + (s + 1) as f64 * h;
-            self.step(a.0, a.1, h, dv, moving, t, counts);
-            self.step(b.0, b.1, h, -dv, moving, t, counts);
+            self.step(a.0, a.1, h, dv, moving, t, true, counts);
+            self.step(b.0, b.1, h, -dv, moving, t, true, counts);
         }
     }
 
@@ -266,6 +276,7 @@ impl Motion {
         dv: Vec2,
         moving: &[MovingDisc],
         t_end: f64,
+        steering: bool,
         counts: &mut StepCounts,
     ) {
         // Velocity random walk (paper 2.2: noise on each particle's velocity
@@ -275,7 +286,9 @@ impl Motion {
         if speed_sq > self.max_speed * self.max_speed {
             *v *= self.max_speed / speed_sq.sqrt();
         }
-        self.steer(*p, v);
+        if steering {
+            self.steer(*p, v);
+        }
         let to = *p + *v * h;
         *p = self.slide(*p, to, v, counts);
         if !moving.is_empty() {
@@ -508,7 +521,18 @@ mod tests {
         let mut v = Vec2::new(1.0, -1.0);
         let mut counts = StepCounts::default();
         for _ in 0..10 {
-            motion.advance(&mut p, &mut v, 0.1, 1, 0.0, &mut rng, &[], 0.0, &mut counts);
+            motion.advance(
+                &mut p,
+                &mut v,
+                0.1,
+                1,
+                0.0,
+                &mut rng,
+                &[],
+                0.0,
+                true,
+                &mut counts,
+            );
             assert!(motion.map().distance(p) >= 0.25);
         }
         assert!(counts.slid > 0);
@@ -525,7 +549,18 @@ mod tests {
         let mut v = Vec2::new(1.0, 0.0);
         let mut counts = StepCounts::default();
         for _ in 0..60 {
-            motion.advance(&mut p, &mut v, 0.1, 1, 0.0, &mut rng, &[], 0.0, &mut counts);
+            motion.advance(
+                &mut p,
+                &mut v,
+                0.1,
+                1,
+                0.0,
+                &mut rng,
+                &[],
+                0.0,
+                true,
+                &mut counts,
+            );
             assert!(motion.map().distance(p) >= 0.25);
         }
         assert!(p.x > 6.0, "went round the disc: {p:?}");

@@ -89,7 +89,7 @@ impl Walk {
 
     /// True position at `t` (linear between samples), `None` outside the walk.
     pub fn truth_at(&self, t: f64) -> Option<Vec2> {
-        if !(t >= 0.0) || self.truth.is_empty() {
+        if t.is_nan() || t < 0.0 || self.truth.is_empty() {
             return None;
         }
         let x = t / self.dt_s;
@@ -180,11 +180,28 @@ fn layout(kind: WalkKind, rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
                 .push(rect(Vec2::new(7.9, 0.0), Vec2::new(8.1, yd - half_w)));
             map.obstacles
                 .push(rect(Vec2::new(7.9, yd + half_w), Vec2::new(8.1, 10.0)));
+            // Start and goal 1.5–3 m off the door's line, so the walker
+            // always turns towards the door and again after it.
+            let off_line = |rng: &mut ChaCha8Rng| {
+                let d = uniform(rng, 1.5, 3.0);
+                let up = if yd + d > 8.8 {
+                    false
+                } else if yd - d < 1.2 {
+                    true
+                } else {
+                    rng.random::<bool>()
+                };
+                if up {
+                    yd + d
+                } else {
+                    yd - d
+                }
+            };
             let pts = vec![
-                Vec2::new(1.5, uniform(rng, 1.5, 8.5)),
+                Vec2::new(1.5, off_line(rng)),
                 Vec2::new(uniform(rng, 6.6, 7.0), yd),
                 Vec2::new(uniform(rng, 9.0, 9.4), yd),
-                Vec2::new(14.5, uniform(rng, 1.5, 8.5)),
+                Vec2::new(14.5, off_line(rng)),
             ];
             (map, pts)
         }
