@@ -6,8 +6,10 @@
 //! fixed rate and applies the newest valid `Command`. Downstream stages do
 //! not know it is a simulator.
 
+pub mod launch;
 pub mod metrics;
 pub mod person;
+pub mod plots;
 pub mod route;
 pub mod scenario;
 pub mod uwb;

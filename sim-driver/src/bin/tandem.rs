@@ -1,1 +1,273 @@
-fn main() {}
+//! `tandem`: run the pipeline, watch it, swap a stage, talk to it.
+
+use anyhow::{bail, Context, Result};
+use clap::{Parser, Subcommand};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+use std::time::Duration;
+use tandem_pipeline::registry;
+use tandem_pipeline::ClockMode;
+use tandem_sim::launch::{self, RunOptions, Summary};
+use tandem_sim::scenario::Scenario;
+use tandem_stages::TandemConfig;
+
+#[derive(Parser, Debug)]
+#[command(name = "tandem", version, about = "A robot team carrying an object behind a walking person: the real-time pipeline")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Subcommand, Debug)]
+enum Cmd {
+    /// Run a scenario with every stage as its own process.
+    Run(RunArgs),
+    /// List the running stages of a run with pid, rate, misses, latency.
+    Status {
+        #[arg(long)]
+        run_id: Option<String>,
+        /// Print JSON instead of a table.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replace a running stage process without stopping the others.
+    Swap {
+        /// perception, prediction, planner or supervisor.
+        stage: String,
+        /// Binary to start instead of the current one.
+        #[arg(long)]
+        bin: Option<PathBuf>,
+        #[arg(long)]
+        run_id: Option<String>,
+    },
+    /// Configuration helpers.
+    Config {
+        #[command(subcommand)]
+        what: ConfigCmd,
+    },
+    /// List the built-in scenarios.
+    Scenarios,
+}
+
+#[derive(Subcommand, Debug)]
+enum ConfigCmd {
+    /// Print the built-in default configuration (copy it to start your own).
+    PrintDefault,
+    /// Check a configuration file.
+    Check { file: PathBuf },
+}
+
+#[derive(clap::Args, Debug, Clone)]
+struct RunArgs {
+    /// Built-in scenario.
+    #[arg(long, default_value = "integrated")]
+    scenario: String,
+    /// A scenario file of your own (overrides --scenario).
+    #[arg(long)]
+    scenario_file: Option<PathBuf>,
+    /// Run the deterministic baseline MPC without supervisor.
+    #[arg(long)]
+    baseline: bool,
+    #[arg(long, value_enum, default_value_t = ClockMode::Realtime)]
+    clock: ClockMode,
+    /// Pipeline rate in Hz (overrides the config's pipeline.rate_hz).
+    #[arg(long)]
+    rate: Option<f64>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Sim seconds to run (default: the scenario's duration).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Configuration file (TOML); see `tandem config print-default`.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output folder (default: a fresh folder under runs/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Run id (default: generated).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// No live progress line.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::Run(a) => cmd_run(a),
+        Cmd::Status { run_id, json } => cmd_status(run_id, json),
+        Cmd::Swap { stage, bin, run_id } => cmd_swap(stage, bin, run_id),
+        Cmd::Config { what } => match what {
+            ConfigCmd::PrintDefault => {
+                print!("{}", TandemConfig::default().to_toml());
+                Ok(())
+            }
+            ConfigCmd::Check { file } => TandemConfig::from_file(&file)
+                .map(|_| println!("{}: ok", file.display()))
+                .map_err(Into::into),
+        },
+        Cmd::Scenarios => {
+            for name in Scenario::built_in_names() {
+                let s = Scenario::built_in(name).expect("built-in scenarios parse");
+                println!("{name:18} {}", s.description);
+            }
+            Ok(())
+        }
+    };
+    if let Err(e) = result {
+        eprintln!("tandem: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn options_from(a: &RunArgs) -> Result<RunOptions> {
+    let scenario = match &a.scenario_file {
+        Some(p) => Scenario::from_file(p)?,
+        None => Scenario::built_in(&a.scenario)?,
+    };
+    let mut config = match &a.config {
+        Some(p) => TandemConfig::from_file(p)?,
+        None => TandemConfig::default(),
+    };
+    if let Some(r) = a.rate {
+        config.pipeline.rate_hz = r;
+        config.validate().map_err(|e| anyhow::anyhow!("--rate: {e}"))?;
+    }
+    let run_id = a.run_id.clone().unwrap_or_else(registry::new_run_id);
+    let out = match &a.out {
+        Some(o) => o.clone(),
+        None => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            PathBuf::from("runs").join(format!("{}-{}-{stamp}", scenario.name, if a.baseline { "baseline" } else { "smpc" }))
+        }
+    };
+    Ok(RunOptions {
+        scenario,
+        baseline: a.baseline,
+        clock: a.clock,
+        seed: a.seed,
+        duration: a.duration,
+        config,
+        out,
+        run_id,
+        progress: !a.quiet && !a.json,
+        plots: !a.no_plots,
+        binaries: BTreeMap::new(),
+    })
+}
+
+fn cmd_run(a: RunArgs) -> Result<()> {
+    let opts = options_from(&a)?;
+    let out = opts.out.clone();
+    let summary = launch::run(opts)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&summary, &out);
+    }
+    Ok(())
+}
+
+fn print_summary(s: &Summary, out: &std::path::Path) {
+    let w = &s.world;
+    println!("\n## tandem run: {} ({}, {} clock, {} Hz, seed {})\n", w.scenario, s.controller, s.clock, s.rate_hz, w.seed);
+    println!("| metric | value |\n|---|---|");
+    println!("| task completed | {} |", w.task_completed);
+    if let Some(t) = w.completion_time_s {
+        println!("| time to completion | {t:.1} s |");
+    }
+    println!("| sim time / wall time | {:.1} s / {:.1} s ({:.1}x) |", w.sim_time_s, s.wall_time_s, s.realtime_factor);
+    println!("| cycles | {} |", w.cycles);
+    println!("| collisions | {} |", w.collisions);
+    println!("| min person distance (centre) | {:.2} m |", w.min_human_distance_m);
+    println!("| max separation | {:.2} m |", w.max_separation_m);
+    println!("| time stuck | {:.1} s{} |", w.time_stuck_s, if w.stuck { " (stuck at the end)" } else { "" });
+    println!(
+        "| perception RMSE / p95 / failures / ghost picks | {:.3} m / {:.3} m / {} / {} |",
+        w.perception.rmse_m, w.perception.p95_m, w.perception.failures, w.perception.ghost_picks
+    );
+    let triggers: Vec<String> = w.triggers.iter().map(|t| format!("{} at {:.1} s", t.kind, t.t_s)).collect();
+    println!("| triggers | {} |", if triggers.is_empty() { "none".into() } else { triggers.join(", ") });
+    let choices: Vec<String> = w.choices.iter().map(|c| format!("{} at {:.1} s", c.choice, c.t_s)).collect();
+    println!("| choices | {} |", if choices.is_empty() { "none".into() } else { choices.join(", ") });
+    println!(
+        "| planner solves / fallbacks / failures | {} / {} / {} |",
+        w.planner.solves, w.planner.fallbacks, w.planner.failures
+    );
+    println!(
+        "| planner solve p50 / p99 / max | {:.0} / {:.0} / {:.0} µs |",
+        w.planner.solve_us.p50, w.planner.solve_us.p99, w.planner.solve_us.max
+    );
+    println!(
+        "| e2e sensor→command p50 / p99 / p99.9 / max | {:.0} / {:.0} / {:.0} / {:.0} µs |",
+        w.e2e_latency_us.p50, w.e2e_latency_us.p99, w.e2e_latency_us.p999, w.e2e_latency_us.max
+    );
+    let misses: Vec<String> = s.deadline_misses.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("| deadline misses | {} |", misses.join(", "));
+    println!("| command late / stale (robots braked) | {} / {} |", w.command_late, w.command_stale);
+    println!("\nOutputs in {}:", out.display());
+    for f in ["summary.json", "map.png", "estimation_error.png", "timeline.png", "latency.png"] {
+        let p = out.join(f);
+        if p.exists() {
+            println!("  {}", p.display());
+        }
+    }
+}
+
+fn cmd_status(run_id: Option<String>, json: bool) -> Result<()> {
+    let rec = registry::find(run_id.as_deref())?;
+    let reply = launch::request(&rec.run_id, "status", Duration::from_secs(3))?;
+    if json {
+        println!("{}", reply.trim());
+        return Ok(());
+    }
+    let v: serde_json::Value = serde_json::from_str(&reply).context("status reply")?;
+    println!(
+        "run {} | scenario {} | sim {:.1} s | frame {} | supervisor {}",
+        rec.run_id, v["scenario"].as_str().unwrap_or("?"), v["t_sim"].as_f64().unwrap_or(0.0),
+        v["frame"], v["supervisor_state"].as_str().unwrap_or("?")
+    );
+    println!("| stage | pid | epoch | rate Hz | cycles | deadline misses | overruns | rejected | restarts | compute p50 µs | p99 µs | p99.9 µs | max µs |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
+    for s in v["stages"].as_array().into_iter().flatten() {
+        println!(
+            "| {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            s["stage"].as_str().unwrap_or("?"),
+            s["pid"], s["epoch"], s["rate_hz"].as_f64().unwrap_or(0.0), s["cycles"], s["deadline_misses"],
+            s["budget_overruns"], s["rejected"], s["restarts"],
+            s["compute_us"]["p50"].as_f64().unwrap_or(0.0), s["compute_us"]["p99"].as_f64().unwrap_or(0.0),
+            s["compute_us"]["p999"].as_f64().unwrap_or(0.0), s["compute_us"]["max"].as_f64().unwrap_or(0.0),
+        );
+    }
+    Ok(())
+}
+
+fn cmd_swap(stage: String, bin: Option<PathBuf>, run_id: Option<String>) -> Result<()> {
+    let rec = registry::find(run_id.as_deref())?;
+    let line = match &bin {
+        Some(b) => {
+            let abs = std::fs::canonicalize(b).with_context(|| format!("replacement binary {}", b.display()))?;
+            format!("swap {stage} {}", abs.display())
+        }
+        None => format!("swap {stage}"),
+    };
+    let reply = launch::request(&rec.run_id, &line, Duration::from_secs(30))?;
+    let v: serde_json::Value = serde_json::from_str(&reply).context("swap reply")?;
+    let msg = v["message"].as_str().unwrap_or("?");
+    if v["ok"].as_bool() == Some(true) {
+        println!("{msg}");
+        Ok(())
+    } else {
+        bail!("{msg}")
+    }
+}

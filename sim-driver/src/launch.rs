@@ -1,0 +1,706 @@
+//! The launcher behind `tandem run`: starts every stage and the sim-driver
+//! as separate processes of one isolated run, watches them (exit, dead
+//! node, stall), restarts a crashed or stalled stage with backoff, swaps a
+//! stage on request, shows progress, and merges the outputs into
+//! `summary.json`.
+
+use crate::metrics::{LatencySummary, WorldSummary};
+use crate::scenario::Scenario;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Write};
+use std::os::unix::net::{UnixListener, UnixStream};
+use std::path::{Path, PathBuf};
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+use tandem_pipeline::ipc::RunContext;
+use tandem_pipeline::process::{
+    alive_nodes, clean_dead_nodes, describe_exit, find_binary, remove_run_leftovers, RestartPolicy, Supervised,
+};
+use tandem_pipeline::registry::{self, RunRecord};
+use tandem_pipeline::runtime::{stop_flag, StageReport};
+use tandem_pipeline::*;
+use tandem_stages::TandemConfig;
+
+/// Everything `tandem run` needs.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    pub scenario: Scenario,
+    pub baseline: bool,
+    pub clock: ClockMode,
+    pub seed: u64,
+    pub duration: Option<f64>,
+    pub config: TandemConfig,
+    pub out: PathBuf,
+    pub run_id: String,
+    /// Show a live progress line.
+    pub progress: bool,
+    pub plots: bool,
+    /// Overrides of stage binaries (for swaps and tests).
+    pub binaries: BTreeMap<String, PathBuf>,
+}
+
+/// One thing the launcher did or saw, for the log and the summary.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct LaunchEvent {
+    pub wall_s: f64,
+    pub t_sim: f64,
+    pub stage: String,
+    pub what: String,
+}
+
+/// The complete `summary.json`.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct Summary {
+    pub controller: String,
+    pub clock: String,
+    pub rate_hz: f64,
+    pub run_id: String,
+    #[serde(flatten)]
+    pub world: WorldSummary,
+    pub deadline_misses: BTreeMap<String, u64>,
+    pub latency_us: BTreeMap<String, LatencySummary>,
+    pub restarts: BTreeMap<String, u32>,
+    pub events: Vec<LaunchEvent>,
+    pub wall_time_s: f64,
+    pub realtime_factor: f64,
+}
+
+const STAGES: [StageId; 4] = [StageId::Perception, StageId::Prediction, StageId::Planner, StageId::Supervisor];
+
+pub fn binary_name(stage: StageId) -> String {
+    match stage {
+        StageId::SimDriver => "sim-driver".to_string(),
+        s => format!("tandem-{}", s.name()),
+    }
+}
+
+struct StageState {
+    stage: StageId,
+    proc: Supervised,
+    last_health: Instant,
+    health: Option<Health>,
+}
+
+pub struct Launcher {
+    opts: RunOptions,
+    ctx: RunContext,
+    stages: Vec<StageState>,
+    sim: Supervised,
+    events: Vec<LaunchEvent>,
+    started: Instant,
+    t_sim: f64,
+    sim_k: u64,
+    supervisor_state: u64,
+    policy: RestartPolicy,
+}
+
+impl Launcher {
+    fn log(&mut self, stage: &str, what: String) {
+        let e = LaunchEvent {
+            wall_s: self.started.elapsed().as_secs_f64(),
+            t_sim: self.t_sim,
+            stage: stage.to_string(),
+            what,
+        };
+        eprintln!("[tandem {:>7.2}s sim {:>7.2}s] {}: {}", e.wall_s, e.t_sim, e.stage, e.what);
+        self.events.push(e);
+    }
+}
+
+fn resolve(opts: &RunOptions, name: &str) -> Result<PathBuf> {
+    if let Some(p) = opts.binaries.get(name) {
+        return Ok(p.clone());
+    }
+    Ok(find_binary(name)?)
+}
+
+/// Removes what crashed earlier runs left behind and says so.
+pub fn clean_stale_runs() -> Vec<String> {
+    let mut said = Vec::new();
+    for (rec, alive) in registry::list() {
+        if alive {
+            continue;
+        }
+        let files = remove_run_leftovers(&rec.run_id);
+        let nodes = RunContext::new(&rec.run_id).map(|c| clean_dead_nodes(&c)).unwrap_or_default();
+        registry::unregister(&rec.run_id);
+        said.push(format!(
+            "cleaned stale resources of crashed run '{}': {} shared-memory files, {} dead nodes",
+            rec.run_id,
+            files.len(),
+            nodes.len()
+        ));
+    }
+    said
+}
+
+/// Runs a whole scenario and returns its summary.
+pub fn run(opts: RunOptions) -> Result<Summary> {
+    let out = &opts.out;
+    std::fs::create_dir_all(out).with_context(|| format!("creating output folder {}", out.display()))?;
+    let out = std::fs::canonicalize(out)?;
+    for msg in clean_stale_runs() {
+        eprintln!("tandem: {msg}");
+    }
+    let ctx = RunContext::new(&opts.run_id)?;
+    // Our own run id may have leftovers when an earlier launcher with the
+    // same id was killed.
+    let stale = remove_run_leftovers(&opts.run_id);
+    if !stale.is_empty() {
+        eprintln!("tandem: removed {} stale files of an earlier run '{}'", stale.len(), opts.run_id);
+    }
+
+    let config_path = out.join("config.toml");
+    std::fs::write(&config_path, opts.config.to_toml())?;
+    let map_path = out.join("map.toml");
+    std::fs::write(&map_path, toml::to_string_pretty(&opts.scenario.map)?)?;
+    let scenario_path = out.join("scenario.toml");
+    std::fs::write(&scenario_path, toml::to_string_pretty(&opts.scenario)?)?;
+
+    let p = &opts.config.pipeline;
+    let rate = p.rate_hz;
+    let clock_name = match opts.clock {
+        ClockMode::Realtime => "realtime",
+        ClockMode::Lockstep => "lockstep",
+    };
+    let wait = match p.wait {
+        WaitStrategy::Block => "block",
+        WaitStrategy::SpinThenBlock => "spin-then-block",
+        WaitStrategy::BusyPoll => "busy-poll",
+    };
+    let common: Vec<String> = [
+        "--run-id",
+        &opts.run_id,
+        "--rate",
+        &rate.to_string(),
+        "--clock",
+        clock_name,
+        "--out",
+        &out.display().to_string(),
+        "--wait",
+        wait,
+        "--spin-us",
+        &p.spin_us.to_string(),
+        "--deadline-periods",
+        &p.deadline_periods.to_string(),
+        "--budget-periods",
+        &p.budget_periods.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    let files: Vec<String> = vec![
+        "--config".into(),
+        config_path.display().to_string(),
+        "--map".into(),
+        map_path.display().to_string(),
+        "--seed".into(),
+        opts.seed.to_string(),
+    ];
+    let logs = out.join("logs");
+    std::fs::create_dir_all(&logs)?;
+
+    let mut stages = Vec::new();
+    for s in STAGES {
+        if s == StageId::Supervisor && opts.baseline {
+            continue;
+        }
+        let name = binary_name(s);
+        let path = resolve(&opts, &name)?;
+        let mut args = common.clone();
+        args.extend(files.iter().cloned());
+        if s == StageId::Planner && opts.baseline {
+            args.push("--baseline".into());
+        }
+        stages.push(StageState {
+            stage: s,
+            proc: Supervised::new(s.name(), path, args, Some(logs.join(format!("{}.log", s.name())))),
+            last_health: Instant::now(),
+            health: None,
+        });
+    }
+    let mut sim_args = common.clone();
+    sim_args.extend([
+        "--scenario-file".to_string(),
+        scenario_path.display().to_string(),
+        "--seed".into(),
+        opts.seed.to_string(),
+        "--command-timeout-periods".into(),
+        p.command_timeout_periods.to_string(),
+    ]);
+    if let Some(d) = opts.duration {
+        sim_args.extend(["--duration".to_string(), d.to_string()]);
+    }
+    if !opts.baseline {
+        sim_args.push("--supervisor".into());
+    }
+    let sim = Supervised::new(
+        "sim-driver",
+        resolve(&opts, "sim-driver")?,
+        sim_args,
+        Some(logs.join("sim-driver.log")),
+    );
+
+    registry::register(&RunRecord {
+        run_id: opts.run_id.clone(),
+        launcher_pid: std::process::id() as i32,
+        out_dir: out.clone(),
+        scenario: opts.scenario.name.clone(),
+        rate_hz: rate,
+        clock: clock_name.to_string(),
+    })?;
+    let socket = registry::socket_path(&opts.run_id);
+    let _ = std::fs::remove_file(&socket);
+    let listener = UnixListener::bind(&socket).with_context(|| format!("binding {}", socket.display()))?;
+    listener.set_nonblocking(true)?;
+
+    let policy = RestartPolicy {
+        max_restarts: p.max_restarts,
+        ..RestartPolicy::default()
+    };
+    let mut l = Launcher {
+        ctx,
+        stages,
+        sim,
+        events: Vec::new(),
+        started: Instant::now(),
+        t_sim: 0.0,
+        sim_k: 0,
+        supervisor_state: 0,
+        policy,
+        opts,
+    };
+    let result = l.supervise(&listener, &out);
+    registry::unregister(&l.opts.run_id);
+    let summary = result?;
+    Ok(summary)
+}
+
+impl Launcher {
+    fn supervise(&mut self, listener: &UnixListener, out: &Path) -> Result<Summary> {
+        let node = self.ctx.node(StageId::Aux, &format!("launcher-{}", std::process::id()))?;
+        let health_in = In::<Health>::new(&node)?;
+        let control_out = Out::<Control>::new(&node)?;
+        let stop = stop_flag();
+
+        for i in 0..self.stages.len() {
+            let pid = self.stages[i].proc.spawn(&[])?;
+            let name = self.stages[i].stage.name().to_string();
+            self.log(&name, format!("started, pid {pid}"));
+        }
+        // Start the clock only when every stage's node is up, so no stage
+        // misses the first frames.
+        let t0 = Instant::now();
+        loop {
+            let alive = alive_nodes(&self.ctx);
+            let missing: Vec<&str> = self
+                .stages
+                .iter()
+                .map(|s| s.stage.name())
+                .filter(|n| !alive.iter().any(|(a, _)| a == &format!("tandem/{n}")))
+                .collect();
+            if missing.is_empty() {
+                break;
+            }
+            for i in 0..self.stages.len() {
+                if let Some(st) = self.stages[i].proc.poll_exit() {
+                    let name = self.stages[i].stage.name();
+                    let log = out.join("logs").join(format!("{name}.log"));
+                    let tail = std::fs::read_to_string(&log).unwrap_or_default();
+                    bail!("stage {name} exited during start-up ({}):\n{}", describe_exit(&st), tail.trim());
+                }
+            }
+            if t0.elapsed() > Duration::from_secs(20) {
+                bail!("stages did not come up within 20 s: {}", missing.join(", "));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // Wait a moment for every subscriber to connect before the first frame.
+        std::thread::sleep(Duration::from_millis(100));
+        let pid = self.sim.spawn(&[])?;
+        self.log("sim-driver", format!("started, pid {pid}"));
+        for s in &mut self.stages {
+            s.last_health = Instant::now();
+        }
+
+        let progress = self.opts.progress.then(|| {
+            let pb = indicatif::ProgressBar::new_spinner();
+            pb.enable_steady_tick(Duration::from_millis(200));
+            pb
+        });
+        let stall = Duration::from_secs_f64(self.opts.config.pipeline.stall_timeout_s);
+        let mut interrupted = false;
+        let sim_status = loop {
+            if stop.load(Ordering::Relaxed) && !interrupted {
+                interrupted = true;
+                self.log("launcher", "interrupted: stopping the run".into());
+                self.sim.signal(libc::SIGTERM);
+            }
+            if let Some(st) = self.sim.poll_exit() {
+                break st;
+            }
+            while let Ok(Some(h)) = health_in.receive() {
+                let h = *h.payload();
+                self.on_health(&h);
+            }
+            self.watch_stages(stall, out)?;
+            while let Ok((stream, _)) = listener.accept() {
+                self.serve(stream, &control_out, &health_in);
+            }
+            if let Some(pb) = &progress {
+                pb.set_message(self.progress_line());
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        };
+        if let Some(pb) = progress {
+            pb.finish_and_clear();
+        }
+        if !sim_status.success() {
+            self.log("sim-driver", format!("exited: {}", describe_exit(&sim_status)));
+        }
+        for i in 0..self.stages.len() {
+            let name = self.stages[i].stage.name().to_string();
+            if let Some(st) = self.stages[i].proc.stop(Duration::from_secs(5)) {
+                if !st.success() {
+                    self.log(&name, format!("stopped: {}", describe_exit(&st)));
+                }
+            }
+        }
+        let world_path = out.join("world.json");
+        let world: WorldSummary = serde_json::from_slice(
+            &std::fs::read(&world_path).with_context(|| format!("the sim-driver wrote no {}", world_path.display()))?,
+        )?;
+        let summary = self.merge(world, out)?;
+        std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+        if self.opts.plots {
+            if let Err(e) = crate::plots::write_all(out, &summary) {
+                eprintln!("tandem: plots: {e:#}");
+            }
+        }
+        let files = remove_run_leftovers(&self.opts.run_id);
+        let _ = files;
+        if interrupted {
+            eprintln!("tandem: run interrupted; partial results in {}", out.display());
+        }
+        Ok(summary)
+    }
+
+    fn progress_line(&self) -> String {
+        let state = if self.opts.baseline {
+            "baseline (no supervisor)".to_string()
+        } else {
+            tandem_supervisor_state_name(self.supervisor_state).to_string()
+        };
+        let misses: u64 = self
+            .stages
+            .iter()
+            .filter_map(|s| s.health.map(|h| h.deadline_misses))
+            .sum();
+        format!(
+            "{} | sim {:>6.1} s | frame {:>6} | supervisor: {state} | deadline misses {misses}",
+            self.opts.scenario.name, self.t_sim, self.sim_k
+        )
+    }
+
+    fn on_health(&mut self, h: &Health) {
+        let Some(stage) = StageId::from_u32(h.stage) else { return };
+        if stage == StageId::SimDriver {
+            self.t_sim = h.header.t_sim.max(self.sim_k as f64 / self.opts.config.pipeline.rate_hz);
+            self.sim_k = h.detail2;
+            self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
+            return;
+        }
+        if stage == StageId::Supervisor && h.shadow == 0 {
+            self.supervisor_state = h.detail;
+        }
+        for s in &mut self.stages {
+            if s.stage != stage {
+                continue;
+            }
+            if s.proc.pid() == Some(h.pid) {
+                s.last_health = Instant::now();
+                s.health = Some(*h);
+            }
+        }
+    }
+
+    fn watch_stages(&mut self, stall: Duration, _out: &Path) -> Result<()> {
+        for i in 0..self.stages.len() {
+            let name = self.stages[i].stage.name().to_string();
+            // A scheduled restart is due.
+            if let Some(at) = self.stages[i].proc.restart_at {
+                if Instant::now() >= at {
+                    self.stages[i].proc.restart_at = None;
+                    let cleaned = clean_dead_nodes(&self.ctx);
+                    if !cleaned.is_empty() {
+                        let names: Vec<String> = cleaned.iter().map(|c| format!("{} (pid {})", c.name, c.pid)).collect();
+                        self.log(&name, format!("cleaned dead nodes: {}", names.join(", ")));
+                    }
+                    match self.stages[i].proc.spawn(&[]) {
+                        Ok(pid) => {
+                            self.stages[i].last_health = Instant::now();
+                            let n = self.stages[i].proc.restarts;
+                            self.log(&name, format!("restarted, pid {pid} (restart {n})"));
+                        }
+                        Err(e) => self.log(&name, format!("restart failed: {e}")),
+                    }
+                }
+                continue;
+            }
+            if let Some(st) = self.stages[i].proc.poll_exit() {
+                self.log(&name, format!("died: {}", describe_exit(&st)));
+                match self.stages[i].proc.schedule_restart(&self.policy) {
+                    Some(d) => self.log(&name, format!("restart in {} ms", d.as_millis())),
+                    None => {
+                        self.log(&name, "restart budget exhausted: stopping the run".into());
+                        self.sim.signal(libc::SIGTERM);
+                    }
+                }
+                continue;
+            }
+            if self.stages[i].proc.child.is_some() && self.stages[i].last_health.elapsed() > stall {
+                let ms = self.stages[i].last_health.elapsed().as_millis();
+                self.log(&name, format!("stalled: no Health for {ms} ms; killing it"));
+                self.stages[i].proc.signal(libc::SIGKILL);
+                self.stages[i].last_health = Instant::now();
+            }
+        }
+        Ok(())
+    }
+
+    /// Handles one request on the run's control socket (one line in, lines
+    /// out): `status` or `swap STAGE [BIN]`.
+    fn serve(&mut self, stream: UnixStream, control: &Out<Control>, health: &In<Health>) {
+        let _ = stream.set_nonblocking(false);
+        let _ = stream.set_read_timeout(Some(Duration::from_secs(2)));
+        let mut reader = BufReader::new(match stream.try_clone() {
+            Ok(s) => s,
+            Err(_) => return,
+        });
+        let mut line = String::new();
+        if reader.read_line(&mut line).is_err() {
+            return;
+        }
+        let mut w = stream;
+        let words: Vec<&str> = line.split_whitespace().collect();
+        let reply = match words.as_slice() {
+            ["status"] => self.status_json(),
+            ["swap", stage, rest @ ..] => match self.swap(stage, rest.first().map(PathBuf::from), control, health) {
+                Ok(msg) => serde_json::json!({ "ok": true, "message": msg }).to_string(),
+                Err(e) => serde_json::json!({ "ok": false, "message": format!("{e:#}") }).to_string(),
+            },
+            _ => serde_json::json!({ "ok": false, "message": format!("unknown request '{}'", line.trim()) }).to_string(),
+        };
+        let _ = writeln!(w, "{reply}");
+    }
+
+    fn status_json(&self) -> String {
+        let stages: Vec<serde_json::Value> = self
+            .stages
+            .iter()
+            .map(|s| {
+                let h = s.health.unwrap_or_default();
+                serde_json::json!({
+                    "stage": s.stage.name(),
+                    "pid": s.proc.pid(),
+                    "epoch": h.epoch,
+                    "rate_hz": h.rate_hz,
+                    "cycles": h.cycles,
+                    "deadline_misses": h.deadline_misses,
+                    "budget_overruns": h.budget_overruns,
+                    "rejected": h.rejected,
+                    "restarts": s.proc.restarts,
+                    "compute_us": {
+                        "p50": h.compute.p50 as f64 / 1000.0,
+                        "p99": h.compute.p99 as f64 / 1000.0,
+                        "p999": h.compute.p999 as f64 / 1000.0,
+                        "max": h.compute.max as f64 / 1000.0,
+                    },
+                    "health_age_ms": s.last_health.elapsed().as_millis() as u64,
+                })
+            })
+            .collect();
+        serde_json::json!({
+            "run_id": self.opts.run_id,
+            "scenario": self.opts.scenario.name,
+            "t_sim": self.t_sim,
+            "frame": self.sim_k,
+            "supervisor_state": tandem_supervisor_state_name(self.supervisor_state),
+            "stages": stages,
+        })
+        .to_string()
+    }
+
+    /// Starts a shadow replacement, lets it warm up on live input, hands
+    /// over at a frame every consumer agrees on, and retires the old one.
+    fn swap(
+        &mut self,
+        stage: &str,
+        bin: Option<PathBuf>,
+        control: &Out<Control>,
+        health: &In<Health>,
+    ) -> Result<String> {
+        let Some(i) = self.stages.iter().position(|s| s.stage.name() == stage) else {
+            bail!(
+                "no stage '{stage}' in this run (stages: {})",
+                self.stages.iter().map(|s| s.stage.name()).collect::<Vec<_>>().join(", ")
+            );
+        };
+        let t_start = Instant::now();
+        let sid = self.stages[i].stage;
+        let old_pid = self.stages[i].proc.pid().context("the stage is not running")?;
+        let old_epoch = self.stages[i].health.map(|h| h.epoch).unwrap_or(self.stages[i].proc.epoch);
+        let epoch = old_epoch.max(self.stages[i].proc.epoch) + 1;
+        let path = match bin {
+            Some(p) => p,
+            None => self.stages[i].proc.path.clone(),
+        };
+        if !path.is_file() {
+            bail!("replacement binary {} does not exist", path.display());
+        }
+        let mut repl = Supervised::new(stage, path, self.stages[i].proc.args.clone(), self.stages[i].proc.log.clone());
+        repl.epoch = epoch;
+        let new_pid = repl.spawn(&["--shadow".into(), "--epoch".into(), epoch.to_string()])?;
+        self.log(stage, format!("swap: replacement pid {new_pid} started in shadow mode (epoch {epoch})"));
+        // Warm up: the shadow must report having processed live input.
+        let warm_cycles = 25;
+        let warm_deadline = Instant::now() + Duration::from_secs(15);
+        loop {
+            if let Some(st) = repl.poll_exit() {
+                bail!("replacement exited during warm-up: {}", describe_exit(&st));
+            }
+            let mut warm = false;
+            while let Ok(Some(h)) = health.receive() {
+                let h = *h.payload();
+                if h.pid == new_pid && h.cycles >= warm_cycles {
+                    warm = true;
+                }
+                self.on_health(&h);
+            }
+            if warm {
+                break;
+            }
+            if Instant::now() > warm_deadline {
+                repl.stop(Duration::from_secs(1));
+                bail!("replacement did not warm up within 15 s");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        let warm_s = t_start.elapsed().as_secs_f64();
+        // Hand over a few frames ahead, so both processes get the request
+        // before that frame arrives.
+        let margin = (self.opts.config.pipeline.rate_hz * 0.1).ceil().max(3.0) as u64;
+        let from_seq = self.sim_k + margin;
+        control.publish(|c| {
+            c.header = Header::default();
+            c.stage = sid as u32;
+            c.action = CONTROL_TAKEOVER;
+            c.pid = new_pid;
+            c.epoch = epoch;
+            c.from_seq = from_seq;
+        })?;
+        // The old process retires by itself after the handover frame.
+        let old = std::mem::replace(&mut self.stages[i].proc, repl);
+        let mut old = old;
+        let t_wait = Instant::now();
+        let status = loop {
+            if let Some(s) = old.poll_exit() {
+                break Some(s);
+            }
+            if t_wait.elapsed() > Duration::from_secs(5) {
+                break old.stop(Duration::from_secs(1));
+            }
+            while let Ok(Some(h)) = health.receive() {
+                let h = *h.payload();
+                self.on_health(&h);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        };
+        self.stages[i].last_health = Instant::now();
+        self.stages[i].health = None;
+        let msg = format!(
+            "swapped {stage}: pid {old_pid} -> {new_pid}, epoch {epoch}, takeover at frame {from_seq}, warm-up {:.3} s, total {:.3} s, old exited with {}",
+            warm_s,
+            t_start.elapsed().as_secs_f64(),
+            status.as_ref().map(describe_exit).unwrap_or_else(|| "?".into())
+        );
+        self.log(stage, msg.clone());
+        Ok(msg)
+    }
+
+    fn merge(&self, world: WorldSummary, out: &Path) -> Result<Summary> {
+        let mut deadline_misses = BTreeMap::new();
+        let mut latency_us = BTreeMap::new();
+        latency_us.insert("e2e".to_string(), world.e2e_latency_us.clone());
+        deadline_misses.insert("sim-driver".to_string(), world.command_late);
+        let dir = out.join("stages");
+        if let Ok(entries) = std::fs::read_dir(&dir) {
+            let mut reports: Vec<StageReport> = entries
+                .flatten()
+                .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+                .filter_map(|e| serde_json::from_slice(&std::fs::read(e.path()).ok()?).ok())
+                .collect();
+            reports.sort_by(|a, b| (a.stage.clone(), a.epoch).cmp(&(b.stage.clone(), b.epoch)));
+            for r in reports {
+                if r.stage == "sim-driver" {
+                    continue;
+                }
+                *deadline_misses.entry(r.stage.clone()).or_insert(0) += r.stats.deadline_misses;
+                for (name, t) in &r.latency_ns {
+                    // Keep the report of the process that ran longest.
+                    let s = LatencySummary::from_ns(t);
+                    let e = latency_us.entry(name.clone()).or_insert_with(LatencySummary::default);
+                    if s.count >= e.count {
+                        *e = s;
+                    }
+                }
+            }
+        }
+        let wall = self.started.elapsed().as_secs_f64();
+        Ok(Summary {
+            controller: if self.opts.baseline { "baseline" } else { "smpc" }.to_string(),
+            clock: match self.opts.clock {
+                ClockMode::Realtime => "realtime",
+                ClockMode::Lockstep => "lockstep",
+            }
+            .to_string(),
+            rate_hz: self.opts.config.pipeline.rate_hz,
+            run_id: self.opts.run_id.clone(),
+            realtime_factor: world.sim_time_s / wall.max(1e-9),
+            world,
+            deadline_misses,
+            latency_us,
+            restarts: self.stages.iter().map(|s| (s.stage.name().to_string(), s.proc.restarts)).collect(),
+            events: self.events.clone(),
+            wall_time_s: wall,
+        })
+    }
+}
+
+/// Supervisor protocol state names by their number in `Health::detail`.
+pub fn tandem_supervisor_state_name(code: u64) -> &'static str {
+    match code {
+        0 => "Following",
+        1 => "Alerted",
+        2 => "AwaitingChoice",
+        3 => "Executing(wait)",
+        4 => "Executing(redirect)",
+        5 => "Executing(role reversal)",
+        _ => "?",
+    }
+}
+
+/// Sends one request to a run's launcher and returns its reply line.
+pub fn request(run_id: &str, line: &str, timeout: Duration) -> Result<String> {
+    let path = registry::socket_path(run_id);
+    let stream = UnixStream::connect(&path).with_context(|| format!("connecting to run '{run_id}' at {}", path.display()))?;
+    stream.set_read_timeout(Some(timeout))?;
+    let mut w = stream.try_clone()?;
+    writeln!(w, "{line}")?;
+    let mut reader = BufReader::new(stream);
+    let mut reply = String::new();
+    reader.read_line(&mut reply)?;
+    Ok(reply)
+}

@@ -1,0 +1,282 @@
+//! PNG plots of a run (plotters): the map with true, estimated and ghost
+//! paths and the team's path (paper Fig. 7), estimation error over time
+//! (Fig. 6), cost and triggers on one timeline, latency percentile curves.
+
+use crate::launch::Summary;
+use crate::metrics::FrameRecord;
+use anyhow::{Context, Result};
+use plotters::prelude::*;
+use std::path::{Path, PathBuf};
+use tandem_map::{Map, Shape};
+
+#[derive(serde::Deserialize)]
+struct Trace {
+    map: Map,
+    appeared: Vec<Shape>,
+    route: Vec<[f64; 2]>,
+    frames: Vec<FrameRecord>,
+}
+
+/// Writes every plot into `dir` and returns their paths.
+pub fn write_all(dir: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
+    let trace: Trace = serde_json::from_slice(&std::fs::read(dir.join("trace.json")).context("reading trace.json")?)?;
+    let mut out = Vec::new();
+    let p = dir.join("map.png");
+    map_plot(&p, &trace, summary).context("map.png")?;
+    out.push(p);
+    let p = dir.join("estimation_error.png");
+    error_plot(&p, &trace).context("estimation_error.png")?;
+    out.push(p);
+    let p = dir.join("timeline.png");
+    timeline_plot(&p, &trace, summary).context("timeline.png")?;
+    out.push(p);
+    let p = dir.join("latency.png");
+    latency_plot(&p, dir).context("latency.png")?;
+    out.push(p);
+    Ok(out)
+}
+
+fn draw_shape<DB: DrawingBackend>(
+    chart: &mut ChartContext<'_, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>,
+    s: &Shape,
+    color: RGBColor,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let poly: Vec<(f64, f64)> = match s {
+        Shape::Disc { center, radius } => (0..48)
+            .map(|i| {
+                let a = i as f64 / 48.0 * std::f64::consts::TAU;
+                (center.x + radius * a.cos(), center.y + radius * a.sin())
+            })
+            .collect(),
+        Shape::Box {
+            center,
+            half_extents,
+            angle,
+        } => {
+            let (sn, cs) = angle.sin_cos();
+            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
+                .iter()
+                .map(|(a, b)| {
+                    let (x, y) = (a * half_extents.x, b * half_extents.y);
+                    (center.x + cs * x - sn * y, center.y + sn * x + cs * y)
+                })
+                .collect()
+        }
+        Shape::Polygon { vertices } => vertices.iter().map(|v| (v.x, v.y)).collect(),
+    };
+    chart
+        .draw_series(std::iter::once(Polygon::new(poly, color.filled())))
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok(())
+}
+
+fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
+    let (w, h) = (t.map.max[0] - t.map.min[0], t.map.max[1] - t.map.min[1]);
+    let px_w = 1200u32;
+    let px_h = ((px_w as f64) * h / w).clamp(300.0, 1200.0) as u32 + 80;
+    let root = BitMapBackend::new(path, (px_w, px_h)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!("{} ({}): person, estimate, ghost candidates, team", s.world.scenario, s.controller),
+            ("sans-serif", 20),
+        )
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(40)
+        .build_cartesian_2d(t.map.min[0]..t.map.max[0], t.map.min[1]..t.map.max[1])?;
+    chart.configure_mesh().x_desc("x [m]").y_desc("y [m]").draw()?;
+    for o in &t.map.obstacles {
+        draw_shape(&mut chart, o, RGBColor(200, 60, 40))?;
+    }
+    for o in &t.appeared {
+        draw_shape(&mut chart, o, RGBColor(240, 150, 40))?;
+    }
+    let every = (t.frames.len() / 3000).max(1);
+    chart
+        .draw_series(
+            t.frames
+                .iter()
+                .step_by(every * 2)
+                .filter_map(|f| f.ghost)
+                .map(|g| Circle::new((g[0], g[1]), 1, RGBColor(150, 150, 150).filled())),
+        )?
+        .label("rejected ghost candidates")
+        .legend(|(x, y)| Circle::new((x, y), 3, RGBColor(150, 150, 150).filled()));
+    chart
+        .draw_series(LineSeries::new(t.route.iter().map(|p| (p[0], p[1])), RGBColor(200, 200, 255)))?
+        .label("person's planned route")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(200, 200, 255)));
+    chart
+        .draw_series(LineSeries::new(
+            t.frames.iter().step_by(every).map(|f| (f.human[0], f.human[1])),
+            RGBColor(0, 180, 200).stroke_width(2),
+        ))?
+        .label("person, ground truth")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(0, 180, 200)));
+    chart
+        .draw_series(LineSeries::new(
+            t.frames.iter().step_by(every).filter_map(|f| f.estimate.map(|e| (e[0], e[1]))),
+            RGBColor(255, 140, 0),
+        ))?
+        .label("person, estimated")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(255, 140, 0)));
+    chart
+        .draw_series(LineSeries::new(
+            t.frames.iter().step_by(every).map(|f| (f.center[0], f.center[1])),
+            RGBColor(40, 40, 40).stroke_width(2),
+        ))?
+        .label("team centre")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    // The bar every 2 s.
+    let stride = (t.frames.len() / 60).max(1);
+    for f in t.frames.iter().step_by(stride) {
+        if f.robots.len() >= 2 {
+            let (a, b) = (f.robots[0], f.robots[f.robots.len() - 1]);
+            chart.draw_series(std::iter::once(PathElement::new(vec![(a[0], a[1]), (b[0], b[1])], RGBColor(90, 90, 90))))?;
+        }
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+fn error_plot(path: &Path, t: &Trace) -> Result<()> {
+    let pts: Vec<(f64, f64)> = t.frames.iter().filter_map(|f| f.fix_error_m.map(|e| (f.t, e))).collect();
+    let root = BitMapBackend::new(path, (1000, 400)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let t_max = t.frames.last().map(|f| f.t).unwrap_or(1.0).max(1.0);
+    let e_max = pts.iter().map(|p| p.1).fold(0.05, f64::max) * 1.1;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Estimation error over time (perception)", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(50)
+        .build_cartesian_2d(0.0..t_max, 0.0..e_max)?;
+    chart.configure_mesh().x_desc("sim time [s]").y_desc("|estimate - truth| [m]").draw()?;
+    chart.draw_series(LineSeries::new(pts, RGBColor(255, 140, 0)))?;
+    root.present()?;
+    Ok(())
+}
+
+fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
+    let pts: Vec<(f64, f64)> = t.frames.iter().filter_map(|f| f.cost.map(|c| (f.t, c.max(1e-3)))).collect();
+    let root = BitMapBackend::new(path, (1000, 450)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let t_max = t.frames.last().map(|f| f.t).unwrap_or(1.0).max(1.0);
+    let c_max = pts.iter().map(|p| p.1).fold(1.0, f64::max) * 2.0;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Planner cost, triggers and protocol state", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(30)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..t_max, (1e-3..c_max).log_scale())?;
+    chart.configure_mesh().x_desc("sim time [s]").y_desc("total cost").draw()?;
+    chart
+        .draw_series(LineSeries::new(pts, BLUE))?
+        .label("planner cost")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
+    // Shade frames outside Following.
+    let shade: Vec<(f64, f64)> = t.frames.iter().filter(|f| f.state != 0).map(|f| (f.t, f.t + 1.0 / s.rate_hz)).collect();
+    chart.draw_series(
+        shade
+            .iter()
+            .step_by(5)
+            .map(|(a, b)| Rectangle::new([(*a, 1e-3), (*b + 4.0 / s.rate_hz, c_max)], RGBColor(255, 220, 180).mix(0.5).filled())),
+    )?;
+    for tr in &s.world.triggers {
+        let color = match tr.kind.as_str() {
+            "D_cost" => RED,
+            "D_prog" => MAGENTA,
+            _ => GREEN,
+        };
+        chart
+            .draw_series(std::iter::once(PathElement::new(vec![(tr.t_s, 1e-3), (tr.t_s, c_max)], color.stroke_width(2))))?
+            .label(format!("{} at {:.1} s", tr.kind, tr.t_s))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// HdrHistogram-style percentile curves of every histogram in
+/// `dir/stages/*.hlog`, microseconds on a log axis.
+fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
+    let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    if let Ok(entries) = std::fs::read_dir(dir.join("stages")) {
+        let mut files: Vec<PathBuf> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| p.extension().is_some_and(|x| x == "hlog"))
+            .collect();
+        files.sort();
+        for f in files {
+            let bytes = std::fs::read(&f)?;
+            for (name, h) in tandem_pipeline::latency::read_hlog(&bytes).map_err(|e| anyhow::anyhow!(e))? {
+                if h.is_empty() || name.ends_with(".hop") || name == "planner.solve" {
+                    continue;
+                }
+                curves.push((name, percentile_curve(&h)));
+            }
+        }
+    }
+    let root = BitMapBackend::new(path, (1000, 500)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let y_max = curves
+        .iter()
+        .flat_map(|(_, c)| c.iter().map(|p| p.1))
+        .fold(10.0, f64::max)
+        * 1.5;
+    let mut chart = ChartBuilder::on(&root)
+        .caption("Latency by percentile (x: 1/(1-q), log)", ("sans-serif", 20))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d((1.0..100_000.0f64).log_scale(), (0.5..y_max).log_scale())?;
+    chart
+        .configure_mesh()
+        .x_desc("percentile: 10 = p90, 100 = p99, 1000 = p99.9, 10000 = p99.99")
+        .y_desc("latency [µs]")
+        .draw()?;
+    let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK, RGBColor(255, 140, 0), RGBColor(120, 60, 0)];
+    for (i, (name, c)) in curves.into_iter().enumerate() {
+        let color = palette[i % palette.len()];
+        chart
+            .draw_series(LineSeries::new(c, color.stroke_width(2)))?
+            .label(name)
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
+    }
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+/// `(1/(1-q), value µs)` points of a histogram for q up to its max.
+pub fn percentile_curve(h: &hdrhistogram::Histogram<u64>) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    let mut x = 1.0f64;
+    while x <= 100_000.0 {
+        let q = 1.0 - 1.0 / x;
+        out.push((x, (h.value_at_quantile(q) as f64 / 1000.0).max(0.5)));
+        x *= 1.25;
+    }
+    out
+}
