@@ -24,6 +24,10 @@ pub struct CostTriggerConfig {
     /// Count a fallback solve (SQP failed, Clarabel answered) as failure
     /// evidence like a failed solve.
     pub count_fallbacks: bool,
+    /// Judge `planner_cost - planner_cost_tracking` instead of the total, so
+    /// a team merely falling behind (tracking cost) is left to `D_prog` and
+    /// `D_gap` and `D_cost` sees only effort, formation and risk.
+    pub exclude_tracking: bool,
 }
 
 impl Default for CostTriggerConfig {
@@ -36,6 +40,7 @@ impl Default for CostTriggerConfig {
             hold_s: 1.5,
             release_s: 1.0,
             count_fallbacks: true,
+            exclude_tracking: false,
         }
     }
 }

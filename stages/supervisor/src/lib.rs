@@ -75,6 +75,9 @@ pub struct Observation {
     /// The planner's total cost `J` of this cycle's solve. Non-finite or
     /// negative is treated as a failure.
     pub planner_cost: f64,
+    /// The tracking part of `planner_cost` (`PlannerStatus::cost_tracking`);
+    /// used only with `d_cost.exclude_tracking`.
+    pub planner_cost_tracking: f64,
     /// Neither the SQP nor the fallback solved (braking command).
     pub planner_failed: bool,
     /// The SQP failed and the fallback solver answered.
@@ -310,11 +313,21 @@ impl Supervisor {
             self.person.observe(o.human);
             self.last_human = Some(o.human);
         }
+        let judged = if self.cfg.d_cost.exclude_tracking {
+            o.planner_cost - o.planner_cost_tracking
+        } else {
+            o.planner_cost
+        };
         let failed = o.planner_failed
-            || o.planner_fallback
-            || !o.planner_cost.is_finite()
+            || (o.planner_fallback && self.cfg.d_cost.count_fallbacks)
+            || !judged.is_finite()
             || o.planner_cost < 0.0;
-        let cost = if failed { FAILURE_COST } else { o.planner_cost };
+        // Rounding can make total minus tracking slightly negative.
+        let cost = if failed {
+            FAILURE_COST
+        } else {
+            judged.max(0.0)
+        };
 
         let to_h = o.human - o.formation_center;
         let separation = to_h.norm();

@@ -58,6 +58,7 @@ impl World {
             formation_center: self.center,
             formation_velocity: self.center_v,
             planner_cost: (self.cost + noise).max(0.0),
+            planner_cost_tracking: 0.0,
             planner_failed: self.failed,
             planner_fallback: false,
             tracking_error: (self.center - p_ref).norm(),
@@ -508,6 +509,50 @@ fn planner_failures_count_as_high_effort() {
         "alert at {}",
         a.t_sim
     );
+}
+
+#[test]
+fn d_cost_can_judge_the_cost_without_its_tracking_part() {
+    // A high total cost that is all tracking (the person walked away from a
+    // stopped team): D_cost on the total fires, without tracking it does not.
+    let run = |exclude: bool| {
+        let mut cfg = Config::default();
+        cfg.d_cost.exclude_tracking = exclude;
+        let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+        let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+        let mut fired = TriggerSet::EMPTY;
+        for _ in 0..200 {
+            let mut o = w.obs(None);
+            o.planner_cost = 300.0;
+            o.planner_cost_tracking = 295.0;
+            let out = sup.step(&o).unwrap();
+            fired.insert_all(out.fired);
+            w.advance();
+        }
+        fired
+    };
+    assert!(run(false).contains(TriggerKind::DCost));
+    assert!(!run(true).contains(TriggerKind::DCost));
+}
+
+#[test]
+fn fallbacks_count_as_failures_only_when_configured() {
+    let run = |count: bool| {
+        let mut cfg = Config::default();
+        cfg.d_cost.count_fallbacks = count;
+        let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+        let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+        let mut fired = TriggerSet::EMPTY;
+        for _ in 0..200 {
+            let mut o = w.obs(None);
+            o.planner_fallback = true;
+            fired.insert_all(sup.step(&o).unwrap().fired);
+            w.advance();
+        }
+        fired
+    };
+    assert!(run(true).contains(TriggerKind::DCost));
+    assert!(run(false).is_empty());
 }
 
 #[test]

@@ -73,6 +73,10 @@ impl TriggerSet {
         self.0 |= k.bit();
     }
 
+    pub fn insert_all(&mut self, other: TriggerSet) {
+        self.0 |= other.0;
+    }
+
     pub fn contains(self, k: TriggerKind) -> bool {
         self.0 & k.bit() != 0
     }
