@@ -88,7 +88,10 @@ pub struct Observation {
     pub choice: Option<Choice>,
 }
 
-/// Trigger quantities of this step, for logs and the timeline plot.
+/// Trigger quantities of this step, for logs and the timeline plot. The
+/// window statistics are those of the last step in `Following` (the triggers
+/// are not evaluated during an episode); `None` after a reset until the
+/// windows hold a sample again.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Diagnostics {
     /// Lower median of the `D_cost` window (`f64::MAX` marks failures).
@@ -127,6 +130,7 @@ pub struct Output<'a> {
 }
 
 /// The supervisor: triggers, protocol state machine, routes.
+#[derive(Debug)]
 pub struct Supervisor {
     cfg: Config,
     router: Router,

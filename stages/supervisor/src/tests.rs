@@ -618,6 +618,13 @@ fn the_transition_log_is_bounded() {
 }
 
 #[test]
+fn the_shipped_config_file_is_the_default() {
+    let text = include_str!("../config/supervisor.toml");
+    let cfg: Config = toml::from_str(text).unwrap();
+    assert_eq!(cfg, Config::default());
+}
+
+#[test]
 fn config_reads_from_toml_and_rejects_bad_values() {
     let cfg: Config = toml::from_str(
         r#"
