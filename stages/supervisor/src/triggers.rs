@@ -153,8 +153,8 @@ impl CostTrigger {
         self.latch.update(t, raw)
     }
 
-    /// True when the last window shows no sign of high effort (used by the
-    /// resolution rule): no sample above `tau_sustained`.
+    /// True when a (mapped) cost shows no sign of high effort: at most
+    /// `tau_sustained` (used by the Wait resolution rule).
     pub fn healthy(cost: f64, cfg: &CostTriggerConfig) -> bool {
         cost <= cfg.tau_sustained
     }
