@@ -103,6 +103,9 @@ pub struct Config {
     pub obstacle_activation_m: f64,
     /// Sides of the inscribed polygon replacing the speed and acceleration discs.
     pub polygon_sides: usize,
+    /// A facet row enters the QP once within this fraction of its limit of
+    /// being active; 2.0 keeps every facet of a feasible iterate.
+    pub facet_activation: f64,
     /// SQP iteration cap (the deadline-free budget).
     pub sqp_max_iterations: usize,
     /// Interior-point iteration cap per QP.
@@ -135,6 +138,7 @@ impl Default for Config {
             obstacle_margin_m: 0.02,
             obstacle_activation_m: 1.0,
             polygon_sides: 16,
+            facet_activation: 2.0,
             sqp_max_iterations: 15,
             qp_max_iterations: 50,
             tolerances: Tolerances::default(),
@@ -226,6 +230,12 @@ impl Config {
             (4..=64).contains(&self.polygon_sides),
             "4..=64",
         )?;
+        check(
+            "facet_activation",
+            self.facet_activation,
+            self.facet_activation > 0.0,
+            "> 0",
+        )?;
         let it = self.sqp_max_iterations as f64;
         check(
             "sqp_max_iterations",
@@ -268,6 +278,7 @@ impl Config {
 }
 
 #[cfg(test)]
+#[allow(clippy::field_reassign_with_default)]
 mod tests {
     use super::*;
 

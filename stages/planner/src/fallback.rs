@@ -107,31 +107,24 @@ pub fn solve_with_clarabel(
         }
     }
     let normals = &qp.polygon.normals;
-    let sides = normals.len();
-    let ms = sides * nr * h;
     let mut row = n;
-    for block in 0..2 {
-        for k in 0..h {
-            for i in 0..nr {
-                let j = var(nr, k, i);
-                for (f, a) in normals.iter().enumerate() {
-                    for d in 0..2 {
-                        ai.push(row);
-                        aj.push(j + d);
-                        av.push(a[d]);
-                        if block == 1 && k > 0 {
-                            ai.push(row);
-                            aj.push(j - 2 * nr + d);
-                            av.push(-a[d]);
-                        }
-                    }
-                    b.push(qp.rhs(block * ms + (k * nr + i) * sides + f));
-                    row += 1;
-                }
+    for (r, u) in qp.urows.iter().enumerate() {
+        let j = var(nr, u.k as usize, u.i as usize);
+        let a = normals[u.f as usize];
+        for d in 0..2 {
+            ai.push(row);
+            aj.push(j + d);
+            av.push(a[d]);
+            if u.accel && u.k > 0 {
+                ai.push(row);
+                aj.push(j - 2 * nr + d);
+                av.push(-a[d]);
             }
         }
+        b.push(qp.rhs(r));
+        row += 1;
     }
-    let mu = qp.c_u.len();
+    let mu = qp.urows.len();
     for (r, id) in qp.rows.iter().enumerate() {
         for e in 0..q {
             let c = qp.row_coef[r * q + e];

@@ -149,7 +149,8 @@ impl Instance {
             return Err(InstanceError::BadValue("obstacles"));
         }
         let w = &self.weights;
-        if !(pos(w.w_u) && pos(w.r_total) && pos(w.hinge_eps))
+        let scalars_ok = pos(w.w_u) && pos(w.r_total) && pos(w.hinge_eps);
+        if !scalars_ok
             || ![w.w_rate, w.w_e, w.w_f, w.q_risk]
                 .iter()
                 .all(|v| v.is_finite() && *v >= 0.0)

@@ -15,6 +15,10 @@
 //! - `reference`: modes (follow, wait, track, lead) and `p_ref`;
 //! - `instance`: JSON instances.
 
+// Numeric kernels index several arrays with one loop variable; iterator
+// chains would hide the math.
+#![allow(clippy::needless_range_loop)]
+
 pub mod config;
 pub mod fallback;
 pub mod instance;
@@ -190,6 +194,7 @@ impl Planner {
             qp_tol: t.qp,
             accept_violation: t.accept_violation_m,
             activation: self.cfg.obstacle_activation_m,
+            facet_activation: self.cfg.facet_activation,
             backend,
             deadline,
         }
@@ -619,4 +624,5 @@ pub fn solve_instance(
 }
 
 #[cfg(test)]
+#[allow(clippy::field_reassign_with_default)]
 mod tests;

@@ -67,6 +67,16 @@ pub struct RowId {
 
 pub const HUMAN: usize = usize::MAX;
 
+/// A speed (`accel == false`: `a_f · u(k,i) ≤ v_max cos(π/S)`) or
+/// acceleration (`a_f · (u(k,i) − u(k−1,i)) ≤ a_max dt cos(π/S)`) facet row.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct URow {
+    pub k: u32,
+    pub i: u32,
+    pub f: u32,
+    pub accel: bool,
+}
+
 /// The inscribed regular polygon replacing the speed and acceleration
 /// discs: `a_f · v ≤ limit · cos(π/S)` for S facet normals keeps `|v| ≤
 /// limit` exactly (conservative by at most `1 − cos(π/S)`, 1.9 % at S = 16)
@@ -110,8 +120,12 @@ pub struct Linearisation {
     pub com_blocks: Vec<[f64; 3]>,
     /// Condensed Gauss–Newton Hessian, n × n column-major (symmetric).
     pub hessian: Vec<f64>,
-    /// u-rows (speed then acceleration facets): constraint values `c ≤ 0`.
+    /// Every facet's value `c ≤ 0`: speed facets, then acceleration facets.
     pub c_u: Vec<f64>,
+    /// Facet rows in the QP, in insertion order, and their values.
+    pub urows: Vec<URow>,
+    pub urow_c: Vec<f64>,
+    urow_slot: Vec<u32>,
     /// Position rows in insertion order.
     pub rows: Vec<RowId>,
     pub row_c: Vec<f64>,
@@ -143,6 +157,9 @@ impl Linearisation {
             com_blocks: vec![[0.0; 3]; horizon],
             hessian: vec![0.0; n * n],
             c_u: vec![0.0; 2 * sides * n_robots * horizon],
+            urows: Vec::with_capacity(2 * sides * n_robots * horizon),
+            urow_c: Vec::with_capacity(2 * sides * n_robots * horizon),
+            urow_slot: vec![NO_ROW; 2 * sides * n_robots * horizon],
             rows: Vec::with_capacity(row_cap),
             row_c: Vec::with_capacity(row_cap),
             row_coef: Vec::with_capacity(row_cap * q),
@@ -158,6 +175,9 @@ impl Linearisation {
     pub fn begin(&mut self, prob: &Problem, activation: f64) {
         self.rows.clear();
         self.row_c.clear();
+        self.urows.clear();
+        self.urow_c.clear();
+        self.urow_slot.iter_mut().for_each(|s| *s = NO_ROW);
         self.row_coef.clear();
         self.pair_row.clear();
         let slots = (prob.obstacles.len() + 1) * prob.horizon;
@@ -184,6 +204,47 @@ impl Linearisation {
 
     pub fn n_rows(&self) -> usize {
         self.rows.len()
+    }
+
+    /// Rows of the QP: facet rows then position rows.
+    pub fn n_qp_rows(&self) -> usize {
+        self.urows.len() + self.rows.len()
+    }
+
+    /// Adds facets near activity to the QP's facet rows and refreshes the
+    /// values of those already in (`c_u` must be current).
+    /// A facet joins once `c > −facet_activation · limit`. Leaving far
+    /// facets out shrinks the QP, but a facet the step then violates joins
+    /// only at the next iterate, which costs SQP iterations; at 2.0 every
+    /// facet of a feasible iterate is in.
+    pub fn update_urows(&mut self, prob: &Problem, polygon: &Polygon, facet_activation: f64) {
+        let n = prob.n_robots;
+        let sides = polygon.normals.len();
+        let ms = sides * n * prob.horizon;
+        let v_lim = prob.v_max * polygon.inscribed;
+        let a_lim = prob.a_max * prob.dt * polygon.inscribed;
+        for idx in 0..self.c_u.len() {
+            let c = self.c_u[idx];
+            let slot = self.urow_slot[idx];
+            if slot != NO_ROW {
+                self.urow_c[slot as usize] = c;
+                continue;
+            }
+            let accel = idx >= ms;
+            let limit = if accel { a_lim } else { v_lim };
+            if c > -facet_activation * limit {
+                let local = idx - if accel { ms } else { 0 };
+                let block = local / sides;
+                self.urow_slot[idx] = self.urows.len() as u32;
+                self.urows.push(URow {
+                    k: (block / n) as u32,
+                    i: (block % n) as u32,
+                    f: (local % sides) as u32,
+                    accel,
+                });
+                self.urow_c.push(c);
+            }
+        }
     }
 
     /// Cost terms at `u` (value only, for the line search). `pos` is scratch.
@@ -222,6 +283,7 @@ impl Linearisation {
         t
     }
 
+    #[allow(clippy::too_many_arguments)]
     /// Full linearisation at `u`: cost, gradients, Hessian, constraint rows.
     /// Pairs closer than `activation` join the row set (rows only grow
     /// during one solve, so multipliers keep their meaning).
@@ -233,6 +295,7 @@ impl Linearisation {
         h_const: &[f64],
         polygon: &Polygon,
         activation: f64,
+        facet_activation: f64,
     ) {
         let n = prob.n_robots;
         let h = prob.horizon;
@@ -337,6 +400,7 @@ impl Linearisation {
         );
 
         self.constraint_values_u(prob, u, polygon);
+        self.update_urows(prob, polygon, facet_activation);
         self.update_rows(prob, activation, true);
     }
 
@@ -752,7 +816,7 @@ mod tests {
             let hc = constant_hessian(&prob);
             let mut lin = Linearisation::new(n, h, 4, 8);
             lin.begin(&prob, 1.0);
-            lin.linearise(&prob, tube, &u, &hc, &Polygon::new(8), 1.0);
+            lin.linearise(&prob, tube, &u, &hc, &Polygon::new(8), 1.0, 2.0);
             let mut pos = vec![Vec2::zeros(); n * h];
             let base = Linearisation::cost(&prob, tube, &u, &mut pos);
             assert!((base.total - lin.terms.total).abs() < 1e-12);
@@ -787,13 +851,13 @@ mod tests {
         let poly = Polygon::new(8);
         let mut lin = Linearisation::new(3, 5, 4, 8);
         lin.begin(&prob, 1.0);
-        lin.linearise(&prob, tube, &u, &hc, &poly, 1.0);
+        lin.linearise(&prob, tube, &u, &hc, &poly, 1.0, 2.0);
         let g0 = lin.grad.clone();
         let hm = lin.hessian.clone();
         for j in 0..nv {
             let mut up = u.clone();
             up[j] += 1.0;
-            lin.linearise(&prob, tube, &up, &hc, &poly, 1.0);
+            lin.linearise(&prob, tube, &up, &hc, &poly, 1.0, 2.0);
             for i in 0..nv {
                 assert!((lin.grad[i] - g0[i] - hm[j * nv + i]).abs() < 1e-9);
             }

@@ -13,7 +13,7 @@
 //! in-place dense Cholesky (`Par::Seq`) into preallocated memory: nothing
 //! allocates per solve once the row capacity is reached.
 
-use crate::linearisation::{scatter_suffix, Polygon, RowId};
+use crate::linearisation::{scatter_suffix, Polygon, RowId, URow};
 use crate::problem::var;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
@@ -29,8 +29,9 @@ pub struct QpData<'a> {
     /// n × n column-major.
     pub hessian: &'a [f64],
     pub gradient: &'a [f64],
-    /// Values `c ≤ 0` of the speed and acceleration facet rows.
-    pub c_u: &'a [f64],
+    /// Speed and acceleration facet rows and their values `c ≤ 0`.
+    pub urows: &'a [URow],
+    pub urow_c: &'a [f64],
     pub rows: &'a [RowId],
     pub row_c: &'a [f64],
     pub row_coef: &'a [f64],
@@ -41,14 +42,14 @@ impl QpData<'_> {
         2 * self.n_robots * self.horizon
     }
     pub fn m(&self) -> usize {
-        self.c_u.len() + self.rows.len()
+        self.urows.len() + self.rows.len()
     }
     /// Right-hand side `−c` of row `r`.
     #[inline]
     pub fn rhs(&self, r: usize) -> f64 {
-        let mu = self.c_u.len();
+        let mu = self.urows.len();
         if r < mu {
-            -self.c_u[r]
+            -self.urow_c[r]
         } else {
             -self.row_c[r - mu]
         }
@@ -229,43 +230,24 @@ impl DenseQp {
         let h = self.horizon;
         self.kkt.copy_from_slice(qp.hessian);
         let normals = &qp.polygon.normals;
-        let sides = normals.len();
-        let ms = sides * nr * h;
-        for k in 0..h {
-            for i in 0..nr {
-                let base = (k * nr + i) * sides;
-                let (mut bs, mut ba) = ([0.0; 3], [0.0; 3]);
-                for (f, a) in normals.iter().enumerate() {
-                    let ds = self.z[base + f] / self.s[base + f];
-                    let da = self.z[ms + base + f] / self.s[ms + base + f];
-                    let outer = [a.x * a.x, a.x * a.y, a.y * a.y];
-                    for e in 0..3 {
-                        bs[e] += ds * outer[e];
-                        ba[e] += da * outer[e];
-                    }
-                }
-                let j = var(nr, k, i);
-                add_block(
-                    &mut self.kkt,
-                    n,
-                    j,
-                    j,
-                    [bs[0] + ba[0], bs[1] + ba[1], bs[2] + ba[2]],
-                    1.0,
-                );
-                if k > 0 {
-                    let jm = j - 2 * nr;
-                    add_block(&mut self.kkt, n, jm, jm, ba, 1.0);
-                    add_block(&mut self.kkt, n, j, jm, ba, -1.0);
-                    add_block(&mut self.kkt, n, jm, j, ba, -1.0);
-                }
+        for (r, row) in qp.urows.iter().enumerate() {
+            let d = self.z[r] / self.s[r];
+            let a = normals[row.f as usize];
+            let b = [d * a.x * a.x, d * a.x * a.y, d * a.y * a.y];
+            let j = var(nr, row.k as usize, row.i as usize);
+            add_block(&mut self.kkt, n, j, j, b, 1.0);
+            if row.accel && row.k > 0 {
+                let jm = j - 2 * nr;
+                add_block(&mut self.kkt, n, jm, jm, b, 1.0);
+                add_block(&mut self.kkt, n, j, jm, b, -1.0);
+                add_block(&mut self.kkt, n, jm, j, b, -1.0);
             }
         }
         if !qp.rows.is_empty() {
             let q = 2 * nr;
             let qq = q * q;
             self.blocks.iter_mut().for_each(|b| *b = 0.0);
-            let mu = qp.c_u.len();
+            let mu = qp.urows.len();
             for (r, id) in qp.rows.iter().enumerate() {
                 let d = self.z[mu + r] / self.s[mu + r];
                 let c = &qp.row_coef[r * q..(r + 1) * q];
@@ -281,13 +263,13 @@ impl DenseQp {
             }
             scatter_suffix(&mut self.kkt, &self.blocks, &mut self.suffix, nr, h, qp.dt);
         }
-        let mut stack = MemStack::new(&mut self.mem);
+        let stack = MemStack::new(&mut self.mem);
         let reg = llt::factor::LltRegularization {
             dynamic_regularization_delta: 1e-10,
             dynamic_regularization_epsilon: 1e-14,
         };
         let kmat = MatMut::from_column_major_slice_mut(&mut self.kkt, n, n);
-        llt::factor::cholesky_in_place(kmat, reg, Par::Seq, &mut stack, Default::default())
+        llt::factor::cholesky_in_place(kmat, reg, Par::Seq, stack, Default::default())
             .map(|_| ())
             .map_err(|_| QpError::Factorisation)
     }
@@ -304,10 +286,10 @@ impl DenseQp {
         for j in 0..n {
             self.dx[j] = -self.rd[j] - self.tn[j];
         }
-        let mut stack = MemStack::new(&mut self.mem);
+        let stack = MemStack::new(&mut self.mem);
         let l = MatRef::from_column_major_slice(&self.kkt, n, n);
         let rhs = MatMut::from_column_major_slice_mut(&mut self.dx, n, 1);
-        llt::solve::solve_in_place(l, rhs, Par::Seq, &mut stack);
+        llt::solve::solve_in_place(l, rhs, Par::Seq, stack);
         a_mul(qp, &self.dx, &mut self.tm, &mut self.pos_tmp);
         for r in 0..m {
             self.ds[r] = -self.rp[r] - self.tm[r];
@@ -357,23 +339,13 @@ pub fn a_mul(qp: &QpData<'_>, x: &[f64], out: &mut [f64], pos: &mut [f64]) {
     let nr = qp.n_robots;
     let h = qp.horizon;
     let normals = &qp.polygon.normals;
-    let sides = normals.len();
-    let ms = sides * nr * h;
-    for k in 0..h {
-        for i in 0..nr {
-            let j = var(nr, k, i);
-            let uk = Vec2::new(x[j], x[j + 1]);
-            let du = if k > 0 {
-                uk - Vec2::new(x[j - 2 * nr], x[j - 2 * nr + 1])
-            } else {
-                uk
-            };
-            let base = (k * nr + i) * sides;
-            for (f, a) in normals.iter().enumerate() {
-                out[base + f] = a.dot(&uk);
-                out[ms + base + f] = a.dot(&du);
-            }
+    for (r, row) in qp.urows.iter().enumerate() {
+        let j = var(nr, row.k as usize, row.i as usize);
+        let mut v = Vec2::new(x[j], x[j + 1]);
+        if row.accel && row.k > 0 {
+            v -= Vec2::new(x[j - 2 * nr], x[j - 2 * nr + 1]);
         }
+        out[r] = normals[row.f as usize].dot(&v);
     }
     if qp.rows.is_empty() {
         return;
@@ -386,7 +358,7 @@ pub fn a_mul(qp: &QpData<'_>, x: &[f64], out: &mut [f64], pos: &mut [f64]) {
             pos[k * q + e] = acc;
         }
     }
-    let mu = qp.c_u.len();
+    let mu = qp.urows.len();
     for (r, id) in qp.rows.iter().enumerate() {
         let c = &qp.row_coef[r * q..(r + 1) * q];
         let p = &pos[id.k * q..(id.k + 1) * q];
@@ -399,24 +371,15 @@ pub fn at_mul(qp: &QpData<'_>, y: &[f64], out: &mut [f64], adj: &mut [f64]) {
     let nr = qp.n_robots;
     let h = qp.horizon;
     let normals = &qp.polygon.normals;
-    let sides = normals.len();
-    let ms = sides * nr * h;
     out.iter_mut().for_each(|v| *v = 0.0);
-    for k in 0..h {
-        for i in 0..nr {
-            let base = (k * nr + i) * sides;
-            let (mut gs, mut ga) = (Vec2::zeros(), Vec2::zeros());
-            for (f, a) in normals.iter().enumerate() {
-                gs += a * y[base + f];
-                ga += a * y[ms + base + f];
-            }
-            let j = var(nr, k, i);
-            out[j] += gs.x + ga.x;
-            out[j + 1] += gs.y + ga.y;
-            if k > 0 {
-                out[j - 2 * nr] -= ga.x;
-                out[j - 2 * nr + 1] -= ga.y;
-            }
+    for (r, row) in qp.urows.iter().enumerate() {
+        let j = var(nr, row.k as usize, row.i as usize);
+        let g = normals[row.f as usize] * y[r];
+        out[j] += g.x;
+        out[j + 1] += g.y;
+        if row.accel && row.k > 0 {
+            out[j - 2 * nr] -= g.x;
+            out[j - 2 * nr + 1] -= g.y;
         }
     }
     if qp.rows.is_empty() {
@@ -424,7 +387,7 @@ pub fn at_mul(qp: &QpData<'_>, y: &[f64], out: &mut [f64], adj: &mut [f64]) {
     }
     let q = 2 * nr;
     adj.iter_mut().for_each(|v| *v = 0.0);
-    let mu = qp.c_u.len();
+    let mu = qp.urows.len();
     for (r, id) in qp.rows.iter().enumerate() {
         let c = &qp.row_coef[r * q..(r + 1) * q];
         let yr = y[mu + r];
@@ -450,7 +413,8 @@ mod tests {
     struct Owned {
         hessian: Vec<f64>,
         gradient: Vec<f64>,
-        c_u: Vec<f64>,
+        urows: Vec<URow>,
+        urow_c: Vec<f64>,
         rows: Vec<RowId>,
         row_c: Vec<f64>,
         row_coef: Vec<f64>,
@@ -477,8 +441,25 @@ mod tests {
             }
         }
         let gradient = (0..n).map(|_| rng.random_range(-3.0..3.0)).collect();
-        let mu = 2 * poly.normals.len() * nr * h;
-        let c_u = (0..mu).map(|_| -rng.random_range(0.05..0.8)).collect();
+        let sides = poly.normals.len();
+        let mut urows = Vec::new();
+        for accel in [false, true] {
+            for k in 0..h {
+                for i in 0..nr {
+                    for f in 0..sides {
+                        urows.push(URow {
+                            k: k as u32,
+                            i: i as u32,
+                            f: f as u32,
+                            accel,
+                        });
+                    }
+                }
+            }
+        }
+        let urow_c = (0..urows.len())
+            .map(|_| -rng.random_range(0.05..0.8))
+            .collect();
         let q = 2 * nr;
         let rows = (0..n_rows)
             .map(|r| RowId {
@@ -493,7 +474,8 @@ mod tests {
         Owned {
             hessian,
             gradient,
-            c_u,
+            urows,
+            urow_c,
             rows,
             row_c,
             row_coef,
@@ -508,7 +490,8 @@ mod tests {
             polygon: poly,
             hessian: &o.hessian,
             gradient: &o.gradient,
-            c_u: &o.c_u,
+            urows: &o.urows,
+            urow_c: &o.urow_c,
             rows: &o.rows,
             row_c: &o.row_c,
             row_coef: &o.row_coef,
@@ -576,7 +559,7 @@ mod tests {
         let (nr, h) = (2, 4);
         let mut o = random_qp(&mut rng, nr, h, &poly, 0);
         // Speed facets demand a·u ≤ −1 for opposite normals: impossible.
-        o.c_u.iter_mut().for_each(|c| *c = 1.0);
+        o.urow_c.iter_mut().for_each(|c| *c = 1.0);
         let qp = data(&o, nr, h, &poly);
         let mut solver = DenseQp::new(nr, h, qp.m());
         assert!(solver.solve(&qp).is_err());

@@ -6,10 +6,13 @@ use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
 use crate::linearisation::{constant_hessian, Linearisation, Polygon};
 use crate::problem::{CostWeights, Problem, Tube};
-use crate::qp::{at_mul, DenseQp, QpData};
+use crate::qp::{at_mul, sym_mul, DenseQp, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::Vec2;
+
+/// Relative model decrease below which an SQP step counts as converged.
+const PREDICTED_REDUCTION_TOL: f64 = 1e-10;
 
 /// Budgets and tolerances of one solve.
 #[derive(Clone, Copy, Debug)]
@@ -22,6 +25,7 @@ pub struct SqpSettings {
     pub qp_tol: f64,
     pub accept_violation: f64,
     pub activation: f64,
+    pub facet_activation: f64,
     pub backend: QpBackend,
     /// Stop iterating once this instant has passed (never used in tests).
     pub deadline: Option<Instant>,
@@ -40,6 +44,8 @@ pub struct Sqp {
     trial: Vec<f64>,
     delta: Vec<f64>,
     lambda: Vec<f64>,
+    lambda_u: Vec<f64>,
+    lambda_p: Vec<f64>,
     pos_trial: Vec<Vec2>,
     scratch: Vec<f64>,
     scratch2: Vec<f64>,
@@ -59,6 +65,8 @@ impl Sqp {
             trial: vec![0.0; n],
             delta: vec![0.0; n],
             lambda: Vec::with_capacity(m_cap),
+            lambda_u: Vec::with_capacity(m_cap),
+            lambda_p: Vec::with_capacity(m_cap),
             pos_trial: vec![Vec2::zeros(); n_robots * horizon],
             scratch: vec![0.0; n],
             scratch2: vec![0.0; n],
@@ -77,7 +85,8 @@ impl Sqp {
             polygon,
             hessian: &lin.hessian,
             gradient: &lin.grad,
-            c_u: &lin.c_u,
+            urows: &lin.urows,
+            urow_c: &lin.urow_c,
             rows: &lin.rows,
             row_c: &lin.row_c,
             row_coef: &lin.row_coef,
@@ -115,6 +124,8 @@ impl Sqp {
         self.qp.tolerance = s.qp_tol;
         self.lin.begin(prob, s.activation);
         self.lambda.clear();
+        self.lambda_u.clear();
+        self.lambda_p.clear();
         let mut have_lambda = false;
         let mut nu = 0.0f64;
         let mut converged = false;
@@ -128,9 +139,15 @@ impl Sqp {
                 &self.h_const,
                 &self.polygon,
                 s.activation,
+                s.facet_activation,
             );
-            let m = self.lin.c_u.len() + self.lin.n_rows();
-            self.lambda.resize(m, 0.0);
+            // Multipliers in the current row layout (rows only grow; new
+            // rows start at zero).
+            self.lambda_u.resize(self.lin.urows.len(), 0.0);
+            self.lambda_p.resize(self.lin.n_rows(), 0.0);
+            self.lambda.clear();
+            self.lambda.extend_from_slice(&self.lambda_u);
+            self.lambda.extend_from_slice(&self.lambda_p);
             if have_lambda {
                 let (kkt, viol) = self.kkt_residual(prob);
                 st.kkt_residual = kkt;
@@ -155,10 +172,17 @@ impl Sqp {
             st.sqp_iterations += 1;
             have_lambda = true;
             let step_inf = self.delta.iter().fold(0.0f64, |a, &d| a.max(d.abs()));
+            let feasible = self.lin.max_violation() <= s.feasibility_tol;
+            // The QP predicts no decrease: the iterate is a KKT point to
+            // the accuracy the interior point delivers (its barrier
+            // multipliers on ~m inactive rows leave an O(m·μ) residual that
+            // the KKT test alone cannot get under).
+            let flat = self.predicted_reduction()
+                <= PREDICTED_REDUCTION_TOL * self.lin.terms.total.abs().max(1.0);
             let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
             nu = update_penalty(nu, lambda_inf);
             self.take_step(prob, tube, nu);
-            if step_inf <= s.step_tol && self.lin.max_violation() <= s.feasibility_tol {
+            if feasible && (step_inf <= s.step_tol || flat) {
                 converged = true;
                 break;
             }
@@ -175,6 +199,7 @@ impl Sqp {
                 &self.h_const,
                 &self.polygon,
                 s.activation,
+                s.facet_activation,
             );
             st.fallback_used = true;
             if self.qp_step(prob, QpBackend::Clarabel, s, &mut st) {
@@ -207,6 +232,40 @@ impl Sqp {
         st
     }
 
+    fn store_multipliers(
+        all: &mut Vec<f64>,
+        u: &mut Vec<f64>,
+        p: &mut Vec<f64>,
+        z: &[f64],
+        mu: usize,
+    ) {
+        all.clear();
+        all.extend_from_slice(z);
+        u.clear();
+        u.extend_from_slice(&z[..mu]);
+        p.clear();
+        p.extend_from_slice(&z[mu..]);
+    }
+
+    /// Model decrease `−(gᵀδ + ½ δᵀHδ)` predicted by the last QP.
+    fn predicted_reduction(&mut self) -> f64 {
+        let n = self.delta.len();
+        sym_mul(&self.lin.hessian, &self.delta, &mut self.scratch, n);
+        let quad: f64 = self
+            .delta
+            .iter()
+            .zip(&self.scratch)
+            .map(|(d, h)| d * h)
+            .sum();
+        let lin: f64 = self
+            .delta
+            .iter()
+            .zip(&self.lin.grad)
+            .map(|(d, g)| d * g)
+            .sum();
+        -(lin + 0.5 * quad)
+    }
+
     /// Solves the QP at the current linearisation into `delta`/`lambda`.
     fn qp_step(
         &mut self,
@@ -221,7 +280,13 @@ impl Sqp {
                 Ok(iters) => {
                     st.qp_iterations += iters;
                     self.delta.copy_from_slice(&self.qp.x);
-                    self.lambda.copy_from_slice(&self.qp.z);
+                    Self::store_multipliers(
+                        &mut self.lambda,
+                        &mut self.lambda_u,
+                        &mut self.lambda_p,
+                        &self.qp.z,
+                        self.lin.urows.len(),
+                    );
                     return true;
                 }
                 Err((_, iters)) => {
@@ -235,7 +300,13 @@ impl Sqp {
             Ok(step) => {
                 st.qp_iterations += step.iterations;
                 self.delta.copy_from_slice(&step.delta);
-                self.lambda.copy_from_slice(&step.multipliers);
+                Self::store_multipliers(
+                    &mut self.lambda,
+                    &mut self.lambda_u,
+                    &mut self.lambda_p,
+                    &step.multipliers,
+                    self.lin.urows.len(),
+                );
                 true
             }
             Err((_, iters)) => {

@@ -1,1 +1,691 @@
+//! Planner behaviour tests (issue 4 "must show"): solver agreement,
+//! constraint satisfaction, closed-loop obstacle passing, emergent caution,
+//! narrow gap, boxed-in failure path, JSON round trip, warm start, modes.
 
+use super::*;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+
+const H: usize = 20;
+
+/// An owned scene a test steps in closed loop.
+struct Scene {
+    t: f64,
+    positions: Vec<Vec2>,
+    u_prev: Vec<Vec2>,
+    human: Vec2,
+    human_vel: Vec2,
+    /// Particle spread: σ(k) = sigma0 + sigma_growth · (k+1).
+    sigma0: f64,
+    sigma_growth: f64,
+    m: usize,
+    tube: Vec<[f32; 2]>,
+    mean: Vec<[f32; 2]>,
+    obstacles: Vec<Obstacle>,
+    map: Map,
+    mode: Mode,
+    rng: ChaCha8Rng,
+}
+
+impl Scene {
+    /// Two robots with the bar across the +x direction, centred at `com`.
+    fn new(com: Vec2, human: Vec2, human_vel: Vec2, seed: u64) -> Self {
+        Self {
+            t: 0.0,
+            positions: vec![com - Vec2::new(0.0, 0.6), com + Vec2::new(0.0, 0.6)],
+            u_prev: vec![Vec2::zeros(); 2],
+            human,
+            human_vel,
+            sigma0: 0.05,
+            sigma_growth: 0.01,
+            m: 128,
+            tube: Vec::new(),
+            mean: Vec::new(),
+            obstacles: Vec::new(),
+            map: Map::open([-50.0, -50.0], [50.0, 50.0]),
+            mode: Mode::Follow,
+            rng: ChaCha8Rng::seed_from_u64(seed),
+        }
+    }
+
+    /// Forecast: constant velocity with Gaussian spread growing along the
+    /// horizon (what the prediction stage's tube looks like in open space).
+    fn forecast(&mut self) {
+        let dt = 0.1;
+        self.tube.clear();
+        self.mean.clear();
+        for k in 0..H {
+            let c = self.human + self.human_vel * (dt * (k + 1) as f64);
+            let sd = self.sigma0 + self.sigma_growth * (k + 1) as f64;
+            let nrm = Normal::new(0.0, sd).unwrap();
+            let mut sum = Vec2::zeros();
+            for _ in 0..self.m {
+                let p = c + Vec2::new(nrm.sample(&mut self.rng), nrm.sample(&mut self.rng));
+                sum += p;
+                self.tube.push([p.x as f32, p.y as f32]);
+            }
+            let mean = sum / self.m as f64;
+            self.mean.push([mean.x as f32, mean.y as f32]);
+        }
+    }
+
+    fn input(&self) -> PlanInput<'_> {
+        PlanInput {
+            t_sim: self.t,
+            positions: &self.positions,
+            velocities: &self.u_prev,
+            u_prev: &self.u_prev,
+            tube: &self.tube,
+            m: self.m,
+            mean: &self.mean,
+            human_position: self.human,
+            human_velocity: self.human_vel,
+            obstacles: &self.obstacles,
+            map: &self.map,
+            mode: &self.mode,
+            deadline: None,
+        }
+    }
+
+    /// Plans and applies the first command for one model step.
+    fn step(&mut self, planner: &mut Planner) -> PlanOutput {
+        self.forecast();
+        let out = planner.plan(&self.input()).expect("valid input").clone();
+        for i in 0..self.positions.len() {
+            self.positions[i] += out.u0[i] * 0.1;
+            self.u_prev[i] = out.u0[i];
+        }
+        self.t += 0.1;
+        self.human += self.human_vel * 0.1;
+        for o in &mut self.obstacles {
+            let v = o.velocity();
+            match o {
+                Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => *center += v * 0.1,
+            }
+        }
+        out
+    }
+
+    fn com(&self) -> Vec2 {
+        (self.positions[0] + self.positions[1]) / 2.0
+    }
+
+    /// Smallest signed distance between the capsule now and any obstacle
+    /// (input obstacles and map shapes).
+    fn clearance(&self) -> f64 {
+        let (a, b) = (self.positions[0], self.positions[1]);
+        self.obstacles
+            .iter()
+            .cloned()
+            .chain(self.map.obstacles.iter().map(Obstacle::from_shape))
+            .map(|o| independent_smd(a, b, 0.3, &o, o.center_at(0.0)))
+            .fold(f64::INFINITY, f64::min)
+    }
+}
+
+/// Capsule–obstacle distance computed without the planner's smd code:
+/// closed form for discs, parry directly for boxes.
+fn independent_smd(a: Vec2, b: Vec2, r: f64, o: &Obstacle, c: Vec2) -> f64 {
+    match o {
+        Obstacle::Disc { radius, .. } => {
+            let e = b - a;
+            let t = ((c - a).dot(&e) / e.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+            (a + e * t - c).norm() - r - radius
+        }
+        Obstacle::Box {
+            half_extents,
+            angle,
+            ..
+        } => {
+            use parry2d_f64::math::{Pose, Rotation, Vector};
+            use parry2d_f64::shape::{Capsule, Cuboid};
+            let cap = Capsule::new(Vector::new(a.x, a.y), Vector::new(b.x, b.y), r);
+            let cub = Cuboid::new(Vector::new(half_extents.x, half_extents.y));
+            let pose = Pose::from_parts(Vector::new(c.x, c.y), Rotation::new(*angle));
+            parry2d_f64::query::contact(&Pose::IDENTITY, &cap, &pose, &cub, 100.0)
+                .unwrap()
+                .map_or(100.0, |c| c.dist)
+        }
+    }
+}
+
+/// A fixed instance: team behind a walking person, a static disc, a box and
+/// a disc moving across, all within reach of the horizon.
+fn fixed_instance(seed: u64, m: usize) -> Instance {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let nrm = Normal::new(0.0, 1.0).unwrap();
+    let human = Vec2::new(2.0, 0.2);
+    let hv = Vec2::new(0.9, 0.1);
+    let particles = (0..H)
+        .map(|k| {
+            let c = human + hv * (0.1 * (k + 1) as f64);
+            let sd = 0.1 + 0.03 * (k + 1) as f64;
+            (0..m)
+                .map(|_| {
+                    [
+                        c.x + sd * nrm.sample(&mut rng),
+                        c.y + sd * nrm.sample(&mut rng),
+                    ]
+                })
+                .collect()
+        })
+        .collect();
+    let reference = (0..H)
+        .map(|k| {
+            let c = human + hv * (0.1 * (k + 1) as f64);
+            [c.x - 1.5, c.y]
+        })
+        .collect();
+    Instance {
+        dt: 0.1,
+        horizon: H,
+        robot_radius: 0.3,
+        v_max: 0.8,
+        a_max: 1.0,
+        positions: vec![[0.0, -0.6], [0.0, 0.6]],
+        u_prev: vec![[0.5, 0.0], [0.5, 0.0]],
+        reference,
+        formation_offset: vec![[0.0, 1.2]; H],
+        particles,
+        obstacles: vec![
+            Obstacle::Disc {
+                center: Vec2::new(1.4, 1.25),
+                radius: 0.3,
+                velocity: Vec2::zeros(),
+            },
+            Obstacle::Box {
+                center: Vec2::new(1.2, -1.4),
+                half_extents: Vec2::new(0.6, 0.25),
+                angle: 0.3,
+                velocity: Vec2::zeros(),
+            },
+            Obstacle::Disc {
+                center: Vec2::new(2.2, -2.5),
+                radius: 0.25,
+                velocity: Vec2::new(0.0, 0.6),
+            },
+        ],
+        weights: InstanceWeights {
+            w_u: 0.05,
+            w_rate: 0.5,
+            w_e: 1.0,
+            w_f: 5.0,
+            q_risk: 20.0,
+            r_total: 1.0,
+            hinge_eps: 0.05,
+        },
+        solution: None,
+    }
+}
+
+fn tight_config() -> Config {
+    let mut cfg = Config::default();
+    cfg.tolerances.kkt = 1e-8;
+    cfg.tolerances.feasibility = 1e-8;
+    cfg.tolerances.step = 1e-9;
+    cfg.tolerances.qp = 1e-10;
+    cfg.sqp_max_iterations = 60;
+    cfg
+}
+
+#[test]
+fn sqp_optimum_matches_the_clarabel_subproblem_sqp() {
+    let cfg = tight_config();
+    for seed in [1, 2, 3] {
+        let inst = fixed_instance(seed, 64);
+        let dense = solve_instance(&cfg, &inst, QpBackend::Dense).unwrap();
+        let clar = solve_instance(&cfg, &inst, QpBackend::Clarabel).unwrap();
+        assert!(
+            dense.status.converged && !dense.status.fallback_used,
+            "{:?}",
+            dense.status
+        );
+        assert!(clar.status.converged, "{:?}", clar.status);
+        assert!(dense.status.active_rows > 0, "obstacles must be in play");
+        let (a, b) = (dense.status.cost.total, clar.status.cost.total);
+        let rel = (a - b).abs() / a.abs().max(1e-12);
+        assert!(
+            rel < 1e-6,
+            "seed {seed}: dense {a} vs clarabel {b} (rel {rel:e})"
+        );
+        assert!(dense.status.cost.risk > 0.0, "the risk term is active");
+    }
+}
+
+/// Checks every constraint of `inst` at `u` (H × N × 2) to `tol`.
+fn assert_feasible(inst: &Instance, u: &[Vec<[f64; 2]>], margin: f64, tol: f64) {
+    let n = inst.n_robots();
+    let mut pos: Vec<Vec2> = inst
+        .positions
+        .iter()
+        .map(|p| Vec2::new(p[0], p[1]))
+        .collect();
+    let mut prev: Vec<Vec2> = inst.u_prev.iter().map(|p| Vec2::new(p[0], p[1])).collect();
+    for k in 0..inst.horizon {
+        for i in 0..n {
+            let uk = Vec2::new(u[k][i][0], u[k][i][1]);
+            assert!(
+                uk.norm() <= inst.v_max + tol,
+                "speed at k {k} robot {i}: {}",
+                uk.norm()
+            );
+            let acc = (uk - prev[i]).norm();
+            assert!(
+                acc <= inst.a_max * inst.dt + tol,
+                "accel at k {k} robot {i}: {acc}"
+            );
+            prev[i] = uk;
+            pos[i] += uk * inst.dt;
+        }
+        let t = inst.dt * (k + 1) as f64;
+        for o in &inst.obstacles {
+            let d = independent_smd(pos[0], pos[n - 1], inst.robot_radius, o, o.center_at(t));
+            assert!(d >= margin - tol, "obstacle {o:?} at k {k}: smd {d}");
+        }
+    }
+}
+
+#[test]
+fn all_constraints_hold_at_the_solution_to_a_millimetre() {
+    let cfg = Config::default();
+    for seed in 10..16 {
+        let mut inst = fixed_instance(seed, 128);
+        // Vary the start so different constraints bind.
+        inst.u_prev = vec![
+            [
+                0.8 * (seed as f64 * 0.7).cos(),
+                0.8 * (seed as f64 * 0.7).sin()
+            ];
+            2
+        ];
+        let r = solve_instance(&cfg, &inst, QpBackend::Dense).unwrap();
+        assert!(r.status.failure.is_none(), "seed {seed}: {:?}", r.status);
+        assert!(r.status.max_violation <= 1e-3);
+        assert_feasible(&inst, &r.solution.u, cfg.obstacle_margin_m, 1e-3);
+    }
+}
+
+#[test]
+fn formation_slows_and_passes_a_disc_obstacle_without_touching_it() {
+    let cfg = Config::default();
+    let mut planner = Planner::new(cfg.clone(), 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(40.0, 0.0), Vec2::zeros(), 1);
+    scene.m = 16;
+    scene.mode = Mode::Track {
+        path: vec![Vec2::new(0.0, 0.0), Vec2::new(14.0, 0.0)],
+    };
+    // Slightly off the path so the formation has a side to pass on.
+    scene.obstacles.push(Obstacle::Disc {
+        center: Vec2::new(6.0, 0.8),
+        radius: 0.4,
+        velocity: Vec2::zeros(),
+    });
+    let mut min_clear = f64::INFINITY;
+    let (mut cruise, mut near) = (0.0f64, f64::INFINITY);
+    for _ in 0..260 {
+        let out = scene.step(&mut planner);
+        assert!(out.status.failure.is_none(), "{:?}", out.status);
+        min_clear = min_clear.min(scene.clearance());
+        let vx = (out.u0[0].x + out.u0[1].x) / 2.0;
+        let x = scene.com().x;
+        if (2.0..3.5).contains(&x) {
+            cruise = cruise.max(vx);
+        }
+        if (4.5..6.0).contains(&x) {
+            near = near.min(vx);
+        }
+    }
+    assert!(min_clear >= 0.0, "capsule touched the disc: {min_clear}");
+    assert!(scene.com().x > 9.0, "did not pass: com {:?}", scene.com());
+    assert!(cruise > 0.5, "cruise {cruise}");
+    assert!(
+        near < 0.9 * cruise,
+        "no slow-down: near {near} vs cruise {cruise}"
+    );
+}
+
+#[test]
+fn wider_particle_cloud_keeps_the_team_farther_from_the_person() {
+    // Emergent caution (paper 2.3.2): same mean, wider cloud.
+    let mean_distance = |sigma0: f64, growth: f64| {
+        let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+        let mut scene = Scene::new(
+            Vec2::new(0.0, 0.0),
+            Vec2::new(1.6, 0.0),
+            Vec2::new(0.8, 0.0),
+            5,
+        );
+        scene.u_prev = vec![Vec2::new(0.6, 0.0); 2];
+        scene.sigma0 = sigma0;
+        scene.sigma_growth = growth;
+        scene.m = 256;
+        let mut total = 0.0;
+        let steps = 40;
+        for _ in 0..steps {
+            scene.step(&mut planner);
+            total += (scene.human - scene.com()).norm();
+        }
+        total / steps as f64
+    };
+    let narrow = mean_distance(0.05, 0.005);
+    let wide = mean_distance(0.3, 0.03);
+    assert!(
+        wide > narrow + 0.1,
+        "narrow {narrow:.3} m vs wide {wide:.3} m"
+    );
+}
+
+#[test]
+fn gap_narrower_than_the_formation_is_not_driven_through() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.5, 0.0),
+        Vec2::new(0.7, 0.0),
+        9,
+    );
+    scene.m = 64;
+    // A wall at x = 4 with a 0.5 m gap: narrower than the capsule (0.6 m)
+    // in any orientation. The person walks through it.
+    let wall = |y0: f64, y1: f64| tandem_map::Shape::Box {
+        center: Vec2::new(4.0, (y0 + y1) / 2.0),
+        half_extents: Vec2::new(0.1, (y1 - y0) / 2.0),
+        angle: 0.0,
+    };
+    scene.map.obstacles.push(wall(-20.0, -0.25));
+    scene.map.obstacles.push(wall(0.25, 20.0));
+    let mut failures = 0;
+    for _ in 0..150 {
+        let out = scene.step(&mut planner);
+        failures += out.status.failure.is_some() as usize;
+        assert!(
+            scene.clearance() >= -1e-3,
+            "capsule entered the wall: {}",
+            scene.clearance()
+        );
+        for p in &scene.positions {
+            assert!(
+                p.x < 4.0 - 0.1 - 0.3 + 1e-3,
+                "robot at {p:?} is through the gap"
+            );
+        }
+    }
+    assert!(scene.human.x > 8.0, "the person went through");
+    assert!(
+        scene.com().x > 2.5,
+        "the team still followed up to the wall: {:?}",
+        scene.com()
+    );
+    assert!(failures < 150);
+}
+
+#[test]
+fn boxed_in_formation_falls_back_then_brakes_without_nan() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(3.0, 0.0), Vec2::zeros(), 3);
+    scene.u_prev = vec![Vec2::new(0.8, 0.0); 2];
+    // Walls tight around the formation; the front one 5 cm ahead of the
+    // capsule while it drives at 0.8 m/s: braking needs 0.32 m.
+    let b = |c: Vec2, h: Vec2| Obstacle::Box {
+        center: c,
+        half_extents: h,
+        angle: 0.0,
+        velocity: Vec2::zeros(),
+    };
+    scene.obstacles = vec![
+        b(Vec2::new(0.35 + 0.1, 0.0), Vec2::new(0.1, 2.0)),
+        b(Vec2::new(-0.45, 0.0), Vec2::new(0.1, 2.0)),
+        b(Vec2::new(0.0, 1.0), Vec2::new(2.0, 0.05)),
+        b(Vec2::new(0.0, -1.0), Vec2::new(2.0, 0.05)),
+    ];
+    scene.forecast();
+    let out = planner.plan(&scene.input()).unwrap();
+    let st = out.status;
+    assert!(st.fallback_used, "{st:?}");
+    assert!(st.failure.is_some(), "{st:?}");
+    for (u0, up) in out.u0.iter().zip(&scene.u_prev) {
+        assert!(u0.x.is_finite() && u0.y.is_finite());
+        assert!(
+            (u0 - Vec2::new(0.7, 0.0)).norm() < 1e-12,
+            "braking at a_max: {u0:?} from {up:?}"
+        );
+    }
+    assert!(out
+        .u
+        .iter()
+        .chain(&out.com)
+        .all(|v| v.x.is_finite() && v.y.is_finite()));
+    assert!(
+        out.u[(H - 1) * 2].norm() == 0.0,
+        "the braking plan ends at rest"
+    );
+    assert!(st.cost.total.is_finite());
+}
+
+#[test]
+fn instance_json_round_trip_and_reproducible_solve() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.8, 0.0),
+        Vec2::new(0.8, 0.0),
+        4,
+    );
+    scene.obstacles.push(Obstacle::Box {
+        center: Vec2::new(1.5, 1.6),
+        half_extents: Vec2::new(0.5, 0.3),
+        angle: 0.2,
+        velocity: Vec2::new(0.0, -0.2),
+    });
+    scene.forecast();
+    planner.plan(&scene.input()).unwrap();
+    let inst = planner.export_instance(&scene.tube, scene.m);
+    assert_eq!(inst.particles.len(), H);
+    assert_eq!(inst.particles[0].len(), scene.m);
+    let text = inst.to_json();
+    let back = Instance::from_json(&text).unwrap();
+    assert_eq!(back, inst);
+    // The schema's keys, exactly.
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let keys: Vec<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    for k in [
+        "dt",
+        "horizon",
+        "robot_radius",
+        "v_max",
+        "a_max",
+        "positions",
+        "u_prev",
+        "reference",
+        "formation_offset",
+        "particles",
+        "obstacles",
+        "weights",
+        "solution",
+    ] {
+        assert!(keys.contains(&k), "missing {k}");
+    }
+    assert_eq!(v["obstacles"][0]["shape"], "box");
+    // Solve the loaded instance, store the solution, round trip again.
+    let mut solved = back.clone();
+    let r = planner.solve_instance(&back, QpBackend::Dense).unwrap();
+    assert!(r.status.failure.is_none());
+    solved.solution = Some(r.solution.clone());
+    let again = Instance::from_json(&solved.to_json()).unwrap();
+    assert_eq!(again.solution.as_ref().unwrap().u, r.solution.u);
+    // Same instance, same answer.
+    let r2 = planner.solve_instance(&again, QpBackend::Dense).unwrap();
+    assert_eq!(r2.solution.u, r.solution.u);
+    // Bad files are errors.
+    assert!(Instance::from_json("{\"dt\": 0.1}").is_err());
+    let mut broken = inst.clone();
+    broken.reference.pop();
+    assert!(matches!(
+        Instance::from_json(&broken.to_json()),
+        Err(InstanceError::Dimension { .. })
+    ));
+}
+
+#[test]
+fn warm_start_hands_over_to_a_replacement_planner() {
+    let mut a = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.6, 0.0),
+        Vec2::new(0.8, 0.0),
+        6,
+    );
+    for _ in 0..5 {
+        scene.step(&mut a);
+    }
+    let ws = a.export_warm_start().unwrap();
+    let ws: WarmStart = serde_json::from_str(&serde_json::to_string(&ws).unwrap()).unwrap();
+    let mut b = Planner::new(Config::default(), 2, H).unwrap();
+    b.import_warm_start(&ws).unwrap();
+    scene.forecast();
+    let oa = a.plan(&scene.input()).unwrap().clone();
+    let ob = b.plan(&scene.input()).unwrap().clone();
+    assert_eq!(oa.u, ob.u);
+    assert_eq!(oa.status.sqp_iterations, ob.status.sqp_iterations);
+    let bad = WarmStart {
+        horizon: 10,
+        ..ws.clone()
+    };
+    assert!(b.import_warm_start(&bad).is_err());
+}
+
+#[test]
+fn warm_started_closed_loop_converges_in_few_iterations() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.6, 0.0),
+        Vec2::new(0.8, 0.0),
+        8,
+    );
+    scene.obstacles.push(Obstacle::Disc {
+        center: Vec2::new(4.0, 1.6),
+        radius: 0.4,
+        velocity: Vec2::zeros(),
+    });
+    let (mut converged, mut iters) = (0, 0);
+    let cycles = 60;
+    for _ in 0..cycles {
+        let out = scene.step(&mut planner);
+        converged += out.status.converged as u32;
+        iters += out.status.sqp_iterations;
+        assert!(out.status.failure.is_none());
+    }
+    assert!(
+        converged >= cycles * 95 / 100,
+        "converged {converged}/{cycles}"
+    );
+    assert!(
+        (iters as f64 / cycles as f64) < 6.0,
+        "mean iterations {}",
+        iters as f64 / cycles as f64
+    );
+}
+
+#[test]
+fn bad_input_is_an_error_not_a_panic() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.6, 0.0),
+        Vec2::new(0.8, 0.0),
+        2,
+    );
+    scene.forecast();
+    scene.positions[1].x = f64::NAN;
+    assert!(matches!(
+        planner.plan(&scene.input()),
+        Err(PlanError::NotFinite("positions"))
+    ));
+    scene.positions[1].x = 0.0;
+    scene.tube.pop();
+    assert!(matches!(
+        planner.plan(&scene.input()),
+        Err(PlanError::Dimension { .. })
+    ));
+    scene.forecast();
+    scene.tube[3][0] = f32::INFINITY;
+    assert!(planner.plan(&scene.input()).is_err());
+    assert!(Planner::new(Config::default(), 0, H).is_err());
+    let mut cfg = Config::default();
+    cfg.v_max_mps = -1.0;
+    assert!(matches!(Planner::new(cfg, 2, H), Err(PlanError::Config(_))));
+}
+
+#[test]
+fn wait_mode_rendezvous_stops_short_of_the_person() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(5.0, 0.0), Vec2::zeros(), 12);
+    scene.mode = Mode::Wait {
+        target: Vec2::new(5.0, 0.0),
+    };
+    for _ in 0..120 {
+        let out = scene.step(&mut planner);
+        assert!(out.status.failure.is_none());
+    }
+    let d = (scene.com() - scene.human).norm();
+    // Rendezvous at D_safe = 1.5 m; the risk term (R_total = 1 m) keeps it
+    // from closing further.
+    assert!((1.2..1.8).contains(&d), "stopped at {d} m");
+    assert!(scene.u_prev.iter().all(|u| u.norm() < 0.05));
+}
+
+#[test]
+fn lead_mode_progresses_along_the_path_with_the_person_following() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(-1.6, 0.0),
+        Vec2::new(0.5, 0.0),
+        13,
+    );
+    scene.mode = Mode::Lead {
+        path: vec![
+            Vec2::new(0.0, 0.0),
+            Vec2::new(4.0, 0.0),
+            Vec2::new(4.0, 6.0),
+        ],
+    };
+    for _ in 0..80 {
+        scene.step(&mut planner);
+    }
+    assert!(scene.com().x > 3.0, "{:?}", scene.com());
+    assert!(
+        (scene.com() - scene.human).norm() >= 1.0 - 0.1,
+        "kept the risk distance"
+    );
+}
+
+#[test]
+fn baseline_keeps_the_hard_distance_from_the_constant_velocity_prediction() {
+    let cfg = Config {
+        controller: Controller::Baseline,
+        ..Config::default()
+    };
+    let mut planner = Planner::new(cfg, 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.3, 0.0),
+        Vec2::new(0.3, 0.0),
+        14,
+    );
+    scene.u_prev = vec![Vec2::new(0.6, 0.0); 2];
+    scene.forecast();
+    let out = planner.plan(&scene.input()).unwrap();
+    assert!(out.status.failure.is_none(), "{:?}", out.status);
+    assert_eq!(out.status.cost.risk, 0.0);
+    for k in 0..H {
+        let cv = scene.human + scene.human_vel * (0.1 * (k + 1) as f64);
+        assert!(
+            (out.com[k] - cv).norm() >= 1.0 - 1e-3,
+            "k {k}: {}",
+            (out.com[k] - cv).norm()
+        );
+    }
+}

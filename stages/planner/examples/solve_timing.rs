@@ -1,0 +1,135 @@
+//! Quick timing of the planner in closed loop (not a test, no assertions):
+//! a person walks through a field of obstacles, the team follows; the
+//! planner runs at 50 Hz on one core. Prints solve-time percentiles,
+//! iterations, converged and fallback fractions.
+//!
+//! `cargo run --release -p tandem-planner --example solve_timing -- [M] [OBSTACLES] [CYCLES]`
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use tandem_planner::{Config, Map, Mode, Obstacle, PlanInput, Planner, Vec2};
+
+fn main() {
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .filter_map(|a| a.parse().ok())
+        .collect();
+    let m = *args.first().unwrap_or(&256);
+    let n_obs = *args.get(1).unwrap_or(&8);
+    let cycles = *args.get(2).unwrap_or(&3000);
+    let h = 20;
+    let rate_dt = 0.02;
+    let mut times = Vec::new();
+    let (mut conv, mut fb, mut fail, mut iters, mut qp_iters, mut n) = (0, 0, 0, 0u64, 0u64, 0);
+    for seed in 0..5u64 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut planner = Planner::new(Config::default(), 2, h).unwrap();
+        let map = Map::open([-5.0, -6.0], [60.0, 6.0]);
+        let mut obstacles: Vec<Obstacle> = (0..n_obs)
+            .map(|j| {
+                let x = 4.0 + 3.0 * j as f64 + rng.random_range(-0.5..0.5);
+                let y: f64 = if j % 2 == 0 { 2.6 } else { -2.6 } + rng.random_range(-0.3..0.3);
+                let moving = j % 4 == 3;
+                let velocity = if moving {
+                    Vec2::new(0.0, -y.signum() * 0.3)
+                } else {
+                    Vec2::zeros()
+                };
+                if j % 3 == 1 {
+                    Obstacle::Box {
+                        center: Vec2::new(x, y),
+                        half_extents: Vec2::new(0.5, 0.3),
+                        angle: rng.random_range(0.0..1.5),
+                        velocity,
+                    }
+                } else {
+                    Obstacle::Disc {
+                        center: Vec2::new(x, y),
+                        radius: 0.35,
+                        velocity,
+                    }
+                }
+            })
+            .collect();
+        let mut pos = vec![Vec2::new(0.0, -0.6), Vec2::new(0.0, 0.6)];
+        let mut u_prev = vec![Vec2::zeros(); 2];
+        let mut human = Vec2::new(1.6, 0.0);
+        let mut tube = vec![[0f32; 2]; h * m];
+        let mut mean = vec![[0f32; 2]; h];
+        let mode = Mode::Follow;
+        let normal = Normal::new(0.0, 1.0).unwrap();
+        let mut t = 0.0f64;
+        for c in 0..cycles / 5 {
+            let hv = Vec2::new(0.9, 0.35 * (0.3 * t).sin());
+            for k in 0..h {
+                let ck = human + hv * (0.1 * (k + 1) as f64);
+                let sd = 0.05 + 0.02 * (k + 1) as f64;
+                let mut s = Vec2::zeros();
+                for i in 0..m {
+                    let p = ck + Vec2::new(normal.sample(&mut rng), normal.sample(&mut rng)) * sd;
+                    s += p;
+                    tube[k * m + i] = [p.x as f32, p.y as f32];
+                }
+                let s = s / m as f64;
+                mean[k] = [s.x as f32, s.y as f32];
+            }
+            let input = PlanInput {
+                t_sim: t,
+                positions: &pos,
+                velocities: &u_prev,
+                u_prev: &u_prev,
+                tube: &tube,
+                m,
+                mean: &mean,
+                human_position: human,
+                human_velocity: hv,
+                obstacles: &obstacles,
+                map: &map,
+                mode: &mode,
+                deadline: None,
+            };
+            let out = planner.plan(&input).unwrap();
+            let st = out.status;
+            if c > 5 {
+                times.push(st.solve_us);
+                n += 1;
+                conv += st.converged as usize;
+                fb += st.fallback_used as usize;
+                fail += st.failure.is_some() as usize;
+                iters += st.sqp_iterations as u64;
+                qp_iters += st.qp_iterations as u64;
+            }
+            for (p, u) in pos.iter_mut().zip(&out.u0) {
+                *p += u * rate_dt;
+            }
+            u_prev.copy_from_slice(&out.u0);
+            human += hv * rate_dt;
+            for o in &mut obstacles {
+                let v = o.velocity();
+                match o {
+                    Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => {
+                        *center += v * rate_dt
+                    }
+                }
+            }
+            t += rate_dt;
+        }
+    }
+    times.sort_unstable();
+    let pct = |p: f64| times[((times.len() as f64 * p) as usize).min(times.len() - 1)];
+    println!("| M | obstacles | solves | p50 µs | p90 µs | p99 µs | max µs | converged | fallback | failure | SQP it | QP it |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "| {m} | {n_obs} | {n} | {} | {} | {} | {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} |",
+        pct(0.5),
+        pct(0.9),
+        pct(0.99),
+        times[times.len() - 1],
+        100.0 * conv as f64 / n as f64,
+        100.0 * fb as f64 / n as f64,
+        100.0 * fail as f64 / n as f64,
+        iters as f64 / n as f64,
+        qp_iters as f64 / n as f64
+    );
+}
