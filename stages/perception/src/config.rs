@@ -52,9 +52,21 @@ pub struct Config {
     /// Largest normalised range residual (Baarda w-test) accepted by the
     /// multilateration before a range is rejected as NLOS or faulty.
     pub residual_threshold: f64,
+    /// With three or more ranges, a solution whose squared Mahalanobis
+    /// distance from the prediction exceeds this triggers the search for a
+    /// bad range (χ², 2 degrees of freedom: 16 ≈ 99.97%).
+    pub innovation_gate_chi2: f64,
     /// A second multilateration solution is kept as a candidate only if its
     /// χ² exceeds the best one by less than this.
     pub ghost_chi2_margin: f64,
+    /// eq. (2) is used only when the two candidates' squared Mahalanobis
+    /// distances from the prediction differ by at least this; otherwise the
+    /// track has no side information and eq. (1) decides.
+    pub ambiguity_chi2: f64,
+    /// A track whose candidate stays behind the robots' line while the
+    /// mirror candidate is ahead for longer than this is re-initialised
+    /// with eq. (1), seconds.
+    pub behind_to_reinit_s: f64,
     /// Two anchors closer than this give no usable pair geometry, metres.
     pub min_baseline_m: f64,
     /// Two mirrored candidates whose centroids are closer than this many
@@ -75,6 +87,9 @@ impl Default for Config {
             init_velocity_std_mps: 1.5,
             residual_threshold: 4.0,
             ghost_chi2_margin: 16.0,
+            innovation_gate_chi2: 16.0,
+            ambiguity_chi2: 25.0,
+            behind_to_reinit_s: 0.5,
             min_baseline_m: 0.05,
             merge_separation_sigmas: 2.0,
         }
@@ -95,7 +110,10 @@ pub enum ConfigError {
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 8] = [
+        let positive: [(&'static str, f64); 11] = [
+            ("innovation_gate_chi2", self.innovation_gate_chi2),
+            ("behind_to_reinit_s", self.behind_to_reinit_s),
+            ("ambiguity_chi2", self.ambiguity_chi2),
             ("sigma_m", self.sigma_m),
             ("buffer_sigmas", self.buffer_sigmas),
             ("max_range_m", self.max_range_m),

@@ -299,6 +299,7 @@ pub struct Perception {
     last_t: Option<f64>,
     last_p_mid: Option<Vec2>,
     formation_dir: Option<Vec2>,
+    behind_s: f64,
     range_rejects: RangeRejectCounts,
     update_rejects: UpdateRejectCounts,
     last: Option<Estimate>,
@@ -331,6 +332,7 @@ impl Perception {
             last_t: None,
             last_p_mid: None,
             formation_dir: None,
+            behind_s: 0.0,
             range_rejects: RangeRejectCounts::default(),
             update_rejects: UpdateRejectCounts::default(),
             last: None,
@@ -398,7 +400,26 @@ impl Perception {
         let prior = tracking.then(|| (self.kf.position(), self.kf.position_covariance()));
 
         let cands = self.candidates(prior, &mut rejected);
-        let (chosen, pick) = self.choose(&cands, tracking, v_front, p_mid);
+        let (mut chosen, mut pick) = self.choose(&cands, tracking, v_front, p_mid);
+        let mut tracking = tracking;
+        if self.cfg.method == Method::RegionTwoPhase && cands.n == 2 && self.obs.len() == 2 {
+            // The team follows the person: a track that stays behind the
+            // robots' line while its mirror is ahead is the ghost (it went
+            // astray crossing the line). Re-initialise with eq. (1).
+            let front = ambiguity::front_vector_pick(&cands.pos[..2], p_mid, v_front);
+            let behind = chosen.is_some_and(|i| (cands.pos[i] - p_mid).dot(&v_front) < 0.0);
+            if behind && front.is_some() && front != chosen {
+                self.behind_s += dt;
+            } else {
+                self.behind_s = 0.0;
+            }
+            if self.behind_s > self.cfg.behind_to_reinit_s {
+                chosen = front;
+                pick = Pick::FrontVector;
+                tracking = false;
+                self.behind_s = 0.0;
+            }
+        }
 
         let mut measured = false;
         if let Some(i) = chosen {
@@ -529,6 +550,7 @@ impl Perception {
                 range_3d_m: m.range_3d_m,
                 annulus: Annulus {
                     center: m.anchor,
+                    r_m: projection::project_range(m.range_3d_m, self.cfg.dz_m),
                     r_in,
                     r_out,
                 },
@@ -553,14 +575,25 @@ impl Perception {
         }
         loop {
             if self.active.len() == 2 {
-                return self.pair_candidates(self.active[0], self.active[1]);
+                return self.pair_candidates(self.active[0], self.active[1], prior.map(|p| p.0));
             }
             let mut sols = [None; 3];
             let n_sols = self.solve_from_seeds(&self.active, prior, &mut sols);
             let Some(best) = best_solution(&sols[..n_sols]) else {
                 return CandidateSet::empty();
             };
-            if best.max_w > self.cfg.residual_threshold {
+            // Residual test (Baarda's w) on the ranges alone; with a
+            // prediction, also temporal consistency (paper 2.1.2): a
+            // solution the filter finds implausible points at a bad range
+            // that the geometry alone cannot expose (three ranges in 2D have
+            // one redundant degree of freedom, and a biased range at a
+            // shallow angle moves the solution instead of the residual).
+            let inconsistent = prior.is_some_and(|(p, cov)| {
+                let d = best.position - p;
+                let m = crb::inverse_floored(&(cov + best.covariance), 1e-12);
+                (d.transpose() * m * d)[(0, 0)] > self.cfg.innovation_gate_chi2
+            });
+            if best.max_w > self.cfg.residual_threshold || inconsistent {
                 let k = self.identify_outlier(prior);
                 self.active.remove(k);
                 rejected.add(RangeReject::Residual);
@@ -624,7 +657,7 @@ impl Perception {
                 ) {
                     PairRegion::Empty => continue,
                     PairRegion::Split { left, right } | PairRegion::Merged { left, right, .. } => {
-                        (left.centroid, right.centroid)
+                        (left.candidate, right.candidate)
                     }
                 };
                 best = Some((sep, halves.0, halves.1));
@@ -653,7 +686,7 @@ impl Perception {
             let left_out = self.active[k];
             let mut sols = [None; 3];
             let n = if self.scratch.len() == 2 {
-                let c = self.pair_candidates(self.scratch[0], self.scratch[1]);
+                let c = self.pair_candidates(self.scratch[0], self.scratch[1], prior.map(|p| p.0));
                 for (s, slot) in sols.iter_mut().enumerate().take(c.n) {
                     let chi2 = self
                         .scratch
@@ -714,52 +747,72 @@ impl Perception {
         c
     }
 
-    /// The two-robot method (DESIGN 3.2–3.3) on ranges `i`, `j`.
-    fn pair_candidates(&self, i: usize, j: usize) -> CandidateSet {
+    /// The two-robot method (DESIGN 3.2–3.3) on ranges `i`, `j`. `lin`:
+    /// the filter's prediction, where the measurement covariance is
+    /// linearised (else at the candidate).
+    fn pair_candidates(&self, i: usize, j: usize, lin: Option<Vec2>) -> CandidateSet {
         let mut c = CandidateSet::empty();
-        // A uniform distribution over a ±kσ band has variance k²σ²/3, so the
-        // region's covariance times 3/k² is the Gaussian-equivalent
-        // measurement covariance σ²(JᵀJ)⁻¹ for straight bands.
-        let scale = 3.0 / (self.cfg.buffer_sigmas * self.cfg.buffer_sigmas);
-        let floor = (0.2 * self.cfg.sigma_m).powi(2);
-        let meas = |p: &RegionPiece| floor_cov(&(p.covariance * scale), floor);
-        let (left, right, merged) = match region_of_plausibility(
-            &self.obs[i].annulus,
-            &self.obs[j].annulus,
-            self.cfg.min_baseline_m,
-        ) {
-            PairRegion::Empty => return c,
-            PairRegion::Split { left, right } => (left, right, None),
-            PairRegion::Merged {
-                merged,
-                left,
-                right,
-            } => (left, right, Some(merged)),
-        };
-        let gap = left.centroid - right.centroid;
-        if gap.norm() >= self.cfg.merge_separation_sigmas * self.cfg.sigma_m {
-            c.push(left.centroid, meas(&left));
-            c.push(right.centroid, meas(&right));
-        } else {
-            // Closer than the noise can separate: one candidate on the
-            // line, with the whole region's covariance (for a split region,
-            // that of the two halves' mixture).
-            let one = merged.unwrap_or_else(|| {
-                let g = left.area_centroid - right.area_centroid;
-                let mid = (left.centroid + right.centroid) * 0.5;
-                RegionPiece {
-                    centroid: mid,
-                    area_centroid: (left.area_centroid + right.area_centroid) * 0.5,
-                    covariance: (left.covariance + right.covariance) * 0.5
-                        + g * g.transpose() * 0.25,
-                    area_m2: left.area_m2 + right.area_m2,
+        let (oi, oj) = (&self.obs[i], &self.obs[j]);
+        let (left, right, spread) =
+            match region_of_plausibility(&oi.annulus, &oj.annulus, self.cfg.min_baseline_m) {
+                PairRegion::Empty => return c,
+                PairRegion::Split { left, right } => {
+                    let g = left.area_centroid - right.area_centroid;
+                    let mix = (left.covariance + right.covariance) * 0.5 + g * g.transpose() * 0.25;
+                    (left, right, mix)
                 }
-            });
-            c.push(one.centroid, meas(&one));
+                PairRegion::Merged {
+                    merged,
+                    left,
+                    right,
+                } => (left, right, merged.covariance),
+            };
+        // Measurement covariance: the linearised two-range covariance,
+        // never wider than the whole region (it blows up along the normal of
+        // the robots' line where the circles are tangent). It is evaluated
+        // at the prediction (reflected to the candidate's side), as an EKF
+        // would: near the line a candidate can sit far off it while the
+        // person is on it, and the covariance at the candidate would then
+        // claim an accuracy across the line that the geometry does not give.
+        let (sigma, dz) = (self.cfg.sigma_m, self.cfg.dz_m);
+        let e = (oj.anchor - oi.anchor).normalize();
+        let at = lin.map_or(left.candidate, |p| {
+            let rel = p - oi.anchor;
+            if e.perp(&rel) >= 0.0 {
+                p
+            } else {
+                oi.anchor + e * (2.0 * rel.dot(&e)) - rel
+            }
+        });
+        let f = crb::fisher([oi.anchor, oj.anchor], at, sigma, dz);
+        let cap = crb::sym_eigen(&spread).0.max((0.2 * sigma).powi(2));
+        let r_left = clamp_cov(
+            &crb::inverse_floored(&f, 1.0 / cap),
+            (0.2 * sigma).powi(2),
+            cap,
+        );
+        let mirror = |m: &Mat2| {
+            // Reflection about the robots' line: R ↦ S R S, S = 2eeᵀ − I.
+            let s = e * e.transpose() * 2.0 - Mat2::identity();
+            s * m * s
+        };
+        let gap = left.candidate - right.candidate;
+        let nrm = Vec2::new(-e.y, e.x);
+        let across_std = (nrm.transpose() * r_left * nrm)[(0, 0)].max(0.0).sqrt();
+        if gap.norm() >= self.cfg.merge_separation_sigmas * across_std {
+            c.push(left.candidate, r_left);
+            c.push(right.candidate, mirror(&r_left));
+        } else {
+            // The mirrored candidates are closer than their own spread across
+            // the line: the noise cannot tell them apart, so they are one
+            // candidate on the line with the two's mixture covariance.
+            let half = gap * 0.5;
+            let cov = (r_left + mirror(&r_left)) * 0.5 + half * half.transpose();
+            c.push((left.candidate + right.candidate) * 0.5, cov);
             c.merged = true;
         }
         c.used = 2;
-        c.used_mask = (1 << self.obs[i].robot_id) | (1 << self.obs[j].robot_id);
+        c.used_mask = (1 << oi.robot_id) | (1 << oj.robot_id);
         c
     }
 
@@ -834,7 +887,12 @@ impl Perception {
             return (Some(0), Pick::Single);
         }
         let front = match self.cfg.method {
-            Method::RegionTwoPhase | Method::CircleIntersection => (!tracking).then_some(v_front),
+            // The front vector only tells apart mirror images about the
+            // bar; a fall-back pair left by the residual test need not be it.
+            Method::RegionTwoPhase => {
+                (!tracking || (self.obs.len() == 2 && self.ambiguous(c))).then_some(v_front)
+            }
+            Method::CircleIntersection => (!tracking).then_some(v_front),
             Method::FrontVectorOnly => Some(v_front),
             Method::VelocityOnly => Some(self.formation_dir.unwrap_or(v_front)),
         };
@@ -851,6 +909,22 @@ impl Perception {
             }
         }
         (None, Pick::None)
+    }
+
+    /// True when the prediction cannot tell the two candidates apart: their
+    /// squared Mahalanobis distances from it (covariance `P_pred + R`)
+    /// differ by less than `ambiguity_chi2`. Then the track holds no side
+    /// information (the person is near the robots' line) and the two-phase
+    /// filter falls back to its initialisation rule, eq. (1).
+    fn ambiguous(&self, c: &CandidateSet) -> bool {
+        let p = self.kf.position();
+        let pp = self.kf.position_covariance();
+        let m = |k: usize| {
+            let d = c.pos[k] - p;
+            let s = crb::inverse_floored(&(pp + c.cov[k]), 1e-12);
+            (d.transpose() * s * d)[(0, 0)]
+        };
+        (m(0) - m(1)).abs() < self.cfg.ambiguity_chi2
     }
 
     /// The filter state as an estimate with no candidates.
@@ -900,9 +974,289 @@ fn best_solution(sols: &[Option<Solution>]) -> Option<Solution> {
         .min_by(|a, b| a.chi2.total_cmp(&b.chi2))
 }
 
-/// Floors the eigenvalues of a symmetric covariance at `floor` (m²).
-fn floor_cov(c: &Mat2, floor: f64) -> Mat2 {
+/// Clamps the eigenvalues of a symmetric covariance into `[lo, hi]` (m²).
+fn clamp_cov(c: &Mat2, lo: f64, hi: f64) -> Mat2 {
     let (l1, l2, v1) = crb::sym_eigen(c);
     let v2 = Vec2::new(-v1.y, v1.x);
-    v1 * v1.transpose() * l1.max(floor) + v2 * v2.transpose() * l2.max(floor)
+    v1 * v1.transpose() * l1.clamp(lo, hi) + v2 * v2.transpose() * l2.clamp(lo, hi)
+}
+
+#[cfg(test)]
+mod walk_tests;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const A0: Vec2 = Vec2::new(-0.6, 0.0);
+    const A1: Vec2 = Vec2::new(0.6, 0.0);
+    const FRONT: Vec2 = Vec2::new(0.0, 1.0);
+
+    fn ranges_to(p: Vec2) -> [RangeMeasurement; 2] {
+        [A0, A1].map(|a| RangeMeasurement {
+            robot_id: if a == A0 { 0 } else { 1 },
+            anchor: a,
+            range_3d_m: ((p - a).norm_squared() + 0.36).sqrt(),
+        })
+    }
+
+    fn finite(e: &Estimate) -> bool {
+        e.position
+            .iter()
+            .chain(e.velocity.iter())
+            .chain(e.covariance.iter())
+            .chain(e.candidates.iter().flat_map(|c| c.iter()))
+            .all(|v| v.is_finite())
+            && e.crb_m.is_finite()
+            && e.coast_s.is_finite()
+    }
+
+    #[test]
+    fn initialises_in_front_then_follows_a_person_walking_to_the_side() {
+        let mut per = Perception::new(Config::default(), 2).unwrap();
+        let e = per.update(
+            0.0,
+            0,
+            &ranges_to(Vec2::new(0.2, 1.5)),
+            FRONT,
+            Vec2::zeros(),
+        );
+        assert_eq!(
+            (e.status, e.pick, e.n_candidates),
+            (Status::Ok, Pick::FrontVector, 2)
+        );
+        assert!((e.position - Vec2::new(0.2, 1.5)).norm() < 1e-6);
+        assert!((e.raw.unwrap() - e.position).norm() < 1e-9);
+        assert!(e.crb_m > 0.05 && e.crb_m < 0.5);
+        for k in 1..100 {
+            let p = Vec2::new(0.2 + 0.02 * k as f64, 1.5);
+            let e = per.update(0.02 * k as f64, k, &ranges_to(p), FRONT, Vec2::zeros());
+            assert_eq!(e.status, Status::Ok);
+            assert!(
+                (e.position - p).norm() < 0.05,
+                "{k}: {:?} vs {p:?}",
+                e.position
+            );
+        }
+        let e = per.update(
+            2.0,
+            100,
+            &ranges_to(Vec2::new(2.2, 1.5)),
+            FRONT,
+            Vec2::zeros(),
+        );
+        assert_eq!(e.pick, Pick::MinDisplacement);
+        assert!(
+            (e.velocity - Vec2::new(1.0, 0.0)).norm() < 0.2,
+            "{:?}",
+            e.velocity
+        );
+    }
+
+    #[test]
+    fn coasts_without_ranges_then_is_lost_then_recovers_with_eq1() {
+        let cfg = Config::default();
+        let mut per = Perception::new(cfg.clone(), 2).unwrap();
+        let p0 = Vec2::new(0.0, 1.5);
+        for k in 0..50 {
+            let p = p0 + Vec2::new(0.02 * k as f64, 0.0);
+            per.update(0.02 * k as f64, k, &ranges_to(p), FRONT, Vec2::zeros());
+        }
+        let mut t = 0.98;
+        let mut seq = 50;
+        let mut last_cov = 0.0;
+        let mut saw_coasting = false;
+        while t < 0.98 + cfg.coast_to_lost_s - 0.05 {
+            t += 0.02;
+            seq += 1;
+            let e = per.update(t, seq, &[], FRONT, Vec2::zeros());
+            assert_eq!(e.status, Status::Coasting);
+            assert_eq!(e.chosen, None);
+            assert!(e.covariance.trace() > last_cov, "covariance must widen");
+            last_cov = e.covariance.trace();
+            saw_coasting = true;
+        }
+        assert!(saw_coasting);
+        let mut lost_at = None;
+        for _ in 0..10 {
+            t += 0.02;
+            seq += 1;
+            let e = per.update(t, seq, &[], FRONT, Vec2::zeros());
+            if e.status == Status::Lost {
+                lost_at.get_or_insert(e.position);
+                assert_eq!(e.velocity, Vec2::zeros());
+                assert_eq!(e.position, lost_at.unwrap());
+            }
+        }
+        assert!(
+            lost_at.is_some(),
+            "coasting past coast_to_lost_s must give Lost"
+        );
+        // The person reappears behind the old track: eq. 1 re-initialises.
+        let back = Vec2::new(-0.5, 2.0);
+        let e = per.update(t + 0.02, seq + 1, &ranges_to(back), FRONT, Vec2::zeros());
+        assert_eq!(
+            (e.status, e.pick, e.coast_s),
+            (Status::Ok, Pick::FrontVector, 0.0)
+        );
+        assert!((e.position - back).norm() < 1e-6);
+    }
+
+    #[test]
+    fn one_valid_range_is_not_a_region() {
+        let mut per = Perception::new(Config::default(), 2).unwrap();
+        per.update(
+            0.0,
+            0,
+            &ranges_to(Vec2::new(0.0, 1.5)),
+            FRONT,
+            Vec2::zeros(),
+        );
+        let r = ranges_to(Vec2::new(0.0, 1.5));
+        let e = per.update(0.02, 1, &r[..1], FRONT, Vec2::zeros());
+        assert_eq!(
+            (e.status, e.n_candidates, e.ranges_valid),
+            (Status::Coasting, 0, 1)
+        );
+    }
+
+    #[test]
+    fn every_kind_of_bad_range_is_rejected_and_counted() {
+        let mut per = Perception::new(Config::default(), 2).unwrap();
+        let good = ranges_to(Vec2::new(0.0, 1.5));
+        let bad = |robot_id: u32, anchor: Vec2, range_3d_m: f64| RangeMeasurement {
+            robot_id,
+            anchor,
+            range_3d_m,
+        };
+        let cases = [
+            (bad(0, A0, f64::NAN), RangeReject::NonFinite),
+            (bad(0, A0, f64::INFINITY), RangeReject::NonFinite),
+            (bad(0, A0, -1.0), RangeReject::Negative),
+            (bad(0, A0, 0.0), RangeReject::Zero),
+            (bad(0, A0, 1.0e4), RangeReject::TooLong),
+            (bad(7, A0, 1.6), RangeReject::UnknownRobot),
+            (
+                bad(0, Vec2::new(f64::NAN, 0.0), 1.6),
+                RangeReject::BadAnchor,
+            ),
+            (bad(0, Vec2::new(1.0e9, 0.0), 1.6), RangeReject::BadAnchor),
+            (good[1], RangeReject::DuplicateRobot),
+        ];
+        for (k, (m, reason)) in cases.iter().enumerate() {
+            let e = per.update(
+                k as f64 * 0.02,
+                k as u64,
+                &[good[0], good[1], *m],
+                FRONT,
+                Vec2::zeros(),
+            );
+            assert_eq!(e.ranges_rejected.get(*reason), 1, "{reason:?}");
+            assert_eq!(e.ranges_rejected.total(), 1, "{reason:?}");
+            assert_eq!((e.ranges_valid, e.status), (2, Status::Ok), "{reason:?}");
+            assert!(finite(&e));
+        }
+        assert_eq!(per.range_rejects().non_finite, 2);
+        assert_eq!(per.range_rejects().total(), cases.len() as u64);
+    }
+
+    #[test]
+    fn bad_seq_time_and_formation_refuse_the_update_and_keep_the_state() {
+        let mut per = Perception::new(Config::default(), 2).unwrap();
+        let r = ranges_to(Vec2::new(0.0, 1.5));
+        let ok = per.update(1.0, 10, &r, FRONT, Vec2::zeros());
+        let cases = [
+            (1.02, 10, FRONT, Vec2::zeros(), UpdateReject::DuplicateSeq),
+            (1.02, 9, FRONT, Vec2::zeros(), UpdateReject::OutOfOrderSeq),
+            (0.5, 11, FRONT, Vec2::zeros(), UpdateReject::TimeBackwards),
+            (
+                f64::NAN,
+                11,
+                FRONT,
+                Vec2::zeros(),
+                UpdateReject::NonFiniteTime,
+            ),
+            (
+                1.02,
+                11,
+                Vec2::new(f64::NAN, 1.0),
+                Vec2::zeros(),
+                UpdateReject::BadFormation,
+            ),
+            (
+                1.02,
+                11,
+                FRONT,
+                Vec2::new(0.0, f64::INFINITY),
+                UpdateReject::BadFormation,
+            ),
+        ];
+        for (t, seq, v, p, reason) in cases {
+            let e = per.update(t, seq, &r, v, p);
+            assert_eq!(e.rejected_update, Some(reason));
+            assert_eq!(
+                (e.position, e.status, e.t_sim),
+                (ok.position, ok.status, 1.0)
+            );
+            assert!(finite(&e));
+        }
+        let u = per.update_rejects();
+        assert_eq!(
+            (
+                u.duplicate_seq,
+                u.out_of_order_seq,
+                u.time_backwards,
+                u.non_finite_time,
+                u.bad_formation
+            ),
+            (1, 1, 1, 1, 2)
+        );
+        // The order is kept: seq 11 at a later time is accepted.
+        let e = per.update(1.02, 11, &r, FRONT, Vec2::zeros());
+        assert_eq!((e.rejected_update, e.status), (None, Status::Ok));
+    }
+
+    #[test]
+    fn garbage_input_never_panics_and_never_gives_nan() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(99);
+        let mut per = Perception::new(Config::default(), 4).unwrap();
+        let pick = |rng: &mut rand_chacha::ChaCha8Rng| match rng.random_range(0..8) {
+            0 => f64::NAN,
+            1 => f64::INFINITY,
+            2 => -rng.random_range(0.0..10.0),
+            3 => 0.0,
+            4 => 1.0e12,
+            _ => rng.random_range(0.0..8.0),
+        };
+        let mut t = 0.0;
+        for seq in 0..5000u64 {
+            t += rng.random_range(-0.01..0.05);
+            let n = rng.random_range(0..6);
+            let ranges: Vec<_> = (0..n)
+                .map(|_| RangeMeasurement {
+                    robot_id: rng.random_range(0..6),
+                    anchor: Vec2::new(pick(&mut rng) - 4.0, pick(&mut rng) - 4.0),
+                    range_3d_m: pick(&mut rng),
+                })
+                .collect();
+            let v = Vec2::new(pick(&mut rng), pick(&mut rng));
+            let e = per.update(t, seq ^ rng.random_range(0..2), &ranges, v, Vec2::zeros());
+            assert!(finite(&e), "{e:?}");
+        }
+    }
+
+    #[test]
+    fn robot_count_is_checked() {
+        assert!(Perception::new(Config::default(), 0).is_err());
+        assert!(Perception::new(Config::default(), MAX_ROBOTS + 1).is_err());
+        let bad = Config {
+            sigma_m: 0.0,
+            ..Config::default()
+        };
+        assert!(matches!(
+            Perception::new(bad, 2),
+            Err(PerceptionError::Config(_))
+        ));
+    }
 }

@@ -137,6 +137,7 @@ mod tests {
             range_3d_m: d,
             annulus: Annulus {
                 center: anchor,
+                r_m: 0.5,
                 r_in: 0.0,
                 r_out: 1.0,
             },

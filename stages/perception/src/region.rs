@@ -24,10 +24,12 @@
 use crate::Mat2;
 use tandem_map::Vec2;
 
-/// Plausible set of positions around one anchor: `r_in ≤ |p − center| ≤ r_out`.
+/// Plausible set of positions around one anchor: `r_in ≤ |p − center| ≤
+/// r_out`, around the measured (projected) range `r_m`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Annulus {
     pub center: Vec2,
+    pub r_m: f64,
     pub r_in: f64,
     pub r_out: f64,
 }
@@ -35,10 +37,11 @@ pub struct Annulus {
 /// One candidate region.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RegionPiece {
-    /// The candidate: the region's centroid in range space `(ρ_a, ρ_b)`,
-    /// mapped back to the plane (for a merged region: its area centroid,
-    /// on the anchors' line). Always inside both annuli.
-    pub centroid: Vec2,
+    /// The candidate: the region's centre in range space `(ρ_a, ρ_b)`
+    /// mapped back to the plane; see [`range_space_point`]. Always inside
+    /// both annuli. (For the merged region: its area centroid, on the
+    /// anchors' line.)
+    pub candidate: Vec2,
     /// Area centroid in the plane.
     pub area_centroid: Vec2,
     /// Covariance of a uniform distribution over the region (second
@@ -141,65 +144,38 @@ fn arc_inside(dx: f64, rho: f64, lo: f64, hi: f64) -> Option<(f64, f64)> {
     Some((cmax.acos(), cmin.acos()))
 }
 
-/// Centroid of the rectangle `[a_in, a_out] × [b_in, b_out]` of distances
-/// `(ρ_a, ρ_b)` clipped to the triangle inequality `|ρ_a − ρ_b| ≤ d ≤ ρ_a +
-/// ρ_b` (the image of the plane), as a local point `(x, y ≥ 0)`.
+/// The region's centre in range space, as a local point `(x, y ≥ 0)` of
+/// the frame with the anchors at `x = ∓d/2`: the measured ranges
+/// `(r_a, r_b)` when they satisfy the triangle inequality `|ρ_a − ρ_b| ≤ d
+/// ≤ ρ_a + ρ_b` (the circles meet: the crossing point, the least-squares
+/// solution of two ranges), otherwise their nearest pair on its boundary
+/// (weighted by the annulus widths, kept inside the annuli), which maps to
+/// the anchors' line.
 ///
-/// Why range space: the area element of the plane is `ρ_a ρ_b / (y d)
-/// dρ_a dρ_b`, so the area centroid is pulled towards the anchors' line,
-/// by 2 cm (0.4σ) for circles crossing at 17° (see the tests). Uniform
-/// weight in range space instead puts the candidate exactly on the
-/// crossing of the measured circles whenever they meet (the
-/// least-squares point for two ranges), and still inside the region when
-/// they do not.
-fn range_space_centroid(a: &Annulus, b: &Annulus, d: f64) -> Option<(f64, f64)> {
-    let mut poly = [(0.0, 0.0); 8];
-    let mut n = 4;
-    poly[..4].copy_from_slice(&[
-        (a.r_in, b.r_in),
-        (a.r_out, b.r_in),
-        (a.r_out, b.r_out),
-        (a.r_in, b.r_out),
-    ]);
-    // Half-planes u ρ_a + v ρ_b ≤ w (Sutherland–Hodgman, fixed buffers).
+/// Why not the area centroid of the plane region: the area element is
+/// `ρ_a ρ_b / (y d) dρ_a dρ_b`, so the area centroid is pulled towards the
+/// anchors' line, by 2–4 cm (0.4–0.8σ) when the circles cross at a
+/// shallow angle (see the tests). Why not the centroid of the clipped
+/// rectangle in range space: near the line it is pushed away from it
+/// (depth into the feasible set maps to `y ∝ √depth`), up to 0.4 m off for
+/// a person passing beside a robot.
+pub fn range_space_point(a: &Annulus, b: &Annulus, d: f64) -> (f64, f64) {
+    let (mut ra, mut rb) = (a.r_m, b.r_m);
+    let (wa, wb) = ((a.r_out - a.r_in).powi(2), (b.r_out - b.r_in).powi(2));
+    // Half-planes u ρ_a + v ρ_b ≤ w; for ρ ≥ 0 at most one is violated.
     for (u, v, w) in [(-1.0, -1.0, -d), (1.0, -1.0, d), (-1.0, 1.0, d)] {
-        let mut out = [(0.0, 0.0); 8];
-        let mut m = 0;
-        let f = |p: (f64, f64)| u * p.0 + v * p.1 - w;
-        for k in 0..n {
-            let (p, q) = (poly[k], poly[(k + 1) % n]);
-            let (fp, fq) = (f(p), f(q));
-            if fp <= 0.0 && m < 8 {
-                out[m] = p;
-                m += 1;
-            }
-            if (fp < 0.0) != (fq < 0.0) && fp != fq && m < 8 {
-                let t = fp / (fp - fq);
-                out[m] = (p.0 + t * (q.0 - p.0), p.1 + t * (q.1 - p.1));
-                m += 1;
-            }
-        }
-        poly = out;
-        n = m;
-        if n < 3 {
-            return None;
+        let excess: f64 = u * ra + v * rb - w;
+        if excess > 0.0 {
+            let k = excess / (u * u * wa + v * v * wb).max(1e-300);
+            ra -= k * u * wa;
+            rb -= k * v * wb;
         }
     }
-    let (mut area2, mut sx, mut sy) = (0.0, 0.0, 0.0);
-    for k in 0..n {
-        let (p, q) = (poly[k], poly[(k + 1) % n]);
-        let cross = p.0 * q.1 - q.0 * p.1;
-        area2 += cross;
-        sx += (p.0 + q.0) * cross;
-        sy += (p.1 + q.1) * cross;
-    }
-    if !(area2.abs() > 1e-15) {
-        return None;
-    }
-    let (ra, rb) = (sx / (3.0 * area2), sy / (3.0 * area2));
+    let ra = ra.clamp(a.r_in, a.r_out);
+    let rb = rb.clamp(b.r_in, b.r_out);
     let x = (ra * ra - rb * rb) / (2.0 * d);
     let y = (ra * ra - (x + 0.5 * d).powi(2)).max(0.0).sqrt();
-    (x.is_finite() && y.is_finite()).then_some((x, y))
+    (x, y)
 }
 
 /// Smallest area treated as a region, m² (below it the annuli only touch).
@@ -246,9 +222,9 @@ pub fn region_of_plausibility(a: &Annulus, b: &Annulus, min_baseline_m: f64) -> 
     let syy = (m.myy / m.a - cy * cy).max(0.0);
     let sxy = m.mxy / m.a - cx * cy;
     let rot = Mat2::new(e.x, n.x, e.y, n.y);
-    let (rx, ry) = range_space_centroid(a, b, d).unwrap_or((cx, cy));
+    let (rx, ry) = range_space_point(a, b, d);
     let to_world = |(px, py): (f64, f64), (x, y): (f64, f64), cov: Mat2, area: f64| RegionPiece {
-        centroid: mid + e * px + n * py,
+        candidate: mid + e * px + n * py,
         area_centroid: mid + e * x + n * y,
         covariance: rot * cov * rot.transpose(),
         area_m2: area,
@@ -291,6 +267,7 @@ mod tests {
     fn annulus(center: Vec2, r: f64, half_width: f64) -> Annulus {
         Annulus {
             center,
+            r_m: r,
             r_in: (r - half_width).max(0.0),
             r_out: r + half_width,
         }
@@ -369,8 +346,12 @@ mod tests {
             panic!("expected two candidates");
         };
         // left = counter-clockwise side of a0→a1, i.e. +y.
-        assert!((left.centroid - truth).norm() < 1e-9, "{:?}", left.centroid);
-        assert!((right.centroid - Vec2::new(0.2, -1.5)).norm() < 1e-9);
+        assert!(
+            (left.candidate - truth).norm() < 1e-9,
+            "{:?}",
+            left.candidate
+        );
+        assert!((right.candidate - Vec2::new(0.2, -1.5)).norm() < 1e-9);
         assert!((left.area_centroid - truth).norm() < 0.01);
         let (area, c, cov) = grid_moments(&a, &b, 1.0);
         piece_close(&left, area, c, cov, 2e-3);
@@ -386,7 +367,7 @@ mod tests {
         let PairRegion::Merged { merged, .. } = region_of_plausibility(&a, &b, 0.05) else {
             panic!("expected a merged region");
         };
-        assert!(merged.centroid.norm() < 1e-9, "{:?}", merged.centroid);
+        assert!(merged.candidate.norm() < 1e-9, "{:?}", merged.candidate);
         let (area, c, cov) = grid_moments(&a, &b, 0.0);
         piece_close(&merged, area, c, cov, 2e-3);
 
@@ -401,13 +382,13 @@ mod tests {
         };
         // On the line, inside the overlap of the annuli there ([2.25, 2.5]),
         // pulled a little towards the anchors by the crescent's bend.
-        assert!(merged.centroid.y.abs() < 1e-9);
+        assert!(merged.candidate.y.abs() < 1e-9);
         assert!(
-            (2.15..2.5).contains(&merged.centroid.x),
+            (2.15..2.5).contains(&merged.candidate.x),
             "{:?}",
-            merged.centroid
+            merged.candidate
         );
-        assert!(inside(left.centroid, &a) && inside(left.centroid, &b));
+        assert!(inside(left.candidate, &a) && inside(left.candidate, &b));
         let (area, c, cov) = grid_moments(&a, &b, 0.0);
         piece_close(&merged, area, c, cov, 2e-3);
     }
@@ -429,13 +410,16 @@ mod tests {
         };
         // The annuli overlap on the line over [2.85, 3.05].
         assert!(
-            (2.7..3.05).contains(&merged.centroid.x),
+            (2.7..3.05).contains(&merged.candidate.x),
             "{:?}",
-            merged.centroid
+            merged.candidate
         );
-        assert!(merged.centroid.y.abs() < 1e-9);
-        assert!(left.centroid.y > 0.0 && right.centroid.y < 0.0);
-        assert!(inside(left.centroid, &a) && inside(left.centroid, &b));
+        assert!(merged.candidate.y.abs() < 1e-9);
+        // The circles do not meet: the range-space point is the nearest
+        // plausible pair of ranges, on the line, inside both annuli.
+        assert!(left.area_centroid.y > 0.0 && right.area_centroid.y < 0.0);
+        assert!(left.candidate.y.abs() < 1e-9);
+        assert!(inside(left.candidate, &a) && inside(left.candidate, &b));
         let (area, c, cov) = grid_moments(&a, &b, 0.0);
         piece_close(&merged, area, c, cov, 2e-3);
     }
@@ -501,10 +485,10 @@ mod tests {
             match region_of_plausibility(&a, &b, 0.05) {
                 PairRegion::Empty => {}
                 PairRegion::Split { left, right } => {
-                    assert!(inside(left.centroid, &a) && inside(left.centroid, &b));
-                    assert!((mirror(left.centroid) - right.centroid).norm() < 1e-9);
+                    assert!(inside(left.candidate, &a) && inside(left.candidate, &b));
+                    assert!((mirror(left.candidate) - right.candidate).norm() < 1e-9);
                     assert!((mirror(left.area_centroid) - right.area_centroid).norm() < 1e-9);
-                    assert!(side(left.centroid) > 0.0 && side(right.centroid) < 0.0);
+                    assert!(side(left.candidate) > 0.0 && side(right.candidate) < 0.0);
                     assert!((left.area_m2 - right.area_m2).abs() < 1e-12);
                 }
                 PairRegion::Merged {
@@ -512,9 +496,9 @@ mod tests {
                     left,
                     right,
                 } => {
-                    assert!(inside(left.centroid, &a) && inside(left.centroid, &b));
-                    assert!(side(merged.centroid).abs() < 1e-9);
-                    assert!((mirror(left.centroid) - right.centroid).norm() < 1e-9);
+                    assert!(inside(left.candidate, &a) && inside(left.candidate, &b));
+                    assert!(side(merged.candidate).abs() < 1e-9);
+                    assert!((mirror(left.candidate) - right.candidate).norm() < 1e-9);
                 }
             }
         }
@@ -543,7 +527,7 @@ mod tests {
             };
             let p = piece(0.0, 0.0).expect("split region");
             assert!(
-                (p.centroid - truth).norm() < 1e-9,
+                (p.candidate - truth).norm() < 1e-9,
                 "{truth:?}: noise-free {p:?}"
             );
             // The area centroid is pulled towards the robots' line.
@@ -557,7 +541,7 @@ mod tests {
             let (mut sum, mut sum_area, mut n) = (Vec2::zeros(), Vec2::zeros(), 0.0);
             for _ in 0..4000 {
                 if let Some(p) = piece(rng.sample(normal), rng.sample(normal)) {
-                    sum += p.centroid - truth;
+                    sum += p.candidate - truth;
                     sum_area += p.area_centroid - truth;
                     n += 1.0;
                 }

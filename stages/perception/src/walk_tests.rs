@@ -1,0 +1,290 @@
+//! Seeded walks through the whole [`Perception`] with a tiny range
+//! simulator: true 3D range (Δz = 0.6 m) plus N(0, σ²), optional NLOS bias.
+//! The sim-driver's UWB model lives elsewhere; this crate must not use it.
+
+use crate::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::Normal;
+
+const DT: f64 = 0.02;
+const W: f64 = 1.2;
+const FOLLOW: f64 = 1.5;
+
+/// One step of a walk: the person's true position and the team.
+#[derive(Clone, Debug)]
+struct Frame {
+    t: f64,
+    truth: Vec2,
+    anchors: Vec<Vec2>,
+    v_front: Vec2,
+    p_mid: Vec2,
+}
+
+fn rot(v: Vec2, a: f64) -> Vec2 {
+    let (s, c) = a.sin_cos();
+    Vec2::new(c * v.x - s * v.y, s * v.x + c * v.y)
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// The person walks the polyline at `speed`. The team (a bar of width `W`
+/// across its direction of travel) reacts with a delay: it steers its
+/// centre towards `FOLLOW` m behind where the person was `REACTION_S` ago,
+/// along the person's walking direction then, and turns its heading
+/// towards its own direction of travel at a limited rate. At a sharp turn
+/// or a U-turn the person therefore walks past the team, close to and
+/// across the robots' line.
+fn walk(
+    start: Vec2,
+    waypoints: &[Vec2],
+    speed: f64,
+    n_robots: usize,
+    turn_rate: f64,
+) -> Vec<Frame> {
+    const REACTION_S: f64 = 1.0;
+    let delay = (REACTION_S / DT) as usize;
+    let mut p = start;
+    let mut heading_h = 0.0f64;
+    let mut history: Vec<(Vec2, f64)> = Vec::new();
+    let mut c = start - Vec2::new(FOLLOW, 0.0);
+    let mut psi = 0.0f64;
+    let mut frames = Vec::new();
+    let mut t = 0.0;
+    for &wp in waypoints {
+        while (wp - p).norm() > speed * DT {
+            let dir = (wp - p).normalize();
+            p += dir * speed * DT;
+            heading_h += wrap(dir.y.atan2(dir.x) - heading_h) * (DT / 0.3);
+            history.push((p, heading_h));
+            let (p_then, h_then) = history[history.len().saturating_sub(delay + 1)];
+            let goal = p_then - Vec2::new(h_then.cos(), h_then.sin()) * FOLLOW;
+            let mut v = (goal - c) * 1.0;
+            if v.norm() > 1.1 {
+                v = v.normalize() * 1.1;
+            }
+            c += v * DT;
+            if v.norm() > 0.2 {
+                let want = v.y.atan2(v.x);
+                psi += wrap(want - psi).clamp(-turn_rate * DT, turn_rate * DT);
+            }
+            let front = Vec2::new(psi.cos(), psi.sin());
+            let across = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
+            // The planner keeps the robots R_total = 1 m from the person:
+            // the team backs away when the person walks past it.
+            for end in [c + across, c - across] {
+                let gap = end - p;
+                if gap.norm() < 1.0 {
+                    c += gap.normalize() * (1.0 - gap.norm());
+                }
+            }
+            let anchors = match n_robots {
+                2 => vec![c + across, c - across],
+                3 => vec![c + across, c - across, c - front * 0.6],
+                _ => vec![
+                    c + across,
+                    c - across,
+                    c + across - front * 0.8,
+                    c - across - front * 0.8,
+                ],
+            };
+            t += DT;
+            frames.push(Frame {
+                t,
+                truth: p,
+                anchors,
+                v_front: front,
+                p_mid: c,
+            });
+        }
+    }
+    frames
+}
+
+/// The `perception` scenario's route (scenarios/perception.toml).
+fn scenario_route() -> (Vec2, Vec<Vec2>) {
+    let wps = [
+        [34.0, 4.0],
+        [36.0, 14.0],
+        [30.0, 26.0],
+        [8.0, 26.0],
+        [5.0, 14.0],
+        [14.0, 9.0],
+        [28.0, 20.0],
+        [36.0, 27.0],
+    ];
+    (
+        Vec2::new(3.5, 4.0),
+        wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
+    )
+}
+
+/// A second route with sharp turns and two U-turns, for passes close to
+/// (and across) the robots' line.
+fn sharp_route() -> (Vec2, Vec<Vec2>) {
+    let wps = [
+        [20.0, 0.0],
+        [8.0, 6.0],
+        [25.0, 10.0],
+        [25.0, 25.0],
+        [10.0, 15.0],
+        [30.0, 15.0],
+    ];
+    (
+        Vec2::new(1.5, 0.0),
+        wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
+    )
+}
+
+#[derive(Clone, Debug, Default)]
+struct Score {
+    steps: usize,
+    failures: usize,
+    ghost_picks: usize,
+    sq_err: f64,
+    sq_raw_err: f64,
+    n_raw: usize,
+    max_err: f64,
+    min_line_dist: f64,
+}
+
+impl Score {
+    fn rmse(&self) -> f64 {
+        (self.sq_err / self.steps as f64).sqrt()
+    }
+}
+
+/// Runs `method` over `frames`; `nlos`: (robot, probability, bias).
+fn run(frames: &[Frame], cfg: Config, seed: u64, nlos: Option<(usize, f64, f64)>) -> Score {
+    let n = frames[0].anchors.len();
+    let sigma = cfg.sigma_m;
+    let mut per = Perception::new(cfg, n).unwrap();
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, sigma).unwrap();
+    let mut ranges = Vec::with_capacity(n);
+    let mut s = Score {
+        min_line_dist: f64::INFINITY,
+        ..Score::default()
+    };
+    for (k, f) in frames.iter().enumerate() {
+        ranges.clear();
+        for (i, a) in f.anchors.iter().enumerate() {
+            let mut d = ((f.truth - a).norm_squared() + 0.36).sqrt() + rng.sample(noise);
+            if let Some((robot, p, bias)) = nlos {
+                if robot == i && rng.random::<f64>() < p {
+                    d += bias;
+                }
+            }
+            ranges.push(RangeMeasurement {
+                robot_id: i as u32,
+                anchor: *a,
+                range_3d_m: d,
+            });
+        }
+        let e = per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
+        assert!(e
+            .position
+            .iter()
+            .chain(e.velocity.iter())
+            .all(|v| v.is_finite()));
+        // Signed distance from the robots' line, positive in front.
+        s.min_line_dist = s.min_line_dist.min((f.truth - f.p_mid).dot(&f.v_front));
+        s.steps += 1;
+        match e.chosen {
+            None => s.failures += 1,
+            Some(i) => {
+                let raw = e.candidates[i];
+                s.sq_raw_err += (raw - f.truth).norm_squared();
+                s.n_raw += 1;
+                if e.n_candidates == 2 {
+                    let other = e.candidates[1 - i];
+                    if (other - f.truth).norm() < (raw - f.truth).norm() {
+                        s.ghost_picks += 1;
+                    }
+                }
+            }
+        }
+        if e.initialised {
+            let err = (e.position - f.truth).norm();
+            s.sq_err += err * err;
+            s.max_err = s.max_err.max(err);
+        }
+    }
+    s
+}
+
+fn cfg(method: Method) -> Config {
+    Config {
+        method,
+        ..Config::default()
+    }
+}
+
+#[test]
+fn perception_walk_with_two_robots_has_no_failures_and_no_ghost_picks() {
+    let (start, wps) = scenario_route();
+    let frames = walk(start, &wps, 1.0, 2, 0.6);
+    let ours = run(&frames, cfg(Method::RegionTwoPhase), 1, None);
+    // 127 m, 6359 steps; seen: RMSE 0.078 m, raw candidate RMSE 0.22 m.
+    assert_eq!(ours.steps, frames.len());
+    assert!(frames.len() as f64 * DT > 120.0);
+    assert_eq!(ours.failures, 0);
+    assert_eq!(ours.ghost_picks, 0);
+    assert!(ours.rmse() < 0.1, "rmse {}", ours.rmse());
+    assert!(ours.max_err < 0.4, "max error {}", ours.max_err);
+}
+
+#[test]
+fn near_the_robots_line_the_circle_baseline_fails_and_ours_does_not() {
+    let (start, wps) = sharp_route();
+    let frames = walk(start, &wps, 1.0, 2, 0.6);
+    let ours = run(&frames, cfg(Method::RegionTwoPhase), 2, None);
+    let base = run(&frames, cfg(Method::CircleIntersection), 2, None);
+    // Seen: the person comes to 0.37 m behind the robots' line; ours 0
+    // failures and 49 ghost picks over 5117 steps, RMSE 0.22 m; the circle
+    // baseline 217 failures and 85 ghost picks.
+    assert!(
+        ours.min_line_dist < 0.5,
+        "the walk must pass near the robots' line"
+    );
+    assert_eq!(ours.failures, 0);
+    assert!(base.failures > 50, "baseline failures {}", base.failures);
+    assert!(ours.ghost_picks < base.ghost_picks);
+    assert!(ours.rmse() < base.rmse());
+}
+
+#[test]
+fn three_robots_with_one_nlos_anchor_stay_within_1_5x_of_the_clean_rmse() {
+    let (start, wps) = scenario_route();
+    let frames = walk(start, &wps, 1.0, 3, 0.6);
+    let clean = run(&frames, cfg(Method::RegionTwoPhase), 5, None);
+    assert_eq!(clean.failures, 0);
+    for robot in [0, 2] {
+        let biased = run(
+            &frames,
+            cfg(Method::RegionTwoPhase),
+            5,
+            Some((robot, 0.1, 0.5)),
+        );
+        let ratio = biased.rmse() / clean.rmse();
+        eprintln!(
+            "robot {robot}: clean {:.4} biased {:.4} ratio {ratio:.3}",
+            clean.rmse(),
+            biased.rmse()
+        );
+        assert!(ratio < 1.5, "robot {robot}: ratio {ratio}");
+        assert_eq!(biased.failures, 0);
+    }
+    // Seen: clean 0.081 m; robot 0 biased 0.083 m (1.02x), robot 2 biased
+    // 0.076 m (0.94x). Without the residual test the bias goes straight
+    // into the estimate.
+    let plain = run(
+        &frames,
+        cfg(Method::CircleIntersection),
+        5,
+        Some((2, 0.1, 0.5)),
+    );
+    assert!(plain.rmse() > clean.rmse());
+}
