@@ -59,6 +59,10 @@ impl RunContext {
         if !ok {
             return Err(IpcError::BadRunId(run_id.to_string()));
         }
+        // iceoryx2 warns on stderr about resources another process already
+        // cleaned (normal after a crash and restart); tandem reports what
+        // matters itself.
+        iceoryx2::prelude::set_log_level(LogLevel::Error);
         let mut config = iceoryx2::config::Config::default();
         config.global.prefix = FileName::new(Self::prefix_of(run_id).as_bytes())
             .map_err(|_| IpcError::BadRunId(run_id.to_string()))?;
@@ -114,6 +118,14 @@ fn settings_of<T: Message>() -> Settings {
             max_publishers: 3,
             max_subscribers: 4,
             buffer: 2,
+            history: 0,
+        }
+    } else if T::SERVICE == crate::messages::Health::SERVICE {
+        // Every process of a run publishes its health here.
+        Settings {
+            max_publishers: 24,
+            max_subscribers: 8,
+            buffer: 32,
             history: 0,
         }
     } else {

@@ -274,6 +274,9 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     };
     let result = l.supervise(&listener, &out);
     registry::unregister(&l.opts.run_id);
+    // Every process of the run has exited: whatever a killed stage left in
+    // shared memory goes now.
+    remove_run_leftovers(&l.opts.run_id);
     let summary = result?;
     Ok(summary)
 }
@@ -379,8 +382,6 @@ impl Launcher {
                 eprintln!("tandem: plots: {e:#}");
             }
         }
-        let files = remove_run_leftovers(&self.opts.run_id);
-        let _ = files;
         if interrupted {
             eprintln!("tandem: run interrupted; partial results in {}", out.display());
         }
