@@ -63,7 +63,7 @@ impl Default for Config {
             human_radius_m: 0.25,
             velocity_noise: 0.2,
             forecast_velocity_noise: 0.3,
-            avoid_time_s: 1.5,
+            avoid_time_s: 2.0,
             max_speed_mps: 2.5,
             max_jump_speed_mps: 3.0,
             jump_sigmas: 3.0,

@@ -17,27 +17,30 @@ use tandem_map::Map;
 /// A pushed-out particle is placed this far outside the inflated surface,
 /// so the `f32` tube still reads as free after rounding, metres.
 pub(crate) const PUSH_MARGIN_M: f64 = 1e-4;
+/// Probing of the steering ray: longest spacing of the probes, most
+/// probes, and the clearance that counts as a hit, metres.
+const RAY_PROBE_M: f64 = 0.45;
+const MAX_RAY_PROBES: usize = 10;
+const RAY_HIT_M: f64 = 0.05;
 /// Cap on the grid size (cells); a bigger map gets coarser cells.
 const MAX_GRID_CELLS: usize = 1 << 20;
 
-#[derive(Clone, Copy, Debug)]
-struct Cell {
-    distance: f32,
-    nx: f32,
-    ny: f32,
-}
-
-/// Signed distance and normal of the map sampled at cell centres.
+/// Signed distance and normal of the map sampled at cell centres. The
+/// distances are stored in millimetres rounded down (`i16`, saturating at
+/// ±32 m), so the grid of a 20 m x 10 m map at 0.1 m is 40 kB and stays in
+/// cache; rounding down keeps every bound drawn from it conservative.
 #[derive(Clone, Debug)]
 struct ClearanceGrid {
     origin: Vec2,
     resolution: f64,
+    inv_resolution: f64,
     width: usize,
     height: usize,
     /// Half the cell diagonal: the distance at any point of a cell is at
     /// least the centre's minus this (the distance is 1-Lipschitz).
     half_diag: f64,
-    cells: Vec<Cell>,
+    distance_mm: Vec<i16>,
+    normal: Vec<[f32; 2]>,
 }
 
 impl ClearanceGrid {
@@ -52,42 +55,51 @@ impl ClearanceGrid {
         let width = (size.x / res).ceil().max(1.0) as usize;
         let height = (size.y / res).ceil().max(1.0) as usize;
         let origin = Vec2::new(map.min[0], map.min[1]);
-        let mut cells = Vec::with_capacity(width * height);
+        let mut distance_mm = Vec::with_capacity(width * height);
+        let mut normal = Vec::with_capacity(width * height);
         for y in 0..height {
             for x in 0..width {
                 let c = origin + Vec2::new((x as f64 + 0.5) * res, (y as f64 + 0.5) * res);
                 let cl = map.clearance(c);
-                cells.push(Cell {
-                    distance: cl.distance as f32,
-                    nx: cl.normal.x as f32,
-                    ny: cl.normal.y as f32,
-                });
+                distance_mm.push((cl.distance * 1000.0).floor().clamp(-32767.0, 32767.0) as i16);
+                normal.push([cl.normal.x as f32, cl.normal.y as f32]);
             }
         }
         Self {
             origin,
             resolution: res,
+            inv_resolution: 1.0 / res,
             width,
             height,
             half_diag: res * std::f64::consts::FRAC_1_SQRT_2,
-            cells,
+            distance_mm,
+            normal,
         }
     }
 
     #[inline]
     fn index(&self, p: Vec2) -> Option<usize> {
-        let q = (p - self.origin) / self.resolution;
+        let q = (p - self.origin) * self.inv_resolution;
         // Also false for NaN.
         if !(q.x >= 0.0 && q.y >= 0.0) {
             return None;
         }
-        let (x, y) = (q.x as usize, q.y as usize);
+        // One truncating conversion each (`as usize` adds saturation code).
+        let (x, y) = (q.x as i64 as usize, q.y as i64 as usize);
         (x < self.width && y < self.height).then(|| y * self.width + x)
     }
 
+    /// Distance at the centre of the cell holding `p` (a lower bound of it,
+    /// to the millimetre), metres.
     #[inline]
-    fn cell(&self, p: Vec2) -> Option<&Cell> {
-        self.index(p).map(|i| &self.cells[i])
+    fn distance(&self, i: usize) -> f64 {
+        self.distance_mm[i] as f64 * 1e-3
+    }
+
+    #[inline]
+    fn normal(&self, i: usize) -> Vec2 {
+        let n = self.normal[i];
+        Vec2::new(n[0] as f64, n[1] as f64)
     }
 }
 
@@ -139,8 +151,8 @@ impl Motion {
     /// obstacle or wall.
     #[inline]
     pub fn is_free(&self, p: Vec2) -> bool {
-        if let Some(c) = self.grid.cell(p) {
-            if c.distance as f64 - self.grid.half_diag >= self.radius + 1e-6 {
+        if let Some(i) = self.grid.index(p) {
+            if self.grid.distance(i) - self.grid.half_diag >= self.radius {
                 return true;
             }
         }
@@ -252,6 +264,7 @@ impl Motion {
         rng: &mut ChaCha8Rng,
         moving: &[MovingDisc],
         t_rel: f64,
+        steering: bool,
         counts: &mut StepCounts,
     ) {
         let h = dt / substeps as f64;
@@ -259,8 +272,8 @@ impl Motion {
         for s in 0..substeps {
             let dv = gaussian2(rng, sigma);
             let t = t_rel + (s + 1) as f64 * h;
-            self.step(a.0, a.1, h, dv, moving, t, true, counts);
-            self.step(b.0, b.1, h, -dv, moving, t, true, counts);
+            self.step(a.0, a.1, h, dv, moving, t, steering, counts);
+            self.step(b.0, b.1, h, -dv, moving, t, steering, counts);
         }
     }
 
@@ -297,24 +310,34 @@ impl Motion {
     }
 
     /// Distance along the ray `p + s * dir` (unit `dir`) to the inflated
-    /// map, and the surface normal there, if it is within `max_len`. Sphere
-    /// tracing on the clearance grid's lower bound: cheap, and it reports a
-    /// hit up to half a cell diagonal early, which is fine for steering.
+    /// map, and the surface normal there, if it is within `max_len`. The
+    /// first `skip` metres are known to be clear (the clearance at `p`);
+    /// beyond, the ray is probed on the clearance grid every `RAY_PROBE_M`
+    /// at most (less than the thickness of any inflated obstacle, 2 r). The
+    /// probes do not depend on each other, so they run in parallel in the
+    /// CPU. A grazing ray may be reported a few centimetres early or missed,
+    /// which is fine for steering (the exact slide keeps every particle free).
     #[inline]
-    fn ray_hit(&self, p: Vec2, dir: Vec2, max_len: f64) -> Option<(f64, Vec2)> {
+    fn ray_hit(&self, p: Vec2, dir: Vec2, skip: f64, max_len: f64) -> Option<(f64, Vec2)> {
         let g = &self.grid;
-        let mut s = 0.0;
-        for _ in 0..32 {
-            let q = p + dir * s;
-            let c = g.cell(q)?;
-            let free = c.distance as f64 - g.half_diag - self.radius;
-            if free <= 0.0 {
-                return Some((s, Vec2::new(c.nx as f64, c.ny as f64)));
+        let span = max_len - skip;
+        if span <= 0.0 {
+            return None;
+        }
+        let n = ((span / RAY_PROBE_M).ceil() as usize).clamp(1, MAX_RAY_PROBES);
+        let spacing = span / n as f64;
+        let mut prev = skip;
+        for i in 1..=n {
+            let s = skip + spacing * i as f64;
+            let c = g.index(p + dir * s)?;
+            let free = g.distance(c) - self.radius;
+            if free <= RAY_HIT_M {
+                // The surface lies about `free` before the probe (further
+                // back if the probe is inside), not before the last probe.
+                let at = (s + free.min(0.0)).max(prev);
+                return Some((at, g.normal(c)));
             }
-            s += free.max(0.5 * g.resolution);
-            if s > max_len {
-                return None;
-            }
+            prev = s;
         }
         None
     }
@@ -324,7 +347,9 @@ impl Motion {
     /// seconds, the velocity's component into that surface is scaled by
     /// `time_to_contact / avoid_time` and the speed is kept by turning the
     /// rest along the surface. A particle passing beside an obstacle (ray
-    /// clear) is left alone.
+    /// clear) is left alone. (A cheaper rule limiting the approach speed to
+    /// the nearest surface deflected particles walking past obstacles and
+    /// lost both coverage and ADE on the synthetic walks.)
     #[inline]
     fn steer(&self, p: Vec2, v: &mut Vec2) {
         if self.avoid_time <= 0.0 {
@@ -336,13 +361,15 @@ impl Motion {
         }
         let speed = speed_sq.sqrt();
         let reach = speed * self.avoid_time;
-        if let Some(c) = self.grid.cell(p) {
-            if c.distance as f64 - self.grid.half_diag - self.radius > reach {
-                return;
-            }
+        let Some(i) = self.grid.index(p) else {
+            return;
+        };
+        let clear = self.grid.distance(i) - self.grid.half_diag - self.radius;
+        if clear > reach {
+            return;
         }
         let dir = *v / speed;
-        let Some((len, n)) = self.ray_hit(p, dir, reach) else {
+        let Some((len, n)) = self.ray_hit(p, dir, clear.max(0.0), reach) else {
             return;
         };
         let approach = -v.dot(&n);
