@@ -59,18 +59,15 @@ pub struct Config {
     /// A second multilateration solution is kept as a candidate only if its
     /// χ² exceeds the best one by less than this.
     pub ghost_chi2_margin: f64,
-    /// eq. (2) is used only when the two candidates' squared Mahalanobis
-    /// distances from the prediction differ by at least this; otherwise the
-    /// track has no side information and eq. (1) decides.
-    pub ambiguity_chi2: f64,
-    /// A track whose candidate stays behind the robots' line while the
-    /// mirror candidate is ahead for longer than this is re-initialised
-    /// with eq. (1), seconds.
+    /// With two robots, a track that stays behind the robots' line (against
+    /// `v_front`) while its mirror candidate is in front for longer than
+    /// this is re-initialised with eq. (1), seconds; 0 disables it.
     pub behind_to_reinit_s: f64,
     /// Two anchors closer than this give no usable pair geometry, metres.
     pub min_baseline_m: f64,
-    /// Two mirrored candidates whose centroids are closer than this many
-    /// `sigma_m` are reported as one merged candidate on the robots' line.
+    /// Two mirrored candidates closer together than this many standard
+    /// deviations of their own spread across the robots' line are one
+    /// merged candidate on the line (it then measures only along the line).
     pub merge_separation_sigmas: f64,
 }
 
@@ -88,10 +85,9 @@ impl Default for Config {
             residual_threshold: 4.0,
             ghost_chi2_margin: 16.0,
             innovation_gate_chi2: 16.0,
-            ambiguity_chi2: 25.0,
-            behind_to_reinit_s: 0.5,
+            behind_to_reinit_s: 1.0,
             min_baseline_m: 0.05,
-            merge_separation_sigmas: 2.0,
+            merge_separation_sigmas: 4.0,
         }
     }
 }
@@ -110,10 +106,8 @@ pub enum ConfigError {
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 11] = [
+        let positive: [(&'static str, f64); 9] = [
             ("innovation_gate_chi2", self.innovation_gate_chi2),
-            ("behind_to_reinit_s", self.behind_to_reinit_s),
-            ("ambiguity_chi2", self.ambiguity_chi2),
             ("sigma_m", self.sigma_m),
             ("buffer_sigmas", self.buffer_sigmas),
             ("max_range_m", self.max_range_m),
@@ -132,7 +126,8 @@ impl Config {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 3] = [
+        let non_negative: [(&'static str, f64); 4] = [
+            ("behind_to_reinit_s", self.behind_to_reinit_s),
             ("dz_m", self.dz_m),
             ("min_baseline_m", self.min_baseline_m),
             ("merge_separation_sigmas", self.merge_separation_sigmas),

@@ -84,6 +84,29 @@ impl ConstantVelocityKf {
         true
     }
 
+    /// Scalar measurement of the position along the unit vector `u` only:
+    /// `z = uᵀp` with variance `r`. Returns false (state unchanged) when the
+    /// update would not be finite.
+    pub fn update_along(&mut self, z: Vec2, u: Vec2, r: f64) -> bool {
+        let h = nalgebra::RowVector4::new(u.x, u.y, 0.0, 0.0);
+        let s = (h * self.p * h.transpose())[(0, 0)] + r;
+        if !(s > 0.0 && s.is_finite()) {
+            return false;
+        }
+        let k = self.p * h.transpose() / s;
+        let innov = u.dot(&z) - u.dot(&self.position());
+        let x = self.x + k * innov;
+        let ikh = Matrix4::identity() - k * h;
+        let p = ikh * self.p * ikh.transpose() + k * k.transpose() * r;
+        if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite())) {
+            return false;
+        }
+        self.x = x;
+        self.p = (p + p.transpose()) * 0.5;
+        self.cap();
+        true
+    }
+
     /// Stops the constant-velocity extrapolation (used once `Lost`).
     pub fn freeze_velocity(&mut self) {
         self.x[2] = 0.0;
@@ -157,5 +180,15 @@ mod tests {
         assert!(kf.position_covariance().iter().all(|v| v.is_finite()));
         assert!(kf.position().iter().all(|v| v.is_finite()));
         assert!(!kf.update(Vec2::zeros(), &Mat2::new(f64::NAN, 0.0, 0.0, 1.0)));
+        assert!(!kf.update_along(Vec2::zeros(), Vec2::new(1.0, 0.0), f64::NAN));
+    }
+
+    #[test]
+    fn an_along_line_update_leaves_the_across_coordinate_to_the_prediction() {
+        let mut kf = ConstantVelocityKf::new(1.0);
+        kf.reset(Vec2::new(1.0, 2.0), &(Mat2::identity() * 0.01), 1.0);
+        assert!(kf.update_along(Vec2::new(1.5, -3.0), Vec2::new(1.0, 0.0), 0.01));
+        assert!((kf.position().x - 1.25).abs() < 1e-9, "{:?}", kf.position());
+        assert!((kf.position().y - 2.0).abs() < 1e-12);
     }
 }

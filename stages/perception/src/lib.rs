@@ -256,6 +256,9 @@ struct CandidateSet {
     cov: [Mat2; 2],
     n: usize,
     merged: bool,
+    /// Set for a merged pair candidate: the unit direction of the robots'
+    /// line, the only direction in which it measures the person.
+    along: Option<Vec2>,
     used_mask: u32,
     used: u32,
 }
@@ -267,6 +270,7 @@ impl CandidateSet {
             cov: [Mat2::zeros(); 2],
             n: 0,
             merged: false,
+            along: None,
             used_mask: 0,
             used: 0,
         }
@@ -403,9 +407,11 @@ impl Perception {
         let (mut chosen, mut pick) = self.choose(&cands, tracking, v_front, p_mid);
         let mut tracking = tracking;
         if self.cfg.method == Method::RegionTwoPhase && cands.n == 2 && self.obs.len() == 2 {
-            // The team follows the person: a track that stays behind the
-            // robots' line while its mirror is ahead is the ghost (it went
-            // astray crossing the line). Re-initialise with eq. (1).
+            // The person is on the `v_front` side of the team (the contract
+            // eq. 1 relies on too). A track that stays on the other side
+            // while its mirror image is on this one has locked onto the
+            // ghost (noise can flip it where the person crosses near the
+            // robots' line): re-initialise with eq. (1).
             let front = ambiguity::front_vector_pick(&cands.pos[..2], p_mid, v_front);
             let behind = chosen.is_some_and(|i| (cands.pos[i] - p_mid).dot(&v_front) < 0.0);
             if behind && front.is_some() && front != chosen {
@@ -413,7 +419,7 @@ impl Perception {
             } else {
                 self.behind_s = 0.0;
             }
-            if self.behind_s > self.cfg.behind_to_reinit_s {
+            if self.cfg.behind_to_reinit_s > 0.0 && self.behind_s > self.cfg.behind_to_reinit_s {
                 chosen = front;
                 pick = Pick::FrontVector;
                 tracking = false;
@@ -425,7 +431,14 @@ impl Perception {
         if let Some(i) = chosen {
             let (z, r) = (cands.pos[i], cands.cov[i]);
             if tracking {
-                measured = self.kf.update(z, &r);
+                measured = match cands.along {
+                    // A merged candidate says nothing about the side of the
+                    // robots' line (its mirror image is itself): update only
+                    // along the line and let the prediction carry the person
+                    // across it.
+                    Some(u) => self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)]),
+                    None => self.kf.update(z, &r),
+                };
             } else {
                 self.kf.reset(z, &r, self.cfg.init_velocity_std_mps);
                 self.initialised = true;
@@ -810,6 +823,7 @@ impl Perception {
             let cov = (r_left + mirror(&r_left)) * 0.5 + half * half.transpose();
             c.push((left.candidate + right.candidate) * 0.5, cov);
             c.merged = true;
+            c.along = Some(e);
         }
         c.used = 2;
         c.used_mask = (1 << oi.robot_id) | (1 << oj.robot_id);
@@ -887,12 +901,7 @@ impl Perception {
             return (Some(0), Pick::Single);
         }
         let front = match self.cfg.method {
-            // The front vector only tells apart mirror images about the
-            // bar; a fall-back pair left by the residual test need not be it.
-            Method::RegionTwoPhase => {
-                (!tracking || (self.obs.len() == 2 && self.ambiguous(c))).then_some(v_front)
-            }
-            Method::CircleIntersection => (!tracking).then_some(v_front),
+            Method::RegionTwoPhase | Method::CircleIntersection => (!tracking).then_some(v_front),
             Method::FrontVectorOnly => Some(v_front),
             Method::VelocityOnly => Some(self.formation_dir.unwrap_or(v_front)),
         };
@@ -909,22 +918,6 @@ impl Perception {
             }
         }
         (None, Pick::None)
-    }
-
-    /// True when the prediction cannot tell the two candidates apart: their
-    /// squared Mahalanobis distances from it (covariance `P_pred + R`)
-    /// differ by less than `ambiguity_chi2`. Then the track holds no side
-    /// information (the person is near the robots' line) and the two-phase
-    /// filter falls back to its initialisation rule, eq. (1).
-    fn ambiguous(&self, c: &CandidateSet) -> bool {
-        let p = self.kf.position();
-        let pp = self.kf.position_covariance();
-        let m = |k: usize| {
-            let d = c.pos[k] - p;
-            let s = crb::inverse_floored(&(pp + c.cov[k]), 1e-12);
-            (d.transpose() * s * d)[(0, 0)]
-        };
-        (m(0) - m(1)).abs() < self.cfg.ambiguity_chi2
     }
 
     /// The filter state as an estimate with no candidates.

@@ -237,22 +237,42 @@ fn perception_walk_with_two_robots_has_no_failures_and_no_ghost_picks() {
 }
 
 #[test]
-fn near_the_robots_line_the_circle_baseline_fails_and_ours_does_not() {
-    let (start, wps) = sharp_route();
-    let frames = walk(start, &wps, 1.0, 2, 0.6);
-    let ours = run(&frames, cfg(Method::RegionTwoPhase), 2, None);
-    let base = run(&frames, cfg(Method::CircleIntersection), 2, None);
-    // Seen: the person comes to 0.37 m behind the robots' line; ours 0
-    // failures and 49 ghost picks over 5117 steps, RMSE 0.22 m; the circle
-    // baseline 217 failures and 85 ghost picks.
+fn near_the_robots_line_ours_has_no_failures_or_ghost_picks_and_the_baselines_do() {
+    let mut walked = 0.0;
+    let mut min_line = f64::INFINITY;
+    let (mut base_failures, mut velocity_ghosts) = (0, 0);
+    for (route, seed) in [(sharp_route(), 2), (uturn_route(), 3)] {
+        let (start, wps) = route;
+        let frames = walk(start, &wps, 1.0, 2, 0.6);
+        walked += frames.len() as f64 * DT;
+        let ours = run(&frames, cfg(Method::RegionTwoPhase), seed, None);
+        let base = run(&frames, cfg(Method::CircleIntersection), seed, None);
+        let front = run(&frames, cfg(Method::FrontVectorOnly), seed, None);
+        let velocity = run(&frames, cfg(Method::VelocityOnly), seed, None);
+        eprintln!(
+            "ours f {} g {} rmse {:.3} | circle f {} g {} rmse {:.3} | front g {} rmse {:.3} | velocity g {} rmse {:.3} | line {:.2}",
+            ours.failures, ours.ghost_picks, ours.rmse(), base.failures, base.ghost_picks, base.rmse(),
+            front.ghost_picks, front.rmse(), velocity.ghost_picks, velocity.rmse(), ours.min_line_dist
+        );
+        assert_eq!(ours.failures, 0);
+        assert_eq!(ours.ghost_picks, 0);
+        assert!(ours.rmse() < 0.15, "rmse {}", ours.rmse());
+        assert!(ours.rmse() < base.rmse());
+        min_line = min_line.min(ours.min_line_dist);
+        base_failures += base.failures;
+        velocity_ghosts += velocity.ghost_picks;
+    }
+    // Seen: sharp turns, 102 m, person to 0.37 m behind the robots' line:
+    // ours 0 / 0 / 0.099 m; circle 217 failures, 85 ghosts, 0.248 m;
+    // velocity-only 10 ghosts, 0.161 m; front-vector-only 0 ghosts. U-turns,
+    // 94 m: ours 0 / 0 / 0.094 m; circle 84 failures, 0.120 m.
+    assert!(walked > 190.0, "walked {walked} m");
+    assert!(min_line < 0.0, "the walks must cross the robots' line");
     assert!(
-        ours.min_line_dist < 0.5,
-        "the walk must pass near the robots' line"
+        base_failures > 100,
+        "circle baseline failures {base_failures}"
     );
-    assert_eq!(ours.failures, 0);
-    assert!(base.failures > 50, "baseline failures {}", base.failures);
-    assert!(ours.ghost_picks < base.ghost_picks);
-    assert!(ours.rmse() < base.rmse());
+    assert!(velocity_ghosts > 0);
 }
 
 #[test]
@@ -287,4 +307,21 @@ fn three_robots_with_one_nlos_anchor_stay_within_1_5x_of_the_clean_rmse() {
         Some((2, 0.1, 0.5)),
     );
     assert!(plain.rmse() > clean.rmse());
+}
+
+/// Two U-turns: the person walks back past the team.
+fn uturn_route() -> (Vec2, Vec<Vec2>) {
+    let wps = [
+        [20.0, 0.0],
+        [20.0, 2.0],
+        [2.0, 2.0],
+        [2.0, 4.5],
+        [22.0, 4.5],
+        [22.0, 20.0],
+        [5.0, 20.0],
+    ];
+    (
+        Vec2::new(1.5, 0.0),
+        wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
+    )
 }
