@@ -322,3 +322,65 @@ impl<T: Message> In<T> {
             .map_err(|e| IpcError::Port(format!("wait on '{}': {e:?}", T::SERVICE)))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::messages::{Header, SensorFrame};
+
+    /// What a process built against another `SensorFrame` layout would
+    /// bring: same service, same type name, different size.
+    #[repr(C)]
+    #[derive(Clone, Copy, Debug, iceoryx2::prelude::ZeroCopySend)]
+    #[type_name("tandem::SensorFrame::v1")]
+    struct OtherSensorFrame {
+        header: Header,
+        extra: [u64; 3],
+    }
+
+    unsafe impl Message for OtherSensorFrame {
+        const SERVICE: &'static str = SensorFrame::SERVICE;
+        fn header(&self) -> &Header {
+            &self.header
+        }
+        fn header_mut(&mut self) -> &mut Header {
+            &mut self.header
+        }
+    }
+
+    #[test]
+    fn a_publisher_with_another_layout_is_refused_with_the_service_name() {
+        let ctx = RunContext::new(&format!("layout-{}", std::process::id())).unwrap();
+        let node = ctx.node(StageId::Aux, "a").unwrap();
+        let _ours = Out::<SensorFrame>::new(&node).unwrap();
+        let other = Out::<OtherSensorFrame>::new(&node);
+        let e = other.err().expect("the other layout must be refused");
+        assert!(matches!(e, IpcError::IncompatibleLayout { .. }), "{e}");
+        assert!(e.to_string().contains("sensor_frame"), "{e}");
+    }
+
+    #[test]
+    fn bad_run_ids_are_refused() {
+        for id in ["", "UPPER", "has space", "a/b", &"x".repeat(40)] {
+            assert!(RunContext::new(id).is_err(), "{id:?}");
+        }
+    }
+
+    #[test]
+    fn a_sample_written_in_place_arrives_whole() {
+        let ctx = RunContext::new(&format!("inplace-{}", std::process::id())).unwrap();
+        let node = ctx.node(StageId::Aux, "b").unwrap();
+        let out = Out::<crate::messages::Forecast>::new(&node).unwrap();
+        let inp = In::<crate::messages::Forecast>::new(&node).unwrap();
+        out.publish(|f| {
+            f.header.seq = 7;
+            f.m = 4096;
+            f.h = 40;
+            f.particles[4096 * 40 - 1] = [1.5, -2.5];
+        })
+        .unwrap();
+        let s = inp.receive().unwrap().expect("sample");
+        assert_eq!(s.payload().header.seq, 7);
+        assert_eq!(s.payload().particles[4096 * 40 - 1], [1.5, -2.5]);
+    }
+}
