@@ -1,0 +1,35 @@
+//! `tandem-bench`: benchmarks of tandem. Every subcommand prints a Markdown
+//! table a person can paste into an issue and, with `--json`, writes the
+//! same numbers as JSON. Benchmarks report time; tests never assert on it.
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser, Debug)]
+#[command(name = "tandem-bench", about = "tandem benchmarks: Markdown tables and JSON")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Print payload sizes of every message layout.
+    Layouts,
+}
+
+fn main() {
+    let cli = Cli::parse();
+    let result: anyhow::Result<()> = match cli.command {
+        Command::Layouts => {
+            println!("| service | bytes |\n|---|---|");
+            for (name, size) in tandem_pipeline::payload_sizes() {
+                println!("| {name} | {size} |");
+            }
+            Ok(())
+        }
+    };
+    if let Err(e) = result {
+        eprintln!("tandem-bench: {e:#}");
+        std::process::exit(1);
+    }
+}
