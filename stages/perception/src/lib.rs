@@ -626,14 +626,34 @@ impl Perception {
     ) -> usize {
         let mut seeds = [Vec2::zeros(); 3];
         let mut n_seeds = 0;
-        if let Some((l, r)) = self.widest_pair_seeds(idx) {
-            seeds[0] = l;
-            seeds[1] = r;
-            n_seeds = 2;
-        }
-        if let Some((p, _)) = prior {
-            seeds[n_seeds] = p;
-            n_seeds += 1;
+        let pair = self.widest_pair_seeds(idx);
+        // With an anchor off the widest pair's line the ranges themselves
+        // resolve the mirror ambiguity, so with a prediction one seed (the
+        // pair candidate on its side) is enough; otherwise both sides.
+        let off_line = pair.is_some_and(|(_, _, a, b)| {
+            let e = (b - a).normalize();
+            idx.iter()
+                .any(|&k| e.perp(&(self.obs[k].anchor - a)).abs() > self.cfg.min_baseline_m)
+        });
+        match (pair, prior) {
+            (Some((l, r, _, _)), Some((p, _))) if off_line => {
+                seeds[0] = if (l - p).norm() <= (r - p).norm() {
+                    l
+                } else {
+                    r
+                };
+                n_seeds = 1;
+            }
+            (Some((l, r, _, _)), _) => {
+                seeds[0] = l;
+                seeds[1] = r;
+                n_seeds = 2;
+            }
+            (None, Some((p, _))) => {
+                seeds[0] = p;
+                n_seeds = 1;
+            }
+            (None, None) => {}
         }
         let mut n = 0;
         for &seed in &seeds[..n_seeds] {
@@ -653,14 +673,14 @@ impl Perception {
         n
     }
 
-    /// Half-region centroids of the widest anchor pair (in `idx`) whose
-    /// annuli intersect.
-    fn widest_pair_seeds(&self, idx: &[usize]) -> Option<(Vec2, Vec2)> {
-        let mut best: Option<(f64, Vec2, Vec2)> = None;
+    /// Candidates of the widest anchor pair (in `idx`) whose annuli
+    /// intersect, and that pair's anchors.
+    fn widest_pair_seeds(&self, idx: &[usize]) -> Option<(Vec2, Vec2, Vec2, Vec2)> {
+        let mut best: Option<(f64, Vec2, Vec2, Vec2, Vec2)> = None;
         for (a, &i) in idx.iter().enumerate() {
             for &j in &idx[a + 1..] {
                 let sep = (self.obs[i].anchor - self.obs[j].anchor).norm();
-                if best.is_some_and(|(s, _, _)| s >= sep) {
+                if best.is_some_and(|(s, ..)| s >= sep) {
                     continue;
                 }
                 let halves = match region_of_plausibility(
@@ -673,10 +693,16 @@ impl Perception {
                         (left.candidate, right.candidate)
                     }
                 };
-                best = Some((sep, halves.0, halves.1));
+                best = Some((
+                    sep,
+                    halves.0,
+                    halves.1,
+                    self.obs[i].anchor,
+                    self.obs[j].anchor,
+                ));
             }
         }
-        best.map(|(_, l, r)| (l, r))
+        best.map(|(_, l, r, a, b)| (l, r, a, b))
     }
 
     /// Index (into `self.active`) of the range to drop: leave each out,

@@ -91,7 +91,7 @@ pub fn gauss_newton(
             }
             lambda *= 10.0;
         }
-        if !accepted || step_norm < 1e-9 {
+        if !accepted || step_norm < 1e-7 {
             break;
         }
     }

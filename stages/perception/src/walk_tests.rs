@@ -265,7 +265,7 @@ fn near_the_robots_line_ours_has_no_failures_or_ghost_picks_and_the_baselines_do
     // Seen: sharp turns, 102 m, person to 0.37 m behind the robots' line:
     // ours 0 / 0 / 0.099 m; circle 217 failures, 85 ghosts, 0.248 m;
     // velocity-only 10 ghosts, 0.161 m; front-vector-only 0 ghosts. U-turns,
-    // 94 m: ours 0 / 0 / 0.094 m; circle 84 failures, 0.120 m.
+    // 93 m: ours 0 / 0 / 0.094 m; circle 84 failures, 0.120 m.
     assert!(walked > 190.0, "walked {walked} m");
     assert!(min_line < 0.0, "the walks must cross the robots' line");
     assert!(
@@ -324,4 +324,32 @@ fn uturn_route() -> (Vec2, Vec<Vec2>) {
         Vec2::new(1.5, 0.0),
         wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
     )
+}
+
+#[test]
+fn four_robots_beat_two_and_shrug_off_an_nlos_anchor() {
+    let (start, wps) = scenario_route();
+    let two = run(
+        &walk(start, &wps, 1.0, 2, 0.6),
+        cfg(Method::RegionTwoPhase),
+        7,
+        None,
+    );
+    let frames = walk(start, &wps, 1.0, 4, 0.6);
+    let clean = run(&frames, cfg(Method::RegionTwoPhase), 7, None);
+    let nlos = run(&frames, cfg(Method::RegionTwoPhase), 7, Some((3, 0.1, 0.3)));
+    eprintln!(
+        "two {:.4} four {:.4} four+nlos {:.4} ghosts {} {}",
+        two.rmse(),
+        clean.rmse(),
+        nlos.rmse(),
+        clean.ghost_picks,
+        nlos.ghost_picks
+    );
+    // Seen (seed 7): 2 robots 0.074 m, 4 robots 0.062 m, 4 robots with one
+    // anchor +0.3 m on 10% of steps 0.072 m (1.16x); no ghost picks.
+    assert_eq!((clean.failures, clean.ghost_picks), (0, 0));
+    assert_eq!(nlos.failures, 0);
+    assert!(clean.rmse() < two.rmse());
+    assert!(nlos.rmse() < 1.5 * clean.rmse());
 }

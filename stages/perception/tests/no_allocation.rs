@@ -1,0 +1,78 @@
+//! After construction, `Perception::update` allocates nothing (counted with
+//! a global allocator wrapper; the only test in this binary, so no other
+//! thread allocates meanwhile).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use tandem_perception::{Config, Method, Perception, RangeMeasurement, Vec2};
+
+struct Counting;
+static ALLOCS: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        ALLOCS.fetch_add(1, Ordering::Relaxed);
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+#[test]
+fn update_does_not_allocate() {
+    for method in [Method::RegionTwoPhase, Method::CircleIntersection] {
+        for n in [2usize, 3, 4] {
+            let cfg = Config {
+                method,
+                ..Config::default()
+            };
+            let mut per = Perception::new(cfg, n).unwrap();
+            let anchors = [
+                Vec2::new(-0.6, 0.0),
+                Vec2::new(0.6, 0.0),
+                Vec2::new(-0.6, -0.8),
+                Vec2::new(0.6, -0.8),
+            ];
+            let mut ranges = [RangeMeasurement {
+                robot_id: 0,
+                anchor: Vec2::zeros(),
+                range_3d_m: 1.0,
+            }; 5];
+            let before = ALLOCS.load(Ordering::Relaxed);
+            for k in 0..2000u64 {
+                let t = k as f64 * 0.02;
+                let p = Vec2::new((0.5 * t).sin(), 1.5);
+                for (i, a) in anchors.iter().enumerate().take(n) {
+                    // Deterministic pseudo-noise, a biased range now and then,
+                    // and a bad one (NaN, unknown robot) to exercise every path.
+                    let wobble = 0.05 * ((k * 7 + i as u64 * 13) % 11) as f64 / 11.0 - 0.025;
+                    let bias = if k % 10 == 3 && i == n - 1 { 0.5 } else { 0.0 };
+                    ranges[i] = RangeMeasurement {
+                        robot_id: i as u32,
+                        anchor: *a,
+                        range_3d_m: ((p - a).norm_squared() + 0.36).sqrt() + wobble + bias,
+                    };
+                }
+                ranges[n] = RangeMeasurement {
+                    robot_id: if k % 2 == 0 { 9 } else { 0 },
+                    anchor: anchors[0],
+                    range_3d_m: f64::NAN,
+                };
+                let m = if k % 50 < 45 { n + 1 } else { 1 };
+                let e = per.update(t, k, &ranges[..m], Vec2::new(0.0, 1.0), Vec2::zeros());
+                assert!(e.position.iter().all(|v| v.is_finite()));
+            }
+            let after = ALLOCS.load(Ordering::Relaxed);
+            assert_eq!(
+                after - before,
+                0,
+                "{method:?}, {n} robots: {} allocations",
+                after - before
+            );
+        }
+    }
+}
