@@ -10,6 +10,18 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use tandem_planner::{Config, Map, Mode, Obstacle, PlanInput, Planner, Vec2};
 
+/// Nanoseconds this thread has run on a CPU: unlike wall time it does not
+/// count time the shared machine gave to other processes.
+fn cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
 fn main() {
     let args: Vec<usize> = std::env::args()
         .skip(1)
@@ -21,10 +33,18 @@ fn main() {
     let h = 20;
     let rate_dt = 0.02;
     let mut times = Vec::new();
+    let mut cpu = Vec::new();
     let (mut conv, mut fb, mut fail, mut iters, mut qp_iters, mut n) = (0, 0, 0, 0u64, 0u64, 0);
     for seed in 0..5u64 {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
-        let mut planner = Planner::new(Config::default(), 2, h).unwrap();
+        let mut cfg = Config::default();
+        if let Some(s) = std::env::var("SIDES").ok().and_then(|v| v.parse().ok()) {
+            cfg.polygon_sides = s;
+        }
+        if let Some(f) = std::env::var("FACET").ok().and_then(|v| v.parse().ok()) {
+            cfg.facet_activation = f;
+        }
+        let mut planner = Planner::new(cfg, 2, h).unwrap();
         let map = Map::open([-5.0, -6.0], [60.0, 6.0]);
         let mut obstacles: Vec<Obstacle> = (0..n_obs)
             .map(|j| {
@@ -89,10 +109,22 @@ fn main() {
                 mode: &mode,
                 deadline: None,
             };
+            let c0 = cpu_ns();
             let out = planner.plan(&input).unwrap();
+            let c1 = cpu_ns();
             let st = out.status;
+            if std::env::var("HIST").is_ok() {
+                eprintln!(
+                    "H {} {} {} {}",
+                    st.sqp_iterations, st.qp_iterations, st.active_rows, st.solve_us
+                );
+            }
+            if !st.converged && std::env::var("SHOW").is_ok() {
+                eprintln!("{st:?}");
+            }
             if c > 5 {
                 times.push(st.solve_us);
+                cpu.push((c1 - c0) / 1000);
                 n += 1;
                 conv += st.converged as usize;
                 fb += st.fallback_used as usize;
@@ -117,15 +149,21 @@ fn main() {
         }
     }
     times.sort_unstable();
+    cpu.sort_unstable();
     let pct = |p: f64| times[((times.len() as f64 * p) as usize).min(times.len() - 1)];
-    println!("| M | obstacles | solves | p50 µs | p90 µs | p99 µs | max µs | converged | fallback | failure | SQP it | QP it |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let cpct = |p: f64| cpu[((cpu.len() as f64 * p) as usize).min(cpu.len() - 1)];
+    println!("| M | obstacles | solves | wall p50 / p90 / p99 / max µs | CPU p50 / p90 / p99 / max µs | converged | fallback | failure | SQP it | QP it |");
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     println!(
-        "| {m} | {n_obs} | {n} | {} | {} | {} | {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} |",
+        "| {m} | {n_obs} | {n} | {} / {} / {} / {} | {} / {} / {} / {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} |",
         pct(0.5),
         pct(0.9),
         pct(0.99),
         times[times.len() - 1],
+        cpct(0.5),
+        cpct(0.9),
+        cpct(0.99),
+        cpu[cpu.len() - 1],
         100.0 * conv as f64 / n as f64,
         100.0 * fb as f64 / n as f64,
         100.0 * fail as f64 / n as f64,

@@ -137,7 +137,7 @@ impl Default for Config {
             bar_length_m: 1.2,
             obstacle_margin_m: 0.02,
             obstacle_activation_m: 1.0,
-            polygon_sides: 16,
+            polygon_sides: 8,
             facet_activation: 2.0,
             sqp_max_iterations: 15,
             qp_max_iterations: 50,

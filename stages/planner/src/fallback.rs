@@ -106,11 +106,10 @@ pub fn solve_with_clarabel(
             b.push(0.0);
         }
     }
-    let normals = &qp.polygon.normals;
     let mut row = n;
     for (r, u) in qp.urows.iter().enumerate() {
-        let j = var(nr, u.k as usize, u.i as usize);
-        let a = normals[u.f as usize];
+        let j = u.j as usize;
+        let a = u.a;
         for d in 0..2 {
             ai.push(row);
             aj.push(j + d);

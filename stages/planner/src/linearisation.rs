@@ -69,18 +69,51 @@ pub const HUMAN: usize = usize::MAX;
 
 /// A speed (`accel == false`: `a_f · u(k,i) ≤ v_max cos(π/S)`) or
 /// acceleration (`a_f · (u(k,i) − u(k−1,i)) ≤ a_max dt cos(π/S)`) facet row.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct URow {
     pub k: u32,
     pub i: u32,
     pub f: u32,
     pub accel: bool,
+    /// Precompiled for the QP's kernels: the row is `a · (u[j] + cm u[jm])`
+    /// with `cm = −1` for an acceleration row past step 0, else `cm = 0`
+    /// and `jm = j` (branch-free products).
+    pub j: u32,
+    pub jm: u32,
+    pub cm: f64,
+    pub a: Vec2,
+}
+
+impl URow {
+    /// `a` is the facet's (rotated) unit normal.
+    pub fn new(k: usize, i: usize, f: usize, accel: bool, n_robots: usize, a: Vec2) -> Self {
+        let j = var(n_robots, k, i);
+        let has_prev = accel && k > 0;
+        Self {
+            k: k as u32,
+            i: i as u32,
+            f: f as u32,
+            accel,
+            j: j as u32,
+            jm: if has_prev {
+                (j - 2 * n_robots) as u32
+            } else {
+                j as u32
+            },
+            cm: if has_prev { -1.0 } else { 0.0 },
+            a,
+        }
+    }
 }
 
 /// The inscribed regular polygon replacing the speed and acceleration
 /// discs: `a_f · v ≤ limit · cos(π/S)` for S facet normals keeps `|v| ≤
-/// limit` exactly (conservative by at most `1 − cos(π/S)`, 1.9 % at S = 16)
-/// and keeps the QP linear, so our QP and Clarabel solve the same problem.
+/// limit` exactly and keeps the QP linear, so our QP and Clarabel solve the
+/// same problem. Each step's polygon is rotated (once per solve, from the
+/// warm start) to put a vertex on the current velocity (or velocity change):
+/// along the direction of travel the limit is then exact, and it is
+/// conservative by at most `1 − cos(π/S)` (7.6 % at S = 8) only for sharp
+/// turns within one solve.
 #[derive(Clone, Debug)]
 pub struct Polygon {
     pub normals: Vec<Vec2>,
@@ -135,6 +168,8 @@ pub struct Linearisation {
     pair_row: Vec<u32>,
     /// Obstacles that survive coarse pruning for this solve.
     pub candidates: Vec<usize>,
+    /// Polygon orientation (cos, sin) per speed block then per accel block.
+    orient: Vec<Vec2>,
     suffix: Vec<f64>,
     blocks: Vec<f64>,
 }
@@ -165,14 +200,36 @@ impl Linearisation {
             row_coef: Vec::with_capacity(row_cap * q),
             pair_row: Vec::with_capacity(row_cap),
             candidates: Vec::with_capacity(obstacle_capacity),
+            orient: vec![Vec2::new(1.0, 0.0); 2 * n_robots * horizon],
             suffix: vec![0.0; horizon * q * q],
             blocks: vec![0.0; horizon * q * q],
         }
     }
 
-    /// Starts a solve: clears the row set and prunes obstacles that cannot
-    /// come within `activation` of the formation during the horizon.
-    pub fn begin(&mut self, prob: &Problem, activation: f64) {
+    /// Starts a solve from the warm start `u`: clears the row sets, orients
+    /// the polygons and prunes obstacles that cannot come within
+    /// `activation` of the formation during the horizon.
+    pub fn begin(&mut self, prob: &Problem, activation: f64, u: &[f64]) {
+        let nb = prob.n_robots * prob.horizon;
+        for b in 0..nb {
+            let j = 2 * b;
+            let uk = Vec2::new(u[j], u[j + 1]);
+            let um = if b >= prob.n_robots {
+                Vec2::new(u[j - 2 * prob.n_robots], u[j + 1 - 2 * prob.n_robots])
+            } else {
+                prob.u_prev[b]
+            };
+            let orient = |v: Vec2, scale: f64| {
+                let l = v.norm();
+                if l > 0.05 * scale && l.is_finite() {
+                    v / l
+                } else {
+                    Vec2::new(1.0, 0.0)
+                }
+            };
+            self.orient[b] = orient(uk, prob.v_max);
+            self.orient[nb + b] = orient(uk - um, prob.a_max * prob.dt);
+        }
         self.rows.clear();
         self.row_c.clear();
         self.urows.clear();
@@ -206,6 +263,14 @@ impl Linearisation {
         self.rows.len()
     }
 
+    /// Facet normal `f` of polygon `p` (speed blocks first, then accel).
+    #[inline]
+    fn normal(&self, polygon: &Polygon, p: usize, f: usize) -> Vec2 {
+        let (c, s) = (self.orient[p].x, self.orient[p].y);
+        let a = polygon.normals[f];
+        Vec2::new(c * a.x - s * a.y, s * a.x + c * a.y)
+    }
+
     /// Rows of the QP: facet rows then position rows.
     pub fn n_qp_rows(&self) -> usize {
         self.urows.len() + self.rows.len()
@@ -236,12 +301,10 @@ impl Linearisation {
                 let local = idx - if accel { ms } else { 0 };
                 let block = local / sides;
                 self.urow_slot[idx] = self.urows.len() as u32;
-                self.urows.push(URow {
-                    k: (block / n) as u32,
-                    i: (block % n) as u32,
-                    f: (local % sides) as u32,
-                    accel,
-                });
+                let p = block + if accel { n * prob.horizon } else { 0 };
+                let a = self.normal(polygon, p, local % sides);
+                self.urows
+                    .push(URow::new(block / n, block % n, local % sides, accel, n, a));
                 self.urow_c.push(c);
             }
         }
@@ -422,8 +485,11 @@ impl Linearisation {
                     Vec2::new(u[j - 2 * n], u[j - 2 * n + 1])
                 };
                 let base = (k * n + i) * sides;
-                for (f, a) in polygon.normals.iter().enumerate() {
+                let nb = n * h;
+                for f in 0..sides {
+                    let a = self.normal(polygon, k * n + i, f);
                     self.c_u[base + f] = a.dot(&uk) - v_lim;
+                    let a = self.normal(polygon, nb + k * n + i, f);
                     self.c_u[ms + base + f] = a.dot(&(uk - um)) - a_lim;
                 }
             }
@@ -543,8 +609,11 @@ impl Linearisation {
                 } else {
                     Vec2::new(u[j - 2 * n], u[j - 2 * n + 1])
                 };
-                for a in &polygon.normals {
-                    total += (a.dot(&uk) - v_lim).max(0.0) + (a.dot(&(uk - um)) - a_lim).max(0.0);
+                let nb = n * prob.horizon;
+                for f in 0..polygon.normals.len() {
+                    let a = self.normal(polygon, k * n + i, f);
+                    let b = self.normal(polygon, nb + k * n + i, f);
+                    total += (a.dot(&uk) - v_lim).max(0.0) + (b.dot(&(uk - um)) - a_lim).max(0.0);
                 }
             }
         }
@@ -650,7 +719,7 @@ pub fn risk_derivatives(
 }
 
 /// Adds `dt² Σ_{k ≥ max(j,l)} W_k[a,b]` to `m[j*q + a, l*q + b]`, where
-/// `blocks` holds H row-major `q × q` position-space blocks (q = 2N).
+/// `blocks` holds H symmetric `q × q` position-space blocks (q = 2N).
 pub fn scatter_suffix(
     m: &mut [f64],
     blocks: &[f64],
@@ -659,27 +728,65 @@ pub fn scatter_suffix(
     horizon: usize,
     dt: f64,
 ) {
+    scatter_suffix_impl(m, blocks, suffix, n_robots, horizon, dt, false);
+}
+
+/// As [`scatter_suffix`] but writes only the lower triangle (j ≥ l), all a
+/// Cholesky factorisation reads.
+pub fn scatter_suffix_lower(
+    m: &mut [f64],
+    blocks: &[f64],
+    suffix: &mut [f64],
+    n_robots: usize,
+    horizon: usize,
+    dt: f64,
+) {
+    scatter_suffix_impl(m, blocks, suffix, n_robots, horizon, dt, true);
+}
+
+fn scatter_suffix_impl(
+    m: &mut [f64],
+    blocks: &[f64],
+    suffix: &mut [f64],
+    n_robots: usize,
+    horizon: usize,
+    dt: f64,
+    lower_only: bool,
+) {
     let q = 2 * n_robots;
-    let nv = q * horizon;
     let qq = q * q;
+    let nv = q * horizon;
     let dt2 = dt * dt;
+    // Suffix sums, pre-scaled by dt².
+    let mut acc_from = horizon;
     for k in (0..horizon).rev() {
-        for e in 0..qq {
-            let next = if k + 1 < horizon {
-                suffix[(k + 1) * qq + e]
-            } else {
-                0.0
-            };
-            suffix[k * qq + e] = blocks[k * qq + e] + next;
+        let (head, tail) = suffix.split_at_mut((k + 1) * qq);
+        let dst = &mut head[k * qq..];
+        let src = &blocks[k * qq..(k + 1) * qq];
+        if acc_from == horizon {
+            for e in 0..qq {
+                dst[e] = dt2 * src[e];
+            }
+        } else {
+            let next = &tail[..qq];
+            for e in 0..qq {
+                dst[e] = dt2 * src[e] + next[e];
+            }
         }
+        acc_from = k;
     }
+    // Block (j, l) takes suffix[max(j, l)]; blocks are symmetric, so
+    // column b of the block is row b of the suffix block (contiguous).
     for l in 0..horizon {
-        for j in 0..horizon {
+        let j0 = if lower_only { l } else { 0 };
+        for j in j0..horizon {
             let s = &suffix[j.max(l) * qq..j.max(l) * qq + qq];
             for b in 0..q {
-                let col = &mut m[(l * q + b) * nv + j * q..(l * q + b) * nv + j * q + q];
-                for (a, x) in col.iter_mut().enumerate() {
-                    *x += dt2 * s[a * q + b];
+                let start = (l * q + b) * nv + j * q;
+                let col = &mut m[start..start + q];
+                let src = &s[b * q..b * q + q];
+                for a in 0..q {
+                    col[a] += src[a];
                 }
             }
         }
@@ -815,7 +922,7 @@ mod tests {
             let u: Vec<f64> = (0..nv).map(|_| rng.random_range(-0.5..0.5)).collect();
             let hc = constant_hessian(&prob);
             let mut lin = Linearisation::new(n, h, 4, 8);
-            lin.begin(&prob, 1.0);
+            lin.begin(&prob, 1.0, &u);
             lin.linearise(&prob, tube, &u, &hc, &Polygon::new(8), 1.0, 2.0);
             let mut pos = vec![Vec2::zeros(); n * h];
             let base = Linearisation::cost(&prob, tube, &u, &mut pos);
@@ -850,7 +957,7 @@ mod tests {
         let hc = constant_hessian(&prob);
         let poly = Polygon::new(8);
         let mut lin = Linearisation::new(3, 5, 4, 8);
-        lin.begin(&prob, 1.0);
+        lin.begin(&prob, 1.0, &u);
         lin.linearise(&prob, tube, &u, &hc, &poly, 1.0, 2.0);
         let g0 = lin.grad.clone();
         let hm = lin.hessian.clone();

@@ -13,12 +13,10 @@
 //! in-place dense Cholesky (`Par::Seq`) into preallocated memory: nothing
 //! allocates per solve once the row capacity is reached.
 
-use crate::linearisation::{scatter_suffix, Polygon, RowId, URow};
-use crate::problem::var;
+use crate::linearisation::{scatter_suffix_lower, Polygon, RowId, URow};
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::linalg::cholesky::llt;
 use faer::{MatMut, MatRef, Par};
-use tandem_map::Vec2;
 
 /// One QP subproblem, borrowed from the linearisation.
 pub struct QpData<'a> {
@@ -84,9 +82,12 @@ pub struct DenseQp {
     rp: Vec<f64>,
     rc: Vec<f64>,
     tm: Vec<f64>,
+    b: Vec<f64>,
     tn: Vec<f64>,
     pos_tmp: Vec<f64>,
     kkt: Vec<f64>,
+    diag: Vec<[f64; 3]>,
+    cross: Vec<[f64; 3]>,
     blocks: Vec<f64>,
     suffix: Vec<f64>,
     mem: MemBuffer,
@@ -115,9 +116,12 @@ impl DenseQp {
             rp: vm(),
             rc: vm(),
             tm: vm(),
+            b: vm(),
             tn: vec![0.0; n],
             pos_tmp: vec![0.0; n],
             kkt: vec![0.0; n * n],
+            diag: vec![[0.0; 3]; n_robots * horizon],
+            cross: vec![[0.0; 3]; n_robots * horizon],
             blocks: vec![0.0; horizon * q * q],
             suffix: vec![0.0; horizon * q * q],
             mem: MemBuffer::new(req),
@@ -140,6 +144,7 @@ impl DenseQp {
             &mut self.rp,
             &mut self.rc,
             &mut self.tm,
+            &mut self.b,
         ] {
             v.clear();
             v.resize(m, 0.0);
@@ -148,6 +153,7 @@ impl DenseQp {
         let mut rhs_inf = 0.0f64;
         for r in 0..m {
             let b = qp.rhs(r);
+            self.b[r] = b;
             rhs_inf = rhs_inf.max(b.abs());
             self.s[r] = b.max(0.1);
             self.z[r] = 1.0;
@@ -155,28 +161,37 @@ impl DenseQp {
         let g_inf = qp.gradient.iter().fold(0.0f64, |a, &g| a.max(g.abs()));
         let tol = self.tolerance;
         let mut it = 0u32;
+        self.residuals(qp);
+        let mut fresh = true;
         loop {
-            // Residuals: r_d = Hx + g + Aᵀz, r_p = Ax + s − b.
-            sym_mul(qp.hessian, &self.x, &mut self.rd, n);
-            at_mul(qp, &self.z, &mut self.tn, &mut self.pos_tmp);
-            for j in 0..n {
-                self.rd[j] += qp.gradient[j] + self.tn[j];
-            }
-            a_mul(qp, &self.x, &mut self.tm, &mut self.pos_tmp);
-            let mut rp_inf = 0.0f64;
             let mut gap = 0.0;
             for r in 0..m {
-                self.rp[r] = self.tm[r] + self.s[r] - qp.rhs(r);
-                rp_inf = rp_inf.max(self.rp[r].abs());
                 gap += self.s[r] * self.z[r];
             }
             let mu = if m > 0 { gap / m as f64 } else { 0.0 };
-            let rd_inf = self.rd.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
-            if !(rd_inf.is_finite() && rp_inf.is_finite() && mu.is_finite()) {
+            let rp_inf = inf_norm(&self.rp);
+            let rd_inf = inf_norm(&self.rd);
+            if !(rd_inf.is_finite()
+                && rp_inf.is_finite()
+                && mu.is_finite()
+                && inf_norm(&self.x).is_finite())
+            {
                 return Err((QpError::NotFinite, it));
             }
-            if rd_inf <= tol * (1.0 + g_inf) && rp_inf <= tol * (1.0 + rhs_inf) && mu <= tol {
-                return Ok(it);
+            // Full accuracy, or reduced accuracy once complementarity has
+            // collapsed: on degenerate vertices (two facets active at once)
+            // z/s grows past 1e20 and further iterations only lose digits.
+            let primal_ok = rp_inf <= tol * (1.0 + rhs_inf);
+            let done = primal_ok && mu <= tol && rd_inf <= tol * (1.0 + g_inf);
+            let stalled = primal_ok && mu <= 1e-6 * tol && rd_inf <= 1e3 * tol * (1.0 + g_inf);
+            if done || stalled {
+                if fresh {
+                    return Ok(it);
+                }
+                // The residuals were updated, not evaluated: confirm.
+                self.residuals(qp);
+                fresh = true;
+                continue;
             }
             if it as usize >= self.max_iterations {
                 return Err((QpError::MaxIterations, it));
@@ -220,6 +235,27 @@ impl DenseQp {
                 self.s[r] = (self.s[r] + alpha * self.ds[r]).max(1e-300);
                 self.z[r] = (self.z[r] + alpha * self.dz[r]).max(1e-300);
             }
+            // The first two KKT blocks are linear, so a Newton step of
+            // length α scales their residuals by (1 − α) exactly (up to
+            // rounding); re-evaluating them is only needed to confirm.
+            let keep = 1.0 - alpha;
+            self.rd.iter_mut().for_each(|v| *v *= keep);
+            self.rp.iter_mut().for_each(|v| *v *= keep);
+            fresh = false;
+        }
+    }
+
+    /// r_d = Hx + g + Aᵀz, r_p = Ax + s − b.
+    fn residuals(&mut self, qp: &QpData<'_>) {
+        let n = self.n;
+        sym_mul(qp.hessian, &self.x, &mut self.rd, n);
+        at_mul(qp, &self.z, &mut self.tn, &mut self.pos_tmp);
+        for j in 0..n {
+            self.rd[j] += qp.gradient[j] + self.tn[j];
+        }
+        a_mul(qp, &self.x, &mut self.tm, &mut self.pos_tmp);
+        for r in 0..self.rp.len() {
+            self.rp[r] = self.tm[r] + self.s[r] - self.b[r];
         }
     }
 
@@ -229,18 +265,34 @@ impl DenseQp {
         let nr = self.n_robots;
         let h = self.horizon;
         self.kkt.copy_from_slice(qp.hessian);
-        let normals = &qp.polygon.normals;
+        // Facet rows: aggregate Σ d a aᵀ per 2-block first (diagonal and
+        // the (k, k−1) coupling of acceleration rows), then touch K once
+        // per block.
+        self.diag.iter_mut().for_each(|b| *b = [0.0; 3]);
+        self.cross.iter_mut().for_each(|b| *b = [0.0; 3]);
         for (r, row) in qp.urows.iter().enumerate() {
-            let d = self.z[r] / self.s[r];
-            let a = normals[row.f as usize];
+            let d = (self.z[r] / self.s[r]).min(MAX_SCALING);
+            let a = row.a;
             let b = [d * a.x * a.x, d * a.x * a.y, d * a.y * a.y];
-            let j = var(nr, row.k as usize, row.i as usize);
-            add_block(&mut self.kkt, n, j, j, b, 1.0);
-            if row.accel && row.k > 0 {
+            let blk = row.j as usize / 2;
+            for e in 0..3 {
+                self.diag[blk][e] += b[e];
+            }
+            if row.cm != 0.0 {
+                let prev = row.jm as usize / 2;
+                for e in 0..3 {
+                    self.diag[prev][e] += b[e];
+                    self.cross[blk][e] += b[e];
+                }
+            }
+        }
+        for blk in 0..nr * h {
+            let j = 2 * blk;
+            add_block(&mut self.kkt, n, j, j, self.diag[blk], 1.0);
+            if blk >= nr {
                 let jm = j - 2 * nr;
-                add_block(&mut self.kkt, n, jm, jm, b, 1.0);
-                add_block(&mut self.kkt, n, j, jm, b, -1.0);
-                add_block(&mut self.kkt, n, jm, j, b, -1.0);
+                add_block(&mut self.kkt, n, j, jm, self.cross[blk], -1.0);
+                add_block(&mut self.kkt, n, jm, j, self.cross[blk], -1.0);
             }
         }
         if !qp.rows.is_empty() {
@@ -249,7 +301,7 @@ impl DenseQp {
             self.blocks.iter_mut().for_each(|b| *b = 0.0);
             let mu = qp.urows.len();
             for (r, id) in qp.rows.iter().enumerate() {
-                let d = self.z[mu + r] / self.s[mu + r];
+                let d = (self.z[mu + r] / self.s[mu + r]).min(MAX_SCALING);
                 let c = &qp.row_coef[r * q..(r + 1) * q];
                 let blk = &mut self.blocks[id.k * qq..(id.k + 1) * qq];
                 for a in 0..q {
@@ -261,7 +313,7 @@ impl DenseQp {
                     }
                 }
             }
-            scatter_suffix(&mut self.kkt, &self.blocks, &mut self.suffix, nr, h, qp.dt);
+            scatter_suffix_lower(&mut self.kkt, &self.blocks, &mut self.suffix, nr, h, qp.dt);
         }
         let stack = MemStack::new(&mut self.mem);
         let reg = llt::factor::LltRegularization {
@@ -299,17 +351,31 @@ impl DenseQp {
 
     /// Largest α ≤ 1 keeping s + α ds ≥ 0 and z + α dz ≥ 0.
     fn max_step(&self) -> f64 {
-        let mut a = 1.0f64;
-        for r in 0..self.s.len() {
-            if self.ds[r] < 0.0 {
-                a = a.min(-self.s[r] / self.ds[r]);
-            }
-            if self.dz[r] < 0.0 {
-                a = a.min(-self.z[r] / self.dz[r]);
-            }
-        }
-        a
+        // Branch-free so it vectorises: α ≤ −s/ds wherever ds < 0.
+        let ratio = |v: &[f64], dv: &[f64]| {
+            v.iter()
+                .zip(dv)
+                .map(|(&x, &d)| if d < 0.0 { -x / d } else { f64::INFINITY })
+                .fold(1.0f64, f64::min)
+        };
+        ratio(&self.s, &self.ds).min(ratio(&self.z, &self.dz))
     }
+}
+
+/// Cap on the barrier scaling z/s entering K: beyond it a row is fully
+/// active and more weight only destroys the factorisation's accuracy.
+const MAX_SCALING: f64 = 1e14;
+
+/// Max |v|, NaN if any entry is NaN (`f64::max` would hide it).
+pub fn inf_norm(v: &[f64]) -> f64 {
+    let mut m = 0.0f64;
+    for &x in v {
+        if x.is_nan() {
+            return f64::NAN;
+        }
+        m = m.max(x.abs());
+    }
+    m
 }
 
 #[inline]
@@ -338,14 +404,9 @@ pub fn sym_mul(h: &[f64], x: &[f64], out: &mut [f64], n: usize) {
 pub fn a_mul(qp: &QpData<'_>, x: &[f64], out: &mut [f64], pos: &mut [f64]) {
     let nr = qp.n_robots;
     let h = qp.horizon;
-    let normals = &qp.polygon.normals;
-    for (r, row) in qp.urows.iter().enumerate() {
-        let j = var(nr, row.k as usize, row.i as usize);
-        let mut v = Vec2::new(x[j], x[j + 1]);
-        if row.accel && row.k > 0 {
-            v -= Vec2::new(x[j - 2 * nr], x[j - 2 * nr + 1]);
-        }
-        out[r] = normals[row.f as usize].dot(&v);
+    for (o, row) in out.iter_mut().zip(qp.urows) {
+        let (j, jm) = (row.j as usize, row.jm as usize);
+        *o = row.a.x * (x[j] + row.cm * x[jm]) + row.a.y * (x[j + 1] + row.cm * x[jm + 1]);
     }
     if qp.rows.is_empty() {
         return;
@@ -370,17 +431,14 @@ pub fn a_mul(qp: &QpData<'_>, x: &[f64], out: &mut [f64], pos: &mut [f64]) {
 pub fn at_mul(qp: &QpData<'_>, y: &[f64], out: &mut [f64], adj: &mut [f64]) {
     let nr = qp.n_robots;
     let h = qp.horizon;
-    let normals = &qp.polygon.normals;
     out.iter_mut().for_each(|v| *v = 0.0);
-    for (r, row) in qp.urows.iter().enumerate() {
-        let j = var(nr, row.k as usize, row.i as usize);
-        let g = normals[row.f as usize] * y[r];
-        out[j] += g.x;
-        out[j + 1] += g.y;
-        if row.accel && row.k > 0 {
-            out[j - 2 * nr] -= g.x;
-            out[j - 2 * nr + 1] -= g.y;
-        }
+    for (row, &yr) in qp.urows.iter().zip(y) {
+        let (j, jm) = (row.j as usize, row.jm as usize);
+        let (gx, gy) = (row.a.x * yr, row.a.y * yr);
+        out[j] += gx;
+        out[j + 1] += gy;
+        out[jm] += row.cm * gx;
+        out[jm + 1] += row.cm * gy;
     }
     if qp.rows.is_empty() {
         return;
@@ -447,12 +505,7 @@ mod tests {
             for k in 0..h {
                 for i in 0..nr {
                     for f in 0..sides {
-                        urows.push(URow {
-                            k: k as u32,
-                            i: i as u32,
-                            f: f as u32,
-                            accel,
-                        });
+                        urows.push(URow::new(k, i, f, accel, nr, poly.normals[f]));
                     }
                 }
             }

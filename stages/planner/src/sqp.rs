@@ -6,7 +6,7 @@ use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
 use crate::linearisation::{constant_hessian, Linearisation, Polygon};
 use crate::problem::{CostWeights, Problem, Tube};
-use crate::qp::{at_mul, sym_mul, DenseQp, QpData};
+use crate::qp::{at_mul, inf_norm, sym_mul, DenseQp, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::Vec2;
@@ -122,7 +122,7 @@ impl Sqp {
         let mut st = SolveStatus::default();
         self.qp.max_iterations = s.qp_max_iterations;
         self.qp.tolerance = s.qp_tol;
-        self.lin.begin(prob, s.activation);
+        self.lin.begin(prob, s.activation, &self.u);
         self.lambda.clear();
         self.lambda_u.clear();
         self.lambda_p.clear();
@@ -171,7 +171,11 @@ impl Sqp {
             }
             st.sqp_iterations += 1;
             have_lambda = true;
-            let step_inf = self.delta.iter().fold(0.0f64, |a, &d| a.max(d.abs()));
+            let step_inf = inf_norm(&self.delta);
+            if !step_inf.is_finite() {
+                st.failure = Some(Failure::NotFinite);
+                break;
+            }
             let feasible = self.lin.max_violation() <= s.feasibility_tol;
             // The QP predicts no decrease: the iterate is a KKT point to
             // the accuracy the interior point delivers (its barrier
