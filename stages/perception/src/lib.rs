@@ -367,8 +367,11 @@ impl Perception {
     }
 
     /// One perception step at sim time `t_sim` for sample `seq`.
-    /// `v_front`: the formation's front vector (any length > 0);
-    /// `p_mid`: the formation's midpoint. Never panics, never returns NaN.
+    /// `v_front`: the formation's front vector (any length > 0), pointing
+    /// from the team to the side where the person is (eq. 1; in role
+    /// reversal that is backwards); with a zero `v_front` the track cannot
+    /// (re)initialise. `p_mid`: the formation's midpoint. Never panics,
+    /// never returns NaN.
     pub fn update(
         &mut self,
         t_sim: f64,
@@ -1262,6 +1265,44 @@ mod tests {
             let v = Vec2::new(pick(&mut rng), pick(&mut rng));
             let e = per.update(t, seq ^ rng.random_range(0..2), &ranges, v, Vec2::zeros());
             assert!(finite(&e), "{e:?}");
+        }
+    }
+
+    #[test]
+    fn unsmoothed_candidates_reach_the_cramer_rao_bound() {
+        use rand::{Rng, SeedableRng};
+        let anchors = [A0, A1, Vec2::new(-0.6, -0.8), Vec2::new(0.6, -0.8)];
+        let truth = Vec2::new(0.3, 1.6);
+        for n in [2usize, 4] {
+            let mut per = Perception::new(Config::default(), n).unwrap();
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(n as u64);
+            let noise = rand_distr::Normal::new(0.0, 0.05).unwrap();
+            let (mut sq, mut k) = (0.0, 0);
+            for seq in 0..4000u64 {
+                let ranges: Vec<_> = anchors[..n]
+                    .iter()
+                    .enumerate()
+                    .map(|(i, a)| RangeMeasurement {
+                        robot_id: i as u32,
+                        anchor: *a,
+                        range_3d_m: ((truth - a).norm_squared() + 0.36).sqrt() + rng.sample(noise),
+                    })
+                    .collect();
+                let e = per.update(seq as f64 * 0.02, seq, &ranges, FRONT, Vec2::zeros());
+                if let Some(raw) = e.raw {
+                    sq += (raw - truth).norm_squared();
+                    k += 1;
+                }
+            }
+            let rmse = (sq / k as f64).sqrt();
+            let crb = snapshot_crb(anchors[..n].iter().copied(), truth, 0.05, 0.6);
+            let ratio = rmse / crb;
+            // Seen: 2 robots 0.116 / 0.117 m = 0.996, 4 robots 0.0928 /
+            // 0.0927 m = 1.001: both estimators are efficient here.
+            assert!(
+                k == 4000 && (0.9..1.15).contains(&ratio),
+                "{n} robots: {rmse} / {crb} = {ratio}"
+            );
         }
     }
 
