@@ -16,7 +16,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use tandem_pipeline::ipc::RunContext;
 use tandem_pipeline::process::{
-    alive_nodes, clean_dead_nodes, describe_exit, find_binary, remove_run_leftovers, RestartPolicy, Supervised,
+    alive_nodes, clean_dead_nodes, describe_exit, find_binary, remove_run_leftovers, RestartPolicy,
+    Supervised,
 };
 use tandem_pipeline::registry::{self, RunRecord};
 use tandem_pipeline::runtime::{stop_flag, StageReport};
@@ -67,7 +68,12 @@ pub struct Summary {
     pub realtime_factor: f64,
 }
 
-const STAGES: [StageId; 4] = [StageId::Perception, StageId::Prediction, StageId::Planner, StageId::Supervisor];
+const STAGES: [StageId; 4] = [
+    StageId::Perception,
+    StageId::Prediction,
+    StageId::Planner,
+    StageId::Supervisor,
+];
 
 pub fn binary_name(stage: StageId) -> String {
     match stage {
@@ -104,7 +110,10 @@ impl Launcher {
             stage: stage.to_string(),
             what,
         };
-        eprintln!("[tandem {:>7.2}s sim {:>7.2}s] {}: {}", e.wall_s, e.t_sim, e.stage, e.what);
+        eprintln!(
+            "[tandem {:>7.2}s sim {:>7.2}s] {}: {}",
+            e.wall_s, e.t_sim, e.stage, e.what
+        );
         self.events.push(e);
     }
 }
@@ -124,7 +133,9 @@ pub fn clean_stale_runs() -> Vec<String> {
             continue;
         }
         let files = remove_run_leftovers(&rec.run_id);
-        let nodes = RunContext::new(&rec.run_id).map(|c| clean_dead_nodes(&c)).unwrap_or_default();
+        let nodes = RunContext::new(&rec.run_id)
+            .map(|c| clean_dead_nodes(&c))
+            .unwrap_or_default();
         registry::unregister(&rec.run_id);
         said.push(format!(
             "cleaned stale resources of crashed run '{}': {} shared-memory files, {} dead nodes",
@@ -139,7 +150,8 @@ pub fn clean_stale_runs() -> Vec<String> {
 /// Runs a whole scenario and returns its summary.
 pub fn run(opts: RunOptions) -> Result<Summary> {
     let out = &opts.out;
-    std::fs::create_dir_all(out).with_context(|| format!("creating output folder {}", out.display()))?;
+    std::fs::create_dir_all(out)
+        .with_context(|| format!("creating output folder {}", out.display()))?;
     let out = std::fs::canonicalize(out)?;
     for msg in clean_stale_runs() {
         eprintln!("tandem: {msg}");
@@ -149,7 +161,11 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     // same id was killed.
     let stale = remove_run_leftovers(&opts.run_id);
     if !stale.is_empty() {
-        eprintln!("tandem: removed {} stale files of an earlier run '{}'", stale.len(), opts.run_id);
+        eprintln!(
+            "tandem: removed {} stale files of an earlier run '{}'",
+            stale.len(),
+            opts.run_id
+        );
     }
 
     let config_path = out.join("config.toml");
@@ -216,7 +232,12 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         }
         stages.push(StageState {
             stage: s,
-            proc: Supervised::new(s.name(), path, args, Some(logs.join(format!("{}.log", s.name())))),
+            proc: Supervised::new(
+                s.name(),
+                path,
+                args,
+                Some(logs.join(format!("{}.log", s.name()))),
+            ),
             last_health: Instant::now(),
             health: None,
         });
@@ -253,7 +274,8 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     })?;
     let socket = registry::socket_path(&opts.run_id);
     let _ = std::fs::remove_file(&socket);
-    let listener = UnixListener::bind(&socket).with_context(|| format!("binding {}", socket.display()))?;
+    let listener =
+        UnixListener::bind(&socket).with_context(|| format!("binding {}", socket.display()))?;
     listener.set_nonblocking(true)?;
 
     let policy = RestartPolicy {
@@ -283,7 +305,9 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
 
 impl Launcher {
     fn supervise(&mut self, listener: &UnixListener, out: &Path) -> Result<Summary> {
-        let node = self.ctx.node(StageId::Aux, &format!("launcher-{}", std::process::id()))?;
+        let node = self
+            .ctx
+            .node(StageId::Aux, &format!("launcher-{}", std::process::id()))?;
         let health_in = In::<Health>::new(&node)?;
         let control_out = Out::<Control>::new(&node)?;
         let stop = stop_flag();
@@ -312,7 +336,11 @@ impl Launcher {
                     let name = self.stages[i].stage.name();
                     let log = out.join("logs").join(format!("{name}.log"));
                     let tail = std::fs::read_to_string(&log).unwrap_or_default();
-                    bail!("stage {name} exited during start-up ({}):\n{}", describe_exit(&st), tail.trim());
+                    bail!(
+                        "stage {name} exited during start-up ({}):\n{}",
+                        describe_exit(&st),
+                        tail.trim()
+                    );
                 }
             }
             if t0.elapsed() > Duration::from_secs(20) {
@@ -361,7 +389,10 @@ impl Launcher {
             pb.finish_and_clear();
         }
         if !sim_status.success() {
-            self.log("sim-driver", format!("exited: {}", describe_exit(&sim_status)));
+            self.log(
+                "sim-driver",
+                format!("exited: {}", describe_exit(&sim_status)),
+            );
         }
         for i in 0..self.stages.len() {
             let name = self.stages[i].stage.name().to_string();
@@ -373,17 +404,24 @@ impl Launcher {
         }
         let world_path = out.join("world.json");
         let world: WorldSummary = serde_json::from_slice(
-            &std::fs::read(&world_path).with_context(|| format!("the sim-driver wrote no {}", world_path.display()))?,
+            &std::fs::read(&world_path)
+                .with_context(|| format!("the sim-driver wrote no {}", world_path.display()))?,
         )?;
         let summary = self.merge(world, out)?;
-        std::fs::write(out.join("summary.json"), serde_json::to_vec_pretty(&summary)?)?;
+        std::fs::write(
+            out.join("summary.json"),
+            serde_json::to_vec_pretty(&summary)?,
+        )?;
         if self.opts.plots {
             if let Err(e) = crate::plots::write_all(out, &summary) {
                 eprintln!("tandem: plots: {e:#}");
             }
         }
         if interrupted {
-            eprintln!("tandem: run interrupted; partial results in {}", out.display());
+            eprintln!(
+                "tandem: run interrupted; partial results in {}",
+                out.display()
+            );
         }
         Ok(summary)
     }
@@ -406,9 +444,14 @@ impl Launcher {
     }
 
     fn on_health(&mut self, h: &Health) {
-        let Some(stage) = StageId::from_u32(h.stage) else { return };
+        let Some(stage) = StageId::from_u32(h.stage) else {
+            return;
+        };
         if stage == StageId::SimDriver {
-            self.t_sim = h.header.t_sim.max(self.sim_k as f64 / self.opts.config.pipeline.rate_hz);
+            self.t_sim = h
+                .header
+                .t_sim
+                .max(self.sim_k as f64 / self.opts.config.pipeline.rate_hz);
             self.sim_k = h.detail2;
             self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
             return;
@@ -436,7 +479,10 @@ impl Launcher {
                     self.stages[i].proc.restart_at = None;
                     let cleaned = clean_dead_nodes(&self.ctx);
                     if !cleaned.is_empty() {
-                        let names: Vec<String> = cleaned.iter().map(|c| format!("{} (pid {})", c.name, c.pid)).collect();
+                        let names: Vec<String> = cleaned
+                            .iter()
+                            .map(|c| format!("{} (pid {})", c.name, c.pid))
+                            .collect();
                         self.log(&name, format!("cleaned dead nodes: {}", names.join(", ")));
                     }
                     match self.stages[i].proc.spawn(&[]) {
@@ -546,13 +592,23 @@ impl Launcher {
         let Some(i) = self.stages.iter().position(|s| s.stage.name() == stage) else {
             bail!(
                 "no stage '{stage}' in this run (stages: {})",
-                self.stages.iter().map(|s| s.stage.name()).collect::<Vec<_>>().join(", ")
+                self.stages
+                    .iter()
+                    .map(|s| s.stage.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
             );
         };
         let t_start = Instant::now();
         let sid = self.stages[i].stage;
-        let old_pid = self.stages[i].proc.pid().context("the stage is not running")?;
-        let old_epoch = self.stages[i].health.map(|h| h.epoch).unwrap_or(self.stages[i].proc.epoch);
+        let old_pid = self.stages[i]
+            .proc
+            .pid()
+            .context("the stage is not running")?;
+        let old_epoch = self.stages[i]
+            .health
+            .map(|h| h.epoch)
+            .unwrap_or(self.stages[i].proc.epoch);
         let epoch = old_epoch.max(self.stages[i].proc.epoch) + 1;
         let path = match bin {
             Some(p) => p,
@@ -561,10 +617,18 @@ impl Launcher {
         if !path.is_file() {
             bail!("replacement binary {} does not exist", path.display());
         }
-        let mut repl = Supervised::new(stage, path, self.stages[i].proc.args.clone(), self.stages[i].proc.log.clone());
+        let mut repl = Supervised::new(
+            stage,
+            path,
+            self.stages[i].proc.args.clone(),
+            self.stages[i].proc.log.clone(),
+        );
         repl.epoch = epoch;
         let new_pid = repl.spawn(&["--shadow".into(), "--epoch".into(), epoch.to_string()])?;
-        self.log(stage, format!("swap: replacement pid {new_pid} started in shadow mode (epoch {epoch})"));
+        self.log(
+            stage,
+            format!("swap: replacement pid {new_pid} started in shadow mode (epoch {epoch})"),
+        );
         // Warm up: the shadow must report having processed live input.
         let warm_cycles = 25;
         let warm_deadline = Instant::now() + Duration::from_secs(15);
@@ -652,7 +716,9 @@ impl Launcher {
                 for (name, t) in &r.latency_ns {
                     // Keep the report of the process that ran longest.
                     let s = LatencySummary::from_ns(t);
-                    let e = latency_us.entry(name.clone()).or_insert_with(LatencySummary::default);
+                    let e = latency_us
+                        .entry(name.clone())
+                        .or_insert_with(LatencySummary::default);
                     if s.count >= e.count {
                         *e = s;
                     }
@@ -661,7 +727,12 @@ impl Launcher {
         }
         let wall = self.started.elapsed().as_secs_f64();
         Ok(Summary {
-            controller: if self.opts.baseline { "baseline" } else { "smpc" }.to_string(),
+            controller: if self.opts.baseline {
+                "baseline"
+            } else {
+                "smpc"
+            }
+            .to_string(),
             clock: match self.opts.clock {
                 ClockMode::Realtime => "realtime",
                 ClockMode::Lockstep => "lockstep",
@@ -673,7 +744,11 @@ impl Launcher {
             world,
             deadline_misses,
             latency_us,
-            restarts: self.stages.iter().map(|s| (s.stage.name().to_string(), s.proc.restarts)).collect(),
+            restarts: self
+                .stages
+                .iter()
+                .map(|s| (s.stage.name().to_string(), s.proc.restarts))
+                .collect(),
             events: self.events.clone(),
             wall_time_s: wall,
         })
@@ -696,7 +771,8 @@ pub fn tandem_supervisor_state_name(code: u64) -> &'static str {
 /// Sends one request to a run's launcher and returns its reply line.
 pub fn request(run_id: &str, line: &str, timeout: Duration) -> Result<String> {
     let path = registry::socket_path(run_id);
-    let stream = UnixStream::connect(&path).with_context(|| format!("connecting to run '{run_id}' at {}", path.display()))?;
+    let stream = UnixStream::connect(&path)
+        .with_context(|| format!("connecting to run '{run_id}' at {}", path.display()))?;
     stream.set_read_timeout(Some(timeout))?;
     let mut w = stream.try_clone()?;
     writeln!(w, "{line}")?;

@@ -185,7 +185,11 @@ impl Recorder {
             t: w.t,
             human: [h.x, h.y],
             center: [c.x, c.y],
-            robots: w.robots.iter().map(|r| [r.position.x, r.position.y]).collect(),
+            robots: w
+                .robots
+                .iter()
+                .map(|r| [r.position.x, r.position.y])
+                .collect(),
             state,
             braking,
             ..FrameRecord::default()
@@ -231,7 +235,8 @@ impl Recorder {
         }
         if let Some(prev) = &self.last_command {
             for (a, b) in prev.iter().zip(velocities) {
-                self.summary.max_command_step_mps = self.summary.max_command_step_mps.max((a - b).norm());
+                self.summary.max_command_step_mps =
+                    self.summary.max_command_step_mps.max((a - b).norm());
             }
         }
         self.last_command = Some(velocities.to_vec());
@@ -244,7 +249,9 @@ impl Recorder {
     }
 
     pub fn fix(&mut self, fix: &HumanFix) {
-        let Some(f) = self.frames.get_mut(fix.header.seq as usize) else { return };
+        let Some(f) = self.frames.get_mut(fix.header.seq as usize) else {
+            return;
+        };
         let truth = Vec2::new(f.human[0], f.human[1]);
         let p = Vec2::new(fix.position[0], fix.position[1]);
         if !(p.x.is_finite() && p.y.is_finite()) {
@@ -318,7 +325,8 @@ impl Recorder {
         }
         let n = self.errors.len();
         if n > 0 {
-            s.perception.rmse_m = (self.errors.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
+            s.perception.rmse_m =
+                (self.errors.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
             let mut sorted = self.errors.clone();
             sorted.sort_by(f64::total_cmp);
             s.perception.p95_m = sorted[((n as f64 * 0.95) as usize).min(n - 1)];

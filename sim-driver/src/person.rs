@@ -15,7 +15,9 @@ pub enum Activity {
     Standing,
     Walking,
     /// Chose wait: stands still until the team rejoins.
-    Waiting { since_s: f64 },
+    Waiting {
+        since_s: f64,
+    },
     /// Chose redirect: walks to the goal they gave.
     Redirecting,
     /// Chose role reversal: follows the guide path behind the team.
@@ -52,13 +54,19 @@ impl Person {
         let roadmap = Some(Roadmap::new(&scenario.map, 0.1, p.radius_m));
         let (route, start, goal) = if let Some(track) = &track {
             let pts: Vec<Vec2> = track.iter().map(|(_, q)| *q).collect();
-            (Polyline::new(pts.clone()), pts[0], *pts.last().expect("track has 2+ points"))
+            (
+                Polyline::new(pts.clone()),
+                pts[0],
+                *pts.last().expect("track has 2+ points"),
+            )
         } else {
             let mut pts = vec![p.start];
             let mut from = p.start;
             for &w in &p.waypoints {
                 let leg = match (p.route, &roadmap) {
-                    (RouteKind::Roadmap, Some(r)) => r.path(from, w).unwrap_or_else(|| vec![from, w]),
+                    (RouteKind::Roadmap, Some(r)) => {
+                        r.path(from, w).unwrap_or_else(|| vec![from, w])
+                    }
                     _ => vec![from, w],
                 };
                 pts.extend(leg.into_iter().skip(1));
@@ -120,7 +128,10 @@ impl Person {
 
     /// The supervisor is back to following: continue to the goal.
     pub fn resume(&mut self) {
-        if matches!(self.activity, Activity::Arrived | Activity::Walking | Activity::Standing) {
+        if matches!(
+            self.activity,
+            Activity::Arrived | Activity::Walking | Activity::Standing
+        ) {
             return;
         }
         let path = self.plan(self.position, self.goal);
@@ -184,7 +195,11 @@ impl Person {
                         // Join the path smoothly from wherever the person stands.
                         let step = p - self.position;
                         let max = speed * dt;
-                        self.position += if step.norm() > max { step * (max / step.norm()) } else { step };
+                        self.position += if step.norm() > max {
+                            step * (max / step.norm())
+                        } else {
+                            step
+                        };
                     }
                 }
             }
@@ -228,7 +243,11 @@ mod tests {
             t += dt;
         }
         // 8 s of walking at 0.8 m/s from x = 3.5.
-        assert!((p.position.x - (3.5 + 0.8 * 8.0)).abs() < 0.05, "{:?}", p.position);
+        assert!(
+            (p.position.x - (3.5 + 0.8 * 8.0)).abs() < 0.05,
+            "{:?}",
+            p.position
+        );
         assert!((p.velocity.norm() - 0.8).abs() < 1e-6);
         while t < 60.0 {
             p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0));

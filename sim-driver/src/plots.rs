@@ -19,7 +19,9 @@ struct Trace {
 
 /// Writes every plot into `dir` and returns their paths.
 pub fn write_all(dir: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
-    let trace: Trace = serde_json::from_slice(&std::fs::read(dir.join("trace.json")).context("reading trace.json")?)?;
+    let trace: Trace = serde_json::from_slice(
+        &std::fs::read(dir.join("trace.json")).context("reading trace.json")?,
+    )?;
     let mut out = Vec::new();
     let p = dir.join("map.png");
     map_plot(&p, &trace, summary).context("map.png")?;
@@ -37,7 +39,11 @@ pub fn write_all(dir: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
 }
 
 fn draw_shape<DB: DrawingBackend>(
-    chart: &mut ChartContext<'_, DB, Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>>,
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
     s: &Shape,
     color: RGBColor,
 ) -> Result<()>
@@ -81,14 +87,21 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
     root.fill(&WHITE)?;
     let mut chart = ChartBuilder::on(&root)
         .caption(
-            format!("{} ({}): person, estimate, ghost candidates, team", s.world.scenario, s.controller),
+            format!(
+                "{} ({}): person, estimate, ghost candidates, team",
+                s.world.scenario, s.controller
+            ),
             ("sans-serif", 20),
         )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(40)
         .build_cartesian_2d(t.map.min[0]..t.map.max[0], t.map.min[1]..t.map.max[1])?;
-    chart.configure_mesh().x_desc("x [m]").y_desc("y [m]").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("x [m]")
+        .y_desc("y [m]")
+        .draw()?;
     for o in &t.map.obstacles {
         draw_shape(&mut chart, o, RGBColor(200, 60, 40))?;
     }
@@ -107,26 +120,38 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
         .label("rejected ghost candidates")
         .legend(|(x, y)| Circle::new((x, y), 3, RGBColor(150, 150, 150).filled()));
     chart
-        .draw_series(LineSeries::new(t.route.iter().map(|p| (p[0], p[1])), RGBColor(200, 200, 255)))?
+        .draw_series(LineSeries::new(
+            t.route.iter().map(|p| (p[0], p[1])),
+            RGBColor(200, 200, 255),
+        ))?
         .label("person's planned route")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(200, 200, 255)));
     chart
         .draw_series(LineSeries::new(
-            t.frames.iter().step_by(every).map(|f| (f.human[0], f.human[1])),
+            t.frames
+                .iter()
+                .step_by(every)
+                .map(|f| (f.human[0], f.human[1])),
             RGBColor(0, 180, 200).stroke_width(2),
         ))?
         .label("person, ground truth")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(0, 180, 200)));
     chart
         .draw_series(LineSeries::new(
-            t.frames.iter().step_by(every).filter_map(|f| f.estimate.map(|e| (e[0], e[1]))),
+            t.frames
+                .iter()
+                .step_by(every)
+                .filter_map(|f| f.estimate.map(|e| (e[0], e[1]))),
             RGBColor(255, 140, 0),
         ))?
         .label("person, estimated")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RGBColor(255, 140, 0)));
     chart
         .draw_series(LineSeries::new(
-            t.frames.iter().step_by(every).map(|f| (f.center[0], f.center[1])),
+            t.frames
+                .iter()
+                .step_by(every)
+                .map(|f| (f.center[0], f.center[1])),
             RGBColor(40, 40, 40).stroke_width(2),
         ))?
         .label("team centre")
@@ -136,7 +161,10 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
     for f in t.frames.iter().step_by(stride) {
         if f.robots.len() >= 2 {
             let (a, b) = (f.robots[0], f.robots[f.robots.len() - 1]);
-            chart.draw_series(std::iter::once(PathElement::new(vec![(a[0], a[1]), (b[0], b[1])], RGBColor(90, 90, 90))))?;
+            chart.draw_series(std::iter::once(PathElement::new(
+                vec![(a[0], a[1]), (b[0], b[1])],
+                RGBColor(90, 90, 90),
+            )))?;
         }
     }
     chart
@@ -150,48 +178,75 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
 }
 
 fn error_plot(path: &Path, t: &Trace) -> Result<()> {
-    let pts: Vec<(f64, f64)> = t.frames.iter().filter_map(|f| f.fix_error_m.map(|e| (f.t, e))).collect();
+    let pts: Vec<(f64, f64)> = t
+        .frames
+        .iter()
+        .filter_map(|f| f.fix_error_m.map(|e| (f.t, e)))
+        .collect();
     let root = BitMapBackend::new(path, (1000, 400)).into_drawing_area();
     root.fill(&WHITE)?;
     let t_max = t.frames.last().map(|f| f.t).unwrap_or(1.0).max(1.0);
     let e_max = pts.iter().map(|p| p.1).fold(0.05, f64::max) * 1.1;
     let mut chart = ChartBuilder::on(&root)
-        .caption("Estimation error over time (perception)", ("sans-serif", 20))
+        .caption(
+            "Estimation error over time (perception)",
+            ("sans-serif", 20),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(0.0..t_max, 0.0..e_max)?;
-    chart.configure_mesh().x_desc("sim time [s]").y_desc("|estimate - truth| [m]").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("sim time [s]")
+        .y_desc("|estimate - truth| [m]")
+        .draw()?;
     chart.draw_series(LineSeries::new(pts, RGBColor(255, 140, 0)))?;
     root.present()?;
     Ok(())
 }
 
 fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
-    let pts: Vec<(f64, f64)> = t.frames.iter().filter_map(|f| f.cost.map(|c| (f.t, c.max(1e-3)))).collect();
+    let pts: Vec<(f64, f64)> = t
+        .frames
+        .iter()
+        .filter_map(|f| f.cost.map(|c| (f.t, c.max(1e-3))))
+        .collect();
     let root = BitMapBackend::new(path, (1000, 450)).into_drawing_area();
     root.fill(&WHITE)?;
     let t_max = t.frames.last().map(|f| f.t).unwrap_or(1.0).max(1.0);
     let c_max = pts.iter().map(|p| p.1).fold(1.0, f64::max) * 2.0;
     let mut chart = ChartBuilder::on(&root)
-        .caption("Planner cost, triggers and protocol state", ("sans-serif", 20))
+        .caption(
+            "Planner cost, triggers and protocol state",
+            ("sans-serif", 20),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(60)
         .build_cartesian_2d(0.0..t_max, (1e-3..c_max).log_scale())?;
-    chart.configure_mesh().x_desc("sim time [s]").y_desc("total cost").draw()?;
+    chart
+        .configure_mesh()
+        .x_desc("sim time [s]")
+        .y_desc("total cost")
+        .draw()?;
     chart
         .draw_series(LineSeries::new(pts, BLUE))?
         .label("planner cost")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
     // Shade frames outside Following.
-    let shade: Vec<(f64, f64)> = t.frames.iter().filter(|f| f.state != 0).map(|f| (f.t, f.t + 1.0 / s.rate_hz)).collect();
-    chart.draw_series(
-        shade
-            .iter()
-            .step_by(5)
-            .map(|(a, b)| Rectangle::new([(*a, 1e-3), (*b + 4.0 / s.rate_hz, c_max)], RGBColor(255, 220, 180).mix(0.5).filled())),
-    )?;
+    let shade: Vec<(f64, f64)> = t
+        .frames
+        .iter()
+        .filter(|f| f.state != 0)
+        .map(|f| (f.t, f.t + 1.0 / s.rate_hz))
+        .collect();
+    chart.draw_series(shade.iter().step_by(5).map(|(a, b)| {
+        Rectangle::new(
+            [(*a, 1e-3), (*b + 4.0 / s.rate_hz, c_max)],
+            RGBColor(255, 220, 180).mix(0.5).filled(),
+        )
+    }))?;
     for tr in &s.world.triggers {
         let color = match tr.kind.as_str() {
             "D_cost" => RED,
@@ -199,7 +254,10 @@ fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
             _ => GREEN,
         };
         chart
-            .draw_series(std::iter::once(PathElement::new(vec![(tr.t_s, 1e-3), (tr.t_s, c_max)], color.stroke_width(2))))?
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(tr.t_s, 1e-3), (tr.t_s, c_max)],
+                color.stroke_width(2),
+            )))?
             .label(format!("{} at {:.1} s", tr.kind, tr.t_s))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
     }
@@ -225,7 +283,9 @@ fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
         files.sort();
         for f in files {
             let bytes = std::fs::read(&f)?;
-            for (name, h) in tandem_pipeline::latency::read_hlog(&bytes).map_err(|e| anyhow::anyhow!(e))? {
+            for (name, h) in
+                tandem_pipeline::latency::read_hlog(&bytes).map_err(|e| anyhow::anyhow!(e))?
+            {
                 if h.is_empty() || name.ends_with(".hop") || name == "planner.solve" {
                     continue;
                 }
@@ -241,7 +301,10 @@ fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
         .fold(10.0, f64::max)
         * 1.5;
     let mut chart = ChartBuilder::on(&root)
-        .caption("Latency by percentile (x: 1/(1-q), log)", ("sans-serif", 20))
+        .caption(
+            "Latency by percentile (x: 1/(1-q), log)",
+            ("sans-serif", 20),
+        )
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(60)
@@ -251,7 +314,16 @@ fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
         .x_desc("percentile: 10 = p90, 100 = p99, 1000 = p99.9, 10000 = p99.99")
         .y_desc("latency [µs]")
         .draw()?;
-    let palette = [BLUE, RED, GREEN, MAGENTA, CYAN, BLACK, RGBColor(255, 140, 0), RGBColor(120, 60, 0)];
+    let palette = [
+        BLUE,
+        RED,
+        GREEN,
+        MAGENTA,
+        CYAN,
+        BLACK,
+        RGBColor(255, 140, 0),
+        RGBColor(120, 60, 0),
+    ];
     for (i, (name, c)) in curves.into_iter().enumerate() {
         let color = palette[i % palette.len()];
         chart

@@ -50,7 +50,8 @@ impl Roadmap {
         let mut margin = vec![0.0; w * h];
         for y in 0..h {
             for x in 0..w {
-                let c = origin + Vec2::new((x as f64 + 0.5) * resolution, (y as f64 + 0.5) * resolution);
+                let c = origin
+                    + Vec2::new((x as f64 + 0.5) * resolution, (y as f64 + 0.5) * resolution);
                 let (l, d) = nearest_feature(map, c);
                 label[y * w + x] = l;
                 margin[y * w + x] = d - person_radius;
@@ -104,7 +105,16 @@ impl Roadmap {
             &s,
             |&(x, y)| {
                 let mut out = Vec::with_capacity(8);
-                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)] {
+                for (dx, dy) in [
+                    (-1i64, 0i64),
+                    (1, 0),
+                    (0, -1),
+                    (0, 1),
+                    (-1, -1),
+                    (-1, 1),
+                    (1, -1),
+                    (1, 1),
+                ] {
                     let (nx, ny) = (x as i64 + dx, y as i64 + dy);
                     if nx < 0 || ny < 0 || nx >= self.w as i64 || ny >= self.h as i64 {
                         continue;
@@ -113,8 +123,16 @@ impl Roadmap {
                     if !self.free(n) && n != g {
                         continue;
                     }
-                    let len = if dx != 0 && dy != 0 { std::f64::consts::SQRT_2 } else { 1.0 } * self.res;
-                    let factor = if self.ridge[n.1 * self.w + n.0] { 1.0 } else { 5.0 };
+                    let len = if dx != 0 && dy != 0 {
+                        std::f64::consts::SQRT_2
+                    } else {
+                        1.0
+                    } * self.res;
+                    let factor = if self.ridge[n.1 * self.w + n.0] {
+                        1.0
+                    } else {
+                        5.0
+                    };
                     out.push((n, (len * factor * scale) as u64));
                 }
                 out
@@ -127,7 +145,13 @@ impl Roadmap {
         )?;
         let mut pts: Vec<Vec2> = Vec::with_capacity(cells.len());
         pts.push(a);
-        pts.extend(cells.iter().skip(1).take(cells.len().saturating_sub(2)).map(|&c| self.center(c)));
+        pts.extend(
+            cells
+                .iter()
+                .skip(1)
+                .take(cells.len().saturating_sub(2))
+                .map(|&c| self.center(c)),
+        );
         pts.push(b);
         Some(smooth(&pts, 4))
     }
@@ -196,8 +220,16 @@ impl Polyline {
         };
         let (a, b) = (self.points[i], self.points[i + 1]);
         let seg = (b - a).norm();
-        let dir = if seg > 1e-12 { (b - a) / seg } else { Vec2::new(1.0, 0.0) };
-        let t = if seg > 1e-12 { (s - self.cum[i]) / seg } else { 0.0 };
+        let dir = if seg > 1e-12 {
+            (b - a) / seg
+        } else {
+            Vec2::new(1.0, 0.0)
+        };
+        let t = if seg > 1e-12 {
+            (s - self.cum[i]) / seg
+        } else {
+            0.0
+        };
         (a + (b - a) * t, dir)
     }
 
@@ -231,14 +263,24 @@ mod tests {
         });
         let r = Roadmap::new(&m, 0.1, 0.25);
         let path = r.path(Vec2::new(2.0, 5.0), Vec2::new(18.0, 5.0)).unwrap();
-        let min_clear = path.iter().map(|p| m.distance(*p)).fold(f64::INFINITY, f64::min);
+        let min_clear = path
+            .iter()
+            .map(|p| m.distance(*p))
+            .fold(f64::INFINITY, f64::min);
         // The ridge between the disc and the walls is 1.5 m from both.
-        assert!(min_clear > 1.0, "route passes {min_clear} m from an obstacle");
+        assert!(
+            min_clear > 1.0,
+            "route passes {min_clear} m from an obstacle"
+        );
     }
 
     #[test]
     fn polyline_lookup_and_projection_agree() {
-        let p = Polyline::new(vec![Vec2::new(0.0, 0.0), Vec2::new(3.0, 0.0), Vec2::new(3.0, 4.0)]);
+        let p = Polyline::new(vec![
+            Vec2::new(0.0, 0.0),
+            Vec2::new(3.0, 0.0),
+            Vec2::new(3.0, 4.0),
+        ]);
         assert!((p.length() - 7.0).abs() < 1e-12);
         let (q, d) = p.at(5.0);
         assert!((q - Vec2::new(3.0, 2.0)).norm() < 1e-12);

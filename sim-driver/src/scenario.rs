@@ -13,11 +13,26 @@ use tandem_map::{Map, Shape};
 /// The scenarios shipped with tandem, by name.
 pub const BUILT_IN: &[(&str, &str)] = &[
     ("nominal", include_str!("../../scenarios/nominal.toml")),
-    ("narrow-gap", include_str!("../../scenarios/narrow-gap.toml")),
-    ("dropped-obstacle", include_str!("../../scenarios/dropped-obstacle.toml")),
-    ("fast-human", include_str!("../../scenarios/fast-human.toml")),
-    ("integrated", include_str!("../../scenarios/integrated.toml")),
-    ("perception", include_str!("../../scenarios/perception.toml")),
+    (
+        "narrow-gap",
+        include_str!("../../scenarios/narrow-gap.toml"),
+    ),
+    (
+        "dropped-obstacle",
+        include_str!("../../scenarios/dropped-obstacle.toml"),
+    ),
+    (
+        "fast-human",
+        include_str!("../../scenarios/fast-human.toml"),
+    ),
+    (
+        "integrated",
+        include_str!("../../scenarios/integrated.toml"),
+    ),
+    (
+        "perception",
+        include_str!("../../scenarios/perception.toml"),
+    ),
 ];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -254,7 +269,11 @@ impl Scenario {
             .map(|(_, t)| *t)
             .ok_or_else(|| ScenarioError::Unknown {
                 name: name.to_string(),
-                known: BUILT_IN.iter().map(|(n, _)| *n).collect::<Vec<_>>().join(", "),
+                known: BUILT_IN
+                    .iter()
+                    .map(|(n, _)| *n)
+                    .collect::<Vec<_>>()
+                    .join(", "),
             })?;
         Self::parse(text, &format!("<built-in {name}>"), None)
     }
@@ -294,7 +313,11 @@ impl Scenario {
         self.map.validate().map_err(|e| format!("map: {e}"))?;
         let t = &self.team;
         if !(1..=tandem_pipeline::MAX_ROBOTS).contains(&t.robots) {
-            return Err(format!("team.robots must be 1..={}, got {}", tandem_pipeline::MAX_ROBOTS, t.robots));
+            return Err(format!(
+                "team.robots must be 1..={}, got {}",
+                tandem_pipeline::MAX_ROBOTS,
+                t.robots
+            ));
         }
         for (k, v) in [
             ("team.bar_length_m", t.bar_length_m),
@@ -317,10 +340,17 @@ impl Scenario {
             return Err("person needs waypoints or a track".into());
         }
         if !(p.speed_mps.is_finite() && p.speed_mps > 0.0 && p.speed_mps < 3.0) {
-            return Err(format!("person.speed_mps must be in (0, 3), got {}", p.speed_mps));
+            return Err(format!(
+                "person.speed_mps must be in (0, 3), got {}",
+                p.speed_mps
+            ));
         }
         for c in &p.speed_profile {
-            if !(c.speed_mps.is_finite() && c.speed_mps >= 0.0 && c.speed_mps < 3.0 && c.from_s.is_finite()) {
+            if !(c.speed_mps.is_finite()
+                && c.speed_mps >= 0.0
+                && c.speed_mps < 3.0
+                && c.from_s.is_finite())
+            {
                 return Err(format!("person.speed_profile entry {c:?} is out of range"));
             }
         }
@@ -328,20 +358,27 @@ impl Scenario {
             return Err("person.radius_m must be > 0".into());
         }
         for (i, m) in self.moving.iter().enumerate() {
-            m.obstacle.validate().map_err(|e| format!("moving[{i}].obstacle: {e}"))?;
+            m.obstacle
+                .validate()
+                .map_err(|e| format!("moving[{i}].obstacle: {e}"))?;
             if matches!(m.obstacle, Shape::Polygon { .. }) {
                 return Err(format!("moving[{i}]: only discs and boxes can move"));
             }
-            if !finite2(&m.velocity) || !m.waypoints.iter().all(finite2) || !m.speed_mps.is_finite() {
+            if !finite2(&m.velocity) || !m.waypoints.iter().all(finite2) || !m.speed_mps.is_finite()
+            {
                 return Err(format!("moving[{i}]: values must be finite"));
             }
         }
         for (i, e) in self.events.iter().enumerate() {
             match e {
                 Event::Appear { at_s, obstacle } => {
-                    obstacle.validate().map_err(|e| format!("events[{i}].obstacle: {e}"))?;
+                    obstacle
+                        .validate()
+                        .map_err(|e| format!("events[{i}].obstacle: {e}"))?;
                     if matches!(obstacle, Shape::Polygon { .. }) {
-                        return Err(format!("events[{i}]: an appearing obstacle must be a disc or a box"));
+                        return Err(format!(
+                            "events[{i}]: an appearing obstacle must be a disc or a box"
+                        ));
                     }
                     if !at_s.is_finite() {
                         return Err(format!("events[{i}].at_s must be finite"));
@@ -352,8 +389,13 @@ impl Scenario {
                     fraction,
                     half_extents,
                 } => {
-                    if !at_s.is_finite() || !(0.0..=1.0).contains(fraction) || !(half_extents.x > 0.0 && half_extents.y > 0.0) {
-                        return Err(format!("events[{i}]: at_s finite, fraction in [0,1], half_extents > 0"));
+                    if !at_s.is_finite()
+                        || !(0.0..=1.0).contains(fraction)
+                        || !(half_extents.x > 0.0 && half_extents.y > 0.0)
+                    {
+                        return Err(format!(
+                            "events[{i}]: at_s finite, fraction in [0,1], half_extents > 0"
+                        ));
                     }
                 }
             }
@@ -363,7 +405,8 @@ impl Scenario {
         if !(a.reaction_s.is_finite() && a.reaction_s >= 0.0) {
             return Err("answers.reaction_s must be >= 0".into());
         }
-        let redirect_named = [Some(a.choice), a.d_cost, a.d_prog, a.d_gap].contains(&Some(ChoiceName::Redirect));
+        let redirect_named =
+            [Some(a.choice), a.d_cost, a.d_prog, a.d_gap].contains(&Some(ChoiceName::Redirect));
         if redirect_named && a.goal.is_none() {
             return Err("answers: a redirect answer needs answers.goal".into());
         }
@@ -479,7 +522,9 @@ mod tests {
     #[test]
     fn a_bad_key_is_reported_with_its_line() {
         let text = "name = \"x\"\nduration_s = 10.0\nbogus_key = 1\n";
-        let e = Scenario::parse(text, "x.toml", None).unwrap_err().to_string();
+        let e = Scenario::parse(text, "x.toml", None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("x.toml"), "{e}");
         assert!(e.contains("line 3"), "{e}");
         assert!(e.contains("bogus_key"), "{e}");
@@ -489,7 +534,9 @@ mod tests {
     fn a_bad_value_is_named() {
         let mut text = BUILT_IN[0].1.to_string();
         text = text.replacen("speed_mps = 1.0", "speed_mps = -1.0", 1);
-        let e = Scenario::parse(&text, "n.toml", None).unwrap_err().to_string();
+        let e = Scenario::parse(&text, "n.toml", None)
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("person.speed_mps"), "{e}");
     }
 

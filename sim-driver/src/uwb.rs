@@ -96,7 +96,8 @@ pub struct UwbModel {
 impl UwbModel {
     pub fn new(cfg: UwbConfig) -> Result<Self, UwbConfigError> {
         cfg.validate()?;
-        let noise = Normal::new(0.0, cfg.sigma_m).map_err(|_| UwbConfigError::Sigma(cfg.sigma_m))?;
+        let noise =
+            Normal::new(0.0, cfg.sigma_m).map_err(|_| UwbConfigError::Sigma(cfg.sigma_m))?;
         Ok(Self { cfg, noise })
     }
 
@@ -111,7 +112,13 @@ impl UwbModel {
     }
 
     /// A measured range from the anchor on robot `robot_id` at `anchor`.
-    pub fn measure(&self, rng: &mut impl Rng, robot_id: u32, tag: Vec2, anchor: Vec2) -> Option<Range> {
+    pub fn measure(
+        &self,
+        rng: &mut impl Rng,
+        robot_id: u32,
+        tag: Vec2,
+        anchor: Vec2,
+    ) -> Option<Range> {
         if self.cfg.dropout_prob > 0.0 && rng.random::<f64>() < self.cfg.dropout_prob {
             return None;
         }
@@ -120,7 +127,11 @@ impl UwbModel {
         let mut nlos = false;
         if eligible && self.cfg.nlos_prob > 0.0 && rng.random::<f64>() < self.cfg.nlos_prob {
             let [lo, hi] = self.cfg.nlos_bias_m;
-            r += if hi > lo { rng.random_range(lo..hi) } else { lo };
+            r += if hi > lo {
+                rng.random_range(lo..hi)
+            } else {
+                lo
+            };
             nlos = true;
         }
         Some(Range {
@@ -143,7 +154,9 @@ mod tests {
         let (tag, anchor) = (Vec2::new(3.0, 4.0), Vec2::new(0.0, 0.0));
         let truth = (25.0f64 + 0.36).sqrt();
         let n = 20_000;
-        let xs: Vec<f64> = (0..n).map(|_| m.measure(&mut rng, 0, tag, anchor).unwrap().range_m).collect();
+        let xs: Vec<f64> = (0..n)
+            .map(|_| m.measure(&mut rng, 0, tag, anchor).unwrap().range_m)
+            .collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let sd = (xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64).sqrt();
         assert!((mean - truth).abs() < 0.002, "mean {mean} vs {truth}");
@@ -160,7 +173,9 @@ mod tests {
         };
         let m = UwbModel::new(cfg).unwrap();
         let mut rng = ChaCha8Rng::seed_from_u64(2);
-        let r = m.measure(&mut rng, 0, Vec2::new(1.0, 0.0), Vec2::zeros()).unwrap();
+        let r = m
+            .measure(&mut rng, 0, Vec2::new(1.0, 0.0), Vec2::zeros())
+            .unwrap();
         assert!(r.nlos);
         assert!((r.range_m - (1.0f64 + 0.36).sqrt() - 0.3).abs() < 1e-12);
         let m = UwbModel::new(UwbConfig {
@@ -168,16 +183,30 @@ mod tests {
             ..UwbConfig::default()
         })
         .unwrap();
-        assert!(m.measure(&mut rng, 0, Vec2::zeros(), Vec2::zeros()).is_none());
+        assert!(m
+            .measure(&mut rng, 0, Vec2::zeros(), Vec2::zeros())
+            .is_none());
     }
 
     #[test]
     fn bad_configs_are_refused() {
         for cfg in [
-            UwbConfig { sigma_m: -1.0, ..UwbConfig::default() },
-            UwbConfig { nlos_prob: 1.5, ..UwbConfig::default() },
-            UwbConfig { nlos_bias_m: [0.5, 0.2], ..UwbConfig::default() },
-            UwbConfig { sigma_m: f64::NAN, ..UwbConfig::default() },
+            UwbConfig {
+                sigma_m: -1.0,
+                ..UwbConfig::default()
+            },
+            UwbConfig {
+                nlos_prob: 1.5,
+                ..UwbConfig::default()
+            },
+            UwbConfig {
+                nlos_bias_m: [0.5, 0.2],
+                ..UwbConfig::default()
+            },
+            UwbConfig {
+                sigma_m: f64::NAN,
+                ..UwbConfig::default()
+            },
         ] {
             assert!(UwbModel::new(cfg).is_err());
         }

@@ -161,7 +161,11 @@ impl World {
 
     /// Applies the drive for one step with the speed and acceleration limits.
     pub fn drive(&mut self, drive: Drive<'_>) {
-        let (v_max, a_max, dt) = (self.scenario.team.v_max_mps, self.scenario.team.a_max_mps2, self.dt);
+        let (v_max, a_max, dt) = (
+            self.scenario.team.v_max_mps,
+            self.scenario.team.a_max_mps2,
+            self.dt,
+        );
         for (i, r) in self.robots.iter_mut().enumerate() {
             let mut target = match drive {
                 Drive::Velocities(v) => v.get(i).copied().unwrap_or_else(Vec2::zeros),
@@ -175,7 +179,11 @@ impl World {
             }
             let dv = target - r.velocity;
             let max_dv = a_max * dt;
-            let dv = if dv.norm() > max_dv { dv * (max_dv / dv.norm()) } else { dv };
+            let dv = if dv.norm() > max_dv {
+                dv * (max_dv / dv.norm())
+            } else {
+                dv
+            };
             r.velocity += dv;
             r.position += r.velocity * dt;
         }
@@ -278,7 +286,10 @@ impl World {
             }
         }
         if self.robots.len() >= 2 {
-            let (a, b) = (self.robots[0].position, self.robots[self.robots.len() - 1].position);
+            let (a, b) = (
+                self.robots[0].position,
+                self.robots[self.robots.len() - 1].position,
+            );
             let steps = (((b - a).norm() / 0.05).ceil() as usize).max(1);
             for s in 0..=steps {
                 let p = a + (b - a) * (s as f64 / steps as f64);
@@ -299,7 +310,10 @@ impl World {
         let h = self.person.position;
         let rr = self.scenario.team.robot_radius_m;
         let d = if self.robots.len() >= 2 {
-            let (a, b) = (self.robots[0].position, self.robots[self.robots.len() - 1].position);
+            let (a, b) = (
+                self.robots[0].position,
+                self.robots[self.robots.len() - 1].position,
+            );
             let e = b - a;
             let t = ((h - a).dot(&e) / e.norm_squared().max(1e-12)).clamp(0.0, 1.0);
             (a + e * t - h).norm()
@@ -341,8 +355,14 @@ mod tests {
     #[test]
     fn nan_commands_are_treated_as_zero() {
         let mut w = world("nominal");
-        w.drive(Drive::Velocities(&[Vec2::new(f64::NAN, 0.0), Vec2::new(0.0, f64::INFINITY)]));
-        assert!(w.robots.iter().all(|r| r.position.x.is_finite() && r.velocity.norm() == 0.0));
+        w.drive(Drive::Velocities(&[
+            Vec2::new(f64::NAN, 0.0),
+            Vec2::new(0.0, f64::INFINITY),
+        ]));
+        assert!(w
+            .robots
+            .iter()
+            .all(|r| r.position.x.is_finite() && r.velocity.norm() == 0.0));
     }
 
     #[test]

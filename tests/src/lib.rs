@@ -14,7 +14,8 @@ pub fn run_id(tag: &str) -> String {
 
 /// Path of a workspace binary (built by `cargo test --workspace`).
 pub fn bin(name: &str) -> PathBuf {
-    tandem_pipeline::process::find_binary(name).unwrap_or_else(|e| panic!("{e}; build with `cargo build --release --workspace`"))
+    tandem_pipeline::process::find_binary(name)
+        .unwrap_or_else(|e| panic!("{e}; build with `cargo build --release --workspace`"))
 }
 
 /// A child process killed on drop.

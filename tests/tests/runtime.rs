@@ -10,7 +10,9 @@ use tandem_tests::{run_id, Proc};
 fn relay(run: &str, role: &str, rate: &str) -> Proc {
     Proc::spawn(
         "tandem-test-relay",
-        &["--run-id", run, "--rate", rate, "--clock", "realtime", "--role", role, "--vx", "0.5"],
+        &[
+            "--run-id", run, "--rate", rate, "--clock", "realtime", "--role", role, "--vx", "0.5",
+        ],
     )
 }
 
@@ -21,7 +23,10 @@ fn wait_for_nodes(ctx: &RunContext, names: &[&str]) {
         if names.iter().all(|n| alive.iter().any(|(a, _)| a == n)) {
             return;
         }
-        assert!(t0.elapsed() < Duration::from_secs(20), "nodes {names:?} did not come up");
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "nodes {names:?} did not come up"
+        );
         std::thread::sleep(Duration::from_millis(10));
     }
 }
@@ -38,7 +43,18 @@ fn every_sample_arrives_in_order_with_monotonic_stamps_at_the_fixed_rate() {
     let cmds = In::<Command>::new(&node).unwrap();
     let mut sim = Proc::spawn(
         "sim-driver",
-        &["--run-id", &run, "--rate", "50", "--clock", "realtime", "--scenario", "nominal", "--duration", "3"],
+        &[
+            "--run-id",
+            &run,
+            "--rate",
+            "50",
+            "--clock",
+            "realtime",
+            "--scenario",
+            "nominal",
+            "--duration",
+            "3",
+        ],
     );
     let mut got_fix: Vec<Header> = Vec::new();
     let mut got_cmd: Vec<Header> = Vec::new();
@@ -50,7 +66,10 @@ fn every_sample_arrives_in_order_with_monotonic_stamps_at_the_fixed_rate() {
         while let Some(s) = cmds.receive().unwrap() {
             got_cmd.push(s.payload().header);
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "sim-driver did not finish");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "sim-driver did not finish"
+        );
         std::thread::sleep(Duration::from_micros(500));
     }
     assert!(sim.0.wait().unwrap().success());
@@ -58,19 +77,34 @@ fn every_sample_arrives_in_order_with_monotonic_stamps_at_the_fixed_rate() {
     for (name, got) in [("HumanFix", &got_fix), ("Command", &got_cmd)] {
         assert!(got.len() >= 149, "{name}: only {} samples", got.len());
         for w in got.windows(2) {
-            assert_eq!(w[1].seq, w[0].seq + 1, "{name}: gap or reorder after seq {}", w[0].seq);
+            assert_eq!(
+                w[1].seq,
+                w[0].seq + 1,
+                "{name}: gap or reorder after seq {}",
+                w[0].seq
+            );
             // Scheduled ticks are exactly one period apart.
-            assert_eq!(w[1].t_origin_ns - w[0].t_origin_ns, 20_000_000, "{name}: tick spacing");
+            assert_eq!(
+                w[1].t_origin_ns - w[0].t_origin_ns,
+                20_000_000,
+                "{name}: tick spacing"
+            );
             assert!((w[1].t_sim - w[0].t_sim - 0.02).abs() < 1e-9);
         }
         for h in got.iter() {
             let sim = h.stamp(StageId::SimDriver);
             let per = h.stamp(StageId::Perception);
             assert!(h.t_origin_ns <= sim.out_ns, "{name}: sent before its tick");
-            assert!(sim.out_ns <= per.in_ns && per.in_ns <= per.out_ns, "{name}: perception stamps");
+            assert!(
+                sim.out_ns <= per.in_ns && per.in_ns <= per.out_ns,
+                "{name}: perception stamps"
+            );
             if name == "Command" {
                 let pl = h.stamp(StageId::Planner);
-                assert!(per.out_ns <= pl.in_ns && pl.in_ns <= pl.out_ns, "planner stamps");
+                assert!(
+                    per.out_ns <= pl.in_ns && pl.in_ns <= pl.out_ns,
+                    "planner stamps"
+                );
             }
         }
     }
@@ -88,7 +122,18 @@ fn a_stopped_stage_makes_downstream_miss_deadlines_and_the_robots_brake_then_res
     let health = In::<Health>::new(&node).unwrap();
     let mut sim = Proc::spawn(
         "sim-driver",
-        &["--run-id", &run, "--rate", "50", "--clock", "realtime", "--scenario", "nominal", "--duration", "7"],
+        &[
+            "--run-id",
+            &run,
+            "--rate",
+            "50",
+            "--clock",
+            "realtime",
+            "--scenario",
+            "nominal",
+            "--duration",
+            "7",
+        ],
     );
     // (t_sim, speed of robot 0)
     let mut speeds: Vec<(f64, f64)> = Vec::new();
@@ -120,14 +165,29 @@ fn a_stopped_stage_makes_downstream_miss_deadlines_and_the_robots_brake_then_res
         std::thread::sleep(Duration::from_micros(500));
     }
     let (t_stop, t_cont) = (t_stop.unwrap(), t_cont.unwrap());
-    assert!(planner_misses >= 10, "planner relay reported {planner_misses} deadline misses");
+    assert!(
+        planner_misses >= 10,
+        "planner relay reported {planner_misses} deadline misses"
+    );
     let speed_at = |t: f64| speeds.iter().find(|(ts, _)| *ts >= t).map(|s| s.1).unwrap();
-    assert!((speed_at(t_stop - 0.1) - 0.5).abs() < 1e-6, "driving before the stop");
+    assert!(
+        (speed_at(t_stop - 0.1) - 0.5).abs() < 1e-6,
+        "driving before the stop"
+    );
     // command_timeout (2 periods) + ramp from 0.5 m/s at 1 m/s² (0.5 s),
     // plus the frames in flight when the signal landed.
     let stopped_by = t_stop + 0.04 + 0.5 + 0.1;
-    for &(t, v) in speeds.iter().filter(|(t, _)| *t >= stopped_by && *t < t_cont) {
-        assert!(v < 1e-9, "robot still moving at {v} m/s at t = {t:.2} (stopped at {t_stop:.2})");
+    for &(t, v) in speeds
+        .iter()
+        .filter(|(t, _)| *t >= stopped_by && *t < t_cont)
+    {
+        assert!(
+            v < 1e-9,
+            "robot still moving at {v} m/s at t = {t:.2} (stopped at {t_stop:.2})"
+        );
     }
-    assert!((speed_at(t_cont + 1.5) - 0.5).abs() < 1e-6, "did not resume after SIGCONT");
+    assert!(
+        (speed_at(t_cont + 1.5) - 0.5).abs() < 1e-6,
+        "did not resume after SIGCONT"
+    );
 }

@@ -103,7 +103,11 @@ fn run(args: Args) -> Result<()> {
         if clock == ClockMode::Realtime {
             sleep_until_ns(tick_ns);
         }
-        let t_origin = if clock == ClockMode::Realtime { tick_ns } else { monotonic_ns() };
+        let t_origin = if clock == ClockMode::Realtime {
+            tick_ns
+        } else {
+            monotonic_ns()
+        };
 
         // The scripted person answers alerts that are due, before the frame.
         let t = world.t;
@@ -149,7 +153,11 @@ fn run(args: Args) -> Result<()> {
 
         world.measure();
         publish_frame(&frame_out, &world, k, t_origin)?;
-        rec.frame(&world, supervisor_state, newest_cmd.map(|c| c.kind == COMMAND_BRAKE).unwrap_or(true));
+        rec.frame(
+            &world,
+            supervisor_state,
+            newest_cmd.map(|c| c.kind == COMMAND_BRAKE).unwrap_or(true),
+        );
 
         // Wait for this frame's command: lockstep until it (and the
         // supervisor's directive) arrived; realtime until the next tick.
@@ -230,7 +238,10 @@ fn run(args: Args) -> Result<()> {
 
         // Apply the newest valid command for the step k -> k+1.
         let drive = match newest_cmd {
-            Some(c) if k.saturating_sub(c.header.seq) < args.command_timeout_periods && c.kind == COMMAND_DRIVE => {
+            Some(c)
+                if k.saturating_sub(c.header.seq) < args.command_timeout_periods
+                    && c.kind == COMMAND_DRIVE =>
+            {
                 for (i, v) in velocities.iter_mut().enumerate() {
                     *v = if i < c.n_robots as usize {
                         Vec2::new(c.velocity[i][0], c.velocity[i][1])
@@ -241,7 +252,10 @@ fn run(args: Args) -> Result<()> {
                 rec.command(&velocities, k - c.header.seq, args.command_timeout_periods);
                 Drive::Velocities(&velocities)
             }
-            Some(c) if c.kind == COMMAND_BRAKE && k.saturating_sub(c.header.seq) < args.command_timeout_periods => {
+            Some(c)
+                if c.kind == COMMAND_BRAKE
+                    && k.saturating_sub(c.header.seq) < args.command_timeout_periods =>
+            {
                 velocities.iter_mut().for_each(|v| *v = Vec2::zeros());
                 rec.command(&velocities, k - c.header.seq, args.command_timeout_periods);
                 Drive::Brake
@@ -275,19 +289,37 @@ fn run(args: Args) -> Result<()> {
     rt.publish_health()?;
     if let Some(dir) = &args.stage.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
-        std::fs::write(dir.join("world.json"), serde_json::to_vec_pretty(&rec.summary)?)
-            .context("writing world.json")?;
+        std::fs::write(
+            dir.join("world.json"),
+            serde_json::to_vec_pretty(&rec.summary)?,
+        )
+        .context("writing world.json")?;
         let trace = serde_json::json!({
             "map": world.scenario.map,
             "appeared": world.appeared,
             "route": world.person.route(),
             "frames": rec.frames,
         });
-        std::fs::write(dir.join("trace.json"), serde_json::to_vec(&trace)?).context("writing trace.json")?;
+        std::fs::write(dir.join("trace.json"), serde_json::to_vec(&trace)?)
+            .context("writing trace.json")?;
         let mut lat = LatencySet::new(&[]);
-        lat.items.push(std::mem::replace(&mut rec.e2e, tandem_pipeline::latency::Latency::new("e2e")));
-        lat.items.push(std::mem::replace(&mut rec.solve, tandem_pipeline::latency::Latency::new("x")));
-        write_stage_report(dir, "sim-driver", StageId::SimDriver, std::process::id(), 0, &rt.stats, &lat);
+        lat.items.push(std::mem::replace(
+            &mut rec.e2e,
+            tandem_pipeline::latency::Latency::new("e2e"),
+        ));
+        lat.items.push(std::mem::replace(
+            &mut rec.solve,
+            tandem_pipeline::latency::Latency::new("x"),
+        ));
+        write_stage_report(
+            dir,
+            "sim-driver",
+            StageId::SimDriver,
+            std::process::id(),
+            0,
+            &rt.stats,
+            &lat,
+        );
     }
     Ok(())
 }

@@ -12,7 +12,11 @@ use tandem_sim::scenario::Scenario;
 use tandem_stages::TandemConfig;
 
 #[derive(Parser, Debug)]
-#[command(name = "tandem", version, about = "A robot team carrying an object behind a walking person: the real-time pipeline")]
+#[command(
+    name = "tandem",
+    version,
+    about = "A robot team carrying an object behind a walking person: the real-time pipeline"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Cmd,
@@ -37,6 +41,11 @@ enum Cmd {
         /// Binary to start instead of the current one.
         #[arg(long)]
         bin: Option<PathBuf>,
+        #[arg(long)]
+        run_id: Option<String>,
+    },
+    /// The person's wearable in this terminal: alerts, choices, guide path.
+    Hmi {
         #[arg(long)]
         run_id: Option<String>,
     },
@@ -104,6 +113,7 @@ fn main() {
         Cmd::Run(a) => cmd_run(a),
         Cmd::Status { run_id, json } => cmd_status(run_id, json),
         Cmd::Swap { stage, bin, run_id } => cmd_swap(stage, bin, run_id),
+        Cmd::Hmi { run_id } => cmd_hmi(run_id),
         Cmd::Config { what } => match what {
             ConfigCmd::PrintDefault => {
                 print!("{}", TandemConfig::default().to_toml());
@@ -138,7 +148,9 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
     };
     if let Some(r) = a.rate {
         config.pipeline.rate_hz = r;
-        config.validate().map_err(|e| anyhow::anyhow!("--rate: {e}"))?;
+        config
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--rate: {e}"))?;
     }
     let run_id = a.run_id.clone().unwrap_or_else(registry::new_run_id);
     let out = match &a.out {
@@ -148,7 +160,11 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_secs())
                 .unwrap_or(0);
-            PathBuf::from("runs").join(format!("{}-{}-{stamp}", scenario.name, if a.baseline { "baseline" } else { "smpc" }))
+            PathBuf::from("runs").join(format!(
+                "{}-{}-{stamp}",
+                scenario.name,
+                if a.baseline { "baseline" } else { "smpc" }
+            ))
         }
     };
     Ok(RunOptions {
@@ -180,26 +196,61 @@ fn cmd_run(a: RunArgs) -> Result<()> {
 
 fn print_summary(s: &Summary, out: &std::path::Path) {
     let w = &s.world;
-    println!("\n## tandem run: {} ({}, {} clock, {} Hz, seed {})\n", w.scenario, s.controller, s.clock, s.rate_hz, w.seed);
+    println!(
+        "\n## tandem run: {} ({}, {} clock, {} Hz, seed {})\n",
+        w.scenario, s.controller, s.clock, s.rate_hz, w.seed
+    );
     println!("| metric | value |\n|---|---|");
     println!("| task completed | {} |", w.task_completed);
     if let Some(t) = w.completion_time_s {
         println!("| time to completion | {t:.1} s |");
     }
-    println!("| sim time / wall time | {:.1} s / {:.1} s ({:.1}x) |", w.sim_time_s, s.wall_time_s, s.realtime_factor);
+    println!(
+        "| sim time / wall time | {:.1} s / {:.1} s ({:.1}x) |",
+        w.sim_time_s, s.wall_time_s, s.realtime_factor
+    );
     println!("| cycles | {} |", w.cycles);
     println!("| collisions | {} |", w.collisions);
-    println!("| min person distance (centre) | {:.2} m |", w.min_human_distance_m);
+    println!(
+        "| min person distance (centre) | {:.2} m |",
+        w.min_human_distance_m
+    );
     println!("| max separation | {:.2} m |", w.max_separation_m);
-    println!("| time stuck | {:.1} s{} |", w.time_stuck_s, if w.stuck { " (stuck at the end)" } else { "" });
+    println!(
+        "| time stuck | {:.1} s{} |",
+        w.time_stuck_s,
+        if w.stuck { " (stuck at the end)" } else { "" }
+    );
     println!(
         "| perception RMSE / p95 / failures / ghost picks | {:.3} m / {:.3} m / {} / {} |",
         w.perception.rmse_m, w.perception.p95_m, w.perception.failures, w.perception.ghost_picks
     );
-    let triggers: Vec<String> = w.triggers.iter().map(|t| format!("{} at {:.1} s", t.kind, t.t_s)).collect();
-    println!("| triggers | {} |", if triggers.is_empty() { "none".into() } else { triggers.join(", ") });
-    let choices: Vec<String> = w.choices.iter().map(|c| format!("{} at {:.1} s", c.choice, c.t_s)).collect();
-    println!("| choices | {} |", if choices.is_empty() { "none".into() } else { choices.join(", ") });
+    let triggers: Vec<String> = w
+        .triggers
+        .iter()
+        .map(|t| format!("{} at {:.1} s", t.kind, t.t_s))
+        .collect();
+    println!(
+        "| triggers | {} |",
+        if triggers.is_empty() {
+            "none".into()
+        } else {
+            triggers.join(", ")
+        }
+    );
+    let choices: Vec<String> = w
+        .choices
+        .iter()
+        .map(|c| format!("{} at {:.1} s", c.choice, c.t_s))
+        .collect();
+    println!(
+        "| choices | {} |",
+        if choices.is_empty() {
+            "none".into()
+        } else {
+            choices.join(", ")
+        }
+    );
     println!(
         "| planner solves / fallbacks / failures | {} / {} / {} |",
         w.planner.solves, w.planner.fallbacks, w.planner.failures
@@ -212,11 +263,24 @@ fn print_summary(s: &Summary, out: &std::path::Path) {
         "| e2e sensor→command p50 / p99 / p99.9 / max | {:.0} / {:.0} / {:.0} / {:.0} µs |",
         w.e2e_latency_us.p50, w.e2e_latency_us.p99, w.e2e_latency_us.p999, w.e2e_latency_us.max
     );
-    let misses: Vec<String> = s.deadline_misses.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    let misses: Vec<String> = s
+        .deadline_misses
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
     println!("| deadline misses | {} |", misses.join(", "));
-    println!("| command late / stale (robots braked) | {} / {} |", w.command_late, w.command_stale);
+    println!(
+        "| command late / stale (robots braked) | {} / {} |",
+        w.command_late, w.command_stale
+    );
     println!("\nOutputs in {}:", out.display());
-    for f in ["summary.json", "map.png", "estimation_error.png", "timeline.png", "latency.png"] {
+    for f in [
+        "summary.json",
+        "map.png",
+        "estimation_error.png",
+        "timeline.png",
+        "latency.png",
+    ] {
         let p = out.join(f);
         if p.exists() {
             println!("  {}", p.display());
@@ -234,8 +298,11 @@ fn cmd_status(run_id: Option<String>, json: bool) -> Result<()> {
     let v: serde_json::Value = serde_json::from_str(&reply).context("status reply")?;
     println!(
         "run {} | scenario {} | sim {:.1} s | frame {} | supervisor {}",
-        rec.run_id, v["scenario"].as_str().unwrap_or("?"), v["t_sim"].as_f64().unwrap_or(0.0),
-        v["frame"], v["supervisor_state"].as_str().unwrap_or("?")
+        rec.run_id,
+        v["scenario"].as_str().unwrap_or("?"),
+        v["t_sim"].as_f64().unwrap_or(0.0),
+        v["frame"],
+        v["supervisor_state"].as_str().unwrap_or("?")
     );
     println!("| stage | pid | epoch | rate Hz | cycles | deadline misses | overruns | rejected | restarts | compute p50 µs | p99 µs | p99.9 µs | max µs |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
@@ -243,10 +310,18 @@ fn cmd_status(run_id: Option<String>, json: bool) -> Result<()> {
         println!(
             "| {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
             s["stage"].as_str().unwrap_or("?"),
-            s["pid"], s["epoch"], s["rate_hz"].as_f64().unwrap_or(0.0), s["cycles"], s["deadline_misses"],
-            s["budget_overruns"], s["rejected"], s["restarts"],
-            s["compute_us"]["p50"].as_f64().unwrap_or(0.0), s["compute_us"]["p99"].as_f64().unwrap_or(0.0),
-            s["compute_us"]["p999"].as_f64().unwrap_or(0.0), s["compute_us"]["max"].as_f64().unwrap_or(0.0),
+            s["pid"],
+            s["epoch"],
+            s["rate_hz"].as_f64().unwrap_or(0.0),
+            s["cycles"],
+            s["deadline_misses"],
+            s["budget_overruns"],
+            s["rejected"],
+            s["restarts"],
+            s["compute_us"]["p50"].as_f64().unwrap_or(0.0),
+            s["compute_us"]["p99"].as_f64().unwrap_or(0.0),
+            s["compute_us"]["p999"].as_f64().unwrap_or(0.0),
+            s["compute_us"]["max"].as_f64().unwrap_or(0.0),
         );
     }
     Ok(())
@@ -256,7 +331,8 @@ fn cmd_swap(stage: String, bin: Option<PathBuf>, run_id: Option<String>) -> Resu
     let rec = registry::find(run_id.as_deref())?;
     let line = match &bin {
         Some(b) => {
-            let abs = std::fs::canonicalize(b).with_context(|| format!("replacement binary {}", b.display()))?;
+            let abs = std::fs::canonicalize(b)
+                .with_context(|| format!("replacement binary {}", b.display()))?;
             format!("swap {stage} {}", abs.display())
         }
         None => format!("swap {stage}"),
@@ -270,4 +346,14 @@ fn cmd_swap(stage: String, bin: Option<PathBuf>, run_id: Option<String>) -> Resu
     } else {
         bail!("{msg}")
     }
+}
+
+fn cmd_hmi(run_id: Option<String>) -> Result<()> {
+    use std::os::unix::process::CommandExt;
+    let rec = registry::find(run_id.as_deref())?;
+    let bin = tandem_pipeline::process::find_binary("tandem-hmi")?;
+    let e = std::process::Command::new(&bin)
+        .args(["--run-id", &rec.run_id])
+        .exec();
+    Err(anyhow::anyhow!("starting {}: {e}", bin.display()))
 }

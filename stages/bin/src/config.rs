@@ -91,7 +91,10 @@ impl TandemConfig {
     pub fn validate(&self) -> Result<(), String> {
         let p = &self.pipeline;
         if !(p.rate_hz.is_finite() && p.rate_hz >= 1.0 && p.rate_hz <= 2000.0) {
-            return Err(format!("pipeline.rate_hz must be in [1, 2000], got {}", p.rate_hz));
+            return Err(format!(
+                "pipeline.rate_hz must be in [1, 2000], got {}",
+                p.rate_hz
+            ));
         }
         for (k, v) in [
             ("pipeline.deadline_periods", p.deadline_periods),
@@ -105,10 +108,18 @@ impl TandemConfig {
         if p.command_timeout_periods == 0 {
             return Err("pipeline.command_timeout_periods must be >= 1".into());
         }
-        self.perception.validate().map_err(|e| format!("perception: {e}"))?;
-        self.prediction.validate().map_err(|e| format!("prediction: {e}"))?;
-        self.planner.validate().map_err(|e| format!("planner: {e}"))?;
-        self.supervisor.validate().map_err(|e| format!("supervisor: {e}"))?;
+        self.perception
+            .validate()
+            .map_err(|e| format!("perception: {e}"))?;
+        self.prediction
+            .validate()
+            .map_err(|e| format!("prediction: {e}"))?;
+        self.planner
+            .validate()
+            .map_err(|e| format!("planner: {e}"))?;
+        self.supervisor
+            .validate()
+            .map_err(|e| format!("supervisor: {e}"))?;
         Ok(())
     }
 
@@ -124,7 +135,11 @@ mod tests {
     #[test]
     fn the_shipped_default_file_is_the_default() {
         let parsed = TandemConfig::parse(DEFAULT_TOML, "config/default.toml").unwrap();
-        assert_eq!(parsed, TandemConfig::default(), "regenerate config/default.toml from TandemConfig::default()");
+        assert_eq!(
+            parsed,
+            TandemConfig::default(),
+            "regenerate config/default.toml from TandemConfig::default()"
+        );
     }
 
     #[test]
@@ -132,14 +147,21 @@ mod tests {
         let e = TandemConfig::parse("[pipeline]\nrate_hz = 50.0\nrate_hx = 3\n", "c.toml")
             .unwrap_err()
             .to_string();
-        assert!(e.contains("c.toml") && e.contains("line 3") && e.contains("rate_hx"), "{e}");
+        assert!(
+            e.contains("c.toml") && e.contains("line 3") && e.contains("rate_hx"),
+            "{e}"
+        );
     }
 
     #[test]
     fn bad_values_are_named() {
-        let e = TandemConfig::parse("[pipeline]\nrate_hz = -5.0\n", "c.toml").unwrap_err().to_string();
+        let e = TandemConfig::parse("[pipeline]\nrate_hz = -5.0\n", "c.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("pipeline.rate_hz"), "{e}");
-        let e = TandemConfig::parse("[pipeline]\nrate_hz = \"fast\"\n", "c.toml").unwrap_err().to_string();
+        let e = TandemConfig::parse("[pipeline]\nrate_hz = \"fast\"\n", "c.toml")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("line 2"), "{e}");
     }
 }

@@ -26,7 +26,8 @@ fn main() {
 
 fn run(args: Args) -> Result<()> {
     let cfg = args.files.load_config()?;
-    let mut perception = Perception::new(cfg.perception.clone(), MAX_ROBOTS).context("perception config")?;
+    let mut perception =
+        Perception::new(cfg.perception.clone(), MAX_ROBOTS).context("perception config")?;
     let mut rt = Runtime::new(StageId::Perception, args.stage)?;
     let input = In::<SensorFrame>::new(&rt.node)?;
     let out = Out::<HumanFix>::new(&rt.node)?;
@@ -40,7 +41,11 @@ fn run(args: Args) -> Result<()> {
         let Event::Input(frame) = event else { return };
         let n_robots = (frame.n_robots as usize).min(MAX_ROBOTS);
         let mut n = 0;
-        for r in frame.ranges.iter().take((frame.n_ranges as usize).min(MAX_ROBOTS)) {
+        for r in frame
+            .ranges
+            .iter()
+            .take((frame.n_ranges as usize).min(MAX_ROBOTS))
+        {
             if r.valid == 0 {
                 continue;
             }
@@ -64,7 +69,13 @@ fn run(args: Args) -> Result<()> {
             .sum::<Vec2>()
             / n_robots.max(1) as f64;
         let front = Vec2::new(frame.front[0], frame.front[1]);
-        let e = perception.update(frame.header.t_sim, frame.header.seq, &ranges[..n], front, mid);
+        let e = perception.update(
+            frame.header.t_sim,
+            frame.header.seq,
+            &ranges[..n],
+            front,
+            mid,
+        );
         if e.rejected_update.is_some() || e.ranges_rejected.total() > 0 {
             cycle.reject();
         }
@@ -82,7 +93,11 @@ fn run(args: Args) -> Result<()> {
             m.n_candidates = e.n_candidates as u32;
             m.position = [e.position.x, e.position.y];
             m.velocity = [e.velocity.x, e.velocity.y];
-            m.cov = [e.covariance[(0, 0)], e.covariance[(0, 1)], e.covariance[(1, 1)]];
+            m.cov = [
+                e.covariance[(0, 0)],
+                e.covariance[(0, 1)],
+                e.covariance[(1, 1)],
+            ];
             for i in 0..2 {
                 m.candidates[i] = [e.candidates[i].x, e.candidates[i].y];
             }

@@ -52,7 +52,12 @@ fn obstacle_of(o: &ObstacleMsg) -> Obstacle {
 
 fn mode_of(d: &Directive) -> Mode {
     let n = (d.n_path as usize).min(MAX_PATH);
-    let path = || d.path[..n].iter().map(|p| Vec2::new(p[0], p[1])).collect::<Vec<_>>();
+    let path = || {
+        d.path[..n]
+            .iter()
+            .map(|p| Vec2::new(p[0], p[1]))
+            .collect::<Vec<_>>()
+    };
     match d.mode {
         MODE_WAIT => Mode::Wait {
             target: Vec2::new(d.target[0], d.target[1]),
@@ -91,7 +96,9 @@ fn run(args: Args) -> Result<()> {
     let mut obstacles: Vec<Obstacle> = Vec::with_capacity(MAX_OBSTACLES);
 
     rt.run(&input, |cycle, event| {
-        let Event::Input(forecast) = event else { return };
+        let Event::Input(forecast) = event else {
+            return;
+        };
         if let Ok((Some(f), _)) = frames.newest(&mut frame_guard) {
             frame = Some(*f.payload());
         }
@@ -114,13 +121,20 @@ fn run(args: Args) -> Result<()> {
                 }
             }
         }
-        let Some((_, planner)) = planner.as_mut() else { return };
+        let Some((_, planner)) = planner.as_mut() else {
+            return;
+        };
         for i in 0..n {
             positions[i] = Vec2::new(f.robots[i].position[0], f.robots[i].position[1]);
             velocities[i] = Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
         }
         obstacles.clear();
-        obstacles.extend(f.obstacles.iter().take((f.n_obstacles as usize).min(MAX_OBSTACLES)).map(obstacle_of));
+        obstacles.extend(
+            f.obstacles
+                .iter()
+                .take((f.n_obstacles as usize).min(MAX_OBSTACLES))
+                .map(obstacle_of),
+        );
         let (m, h) = (forecast.m as usize, forecast.h as usize);
         let t0 = Instant::now();
         let planned = if m == 0 || h == 0 {
@@ -145,7 +159,10 @@ fn run(args: Args) -> Result<()> {
             match planner.plan(&input) {
                 Ok(out) => Some(out),
                 Err(e) => {
-                    eprintln!("planner: rejected input at t = {:.2}: {e}", forecast.header.t_sim);
+                    eprintln!(
+                        "planner: rejected input at t = {:.2}: {e}",
+                        forecast.header.t_sim
+                    );
                     cycle.reject();
                     None
                 }

@@ -29,7 +29,8 @@ fn main() {
 fn run(args: Args) -> Result<()> {
     let cfg = args.files.load_config()?;
     let map = args.files.load_map()?;
-    let mut predictor = Predictor::new(cfg.prediction.clone(), map, args.files.seed).context("prediction config")?;
+    let mut predictor = Predictor::new(cfg.prediction.clone(), map, args.files.seed)
+        .context("prediction config")?;
     let mut rt = Runtime::new(StageId::Prediction, args.stage)?;
     let input = In::<HumanFix>::new(&rt.node)?;
     let frames = In::<SensorFrame>::new(&rt.node)?;
@@ -46,7 +47,11 @@ fn run(args: Args) -> Result<()> {
         let Event::Input(fix) = event else { return };
         if let Ok((Some(f), _)) = frames.newest(&mut frame_guard) {
             n_moving = 0;
-            for o in f.obstacles.iter().take((f.n_obstacles as usize).min(MAX_OBSTACLES)) {
+            for o in f
+                .obstacles
+                .iter()
+                .take((f.n_obstacles as usize).min(MAX_OBSTACLES))
+            {
                 if o.kind == OBSTACLE_DISC {
                     moving[n_moving] = MovingDisc {
                         center: Vec2::new(o.center[0], o.center[1]),
@@ -86,7 +91,13 @@ fn run(args: Args) -> Result<()> {
         let published = out.publish(|s| {
             s.fix_status = fix.status;
             s._pad = 0;
-            match predictor.forecast_into(t, &moving[..n_moving], &mut s.particles, &mut s.mean[..h], &mut s.cov[..h]) {
+            match predictor.forecast_into(
+                t,
+                &moving[..n_moving],
+                &mut s.particles,
+                &mut s.mean[..h],
+                &mut s.cov[..h],
+            ) {
                 Ok(info) => {
                     s.m = info.m as u32;
                     s.h = info.h as u32;
@@ -101,7 +112,8 @@ fn run(args: Args) -> Result<()> {
                     result = Err(e);
                 }
             }
-            let (p, v) = estimate.unwrap_or((Vec2::new(fix.position[0], fix.position[1]), Vec2::zeros()));
+            let (p, v) =
+                estimate.unwrap_or((Vec2::new(fix.position[0], fix.position[1]), Vec2::zeros()));
             s.human_position = [p.x, p.y];
             s.human_velocity = [v.x, v.y];
             let _ = m;

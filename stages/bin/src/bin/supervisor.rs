@@ -10,8 +10,8 @@ use anyhow::{Context, Result};
 use clap::Parser;
 use tandem_map::Shape;
 use tandem_pipeline::*;
-use tandem_supervisor::{Choice, DirectiveKind, Observation, Supervisor, Vec2};
 use tandem_stages::StageFiles;
+use tandem_supervisor::{Choice, DirectiveKind, Observation, Supervisor, Vec2};
 
 #[derive(Parser, Debug)]
 #[command(about = "tandem supervisor stage: dual-trigger failsafe and shared-autonomy protocol")]
@@ -57,7 +57,11 @@ fn run(args: Args) -> Result<()> {
     let directive_out = Out::<Directive>::new(&rt.node)?;
     let alert_out = Out::<Alert>::new(&rt.node)?;
     let guide_out = Out::<GuidePath>::new(&rt.node)?;
-    let (mut fg, mut xg, mut cg) = (SeqGuard::default(), SeqGuard::default(), SeqGuard::default());
+    let (mut fg, mut xg, mut cg) = (
+        SeqGuard::default(),
+        SeqGuard::default(),
+        SeqGuard::default(),
+    );
     let mut frame: Option<SensorFrame> = None;
     let mut fix: Option<HumanFix> = None;
     let mut extra: Vec<Shape> = Vec::with_capacity(MAX_OBSTACLES);
@@ -71,11 +75,20 @@ fn run(args: Args) -> Result<()> {
         if let Ok((Some(x), _)) = fixes.newest(&mut xg) {
             fix = Some(*x.payload());
         }
-        let (Some(f), Some(x)) = (frame.as_ref(), fix.as_ref()) else { return };
+        let (Some(f), Some(x)) = (frame.as_ref(), fix.as_ref()) else {
+            return;
+        };
         // Static obstacles that appeared at run time go into the routes.
-        let sensed = f.obstacles.iter().take((f.n_obstacles as usize).min(MAX_OBSTACLES));
+        let sensed = f
+            .obstacles
+            .iter()
+            .take((f.n_obstacles as usize).min(MAX_OBSTACLES));
         let static_now = sensed.filter(|o| o.velocity == [0.0, 0.0]);
-        if static_now.clone().map(|o| o.center).ne(extra_key.iter().copied()) {
+        if static_now
+            .clone()
+            .map(|o| o.center)
+            .ne(extra_key.iter().copied())
+        {
             extra.clear();
             extra_key.clear();
             for o in static_now {
@@ -102,8 +115,16 @@ fn run(args: Args) -> Result<()> {
             };
         }
         let n = (f.n_robots as usize).clamp(1, MAX_ROBOTS);
-        let center = f.robots[..n].iter().map(|r| Vec2::new(r.position[0], r.position[1])).sum::<Vec2>() / n as f64;
-        let center_v = f.robots[..n].iter().map(|r| Vec2::new(r.velocity[0], r.velocity[1])).sum::<Vec2>() / n as f64;
+        let center = f.robots[..n]
+            .iter()
+            .map(|r| Vec2::new(r.position[0], r.position[1]))
+            .sum::<Vec2>()
+            / n as f64;
+        let center_v = f.robots[..n]
+            .iter()
+            .map(|r| Vec2::new(r.velocity[0], r.velocity[1]))
+            .sum::<Vec2>()
+            / n as f64;
         let obs = Observation {
             t_sim: status.header.t_sim,
             human: Vec2::new(x.position[0], x.position[1]),
@@ -121,7 +142,10 @@ fn run(args: Args) -> Result<()> {
         let out = match sup.step(&obs) {
             Ok(o) => o,
             Err(e) => {
-                eprintln!("supervisor: rejected observation at t = {:.2}: {e}", status.header.t_sim);
+                eprintln!(
+                    "supervisor: rejected observation at t = {:.2}: {e}",
+                    status.header.t_sim
+                );
                 cycle.reject();
                 return;
             }
