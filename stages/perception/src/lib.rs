@@ -26,6 +26,7 @@ pub mod kalman;
 pub mod multilateration;
 pub mod projection;
 pub mod region;
+pub mod walks;
 
 pub use config::{Config, ConfigError, Method, MAX_ROBOTS};
 pub use crb::{snapshot_crb, CRB_CAP_M};

@@ -1,0 +1,365 @@
+//! Seeded synthetic walks for the tests and `tandem-bench perception`: a
+//! person walking a polyline, a team of 2–4 robots following with a
+//! reaction delay, and a tiny range model (true 3D range with Δz plus
+//! N(0, σ²), optional positive NLOS bias). Not used by the stage itself;
+//! the sim-driver's UWB model lives elsewhere and this crate must not use
+//! it.
+
+use crate::*;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::Normal;
+
+/// Step of the walks, seconds (50 Hz, DESIGN 2).
+pub const DT: f64 = 0.02;
+/// Bar length between the two front robots, metres (DESIGN 2).
+pub const W: f64 = 1.2;
+/// Follow distance behind the person, metres (`D_safe`, DESIGN 5).
+pub const FOLLOW: f64 = 1.5;
+
+/// One step of a walk: the person's true position and the team.
+#[derive(Clone, Debug)]
+pub struct Frame {
+    pub t: f64,
+    pub truth: Vec2,
+    pub anchors: Vec<Vec2>,
+    pub v_front: Vec2,
+    pub p_mid: Vec2,
+}
+
+pub fn rot(v: Vec2, a: f64) -> Vec2 {
+    let (s, c) = a.sin_cos();
+    Vec2::new(c * v.x - s * v.y, s * v.x + c * v.y)
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
+}
+
+/// The person walks the polyline at `speed`. The team (a bar of width `W`
+/// across its direction of travel) reacts with a delay: it steers its
+/// centre towards `FOLLOW` m behind where the person was `REACTION_S` ago,
+/// along the person's walking direction then, and turns its heading
+/// towards its own direction of travel at a limited rate. At a sharp turn
+/// or a U-turn the person therefore walks past the team, close to and
+/// across the robots' line.
+pub fn walk(
+    start: Vec2,
+    waypoints: &[Vec2],
+    speed: f64,
+    n_robots: usize,
+    turn_rate: f64,
+) -> Vec<Frame> {
+    const REACTION_S: f64 = 1.0;
+    let delay = (REACTION_S / DT) as usize;
+    let mut p = start;
+    let mut heading_h = 0.0f64;
+    let mut history: Vec<(Vec2, f64)> = Vec::new();
+    let mut c = start - Vec2::new(FOLLOW, 0.0);
+    let mut psi = 0.0f64;
+    let mut frames = Vec::new();
+    let mut t = 0.0;
+    for &wp in waypoints {
+        while (wp - p).norm() > speed * DT {
+            let dir = (wp - p).normalize();
+            p += dir * speed * DT;
+            heading_h += wrap(dir.y.atan2(dir.x) - heading_h) * (DT / 0.3);
+            history.push((p, heading_h));
+            let (p_then, h_then) = history[history.len().saturating_sub(delay + 1)];
+            let goal = p_then - Vec2::new(h_then.cos(), h_then.sin()) * FOLLOW;
+            let mut v = (goal - c) * 1.0;
+            if v.norm() > 1.1 {
+                v = v.normalize() * 1.1;
+            }
+            c += v * DT;
+            if v.norm() > 0.2 {
+                let want = v.y.atan2(v.x);
+                psi += wrap(want - psi).clamp(-turn_rate * DT, turn_rate * DT);
+            }
+            let front = Vec2::new(psi.cos(), psi.sin());
+            let across = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
+            // The planner keeps the robots R_total = 1 m from the person:
+            // the team backs away when the person walks past it.
+            for end in [c + across, c - across] {
+                let gap = end - p;
+                if gap.norm() < 1.0 {
+                    c += gap.normalize() * (1.0 - gap.norm());
+                }
+            }
+            let anchors = match n_robots {
+                2 => vec![c + across, c - across],
+                3 => vec![c + across, c - across, c - front * 0.6],
+                _ => vec![
+                    c + across,
+                    c - across,
+                    c + across - front * 0.8,
+                    c - across - front * 0.8,
+                ],
+            };
+            t += DT;
+            frames.push(Frame {
+                t,
+                truth: p,
+                anchors,
+                v_front: front,
+                p_mid: c,
+            });
+        }
+    }
+    frames
+}
+
+/// The `perception` scenario's route (scenarios/perception.toml).
+pub fn scenario_route() -> (Vec2, Vec<Vec2>) {
+    let wps = [
+        [34.0, 4.0],
+        [36.0, 14.0],
+        [30.0, 26.0],
+        [8.0, 26.0],
+        [5.0, 14.0],
+        [14.0, 9.0],
+        [28.0, 20.0],
+        [36.0, 27.0],
+    ];
+    (
+        Vec2::new(3.5, 4.0),
+        wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
+    )
+}
+
+/// A second route with sharp turns and two U-turns, for passes close to
+/// (and across) the robots' line.
+pub fn sharp_route() -> (Vec2, Vec<Vec2>) {
+    let wps = [
+        [20.0, 0.0],
+        [8.0, 6.0],
+        [25.0, 10.0],
+        [25.0, 25.0],
+        [10.0, 15.0],
+        [30.0, 15.0],
+    ];
+    (
+        Vec2::new(1.5, 0.0),
+        wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
+    )
+}
+
+/// Two U-turns: the person walks back past the team.
+pub fn uturn_route() -> (Vec2, Vec<Vec2>) {
+    let wps = [
+        [20.0, 0.0],
+        [20.0, 2.0],
+        [2.0, 2.0],
+        [2.0, 4.5],
+        [22.0, 4.5],
+        [22.0, 20.0],
+        [5.0, 20.0],
+    ];
+    (
+        Vec2::new(1.5, 0.0),
+        wps.iter().map(|w| Vec2::new(w[0], w[1])).collect(),
+    )
+}
+
+/// The three routes of the tests and the bench, by name.
+pub fn routes() -> [(&'static str, Vec2, Vec<Vec2>); 3] {
+    let (s0, w0) = scenario_route();
+    let (s1, w1) = sharp_route();
+    let (s2, w2) = uturn_route();
+    [
+        ("perception", s0, w0),
+        ("sharp-turns", s1, w1),
+        ("u-turns", s2, w2),
+    ]
+}
+
+/// The range model: `d = √(|p − a|² + Δz²) + N(0, σ²)`, plus `nlos_bias_m`
+/// with probability `nlos_p` on robot `nlos_robot` (or on every robot
+/// independently when `None`).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangeModel {
+    pub sigma_m: f64,
+    pub dz_m: f64,
+    pub nlos_p: f64,
+    pub nlos_bias_m: f64,
+    pub nlos_robot: Option<usize>,
+}
+
+impl RangeModel {
+    pub fn clean(sigma_m: f64) -> Self {
+        Self {
+            sigma_m,
+            dz_m: 0.6,
+            nlos_p: 0.0,
+            nlos_bias_m: 0.0,
+            nlos_robot: None,
+        }
+    }
+}
+
+/// One evaluated step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepRecord {
+    pub t: f64,
+    pub truth: Vec2,
+    pub estimate: Vec2,
+    /// The chosen (unsmoothed) candidate.
+    pub raw: Option<Vec2>,
+    /// The rejected candidate (the ghost, when there were two).
+    pub rejected: Option<Vec2>,
+    pub ghost_pick: bool,
+    /// Snapshot bound at the true position from all ranges, metres.
+    pub crb_m: f64,
+}
+
+/// Scores of one run (DESIGN 3: RMSE, p95, failures, ghost picks).
+#[derive(Clone, Debug, Default)]
+pub struct Score {
+    pub steps: usize,
+    /// Steps with no candidate (no valid region / circles do not meet).
+    pub failures: usize,
+    /// Steps where the rejected candidate was nearer the truth.
+    pub ghost_picks: usize,
+    pub sq_err: f64,
+    pub sq_raw_err: f64,
+    pub n_raw: usize,
+    /// Sum over the steps with a candidate of the squared bound at the truth.
+    pub sq_crb: f64,
+    pub max_err: f64,
+    /// Smallest signed distance of the person from the robots' line
+    /// (positive in front).
+    pub min_line_dist: f64,
+    /// Estimate error of every initialised step, metres.
+    pub errors: Vec<f64>,
+}
+
+impl Score {
+    pub fn rmse(&self) -> f64 {
+        (self.sq_err / self.steps as f64).sqrt()
+    }
+
+    /// 95th percentile of the estimate error, metres.
+    pub fn p95(&self) -> f64 {
+        let mut e = self.errors.clone();
+        e.sort_by(f64::total_cmp);
+        e.get(((e.len() as f64 - 1.0) * 0.95).round() as usize)
+            .copied()
+            .unwrap_or(0.0)
+    }
+
+    /// RMSE of the unsmoothed candidate over the RMS snapshot bound.
+    pub fn raw_over_crb(&self) -> f64 {
+        if self.n_raw == 0 {
+            return f64::NAN;
+        }
+        (self.sq_raw_err / self.sq_crb).sqrt()
+    }
+
+    /// Adds another run's scores (for totals over routes).
+    pub fn absorb(&mut self, o: &Score) {
+        self.steps += o.steps;
+        self.failures += o.failures;
+        self.ghost_picks += o.ghost_picks;
+        self.sq_err += o.sq_err;
+        self.sq_raw_err += o.sq_raw_err;
+        self.n_raw += o.n_raw;
+        self.sq_crb += o.sq_crb;
+        self.max_err = self.max_err.max(o.max_err);
+        self.min_line_dist = self.min_line_dist.min(o.min_line_dist);
+        self.errors.extend_from_slice(&o.errors);
+    }
+}
+
+/// Runs a [`Perception`] with `cfg` over `frames` under `model`; fills
+/// `records` when given.
+pub fn evaluate(
+    frames: &[Frame],
+    cfg: Config,
+    model: &RangeModel,
+    seed: u64,
+    mut records: Option<&mut Vec<StepRecord>>,
+) -> Score {
+    let n = frames[0].anchors.len();
+    let mut per = Perception::new(cfg, n).expect("valid config");
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let noise = Normal::new(0.0, model.sigma_m).expect("sigma > 0");
+    let mut ranges = Vec::with_capacity(n);
+    let dz2 = model.dz_m * model.dz_m;
+    let mut s = Score {
+        min_line_dist: f64::INFINITY,
+        ..Score::default()
+    };
+    for (k, f) in frames.iter().enumerate() {
+        ranges.clear();
+        for (i, a) in f.anchors.iter().enumerate() {
+            let mut d = ((f.truth - a).norm_squared() + dz2).sqrt() + rng.sample(noise);
+            let hit = model.nlos_robot.is_none_or(|r| r == i);
+            if model.nlos_p > 0.0 && hit && rng.random::<f64>() < model.nlos_p {
+                d += model.nlos_bias_m;
+            }
+            ranges.push(RangeMeasurement {
+                robot_id: i as u32,
+                anchor: *a,
+                range_3d_m: d,
+            });
+        }
+        let e = per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
+        s.min_line_dist = s.min_line_dist.min((f.truth - f.p_mid).dot(&f.v_front));
+        s.steps += 1;
+        let mut rec = StepRecord {
+            t: f.t,
+            truth: f.truth,
+            estimate: e.position,
+            raw: e.raw,
+            rejected: None,
+            ghost_pick: false,
+            crb_m: 0.0,
+        };
+        match e.chosen {
+            None => s.failures += 1,
+            Some(i) => {
+                let raw = e.candidates[i];
+                let crb = snapshot_crb(
+                    f.anchors.iter().copied(),
+                    f.truth,
+                    model.sigma_m,
+                    model.dz_m,
+                );
+                rec.crb_m = crb;
+                s.sq_raw_err += (raw - f.truth).norm_squared();
+                s.sq_crb += crb * crb;
+                s.n_raw += 1;
+                if e.n_candidates == 2 {
+                    let other = e.candidates[1 - i];
+                    rec.rejected = Some(other);
+                    if (other - f.truth).norm() < (raw - f.truth).norm() {
+                        s.ghost_picks += 1;
+                        rec.ghost_pick = true;
+                    }
+                }
+            }
+        }
+        if e.initialised {
+            let err = (e.position - f.truth).norm();
+            s.sq_err += err * err;
+            s.max_err = s.max_err.max(err);
+            s.errors.push(err);
+        }
+        if let Some(r) = records.as_deref_mut() {
+            r.push(rec);
+        }
+    }
+    s
+}
+
+/// [`evaluate`] with σ from `cfg` and an optional NLOS robot
+/// `(robot, probability, bias)`.
+pub fn run(frames: &[Frame], cfg: Config, seed: u64, nlos: Option<(usize, f64, f64)>) -> Score {
+    let mut model = RangeModel::clean(cfg.sigma_m);
+    if let Some((robot, p, bias)) = nlos {
+        model.nlos_robot = Some(robot);
+        model.nlos_p = p;
+        model.nlos_bias_m = bias;
+    }
+    evaluate(frames, cfg, &model, seed, None)
+}
