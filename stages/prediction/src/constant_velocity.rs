@@ -15,6 +15,10 @@ use crate::{
 };
 use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector4};
 
+/// The baseline has no map: a fix with a coordinate beyond this is absurd
+/// and rejected (`RejectReason::OutsideMap`), metres.
+pub const CV_MAX_COORDINATE_M: f64 = 1e6;
+
 #[derive(Clone, Debug)]
 pub struct ConstantVelocity {
     cfg: Config,
@@ -88,6 +92,7 @@ impl ConstantVelocity {
             RejectReason::BadCovariance => self.counters.rejected_bad_cov += 1,
             RejectReason::Jump => self.counters.rejected_jump += 1,
             RejectReason::TimeWentBack => self.counters.rejected_time += 1,
+            RejectReason::OutsideMap => self.counters.rejected_outside_map += 1,
         }
         UpdateInfo {
             outcome: UpdateOutcome::Rejected(reason),
@@ -147,6 +152,10 @@ impl HumanPredictor for ConstantVelocity {
             Ok(s) => s,
             Err(reason) => return self.reject(reason),
         };
+        // No map here: bound the coordinates so the f32 outputs stay finite.
+        if fix.position.amax() > CV_MAX_COORDINATE_M {
+            return self.reject(RejectReason::OutsideMap);
+        }
         if self.t.is_none() {
             self.initialise(t_sim, fix, &s);
             self.counters.initialised += 1;
@@ -304,6 +313,10 @@ mod tests {
         let (p, _) = cv.estimate().unwrap();
         assert!((p - Vec2::new(1.0, 0.5)).norm() < 1e-9, "coasted to {p:?}");
         assert_eq!(cv.counters().rejected_jump, 1);
+        assert_eq!(
+            cv.update(1.1, &fix(Vec2::new(0.0, 1e300))).outcome,
+            UpdateOutcome::Rejected(RejectReason::OutsideMap)
+        );
         assert_eq!(cv.counters().rejected_not_finite, 1);
     }
 }

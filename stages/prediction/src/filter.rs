@@ -170,6 +170,7 @@ impl Predictor {
             RejectReason::BadCovariance => self.counters.rejected_bad_cov += 1,
             RejectReason::Jump => self.counters.rejected_jump += 1,
             RejectReason::TimeWentBack => self.counters.rejected_time += 1,
+            RejectReason::OutsideMap => self.counters.rejected_outside_map += 1,
         }
         UpdateInfo {
             outcome: UpdateOutcome::Rejected(reason),
@@ -445,6 +446,14 @@ impl HumanPredictor for Predictor {
             Ok(s) => s,
             Err(reason) => return self.reject(reason),
         };
+        let map = self.motion.map();
+        let outside = (map.min[0] - fix.position.x)
+            .max(fix.position.x - map.max[0])
+            .max(map.min[1] - fix.position.y)
+            .max(fix.position.y - map.max[1]);
+        if outside > crate::OUTSIDE_MAP_LIMIT_M {
+            return self.reject(RejectReason::OutsideMap);
+        }
         let Some(good) = self.good else {
             if !self.initialise(t_sim, fix, &s) {
                 return self.reject(RejectReason::NotFinite);
@@ -869,16 +878,30 @@ mod tests {
         );
         assert_eq!(pred.particles(), &before[..]);
         assert_eq!(pred.t_sim(), Some(t));
+        let absurd = fix_at(Vec2::new(1e300, 0.0), Vec2::zeros());
+        assert_eq!(
+            pred.update(t + 0.09, &absurd).outcome,
+            UpdateOutcome::Rejected(RejectReason::OutsideMap)
+        );
+        assert_eq!(pred.particles(), &before[..]);
         let c = pred.counters();
         assert_eq!(
             (
                 c.rejected_not_finite,
                 c.rejected_jump,
                 c.rejected_bad_cov,
-                c.rejected_time
+                c.rejected_time,
+                c.rejected_outside_map
             ),
-            (2, 1, 1, 1)
+            (2, 1, 1, 1, 1)
         );
+        // Nor can an absurd first fix initialise the filter.
+        let mut fresh = Predictor::new(Config::default(), open_map(), 0).unwrap();
+        assert_eq!(
+            fresh.update(0.0, &absurd).outcome,
+            UpdateOutcome::Rejected(RejectReason::OutsideMap)
+        );
+        assert_eq!(fresh.t_sim(), None);
         // Still tracking: the next good fix is used.
         let next = pred.update(t + 0.1, &fix_at(good + Vec2::new(0.1, 0.0), Vec2::zeros()));
         assert_eq!(next.outcome, UpdateOutcome::Updated);

@@ -80,7 +80,13 @@ pub enum RejectReason {
     Jump,
     /// Time earlier than the filter's.
     TimeWentBack,
+    /// More than `OUTSIDE_MAP_LIMIT_M` outside the map's workspace.
+    OutsideMap,
 }
+
+/// A fix farther than this outside the map's workspace is absurd and
+/// rejected, metres.
+pub const OUTSIDE_MAP_LIMIT_M: f64 = 50.0;
 
 /// What an update did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -119,6 +125,7 @@ pub struct Counters {
     pub rejected_bad_cov: u64,
     pub rejected_jump: u64,
     pub rejected_time: u64,
+    pub rejected_outside_map: u64,
     pub resamples: u64,
 }
 

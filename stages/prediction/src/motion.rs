@@ -17,6 +17,10 @@ use tandem_map::Map;
 /// A pushed-out particle is placed this far outside the inflated surface,
 /// so the `f32` tube still reads as free after rounding, metres.
 pub(crate) const PUSH_MARGIN_M: f64 = 1e-4;
+/// A point counts as free only this far outside the inflated surface, so
+/// that its `f32` copy in the tube (rounding error under 6 µm within
+/// ±64 m of the origin) is free too, metres.
+pub(crate) const FREE_GUARD_M: f64 = 2e-5;
 /// Probing of the steering ray: longest spacing of the probes, most
 /// probes, and the clearance that counts as a hit, metres.
 const RAY_PROBE_M: f64 = 0.45;
@@ -152,11 +156,11 @@ impl Motion {
     #[inline]
     pub fn is_free(&self, p: Vec2) -> bool {
         if let Some(i) = self.grid.index(p) {
-            if self.grid.distance(i) - self.grid.half_diag >= self.radius {
+            if self.grid.distance(i) - self.grid.half_diag >= self.radius + FREE_GUARD_M {
                 return true;
             }
         }
-        self.map.distance(p) >= self.radius
+        self.map.distance(p) >= self.radius + FREE_GUARD_M
     }
 
     /// The nearest free point to `p` found by pushing out along the
@@ -169,7 +173,7 @@ impl Motion {
         let mut q = p;
         for _ in 0..6 {
             let c = self.map.clearance(q);
-            if c.distance >= self.radius {
+            if c.distance >= self.radius + FREE_GUARD_M {
                 return Some(q);
             }
             q += c.normal * (self.radius + PUSH_MARGIN_M - c.distance);
@@ -179,6 +183,12 @@ impl Motion {
         }
         // Ring search over cell centres, nearest first within each ring.
         let g = &self.grid;
+        let far = |v: f64, lo: f64, n: usize| {
+            v < lo - max_search_m || v > lo + n as f64 * g.resolution + max_search_m
+        };
+        if far(p.x, g.origin.x, g.width) || far(p.y, g.origin.y, g.height) {
+            return None;
+        }
         let cx = ((p.x - g.origin.x) / g.resolution).floor() as i64;
         let cy = ((p.y - g.origin.y) / g.resolution).floor() as i64;
         let rings = (max_search_m / g.resolution).ceil() as i64;
@@ -198,7 +208,7 @@ impl Motion {
                             (x as f64 + 0.5) * g.resolution,
                             (y as f64 + 0.5) * g.resolution,
                         );
-                    if self.map.distance(c) >= self.radius {
+                    if self.map.distance(c) >= self.radius + FREE_GUARD_M {
                         let d = (c - p).norm_squared();
                         if best.is_none_or(|(bd, _)| d < bd) {
                             best = Some((d, c));
@@ -403,7 +413,7 @@ impl Motion {
         let mut q = to;
         for _ in 0..4 {
             let c = self.map.clearance(q);
-            if c.distance >= self.radius {
+            if c.distance >= self.radius + FREE_GUARD_M {
                 return q;
             }
             let into = v.dot(&c.normal);
@@ -412,7 +422,7 @@ impl Motion {
             }
             q += c.normal * (self.radius + PUSH_MARGIN_M - c.distance);
         }
-        if self.map.distance(q) >= self.radius {
+        if self.map.distance(q) >= self.radius + FREE_GUARD_M {
             return q;
         }
         // Wedged in a corner: stay (from is free) and stop.
@@ -438,7 +448,8 @@ impl Motion {
             let reach = d.radius + self.radius;
             let off = *p - c;
             let dist_sq = off.norm_squared();
-            if dist_sq >= reach * reach {
+            let guarded = reach + FREE_GUARD_M;
+            if dist_sq >= guarded * guarded {
                 continue;
             }
             counts.pushed += 1;
@@ -509,7 +520,7 @@ fn gaussian2(rng: &mut ChaCha8Rng, sigma: f64) -> Vec2 {
 fn outside_discs(q: Vec2, moving: &[MovingDisc], radius: f64, t_rel: f64) -> bool {
     moving.iter().filter(|d| disc_usable(d)).all(|d| {
         let c = d.center + d.velocity * t_rel;
-        (q - c).norm() >= d.radius + radius
+        (q - c).norm() >= d.radius + radius + FREE_GUARD_M
     })
 }
 
@@ -535,7 +546,11 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(1);
         for _ in 0..5000 {
             let p = Vec2::new(rng.random_range(-0.5..10.5), rng.random_range(-0.5..6.5));
-            assert_eq!(motion.is_free(p), m.distance(p) >= 0.25, "at {p:?}");
+            assert_eq!(
+                motion.is_free(p),
+                m.distance(p) >= 0.25 + FREE_GUARD_M,
+                "at {p:?}"
+            );
         }
     }
 

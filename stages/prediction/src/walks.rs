@@ -252,6 +252,9 @@ fn point_at(pts: &[Vec2], cum: &[f64], s: f64) -> Vec2 {
 /// Pure pursuit along `pts`; returns positions and velocities every
 /// `WALK_DT_S`.
 fn follow(pts: &[Vec2], rng: &mut ChaCha8Rng) -> (Vec<Vec2>, Vec<Vec2>) {
+    if pts.len() < 2 {
+        return (Vec::new(), Vec::new());
+    }
     let mut cum = vec![0.0];
     for w in pts.windows(2) {
         cum.push(cum.last().unwrap_or(&0.0) + (w[1] - w[0]).norm());
