@@ -4,6 +4,8 @@
 
 use clap::{Parser, Subcommand};
 
+mod perception;
+
 #[derive(Parser, Debug)]
 #[command(name = "tandem-bench", about = "tandem benchmarks: Markdown tables and JSON")]
 struct Cli {
@@ -15,6 +17,8 @@ struct Cli {
 enum Command {
     /// Print payload sizes of every message layout.
     Layouts,
+    /// Perception accuracy against its baselines, ns per update, Fig. 6/7 PNGs.
+    Perception(perception::PerceptionArgs),
 }
 
 fn main() {
@@ -27,6 +31,7 @@ fn main() {
             }
             Ok(())
         }
+        Command::Perception(args) => perception::run(&args),
     };
     if let Err(e) = result {
         eprintln!("tandem-bench: {e:#}");
