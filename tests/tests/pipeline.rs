@@ -1,0 +1,113 @@
+//! The whole pipeline through `tandem run`: reproducibility in lockstep,
+//! `tandem status` on a live run, and clear errors for bad files.
+
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+use tandem_tests::{bin, run_id, temp_dir, Proc};
+
+fn tandem(args: &[&str]) -> Output {
+    Command::new(bin("tandem")).args(args).output().expect("running tandem")
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+}
+
+/// Everything but wall-clock figures.
+fn without_timing(mut v: serde_json::Value) -> serde_json::Value {
+    if let Some(o) = v.as_object_mut() {
+        o.remove("e2e_latency_us");
+        if let Some(p) = o.get_mut("planner").and_then(|p| p.as_object_mut()) {
+            p.remove("solve_us");
+        }
+    }
+    v
+}
+
+#[test]
+fn two_lockstep_runs_of_one_seed_are_identical() {
+    let mut worlds = Vec::new();
+    let mut traces = Vec::new();
+    for i in 0..2 {
+        let dir = temp_dir(&format!("det{i}"));
+        let out = tandem(&[
+            "run", "--scenario", "nominal", "--clock", "lockstep", "--duration", "8", "--seed", "3", "--quiet",
+            "--no-plots", "--out", dir.to_str().unwrap(), "--run-id", &run_id("det"),
+        ]);
+        assert!(out.status.success(), "run {i} failed: {}", String::from_utf8_lossy(&out.stderr));
+        worlds.push(without_timing(json(&dir.join("world.json"))));
+        let mut t = json(&dir.join("trace.json"));
+        for f in t["frames"].as_array_mut().unwrap() {
+            f.as_object_mut().unwrap().remove("solve_us");
+        }
+        traces.push(t);
+        let s = json(&dir.join("summary.json"));
+        assert_eq!(s["cycles"], 400, "8 s at 50 Hz: frames 0..400");
+    }
+    assert_eq!(worlds[0], worlds[1], "summaries differ");
+    assert!(traces[0] == traces[1], "trajectories differ");
+    // The team moved: the test would pass vacuously on a dead pipeline.
+    let frames = traces[0]["frames"].as_array().unwrap();
+    let c0 = frames[0]["center"][0].as_f64().unwrap();
+    let c1 = frames.last().unwrap()["center"][0].as_f64().unwrap();
+    assert!(c1 - c0 > 2.0, "the team moved only {} m", c1 - c0);
+}
+
+#[test]
+fn status_lists_every_running_stage() {
+    let run = run_id("status");
+    let dir = temp_dir("status");
+    let mut child = Proc::spawn(
+        "tandem",
+        &[
+            "run", "--scenario", "nominal", "--clock", "realtime", "--duration", "8", "--quiet", "--no-plots", "--out",
+            dir.to_str().unwrap(), "--run-id", &run,
+        ],
+    );
+    let t0 = Instant::now();
+    let reply = loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let out = tandem(&["status", "--run-id", &run, "--json"]);
+        if out.status.success() {
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            let all_cycling = v["stages"].as_array().is_some_and(|s| s.iter().all(|s| s["cycles"].as_u64() > Some(10)));
+            if all_cycling {
+                break v;
+            }
+        }
+        assert!(t0.elapsed() < Duration::from_secs(30), "status never showed all stages cycling");
+    };
+    let names: Vec<&str> = reply["stages"].as_array().unwrap().iter().map(|s| s["stage"].as_str().unwrap()).collect();
+    assert_eq!(names, ["perception", "prediction", "planner", "supervisor"]);
+    for s in reply["stages"].as_array().unwrap() {
+        assert!(s["pid"].as_u64().unwrap() > 0);
+        assert!(s["rate_hz"].as_f64().unwrap() > 0.0);
+    }
+    // The table form works too.
+    let out = tandem(&["status", "--run-id", &run]);
+    assert!(String::from_utf8_lossy(&out.stdout).contains("| planner |"));
+    assert!(child.wait_secs(60.0).is_some_and(|s| s.success()));
+}
+
+#[test]
+fn malformed_config_and_scenario_files_name_file_line_and_key() {
+    let dir = temp_dir("badfiles");
+    let cfg = dir.join("bad-config.toml");
+    std::fs::write(&cfg, "[pipeline]\nrate_hz = 50.0\n\n[planner]\nhorizonn = 20\n").unwrap();
+    let out = tandem(&["run", "--config", cfg.to_str().unwrap(), "--duration", "1"]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad-config.toml") && err.contains("line 5") && err.contains("horizonn"), "{err}");
+
+    let scn = dir.join("bad-scenario.toml");
+    std::fs::write(&scn, "name = \"x\"\nduration_s = 10.0\n[map]\nmin = [0.0, 0.0]\nmax = [10.0, \"ten\"]\n").unwrap();
+    let out = tandem(&["run", "--scenario-file", scn.to_str().unwrap()]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bad-scenario.toml") && err.contains("line 5"), "{err}");
+
+    let out = tandem(&["run", "--scenario", "no-such-scenario"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("narrow-gap"), "{err}");
+}
