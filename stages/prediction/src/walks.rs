@@ -36,6 +36,8 @@ pub enum WalkKind {
     Slalom,
     /// Along an L-shaped corridor, turning its corner.
     Corner,
+    /// A recorded walk (see [`tracks_from_obsmat`]); not generated.
+    Recorded,
 }
 
 impl WalkKind {
@@ -61,6 +63,7 @@ impl WalkKind {
             WalkKind::Doorway => "doorway",
             WalkKind::Slalom => "slalom",
             WalkKind::Corner => "corner",
+            WalkKind::Recorded => "recorded",
         }
     }
 }
@@ -116,7 +119,7 @@ impl Walk {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let fixes = noisy_fixes(&truth, &velocity, &mut rng);
         Walk {
-            kind: WalkKind::Open,
+            kind: WalkKind::Recorded,
             map,
             dt_s,
             truth,
@@ -124,6 +127,101 @@ impl Walk {
             fixes,
         }
     }
+}
+
+/// One pedestrian's recorded path, sampled every `dt_s` seconds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Track {
+    pub id: i64,
+    pub dt_s: f64,
+    pub points: Vec<Vec2>,
+}
+
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TrackError {
+    #[error("line {line}: expected 8 numbers `frame id x z y vx vz vy`")]
+    BadLine { line: usize },
+}
+
+/// Parses the ETH/OpenTraj `obsmat` format (`frame id x z y vx vz vy`, one
+/// observation per line, `frame_step` frames between observations that are
+/// `obs_dt_s` apart; see `shared/data/pedestrians/README.md`) into tracks
+/// resampled to `dt_s` by linear interpolation. A pedestrian missing an
+/// observation starts a new track; tracks shorter than `min_duration_s` are
+/// dropped.
+pub fn tracks_from_obsmat(
+    text: &str,
+    frame_step: f64,
+    obs_dt_s: f64,
+    dt_s: f64,
+    min_duration_s: f64,
+) -> Result<Vec<Track>, TrackError> {
+    let mut rows: Vec<(i64, f64, Vec2)> = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split_whitespace()
+            .filter_map(|w| w.parse().ok())
+            .collect();
+        if v.len() != 8 || !v.iter().all(|x| x.is_finite()) {
+            return Err(TrackError::BadLine { line: n + 1 });
+        }
+        rows.push((v[1] as i64, v[0], Vec2::new(v[2], v[4])));
+    }
+    rows.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let mut tracks = Vec::new();
+    let mut segment: Vec<Vec2> = Vec::new();
+    let mut flush = |id: i64, segment: &mut Vec<Vec2>| {
+        let duration = segment.len().saturating_sub(1) as f64 * obs_dt_s;
+        if segment.len() >= 2 && duration >= min_duration_s {
+            let n = (duration / dt_s).floor() as usize;
+            let points = (0..=n)
+                .map(|k| {
+                    let x = k as f64 * dt_s / obs_dt_s;
+                    let i = (x.floor() as usize).min(segment.len() - 2);
+                    let f = x - i as f64;
+                    segment[i] * (1.0 - f) + segment[i + 1] * f
+                })
+                .collect();
+            tracks.push(Track { id, dt_s, points });
+        }
+        segment.clear();
+    };
+    let mut last: Option<(i64, f64)> = None;
+    for &(id, frame, p) in &rows {
+        if let Some((lid, lframe)) = last {
+            if lid != id || (frame - lframe - frame_step).abs() > 0.5 {
+                flush(lid, &mut segment);
+            }
+        }
+        segment.push(p);
+        last = Some((id, frame));
+    }
+    if let Some((lid, _)) = last {
+        flush(lid, &mut segment);
+    }
+    Ok(tracks)
+}
+
+/// An open workspace holding every track with `margin` metres around it
+/// (the recorded scene's obstacles are not known).
+pub fn map_around(tracks: &[Track], margin: f64) -> Map {
+    let mut lo = Vec2::new(f64::INFINITY, f64::INFINITY);
+    let mut hi = -lo;
+    for p in tracks.iter().flat_map(|t| &t.points) {
+        lo = lo.inf(p);
+        hi = hi.sup(p);
+    }
+    if !(lo.x.is_finite() && hi.x.is_finite()) {
+        return Map::open([0.0, 0.0], [1.0, 1.0]);
+    }
+    Map::open(
+        [lo.x - margin, lo.y - margin],
+        [hi.x + margin, hi.y + margin],
+    )
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -219,6 +317,7 @@ fn layout(kind: WalkKind, rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
             pts.push(Vec2::new(18.5, 5.0 + uniform(rng, -0.5, 0.5)));
             (map, pts)
         }
+        WalkKind::Recorded => (Map::open([0.0, 0.0], [1.0, 1.0]), Vec::new()),
         WalkKind::Corner => {
             let mut map = Map::open([0.0, 0.0], [11.0, 12.0]);
             map.obstacles
@@ -374,6 +473,35 @@ mod tests {
                 .fold(0.0, f64::max);
             assert!(max_turn > 0.5, "{kind:?} turns {max_turn} rad only");
         }
+    }
+
+    #[test]
+    fn obsmat_tracks_are_split_at_gaps_and_resampled() {
+        // Pedestrian 1: four observations 0.4 s apart, then a gap, then two.
+        // Pedestrian 2: one observation (dropped).
+        let text = "\
+            1 1 0.0 0 0.0 1 0 0\n\
+            11 1 0.4 0 0.0 1 0 0\n\
+            21 1 0.8 0 0.2 1 0 0\n\
+            31 1 1.2 0 0.4 1 0 0\n\
+            61 1 5.0 0 5.0 0 0 0\n\
+            71 1 5.4 0 5.0 0 0 0\n\
+            1 2 3.0 0 3.0 0 0 0\n";
+        let tracks = tracks_from_obsmat(text, 10.0, 0.4, 0.1, 0.3).unwrap();
+        assert_eq!(tracks.len(), 2);
+        assert_eq!(tracks[0].id, 1);
+        // 1.2 s at 0.1 s: 13 points; the middle of the first interval.
+        assert_eq!(tracks[0].points.len(), 13);
+        assert!((tracks[0].points[1] - Vec2::new(0.1, 0.0)).norm() < 1e-12);
+        assert!((tracks[0].points[12] - Vec2::new(1.2, 0.4)).norm() < 1e-12);
+        assert_eq!(tracks[1].points.len(), 5);
+        assert!(tracks_from_obsmat("1 2 3", 10.0, 0.4, 0.1, 0.0).is_err());
+        let map = map_around(&tracks, 2.0);
+        assert_eq!(map.min, [-2.0, -2.0]);
+        assert_eq!(map.max, [7.4, 7.0]);
+        let walk = Walk::from_path(map, 0.1, tracks[0].points.clone(), 1);
+        assert_eq!(walk.fixes.len(), 13);
+        assert!((walk.truth_velocity[0] - Vec2::new(1.0, 0.0)).norm() < 1e-9);
     }
 
     #[test]
