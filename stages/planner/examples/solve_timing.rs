@@ -44,6 +44,15 @@ fn main() {
         if let Some(f) = std::env::var("FACET").ok().and_then(|v| v.parse().ok()) {
             cfg.facet_activation = f;
         }
+        if let Some(t) = std::env::var("QPTOL").ok().and_then(|v| v.parse().ok()) {
+            cfg.tolerances.qp = t;
+        }
+        if let Some(t) = std::env::var("PRED").ok().and_then(|v| v.parse().ok()) {
+            cfg.tolerances.predicted_reduction = t;
+        }
+        if let Some(t) = std::env::var("KKT").ok().and_then(|v| v.parse().ok()) {
+            cfg.tolerances.kkt = t;
+        }
         let mut planner = Planner::new(cfg, 2, h).unwrap();
         let map = Map::open([-5.0, -6.0], [60.0, 6.0]);
         let mut obstacles: Vec<Obstacle> = (0..n_obs)

@@ -55,6 +55,9 @@ pub struct Tolerances {
     pub feasibility: f64,
     /// A step with `|δu|∞` below this (m/s) and a feasible iterate ends the SQP.
     pub step: f64,
+    /// A feasible iterate whose QP step predicts a relative cost decrease
+    /// below this has converged.
+    pub predicted_reduction: f64,
     /// Interior-point residual and gap tolerance of the dense QP.
     pub qp: f64,
     /// Violation above which a plan is rejected and the team brakes, metres.
@@ -67,7 +70,8 @@ impl Default for Tolerances {
             kkt: 1e-5,
             feasibility: 1e-5,
             step: 1e-6,
-            qp: 1e-9,
+            predicted_reduction: 1e-10,
+            qp: 1e-8,
             accept_violation_m: 1e-3,
         }
     }
@@ -104,7 +108,7 @@ pub struct Config {
     /// Sides of the inscribed polygon replacing the speed and acceleration discs.
     pub polygon_sides: usize,
     /// A facet row enters the QP once within this fraction of its limit of
-    /// being active; 2.0 keeps every facet of a feasible iterate.
+    /// being active (2.0 keeps every facet of a feasible iterate).
     pub facet_activation: f64,
     /// SQP iteration cap (the deadline-free budget).
     pub sqp_max_iterations: usize,
@@ -138,7 +142,7 @@ impl Default for Config {
             obstacle_margin_m: 0.02,
             obstacle_activation_m: 1.0,
             polygon_sides: 8,
-            facet_activation: 2.0,
+            facet_activation: 0.5,
             sqp_max_iterations: 15,
             qp_max_iterations: 50,
             tolerances: Tolerances::default(),
@@ -250,6 +254,7 @@ impl Config {
             ("tolerances.kkt", t.kkt),
             ("tolerances.feasibility", t.feasibility),
             ("tolerances.step", t.step),
+            ("tolerances.predicted_reduction", t.predicted_reduction),
             ("tolerances.qp", t.qp),
             ("tolerances.accept_violation_m", t.accept_violation_m),
         ] {

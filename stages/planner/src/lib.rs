@@ -191,6 +191,7 @@ impl Planner {
             kkt_tol: t.kkt,
             feasibility_tol: t.feasibility,
             step_tol: t.step,
+            predicted_reduction_tol: t.predicted_reduction,
             qp_tol: t.qp,
             accept_violation: t.accept_violation_m,
             activation: self.cfg.obstacle_activation_m,

@@ -9,7 +9,7 @@
 //! integration matrix.
 
 use crate::problem::{integrate, var, Problem, Tube};
-use crate::smd::capsule_smd;
+use crate::smd::{capsule_smd, end_disc_smd};
 use crate::status::CostTerms;
 use tandem_map::Vec2;
 
@@ -59,10 +59,40 @@ pub fn clip_psd(m: [f64; 3]) -> [f64; 3] {
 
 /// Identifies a position-space constraint: obstacle `o` at step `k`, or the
 /// baseline's human-distance constraint at step `k` (`o == usize::MAX`).
+/// `part` 0 is the capsule; for boxes, 1 and 2 are the end robots' discs.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RowId {
     pub o: usize,
     pub k: usize,
+    pub part: u8,
+}
+
+/// Constraint parts per (obstacle, step): capsule, end a, end b.
+const PARTS: usize = 3;
+
+/// `margin − smd` of one row and its gradient with respect to the positions
+/// of robot 0 and robot N−1 at step k+1; `None` for a part a shape lacks.
+fn part_value(
+    prob: &Problem,
+    pos: &[Vec2],
+    o: usize,
+    k: usize,
+    part: u8,
+) -> Option<(f64, Vec2, Vec2)> {
+    let n = prob.n_robots;
+    let obs = &prob.obstacles[o];
+    let center = obs.center_at(prob.dt * (k + 1) as f64);
+    let (a, b) = (pos[k * n], pos[k * n + n - 1]);
+    match part {
+        0 => {
+            let s = capsule_smd(a, b, prob.robot_radius, obs, center);
+            Some((prob.margin - s.distance, -s.grad_a, -s.grad_b))
+        }
+        1 => end_disc_smd(a, prob.robot_radius, obs, center)
+            .map(|(d, nrm)| (prob.margin - d, -nrm, Vec2::zeros())),
+        _ => end_disc_smd(b, prob.robot_radius, obs, center)
+            .map(|(d, nrm)| (prob.margin - d, Vec2::zeros(), -nrm)),
+    }
 }
 
 pub const HUMAN: usize = usize::MAX;
@@ -237,7 +267,7 @@ impl Linearisation {
         self.urow_slot.iter_mut().for_each(|s| *s = NO_ROW);
         self.row_coef.clear();
         self.pair_row.clear();
-        let slots = (prob.obstacles.len() + 1) * prob.horizon;
+        let slots = (PARTS * prob.obstacles.len() + 1) * prob.horizon;
         self.pair_row.resize(slots, NO_ROW);
         self.candidates.clear();
         let n = prob.n_robots;
@@ -308,6 +338,60 @@ impl Linearisation {
                 self.urow_c.push(c);
             }
         }
+    }
+
+    /// Facet screening: adds every facet that the step `u + delta` violates
+    /// by more than `tol` but that is not in the QP yet (its row value is
+    /// taken at `u`). Returns whether any was added, so the caller re-solves
+    /// and a pruned facet can never be overrun by a long step.
+    pub fn screen_facets(
+        &mut self,
+        prob: &Problem,
+        polygon: &Polygon,
+        u: &[f64],
+        delta: &[f64],
+        tol: f64,
+    ) -> bool {
+        let n = prob.n_robots;
+        let h = prob.horizon;
+        let sides = polygon.normals.len();
+        let ms = sides * n * h;
+        let nb = n * h;
+        let v_lim = prob.v_max * polygon.inscribed;
+        let a_lim = prob.a_max * prob.dt * polygon.inscribed;
+        let mut added = false;
+        for k in 0..h {
+            for i in 0..n {
+                let j = var(n, k, i);
+                let t = |x: usize| u[x] + delta[x];
+                let uk = Vec2::new(t(j), t(j + 1));
+                let um = if k == 0 {
+                    prob.u_prev[i]
+                } else {
+                    Vec2::new(t(j - 2 * n), t(j + 1 - 2 * n))
+                };
+                let base = (k * n + i) * sides;
+                for f in 0..sides {
+                    for (accel, p, v, lim) in [
+                        (false, k * n + i, uk, v_lim),
+                        (true, nb + k * n + i, uk - um, a_lim),
+                    ] {
+                        let idx = base + f + if accel { ms } else { 0 };
+                        if self.urow_slot[idx] != NO_ROW {
+                            continue;
+                        }
+                        let a = self.normal(polygon, p, f);
+                        if a.dot(&v) - lim > tol {
+                            self.urow_slot[idx] = self.urows.len() as u32;
+                            self.urows.push(URow::new(k, i, f, accel, n, a));
+                            self.urow_c.push(self.c_u[idx]);
+                            added = true;
+                        }
+                    }
+                }
+            }
+        }
+        added
     }
 
     /// Cost terms at `u` (value only, for the line search). `pos` is scratch.
@@ -505,39 +589,34 @@ impl Linearisation {
         let n_obs = prob.obstacles.len();
         for ci in 0..self.candidates.len() {
             let o = self.candidates[ci];
-            let obs = &prob.obstacles[o];
             for k in 0..h {
-                let slot = o * h + k;
-                let row = self.pair_row[slot];
-                if row == NO_ROW && !grow {
-                    continue;
+                for part in 0..PARTS as u8 {
+                    let slot = (o * h + k) * PARTS + part as usize;
+                    let row = self.pair_row[slot];
+                    if row == NO_ROW && !grow {
+                        continue;
+                    }
+                    let Some((c, ga, gb)) = part_value(prob, &self.pos, o, k, part) else {
+                        break;
+                    };
+                    if row == NO_ROW && prob.margin - c >= activation {
+                        continue;
+                    }
+                    let r = self.slot_row(slot, RowId { o, k, part }, q);
+                    self.row_c[r] = c;
+                    let coef = &mut self.row_coef[r * q..(r + 1) * q];
+                    coef.iter_mut().for_each(|c| *c = 0.0);
+                    coef[0] += ga.x;
+                    coef[1] += ga.y;
+                    coef[q - 2] += gb.x;
+                    coef[q - 1] += gb.y;
                 }
-                let a = self.pos[k * n];
-                let b = self.pos[k * n + n - 1];
-                let smd = capsule_smd(
-                    a,
-                    b,
-                    prob.robot_radius,
-                    obs,
-                    obs.center_at(prob.dt * (k + 1) as f64),
-                );
-                if row == NO_ROW && smd.distance >= activation {
-                    continue;
-                }
-                let r = self.slot_row(slot, RowId { o, k }, q);
-                self.row_c[r] = prob.margin - smd.distance;
-                let coef = &mut self.row_coef[r * q..(r + 1) * q];
-                coef.iter_mut().for_each(|c| *c = 0.0);
-                coef[0] -= smd.grad_a.x;
-                coef[1] -= smd.grad_a.y;
-                coef[q - 2] -= smd.grad_b.x;
-                coef[q - 1] -= smd.grad_b.y;
             }
         }
         if prob.hard_human_constraint {
             let inv_n = 1.0 / n as f64;
             for k in 0..h {
-                let slot = n_obs * h + k;
+                let slot = PARTS * n_obs * h + k;
                 let com = com_of(&self.pos[k * n..(k + 1) * n]);
                 let v = com - prob.human_cv[k];
                 let d = v.norm();
@@ -546,7 +625,15 @@ impl Linearisation {
                     continue;
                 }
                 let dir = if d > 1e-9 { v / d } else { Vec2::new(1.0, 0.0) };
-                let r = self.slot_row(slot, RowId { o: HUMAN, k }, q);
+                let r = self.slot_row(
+                    slot,
+                    RowId {
+                        o: HUMAN,
+                        k,
+                        part: 0,
+                    },
+                    q,
+                );
                 self.row_c[r] = prob.weights.r_total - d;
                 let coef = &mut self.row_coef[r * q..(r + 1) * q];
                 for i in 0..n {
@@ -622,15 +709,7 @@ impl Linearisation {
             let c = if id.o == HUMAN {
                 prob.weights.r_total - (com_of(&pos[k * n..(k + 1) * n]) - prob.human_cv[k]).norm()
             } else {
-                let obs = &prob.obstacles[id.o];
-                let smd = capsule_smd(
-                    pos[k * n],
-                    pos[k * n + n - 1],
-                    prob.robot_radius,
-                    obs,
-                    obs.center_at(prob.dt * (k + 1) as f64),
-                );
-                prob.margin - smd.distance
+                part_value(prob, pos, id.o, k, id.part).map_or(0.0, |v| v.0)
             };
             total += c.max(0.0);
         }
@@ -643,16 +722,11 @@ impl Linearisation {
         let n = prob.n_robots;
         let mut worst = self.c_u.iter().fold(0.0f64, |m, &c| m.max(c));
         for &o in &self.candidates {
-            let obs = &prob.obstacles[o];
             for k in 0..prob.horizon {
-                let smd = capsule_smd(
-                    self.pos[k * n],
-                    self.pos[k * n + n - 1],
-                    prob.robot_radius,
-                    obs,
-                    obs.center_at(prob.dt * (k + 1) as f64),
-                );
-                worst = worst.max(prob.margin - smd.distance);
+                // The capsule row bounds the end rows: it alone decides.
+                if let Some((c, _, _)) = part_value(prob, &self.pos, o, k, 0) {
+                    worst = worst.max(c);
+                }
             }
         }
         if prob.hard_human_constraint {

@@ -518,6 +518,7 @@ mod tests {
             .map(|r| RowId {
                 o: r,
                 k: rng.random_range(0..h),
+                part: 0,
             })
             .collect();
         let row_c = (0..n_rows).map(|_| -rng.random_range(0.0..0.3)).collect();

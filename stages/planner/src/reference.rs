@@ -57,8 +57,8 @@ fn across(dir: Vec2, bar: Vec2, w: f64) -> Vec2 {
     }
 }
 
-/// Human steps shorter than this (m) give no direction of travel.
-const MIN_STEP_M: f64 = 2e-3;
+/// Predicted displacements shorter than this (m) give no direction of travel.
+const MIN_CHORD_M: f64 = 0.05;
 /// Human speeds below this (m/s) count as standing.
 const MIN_SPEED_MPS: f64 = 0.05;
 
@@ -76,30 +76,33 @@ pub fn fill_reference(
     let bar_dir = unit_or(input.bar, Vec2::new(0.0, 1.0));
     match mode {
         Mode::Follow => {
-            // p_ref(k) = mean(k) − D_safe · (direction of travel at k).
+            // p_ref(k) = mean(k) − D_safe · (direction of travel at k). The
+            // direction is the chord from the person's position to mean(k),
+            // not the step mean(k) − mean(k−1): the particle mean jitters by
+            // a few cm per step, which on a 9 cm step swings the direction
+            // (and the bar across it) by tens of degrees every cycle.
             let standing = unit_or(
                 input.human_position - input.com,
                 Vec2::new(-bar_dir.y, bar_dir.x),
             );
-            let mut dir_prev = unit_or(input.human_velocity, standing);
-            if input.human_velocity.norm() < MIN_SPEED_MPS {
-                dir_prev = standing;
-            }
-            let mut prev = input.human_position;
+            let moving = input.human_velocity.norm() >= MIN_SPEED_MPS;
+            let fallback = if moving {
+                unit_or(input.human_velocity, standing)
+            } else {
+                standing
+            };
             for k in 0..h {
                 let m = input.prediction[k];
-                let step = m - prev;
-                let dir = if step.norm() > MIN_STEP_M {
-                    step / step.norm()
-                } else if input.human_velocity.norm() >= MIN_SPEED_MPS {
-                    dir_prev
+                let chord = m - input.human_position;
+                let dir = if chord.norm() > MIN_CHORD_M {
+                    chord / chord.norm()
+                } else if moving {
+                    fallback
                 } else {
-                    unit_or(m - input.com, dir_prev)
+                    unit_or(m - input.com, standing)
                 };
                 reference[k] = m - dir * cfg.d_safe_m;
                 offset[k] = across(dir, input.bar, w);
-                dir_prev = dir;
-                prev = m;
             }
             cfg.weights.w_e
         }

@@ -106,6 +106,36 @@ pub fn capsule_smd(a: Vec2, b: Vec2, radius: f64, obstacle: &Obstacle, center: V
     }
 }
 
+/// Signed distance between the disc of `radius` at `p` (one end of the
+/// capsule) and a box obstacle centred at `center`: the end robots' own
+/// rows for boxes. When the bar lies parallel to a box face the capsule's
+/// closest point jumps between its two ends from one iterate to the next;
+/// with both ends constrained on their own the QP sees both and the SQP
+/// does not oscillate. Closed form (point–box distance of `tandem_map`).
+pub fn end_disc_smd(
+    p: Vec2,
+    radius: f64,
+    obstacle: &Obstacle,
+    center: Vec2,
+) -> Option<(f64, Vec2)> {
+    match obstacle {
+        Obstacle::Box {
+            half_extents,
+            angle,
+            ..
+        } => {
+            let shape = tandem_map::Shape::Box {
+                center,
+                half_extents: *half_extents,
+                angle: *angle,
+            };
+            let c = shape.clearance(p);
+            Some((c.distance - radius, c.normal))
+        }
+        Obstacle::Disc { .. } => None,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

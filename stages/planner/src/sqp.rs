@@ -11,8 +11,8 @@ use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::Vec2;
 
-/// Relative model decrease below which an SQP step counts as converged.
-const PREDICTED_REDUCTION_TOL: f64 = 1e-10;
+/// QP re-solves per SQP iteration when the step violates pruned facets.
+const MAX_SCREENING_ROUNDS: usize = 3;
 
 /// Budgets and tolerances of one solve.
 #[derive(Clone, Copy, Debug)]
@@ -22,6 +22,9 @@ pub struct SqpSettings {
     pub kkt_tol: f64,
     pub feasibility_tol: f64,
     pub step_tol: f64,
+    /// A feasible iterate whose QP predicts a relative decrease below this
+    /// has converged.
+    pub predicted_reduction_tol: f64,
     pub qp_tol: f64,
     pub accept_violation: f64,
     pub activation: f64,
@@ -182,7 +185,7 @@ impl Sqp {
             // multipliers on ~m inactive rows leave an O(m·μ) residual that
             // the KKT test alone cannot get under).
             let flat = self.predicted_reduction()
-                <= PREDICTED_REDUCTION_TOL * self.lin.terms.total.abs().max(1.0);
+                <= s.predicted_reduction_tol * self.lin.terms.total.abs().max(1.0);
             let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
             nu = update_penalty(nu, lambda_inf);
             self.take_step(prob, tube, nu);
@@ -215,7 +218,6 @@ impl Sqp {
                 st.failure = Some(Failure::QpFailed);
             }
         }
-
         // Final evaluation of the returned iterate over every candidate pair.
         st.converged = converged;
         st.cost = Linearisation::cost(prob, tube, &self.u, &mut self.lin.pos);
@@ -272,6 +274,38 @@ impl Sqp {
 
     /// Solves the QP at the current linearisation into `delta`/`lambda`.
     fn qp_step(
+        &mut self,
+        prob: &Problem,
+        backend: QpBackend,
+        s: &SqpSettings,
+        st: &mut SolveStatus,
+    ) -> bool {
+        // Re-solve while the step overruns facets left out of the QP.
+        for _ in 0..MAX_SCREENING_ROUNDS {
+            let backend = if st.fallback_used {
+                QpBackend::Clarabel
+            } else {
+                backend
+            };
+            if !self.qp_solve_once(prob, backend, s, st) {
+                return false;
+            }
+            if !self
+                .lin
+                .screen_facets(prob, &self.polygon, &self.u, &self.delta, s.feasibility_tol)
+            {
+                return true;
+            }
+        }
+        let backend = if st.fallback_used {
+            QpBackend::Clarabel
+        } else {
+            backend
+        };
+        self.qp_solve_once(prob, backend, s, st)
+    }
+
+    fn qp_solve_once(
         &mut self,
         prob: &Problem,
         backend: QpBackend,

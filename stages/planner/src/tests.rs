@@ -224,6 +224,7 @@ fn tight_config() -> Config {
     cfg.tolerances.kkt = 1e-8;
     cfg.tolerances.feasibility = 1e-8;
     cfg.tolerances.step = 1e-9;
+    cfg.tolerances.predicted_reduction = 1e-14;
     cfg.tolerances.qp = 1e-10;
     cfg.sqp_max_iterations = 60;
     cfg
