@@ -24,7 +24,7 @@ pub(crate) const FREE_GUARD_M: f64 = 2e-5;
 /// Probing of the steering ray: longest spacing of the probes, most
 /// probes, and the clearance that counts as a hit, metres.
 const RAY_PROBE_M: f64 = 0.45;
-const MAX_RAY_PROBES: usize = 10;
+const MAX_RAY_PROBES: usize = 4;
 const RAY_HIT_M: f64 = 0.05;
 /// Cap on the grid size (cells); a bigger map gets coarser cells.
 const MAX_GRID_CELLS: usize = 1 << 20;
@@ -322,11 +322,13 @@ impl Motion {
     /// Distance along the ray `p + s * dir` (unit `dir`) to the inflated
     /// map, and the surface normal there, if it is within `max_len`. The
     /// first `skip` metres are known to be clear (the clearance at `p`);
-    /// beyond, the ray is probed on the clearance grid every `RAY_PROBE_M`
-    /// at most (less than the thickness of any inflated obstacle, 2 r). The
-    /// probes do not depend on each other, so they run in parallel in the
-    /// CPU. A grazing ray may be reported a few centimetres early or missed,
-    /// which is fine for steering (the exact slide keeps every particle free).
+    /// beyond, the ray is probed on the clearance grid at evenly spaced
+    /// points, `RAY_PROBE_M` apart or, on a long ray, `MAX_RAY_PROBES` of
+    /// them (0.6 m apart at 1.2 m/s and 2 s). The probes do not depend on
+    /// each other, so they run in parallel in the CPU. A grazing ray may be
+    /// reported a few centimetres early, and an obstacle thinner than the
+    /// spacing may be missed: this only delays the turn, the exact slide
+    /// still keeps every particle free.
     #[inline]
     fn ray_hit(&self, p: Vec2, dir: Vec2, skip: f64, max_len: f64) -> Option<(f64, Vec2)> {
         let g = &self.grid;
