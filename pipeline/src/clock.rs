@@ -36,7 +36,12 @@ pub fn sleep_until_ns(t_ns: u64) {
     // SAFETY: plain syscall on a timespec we own; EINTR just returns early,
     // and the caller re-checks the time.
     unsafe {
-        libc::clock_nanosleep(libc::CLOCK_MONOTONIC, libc::TIMER_ABSTIME, &ts, std::ptr::null_mut())
+        libc::clock_nanosleep(
+            libc::CLOCK_MONOTONIC,
+            libc::TIMER_ABSTIME,
+            &ts,
+            std::ptr::null_mut(),
+        )
     };
 }
 

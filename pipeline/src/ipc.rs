@@ -150,8 +150,7 @@ fn service_name(topic: &str) -> Result<ServiceName, IpcError> {
 
 fn open_pubsub<T: Message>(
     node: &Node<Svc>,
-) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError>
-{
+) -> Result<iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, T, ()>, IpcError> {
     let s = settings_of::<T>();
     node.service_builder(&service_name(T::SERVICE)?)
         .publish_subscribe::<T>()
@@ -312,14 +311,6 @@ impl<T: Message> In<T> {
             }
         }
         Ok((newest, dropped))
-    }
-
-    /// Blocks on the listener for at most `timeout`.
-    pub fn wait(&self, timeout: std::time::Duration) -> Result<(), IpcError> {
-        self.listener
-            .timed_wait(|_| {}, timeout)
-            .map(|_| ())
-            .map_err(|e| IpcError::Port(format!("wait on '{}': {e:?}", T::SERVICE)))
     }
 }
 

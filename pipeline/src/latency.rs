@@ -172,7 +172,10 @@ pub fn read_hlog(bytes: &[u8]) -> Result<Vec<(String, Histogram<u64>)>, String> 
                 let h: Histogram<u64> = de
                     .deserialize(&mut std::io::Cursor::new(raw))
                     .map_err(|e| format!("{e:?}"))?;
-                let tag = ilh.tag().map(|t| t.as_str().to_string()).unwrap_or_default();
+                let tag = ilh
+                    .tag()
+                    .map(|t| t.as_str().to_string())
+                    .unwrap_or_default();
                 out.push((tag, h));
             }
             LogEntry::StartTime(_) | LogEntry::BaseTime(_) => {}

@@ -20,6 +20,8 @@ pub mod registry;
 pub mod runtime;
 
 pub use clock::{monotonic_ns, ClockMode};
+/// Re-exported for processes that run their own loop (the sim-driver).
+pub use iceoryx2;
 pub use ipc::{In, IpcError, Out, RunContext};
 pub use messages::*;
 pub use runtime::{Cycle, Event, Runtime, SeqGuard, StageArgs, WaitStrategy};

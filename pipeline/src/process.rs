@@ -101,7 +101,11 @@ impl Supervised {
         let mut cmd = Command::new(&self.path);
         cmd.args(&self.args).args(extra).stdin(Stdio::null());
         if let Some(log) = &self.log {
-            if let Ok(f) = std::fs::OpenOptions::new().create(true).append(true).open(log) {
+            if let Ok(f) = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(log)
+            {
                 if let Ok(f2) = f.try_clone() {
                     cmd.stdout(f).stderr(f2);
                 }
@@ -243,7 +247,9 @@ pub fn remove_run_leftovers(run_id: &str) -> Vec<PathBuf> {
 }
 
 fn remove_matching(dir: &Path, prefix: &str, removed: &mut Vec<PathBuf>) {
-    let Ok(entries) = std::fs::read_dir(dir) else { return };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return;
+    };
     for e in entries.flatten() {
         let p = e.path();
         let name = e.file_name().to_string_lossy().to_string();
@@ -261,14 +267,21 @@ mod tests {
 
     #[test]
     fn a_missing_binary_names_where_it_looked() {
-        let e = find_binary("tandem-no-such-binary").unwrap_err().to_string();
+        let e = find_binary("tandem-no-such-binary")
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("tandem-no-such-binary"), "{e}");
         assert!(e.contains("looked in"), "{e}");
     }
 
     #[test]
     fn children_are_spawned_watched_and_restarted_with_backoff() {
-        let mut s = Supervised::new("sleeper", PathBuf::from("/bin/sh"), vec!["-c".into(), "exit 3".into()], None);
+        let mut s = Supervised::new(
+            "sleeper",
+            PathBuf::from("/bin/sh"),
+            vec!["-c".into(), "exit 3".into()],
+            None,
+        );
         s.spawn(&[]).unwrap();
         let t0 = Instant::now();
         let status = loop {
@@ -300,6 +313,10 @@ mod tests {
         s.spawn(&[]).unwrap();
         std::thread::sleep(Duration::from_millis(50));
         let st = s.stop(Duration::from_millis(100)).unwrap();
-        assert!(describe_exit(&st).contains("signal 9"), "{}", describe_exit(&st));
+        assert!(
+            describe_exit(&st).contains("signal 9"),
+            "{}",
+            describe_exit(&st)
+        );
     }
 }

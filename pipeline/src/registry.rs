@@ -59,7 +59,9 @@ pub fn unregister(run_id: &str) {
 
 /// Every registered run, with whether its launcher is alive.
 pub fn list() -> Vec<(RunRecord, bool)> {
-    let Ok(entries) = std::fs::read_dir(dir()) else { return Vec::new() };
+    let Ok(entries) = std::fs::read_dir(dir()) else {
+        return Vec::new();
+    };
     let mut out = Vec::new();
     for e in entries.flatten() {
         let p = e.path();
@@ -78,8 +80,16 @@ pub fn list() -> Vec<(RunRecord, bool)> {
 
 /// The run named, or the only alive one.
 pub fn find(run_id: Option<&str>) -> Result<RunRecord, RegistryError> {
-    let alive: Vec<RunRecord> = list().into_iter().filter(|(_, a)| *a).map(|(r, _)| r).collect();
-    let names = alive.iter().map(|r| r.run_id.clone()).collect::<Vec<_>>().join(", ");
+    let alive: Vec<RunRecord> = list()
+        .into_iter()
+        .filter(|(_, a)| *a)
+        .map(|(r, _)| r)
+        .collect();
+    let names = alive
+        .iter()
+        .map(|r| r.run_id.clone())
+        .collect::<Vec<_>>()
+        .join(", ");
     match run_id {
         Some(id) => alive
             .into_iter()

@@ -222,7 +222,10 @@ impl Cycle<'_> {
             out_ns: now,
         };
         if upstream_out > 0 && self.rt.in_ns >= upstream_out {
-            self.rt.latency.get_mut(HOP).record_ns(self.rt.in_ns - upstream_out);
+            self.rt
+                .latency
+                .get_mut(HOP)
+                .record_ns(self.rt.in_ns - upstream_out);
         }
         self.rt
             .latency
@@ -234,7 +237,14 @@ impl Cycle<'_> {
                 .get_mut(FROM_ORIGIN)
                 .record_ns(now.saturating_sub(input.t_origin_ns));
         }
-        if now.saturating_sub(self.rt.in_ns) > self.rt.args.period().mul_f64(self.rt.args.budget_periods).as_nanos() as u64 {
+        if now.saturating_sub(self.rt.in_ns)
+            > self
+                .rt
+                .args
+                .period()
+                .mul_f64(self.rt.args.budget_periods)
+                .as_nanos() as u64
+        {
             self.rt.stats.budget_overruns += 1;
         }
         h
@@ -350,7 +360,9 @@ impl Runtime {
                             got_event = true;
                             break;
                         }
-                        if self.args.wait == WaitStrategy::SpinThenBlock && Instant::now() > spin_until {
+                        if self.args.wait == WaitStrategy::SpinThenBlock
+                            && Instant::now() > spin_until
+                        {
                             self.block(&waitset, &attachment, &mut got_event, &mut missed)?;
                             break;
                         }
@@ -389,7 +401,9 @@ impl Runtime {
                         break;
                     }
                 }
-            } else if missed || last_input.elapsed() > deadline {
+            } else if guard.last_seq().is_some() && (missed || last_input.elapsed() > deadline) {
+                // Deadlines are monitored from the first sample on: a stage
+                // waiting for the run to start is not late.
                 self.stats.deadline_misses += 1;
                 last_input = Instant::now();
                 let mut cycle = Cycle { rt: self };
@@ -524,7 +538,15 @@ impl Runtime {
         } else {
             self.stage.name().to_string()
         };
-        write_stage_report(dir, &stem, self.stage, self.pid, self.epoch, &self.stats, &self.latency);
+        write_stage_report(
+            dir,
+            &stem,
+            self.stage,
+            self.pid,
+            self.epoch,
+            &self.stats,
+            &self.latency,
+        );
     }
 }
 

@@ -27,6 +27,9 @@ pub struct FrameRecord {
     /// Supervisor protocol state when the frame was published.
     pub state: u32,
     pub braking: bool,
+    /// Age in frames of the command applied after this frame; `None` when
+    /// no command was usable (the robots braked).
+    pub command_age: Option<u64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -116,7 +119,8 @@ pub struct WorldSummary {
     pub triggers: Vec<TriggerRecord>,
     pub alerts: Vec<AlertRecord>,
     pub choices: Vec<ChoiceRecord>,
-    /// Ticks at which the command of the previous frame had not arrived.
+    /// Frames whose command did not arrive within one period (missed
+    /// command deadlines at the robots), including stale ones.
     pub command_late: u64,
     /// Ticks at which the newest command was older than `command_timeout`
     /// (the robots braked).
@@ -226,12 +230,15 @@ impl Recorder {
     }
 
     /// A command was applied at a tick; `age` in frames.
-    pub fn command(&mut self, velocities: &[Vec2], age: u64, stale_after: u64) {
-        if age > 1 {
+    /// A command of `age` frames was applied after the newest frame: age 0
+    /// means the command of that frame arrived within its period; age 1 is
+    /// a missed command deadline (the previous command was used).
+    pub fn command(&mut self, velocities: &[Vec2], age: u64) {
+        if age >= 1 {
             self.summary.command_late += 1;
         }
-        if age > stale_after {
-            self.summary.command_stale += 1;
+        if let Some(f) = self.frames.last_mut() {
+            f.command_age = Some(age);
         }
         if let Some(prev) = &self.last_command {
             for (a, b) in prev.iter().zip(velocities) {
@@ -244,6 +251,9 @@ impl Recorder {
 
     /// No command was usable at a tick (counted as stale).
     pub fn no_command(&mut self) {
+        if let Some(f) = self.frames.last_mut() {
+            f.command_age = None;
+        }
         self.summary.command_late += 1;
         self.summary.command_stale += 1;
     }

@@ -8,6 +8,7 @@ use clap::Parser;
 use std::path::PathBuf;
 use std::time::Duration;
 use tandem_pipeline::clock::{monotonic_ns, sleep_until_ns};
+use tandem_pipeline::iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use tandem_pipeline::latency::LatencySet;
 use tandem_pipeline::runtime::{write_stage_report, SeqGuard};
 use tandem_pipeline::*;
@@ -82,6 +83,24 @@ fn run(args: Args) -> Result<()> {
     let guide_in = In::<GuidePath>::new(&rt.node)?;
     let directive_in = In::<Directive>::new(&rt.node)?;
 
+    // Listener::timed_wait oversleeps by 8-13 ms on this VM; a WaitSet's
+    // timeout is good to ~0.1 ms past the next whole millisecond.
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Svc>()
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let _cmd_guard = waitset
+        .attach_notification(cmd_in.listener())
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let _dir_guard = waitset
+        .attach_notification(directive_in.listener())
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let wait = |timeout: Duration| {
+        let _ =
+            waitset.wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, timeout);
+        cmd_in.drain_events();
+        directive_in.drain_events();
+    };
     let period_ns = (1e9 / rate) as u64;
     let start_ns = monotonic_ns() + 200_000_000; // let subscribers settle
     let mut cmd_guard = SeqGuard::default();
@@ -151,8 +170,16 @@ fn run(args: Args) -> Result<()> {
             }
         }
 
+        let dbg0 = monotonic_ns();
         world.measure();
         publish_frame(&frame_out, &world, k, t_origin)?;
+        if std::env::var_os("TANDEM_DEBUG_TICK").is_some() && k % 50 == 0 {
+            eprintln!(
+                "tick {k}: woke {} us after tick, published {} us after",
+                dbg0.saturating_sub(tick_ns) / 1000,
+                monotonic_ns().saturating_sub(tick_ns) / 1000
+            );
+        }
         rec.frame(
             &world,
             supervisor_state,
@@ -214,11 +241,25 @@ fn run(args: Args) -> Result<()> {
             let now = monotonic_ns();
             match clock {
                 ClockMode::Realtime => {
+                    // Wake on commands until just before the tick; the
+                    // listener's timeout is coarse, the final sleep is not.
+                    const GUARD_NS: u64 = 1_000_000;
                     if now >= next_tick || rt.stopping() {
                         break;
                     }
-                    let _ = cmd_in.wait(Duration::from_nanos(next_tick - now));
-                    cmd_in.drain_events();
+                    if now + GUARD_NS >= next_tick {
+                        // The last millisecond: poll, so the tick is on time
+                        // and a command's arrival time is exact.
+                        std::hint::spin_loop();
+                        continue;
+                    }
+                    // Whole milliseconds only: the WaitSet rounds up.
+                    let ms = (next_tick - GUARD_NS - now) / 1_000_000;
+                    if ms == 0 {
+                        std::hint::spin_loop();
+                        continue;
+                    }
+                    wait(Duration::from_millis(ms));
                 }
                 ClockMode::Lockstep => {
                     let cmd_ok = cmd_guard.last_seq().is_some_and(|s| s >= k);
@@ -230,8 +271,7 @@ fn run(args: Args) -> Result<()> {
                         lockstep_misses += 1;
                         break;
                     }
-                    let _ = cmd_in.wait(Duration::from_millis(2));
-                    cmd_in.drain_events();
+                    wait(Duration::from_millis(1));
                 }
             }
         }
@@ -249,7 +289,7 @@ fn run(args: Args) -> Result<()> {
                         Vec2::zeros()
                     };
                 }
-                rec.command(&velocities, k - c.header.seq, args.command_timeout_periods);
+                rec.command(&velocities, k - c.header.seq);
                 Drive::Velocities(&velocities)
             }
             Some(c)
@@ -257,7 +297,7 @@ fn run(args: Args) -> Result<()> {
                     && k.saturating_sub(c.header.seq) < args.command_timeout_periods =>
             {
                 velocities.iter_mut().for_each(|v| *v = Vec2::zeros());
-                rec.command(&velocities, k - c.header.seq, args.command_timeout_periods);
+                rec.command(&velocities, k - c.header.seq);
                 Drive::Brake
             }
             _ => {
