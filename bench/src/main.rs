@@ -4,8 +4,13 @@
 
 use clap::{Parser, Subcommand};
 
+mod child;
+mod e2e;
+mod ipc;
+mod load;
 mod perception;
 mod prediction;
+mod report;
 
 #[derive(Parser, Debug)]
 #[command(name = "tandem-bench", about = "tandem benchmarks: Markdown tables and JSON")]
@@ -18,6 +23,15 @@ struct Cli {
 enum Command {
     /// Print payload sizes of every message layout.
     Layouts,
+    /// One hop and a 4-hop chain of the stage runtime against bare
+    /// iceoryx2, per payload and wait strategy, with receiver CPU.
+    Ipc(ipc::IpcArgs),
+    /// The whole pipeline via `tandem run` at several rates, idle and
+    /// loaded, S-MPC and baseline: e2e, per-stage hop/compute, misses, CPU.
+    E2e(e2e::E2eArgs),
+    /// Child processes of the benches (IPC peers, load spinners).
+    #[command(hide = true)]
+    Child(child::ChildArgs),
     /// Perception accuracy against its baselines, ns per update, Fig. 6/7 PNGs.
     Perception(perception::PerceptionArgs),
     /// Prediction coverage, ADE/FDE against constant velocity, particles
@@ -36,6 +50,13 @@ fn main() {
             Ok(())
         }
         Command::Perception(args) => perception::run(&args),
+        Command::Ipc(args) => child::SelfCommand::current()
+            .and_then(|cmd| ipc::run(&args, &cmd))
+            .map(|r| println!("{}", ipc::markdown(&r))),
+        Command::E2e(args) => child::SelfCommand::current()
+            .and_then(|cmd| e2e::run(&args, &cmd))
+            .map(|r| println!("{}", e2e::markdown(&r))),
+        Command::Child(args) => child::run(args),
         Command::Prediction(args) => prediction::run(&args),
     };
     if let Err(e) = result {

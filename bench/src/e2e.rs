@@ -1,0 +1,687 @@
+//! `tandem-bench e2e`: the whole pipeline (sim-driver and every stage as
+//! separate processes, started by the `tandem` launcher) on the realtime
+//! clock, at several rates, idle and under a background CPU load, for the
+//! S-MPC and the baseline configuration.
+//!
+//! Every number comes from the run's own outputs: `summary.json` (deadline
+//! misses, late/stale commands, restarts) and `stages/*.json` + `*.hlog`
+//! (percentile tables and histograms, nanoseconds). Latencies there are
+//! measured from the frame's scheduled tick (`t_origin_ns`), not from when
+//! the frame actually went out, so a late tick counts (no coordinated
+//! omission). CPU per process: the bench polls `/proc/<pid>/stat` of the
+//! launcher and all its descendants every 100 ms.
+
+use crate::child::SelfCommand;
+use crate::load::{Load, LoadReport, LoadSpec};
+use crate::report::{self, percentile_cells, CpuTracker, ProcCpu};
+use anyhow::{bail, Context, Result};
+use hdrhistogram::Histogram;
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::time::{Duration, Instant};
+use tandem_pipeline::latency::{Latency, LatencySet, PercentileTable};
+use tandem_pipeline::runtime::StageReport;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Controller {
+    /// Stochastic MPC with the supervisor.
+    Smpc,
+    /// Deterministic MPC, no supervisor (`tandem run --baseline`).
+    Baseline,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum LoadCase {
+    Idle,
+    /// With the background load of `load.rs` on every core.
+    Loaded,
+}
+
+impl Controller {
+    fn name(self) -> &'static str {
+        match self {
+            Controller::Smpc => "smpc",
+            Controller::Baseline => "baseline",
+        }
+    }
+}
+
+impl LoadCase {
+    fn name(self) -> &'static str {
+        match self {
+            LoadCase::Idle => "idle",
+            LoadCase::Loaded => "loaded",
+        }
+    }
+}
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct E2eArgs {
+    /// Pipeline rates, Hz.
+    #[arg(long, value_delimiter = ',', default_values = ["50", "100", "200"])]
+    pub rates: Vec<f64>,
+    /// Seconds per run (the issue's 10-minute figure: `--duration 600`).
+    #[arg(long, default_value_t = 20.0)]
+    pub duration: f64,
+    #[arg(long, value_enum, value_delimiter = ',', default_values = ["idle", "loaded"])]
+    pub loads: Vec<LoadCase>,
+    #[arg(long, value_enum, value_delimiter = ',', default_values = ["smpc", "baseline"])]
+    pub controllers: Vec<Controller>,
+    #[arg(long, default_value = "integrated")]
+    pub scenario: String,
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Background load processes (pinned one per core).
+    #[arg(long, default_value_t = 2)]
+    pub load_procs: usize,
+    /// Busy fraction of each load period.
+    #[arg(long, default_value_t = 0.5)]
+    pub load_duty: f64,
+    #[arg(long, default_value_t = 10.0)]
+    pub load_period_ms: f64,
+    /// The `tandem` launcher (default: beside this binary, then PATH).
+    #[arg(long)]
+    pub tandem: Option<PathBuf>,
+    /// Write the numbers as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+    /// Folder for the runs, merged HdrHistogram logs and plots.
+    #[arg(long, default_value = "bench-out/e2e")]
+    pub out: PathBuf,
+    #[arg(long)]
+    pub no_plots: bool,
+}
+
+/// One stage's hop (upstream publish → this stage's receive) and compute
+/// (receive → publish).
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct StageLatency {
+    pub stage: String,
+    pub hop_ns: PercentileTable,
+    pub compute_ns: PercentileTable,
+    /// Scheduled tick → this stage's publish (what the pipeline up to and
+    /// including this stage costs, the sim-driver's step included).
+    pub from_origin_ns: PercentileTable,
+    pub deadline_misses: u64,
+    pub budget_overruns: u64,
+    /// Inputs overwritten before the stage read them.
+    pub skipped: u64,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct E2eRun {
+    pub controller: Controller,
+    pub load: LoadCase,
+    pub rate_hz: f64,
+    pub period_us: f64,
+    pub duration_s: f64,
+    pub run_dir: PathBuf,
+    pub cycles: u64,
+    /// Sensor frame's scheduled tick → command received by the sim-driver.
+    pub e2e_ns: PercentileTable,
+    /// Period minus e2e p99.9, µs (negative: the budget is overrun).
+    pub budget_left_us: f64,
+    pub stages: Vec<StageLatency>,
+    /// Per stage, from summary.json (`sim-driver`: commands late).
+    pub deadline_misses: BTreeMap<String, u64>,
+    pub command_late: u64,
+    /// Ticks at which the robots braked on a stale command.
+    pub command_stale: u64,
+    pub restarts: BTreeMap<String, u32>,
+    pub planner_solves: u64,
+    pub cpu: Vec<ProcCpu>,
+    pub load_cpu_percent: Vec<f64>,
+    pub wall_time_s: f64,
+    pub hlog: PathBuf,
+    pub png: Option<PathBuf>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct E2eSettings {
+    pub scenario: String,
+    pub seed: u64,
+    pub duration_s: f64,
+    pub load: LoadSpec,
+    pub cpus: usize,
+    /// `/proc/loadavg` before and after (other work on the machine).
+    pub loadavg_before: String,
+    pub loadavg_after: String,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct E2eReport {
+    pub settings: E2eSettings,
+    pub runs: Vec<E2eRun>,
+}
+
+const STAGE_ORDER: [&str; 4] = ["perception", "prediction", "planner", "supervisor"];
+
+/// `tandem-bench e2e`.
+pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
+    if !(a.duration.is_finite() && a.duration > 0.0) {
+        bail!("--duration must be positive, got {}", a.duration);
+    }
+    if let Some(r) = a.rates.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
+        bail!("--rates: {r} is not a positive rate");
+    }
+    let load = LoadSpec {
+        procs: a.load_procs,
+        duty: a.load_duty,
+        period_ms: a.load_period_ms,
+    };
+    load.validate()?;
+    let tandem = match &a.tandem {
+        Some(p) => p.clone(),
+        None => tandem_pipeline::process::find_binary("tandem").context(
+            "the e2e bench runs the `tandem` launcher; build it with \
+             `cargo build --release -p tandem-sim -p tandem-stages`",
+        )?,
+    };
+    std::fs::create_dir_all(&a.out)?;
+    let out = std::fs::canonicalize(&a.out)?;
+    let loadavg_before = report::loadavg();
+    let mut runs = Vec::new();
+    let mut index = 0;
+    for &controller in &a.controllers {
+        for &case in &a.loads {
+            for &rate in &a.rates {
+                index += 1;
+                let r = one_run(a, cmd, &tandem, &out, &load, controller, case, rate, index)
+                    .with_context(|| {
+                        format!("e2e {} {} {rate} Hz", controller.name(), case.name())
+                    })?;
+                eprintln!(
+                    "e2e: {} {} {rate} Hz: e2e p50 {} µs, p99.9 {} µs, misses {:?}",
+                    controller.name(),
+                    case.name(),
+                    report::us(r.e2e_ns.p50),
+                    report::us(r.e2e_ns.p999),
+                    r.deadline_misses
+                );
+                runs.push(r);
+            }
+        }
+    }
+    let rep = E2eReport {
+        settings: E2eSettings {
+            scenario: a.scenario.clone(),
+            seed: a.seed,
+            duration_s: a.duration,
+            load,
+            cpus: crate::load::online_cpus(),
+            loadavg_before,
+            loadavg_after: report::loadavg(),
+        },
+        runs,
+    };
+    if let Some(j) = &a.json {
+        std::fs::write(j, serde_json::to_vec_pretty(&rep)?)
+            .with_context(|| format!("writing {}", j.display()))?;
+    }
+    Ok(rep)
+}
+
+#[allow(clippy::too_many_arguments)]
+fn one_run(
+    a: &E2eArgs,
+    cmd: &SelfCommand,
+    tandem: &Path,
+    out: &Path,
+    load_spec: &LoadSpec,
+    controller: Controller,
+    case: LoadCase,
+    rate: f64,
+    index: usize,
+) -> Result<E2eRun> {
+    let name = format!("{}-{}-{}hz", controller.name(), case.name(), rate);
+    let run_dir = out.join(&name);
+    // Stale stage reports of an earlier bench in the same folder would be
+    // merged into this run's numbers.
+    if run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir)
+            .with_context(|| format!("clearing {}", run_dir.display()))?;
+    }
+    let log_path = out.join(format!("{name}.log"));
+    let log = std::fs::File::create(&log_path)?;
+    let run_id = format!("be{}-{index}", std::process::id());
+    let load = match case {
+        LoadCase::Idle => None,
+        LoadCase::Loaded => {
+            let l = Load::start(cmd, load_spec, a.duration + 300.0)?;
+            // Let the spinners reach their duty cycle before the run.
+            std::thread::sleep(Duration::from_millis(300));
+            Some(l)
+        }
+    };
+    let mut args: Vec<String> = vec![
+        "run".into(),
+        "--scenario".into(),
+        a.scenario.clone(),
+        "--clock".into(),
+        "realtime".into(),
+        "--rate".into(),
+        rate.to_string(),
+        "--duration".into(),
+        a.duration.to_string(),
+        "--seed".into(),
+        a.seed.to_string(),
+        "--out".into(),
+        run_dir.display().to_string(),
+        "--run-id".into(),
+        run_id,
+        "--quiet".into(),
+        "--no-plots".into(),
+    ];
+    if controller == Controller::Baseline {
+        args.push("--baseline".into());
+    }
+    let t0 = Instant::now();
+    let mut child = std::process::Command::new(tandem)
+        .args(&args)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting {}", tandem.display()))?;
+    let mut cpu = CpuTracker::new(child.id());
+    let limit = Duration::from_secs_f64(a.duration + 120.0);
+    let mut terminated_at: Option<Instant> = None;
+    let status = loop {
+        cpu.poll();
+        if let Some(st) = child.try_wait()? {
+            break st;
+        }
+        if t0.elapsed() > limit && terminated_at.is_none() {
+            // SAFETY: signal to the launcher we started and have not reaped.
+            unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+            terminated_at = Some(Instant::now());
+        }
+        if terminated_at.is_some_and(|t| t.elapsed() > Duration::from_secs(15)) {
+            let _ = child.kill();
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let wall_time_s = t0.elapsed().as_secs_f64();
+    let load_report = load.map(Load::stop).unwrap_or_default();
+    if !status.success() || terminated_at.is_some() {
+        let tail = std::fs::read_to_string(&log_path).unwrap_or_default();
+        let tail: Vec<&str> = tail.lines().rev().take(20).collect();
+        bail!(
+            "tandem run failed ({status}{}); last lines of {}:\n{}",
+            if terminated_at.is_some() {
+                ", stopped after the time limit"
+            } else {
+                ""
+            },
+            log_path.display(),
+            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
+        );
+    }
+    collect(
+        a,
+        &run_dir,
+        &name,
+        controller,
+        case,
+        rate,
+        cpu.summary(),
+        load_report,
+        wall_time_s,
+    )
+}
+
+/// Reads one finished run's outputs into an `E2eRun`, writes its merged
+/// HdrHistogram log and percentile plot.
+#[allow(clippy::too_many_arguments)]
+fn collect(
+    a: &E2eArgs,
+    run_dir: &Path,
+    name: &str,
+    controller: Controller,
+    case: LoadCase,
+    rate: f64,
+    cpu: Vec<ProcCpu>,
+    load: LoadReport,
+    wall_time_s: f64,
+) -> Result<E2eRun> {
+    let summary: tandem_sim::launch::Summary = serde_json::from_slice(
+        &std::fs::read(run_dir.join("summary.json")).context("reading summary.json")?,
+    )
+    .context("parsing summary.json")?;
+    let stages_dir = run_dir.join("stages");
+    let mut reports: Vec<StageReport> = Vec::new();
+    let mut hlogs: Vec<(String, Histogram<u64>)> = Vec::new();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&stages_dir)
+        .with_context(|| format!("reading {}", stages_dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    files.sort();
+    for f in &files {
+        match f.extension().and_then(|x| x.to_str()) {
+            Some("json") => reports.push(
+                serde_json::from_slice(&std::fs::read(f)?)
+                    .with_context(|| format!("parsing {}", f.display()))?,
+            ),
+            Some("hlog") => hlogs.extend(
+                tandem_pipeline::latency::read_hlog(&std::fs::read(f)?)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?,
+            ),
+            _ => {}
+        }
+    }
+    let table = |r: &StageReport, n: &str| {
+        r.latency_ns
+            .iter()
+            .find(|(k, _)| k == n)
+            .map(|(_, t)| t.clone())
+    };
+    let e2e_ns = reports
+        .iter()
+        .filter(|r| r.stage == "sim-driver")
+        .filter_map(|r| table(r, "e2e"))
+        .max_by_key(|t| t.count)
+        .context("no sim-driver report with an e2e histogram")?;
+    let mut stages = Vec::new();
+    for stage in STAGE_ORDER {
+        // A restarted or swapped stage leaves several reports: keep the
+        // one that ran longest, as the launcher's summary does.
+        let Some(r) = reports
+            .iter()
+            .filter(|r| r.stage == stage)
+            .max_by_key(|r| r.stats.cycles)
+        else {
+            continue;
+        };
+        stages.push(StageLatency {
+            stage: stage.to_string(),
+            hop_ns: table(r, &format!("{stage}.hop")).unwrap_or_default(),
+            compute_ns: table(r, &format!("{stage}.compute")).unwrap_or_default(),
+            from_origin_ns: table(r, &format!("{stage}.from_origin")).unwrap_or_default(),
+            deadline_misses: summary.deadline_misses.get(stage).copied().unwrap_or(0),
+            budget_overruns: r.stats.budget_overruns,
+            skipped: r.stats.skipped,
+        });
+    }
+    // Merged log: the largest histogram of each name (the longest-running
+    // process of a stage).
+    let mut merged: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
+    for (n, h) in hlogs {
+        let keep = n == "e2e" || n.ends_with(".hop") || n.ends_with(".compute");
+        if keep && merged.get(&n).is_none_or(|m| m.len() < h.len()) {
+            merged.insert(n, h);
+        }
+    }
+    let mut set = LatencySet::new(&[]);
+    let mut ordered: Vec<String> = vec!["e2e".into()];
+    for s in STAGE_ORDER {
+        ordered.push(format!("{s}.hop"));
+        ordered.push(format!("{s}.compute"));
+    }
+    for n in &ordered {
+        if let Some(h) = merged.get(n) {
+            set.items.push(Latency {
+                name: n.clone(),
+                hist: h.clone(),
+            });
+        }
+    }
+    let hlog = a.out.join(format!("e2e-{name}.hlog"));
+    set.write_hlog(&hlog)?;
+    let png = if a.no_plots {
+        None
+    } else {
+        let p = a.out.join(format!("e2e-{name}.png"));
+        let curves: Vec<(String, &Histogram<u64>)> = set
+            .items
+            .iter()
+            .map(|l| (l.name.clone(), &l.hist))
+            .collect();
+        report::percentile_png(
+            &p,
+            &format!(
+                "{} {} {rate} Hz, {} s, from the scheduled tick",
+                controller.name(),
+                case.name(),
+                a.duration
+            ),
+            &curves,
+        )?;
+        Some(p)
+    };
+    let period_us = 1e6 / rate;
+    Ok(E2eRun {
+        controller,
+        load: case,
+        rate_hz: rate,
+        period_us,
+        duration_s: a.duration,
+        run_dir: run_dir.to_path_buf(),
+        cycles: summary.world.cycles,
+        budget_left_us: period_us - e2e_ns.p999 as f64 / 1000.0,
+        e2e_ns,
+        stages,
+        deadline_misses: summary.deadline_misses.clone(),
+        command_late: summary.world.command_late,
+        command_stale: summary.world.command_stale,
+        restarts: summary.restarts.clone(),
+        planner_solves: summary.world.planner.solves,
+        cpu,
+        load_cpu_percent: load.cpu_percent,
+        wall_time_s,
+        hlog,
+        png,
+    })
+}
+
+/// Markdown tables of `tandem-bench e2e`.
+pub fn markdown(r: &E2eReport) -> String {
+    let s = &r.settings;
+    let mut o = String::new();
+    o.push_str(&format!(
+        "### End to end, sensor frame → command (scenario `{}`, realtime clock, {} s per run, {} cores)\n\n\
+         Latencies are measured from the frame's scheduled tick (`t_origin_ns`), not from \
+         when the frame went out, so a late tick counts (no coordinated omission). Budget \
+         left = period − e2e p99.9. Loaded: {} processes, each pinned to a core, busy {:.0} % \
+         of every {} ms. Deadline misses: a stage's input deadline (1.5 periods) passed \
+         without input; `sim-driver` counts ticks whose previous command had not arrived. \
+         Load average before / after: {} / {}.\n\n",
+        s.scenario,
+        s.duration_s,
+        s.cpus,
+        s.load.procs,
+        s.load.duty * 100.0,
+        s.load.period_ms,
+        s.loadavg_before,
+        s.loadavg_after
+    ));
+    o.push_str(
+        "| controller | load | rate Hz | cycles | e2e p50 µs | p99 µs | p99.9 µs | p99.99 µs | max µs | budget left µs | deadline misses | commands late / stale |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for run in &r.runs {
+        let misses: Vec<String> = run
+            .deadline_misses
+            .iter()
+            .map(|(k, v)| format!("{k} {v}"))
+            .collect();
+        o.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {:.0} | {} | {} / {} |\n",
+            run.controller.name(),
+            run.load.name(),
+            run.rate_hz,
+            run.cycles,
+            percentile_cells(&run.e2e_ns),
+            run.budget_left_us,
+            misses.join(", "),
+            run.command_late,
+            run.command_stale
+        ));
+    }
+    o.push_str(
+        "\n### Per stage: hop (upstream publish → receive) and compute (receive → publish)\n\n\
+         `since tick`: scheduled tick → this stage's publish; for perception, minus its hop \
+         and compute, it is the sim-driver's own step before the frame goes out.\n\n\
+         | controller | load | rate Hz | stage | hop p50 µs | p99 | p99.9 | p99.99 | max | compute p50 µs | p99 | p99.9 | p99.99 | max | since tick p50 µs | p99.9 µs | misses | budget overruns |\n\
+         |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for run in &r.runs {
+        for st in &run.stages {
+            o.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+                run.controller.name(),
+                run.load.name(),
+                run.rate_hz,
+                st.stage,
+                percentile_cells(&st.hop_ns),
+                percentile_cells(&st.compute_ns),
+                report::us(st.from_origin_ns.p50),
+                report::us(st.from_origin_ns.p999),
+                st.deadline_misses,
+                st.budget_overruns
+            ));
+        }
+    }
+    o.push_str(
+        "\n### CPU per process (percent of one core over the run; /proc/<pid>/stat)\n\n\
+         | controller | load | rate Hz | sim-driver | perception | prediction | planner | supervisor | launcher | load (each) |\n\
+         |---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for run in &r.runs {
+        let of = |n: &str| {
+            run.cpu
+                .iter()
+                .find(|p| p.name == n)
+                .map(|p| format!("{:.1}", p.cpu_percent))
+                .unwrap_or_else(|| "-".into())
+        };
+        let load: Vec<String> = run
+            .load_cpu_percent
+            .iter()
+            .map(|c| format!("{c:.0}"))
+            .collect();
+        o.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+            run.controller.name(),
+            run.load.name(),
+            run.rate_hz,
+            of("sim-driver"),
+            of("tandem-perception"),
+            of("tandem-prediction"),
+            of("tandem-planner"),
+            of("tandem-supervisor"),
+            of("tandem"),
+            if load.is_empty() {
+                "-".to_string()
+            } else {
+                load.join(", ")
+            }
+        ));
+    }
+    o
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A 3 s run at 50 Hz of both controllers under load, through the real
+    /// `tandem` launcher (built beside this test binary).
+    #[test]
+    fn a_short_e2e_bench_reads_every_stage_and_its_json_has_every_table_field() {
+        let out =
+            std::env::temp_dir().join(format!("tandem-bench-e2e-test-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&out);
+        let json = out.join("e2e.json");
+        let a = E2eArgs {
+            rates: vec![50.0],
+            duration: 3.0,
+            loads: vec![LoadCase::Loaded],
+            controllers: vec![Controller::Smpc, Controller::Baseline],
+            scenario: "integrated".into(),
+            seed: 1,
+            load_procs: 2,
+            load_duty: 0.3,
+            load_period_ms: 10.0,
+            tandem: None,
+            json: Some(json.clone()),
+            out: out.clone(),
+            no_plots: false,
+        };
+        let rep = run(&a, &SelfCommand::for_tests()).unwrap();
+        assert_eq!(rep.runs.len(), 2);
+        for run in &rep.runs {
+            // 3 s at 50 Hz: about 150 frames, each with a command.
+            assert!(run.cycles >= 100, "{}", run.cycles);
+            assert!(run.e2e_ns.count >= 50, "{:?}", run.e2e_ns);
+            assert!(report::monotonic(&run.e2e_ns));
+            let want: &[&str] = match run.controller {
+                Controller::Smpc => &STAGE_ORDER,
+                Controller::Baseline => &["perception", "prediction", "planner"],
+            };
+            let got: Vec<&str> = run.stages.iter().map(|s| s.stage.as_str()).collect();
+            assert_eq!(got, want);
+            for st in &run.stages {
+                assert!(st.compute_ns.count > 0, "{st:?}");
+                assert!(report::monotonic(&st.compute_ns) && report::monotonic(&st.hop_ns));
+            }
+            for exe in [
+                "sim-driver",
+                "tandem-perception",
+                "tandem-planner",
+                "tandem",
+            ] {
+                let p = run.cpu.iter().find(|p| p.name == exe);
+                assert!(p.is_some_and(|p| p.cpu_s >= 0.0), "{exe}: {:?}", run.cpu);
+            }
+            assert!(run.cpu.iter().any(|p| p.cpu_s > 0.0));
+            assert_eq!(run.load_cpu_percent.len(), 2);
+            assert!(run.load_cpu_percent.iter().all(|&c| c > 0.0));
+            let back =
+                tandem_pipeline::latency::read_hlog(&std::fs::read(&run.hlog).unwrap()).unwrap();
+            assert_eq!(back[0].0, "e2e");
+            assert_eq!(back[0].1.len(), run.e2e_ns.count);
+            assert!(std::fs::metadata(run.png.as_ref().unwrap()).unwrap().len() > 1000);
+        }
+        let table = markdown(&rep);
+        assert!(table.contains("| smpc | loaded | 50 |"), "{table}");
+        assert!(table.contains("| baseline | loaded | 50 |"), "{table}");
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        for run in v["runs"].as_array().unwrap() {
+            for key in [
+                "rate_hz",
+                "period_us",
+                "cycles",
+                "budget_left_us",
+                "command_late",
+                "command_stale",
+            ] {
+                assert!(run[key].is_number(), "{key}");
+            }
+            assert!(run["controller"].is_string() && run["load"].is_string());
+            for key in ["count", "p50", "p99", "p999", "p9999", "max"] {
+                assert!(run["e2e_ns"][key].is_u64(), "{key}");
+            }
+            assert!(run["deadline_misses"]["sim-driver"].is_u64());
+            for st in run["stages"].as_array().unwrap() {
+                assert!(st["stage"].is_string());
+                for t in ["hop_ns", "compute_ns", "from_origin_ns"] {
+                    for key in ["p50", "p99", "p999", "p9999", "max"] {
+                        assert!(st[t][key].is_u64(), "{t}.{key}");
+                    }
+                }
+                assert!(st["deadline_misses"].is_u64() && st["budget_overruns"].is_u64());
+            }
+            for p in run["cpu"].as_array().unwrap() {
+                assert!(p["name"].is_string() && p["cpu_percent"].is_number());
+            }
+        }
+        let parsed: E2eReport = serde_json::from_value(v).unwrap();
+        assert_eq!(parsed.runs.len(), 2);
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+}
