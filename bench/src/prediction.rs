@@ -131,7 +131,8 @@ pub fn run(args: &PredictionArgs) -> Result<()> {
         &turn_cv,
     ));
     if let Some(path) = &args.tracks {
-        let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
+        let text =
+            std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
         // obsmat: 10 frames (0.4 s) between observations; resampled to the
         // 50 Hz fix rate; walks of at least warm-up + horizon + 1 s.
         let tracks = walks::tracks_from_obsmat(&text, 10.0, 0.4, walks::WALK_DT_S, 4.0)?;
@@ -143,7 +144,10 @@ pub fn run(args: &PredictionArgs) -> Result<()> {
             ours.merge(&o);
             cv.merge(&c);
         }
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let name = path
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
         rows.push(row(format!("recorded: {name}"), tracks.len(), &ours, &cv));
     }
 
@@ -152,7 +156,8 @@ pub fn run(args: &PredictionArgs) -> Result<()> {
         .map(|&m| time_forecasts(m, if args.quick { 20 } else { 200 }))
         .collect::<Result<Vec<_>>>()?;
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let png = args.out.join("prediction_tube.png");
     tube_plot(&png, args.seed).context("writing the tube plot")?;
     let report = Report {
@@ -302,7 +307,9 @@ fn tube_plot(path: &Path, seed: u64) -> Result<()> {
         a.normalize().dot(&b.normalize())
     };
     let last = walk.truth.len().saturating_sub(steps_ahead + 1);
-    let at = (warm..last).min_by(|&a, &b| turn(a).total_cmp(&turn(b))).unwrap_or(warm);
+    let at = (warm..last)
+        .min_by(|&a, &b| turn(a).total_cmp(&turn(b)))
+        .unwrap_or(warm);
     let mut pred = Predictor::new(cfg.clone(), walk.map.clone(), seed)?;
     for (i, fix) in walk.fixes.iter().take(at + 1).enumerate() {
         pred.update(i as f64 * walk.dt_s, fix);
@@ -329,11 +336,15 @@ fn draw_tube(
 ) -> Result<()> {
     let (w, hgt) = (map.max[0] - map.min[0], map.max[1] - map.min[1]);
     let px = 900.0 / w.max(hgt);
-    let root = BitMapBackend::new(path, ((w * px) as u32 + 120, (hgt * px) as u32 + 110)).into_drawing_area();
+    let root = BitMapBackend::new(path, ((w * px) as u32 + 120, (hgt * px) as u32 + 110))
+        .into_drawing_area();
     root.fill(&WHITE)?;
     let mut c = ChartBuilder::on(&root)
         .caption(
-            format!("forecast tube (M = {m}, H = {h}, dt = 0.1 s) at t = {:.1} s", at as f64 * walk.dt_s),
+            format!(
+                "forecast tube (M = {m}, H = {h}, dt = 0.1 s) at t = {:.1} s",
+                at as f64 * walk.dt_s
+            ),
             ("sans-serif", 20),
         )
         .margin(10)
@@ -342,12 +353,20 @@ fn draw_tube(
         .build_cartesian_2d(map.min[0]..map.max[0], map.min[1]..map.max[1])?;
     c.configure_mesh().x_desc("x (m)").y_desc("y (m)").draw()?;
     let grey = RGBColor(120, 120, 120);
-    c.draw_series(map.obstacles.iter().map(|s| Polygon::new(outline(s), grey.filled())))?
-        .label("obstacles")
-        .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], grey.filled()));
+    c.draw_series(
+        map.obstacles
+            .iter()
+            .map(|s| Polygon::new(outline(s), grey.filled())),
+    )?
+    .label("obstacles")
+    .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 12, y + 5)], grey.filled()));
     for k in 0..h {
         let f = k as f64 / (h - 1).max(1) as f64;
-        let color = RGBColor((40.0 + 200.0 * f) as u8, (90.0 * (1.0 - f)) as u8, (230.0 * (1.0 - f) + 20.0) as u8);
+        let color = RGBColor(
+            (40.0 + 200.0 * f) as u8,
+            (90.0 * (1.0 - f)) as u8,
+            (230.0 * (1.0 - f) + 20.0) as u8,
+        );
         c.draw_series(
             tube[k * m..(k + 1) * m]
                 .iter()
@@ -377,7 +396,10 @@ fn draw_tube(
     ))?
     .label("forecast mean (particles: blue = 0.1 s ... red = 2 s)")
     .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], orange.stroke_width(3)));
-    c.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    c.configure_series_labels()
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }
