@@ -155,7 +155,10 @@ impl DenseQp {
             let b = qp.rhs(r);
             self.b[r] = b;
             rhs_inf = rhs_inf.max(b.abs());
-            self.s[r] = b.max(0.1);
+            // Slack starts at the row's own slack (floored): rows far from
+            // active start near their answer, and the floor of 0.01 (m or
+            // m/s) cost fewer iterations than 0.1 or 0.5 in closed loop.
+            self.s[r] = b.max(0.01);
             self.z[r] = 1.0;
         }
         let g_inf = qp.gradient.iter().fold(0.0f64, |a, &g| a.max(g.abs()));

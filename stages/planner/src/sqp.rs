@@ -11,6 +11,11 @@ use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::Vec2;
 
+/// Relative merit decrease counted as no progress, and how many such
+/// iterations in a row end the SQP.
+const STALL_TOL: f64 = 1e-9;
+const STALL_ITERATIONS: usize = 3;
+
 /// QP re-solves per SQP iteration when the step violates pruned facets.
 const MAX_SCREENING_ROUNDS: usize = 3;
 
@@ -132,6 +137,7 @@ impl Sqp {
         let mut have_lambda = false;
         let mut nu = 0.0f64;
         let mut converged = false;
+        let mut stalls = 0;
 
         let mut it = 0;
         while it < s.max_iterations + 1 {
@@ -188,9 +194,21 @@ impl Sqp {
                 <= s.predicted_reduction_tol * self.lin.terms.total.abs().max(1.0);
             let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
             nu = update_penalty(nu, lambda_inf);
-            self.take_step(prob, tube, nu);
+            let (phi0, phi1) = self.take_step(prob, tube, nu);
+            // Stagnation while infeasible (a pinned formation sliding along
+            // an obstacle: the Gauss–Newton model misses the constraint's
+            // curvature and the iterates creep): stop early and let the
+            // fallback decide.
+            stalls = if !feasible && phi0 - phi1 <= STALL_TOL * phi0.abs().max(1.0) {
+                stalls + 1
+            } else {
+                0
+            };
             if feasible && (step_inf <= s.step_tol || flat) {
                 converged = true;
+                break;
+            }
+            if stalls >= STALL_ITERATIONS {
                 break;
             }
         }
@@ -213,7 +231,7 @@ impl Sqp {
                 st.sqp_iterations += 1;
                 let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
                 nu = update_penalty(nu, lambda_inf);
-                self.take_step(prob, tube, nu);
+                let _ = self.take_step(prob, tube, nu);
             } else {
                 st.failure = Some(Failure::QpFailed);
             }
@@ -354,8 +372,9 @@ impl Sqp {
         }
     }
 
-    /// l1-merit backtracking along `delta`; updates `u`.
-    fn take_step(&mut self, prob: &Problem, tube: Tube<'_>, nu: f64) {
+    /// l1-merit backtracking along `delta`; updates `u`. Returns the merit
+    /// before and after.
+    fn take_step(&mut self, prob: &Problem, tube: Tube<'_>, nu: f64) -> (f64, f64) {
         let l1 = self.lin.l1_violation();
         let phi0 = self.lin.terms.total + nu * l1;
         let gd: f64 = self
@@ -381,5 +400,6 @@ impl Sqp {
         for j in 0..self.u.len() {
             self.u[j] += alpha * self.delta[j];
         }
+        (phi0, step.merit)
     }
 }
