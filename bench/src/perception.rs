@@ -112,7 +112,13 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
                         ..Score::default()
                     };
                     for (k, frames) in route_frames.iter().enumerate() {
-                        let s = walks::evaluate(frames, cfg.clone(), &model, args.seed * 100 + k as u64, None);
+                        let s = walks::evaluate(
+                            frames,
+                            cfg.clone(),
+                            &model,
+                            args.seed * 100 + k as u64,
+                            None,
+                        );
                         total.absorb(&s);
                     }
                     rows.push(Row {
@@ -135,11 +141,20 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
 
     let timing = [2usize, 4]
         .iter()
-        .map(|&n| time_updates(&walks_by_team[n - 2].1[0], n, if args.quick { 1 } else { 10 }, args.seed))
+        .map(|&n| {
+            time_updates(
+                &walks_by_team[n - 2].1[0],
+                n,
+                if args.quick { 1 } else { 10 },
+                args.seed,
+            )
+        })
         .collect();
 
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let plots = write_plots(&args.out, &walks_by_team[0].1[0], args.seed).context("writing plots")?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let two = &walks_by_team[0].1;
+    let plots = write_plots(&args.out, &two[1], &two[0], args.seed).context("writing plots")?;
 
     let report = Report {
         routes,
@@ -209,7 +224,11 @@ fn method_name(m: Method) -> &'static str {
 }
 
 fn print_markdown(r: &Report) {
-    let routes: Vec<String> = r.routes.iter().map(|(n, s)| format!("{n} ({s:.0} s)")).collect();
+    let routes: Vec<String> = r
+        .routes
+        .iter()
+        .map(|(n, s)| format!("{n} ({s:.0} s)"))
+        .collect();
     println!(
         "Perception over {} at 50 Hz, person 1.0 m/s; NLOS: each range +{} m with probability p.\n",
         routes.join(", "),
@@ -235,7 +254,10 @@ fn print_markdown(r: &Report) {
     }
     println!("\n| robots | updates | mean (ns) | p50 (ns) | p99 (ns) |\n|---|---|---|---|---|");
     for t in &r.timing {
-        println!("| {} | {} | {:.0} | {} | {} |", t.robots, t.updates, t.mean_ns, t.p50_ns, t.p99_ns);
+        println!(
+            "| {} | {} | {:.0} | {} | {} |",
+            t.robots, t.updates, t.mean_ns, t.p50_ns, t.p99_ns
+        );
     }
     println!();
     for p in &r.plots {
@@ -244,22 +266,41 @@ fn print_markdown(r: &Report) {
 }
 
 /// Fig. 6 (error over time, chosen vs rejected candidate, failures of the
-/// baseline) and Fig. 7 (paths and ghosts) for two robots at σ = 0.05 m on
-/// the `perception` route.
-fn write_plots(dir: &Path, frames: &[Frame], seed: u64) -> Result<Vec<PathBuf>> {
+/// baseline) on the sharp-turn route, which passes the robots' line, and
+/// Fig. 7 (paths and ghosts) on the `perception` route; two robots,
+/// σ = 0.05 m.
+fn write_plots(
+    dir: &Path,
+    fig6_frames: &[Frame],
+    fig7_frames: &[Frame],
+    seed: u64,
+) -> Result<Vec<PathBuf>> {
     let model = RangeModel::clean(0.05);
-    let mut ours = Vec::new();
-    let mut base = Vec::new();
-    walks::evaluate(frames, Config::default(), &model, seed, Some(&mut ours));
-    let cfg = Config {
+    let base_cfg = Config {
         method: Method::CircleIntersection,
         ..Config::default()
     };
-    walks::evaluate(frames, cfg, &model, seed, Some(&mut base));
+    let (mut ours, mut base) = (Vec::new(), Vec::new());
+    walks::evaluate(
+        fig6_frames,
+        Config::default(),
+        &model,
+        seed,
+        Some(&mut ours),
+    );
+    walks::evaluate(fig6_frames, base_cfg, &model, seed, Some(&mut base));
     let fig6 = dir.join("fig6_perception_error.png");
     fig6_plot(&fig6, &ours, &base)?;
+    let mut ours = Vec::new();
+    walks::evaluate(
+        fig7_frames,
+        Config::default(),
+        &model,
+        seed,
+        Some(&mut ours),
+    );
     let fig7 = dir.join("fig7_perception_paths.png");
-    fig7_plot(&fig7, frames, &ours)?;
+    fig7_plot(&fig7, fig7_frames, &ours)?;
     Ok(vec![fig6, fig7])
 }
 
@@ -269,15 +310,24 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
     let panels = root.split_evenly((3, 1));
     let t_max = ours.last().map_or(1.0, |r| r.t);
 
-    let err: Vec<(f64, f64)> = ours.iter().map(|r| (r.t, (r.estimate - r.truth).norm())).collect();
+    let err: Vec<(f64, f64)> = ours
+        .iter()
+        .map(|r| (r.t, (r.estimate - r.truth).norm()))
+        .collect();
     let e_max = err.iter().map(|p| p.1).fold(0.05, f64::max);
     let mut c = ChartBuilder::on(&panels[0])
-        .caption("(a) estimation error, ours", ("sans-serif", 20))
+        .caption(
+            "(a) estimation error, ours (sharp-turn walk, 2 robots, σ = 0.05 m)",
+            ("sans-serif", 20),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(0.0..t_max, 0.0..e_max * 1.05)?;
-    c.configure_mesh().x_desc("t (s)").y_desc("error (m)").draw()?;
+    c.configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("error (m)")
+        .draw()?;
     c.draw_series(LineSeries::new(err, &BLUE))?;
 
     let chosen: Vec<(f64, f64)> = ours
@@ -289,21 +339,39 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
         .iter()
         .filter_map(|r| r.rejected.map(|p| (r.t, (p - r.truth).norm())))
         .collect();
-    let d_max = rejected.iter().chain(&chosen).map(|p| p.1).fold(0.1, f64::max);
+    let d_max = rejected
+        .iter()
+        .chain(&chosen)
+        .map(|p| p.1)
+        .fold(0.1, f64::max);
     let mut c = ChartBuilder::on(&panels[1])
-        .caption("(b) distance to truth: chosen vs rejected candidate", ("sans-serif", 20))
+        .caption(
+            "(b) distance to truth: chosen vs rejected candidate",
+            ("sans-serif", 20),
+        )
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(0.0..t_max, 0.0..d_max * 1.05)?;
-    c.configure_mesh().x_desc("t (s)").y_desc("distance (m)").draw()?;
-    c.draw_series(rejected.iter().map(|&p| Circle::new(p, 1, RGBColor(150, 150, 150).filled())))?
-        .label("rejected")
-        .legend(|(x, y)| Circle::new((x, y), 3, RGBColor(150, 150, 150).filled()));
+    c.configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("distance (m)")
+        .draw()?;
+    c.draw_series(
+        rejected
+            .iter()
+            .map(|&p| Circle::new(p, 1, RGBColor(150, 150, 150).filled())),
+    )?
+    .label("rejected")
+    .legend(|(x, y)| Circle::new((x, y), 3, RGBColor(150, 150, 150).filled()));
     c.draw_series(chosen.iter().map(|&p| Circle::new(p, 1, GREEN.filled())))?
         .label("chosen")
         .legend(|(x, y)| Circle::new((x, y), 3, GREEN.filled()));
-    c.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    c.configure_series_labels()
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()?;
 
     let cumulative = |rs: &[StepRecord]| -> Vec<(f64, f64)> {
         let mut n = 0.0;
@@ -317,28 +385,42 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
             .collect()
     };
     let (co, cb) = (cumulative(ours), cumulative(base));
-    let f_max = cb.last().map_or(1.0, |p| p.1).max(co.last().map_or(1.0, |p| p.1)).max(1.0);
+    let f_max = cb
+        .last()
+        .map_or(1.0, |p| p.1)
+        .max(co.last().map_or(1.0, |p| p.1))
+        .max(1.0);
     let mut c = ChartBuilder::on(&panels[2])
         .caption("(c) cumulative localisation failures", ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(30)
         .y_label_area_size(50)
         .build_cartesian_2d(0.0..t_max, 0.0..f_max * 1.1)?;
-    c.configure_mesh().x_desc("t (s)").y_desc("failures").draw()?;
+    c.configure_mesh()
+        .x_desc("t (s)")
+        .y_desc("failures")
+        .draw()?;
     c.draw_series(LineSeries::new(cb, &RED))?
         .label("circle intersection")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], RED));
     c.draw_series(LineSeries::new(co, &BLUE))?
         .label("ours")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE));
-    c.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    c.configure_series_labels()
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }
 
 fn fig7_plot(path: &Path, frames: &[Frame], ours: &[StepRecord]) -> Result<()> {
     let pts = frames.iter().flat_map(|f| [f.truth, f.p_mid]);
-    let (mut lo, mut hi) = ((f64::INFINITY, f64::INFINITY), (f64::NEG_INFINITY, f64::NEG_INFINITY));
+    let (mut lo, mut hi) = (
+        (f64::INFINITY, f64::INFINITY),
+        (f64::NEG_INFINITY, f64::NEG_INFINITY),
+    );
     for p in pts {
         lo = (lo.0.min(p.x), lo.1.min(p.y));
         hi = (hi.0.max(p.x), hi.1.max(p.y));
@@ -347,7 +429,10 @@ fn fig7_plot(path: &Path, frames: &[Frame], ours: &[StepRecord]) -> Result<()> {
     let root = BitMapBackend::new(path, (1200, 1000)).into_drawing_area();
     root.fill(&WHITE)?;
     let mut c = ChartBuilder::on(&root)
-        .caption("true path, estimate and rejected ghost candidates (2 robots, σ = 0.05 m)", ("sans-serif", 22))
+        .caption(
+            "true path, estimate and rejected ghost candidates (2 robots, σ = 0.05 m)",
+            ("sans-serif", 22),
+        )
         .margin(15)
         .x_label_area_size(35)
         .y_label_area_size(45)
@@ -363,17 +448,30 @@ fn fig7_plot(path: &Path, frames: &[Frame], ours: &[StepRecord]) -> Result<()> {
     .label("rejected (ghost) candidates")
     .legend(move |(x, y)| Circle::new((x, y), 3, grey.filled()));
     let cyan = RGBColor(0, 170, 200);
-    c.draw_series(LineSeries::new(frames.iter().map(|f| (f.truth.x, f.truth.y)), cyan.stroke_width(3)))?
-        .label("ground truth")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], cyan.stroke_width(3)));
+    c.draw_series(LineSeries::new(
+        frames.iter().map(|f| (f.truth.x, f.truth.y)),
+        cyan.stroke_width(3),
+    ))?
+    .label("ground truth")
+    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], cyan.stroke_width(3)));
     let orange = RGBColor(240, 140, 0);
-    c.draw_series(LineSeries::new(ours.iter().map(|r| (r.estimate.x, r.estimate.y)), orange.stroke_width(2)))?
-        .label("estimate")
-        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], orange.stroke_width(2)));
-    c.draw_series(LineSeries::new(frames.iter().map(|f| (f.p_mid.x, f.p_mid.y)), &BLACK))?
-        .label("team midpoint")
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    c.configure_series_labels().background_style(WHITE).border_style(BLACK).draw()?;
+    c.draw_series(LineSeries::new(
+        ours.iter().map(|r| (r.estimate.x, r.estimate.y)),
+        orange.stroke_width(2),
+    ))?
+    .label("estimate")
+    .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], orange.stroke_width(2)));
+    c.draw_series(LineSeries::new(
+        frames.iter().map(|f| (f.p_mid.x, f.p_mid.y)),
+        &BLACK,
+    ))?
+    .label("team midpoint")
+    .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    c.configure_series_labels()
+        .label_font(("sans-serif", 16))
+        .background_style(WHITE)
+        .border_style(BLACK)
+        .draw()?;
     root.present()?;
     Ok(())
 }

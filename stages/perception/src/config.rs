@@ -59,6 +59,11 @@ pub struct Config {
     /// A second multilateration solution is kept as a candidate only if its
     /// χ² exceeds the best one by less than this.
     pub ghost_chi2_margin: f64,
+    /// With a merged candidate (no side information), a prediction that
+    /// drifted behind the robots' line by more than this many of its own
+    /// standard deviations across the line is mirrored to the `v_front`
+    /// side; 0 disables.
+    pub front_side_sigmas: f64,
     /// With two robots, a track that stays behind the robots' line (against
     /// `v_front`) while its mirror candidate is in front for longer than
     /// this is re-initialised with eq. (1), seconds; 0 disables it.
@@ -85,6 +90,7 @@ impl Default for Config {
             residual_threshold: 4.0,
             ghost_chi2_margin: 16.0,
             innovation_gate_chi2: 16.0,
+            front_side_sigmas: 1.0,
             behind_to_reinit_s: 1.0,
             min_baseline_m: 0.05,
             merge_separation_sigmas: 4.0,
@@ -126,7 +132,8 @@ impl Config {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 4] = [
+        let non_negative: [(&'static str, f64); 5] = [
+            ("front_side_sigmas", self.front_side_sigmas),
             ("behind_to_reinit_s", self.behind_to_reinit_s),
             ("dz_m", self.dz_m),
             ("min_baseline_m", self.min_baseline_m),

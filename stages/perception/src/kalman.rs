@@ -107,6 +107,19 @@ impl ConstantVelocityKf {
         true
     }
 
+    /// Mirrors the state about the line through `a` along the unit `u`
+    /// (position, velocity and covariance).
+    pub fn reflect(&mut self, a: Vec2, u: Vec2) {
+        let s = u * u.transpose() * 2.0 - Mat2::identity();
+        let p = s * (self.position() - a) + a;
+        let v = s * self.velocity();
+        self.x = Vector4::new(p.x, p.y, v.x, v.y);
+        let mut t = Matrix4::zeros();
+        t.fixed_view_mut::<2, 2>(0, 0).copy_from(&s);
+        t.fixed_view_mut::<2, 2>(2, 2).copy_from(&s);
+        self.p = t * self.p * t.transpose();
+    }
+
     /// Stops the constant-velocity extrapolation (used once `Lost`).
     pub fn freeze_velocity(&mut self) {
         self.x[2] = 0.0;

@@ -440,7 +440,24 @@ impl Perception {
                     // robots' line (its mirror image is itself): update only
                     // along the line and let the prediction carry the person
                     // across it.
-                    Some(u) => self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)]),
+                    Some(u) => {
+                        // Every measurement of this kind is its own mirror
+                        // image, so the side comes from the prior that the
+                        // person is on the `v_front` side (eq. 1's premise):
+                        // a prediction that drifted behind the line is
+                        // mirrored to the front.
+                        let n = Vec2::new(-u.y, u.x);
+                        let across = n.dot(&(self.kf.position() - z)) * n.dot(&v_front).signum();
+                        let std = (n.transpose() * self.kf.position_covariance() * n)[(0, 0)]
+                            .max(0.0)
+                            .sqrt();
+                        if self.cfg.front_side_sigmas > 0.0
+                            && across < -self.cfg.front_side_sigmas * std
+                        {
+                            self.kf.reflect(z, u);
+                        }
+                        self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)])
+                    }
                     None => self.kf.update(z, &r),
                 };
             } else {
@@ -841,6 +858,10 @@ impl Perception {
         };
         let gap = left.candidate - right.candidate;
         let nrm = Vec2::new(-e.y, e.x);
+        // The spread across the line at the prediction decides: measured
+        // at the candidate instead, the walks gave 10-100 times more ghost
+        // picks (a noisy candidate far off the line looks separable while
+        // the person is on it).
         let across_std = (nrm.transpose() * r_left * nrm)[(0, 0)].max(0.0).sqrt();
         if gap.norm() >= self.cfg.merge_separation_sigmas * across_std {
             c.push(left.candidate, r_left);

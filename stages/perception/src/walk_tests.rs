@@ -52,7 +52,7 @@ fn near_the_robots_line_ours_has_no_failures_or_ghost_picks_and_the_baselines_do
     }
     // Seen: sharp turns, 102 m, person to 0.37 m behind the robots' line:
     // ours 0 / 0 / 0.099 m; circle 217 failures, 85 ghosts, 0.248 m;
-    // velocity-only 10 ghosts, 0.161 m; front-vector-only 0 ghosts. U-turns,
+    // velocity-only 5 ghosts, 0.122 m; front-vector-only 0 ghosts. U-turns,
     // 93 m: ours 0 / 0 / 0.094 m; circle 84 failures, 0.120 m.
     assert!(walked > 190.0, "walked {walked} m");
     assert!(min_line < 0.0, "the walks must cross the robots' line");

@@ -223,8 +223,10 @@ pub struct Score {
     pub sq_err: f64,
     pub sq_raw_err: f64,
     pub n_raw: usize,
-    /// Sum over the steps with a candidate of the squared bound at the truth.
+    /// Over the steps with a candidate and a bound under 10σ at the truth:
+    /// squared bound, and their count (`sq_raw_err` is summed over the same).
     pub sq_crb: f64,
+    pub n_crb: usize,
     pub max_err: f64,
     /// Smallest signed distance of the person from the robots' line
     /// (positive in front).
@@ -249,7 +251,7 @@ impl Score {
 
     /// RMSE of the unsmoothed candidate over the RMS snapshot bound.
     pub fn raw_over_crb(&self) -> f64 {
-        if self.n_raw == 0 {
+        if self.n_crb == 0 {
             return f64::NAN;
         }
         (self.sq_raw_err / self.sq_crb).sqrt()
@@ -264,6 +266,7 @@ impl Score {
         self.sq_raw_err += o.sq_raw_err;
         self.n_raw += o.n_raw;
         self.sq_crb += o.sq_crb;
+        self.n_crb += o.n_crb;
         self.max_err = self.max_err.max(o.max_err);
         self.min_line_dist = self.min_line_dist.min(o.min_line_dist);
         self.errors.extend_from_slice(&o.errors);
@@ -271,7 +274,8 @@ impl Score {
 }
 
 /// Runs a [`Perception`] with `cfg` over `frames` under `model`; fills
-/// `records` when given.
+/// `records` when given. Test and bench tooling: panics on an invalid
+/// `cfg` or a non-positive σ.
 pub fn evaluate(
     frames: &[Frame],
     cfg: Config,
@@ -326,9 +330,15 @@ pub fn evaluate(
                     model.dz_m,
                 );
                 rec.crb_m = crb;
-                s.sq_raw_err += (raw - f.truth).norm_squared();
-                s.sq_crb += crb * crb;
                 s.n_raw += 1;
+                // The ratio is taken where the geometry is well conditioned
+                // (bound under 10σ): near the robots' line the bound runs to
+                // metres and would swamp the ratio.
+                if crb <= 10.0 * model.sigma_m {
+                    s.sq_raw_err += (raw - f.truth).norm_squared();
+                    s.sq_crb += crb * crb;
+                    s.n_crb += 1;
+                }
                 if e.n_candidates == 2 {
                     let other = e.candidates[1 - i];
                     rec.rejected = Some(other);
