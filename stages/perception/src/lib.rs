@@ -451,7 +451,10 @@ impl Perception {
                         let std = (n.transpose() * self.kf.position_covariance() * n)[(0, 0)]
                             .max(0.0)
                             .sqrt();
-                        if self.cfg.front_side_sigmas > 0.0
+                        // Only for a two-robot team: a pair left by the
+                        // residual test need not be the bar across `v_front`.
+                        if self.obs.len() == 2
+                            && self.cfg.front_side_sigmas > 0.0
                             && across < -self.cfg.front_side_sigmas * std
                         {
                             self.kf.reflect(z, u);

@@ -124,3 +124,37 @@ fn four_robots_beat_two_and_shrug_off_an_nlos_anchor() {
     assert!(clean.rmse() < two.rmse());
     assert!(nlos.rmse() < 1.5 * clean.rmse());
 }
+
+#[test]
+fn three_and_four_robots_have_no_failures_or_ghost_picks_up_to_sigma_0_2() {
+    // The mirror ambiguity of a pair must not leak into larger teams (a
+    // fall-back pair after a rejected range is not the bar, so the
+    // two-robot side rules must stay off). Seen: 0 and 0 in every case.
+    for n in [3usize, 4] {
+        for (k, (_, start, wps)) in routes().into_iter().enumerate() {
+            let frames = walk(start, &wps, 1.0, n, 0.6);
+            for sigma in [0.05, 0.1, 0.2] {
+                let cfg = Config {
+                    sigma_m: sigma,
+                    ..Config::default()
+                };
+                let model = RangeModel {
+                    nlos_p: 0.1,
+                    nlos_bias_m: 0.3,
+                    ..RangeModel::clean(sigma)
+                };
+                let s = evaluate(&frames, cfg, &model, 100 + k as u64, None);
+                assert_eq!(
+                    (s.failures, s.ghost_picks),
+                    (0, 0),
+                    "{n} robots, route {k}, sigma {sigma}"
+                );
+                assert!(
+                    s.max_err < 1.5,
+                    "{n} robots, route {k}, sigma {sigma}: max {}",
+                    s.max_err
+                );
+            }
+        }
+    }
+}
