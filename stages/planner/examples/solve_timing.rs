@@ -3,7 +3,7 @@
 //! planner runs at 50 Hz on one core. Prints solve-time percentiles,
 //! iterations, converged and fallback fractions.
 //!
-//! `cargo run --release -p tandem-planner --example solve_timing -- [M] [OBSTACLES] [CYCLES]`
+//! `cargo run --release -p tandem-planner --example solve_timing -- [M] [OBSTACLES] [CYCLES] [H] [ROBOTS]`
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -30,7 +30,8 @@ fn main() {
     let m = *args.first().unwrap_or(&256);
     let n_obs = *args.get(1).unwrap_or(&8);
     let cycles = *args.get(2).unwrap_or(&3000);
-    let h = 20;
+    let h = *args.get(3).unwrap_or(&20);
+    let n_robots = *args.get(4).unwrap_or(&2);
     let rate_dt = 0.02;
     let mut times = Vec::new();
     let mut cpu = Vec::new();
@@ -53,7 +54,7 @@ fn main() {
         if let Some(t) = std::env::var("KKT").ok().and_then(|v| v.parse().ok()) {
             cfg.tolerances.kkt = t;
         }
-        let mut planner = Planner::new(cfg, 2, h).unwrap();
+        let mut planner = Planner::new(cfg, n_robots, h).unwrap();
         let map = Map::open([-5.0, -6.0], [60.0, 6.0]);
         let mut obstacles: Vec<Obstacle> = (0..n_obs)
             .map(|j| {
@@ -81,8 +82,10 @@ fn main() {
                 }
             })
             .collect();
-        let mut pos = vec![Vec2::new(0.0, -0.6), Vec2::new(0.0, 0.6)];
-        let mut u_prev = vec![Vec2::zeros(); 2];
+        let mut pos: Vec<Vec2> = (0..n_robots)
+            .map(|i| Vec2::new(0.0, -0.6 + 1.2 * i as f64 / (n_robots - 1).max(1) as f64))
+            .collect();
+        let mut u_prev = vec![Vec2::zeros(); n_robots];
         let mut human = Vec2::new(1.6, 0.0);
         let mut tube = vec![[0f32; 2]; h * m];
         let mut mean = vec![[0f32; 2]; h];
@@ -161,10 +164,10 @@ fn main() {
     cpu.sort_unstable();
     let pct = |p: f64| times[((times.len() as f64 * p) as usize).min(times.len() - 1)];
     let cpct = |p: f64| cpu[((cpu.len() as f64 * p) as usize).min(cpu.len() - 1)];
-    println!("| M | obstacles | solves | wall p50 / p90 / p99 / max µs | CPU p50 / p90 / p99 / max µs | converged | fallback | failure | SQP it | QP it |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
+    println!("| M | obstacles | H | robots | solves | wall p50 / p90 / p99 / max µs | CPU p50 / p90 / p99 / max µs | converged | fallback | failure | SQP it | QP it |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     println!(
-        "| {m} | {n_obs} | {n} | {} / {} / {} / {} | {} / {} / {} / {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} |",
+        "| {m} | {n_obs} | {h} | {n_robots} | {n} | {} / {} / {} / {} | {} / {} / {} / {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} |",
         pct(0.5),
         pct(0.9),
         pct(0.99),

@@ -210,7 +210,7 @@ impl Linearisation {
     pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
         let n = 2 * n_robots * horizon;
         let q = 2 * n_robots;
-        let row_cap = (obstacle_capacity + 1) * horizon;
+        let row_cap = (PARTS * obstacle_capacity + 1) * horizon;
         Self {
             n_robots,
             horizon,

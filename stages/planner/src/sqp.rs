@@ -62,7 +62,7 @@ pub struct Sqp {
 impl Sqp {
     pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
         let n = 2 * n_robots * horizon;
-        let m_cap = 2 * sides * n_robots * horizon + (obstacle_capacity + 1) * horizon;
+        let m_cap = 2 * sides * n_robots * horizon + (3 * obstacle_capacity + 1) * horizon;
         Self {
             lin: Linearisation::new(n_robots, horizon, obstacle_capacity, sides),
             qp: DenseQp::new(n_robots, horizon, m_cap),

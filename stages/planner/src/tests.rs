@@ -690,3 +690,95 @@ fn baseline_keeps_the_hard_distance_from_the_constant_velocity_prediction() {
         );
     }
 }
+
+/// Counts heap allocations made by the current thread (tests run in
+/// parallel threads, so a global count would see the others).
+mod alloc_count {
+    use std::alloc::{GlobalAlloc, Layout, System};
+    use std::cell::Cell;
+
+    thread_local! {
+        pub static COUNT: Cell<u64> = const { Cell::new(0) };
+    }
+
+    pub struct Counting;
+
+    unsafe impl GlobalAlloc for Counting {
+        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: forwarded unchanged to the system allocator.
+            unsafe { System.alloc(layout) }
+        }
+        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+            // SAFETY: forwarded unchanged to the system allocator.
+            unsafe { System.dealloc(ptr, layout) }
+        }
+        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
+            // SAFETY: forwarded unchanged to the system allocator.
+            unsafe { System.realloc(ptr, layout, new_size) }
+        }
+    }
+
+    #[global_allocator]
+    static GLOBAL: Counting = Counting;
+
+    pub fn count() -> u64 {
+        COUNT.with(|c| c.get())
+    }
+}
+
+#[test]
+fn plan_allocates_nothing_once_warm() {
+    let before_new = alloc_count::count();
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    assert!(
+        alloc_count::count() > before_new,
+        "the counter sees construction"
+    );
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.6, 0.0),
+        Vec2::new(0.8, 0.0),
+        21,
+    );
+    scene.obstacles.push(Obstacle::Disc {
+        center: Vec2::new(3.0, 1.7),
+        radius: 0.4,
+        velocity: Vec2::zeros(),
+    });
+    scene.obstacles.push(Obstacle::Box {
+        center: Vec2::new(4.0, -1.8),
+        half_extents: Vec2::new(0.5, 0.3),
+        angle: 0.3,
+        velocity: Vec2::new(0.0, 0.1),
+    });
+    scene.map.obstacles.push(tandem_map::Shape::Disc {
+        center: Vec2::new(6.0, 2.0),
+        radius: 0.5,
+    });
+    for _ in 0..10 {
+        scene.step(&mut planner);
+    }
+    let mut allocations = 0;
+    let mut fallbacks = 0;
+    for _ in 0..30 {
+        scene.forecast();
+        let before = alloc_count::count();
+        let out = planner.plan(&scene.input()).unwrap();
+        allocations += alloc_count::count() - before;
+        fallbacks += out.status.fallback_used as u32;
+        let u0 = out.u0.clone();
+        for i in 0..2 {
+            scene.positions[i] += u0[i] * 0.1;
+            scene.u_prev[i] = u0[i];
+        }
+        scene.human += scene.human_vel * 0.1;
+        scene.t += 0.1;
+    }
+    assert_eq!(fallbacks, 0, "the Clarabel fallback allocates by design");
+    assert_eq!(
+        allocations, 0,
+        "plan() allocated {allocations} times in 30 warm cycles"
+    );
+}
