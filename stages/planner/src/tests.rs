@@ -769,10 +769,10 @@ fn plan_allocates_nothing_once_warm() {
         allocations += alloc_count::count() - before;
         fallbacks += out.status.fallback_used as u32;
         let u0 = out.u0.clone();
-        for i in 0..2 {
-            scene.positions[i] += u0[i] * 0.1;
-            scene.u_prev[i] = u0[i];
+        for (p, u) in scene.positions.iter_mut().zip(&u0) {
+            *p += u * 0.1;
         }
+        scene.u_prev.copy_from_slice(&u0);
         scene.human += scene.human_vel * 0.1;
         scene.t += 0.1;
     }
