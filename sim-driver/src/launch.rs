@@ -104,6 +104,7 @@ pub struct Launcher {
 
 impl Launcher {
     fn log(&mut self, stage: &str, what: String) {
+        self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
         let e = LaunchEvent {
             wall_s: self.started.elapsed().as_secs_f64(),
             t_sim: self.t_sim,
@@ -310,6 +311,8 @@ impl Launcher {
             .node(StageId::Aux, &format!("launcher-{}", std::process::id()))?;
         let health_in = In::<Health>::new(&node)?;
         let control_out = Out::<Control>::new(&node)?;
+        // Swaps hand over at a frame just ahead of the newest one.
+        let frames_in = In::<SensorFrame>::new(&node)?;
         let stop = stop_flag();
 
         for i in 0..self.stages.len() {
@@ -376,9 +379,13 @@ impl Launcher {
                 let h = *h.payload();
                 self.on_health(&h);
             }
+            while let Ok(Some(f)) = frames_in.receive() {
+                self.sim_k = self.sim_k.max(f.payload().header.seq);
+            }
+            self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
             self.watch_stages(stall, out)?;
             while let Ok((stream, _)) = listener.accept() {
-                self.serve(stream, &control_out, &health_in);
+                self.serve(stream, &control_out, &health_in, &frames_in);
             }
             if let Some(pb) = &progress {
                 pb.set_message(self.progress_line());
@@ -448,11 +455,7 @@ impl Launcher {
             return;
         };
         if stage == StageId::SimDriver {
-            self.t_sim = h
-                .header
-                .t_sim
-                .max(self.sim_k as f64 / self.opts.config.pipeline.rate_hz);
-            self.sim_k = h.detail2;
+            self.sim_k = self.sim_k.max(h.detail2);
             self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
             return;
         }
@@ -485,7 +488,11 @@ impl Launcher {
                             .collect();
                         self.log(&name, format!("cleaned dead nodes: {}", names.join(", ")));
                     }
-                    match self.stages[i].proc.spawn(&[]) {
+                    // A higher epoch than every process of this stage so far,
+                    // so consumers accept it after a swap raised theirs.
+                    self.stages[i].proc.epoch += 1;
+                    let epoch = self.stages[i].proc.epoch.to_string();
+                    match self.stages[i].proc.spawn(&["--epoch".into(), epoch]) {
                         Ok(pid) => {
                             self.stages[i].last_health = Instant::now();
                             let n = self.stages[i].proc.restarts;
@@ -519,7 +526,13 @@ impl Launcher {
 
     /// Handles one request on the run's control socket (one line in, lines
     /// out): `status` or `swap STAGE [BIN]`.
-    fn serve(&mut self, stream: UnixStream, control: &Out<Control>, health: &In<Health>) {
+    fn serve(
+        &mut self,
+        stream: UnixStream,
+        control: &Out<Control>,
+        health: &In<Health>,
+        frames: &In<SensorFrame>,
+    ) {
         let _ = stream.set_nonblocking(false);
         let _ = stream.set_read_timeout(Some(Duration::from_secs(2)));
         let mut reader = BufReader::new(match stream.try_clone() {
@@ -534,7 +547,7 @@ impl Launcher {
         let words: Vec<&str> = line.split_whitespace().collect();
         let reply = match words.as_slice() {
             ["status"] => self.status_json(),
-            ["swap", stage, rest @ ..] => match self.swap(stage, rest.first().map(PathBuf::from), control, health) {
+            ["swap", stage, rest @ ..] => match self.swap(stage, rest.first().map(PathBuf::from), control, health, frames) {
                 Ok(msg) => serde_json::json!({ "ok": true, "message": msg }).to_string(),
                 Err(e) => serde_json::json!({ "ok": false, "message": format!("{e:#}") }).to_string(),
             },
@@ -588,6 +601,7 @@ impl Launcher {
         bin: Option<PathBuf>,
         control: &Out<Control>,
         health: &In<Health>,
+        frames: &In<SensorFrame>,
     ) -> Result<String> {
         let Some(i) = self.stages.iter().position(|s| s.stage.name() == stage) else {
             bail!(
@@ -637,6 +651,9 @@ impl Launcher {
                 bail!("replacement exited during warm-up: {}", describe_exit(&st));
             }
             let mut warm = false;
+            while let Ok(Some(f)) = frames.receive() {
+                self.sim_k = self.sim_k.max(f.payload().header.seq);
+            }
             while let Ok(Some(h)) = health.receive() {
                 let h = *h.payload();
                 if h.pid == new_pid && h.cycles >= warm_cycles {
@@ -656,6 +673,9 @@ impl Launcher {
         let warm_s = t_start.elapsed().as_secs_f64();
         // Hand over a few frames ahead, so both processes get the request
         // before that frame arrives.
+        while let Ok(Some(f)) = frames.receive() {
+            self.sim_k = self.sim_k.max(f.payload().header.seq);
+        }
         let margin = (self.opts.config.pipeline.rate_hz * 0.1).ceil().max(3.0) as u64;
         let from_seq = self.sim_k + margin;
         control.publish(|c| {

@@ -30,6 +30,8 @@ pub struct FrameRecord {
     /// Age in frames of the command applied after this frame; `None` when
     /// no command was usable (the robots braked).
     pub command_age: Option<u64>,
+    /// Velocity set-points applied after this frame, m/s per robot.
+    pub command: Vec<[f64; 2]>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -239,6 +241,7 @@ impl Recorder {
         }
         if let Some(f) = self.frames.last_mut() {
             f.command_age = Some(age);
+            f.command = velocities.iter().map(|v| [v.x, v.y]).collect();
         }
         if let Some(prev) = &self.last_command {
             for (a, b) in prev.iter().zip(velocities) {
