@@ -272,7 +272,7 @@ fn one_run(
         "--out".into(),
         run_dir.display().to_string(),
         "--run-id".into(),
-        run_id,
+        run_id.clone(),
         "--quiet".into(),
         "--no-plots".into(),
     ];
@@ -307,6 +307,14 @@ fn one_run(
     };
     let wall_time_s = t0.elapsed().as_secs_f64();
     let load_report = load.map(Load::stop).unwrap_or_default();
+    let left = kill_leftovers(&cpu.pids(), &run_id);
+    tandem_pipeline::process::remove_run_leftovers(&run_id);
+    if !left.is_empty() {
+        eprintln!(
+            "e2e: the launcher left {} process(es) of run {run_id} running; stopped pids {left:?}",
+            left.len()
+        );
+    }
     if !status.success() || terminated_at.is_some() {
         let tail = std::fs::read_to_string(&log_path).unwrap_or_default();
         let tail: Vec<&str> = tail.lines().rev().take(20).collect();
@@ -332,6 +340,32 @@ fn one_run(
         load_report,
         wall_time_s,
     )
+}
+
+/// Stops processes of run `run_id` among `pids` (descendants of the
+/// launcher we started) that are still alive after it exited, e.g. stages
+/// started before another stage failed at start-up. A pid is only signalled
+/// while its command line still names the run, so a reused pid is safe.
+fn kill_leftovers(pids: &[u32], run_id: &str) -> Vec<u32> {
+    let of_run = |pid: u32| {
+        std::fs::read(format!("/proc/{pid}/cmdline"))
+            .map(|c| c.split(|&b| b == 0).any(|arg| arg == run_id.as_bytes()))
+            .unwrap_or(false)
+    };
+    let left: Vec<u32> = pids.iter().copied().filter(|&p| of_run(p)).collect();
+    for &p in &left {
+        // SAFETY: plain signal to a descendant of ours, checked just above.
+        unsafe { libc::kill(p as i32, libc::SIGTERM) };
+    }
+    let t0 = Instant::now();
+    while left.iter().any(|&p| of_run(p)) && t0.elapsed() < Duration::from_secs(3) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    for &p in left.iter().filter(|&&p| of_run(p)) {
+        // SAFETY: as above; it ignored SIGTERM.
+        unsafe { libc::kill(p as i32, libc::SIGKILL) };
+    }
+    left
 }
 
 /// Reads one finished run's outputs into an `E2eRun`, writes its merged

@@ -261,6 +261,11 @@ impl CpuTracker {
         }
     }
 
+    /// Every pid seen so far.
+    pub fn pids(&self) -> Vec<u32> {
+        self.seen.keys().copied().collect()
+    }
+
     /// Per executable name: CPU seconds and percent of one core.
     pub fn summary(&self) -> Vec<ProcCpu> {
         let hz = clock_ticks_per_s();
