@@ -83,6 +83,7 @@ pub struct DenseQp {
     rc: Vec<f64>,
     tm: Vec<f64>,
     b: Vec<f64>,
+    inv_s: Vec<f64>,
     tn: Vec<f64>,
     pos_tmp: Vec<f64>,
     kkt: Vec<f64>,
@@ -117,6 +118,7 @@ impl DenseQp {
             rc: vm(),
             tm: vm(),
             b: vm(),
+            inv_s: vm(),
             tn: vec![0.0; n],
             pos_tmp: vec![0.0; n],
             kkt: vec![0.0; n * n],
@@ -145,6 +147,7 @@ impl DenseQp {
             &mut self.rc,
             &mut self.tm,
             &mut self.b,
+            &mut self.inv_s,
         ] {
             v.clear();
             v.resize(m, 0.0);
@@ -206,6 +209,9 @@ impl DenseQp {
             }
             it += 1;
 
+            for r in 0..m {
+                self.inv_s[r] = 1.0 / self.s[r];
+            }
             self.factor(qp).map_err(|e| (e, it))?;
 
             // Predictor (affine scaling): target s∘z = 0.
@@ -274,7 +280,7 @@ impl DenseQp {
         self.diag.iter_mut().for_each(|b| *b = [0.0; 3]);
         self.cross.iter_mut().for_each(|b| *b = [0.0; 3]);
         for (r, row) in qp.urows.iter().enumerate() {
-            let d = (self.z[r] / self.s[r]).min(MAX_SCALING);
+            let d = (self.z[r] * self.inv_s[r]).min(MAX_SCALING);
             let a = row.a;
             let b = [d * a.x * a.x, d * a.x * a.y, d * a.y * a.y];
             let blk = row.j as usize / 2;
@@ -304,7 +310,7 @@ impl DenseQp {
             self.blocks.iter_mut().for_each(|b| *b = 0.0);
             let mu = qp.urows.len();
             for (r, id) in qp.rows.iter().enumerate() {
-                let d = (self.z[mu + r] / self.s[mu + r]).min(MAX_SCALING);
+                let d = (self.z[mu + r] * self.inv_s[mu + r]).min(MAX_SCALING);
                 let c = &qp.row_coef[r * q..(r + 1) * q];
                 let blk = &mut self.blocks[id.k * qq..(id.k + 1) * qq];
                 for a in 0..q {
@@ -335,7 +341,7 @@ impl DenseQp {
         let n = self.n;
         let m = self.s.len();
         for r in 0..m {
-            self.tm[r] = (self.rc[r] + self.z[r] * self.rp[r]) / self.s[r];
+            self.tm[r] = (self.rc[r] + self.z[r] * self.rp[r]) * self.inv_s[r];
         }
         at_mul(qp, &self.tm, &mut self.tn, &mut self.pos_tmp);
         for j in 0..n {
@@ -348,7 +354,7 @@ impl DenseQp {
         a_mul(qp, &self.dx, &mut self.tm, &mut self.pos_tmp);
         for r in 0..m {
             self.ds[r] = -self.rp[r] - self.tm[r];
-            self.dz[r] = (self.rc[r] - self.z[r] * self.ds[r]) / self.s[r];
+            self.dz[r] = (self.rc[r] - self.z[r] * self.ds[r]) * self.inv_s[r];
         }
     }
 

@@ -782,3 +782,31 @@ fn plan_allocates_nothing_once_warm() {
         "plan() allocated {allocations} times in 30 warm cycles"
     );
 }
+
+#[test]
+fn three_robots_hold_the_bar_and_follow() {
+    let mut planner = Planner::new(Config::default(), 3, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(1.6, 0.0),
+        Vec2::new(0.6, 0.0),
+        22,
+    );
+    scene.positions = vec![
+        Vec2::new(0.0, -0.6),
+        Vec2::new(0.0, 0.0),
+        Vec2::new(0.0, 0.6),
+    ];
+    scene.u_prev = vec![Vec2::zeros(); 3];
+    for _ in 0..60 {
+        let out = scene.step(&mut planner);
+        assert!(out.status.failure.is_none(), "{:?}", out.status);
+        assert_eq!(out.u0.len(), 3);
+    }
+    let p = &scene.positions;
+    // The middle robot stays midway, the bar keeps its length.
+    assert!((p[1] - (p[0] + p[2]) / 2.0).norm() < 0.05, "{p:?}");
+    assert!(((p[2] - p[0]).norm() - 1.2).abs() < 0.05, "{p:?}");
+    // It followed: the person walked 3.6 m.
+    assert!(scene.com().x > 2.5 && (scene.human - scene.com()).norm() < 2.2);
+}
