@@ -309,6 +309,7 @@ impl Planner {
             human_velocity: input.human_velocity,
             prediction: &self.prediction,
         };
+        let weights = self.base_weights(1.0);
         let prob = &mut self.problem;
         let w_track = fill_reference(
             &self.cfg,
@@ -317,18 +318,7 @@ impl Planner {
             &mut prob.reference,
             &mut prob.formation_offset,
         );
-        prob.weights = {
-            let w = &self.cfg.weights;
-            CostWeights {
-                w_u: w.w_u,
-                w_rate: w.w_rate,
-                w_track,
-                w_f: w.w_f,
-                q_risk: if baseline { 0.0 } else { w.q_risk },
-                r_total: self.cfg.r_total_m,
-                hinge_eps: self.cfg.hinge_eps,
-            }
-        };
+        prob.weights = CostWeights { w_track, ..weights };
         prob.dt = dt;
         prob.p0.copy_from_slice(input.positions);
         prob.u_prev.copy_from_slice(input.u_prev);
