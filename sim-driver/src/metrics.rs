@@ -109,6 +109,9 @@ pub struct WorldSummary {
     /// Collision episodes (rising edges) of any kind.
     pub collisions: u64,
     pub collision_frames: u64,
+    /// Frames in contact by kind: robot-obstacle, bar-obstacle,
+    /// team-person, robot-robot.
+    pub contact_frames: [u64; 4],
     /// Minimum distance between the formation centre and the person.
     pub min_human_distance_m: f64,
     /// Minimum clearance between the formation footprint and the person.
@@ -208,7 +211,11 @@ impl Recorder {
         s.min_footprint_clearance_m = s.min_footprint_clearance_m.min(w.team_person_distance());
         s.max_separation_m = s.max_separation_m.max(sep);
         s.final_separation_m = sep;
-        let contact = w.contact().any();
+        let c = w.contact();
+        for (i, on) in [c.robot_obstacle, c.bar_obstacle, c.team_person, c.robot_robot].into_iter().enumerate() {
+            s.contact_frames[i] += on as u64;
+        }
+        let contact = c.any();
         if contact {
             s.collision_frames += 1;
             if !self.in_contact {

@@ -42,6 +42,7 @@ pub struct Person {
     /// Keep this far behind the formation centre along the guide path.
     guide_gap_m: f64,
     max_wait_s: f64,
+    map: tandem_map::Map,
 }
 
 impl Person {
@@ -89,6 +90,7 @@ impl Person {
             guide: None,
             guide_gap_m: 1.5,
             max_wait_s: 60.0,
+            map: scenario.map.clone(),
         })
     }
 
@@ -142,11 +144,21 @@ impl Person {
         self.activity = Activity::Walking;
     }
 
+    /// Straight there when nothing is in the way (people do not detour to
+    /// a clearance ridge in open space), else along the roadmap.
     fn plan(&self, from: Vec2, to: Vec2) -> Vec<Vec2> {
+        if self.line_free(from, to) {
+            return vec![from, to];
+        }
         self.roadmap
             .as_ref()
             .and_then(|r| r.path(from, to))
             .unwrap_or_else(|| vec![from, to])
+    }
+
+    fn line_free(&self, a: Vec2, b: Vec2) -> bool {
+        let steps = ((b - a).norm() / 0.05).ceil().max(1.0) as usize;
+        (0..=steps).all(|i| self.map.distance(a + (b - a) * (i as f64 / steps as f64)) >= self.radius)
     }
 
     /// Advances by `dt` at sim time `t`; `speed` is the profile's speed now
