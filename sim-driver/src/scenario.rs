@@ -533,7 +533,7 @@ mod tests {
     #[test]
     fn a_bad_value_is_named() {
         let mut text = BUILT_IN[0].1.to_string();
-        text = text.replacen("speed_mps = 1.0", "speed_mps = -1.0", 1);
+        text = text.replacen("speed_mps = 0.7", "speed_mps = -1.0", 1);
         let e = Scenario::parse(&text, "n.toml", None)
             .unwrap_err()
             .to_string();
