@@ -727,7 +727,7 @@ impl Launcher {
                 .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
                 .filter_map(|e| serde_json::from_slice(&std::fs::read(e.path()).ok()?).ok())
                 .collect();
-            reports.sort_by(|a, b| (a.stage.clone(), a.epoch).cmp(&(b.stage.clone(), b.epoch)));
+            reports.sort_by_key(|r| (r.stage.clone(), r.epoch));
             for r in reports {
                 if r.stage == "sim-driver" {
                     continue;

@@ -212,7 +212,15 @@ impl Recorder {
         s.max_separation_m = s.max_separation_m.max(sep);
         s.final_separation_m = sep;
         let c = w.contact();
-        for (i, on) in [c.robot_obstacle, c.bar_obstacle, c.team_person, c.robot_robot].into_iter().enumerate() {
+        for (i, on) in [
+            c.robot_obstacle,
+            c.bar_obstacle,
+            c.team_person,
+            c.robot_robot,
+        ]
+        .into_iter()
+        .enumerate()
+        {
             s.contact_frames[i] += on as u64;
         }
         let contact = c.any();

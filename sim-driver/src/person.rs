@@ -158,7 +158,8 @@ impl Person {
 
     fn line_free(&self, a: Vec2, b: Vec2) -> bool {
         let steps = ((b - a).norm() / 0.05).ceil().max(1.0) as usize;
-        (0..=steps).all(|i| self.map.distance(a + (b - a) * (i as f64 / steps as f64)) >= self.radius)
+        (0..=steps)
+            .all(|i| self.map.distance(a + (b - a) * (i as f64 / steps as f64)) >= self.radius)
     }
 
     /// Advances by `dt` at sim time `t`; `speed` is the profile's speed now

@@ -389,10 +389,11 @@ impl Scenario {
                     fraction,
                     half_extents,
                 } => {
-                    if !at_s.is_finite()
-                        || !(0.0..=1.0).contains(fraction)
-                        || !(half_extents.x > 0.0 && half_extents.y > 0.0)
-                    {
+                    let ok = at_s.is_finite()
+                        && (0.0..=1.0).contains(fraction)
+                        && half_extents.x > 0.0
+                        && half_extents.y > 0.0;
+                    if !ok {
                         return Err(format!(
                             "events[{i}]: at_s finite, fraction in [0,1], half_extents > 0"
                         ));
