@@ -150,12 +150,25 @@ pub struct E2eSettings {
     /// `/proc/loadavg` before and after (other work on the machine).
     pub loadavg_before: String,
     pub loadavg_after: String,
+    /// Where the launcher and stage binaries every run used were frozen.
+    pub binaries: String,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct E2eReport {
     pub settings: E2eSettings,
     pub runs: Vec<E2eRun>,
+    /// Configurations whose run failed, with the reason; the others are
+    /// still reported.
+    pub failures: Vec<E2eFailure>,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct E2eFailure {
+    pub controller: Controller,
+    pub load: LoadCase,
+    pub rate_hz: f64,
+    pub error: String,
 }
 
 const STAGE_ORDER: [&str; 4] = ["perception", "prediction", "planner", "supervisor"];
@@ -183,17 +196,33 @@ pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
     };
     std::fs::create_dir_all(&a.out)?;
     let out = std::fs::canonicalize(&a.out)?;
+    let snapshot = out.join("bin");
+    let tandem = snapshot_binaries(&tandem, &snapshot)?;
     let loadavg_before = report::loadavg();
     let mut runs = Vec::new();
+    let mut failures = Vec::new();
     let mut index = 0;
     for &controller in &a.controllers {
         for &case in &a.loads {
             for &rate in &a.rates {
                 index += 1;
-                let r = one_run(a, cmd, &tandem, &out, &load, controller, case, rate, index)
-                    .with_context(|| {
-                        format!("e2e {} {} {rate} Hz", controller.name(), case.name())
-                    })?;
+                let r = match one_run(a, cmd, &tandem, &out, &load, controller, case, rate, index) {
+                    Ok(r) => r,
+                    Err(e) => {
+                        eprintln!(
+                            "e2e: {} {} {rate} Hz failed: {e:#}",
+                            controller.name(),
+                            case.name()
+                        );
+                        failures.push(E2eFailure {
+                            controller,
+                            load: case,
+                            rate_hz: rate,
+                            error: format!("{e:#}"),
+                        });
+                        continue;
+                    }
+                };
                 eprintln!(
                     "e2e: {} {} {rate} Hz: e2e p50 {} µs, p99.9 {} µs, misses {:?}",
                     controller.name(),
@@ -215,8 +244,10 @@ pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
             cpus: crate::load::online_cpus(),
             loadavg_before,
             loadavg_after: report::loadavg(),
+            binaries: snapshot.display().to_string(),
         },
         runs,
+        failures,
     };
     if let Some(j) = &a.json {
         std::fs::write(j, serde_json::to_vec_pretty(&rep)?)
@@ -342,6 +373,51 @@ fn one_run(
     )
 }
 
+/// Executables one run starts: the launcher finds the others beside itself.
+const BINARIES: [&str; 6] = [
+    "tandem",
+    "sim-driver",
+    "tandem-perception",
+    "tandem-prediction",
+    "tandem-planner",
+    "tandem-supervisor",
+];
+
+/// Freezes the launcher and the stage binaries beside it into `dir`
+/// (hard links, else copies), so every run of one bench uses the same
+/// build even while the tree is rebuilt; returns the frozen launcher.
+fn snapshot_binaries(tandem: &Path, dir: &Path) -> Result<PathBuf> {
+    let src = tandem.parent().context("launcher path has no folder")?;
+    if dir.exists() {
+        std::fs::remove_dir_all(dir)?;
+    }
+    std::fs::create_dir_all(dir)?;
+    for name in BINARIES {
+        let from = if name == "tandem" {
+            tandem.to_path_buf()
+        } else {
+            src.join(name)
+        };
+        let to = dir.join(name);
+        if std::fs::hard_link(&from, &to).is_err() {
+            std::fs::copy(&from, &to)
+                .with_context(|| format!("copying {} to {}", from.display(), to.display()))?;
+        }
+    }
+    Ok(dir.join("tandem"))
+}
+
+/// `tandem-bench e2e` on the command line: tables on stdout; an error
+/// (exit 1) after the tables when a configuration failed.
+pub fn cli(a: &E2eArgs) -> Result<()> {
+    let r = run(a, &SelfCommand::current()?)?;
+    println!("{}", markdown(&r));
+    if !r.failures.is_empty() {
+        bail!("{} of the e2e runs failed (listed above)", r.failures.len());
+    }
+    Ok(())
+}
+
 /// Stops processes of run `run_id` among `pids` (descendants of the
 /// launcher we started) that are still alive after it exited, e.g. stages
 /// started before another stage failed at start-up. A pid is only signalled
@@ -382,10 +458,25 @@ fn collect(
     load: LoadReport,
     wall_time_s: f64,
 ) -> Result<E2eRun> {
-    let summary: tandem_sim::launch::Summary = serde_json::from_slice(
+    // Read as plain JSON, only the fields used: the launcher that wrote it
+    // may be a newer or older build than this bench.
+    let summary: serde_json::Value = serde_json::from_slice(
         &std::fs::read(run_dir.join("summary.json")).context("reading summary.json")?,
     )
     .context("parsing summary.json")?;
+    let field = |path: &[&str]| {
+        path.iter()
+            .try_fold(&summary, |v, k| v.get(k))
+            .with_context(|| format!("summary.json has no {}", path.join(".")))
+    };
+    let number = |path: &[&str]| -> Result<u64> {
+        field(path)?
+            .as_u64()
+            .with_context(|| format!("summary.json: {} is not a count", path.join(".")))
+    };
+    let deadline_misses: BTreeMap<String, u64> =
+        serde_json::from_value(field(&["deadline_misses"])?.clone())?;
+    let restarts: BTreeMap<String, u32> = serde_json::from_value(field(&["restarts"])?.clone())?;
     let stages_dir = run_dir.join("stages");
     let mut reports: Vec<StageReport> = Vec::new();
     let mut hlogs: Vec<(String, Histogram<u64>)> = Vec::new();
@@ -436,7 +527,7 @@ fn collect(
             hop_ns: table(r, &format!("{stage}.hop")).unwrap_or_default(),
             compute_ns: table(r, &format!("{stage}.compute")).unwrap_or_default(),
             from_origin_ns: table(r, &format!("{stage}.from_origin")).unwrap_or_default(),
-            deadline_misses: summary.deadline_misses.get(stage).copied().unwrap_or(0),
+            deadline_misses: deadline_misses.get(stage).copied().unwrap_or(0),
             budget_overruns: r.stats.budget_overruns,
             skipped: r.stats.skipped,
         });
@@ -495,15 +586,15 @@ fn collect(
         period_us,
         duration_s: a.duration,
         run_dir: run_dir.to_path_buf(),
-        cycles: summary.world.cycles,
+        cycles: number(&["cycles"])?,
         budget_left_us: period_us - e2e_ns.p999 as f64 / 1000.0,
         e2e_ns,
         stages,
-        deadline_misses: summary.deadline_misses.clone(),
-        command_late: summary.world.command_late,
-        command_stale: summary.world.command_stale,
-        restarts: summary.restarts.clone(),
-        planner_solves: summary.world.planner.solves,
+        deadline_misses,
+        command_late: number(&["command_late"])?,
+        command_stale: number(&["command_stale"])?,
+        restarts,
+        planner_solves: number(&["planner", "solves"])?,
         cpu,
         load_cpu_percent: load.cpu_percent,
         wall_time_s,
@@ -616,6 +707,18 @@ pub fn markdown(r: &E2eReport) -> String {
             }
         ));
     }
+    if !r.failures.is_empty() {
+        o.push_str("\n### Failed runs\n\n");
+        for f in &r.failures {
+            let first = f.error.lines().next().unwrap_or("");
+            o.push_str(&format!(
+                "- {} {} {} Hz: {first}\n",
+                f.controller.name(),
+                f.load.name(),
+                f.rate_hz
+            ));
+        }
+    }
     o
 }
 
@@ -647,7 +750,12 @@ mod tests {
             no_plots: false,
         };
         let rep = run(&a, &SelfCommand::for_tests()).unwrap();
+        assert!(rep.failures.is_empty(), "{:?}", rep.failures);
         assert_eq!(rep.runs.len(), 2);
+        // Every run used the frozen binaries.
+        for name in BINARIES {
+            assert!(out.join("bin").join(name).is_file(), "{name}");
+        }
         for run in &rep.runs {
             // 3 s at 50 Hz: about 150 frames, each with a command.
             assert!(run.cycles >= 100, "{}", run.cycles);

@@ -53,9 +53,7 @@ fn main() {
         Command::Ipc(args) => child::SelfCommand::current()
             .and_then(|cmd| ipc::run(&args, &cmd))
             .map(|r| println!("{}", ipc::markdown(&r))),
-        Command::E2e(args) => child::SelfCommand::current()
-            .and_then(|cmd| e2e::run(&args, &cmd))
-            .map(|r| println!("{}", e2e::markdown(&r))),
+        Command::E2e(args) => e2e::cli(&args),
         Command::Child(args) => child::run(args),
         Command::Prediction(args) => prediction::run(&args),
     };
