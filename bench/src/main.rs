@@ -11,6 +11,7 @@ mod load;
 mod perception;
 mod prediction;
 mod report;
+mod solver;
 
 #[derive(Parser, Debug)]
 #[command(name = "tandem-bench", about = "tandem benchmarks: Markdown tables and JSON")]
@@ -37,6 +38,10 @@ enum Command {
     /// Prediction coverage, ADE/FDE against constant velocity, particles
     /// inside obstacles, time per forecast, a PNG of one tube.
     Prediction(prediction::PredictionArgs),
+    /// The planner's SQP on its dense QP against the Clarabel-subproblem
+    /// SQP on recorded or loaded instances, plus scaling in M, H, robots
+    /// and obstacles.
+    Solver(solver::SolverArgs),
 }
 
 fn main() {
@@ -56,6 +61,7 @@ fn main() {
         Command::E2e(args) => e2e::cli(&args),
         Command::Child(args) => child::run(args),
         Command::Prediction(args) => prediction::run(&args),
+        Command::Solver(args) => solver::run(&args),
     };
     if let Err(e) = result {
         eprintln!("tandem-bench: {e:#}");

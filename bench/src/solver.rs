@@ -1,0 +1,474 @@
+//! `tandem-bench solver` (issue 4, item 8): the planner's SQP on its dense
+//! interior-point QP against the same SQP with every subproblem solved by
+//! Clarabel, on the same instances: solve time p50/p99/max, SQP
+//! iterations, converged / fallback / failure fractions, final cost; the
+//! warm-started closed loop that produced the instances; and scaling in M
+//! (64 → 4096), H (10 → 40), robots (2 → 6) and obstacles (0 → 16).
+//!
+//! Instances come from a seeded closed loop (a person weaving through a
+//! field of discs and rotated boxes, a quarter of them moving, the team
+//! following at 50 Hz) recorded with `Planner::export_instance`, or from
+//! JSON files (`--instances DIR`); `--export DIR` writes the generated ones.
+//! Instances are solved from a cold start (`u = u_prev` held), so they take
+//! more iterations than the warm closed loop.
+
+use anyhow::{bail, Context, Result};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rand_distr::{Distribution, Normal};
+use serde::Serialize;
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use tandem_planner::{
+    Config, Instance, Map, Mode, Obstacle, PlanInput, Planner, QpBackend, SolveStatus, Vec2,
+};
+
+#[derive(clap::Args, Debug)]
+pub struct SolverArgs {
+    /// Print the same numbers as JSON instead of the Markdown tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Solve the JSON instances in this directory (DESIGN section 5 schema)
+    /// instead of generating them.
+    #[arg(long)]
+    pub instances: Option<PathBuf>,
+    /// Write the generated instances (with the dense solve's solution) here.
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    /// Seed of the generated closed loops.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Instances per configuration (fewer for the large ones).
+    #[arg(long, default_value_t = 200)]
+    pub count: usize,
+    /// Skip the scaling sweep (only the M = 256, H = 20, 2 robots, 8
+    /// obstacles configuration).
+    #[arg(long)]
+    pub no_scaling: bool,
+    /// A smoke run: 20 instances per configuration.
+    #[arg(long)]
+    pub quick: bool,
+}
+
+/// One generated configuration.
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Setup {
+    m: usize,
+    horizon: usize,
+    robots: usize,
+    obstacles: usize,
+}
+
+impl Setup {
+    const NOMINAL: Setup = Setup {
+        m: 256,
+        horizon: 20,
+        robots: 2,
+        obstacles: 8,
+    };
+
+    fn name(&self) -> String {
+        format!(
+            "m{}_h{}_n{}_o{}",
+            self.m, self.horizon, self.robots, self.obstacles
+        )
+    }
+}
+
+/// Statistics of one solver over a set of solves.
+#[derive(Clone, Debug, Serialize)]
+struct Stats {
+    solver: String,
+    solves: usize,
+    p50_us: u64,
+    p99_us: u64,
+    max_us: u64,
+    mean_sqp_iterations: f64,
+    mean_qp_iterations: f64,
+    converged: f64,
+    fallback: f64,
+    failure: f64,
+    mean_cost: f64,
+}
+
+fn stats(solver: &str, s: &[SolveStatus]) -> Stats {
+    let mut t: Vec<u64> = s.iter().map(|s| s.solve_us).collect();
+    t.sort_unstable();
+    let n = s.len().max(1) as f64;
+    let pct = |q: f64| {
+        t.get(((t.len() as f64 * q) as usize).min(t.len().saturating_sub(1)))
+            .copied()
+            .unwrap_or(0)
+    };
+    Stats {
+        solver: solver.to_string(),
+        solves: s.len(),
+        p50_us: pct(0.5),
+        p99_us: pct(0.99),
+        max_us: t.last().copied().unwrap_or(0),
+        mean_sqp_iterations: s.iter().map(|s| s.sqp_iterations as f64).sum::<f64>() / n,
+        mean_qp_iterations: s.iter().map(|s| s.qp_iterations as f64).sum::<f64>() / n,
+        converged: s.iter().filter(|s| s.converged).count() as f64 / n,
+        fallback: s.iter().filter(|s| s.fallback_used).count() as f64 / n,
+        failure: s.iter().filter(|s| s.failed()).count() as f64 / n,
+        mean_cost: s.iter().map(|s| s.cost.total).sum::<f64>() / n,
+    }
+}
+
+#[derive(Serialize)]
+struct Row {
+    label: String,
+    setup: Option<Setup>,
+    /// Warm-started `plan()` in the closed loop that produced the instances.
+    closed_loop: Option<Stats>,
+    dense: Stats,
+    clarabel: Stats,
+    /// Largest relative cost difference between the two solvers' answers
+    /// over instances both converged on.
+    max_rel_cost_diff: f64,
+}
+
+#[derive(Serialize)]
+struct Report {
+    rows: Vec<Row>,
+    target: &'static str,
+}
+
+/// Runs the closed loop for `setup` and records one instance every
+/// `stride` cycles. Returns the instances and the warm `plan()` statuses.
+fn generate(setup: Setup, count: usize, seed: u64) -> Result<(Vec<Instance>, Vec<SolveStatus>)> {
+    const RATE_DT: f64 = 0.02;
+    const STRIDE: usize = 5;
+    const SEEDS: u64 = 5;
+    let (h, m, n) = (setup.horizon, setup.m, setup.robots);
+    let per_seed = count.div_ceil(SEEDS as usize);
+    let mut instances = Vec::with_capacity(count);
+    let mut statuses = Vec::new();
+    for s in 0..SEEDS {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed * 1000 + s);
+        let mut planner = Planner::new(Config::default(), n, h).context("planner")?;
+        let map = Map::open([-5.0, -6.0], [80.0, 6.0]);
+        let mut obstacles: Vec<Obstacle> = (0..setup.obstacles)
+            .map(|j| {
+                let x = 3.0 + 1.2 * j as f64 + rng.random_range(-0.4..0.4);
+                let y: f64 = if j % 2 == 0 { 2.4 } else { -2.4 } + rng.random_range(-0.3..0.3);
+                let velocity = if j % 4 == 3 {
+                    Vec2::new(0.0, -y.signum() * 0.3)
+                } else {
+                    Vec2::zeros()
+                };
+                if j % 3 == 1 {
+                    Obstacle::Box {
+                        center: Vec2::new(x, y),
+                        half_extents: Vec2::new(0.5, 0.3),
+                        angle: rng.random_range(0.0..1.5),
+                        velocity,
+                    }
+                } else {
+                    Obstacle::Disc {
+                        center: Vec2::new(x, y),
+                        radius: 0.35,
+                        velocity,
+                    }
+                }
+            })
+            .collect();
+        let mut pos: Vec<Vec2> = (0..n)
+            .map(|i| Vec2::new(0.0, -0.6 + 1.2 * i as f64 / (n - 1).max(1) as f64))
+            .collect();
+        let mut u_prev = vec![Vec2::zeros(); n];
+        let mut human = Vec2::new(1.6, 0.0);
+        let mut tube = vec![[0f32; 2]; h * m];
+        let mut mean = vec![[0f32; 2]; h];
+        let normal = Normal::new(0.0, 1.0).expect("unit normal");
+        let mode = Mode::Follow;
+        let mut t = 0.0f64;
+        let mut cycle = 0usize;
+        let mut recorded = 0;
+        while recorded < per_seed && instances.len() < count {
+            let hv = Vec2::new(0.9, 0.35 * (0.3 * t).sin());
+            for k in 0..h {
+                let c = human + hv * (0.1 * (k + 1) as f64);
+                let sd = 0.05 + 0.02 * (k + 1) as f64;
+                let mut sum = Vec2::zeros();
+                for i in 0..m {
+                    let p = c + Vec2::new(normal.sample(&mut rng), normal.sample(&mut rng)) * sd;
+                    sum += p;
+                    tube[k * m + i] = [p.x as f32, p.y as f32];
+                }
+                let s = sum / m as f64;
+                mean[k] = [s.x as f32, s.y as f32];
+            }
+            let input = PlanInput {
+                t_sim: t,
+                positions: &pos,
+                velocities: &u_prev,
+                u_prev: &u_prev,
+                tube: &tube,
+                m,
+                mean: &mean,
+                human_position: human,
+                human_velocity: hv,
+                obstacles: &obstacles,
+                map: &map,
+                mode: &mode,
+                deadline: None,
+            };
+            let out = planner.plan(&input).context("plan")?;
+            let u0 = out.u0.clone();
+            // Skip the start-up transient from rest.
+            if cycle >= 10 {
+                statuses.push(out.status);
+                if cycle.is_multiple_of(STRIDE) {
+                    instances.push(planner.export_instance(&tube, m));
+                    recorded += 1;
+                }
+            }
+            for (p, u) in pos.iter_mut().zip(&u0) {
+                *p += u * RATE_DT;
+            }
+            u_prev.copy_from_slice(&u0);
+            human += hv * RATE_DT;
+            for o in &mut obstacles {
+                let v = o.velocity();
+                match o {
+                    Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => {
+                        *center += v * RATE_DT
+                    }
+                }
+            }
+            t += RATE_DT;
+            cycle += 1;
+        }
+    }
+    Ok((instances, statuses))
+}
+
+/// Both solvers' statuses, their largest relative cost difference, and the
+/// instances with the dense solution attached.
+struct Solved {
+    dense: Vec<SolveStatus>,
+    clarabel: Vec<SolveStatus>,
+    max_rel: f64,
+    instances: Vec<Instance>,
+}
+
+/// Solves every instance with both backends; planners are reused per size.
+fn solve_all(instances: &[Instance]) -> Result<Solved> {
+    let mut planners: HashMap<(usize, usize), Planner> = HashMap::new();
+    let (mut dense, mut clarabel) = (Vec::new(), Vec::new());
+    let mut max_rel = 0.0f64;
+    let mut solved = Vec::with_capacity(instances.len());
+    for inst in instances {
+        let key = (inst.n_robots(), inst.horizon);
+        let planner = match planners.entry(key) {
+            std::collections::hash_map::Entry::Occupied(e) => e.into_mut(),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(Planner::new(Config::default(), key.0, key.1)?)
+            }
+        };
+        let d = planner.solve_instance(inst, QpBackend::Dense)?;
+        let c = planner.solve_instance(inst, QpBackend::Clarabel)?;
+        if d.status.converged && c.status.converged {
+            let rel = (d.status.cost.total - c.status.cost.total).abs()
+                / d.status.cost.total.abs().max(1e-12);
+            max_rel = max_rel.max(rel);
+        }
+        dense.push(d.status);
+        clarabel.push(c.status);
+        let mut with = inst.clone();
+        with.solution = Some(d.solution);
+        solved.push(with);
+    }
+    Ok(Solved {
+        dense,
+        clarabel,
+        max_rel,
+        instances: solved,
+    })
+}
+
+fn export(dir: &Path, name: &str, instances: &[Instance]) -> Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    for (i, inst) in instances.iter().enumerate() {
+        let path = dir.join(format!("{name}_{i:04}.json"));
+        std::fs::write(&path, inst.to_json())
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
+    Ok(())
+}
+
+fn load(dir: &Path) -> Result<Vec<Instance>> {
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .collect();
+    paths.sort();
+    if paths.is_empty() {
+        bail!("no .json instances in {}", dir.display());
+    }
+    paths
+        .iter()
+        .map(|p| {
+            let text =
+                std::fs::read_to_string(p).with_context(|| format!("reading {}", p.display()))?;
+            Instance::from_json(&text).with_context(|| format!("parsing {}", p.display()))
+        })
+        .collect()
+}
+
+/// The sweep: the nominal configuration first, then one axis at a time.
+fn setups(scaling: bool) -> Vec<Setup> {
+    let nom = Setup::NOMINAL;
+    let mut v = vec![nom];
+    if scaling {
+        for m in [64, 1024, 4096] {
+            v.push(Setup { m, ..nom });
+        }
+        for horizon in [10, 40] {
+            v.push(Setup { horizon, ..nom });
+        }
+        for robots in [4, 6] {
+            v.push(Setup { robots, ..nom });
+        }
+        for obstacles in [0, 4, 16] {
+            v.push(Setup { obstacles, ..nom });
+        }
+    }
+    v
+}
+
+pub fn run(args: &SolverArgs) -> Result<()> {
+    let count = if args.quick { 20 } else { args.count.max(1) };
+    let mut rows = Vec::new();
+    if let Some(dir) = &args.instances {
+        let instances = load(dir)?;
+        let solved = solve_all(&instances)?;
+        rows.push(Row {
+            label: format!("{} ({} files)", dir.display(), instances.len()),
+            setup: None,
+            closed_loop: None,
+            dense: stats("dense IPM", &solved.dense),
+            clarabel: stats("Clarabel", &solved.clarabel),
+            max_rel_cost_diff: solved.max_rel,
+        });
+    } else {
+        for setup in setups(!args.no_scaling) {
+            // Large problems: fewer instances (a dense n = 480 QP costs ms).
+            let vars = 2 * setup.robots * setup.horizon;
+            let count = if vars > 160 { count.min(40) } else { count };
+            let (instances, closed) = generate(setup, count, args.seed)?;
+            let solved = solve_all(&instances)?;
+            if let Some(dir) = &args.export {
+                export(dir, &setup.name(), &solved.instances)?;
+            }
+            rows.push(Row {
+                label: setup.name(),
+                setup: Some(setup),
+                closed_loop: Some(stats("closed loop (warm)", &closed)),
+                dense: stats("dense IPM", &solved.dense),
+                clarabel: stats("Clarabel", &solved.clarabel),
+                max_rel_cost_diff: solved.max_rel,
+            });
+        }
+    }
+    let report = Report {
+        rows,
+        target:
+            "M=256, H=20, 2 robots, 8 obstacles: p99 < 1 ms, >= 98 % converged, <= 2 % fallback",
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        println!("{}", markdown(&report));
+    }
+    Ok(())
+}
+
+fn markdown(r: &Report) -> String {
+    let mut s = String::new();
+    s.push_str("| instances | solver | solves | p50 µs | p99 µs | max µs | SQP it | QP it | converged | fallback | failure | mean cost |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    for row in &r.rows {
+        for st in row.closed_loop.iter().chain([&row.dense, &row.clarabel]) {
+            s.push_str(&format!(
+                "| {} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % | {:.1} % | {:.1} % | {:.4} |\n",
+                row.label,
+                st.solver,
+                st.solves,
+                st.p50_us,
+                st.p99_us,
+                st.max_us,
+                st.mean_sqp_iterations,
+                st.mean_qp_iterations,
+                100.0 * st.converged,
+                100.0 * st.fallback,
+                100.0 * st.failure,
+                st.mean_cost,
+            ));
+        }
+    }
+    s.push_str("\n| instances | max relative cost difference, dense vs Clarabel (both converged) |\n|---|---|\n");
+    for row in &r.rows {
+        s.push_str(&format!(
+            "| {} | {:.2e} |\n",
+            row.label, row.max_rel_cost_diff
+        ));
+    }
+    s.push_str(&format!("\nTarget: {}.\n", r.target));
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn generated_instances_round_trip_and_both_solvers_agree() {
+        let setup = Setup {
+            m: 32,
+            horizon: 10,
+            robots: 2,
+            obstacles: 4,
+        };
+        let (instances, closed) = generate(setup, 6, 1).unwrap();
+        assert_eq!(instances.len(), 6);
+        assert!(!closed.is_empty());
+        let dir = std::env::temp_dir().join(format!("tandem-bench-solver-{}", std::process::id()));
+        export(&dir, "t", &instances).unwrap();
+        let loaded = load(&dir).unwrap();
+        std::fs::remove_dir_all(&dir).ok();
+        assert_eq!(loaded, instances);
+        let Solved {
+            dense,
+            clarabel,
+            max_rel,
+            ..
+        } = solve_all(&loaded).unwrap();
+        assert_eq!(dense.len(), 6);
+        assert!(dense.iter().all(|s| !s.failed()));
+        assert!(clarabel.iter().all(|s| !s.failed()));
+        assert!(
+            max_rel < 1e-3,
+            "dense and Clarabel SQPs disagree: {max_rel}"
+        );
+        let md = markdown(&Report {
+            rows: vec![Row {
+                label: setup.name(),
+                setup: Some(setup),
+                closed_loop: Some(stats("closed loop (warm)", &closed)),
+                dense: stats("dense IPM", &dense),
+                clarabel: stats("Clarabel", &clarabel),
+                max_rel_cost_diff: max_rel,
+            }],
+            target: "t",
+        });
+        assert_eq!(
+            md.lines()
+                .filter(|l| l.starts_with("| m32_h10_n2_o4 | "))
+                .count(),
+            4
+        );
+    }
+}
