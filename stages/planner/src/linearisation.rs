@@ -274,14 +274,10 @@ impl Linearisation {
         let t = prob.dt * prob.horizon as f64;
         let (a, b) = (prob.p0[0], prob.p0[n - 1]);
         for (o, obs) in prob.obstacles.iter().enumerate() {
-            let c = obs.center_at(0.0);
-            let e = b - a;
-            let tau = if e.norm_squared() > 1e-18 {
-                ((c - a).dot(&e) / e.norm_squared()).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let gap = (a + e * tau - c).norm() - obs.bounding_radius() - prob.robot_radius;
+            // smd is 1-Lipschitz in each end robot's and the obstacle's
+            // position, so it cannot shrink faster than (v_max + |v_o|):
+            // an exact prune, also for long wall boxes.
+            let gap = capsule_smd(a, b, prob.robot_radius, obs, obs.center_at(0.0)).distance;
             let reach = (prob.v_max + obs.velocity().norm()) * t;
             if gap - reach <= activation {
                 self.candidates.push(o);
