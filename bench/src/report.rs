@@ -97,6 +97,9 @@ pub fn percentile_png(
         BLACK,
         RGBColor(255, 140, 0),
         RGBColor(120, 60, 0),
+        RGBColor(128, 128, 128),
+        RGBColor(0, 0, 110),
+        RGBColor(170, 110, 255),
     ];
     for (i, (name, c)) in curves.into_iter().enumerate() {
         let color = palette[i % palette.len()];
