@@ -110,15 +110,19 @@ struct Settings {
     max_subscribers: usize,
     buffer: usize,
     history: usize,
+    borrowed: usize,
 }
 
 fn settings_of<T: Message>() -> Settings {
     if T::SERVICE == crate::messages::Forecast::SERVICE {
+        // A process that joins maps every chunk of the publisher's data
+        // segment: keep it small (planner, its swap shadow, one tap).
         Settings {
             max_publishers: 3,
-            max_subscribers: 4,
-            buffer: 2,
+            max_subscribers: 3,
+            buffer: 1,
             history: 0,
+            borrowed: 1,
         }
     } else if T::SERVICE == crate::messages::Health::SERVICE {
         // Every process of a run publishes its health here.
@@ -127,6 +131,7 @@ fn settings_of<T: Message>() -> Settings {
             max_subscribers: 8,
             buffer: 32,
             history: 0,
+            borrowed: 2,
         }
     } else {
         Settings {
@@ -135,6 +140,7 @@ fn settings_of<T: Message>() -> Settings {
             max_subscribers: 16,
             buffer: 4,
             history: 1,
+            borrowed: 2,
         }
     }
 }
@@ -158,7 +164,7 @@ fn open_pubsub<T: Message>(
         .max_subscribers(s.max_subscribers)
         .subscriber_max_buffer_size(s.buffer)
         .history_size(s.history)
-        .subscriber_max_borrowed_samples(2)
+        .subscriber_max_borrowed_samples(s.borrowed)
         .enable_safe_overflow(true)
         .max_nodes(MAX_NODES)
         .open_or_create()

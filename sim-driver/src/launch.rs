@@ -639,6 +639,9 @@ impl Launcher {
         );
         repl.epoch = epoch;
         let new_pid = repl.spawn(&["--shadow".into(), "--epoch".into(), epoch.to_string()])?;
+        // Warm up as an idle-class process: on two cores the shadow must
+        // not take CPU from the stages that drive the robots now.
+        set_idle_class(new_pid, true);
         self.log(
             stage,
             format!("swap: replacement pid {new_pid} started in shadow mode (epoch {epoch})"),
@@ -678,6 +681,7 @@ impl Launcher {
         }
         let margin = (self.opts.config.pipeline.rate_hz * 0.1).ceil().max(3.0) as u64;
         let from_seq = self.sim_k + margin;
+        set_idle_class(new_pid, false);
         control.publish(|c| {
             c.header = Header::default();
             c.stage = sid as u32;
@@ -773,6 +777,21 @@ impl Launcher {
             wall_time_s: wall,
         })
     }
+}
+
+/// Moves a process into (or out of) the SCHED_IDLE class, which only runs
+/// when a core would otherwise be idle. Best effort: leaving SCHED_IDLE
+/// needs CAP_SYS_NICE (root has it); without it the replacement keeps
+/// running, just at idle priority.
+fn set_idle_class(pid: u32, idle: bool) {
+    let param = libc::sched_param { sched_priority: 0 };
+    let policy = if idle {
+        libc::SCHED_IDLE
+    } else {
+        libc::SCHED_OTHER
+    };
+    // SAFETY: plain syscall on a pid we spawned, with a valid param.
+    unsafe { libc::sched_setscheduler(pid as libc::pid_t, policy, &param) };
 }
 
 /// Supervisor protocol state names by their number in `Health::detail`.

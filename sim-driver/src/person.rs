@@ -18,7 +18,7 @@ pub enum Activity {
     Waiting {
         since_s: f64,
     },
-    /// Chose redirect: walks to the goal they gave.
+    /// Chose redirect: sent the team to a goal, walks on to their own destination.
     Redirecting,
     /// Chose role reversal: follows the guide path behind the team.
     FollowingGuide,
@@ -107,9 +107,14 @@ impl Person {
         self.activity = Activity::Waiting { since_s: t };
     }
 
-    /// The person answers with `redirect` and walks to `goal`.
-    pub fn redirect(&mut self, goal: Vec2) {
-        let path = self.plan(self.position, goal);
+    /// The person answers with `redirect`, sending the team to `team_goal`
+    /// (paper 3.2: the robots navigate there on their own), and walks on to
+    /// their own destination. Walking to `team_goal` instead would put the
+    /// person on the end of the team's route, where the team drives into
+    /// them.
+    pub fn redirect(&mut self, team_goal: Vec2) {
+        let _ = team_goal;
+        let path = self.plan(self.position, self.goal);
         self.route = Polyline::new(path);
         self.s = 0.0;
         self.track = None;
@@ -184,11 +189,8 @@ impl Person {
                     self.s += speed * dt;
                     self.position = self.route.at(self.s).0;
                     if self.s >= self.route.length() {
-                        self.activity = if self.activity == Activity::Redirecting {
-                            Activity::Waiting { since_s: t }
-                        } else {
-                            Activity::Arrived
-                        };
+                        // Redirecting ends at the person's own destination too.
+                        self.activity = Activity::Arrived;
                     }
                 }
             }

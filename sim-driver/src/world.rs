@@ -185,7 +185,40 @@ impl World {
                 dv
             };
             r.velocity += dv;
-            r.position += r.velocity * dt;
+        }
+        self.move_rigidly(dt);
+    }
+
+    /// The robots hold a rigid bar (DESIGN section 2): they move as one
+    /// rigid body. The limited set-points are projected onto the nearest
+    /// rigid motion (least squares: centre velocity `v` = mean, yaw rate
+    /// `omega` = sum r_i x (v_i - v) / sum |r_i|^2 with r_i the offsets from
+    /// the centre), and the offsets are rotated exactly, so the bar keeps
+    /// its length and the robots never squeeze together or pull apart.
+    fn move_rigidly(&mut self, dt: f64) {
+        let n = self.robots.len();
+        if n < 2 {
+            for r in &mut self.robots {
+                r.position += r.velocity * dt;
+            }
+            return;
+        }
+        let c = self.robots.iter().map(|r| r.position).sum::<Vec2>() / n as f64;
+        let v = self.robots.iter().map(|r| r.velocity).sum::<Vec2>() / n as f64;
+        let (mut num, mut den) = (0.0, 0.0);
+        for r in &self.robots {
+            let o = r.position - c;
+            let dv = r.velocity - v;
+            num += o.x * dv.y - o.y * dv.x;
+            den += o.norm_squared();
+        }
+        let omega = if den > 1e-12 { num / den } else { 0.0 };
+        let (sin, cos) = (omega * dt).sin_cos();
+        let c_new = c + v * dt;
+        for r in &mut self.robots {
+            let o = r.position - c;
+            r.velocity = v + Vec2::new(-omega * o.y, omega * o.x);
+            r.position = c_new + Vec2::new(cos * o.x - sin * o.y, sin * o.x + cos * o.y);
         }
     }
 
@@ -350,6 +383,37 @@ mod tests {
         assert!(w.robots[0].velocity.norm() > 0.0);
         w.drive(Drive::Brake);
         assert!(w.robots[0].velocity.norm() < 1e-9);
+    }
+
+    #[test]
+    fn the_bar_is_rigid_under_conflicting_commands() {
+        let mut w = world("nominal");
+        let bar = |w: &World| (w.robots[1].position - w.robots[0].position).norm();
+        let w0 = bar(&w);
+        // Robots driven towards each other: the bar holds, the centre stays.
+        let squeeze = [Vec2::new(0.0, 0.8), Vec2::new(0.0, -0.8)];
+        let c0 = w.center();
+        for _ in 0..200 {
+            w.drive(Drive::Velocities(&squeeze));
+        }
+        assert!((bar(&w) - w0).abs() < 1e-9, "bar {}", bar(&w));
+        assert!((w.center() - c0).norm() < 1e-9);
+        // Opposite sideways commands turn the bar about its centre.
+        let turn = [Vec2::new(-0.5, 0.0), Vec2::new(0.5, 0.0)];
+        for _ in 0..50 {
+            w.drive(Drive::Velocities(&turn));
+        }
+        assert!((bar(&w) - w0).abs() < 1e-9);
+        assert!((w.center() - c0).norm() < 1e-9);
+        let e = w.robots[1].position - w.robots[0].position;
+        assert!(e.x.abs() > 0.1, "the bar did not turn: {e:?}");
+        // A common command translates the team.
+        let go = [Vec2::new(0.8, 0.0); 2];
+        for _ in 0..100 {
+            w.drive(Drive::Velocities(&go));
+        }
+        assert!(w.center().x - c0.x > 1.0);
+        assert!((bar(&w) - w0).abs() < 1e-9);
     }
 
     #[test]

@@ -66,3 +66,11 @@ pub fn temp_dir(tag: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("temp dir");
     d
 }
+
+/// Whole-pipeline tests take this lock, so the tests of one binary do not
+/// run several pipelines at once on the machine's two cores (their
+/// deadlines would then measure each other, not the code).
+pub fn heavy() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}

@@ -4,14 +4,20 @@
 use std::path::Path;
 use std::process::{Command, Output};
 use std::time::{Duration, Instant};
-use tandem_tests::{bin, run_id, temp_dir, Proc};
+use tandem_tests::{bin, heavy, run_id, temp_dir, Proc};
 
 fn tandem(args: &[&str]) -> Output {
-    Command::new(bin("tandem")).args(args).output().expect("running tandem")
+    Command::new(bin("tandem"))
+        .args(args)
+        .output()
+        .expect("running tandem")
 }
 
 fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()))).unwrap()
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
 }
 
 /// Everything but wall-clock figures.
@@ -27,15 +33,33 @@ fn without_timing(mut v: serde_json::Value) -> serde_json::Value {
 
 #[test]
 fn two_lockstep_runs_of_one_seed_are_identical() {
+    let _serial = heavy();
     let mut worlds = Vec::new();
     let mut traces = Vec::new();
     for i in 0..2 {
         let dir = temp_dir(&format!("det{i}"));
         let out = tandem(&[
-            "run", "--scenario", "nominal", "--clock", "lockstep", "--duration", "8", "--seed", "3", "--quiet",
-            "--no-plots", "--out", dir.to_str().unwrap(), "--run-id", &run_id("det"),
+            "run",
+            "--scenario",
+            "nominal",
+            "--clock",
+            "lockstep",
+            "--duration",
+            "8",
+            "--seed",
+            "3",
+            "--quiet",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+            "--run-id",
+            &run_id("det"),
         ]);
-        assert!(out.status.success(), "run {i} failed: {}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "run {i} failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         worlds.push(without_timing(json(&dir.join("world.json"))));
         let mut t = json(&dir.join("trace.json"));
         for f in t["frames"].as_array_mut().unwrap() {
@@ -56,13 +80,25 @@ fn two_lockstep_runs_of_one_seed_are_identical() {
 
 #[test]
 fn status_lists_every_running_stage() {
+    let _serial = heavy();
     let run = run_id("status");
     let dir = temp_dir("status");
     let mut child = Proc::spawn(
         "tandem",
         &[
-            "run", "--scenario", "nominal", "--clock", "realtime", "--duration", "8", "--quiet", "--no-plots", "--out",
-            dir.to_str().unwrap(), "--run-id", &run,
+            "run",
+            "--scenario",
+            "nominal",
+            "--clock",
+            "realtime",
+            "--duration",
+            "8",
+            "--quiet",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+            "--run-id",
+            &run,
         ],
     );
     let t0 = Instant::now();
@@ -71,14 +107,24 @@ fn status_lists_every_running_stage() {
         let out = tandem(&["status", "--run-id", &run, "--json"]);
         if out.status.success() {
             let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-            let all_cycling = v["stages"].as_array().is_some_and(|s| s.iter().all(|s| s["cycles"].as_u64() > Some(10)));
+            let all_cycling = v["stages"]
+                .as_array()
+                .is_some_and(|s| s.iter().all(|s| s["cycles"].as_u64() > Some(10)));
             if all_cycling {
                 break v;
             }
         }
-        assert!(t0.elapsed() < Duration::from_secs(30), "status never showed all stages cycling");
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "status never showed all stages cycling"
+        );
     };
-    let names: Vec<&str> = reply["stages"].as_array().unwrap().iter().map(|s| s["stage"].as_str().unwrap()).collect();
+    let names: Vec<&str> = reply["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["stage"].as_str().unwrap())
+        .collect();
     assert_eq!(names, ["perception", "prediction", "planner", "supervisor"]);
     for s in reply["stages"].as_array().unwrap() {
         assert!(s["pid"].as_u64().unwrap() > 0);
@@ -92,20 +138,35 @@ fn status_lists_every_running_stage() {
 
 #[test]
 fn malformed_config_and_scenario_files_name_file_line_and_key() {
+    let _serial = heavy();
     let dir = temp_dir("badfiles");
     let cfg = dir.join("bad-config.toml");
-    std::fs::write(&cfg, "[pipeline]\nrate_hz = 50.0\n\n[planner]\nhorizonn = 20\n").unwrap();
+    std::fs::write(
+        &cfg,
+        "[pipeline]\nrate_hz = 50.0\n\n[planner]\nhorizonn = 20\n",
+    )
+    .unwrap();
     let out = tandem(&["run", "--config", cfg.to_str().unwrap(), "--duration", "1"]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad-config.toml") && err.contains("line 5") && err.contains("horizonn"), "{err}");
+    assert!(
+        err.contains("bad-config.toml") && err.contains("line 5") && err.contains("horizonn"),
+        "{err}"
+    );
 
     let scn = dir.join("bad-scenario.toml");
-    std::fs::write(&scn, "name = \"x\"\nduration_s = 10.0\n[map]\nmin = [0.0, 0.0]\nmax = [10.0, \"ten\"]\n").unwrap();
+    std::fs::write(
+        &scn,
+        "name = \"x\"\nduration_s = 10.0\n[map]\nmin = [0.0, 0.0]\nmax = [10.0, \"ten\"]\n",
+    )
+    .unwrap();
     let out = tandem(&["run", "--scenario-file", scn.to_str().unwrap()]);
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bad-scenario.toml") && err.contains("line 5"), "{err}");
+    assert!(
+        err.contains("bad-scenario.toml") && err.contains("line 5"),
+        "{err}"
+    );
 
     let out = tandem(&["run", "--scenario", "no-such-scenario"]);
     let err = String::from_utf8_lossy(&out.stderr);

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use tandem_pipeline::ipc::RunContext;
 use tandem_pipeline::process::alive_nodes;
 use tandem_pipeline::*;
-use tandem_tests::{run_id, Proc};
+use tandem_tests::{heavy, run_id, Proc};
 
 fn relay(run: &str, role: &str, rate: &str) -> Proc {
     Proc::spawn(
@@ -33,6 +33,7 @@ fn wait_for_nodes(ctx: &RunContext, names: &[&str]) {
 
 #[test]
 fn every_sample_arrives_in_order_with_monotonic_stamps_at_the_fixed_rate() {
+    let _serial = heavy();
     let run = run_id("relay");
     let ctx = RunContext::new(&run).unwrap();
     let _p = relay(&run, "perception", "50");
@@ -112,6 +113,7 @@ fn every_sample_arrives_in_order_with_monotonic_stamps_at_the_fixed_rate() {
 
 #[test]
 fn a_stopped_stage_makes_downstream_miss_deadlines_and_the_robots_brake_then_resume() {
+    let _serial = heavy();
     let run = run_id("stall");
     let ctx = RunContext::new(&run).unwrap();
     let p = relay(&run, "perception", "50");

@@ -1,0 +1,286 @@
+//! Swaps, crashes and stalls during realtime runs: the robots never drive
+//! on stale commands and the pipeline keeps going (issue 6).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+use tandem_tests::{bin, heavy, run_id, temp_dir, Proc};
+
+fn tandem(args: &[&str]) -> std::process::Output {
+    Command::new(bin("tandem"))
+        .args(args)
+        .output()
+        .expect("running tandem")
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
+}
+
+/// Starts a realtime run and waits until every stage is cycling.
+fn start_run(tag: &str, scenario: &str, duration: &str) -> (Proc, String, PathBuf) {
+    let run = run_id(tag);
+    let dir = temp_dir(tag);
+    let p = Proc::spawn(
+        "tandem",
+        &[
+            "run",
+            "--scenario",
+            scenario,
+            "--clock",
+            "realtime",
+            "--duration",
+            duration,
+            "--quiet",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+            "--run-id",
+            &run,
+        ],
+    );
+    let t0 = Instant::now();
+    loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let out = tandem(&["status", "--run-id", &run, "--json"]);
+        if out.status.success() {
+            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+            if v["stages"]
+                .as_array()
+                .is_some_and(|s| s.iter().all(|s| s["cycles"].as_u64() > Some(25)))
+            {
+                break;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "run did not come up"
+        );
+    }
+    (p, run, dir)
+}
+
+fn status(run: &str) -> serde_json::Value {
+    let out = tandem(&["status", "--run-id", run, "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+fn stage_pid(run: &str, stage: &str) -> i32 {
+    let v = status(run);
+    v["stages"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["stage"] == stage)
+        .unwrap()["pid"]
+        .as_i64()
+        .unwrap() as i32
+}
+
+/// Stops a run early (like Ctrl-C) and waits for its summary.
+fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
+    p.signal(libc::SIGINT);
+    let st = p.wait_secs(60.0).expect("launcher did not stop");
+    assert!(st.success(), "launcher exited with {st:?}");
+    let summary = json(&dir.join("summary.json"));
+    let frames = json(&dir.join("trace.json"))["frames"]
+        .as_array()
+        .unwrap()
+        .clone();
+    (summary, frames)
+}
+
+fn events<'a>(
+    summary: &'a serde_json::Value,
+    stage: &str,
+    contains: &str,
+) -> Vec<&'a serde_json::Value> {
+    summary["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|e| e["stage"] == stage && e["what"].as_str().unwrap().contains(contains))
+        .collect()
+}
+
+#[test]
+fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
+    let _serial = heavy();
+    let (p, run, dir) = start_run("swap", "perception", "300");
+    let stages = ["perception", "prediction", "planner", "supervisor"];
+    for stage in stages {
+        for i in 0..20 {
+            let out = tandem(&["swap", stage, "--run-id", &run]);
+            assert!(
+                out.status.success(),
+                "swap {i} of {stage} failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+    }
+    let (summary, frames) = finish(p, &dir);
+    // Each swap: from starting the replacement to the old one's exit.
+    let mut windows = Vec::new();
+    for stage in stages {
+        let starts = events(&summary, stage, "started in shadow mode");
+        let ends = events(&summary, stage, "swapped");
+        assert_eq!(starts.len(), 20, "{stage}: {} swaps started", starts.len());
+        assert_eq!(ends.len(), 20, "{stage}: {} swaps finished", ends.len());
+        for (a, b) in starts.iter().zip(ends.iter()) {
+            windows.push((
+                stage,
+                a["t_sim"].as_f64().unwrap() - 0.1,
+                b["t_sim"].as_f64().unwrap() + 0.3,
+            ));
+        }
+    }
+    // The planner bounds |u0 - v| by a_max * dt_mpc (0.1 m/s) against the
+    // measured velocity v, which itself moves at most a_max * dt_frame
+    // (0.02 m/s) per frame: consecutive commands differ by at most
+    // 2 * 0.1 + 0.02 m/s unless something jumps.
+    let max_step = 0.22 + 1e-3;
+    let mut checked = 0;
+    let mut late_in_windows = 0;
+    for (stage, t0, t1) in &windows {
+        let in_window: Vec<&serde_json::Value> = frames
+            .iter()
+            .filter(|f| {
+                let t = f["t"].as_f64().unwrap();
+                t >= *t0 && t <= *t1
+            })
+            .collect();
+        assert!(!in_window.is_empty());
+        for w in in_window.windows(2) {
+            if w[0]["command_age"] != 0 {
+                late_in_windows += 1;
+            }
+            let (a, b) = (
+                w[0]["command"].as_array().unwrap(),
+                w[1]["command"].as_array().unwrap(),
+            );
+            for (u, v) in a.iter().zip(b) {
+                let d = (u[0].as_f64().unwrap() - v[0].as_f64().unwrap())
+                    .hypot(u[1].as_f64().unwrap() - v[1].as_f64().unwrap());
+                assert!(
+                    d <= max_step,
+                    "{stage} swap: command jumped by {d} m/s at t = {}",
+                    w[1]["t"]
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert!(
+        checked > 80 * 20,
+        "only {checked} frame pairs inside swap windows"
+    );
+    // Reported, not asserted: on this 2-core VM a few frames miss their
+    // period with or without swaps (planner and wake-up tails).
+    eprintln!(
+        "swap windows: {checked} frames, {late_in_windows} late; whole run: {} late, {} stale of {} frames",
+        summary["command_late"], summary["command_stale"], summary["cycles"]
+    );
+}
+
+#[test]
+fn a_killed_stage_stops_the_robots_is_restarted_and_the_task_completes() {
+    let _serial = heavy();
+    let (p, run, dir) = start_run("kill", "nominal", "150");
+    let mut kills = Vec::new();
+    for stage in ["perception", "prediction", "planner", "supervisor"] {
+        let pid = stage_pid(&run, stage);
+        let t = status(&run)["t_sim"].as_f64().unwrap();
+        unsafe { libc::kill(pid, libc::SIGKILL) };
+        kills.push((stage, t));
+        std::thread::sleep(Duration::from_secs(3));
+    }
+    let st = {
+        let mut p = p;
+        let s = p.wait_secs(200.0).expect("run did not end");
+        drop(p);
+        s
+    };
+    assert!(st.success());
+    let summary = json(&dir.join("summary.json"));
+    let frames = json(&dir.join("trace.json"))["frames"]
+        .as_array()
+        .unwrap()
+        .clone();
+    assert_eq!(
+        summary["task_completed"], true,
+        "task not completed after the kills"
+    );
+    for (stage, _) in &kills {
+        let died = events(&summary, stage, "died");
+        let back = events(&summary, stage, "restarted");
+        assert_eq!(died.len(), 1, "{stage}: death not seen");
+        assert_eq!(back.len(), 1, "{stage}: not restarted");
+        let t_died = died[0]["t_sim"].as_f64().unwrap();
+        // Valid commands again within 1 s of the death.
+        let fresh_again = frames.iter().any(|f| {
+            let t = f["t"].as_f64().unwrap();
+            t > t_died + 0.1 && t < t_died + 1.0 && f["command_age"] == 0
+        });
+        if *stage != "supervisor" {
+            assert!(
+                fresh_again,
+                "{stage}: commands not valid again within 1 s of t = {t_died}"
+            );
+            // While the stage was down the robots never drove on a stale
+            // command: every frame either had a fresh-enough command or braked.
+            for f in frames.iter().filter(|f| {
+                let t = f["t"].as_f64().unwrap();
+                t >= t_died && t < t_died + 1.0
+            }) {
+                let age = f["command_age"].as_u64();
+                assert!(
+                    age.is_none_or(|a| a < 2),
+                    "{stage}: applied a command {age:?} frames old"
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn a_stalled_planner_stops_the_robots_and_is_restarted() {
+    let _serial = heavy();
+    let (p, run, dir) = start_run("stall", "nominal", "150");
+    std::thread::sleep(Duration::from_secs(4));
+    let pid = stage_pid(&run, "planner");
+    unsafe { libc::kill(pid, libc::SIGSTOP) };
+    std::thread::sleep(Duration::from_secs(2));
+    unsafe { libc::kill(pid, libc::SIGCONT) };
+    std::thread::sleep(Duration::from_secs(3));
+    let (summary, frames) = finish(p, &dir);
+    let stalled = events(&summary, "planner", "stalled");
+    assert_eq!(
+        stalled.len(),
+        1,
+        "stall not reported: {:?}",
+        summary["events"]
+    );
+    assert_eq!(events(&summary, "planner", "restarted").len(), 1);
+    let t_stall = stalled[0]["t_sim"].as_f64().unwrap();
+    // Frames during the stall: no command (braking) once the last one aged.
+    let braked = frames.iter().filter(|f| {
+        let t = f["t"].as_f64().unwrap();
+        t > t_stall - 1.0 && t < t_stall && f["command_age"].is_null()
+    });
+    assert!(
+        braked.count() > 20,
+        "the robots did not brake during the stall"
+    );
+    let moving_after = frames
+        .iter()
+        .any(|f| f["t"].as_f64().unwrap() > t_stall + 1.0 && f["command_age"] == 0);
+    assert!(moving_after, "commands did not resume after the restart");
+}

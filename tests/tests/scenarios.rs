@@ -1,0 +1,140 @@
+//! The paper's scenario behaviours (issue 8 "Must show", paper section 4),
+//! each through `tandem run` in lockstep with a fixed seed, asserting on
+//! `summary.json`: completion, triggers and their order, the person's
+//! choice, collisions, separation.
+
+use std::path::Path;
+use std::process::Command;
+use tandem_tests::{bin, heavy, run_id, temp_dir};
+
+/// `R_total` (planner default, DESIGN section 5), metres.
+const R_TOTAL_M: f64 = 1.0;
+/// `D_max` (supervisor default), metres.
+const D_MAX_M: f64 = 4.0;
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap()
+}
+
+/// Runs `scenario` in lockstep and returns its summary.
+fn run(scenario: &str, seed: u64, extra: &[&str]) -> serde_json::Value {
+    let _one_at_a_time = heavy();
+    let dir = temp_dir(&format!("sc-{scenario}"));
+    let seed = seed.to_string();
+    let mut args = vec![
+        "run",
+        "--scenario",
+        scenario,
+        "--clock",
+        "lockstep",
+        "--seed",
+        &seed,
+        "--quiet",
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    let id = run_id("sc");
+    args.extend_from_slice(&["--run-id", &id]);
+    let out = Command::new(bin("tandem"))
+        .args(&args)
+        .output()
+        .expect("running tandem");
+    assert!(
+        out.status.success(),
+        "tandem {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = json(&dir.join("summary.json"));
+    let _ = std::fs::remove_dir_all(&dir);
+    s
+}
+
+fn triggers(s: &serde_json::Value) -> Vec<(String, f64)> {
+    s["triggers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            (
+                t["kind"].as_str().unwrap().to_string(),
+                t["t_s"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+fn choices(s: &serde_json::Value) -> Vec<String> {
+    s["choices"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|c| c["choice"].as_str().unwrap().to_string())
+        .collect()
+}
+
+fn f(s: &serde_json::Value, key: &str) -> f64 {
+    s[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing: {s}"))
+}
+
+fn completed(s: &serde_json::Value) -> bool {
+    s["task_completed"].as_bool().unwrap()
+}
+
+fn assert_no_contact(s: &serde_json::Value) {
+    assert_eq!(
+        s["collisions"], 0,
+        "contact frames [robot-obstacle, bar-obstacle, team-person, robot-robot]: {}",
+        s["contact_frames"]
+    );
+}
+
+#[test]
+fn nominal_completes_without_trigger_or_collision() {
+    let s = run("nominal", 1, &[]);
+    assert!(completed(&s), "not completed: {s}");
+    assert!(triggers(&s).is_empty(), "false alarm: {:?}", triggers(&s));
+    assert_no_contact(&s);
+    let d = f(&s, "min_human_distance_m");
+    assert!(
+        d >= R_TOTAL_M - 0.1,
+        "the team came within {d} m of the person (R_total {R_TOTAL_M} m)"
+    );
+}
+
+/// Paper 4.2.2, baseline: it drives up to the dropped box and stops there.
+#[test]
+fn dropped_obstacle_baseline_stops_behind_the_box() {
+    // The box drops at 14 s; 40 s leave it 25 s to find a way.
+    let s = run("dropped-obstacle", 1, &["--baseline", "--duration", "40"]);
+    assert!(!completed(&s));
+    assert_eq!(s["stuck"], true, "{s}");
+    assert!(f(&s, "time_stuck_s") > 15.0, "{s}");
+    assert!(f(&s, "max_separation_m") > 10.0, "{s}");
+    assert_no_contact(&s);
+}
+
+/// Paper 4.2.2, ours: stagnation (`D_prog`, not `D_cost`: the stop costs
+/// little effort), the person's redirect takes the team around, completes.
+#[test]
+fn dropped_obstacle_raises_d_prog_and_redirect_completes() {
+    let s = run("dropped-obstacle", 1, &[]);
+    let t = triggers(&s);
+    assert!(!t.is_empty(), "no trigger: {s}");
+    assert_eq!(t[0].0, "D_prog", "first trigger: {t:?}");
+    assert!(
+        t[0].1 > 14.0 && t[0].1 < 25.0,
+        "D_prog at {} s, the box drops at 14 s",
+        t[0].1
+    );
+    assert_eq!(s["alerts"][0]["text"], "Alert: Planner Stagnation Detected");
+    assert_eq!(choices(&s).first().map(String::as_str), Some("redirect"));
+    assert!(completed(&s), "not completed: {s}");
+    assert_no_contact(&s);
+}
