@@ -47,7 +47,8 @@ impl OccupancyGrid {
         let mut margin = Vec::with_capacity(cells);
         for y in 0..height {
             for x in 0..width {
-                let c = origin + Vec2::new((x as f64 + 0.5) * resolution, (y as f64 + 0.5) * resolution);
+                let c = origin
+                    + Vec2::new((x as f64 + 0.5) * resolution, (y as f64 + 0.5) * resolution);
                 margin.push(map.distance(c) - inflation);
             }
         }
@@ -70,7 +71,11 @@ impl OccupancyGrid {
     }
 
     pub fn center_of(&self, (x, y): Cell) -> Vec2 {
-        self.origin + Vec2::new((x as f64 + 0.5) * self.resolution, (y as f64 + 0.5) * self.resolution)
+        self.origin
+            + Vec2::new(
+                (x as f64 + 0.5) * self.resolution,
+                (y as f64 + 0.5) * self.resolution,
+            )
     }
 
     pub fn margin_at(&self, (x, y): Cell) -> f64 {
@@ -84,8 +89,14 @@ impl OccupancyGrid {
     /// Nearest free cell to `p` within `max_radius` metres (breadth by rings).
     pub fn nearest_free(&self, p: Vec2, max_radius: f64) -> Option<Cell> {
         let clamped = Vec2::new(
-            p.x.clamp(self.origin.x, self.origin.x + self.width as f64 * self.resolution - 1e-9),
-            p.y.clamp(self.origin.y, self.origin.y + self.height as f64 * self.resolution - 1e-9),
+            p.x.clamp(
+                self.origin.x,
+                self.origin.x + self.width as f64 * self.resolution - 1e-9,
+            ),
+            p.y.clamp(
+                self.origin.y,
+                self.origin.y + self.height as f64 * self.resolution - 1e-9,
+            ),
         );
         let c0 = self.cell_of(clamped)?;
         if self.is_free(c0) {
@@ -145,7 +156,16 @@ impl OccupancyGrid {
             &s,
             |&(x, y)| {
                 let mut out: Vec<(Cell, u64)> = Vec::with_capacity(8);
-                for (dx, dy) in [(-1i64, 0i64), (1, 0), (0, -1), (0, 1), (-1, -1), (-1, 1), (1, -1), (1, 1)] {
+                for (dx, dy) in [
+                    (-1i64, 0i64),
+                    (1, 0),
+                    (0, -1),
+                    (0, 1),
+                    (-1, -1),
+                    (-1, 1),
+                    (1, -1),
+                    (1, 1),
+                ] {
                     let (nx, ny) = (x as i64 + dx, y as i64 + dy);
                     if nx < 0 || ny < 0 || nx >= self.width as i64 || ny >= self.height as i64 {
                         continue;
@@ -154,10 +174,17 @@ impl OccupancyGrid {
                     if !self.is_free(n) {
                         continue;
                     }
-                    if dx != 0 && dy != 0 && (!self.is_free((nx as usize, y)) || !self.is_free((x, ny as usize))) {
+                    if dx != 0
+                        && dy != 0
+                        && (!self.is_free((nx as usize, y)) || !self.is_free((x, ny as usize)))
+                    {
                         continue;
                     }
-                    let len = if dx != 0 && dy != 0 { res * std::f64::consts::SQRT_2 } else { res };
+                    let len = if dx != 0 && dy != 0 {
+                        res * std::f64::consts::SQRT_2
+                    } else {
+                        res
+                    };
                     out.push((n, ((len * (1.0 + penalty(n))) * scale) as u64));
                 }
                 out
@@ -170,7 +197,13 @@ impl OccupancyGrid {
         )?;
         let mut raw: Vec<Vec2> = Vec::with_capacity(cells.len() + 2);
         raw.push(start);
-        raw.extend(cells.iter().skip(1).take(cells.len().saturating_sub(2)).map(|&c| self.center_of(c)));
+        raw.extend(
+            cells
+                .iter()
+                .skip(1)
+                .take(cells.len().saturating_sub(2))
+                .map(|&c| self.center_of(c)),
+        );
         raw.push(goal);
         Some(self.shortcut(&raw))
     }
@@ -236,7 +269,9 @@ mod tests {
     fn astar_finds_the_door_and_stays_clear() {
         let m = wall_with_door(1.0);
         let g = OccupancyGrid::new(&m, 0.1, 0.5).unwrap();
-        let path = g.astar(Vec2::new(2.0, 2.0), Vec2::new(8.0, 8.0), 1.0, 0.5).unwrap();
+        let path = g
+            .astar(Vec2::new(2.0, 2.0), Vec2::new(8.0, 8.0), 1.0, 0.5)
+            .unwrap();
         for w in path.windows(2) {
             assert!(g.segment_free(w[0], w[1]));
         }
@@ -254,7 +289,9 @@ mod tests {
     fn astar_refuses_a_door_narrower_than_the_footprint() {
         let m = wall_with_door(0.4);
         let g = OccupancyGrid::new(&m, 0.1, 0.6).unwrap();
-        assert!(g.astar(Vec2::new(2.0, 2.0), Vec2::new(8.0, 8.0), 0.0, 0.0).is_none());
+        assert!(g
+            .astar(Vec2::new(2.0, 2.0), Vec2::new(8.0, 8.0), 0.0, 0.0)
+            .is_none());
     }
 
     #[test]

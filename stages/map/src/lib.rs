@@ -61,7 +61,11 @@ impl Map {
 
     /// Checks bounds and every obstacle; call after loading from a file.
     pub fn validate(&self) -> Result<(), MapError> {
-        let finite = self.min.iter().chain(self.max.iter()).all(|v| v.is_finite());
+        let finite = self
+            .min
+            .iter()
+            .chain(self.max.iter())
+            .all(|v| v.is_finite());
         if !finite || self.max[0] <= self.min[0] || self.max[1] <= self.min[1] {
             return Err(MapError::BadBounds {
                 min: self.min,

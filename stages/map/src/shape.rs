@@ -20,7 +20,9 @@ pub enum Shape {
         angle: f64,
     },
     /// Simple polygon (convex or not), vertices in either winding order.
-    Polygon { vertices: Vec<Vec2> },
+    Polygon {
+        vertices: Vec<Vec2>,
+    },
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -232,8 +234,10 @@ mod tests {
 
     fn finite_difference(s: &Shape, p: Vec2) -> Vec2 {
         let h = 1e-6;
-        let dx = (s.distance(p + Vec2::new(h, 0.0)) - s.distance(p - Vec2::new(h, 0.0))) / (2.0 * h);
-        let dy = (s.distance(p + Vec2::new(0.0, h)) - s.distance(p - Vec2::new(0.0, h))) / (2.0 * h);
+        let dx =
+            (s.distance(p + Vec2::new(h, 0.0)) - s.distance(p - Vec2::new(h, 0.0))) / (2.0 * h);
+        let dy =
+            (s.distance(p + Vec2::new(0.0, h)) - s.distance(p - Vec2::new(0.0, h))) / (2.0 * h);
         Vec2::new(dx, dy)
     }
 
@@ -270,7 +274,11 @@ mod tests {
             for &p in &points {
                 let c = s.clearance(p);
                 let g = finite_difference(s, p);
-                assert!((c.normal - g).norm() < 1e-5, "{s:?} at {p:?}: {:?} vs {g:?}", c.normal);
+                assert!(
+                    (c.normal - g).norm() < 1e-5,
+                    "{s:?} at {p:?}: {:?} vs {g:?}",
+                    c.normal
+                );
             }
         }
     }
@@ -291,7 +299,11 @@ mod tests {
     #[test]
     fn polygon_sign_follows_inside() {
         let s = Shape::Polygon {
-            vertices: vec![Vec2::new(0.0, 0.0), Vec2::new(0.0, 2.0), Vec2::new(2.0, 0.0)],
+            vertices: vec![
+                Vec2::new(0.0, 0.0),
+                Vec2::new(0.0, 2.0),
+                Vec2::new(2.0, 0.0),
+            ],
         };
         assert!(s.distance(Vec2::new(0.3, 0.3)) < 0.0);
         assert!(s.distance(Vec2::new(1.5, 1.5)) > 0.0);
