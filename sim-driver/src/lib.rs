@@ -6,6 +6,7 @@
 //! fixed rate and applies the newest valid `Command`. Downstream stages do
 //! not know it is a simulator.
 
+pub mod eval;
 pub mod launch;
 pub mod metrics;
 pub mod person;

@@ -56,6 +56,24 @@ pub struct Scenario {
     pub answers: Answers,
     #[serde(default)]
     pub task: Task,
+    /// What the supervisor should notice, for `tandem eval` and `soak`.
+    #[serde(default)]
+    pub expect: Vec<Expectation>,
+}
+
+/// A trigger the scripted difficulty should raise: `kind` ("D_cost",
+/// "D_prog" or "D_gap") at or after `after_s`, within `within_s`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Expectation {
+    pub trigger: String,
+    pub after_s: f64,
+    #[serde(default = "default_within")]
+    pub within_s: f64,
+}
+
+fn default_within() -> f64 {
+    30.0
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -405,6 +423,19 @@ impl Scenario {
         let a = &self.answers;
         if !(a.reaction_s.is_finite() && a.reaction_s >= 0.0) {
             return Err("answers.reaction_s must be >= 0".into());
+        }
+        for (i, e) in self.expect.iter().enumerate() {
+            if !["D_cost", "D_prog", "D_gap"].contains(&e.trigger.as_str()) {
+                return Err(format!(
+                    "expect[{i}].trigger must be D_cost, D_prog or D_gap, got '{}'",
+                    e.trigger
+                ));
+            }
+            if !(e.after_s.is_finite() && e.within_s.is_finite() && e.within_s > 0.0) {
+                return Err(format!(
+                    "expect[{i}]: after_s and within_s must be finite, within_s > 0"
+                ));
+            }
         }
         let redirect_named =
             [Some(a.choice), a.d_cost, a.d_prog, a.d_gap].contains(&Some(ChoiceName::Redirect));

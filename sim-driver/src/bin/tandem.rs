@@ -56,6 +56,38 @@ enum Cmd {
     },
     /// List the built-in scenarios.
     Scenarios,
+    /// Every scenario, ours against the baseline MPC, over K seeds
+    /// (lockstep): a Markdown table, and JSON with --json.
+    Eval {
+        /// Seeds per scenario and controller.
+        #[arg(long, default_value_t = 10)]
+        seeds: u64,
+        /// Only these scenarios (default: all built-in).
+        #[arg(long, value_delimiter = ',')]
+        scenarios: Vec<String>,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value = "runs/eval")]
+        out: PathBuf,
+        /// Write the runs as JSON to this file.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+    /// Randomised seeded scenarios back to back for a wall-clock duration:
+    /// true/false positives and misses per trigger, and throughput.
+    Soak {
+        /// Wall-clock duration, e.g. 3600s, 60m, 1h.
+        #[arg(long, default_value = "10m")]
+        duration: String,
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        #[arg(long)]
+        config: Option<PathBuf>,
+        #[arg(long, default_value = "runs/soak")]
+        out: PathBuf,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
 }
 
 #[derive(Subcommand, Debug)]
@@ -123,6 +155,20 @@ fn main() {
                 .map(|_| println!("{}: ok", file.display()))
                 .map_err(Into::into),
         },
+        Cmd::Eval {
+            seeds,
+            scenarios,
+            config,
+            out,
+            json,
+        } => cmd_eval(seeds, scenarios, config, out, json),
+        Cmd::Soak {
+            duration,
+            seed,
+            config,
+            out,
+            json,
+        } => cmd_soak(&duration, seed, config, out, json),
         Cmd::Scenarios => {
             for name in Scenario::built_in_names() {
                 let s = Scenario::built_in(name).expect("built-in scenarios parse");
@@ -356,4 +402,133 @@ fn cmd_hmi(run_id: Option<String>) -> Result<()> {
         .args(["--run-id", &rec.run_id])
         .exec();
     Err(anyhow::anyhow!("starting {}: {e}", bin.display()))
+}
+
+fn load_config(path: &Option<PathBuf>) -> Result<TandemConfig> {
+    Ok(match path {
+        Some(p) => TandemConfig::from_file(p)?,
+        None => TandemConfig::default(),
+    })
+}
+
+fn cmd_eval(
+    seeds: u64,
+    scenarios: Vec<String>,
+    config: Option<PathBuf>,
+    out: PathBuf,
+    json: Option<PathBuf>,
+) -> Result<()> {
+    use tandem_sim::eval;
+    let names: Vec<String> = if scenarios.is_empty() {
+        Scenario::built_in_names()
+            .into_iter()
+            .map(String::from)
+            .collect()
+    } else {
+        scenarios
+    };
+    let scenarios = names
+        .iter()
+        .map(|n| Scenario::built_in(n))
+        .collect::<Result<Vec<_>, _>>()?;
+    let total = scenarios.len() as u64 * 2 * seeds;
+    let opts = eval::EvalOptions {
+        scenarios,
+        seeds: (1..=seeds).collect(),
+        controllers: vec![false, true],
+        config: load_config(&config)?,
+        out,
+    };
+    let mut n = 0;
+    let runs = eval::eval(&opts, |r| {
+        n += 1;
+        eprintln!(
+            "[{n}/{total}] {} {} seed {}: completed {}, triggers {:?}, {:.1} sim s in {:.1} s",
+            r.scenario,
+            r.controller,
+            r.seed,
+            r.task_completed,
+            r.score.detections,
+            r.sim_time_s,
+            r.wall_time_s
+        );
+    })?;
+    println!("{}", eval::markdown(&runs));
+    if let Some(p) = json {
+        std::fs::write(&p, serde_json::to_vec_pretty(&runs)?)?;
+        println!("runs written to {}", p.display());
+    }
+    Ok(())
+}
+
+fn parse_duration(s: &str) -> Result<Duration> {
+    let s = s.trim();
+    let (num, unit) = s.split_at(
+        s.find(|c: char| !(c.is_ascii_digit() || c == '.'))
+            .unwrap_or(s.len()),
+    );
+    let v: f64 = num
+        .parse()
+        .with_context(|| format!("duration '{s}': expected e.g. 90s, 10m, 1h"))?;
+    let secs = match unit {
+        "" | "s" => v,
+        "m" => v * 60.0,
+        "h" => v * 3600.0,
+        _ => bail!("duration '{s}': unit must be s, m or h"),
+    };
+    if !(secs.is_finite() && secs > 0.0) {
+        bail!("duration '{s}' must be positive");
+    }
+    Ok(Duration::from_secs_f64(secs))
+}
+
+fn cmd_soak(
+    duration: &str,
+    seed: u64,
+    config: Option<PathBuf>,
+    out: PathBuf,
+    json: Option<PathBuf>,
+) -> Result<()> {
+    use tandem_sim::eval;
+    let limit = parse_duration(duration)?;
+    let config = load_config(&config)?;
+    let bases: Vec<Scenario> = Scenario::built_in_names()
+        .into_iter()
+        .filter(|n| *n != "perception")
+        .map(Scenario::built_in)
+        .collect::<Result<_, _>>()?;
+    let t0 = std::time::Instant::now();
+    let mut totals = eval::SoakTotals::default();
+    let mut runs = Vec::new();
+    let mut i = 0u64;
+    while t0.elapsed() < limit {
+        let base = &bases[(i as usize) % bases.len()];
+        let run_seed = seed.wrapping_mul(1_000_003).wrapping_add(i);
+        let r = eval::soak_run(
+            base,
+            run_seed,
+            &config,
+            out.join(format!("{i:05}-{}", base.name)),
+        )?;
+        totals.add(&r);
+        eprintln!(
+            "[soak {:>6.0} s] run {i}: {} seed {run_seed}: completed {}, detections {:?}, false alarms {:?}",
+            t0.elapsed().as_secs_f64(),
+            r.scenario,
+            r.task_completed,
+            r.score.detections,
+            r.score.false_alarms
+        );
+        runs.push(r);
+        i += 1;
+    }
+    println!("{}", totals.markdown());
+    if let Some(p) = json {
+        std::fs::write(
+            &p,
+            serde_json::to_vec_pretty(&serde_json::json!({ "totals": totals, "runs": runs }))?,
+        )?;
+        println!("written to {}", p.display());
+    }
+    Ok(())
 }
