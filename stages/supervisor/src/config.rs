@@ -40,7 +40,7 @@ impl Default for CostTriggerConfig {
             hold_s: 1.5,
             release_s: 1.0,
             count_fallbacks: true,
-            exclude_tracking: false,
+            exclude_tracking: true,
         }
     }
 }
