@@ -296,6 +296,13 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         opts,
     };
     let result = l.supervise(&listener, &out);
+    if result.is_err() {
+        // Never leave a failed run's processes behind.
+        l.sim.stop(Duration::from_secs(2));
+        for s in &mut l.stages {
+            s.proc.stop(Duration::from_secs(2));
+        }
+    }
     registry::unregister(&l.opts.run_id);
     // Every process of the run has exited: whatever a killed stage left in
     // shared memory goes now.
