@@ -64,7 +64,8 @@ pub struct E2eArgs {
     /// Pipeline rates, Hz.
     #[arg(long, value_delimiter = ',', default_values = ["50", "100", "200"])]
     pub rates: Vec<f64>,
-    /// Seconds per run (the 10-minute figure: `--duration 600`).
+    /// Seconds per run. A run also ends 2 s after the scenario's task is
+    /// completed (`integrated`: about 108 s), whichever comes first.
     #[arg(long, default_value_t = 20.0)]
     pub duration: f64,
     #[arg(long, value_enum, value_delimiter = ',', default_values = ["idle", "loaded"])]
