@@ -64,8 +64,13 @@ impl Person {
             let mut pts = vec![p.start];
             let mut from = p.start;
             for &w in &p.waypoints {
+                // Straight where the way is free (as `plan`): a leg through
+                // a gap the person fits but the roadmap's grid does not
+                // resolve would otherwise turn back and walk around.
                 let leg = match (p.route, &roadmap) {
-                    (RouteKind::Roadmap, Some(r)) => {
+                    (RouteKind::Roadmap, Some(r))
+                        if !line_free(&scenario.map, p.radius_m, from, w) =>
+                    {
                         r.path(from, w).unwrap_or_else(|| vec![from, w])
                     }
                     _ => vec![from, w],
@@ -162,9 +167,7 @@ impl Person {
     }
 
     fn line_free(&self, a: Vec2, b: Vec2) -> bool {
-        let steps = ((b - a).norm() / 0.05).ceil().max(1.0) as usize;
-        (0..=steps)
-            .all(|i| self.map.distance(a + (b - a) * (i as f64 / steps as f64)) >= self.radius)
+        line_free(&self.map, self.radius, a, b)
     }
 
     /// Advances by `dt` at sim time `t`; `speed` is the profile's speed now
@@ -226,6 +229,12 @@ impl Person {
     pub fn arrived(&self) -> bool {
         self.activity == Activity::Arrived
     }
+}
+
+/// The person's disc fits everywhere along the segment `a`-`b` (5 cm steps).
+fn line_free(map: &tandem_map::Map, radius: f64, a: Vec2, b: Vec2) -> bool {
+    let steps = ((b - a).norm() / 0.05).ceil().max(1.0) as usize;
+    (0..=steps).all(|i| map.distance(a + (b - a) * (i as f64 / steps as f64)) >= radius)
 }
 
 /// Linear interpolation in a `(t, position)` track, clamped at the ends.

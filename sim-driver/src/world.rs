@@ -463,11 +463,20 @@ mod tests {
     #[test]
     fn movers_move() {
         let mut w = world("fast-human");
+        let m = w.scenario.moving[0].clone();
         let c0 = w.movers[0].shape.center();
-        for _ in 0..50 {
+        // Still until `from_s`, then 1 s at the scripted velocity.
+        let steps = ((m.from_s + 1.0) * 50.0).round() as usize;
+        for _ in 0..steps {
             w.advance();
         }
         let c1 = w.movers[0].shape.center();
-        assert!((c1.y - (c0.y - 0.35)).abs() < 1e-9);
+        assert!(m.velocity.norm() > 0.1);
+        // Within one 20 ms step of the start time.
+        let one_step = m.velocity.norm() * 0.02 + 1e-9;
+        assert!(
+            (c1 - (c0 + m.velocity)).norm() <= one_step,
+            "{c0:?} -> {c1:?}"
+        );
     }
 }
