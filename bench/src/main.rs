@@ -14,7 +14,10 @@ mod report;
 mod solver;
 
 #[derive(Parser, Debug)]
-#[command(name = "tandem-bench", about = "tandem benchmarks: Markdown tables and JSON")]
+#[command(
+    name = "tandem-bench",
+    about = "tandem benchmarks: Markdown tables and JSON"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
