@@ -21,6 +21,12 @@ fn json(path: &Path) -> serde_json::Value {
 
 /// Runs `scenario` in lockstep and returns its summary.
 fn run(scenario: &str, seed: u64, extra: &[&str]) -> serde_json::Value {
+    run_with_end(scenario, seed, extra).0
+}
+
+/// Runs `scenario` in lockstep; its summary and the formation centre in
+/// the last frame of its trace.
+fn run_with_end(scenario: &str, seed: u64, extra: &[&str]) -> (serde_json::Value, [f64; 2]) {
     let _one_at_a_time = heavy();
     let dir = temp_dir(&format!("sc-{scenario}"));
     let seed = seed.to_string();
@@ -50,8 +56,11 @@ fn run(scenario: &str, seed: u64, extra: &[&str]) -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     let s = json(&dir.join("summary.json"));
+    let trace = json(&dir.join("trace.json"));
+    let last = trace["frames"].as_array().unwrap().last().unwrap()["center"].clone();
+    let end = [last[0].as_f64().unwrap(), last[1].as_f64().unwrap()];
     let _ = std::fs::remove_dir_all(&dir);
-    s
+    (s, end)
 }
 
 fn triggers(s: &serde_json::Value) -> Vec<(String, f64)> {
@@ -136,5 +145,32 @@ fn dropped_obstacle_raises_d_prog_and_redirect_completes() {
     assert_eq!(s["alerts"][0]["text"], "Alert: Planner Stagnation Detected");
     assert_eq!(choices(&s).first().map(String::as_str), Some("redirect"));
     assert!(completed(&s), "not completed: {s}");
+    assert_no_contact(&s);
+}
+
+/// Paper 4.2.3, baseline: no failsafe, it falls ever farther behind the
+/// hurrying person while the moving disc holds it back.
+#[test]
+fn fast_human_baseline_falls_behind() {
+    let s = run("fast-human", 1, &["--baseline", "--duration", "35"]);
+    assert!(triggers(&s).is_empty());
+    let gap = f(&s, "max_separation_m");
+    assert!(
+        gap > 2.0 * D_MAX_M,
+        "max separation {gap} m, D_max {D_MAX_M} m"
+    );
+}
+
+/// Paper 4.2.1, baseline: it stops at the entrance of the 0.55 m gap in
+/// the wall at x = 20 and stays there.
+#[test]
+fn narrow_gap_baseline_ends_stuck_at_the_gap() {
+    let (s, end) = run_with_end("narrow-gap", 1, &["--baseline", "--duration", "50"]);
+    assert!(!completed(&s));
+    assert_eq!(s["stuck"], true, "{s}");
+    assert!(
+        (18.5..20.0).contains(&end[0]) && (end[1] - 8.0).abs() < 1.0,
+        "the team ended at {end:?}, not at the gap (20, 8)"
+    );
     assert_no_contact(&s);
 }
