@@ -1,11 +1,8 @@
 //! What the latency benches share: percentile formatting, HdrHistogram
 //! percentile plots, and CPU time of processes.
 
-use anyhow::Result;
 use hdrhistogram::Histogram;
-use plotters::prelude::*;
 use std::collections::BTreeMap;
-use std::path::Path;
 use tandem_pipeline::latency::PercentileTable;
 
 /// Microseconds with one decimal, from nanoseconds.
@@ -35,88 +32,7 @@ pub fn new_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds are valid")
 }
 
-/// `(1/(1-q), value µs)` points of a histogram, up to the quantile its
-/// sample count supports (x ≤ count): beyond that the curve would only
-/// repeat the maximum.
-pub fn percentile_curve(h: &Histogram<u64>) -> Vec<(f64, f64)> {
-    let mut out = Vec::new();
-    let x_max = (h.len() as f64).clamp(1.0, 1e6);
-    let mut x = 1.0f64;
-    while x <= x_max {
-        let q = 1.0 - 1.0 / x;
-        out.push((x, (h.value_at_quantile(q) as f64 / 1000.0).max(0.1)));
-        x *= 1.2;
-    }
-    out.push((x_max, (h.max() as f64 / 1000.0).max(0.1)));
-    out
-}
-
-/// The usual HdrHistogram percentile plot (x = 1/(1-q), log; y = latency
-/// in µs, log) of several histograms.
-pub fn percentile_png(
-    path: &Path,
-    title: &str,
-    curves: &[(String, &Histogram<u64>)],
-) -> Result<()> {
-    let curves: Vec<(String, Vec<(f64, f64)>)> = curves
-        .iter()
-        .filter(|(_, h)| !h.is_empty())
-        .map(|(n, h)| (n.clone(), percentile_curve(h)))
-        .collect();
-    let root = BitMapBackend::new(path, (1000, 520)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let pts = curves.iter().flat_map(|(_, c)| c.iter());
-    let y_max = pts.clone().map(|p| p.1).fold(1.0, f64::max) * 1.5;
-    let y_min = pts
-        .clone()
-        .map(|p| p.1)
-        .fold(f64::INFINITY, f64::min)
-        .min(y_max)
-        / 1.5;
-    let x_max = pts.map(|p| p.0).fold(10.0, f64::max) * 1.2;
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 18))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(60)
-        .build_cartesian_2d(
-            (1.0..x_max).log_scale(),
-            (y_min.max(0.05)..y_max).log_scale(),
-        )?;
-    chart
-        .configure_mesh()
-        .x_desc("percentile as 1/(1-q): 10 = p90, 100 = p99, 1000 = p99.9, 10000 = p99.99")
-        .y_desc("latency [µs]")
-        .draw()?;
-    let palette = [
-        BLUE,
-        RED,
-        RGBColor(0, 150, 0),
-        MAGENTA,
-        CYAN,
-        BLACK,
-        RGBColor(255, 140, 0),
-        RGBColor(120, 60, 0),
-        RGBColor(128, 128, 128),
-        RGBColor(0, 0, 110),
-        RGBColor(170, 110, 255),
-    ];
-    for (i, (name, c)) in curves.into_iter().enumerate() {
-        let color = palette[i % palette.len()];
-        chart
-            .draw_series(LineSeries::new(c, color.stroke_width(2)))?
-            .label(name)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()?;
-    root.present()?;
-    Ok(())
-}
+pub use tandem_sim::plots::percentile_png;
 
 /// The first three fields of `/proc/loadavg` (1, 5, 15 minutes).
 pub fn loadavg() -> String {
@@ -334,7 +250,7 @@ mod tests {
         for v in 1..=1000u64 {
             h.record(v * 1000).unwrap();
         }
-        let c = percentile_curve(&h);
+        let c = tandem_sim::plots::percentile_curve(&h);
         assert!(c.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1));
         assert!(c.last().unwrap().0 <= 1000.0);
         assert!((c.last().unwrap().1 - 1000.0).abs() < 2.0);

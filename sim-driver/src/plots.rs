@@ -5,6 +5,7 @@
 use crate::launch::Summary;
 use crate::metrics::FrameRecord;
 use anyhow::{Context, Result};
+use hdrhistogram::Histogram;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use tandem_map::{Map, Shape};
@@ -271,9 +272,9 @@ fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
 }
 
 /// HdrHistogram-style percentile curves of every histogram in
-/// `dir/stages/*.hlog`, microseconds on a log axis.
+/// `dir/stages/*.hlog` but the hops, microseconds on a log axis.
 fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
-    let mut curves: Vec<(String, Vec<(f64, f64)>)> = Vec::new();
+    let mut hists: Vec<(String, Histogram<u64>)> = Vec::new();
     if let Ok(entries) = std::fs::read_dir(dir.join("stages")) {
         let mut files: Vec<PathBuf> = entries
             .flatten()
@@ -286,43 +287,82 @@ fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
             for (name, h) in
                 tandem_pipeline::latency::read_hlog(&bytes).map_err(|e| anyhow::anyhow!(e))?
             {
-                if h.is_empty() || name.ends_with(".hop") || name == "planner.solve" {
-                    continue;
+                if !h.is_empty() && !name.ends_with(".hop") && name != "planner.solve" {
+                    hists.push((name, h));
                 }
-                curves.push((name, percentile_curve(&h)));
             }
         }
     }
-    let root = BitMapBackend::new(path, (1000, 500)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let y_max = curves
+    let curves: Vec<(String, &Histogram<u64>)> =
+        hists.iter().map(|(n, h)| (n.clone(), h)).collect();
+    percentile_png(path, "Latency by percentile (x: 1/(1-q), log)", &curves)
+}
+
+/// `(1/(1-q), value µs)` points of a histogram, up to the quantile its
+/// sample count supports (x ≤ count): beyond that the curve would only
+/// repeat the maximum.
+pub fn percentile_curve(h: &Histogram<u64>) -> Vec<(f64, f64)> {
+    let mut out = Vec::new();
+    let x_max = (h.len() as f64).clamp(1.0, 1e6);
+    let mut x = 1.0f64;
+    while x <= x_max {
+        let q = 1.0 - 1.0 / x;
+        out.push((x, (h.value_at_quantile(q) as f64 / 1000.0).max(0.1)));
+        x *= 1.2;
+    }
+    out.push((x_max, (h.max() as f64 / 1000.0).max(0.1)));
+    out
+}
+
+/// The usual HdrHistogram percentile plot (x = 1/(1-q), log; y = latency
+/// in µs, log) of several histograms.
+pub fn percentile_png(
+    path: &Path,
+    title: &str,
+    curves: &[(String, &Histogram<u64>)],
+) -> Result<()> {
+    let curves: Vec<(String, Vec<(f64, f64)>)> = curves
         .iter()
-        .flat_map(|(_, c)| c.iter().map(|p| p.1))
-        .fold(10.0, f64::max)
-        * 1.5;
+        .filter(|(_, h)| !h.is_empty())
+        .map(|(n, h)| (n.clone(), percentile_curve(h)))
+        .collect();
+    let root = BitMapBackend::new(path, (1000, 520)).into_drawing_area();
+    root.fill(&WHITE)?;
+    let pts = curves.iter().flat_map(|(_, c)| c.iter());
+    let y_max = pts.clone().map(|p| p.1).fold(1.0, f64::max) * 1.5;
+    let y_min = pts
+        .clone()
+        .map(|p| p.1)
+        .fold(f64::INFINITY, f64::min)
+        .min(y_max)
+        / 1.5;
+    let x_max = pts.map(|p| p.0).fold(10.0, f64::max) * 1.2;
     let mut chart = ChartBuilder::on(&root)
-        .caption(
-            "Latency by percentile (x: 1/(1-q), log)",
-            ("sans-serif", 20),
-        )
+        .caption(title, ("sans-serif", 18))
         .margin(10)
         .x_label_area_size(35)
         .y_label_area_size(60)
-        .build_cartesian_2d((1.0..100_000.0f64).log_scale(), (0.5..y_max).log_scale())?;
+        .build_cartesian_2d(
+            (1.0..x_max).log_scale(),
+            (y_min.max(0.05)..y_max).log_scale(),
+        )?;
     chart
         .configure_mesh()
-        .x_desc("percentile: 10 = p90, 100 = p99, 1000 = p99.9, 10000 = p99.99")
+        .x_desc("percentile as 1/(1-q): 10 = p90, 100 = p99, 1000 = p99.9, 10000 = p99.99")
         .y_desc("latency [µs]")
         .draw()?;
     let palette = [
         BLUE,
         RED,
-        GREEN,
+        RGBColor(0, 150, 0),
         MAGENTA,
         CYAN,
         BLACK,
         RGBColor(255, 140, 0),
         RGBColor(120, 60, 0),
+        RGBColor(128, 128, 128),
+        RGBColor(0, 0, 110),
+        RGBColor(170, 110, 255),
     ];
     for (i, (name, c)) in curves.into_iter().enumerate() {
         let color = palette[i % palette.len()];
@@ -339,16 +379,4 @@ fn latency_plot(path: &Path, dir: &Path) -> Result<()> {
         .draw()?;
     root.present()?;
     Ok(())
-}
-
-/// `(1/(1-q), value µs)` points of a histogram for q up to its max.
-pub fn percentile_curve(h: &hdrhistogram::Histogram<u64>) -> Vec<(f64, f64)> {
-    let mut out = Vec::new();
-    let mut x = 1.0f64;
-    while x <= 100_000.0 {
-        let q = 1.0 - 1.0 / x;
-        out.push((x, (h.value_at_quantile(q) as f64 / 1000.0).max(0.5)));
-        x *= 1.25;
-    }
-    out
 }
