@@ -138,7 +138,7 @@ fn an_alert_shows_on_the_wearable_and_a_key_press_reaches_the_supervisor() {
             .unwrap();
         k += 1;
         std::thread::sleep(Duration::from_millis(20));
-        if !saw_alert_on_screen && k % 10 == 0 {
+        if !saw_alert_on_screen && k.is_multiple_of(10) {
             let screen = tmux.screen();
             if screen.contains("Warning: High-Effort Maneuver Ahead") {
                 saw_alert_on_screen = true;
