@@ -284,3 +284,87 @@ fn a_stalled_planner_stops_the_robots_and_is_restarted() {
         .any(|f| f["t"].as_f64().unwrap() > t_stall + 1.0 && f["command_age"] == 0);
     assert!(moving_after, "commands did not resume after the restart");
 }
+
+#[test]
+fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
+    use std::os::unix::process::CommandExt;
+    let _serial = heavy();
+    let crashed = run_id("crashed");
+    let dir = temp_dir("crashed");
+    // The whole run in its own process group, so it can die at once.
+    let mut child = Command::new(bin("tandem"))
+        .args([
+            "run",
+            "--scenario",
+            "nominal",
+            "--clock",
+            "realtime",
+            "--duration",
+            "60",
+            "--quiet",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+            "--run-id",
+            &crashed,
+        ])
+        .process_group(0)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    while !tandem(&["status", "--run-id", &crashed, "--json"])
+        .status
+        .success()
+    {
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "run did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
+    let _ = child.wait();
+    let prefix = format!("tandem_{crashed}_");
+    let leftovers = || {
+        std::fs::read_dir("/dev/shm")
+            .unwrap()
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+            .count()
+    };
+    assert!(
+        leftovers() > 0,
+        "kill -9 of the whole run left nothing behind to clean"
+    );
+    let dir2 = temp_dir("after-crash");
+    let out = tandem(&[
+        "run",
+        "--scenario",
+        "nominal",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "3",
+        "--quiet",
+        "--no-plots",
+        "--out",
+        dir2.to_str().unwrap(),
+        "--run-id",
+        &run_id("after"),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!(
+            "cleaned stale resources of crashed run '{crashed}'"
+        )),
+        "no message about the cleanup: {err}"
+    );
+    assert_eq!(
+        leftovers(),
+        0,
+        "shared-memory files of the crashed run remain"
+    );
+}
