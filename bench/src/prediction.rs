@@ -12,10 +12,11 @@ use plotters::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
-use tandem_map::{Map, Shape};
+use tandem_map::Map;
 use tandem_prediction::evaluate::{evaluate_walk, Schedule, Scores};
 use tandem_prediction::walks::{self, Walk, WalkKind};
 use tandem_prediction::{Config, ConstantVelocity, HumanPredictor, Predictor, Vec2};
+use tandem_sim::plots::outline;
 
 #[derive(clap::Args, Debug)]
 pub struct PredictionArgs {
@@ -262,33 +263,6 @@ fn print_markdown(r: &Report) {
     println!();
     for p in &r.plots {
         println!("plot: {}", p.display());
-    }
-}
-
-/// Outline of a shape as a closed polygon, for drawing.
-fn outline(s: &Shape) -> Vec<(f64, f64)> {
-    match s {
-        Shape::Disc { center, radius } => (0..48)
-            .map(|k| {
-                let a = k as f64 / 48.0 * std::f64::consts::TAU;
-                (center.x + radius * a.cos(), center.y + radius * a.sin())
-            })
-            .collect(),
-        Shape::Box {
-            center,
-            half_extents,
-            angle,
-        } => {
-            let (s, c) = angle.sin_cos();
-            [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)]
-                .iter()
-                .map(|(u, v)| {
-                    let (x, y) = (u * half_extents.x, v * half_extents.y);
-                    (center.x + c * x - s * y, center.y + s * x + c * y)
-                })
-                .collect()
-        }
-        Shape::Polygon { vertices } => vertices.iter().map(|v| (v.x, v.y)).collect(),
     }
 }
 

@@ -39,22 +39,12 @@ pub fn write_all(dir: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
     Ok(out)
 }
 
-fn draw_shape<DB: DrawingBackend>(
-    chart: &mut ChartContext<
-        '_,
-        DB,
-        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
-    >,
-    s: &Shape,
-    color: RGBColor,
-) -> Result<()>
-where
-    DB::ErrorType: 'static,
-{
-    let poly: Vec<(f64, f64)> = match s {
+/// Outline of a shape as a closed polygon, for drawing.
+pub fn outline(s: &Shape) -> Vec<(f64, f64)> {
+    match s {
         Shape::Disc { center, radius } => (0..48)
-            .map(|i| {
-                let a = i as f64 / 48.0 * std::f64::consts::TAU;
+            .map(|k| {
+                let a = k as f64 / 48.0 * std::f64::consts::TAU;
                 (center.x + radius * a.cos(), center.y + radius * a.sin())
             })
             .collect(),
@@ -73,7 +63,22 @@ where
                 .collect()
         }
         Shape::Polygon { vertices } => vertices.iter().map(|v| (v.x, v.y)).collect(),
-    };
+    }
+}
+
+fn draw_shape<DB: DrawingBackend>(
+    chart: &mut ChartContext<
+        '_,
+        DB,
+        Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+    >,
+    s: &Shape,
+    color: RGBColor,
+) -> Result<()>
+where
+    DB::ErrorType: 'static,
+{
+    let poly = outline(s);
     chart
         .draw_series(std::iter::once(Polygon::new(poly, color.filled())))
         .map_err(|e| anyhow::anyhow!("{e:?}"))?;
