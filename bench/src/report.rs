@@ -159,13 +159,21 @@ impl CpuTracker {
             i += 1;
         }
         for (pid, st) in stats.iter().filter(|(p, _)| family.contains(p)) {
+            // The name is read on every poll: a child seen between fork and
+            // exec still shows its parent's command line, and one seen while
+            // exiting shows an empty one (CI once recorded the launcher as
+            // "").
+            let name = exe_name(*pid).filter(|n| !n.is_empty());
             match self.seen.get_mut(pid) {
                 Some(s) => {
                     s.last_s = now;
                     s.ticks = s.ticks.max(st.ticks);
+                    if let Some(name) = name {
+                        s.name = name;
+                    }
                 }
                 None => {
-                    let Some(name) = exe_name(*pid) else { continue };
+                    let Some(name) = name else { continue };
                     self.seen.insert(
                         *pid,
                         Seen {
