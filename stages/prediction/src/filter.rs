@@ -7,7 +7,7 @@ use crate::{
     ForecastInfo, HumanPredictor, MovingDisc, Particle, PredictorError, RejectReason, RestoreError,
     UpdateInfo, UpdateOutcome, Vec2,
 };
-use nalgebra::Matrix2;
+use nalgebra::{Matrix2, Matrix4, Vector4};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -15,6 +15,9 @@ use tandem_map::Map;
 
 /// A forecast particle steers on one step in this many (see `propagate`).
 const STEER_EVERY: usize = 4;
+/// Bandwidth `h` of the regularisation kernel after resampling (see
+/// `resample`); 0.4–1.0 scored alike on the tuning seeds.
+const REGULARISE_H: f64 = 0.7;
 /// How far `project_free` may search for a free point for a particle, metres.
 const MAX_PROJECT_M: f64 = 3.0;
 
@@ -274,9 +277,30 @@ impl Predictor {
         }
     }
 
-    /// Systematic resampling (low variance, O(M)) into `scratch`.
+    /// Systematic resampling (low variance, O(M)) into `scratch`, then
+    /// regularised: every copy is moved by the Liu–West shrinkage kernel
+    /// `x' = a x + (1 - a) x̄ + N(0, h² Σ)`, `a = sqrt(1 - h²)`, with `x̄`, `Σ`
+    /// the weighted mean and covariance of `[p, v]` before resampling. The
+    /// kernel keeps the mean and covariance, but the copies of one particle
+    /// no longer share its velocity: without it 256 particles ran out of
+    /// velocities in the tail of the posterior in every turn and lagged
+    /// behind the turn (slalom ADE 7 % above the Kalman baseline's, 3 % with
+    /// it; tuned on seeds 0..40). A jittered position inside the inflated
+    /// map keeps the copy's own position.
     fn resample(&mut self) {
         let m = self.particles.len();
+        let (mut mean, mut cov) = (Vector4::zeros(), Matrix4::zeros());
+        for q in &self.particles {
+            mean += state(q) * q.weight;
+        }
+        for q in &self.particles {
+            let d = state(q) - mean;
+            cov += d * d.transpose() * q.weight;
+        }
+        let h2 = REGULARISE_H * REGULARISE_H;
+        let kernel = (cov * h2 + Matrix4::identity() * 1e-12)
+            .cholesky()
+            .map(|c| c.l());
         let step = 1.0 / m as f64;
         let mut u = self.rng.random::<f64>() * step;
         let mut j = 0;
@@ -291,6 +315,19 @@ impl Predictor {
                 ..self.particles[j]
             };
             u += step;
+        }
+        if let Some(l) = kernel {
+            let a = (1.0 - h2).sqrt();
+            let pull = mean * (1.0 - a);
+            for q in self.scratch.iter_mut() {
+                let n = Vector4::from_fn(|_, _| self.rng.sample::<f64, _>(StandardNormal));
+                let y = state(q) * a + pull + l * n;
+                let position = Vec2::new(y[0], y[1]);
+                if self.motion.is_free(position) {
+                    q.position = position;
+                }
+                q.velocity = cap(Vec2::new(y[2], y[3]), self.cfg.max_speed_mps);
+            }
         }
         std::mem::swap(&mut self.particles, &mut self.scratch);
         self.counters.resamples += 1;
@@ -404,6 +441,11 @@ impl Predictor {
             resampled,
         }
     }
+}
+
+/// `[px, py, vx, vy]` of a particle.
+fn state(q: &Particle) -> Vector4<f64> {
+    Vector4::new(q.position.x, q.position.y, q.velocity.x, q.velocity.y)
 }
 
 fn cap(v: Vec2, max: f64) -> Vec2 {
