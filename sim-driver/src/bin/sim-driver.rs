@@ -225,6 +225,15 @@ fn run(args: Args) -> Result<()> {
             while let Some(s) = guide_in.receive()? {
                 let g = s.payload();
                 let n = (g.n_path as usize).min(MAX_PATH);
+                let pts: Vec<String> = g.path[..n]
+                    .iter()
+                    .map(|p| format!("({:.2}, {:.2})", p[0], p[1]))
+                    .collect();
+                eprintln!(
+                    "sim-driver: t = {:.2} s, guide path of {n} points: {}",
+                    world.t,
+                    pts.join(" ")
+                );
                 world
                     .person
                     .set_guide(g.path[..n].iter().map(|p| Vec2::new(p[0], p[1])).collect());

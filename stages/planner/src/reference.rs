@@ -131,7 +131,13 @@ pub fn fill_reference(
             cfg.weights.w_e
         }
         Mode::Lead { path } => {
-            let gap = (input.human_position - input.com).norm();
+            // The gap is measured along the guide path: how far the person
+            // is behind the team's projection, plus how far off the path
+            // they stand. A person already ahead on the path (they walked
+            // through a gap the team cannot take and wait beyond it) does
+            // not hold the team back; the straight-line distance would,
+            // since the path goes around the obstacle.
+            let gap = lead_gap(path, input.com, input.human_position);
             let slow = (1.0 - (gap - cfg.lead_max_gap_m) / cfg.lead_max_gap_m).clamp(0.0, 1.0);
             follow_path(
                 path,
@@ -146,6 +152,40 @@ pub fn fill_reference(
             cfg.weights.w_e
         }
     }
+}
+
+/// Arc length of the projection of `p` onto the polyline `path` and its
+/// distance from it.
+fn project(path: &[Vec2], p: Vec2) -> (f64, f64) {
+    let (mut best, mut s0, mut acc) = (f64::INFINITY, 0.0, 0.0);
+    for seg in path.windows(2) {
+        let e = seg[1] - seg[0];
+        let l = e.norm();
+        let t = if l > 1e-12 {
+            ((p - seg[0]).dot(&e) / (l * l)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d = (seg[0] + e * t - p).norm();
+        if d < best {
+            best = d;
+            s0 = acc + t * l;
+        }
+        acc += l;
+    }
+    (s0, best)
+}
+
+/// Role reversal's gap between the leading team at `com` and the person,
+/// metres: the person's arc-length lag behind the team along `path`
+/// (zero when they are ahead) combined with their distance off the path.
+fn lead_gap(path: &[Vec2], com: Vec2, person: Vec2) -> f64 {
+    if path.len() < 2 {
+        return (person - com).norm();
+    }
+    let (s_team, _) = project(path, com);
+    let (s_person, off) = project(path, person);
+    (s_team - s_person).max(0.0).hypot(off)
 }
 
 /// References advancing along `path` from the projection of `com` at
@@ -177,23 +217,7 @@ fn follow_path(
         }
         return;
     }
-    // Arc length of the projection of com onto the polyline.
-    let (mut best, mut s0, mut acc) = (f64::INFINITY, 0.0, 0.0);
-    for seg in path.windows(2) {
-        let e = seg[1] - seg[0];
-        let l = e.norm();
-        let t = if l > 1e-12 {
-            ((com - seg[0]).dot(&e) / (l * l)).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let d = (seg[0] + e * t - com).norm();
-        if d < best {
-            best = d;
-            s0 = acc + t * l;
-        }
-        acc += l;
-    }
+    let (s0, _) = project(path, com);
     for k in 0..reference.len() {
         let (p, tangent) = point_at(path, s0 + speed * dt * (k + 1) as f64);
         reference[k] = p;
@@ -305,10 +329,26 @@ mod tests {
         assert!((o[19].norm() - 1.2).abs() < 1e-12 && o[19].y.abs() < 1e-12);
         let mut far = input(&pred, Vec2::zeros());
         far.human_position = Vec2::new(-7.0, 0.0);
-        fill_reference(&cfg, &Mode::Lead { path }, &far, &mut r, &mut o);
+        fill_reference(
+            &cfg,
+            &Mode::Lead { path: path.clone() },
+            &far,
+            &mut r,
+            &mut o,
+        );
         assert!(
             r[19].norm() < 1e-12,
             "leader stops when the person is 7 m behind"
+        );
+        // The person waits 4.1 m away in a straight line (which would slow
+        // the team to 63%) but beyond the path's corner, ahead of the team
+        // along it: the team leads on at full speed.
+        far.human_position = Vec2::new(1.0, 4.0);
+        fill_reference(&cfg, &Mode::Lead { path }, &far, &mut r, &mut o);
+        assert!(
+            (r[19] - Vec2::new(1.0, 0.2)).norm() < 1e-9,
+            "leader goes on at full speed: {}",
+            r[19]
         );
     }
 }
