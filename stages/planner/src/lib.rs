@@ -138,7 +138,17 @@ pub struct Planner {
     warm: Vec<Vec2>,
     warm_t: Option<f64>,
     instance_tube: Vec<[f32; 2]>,
+    /// The SQP's rejected plan while it is compared with braking.
+    rejected: Vec<f64>,
 }
+
+/// A rejected (infeasible) plan is driven instead of braking only when
+/// braking itself violates the constraints by more than this in total
+/// (metres summed over steps and pairs)...
+const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
+/// ...and the plan violates them at most this fraction as much. A boxed-in
+/// formation, where no plan does much better than braking, still brakes.
+const RECOVERY_RATIO: f64 = 0.5;
 
 impl Planner {
     /// `horizon` overrides `cfg.horizon`.
@@ -168,6 +178,7 @@ impl Planner {
             warm: vec![z; n_robots * horizon],
             warm_t: None,
             instance_tube: Vec::new(),
+            rejected: vec![0.0; 2 * n_robots * horizon],
             cfg,
             n_robots,
             horizon,
@@ -370,8 +381,37 @@ impl Planner {
         };
         let settings = self.settings(QpBackend::Dense, input.deadline);
         let mut status = self.sqp.solve(&self.problem, tube, &settings);
+        if matches!(
+            status.failure,
+            Some(Failure::QpFailed | Failure::Infeasible)
+        ) && shift.is_some()
+        {
+            // A warm start that drives into an obstacle which just appeared
+            // (or moved) linearises into an infeasible QP; the braking plan
+            // is as close to feasible as the dynamics allow, so the SQP gets
+            // one more try from there before the plan is rejected.
+            let first = status;
+            braking_plan(
+                &self.problem.u_prev,
+                self.problem.a_max,
+                dt,
+                h,
+                &mut self.output.u,
+            );
+            for k in 0..h {
+                for i in 0..n {
+                    let x = var(n, k, i);
+                    self.sqp.u[x] = self.output.u[k * n + i].x;
+                    self.sqp.u[x + 1] = self.output.u[k * n + i].y;
+                }
+            }
+            status = self.sqp.solve(&self.problem, tube, &settings);
+            status.sqp_iterations += first.sqp_iterations;
+            status.qp_iterations += first.qp_iterations;
+            status.fallback_used |= first.fallback_used;
+        }
         self.finish(&mut status, tube);
-        if status.failure.is_none() {
+        if status.drivable() {
             self.warm.copy_from_slice(&self.output.u);
             self.warm_t = Some(input.t_sim);
         } else {
@@ -396,6 +436,13 @@ impl Planner {
                 }
             }
         } else {
+            let infeasible = status.failure == Some(Failure::Infeasible);
+            let v_plan = if infeasible {
+                self.rejected.copy_from_slice(&self.sqp.u);
+                self.sqp.total_violation(&self.problem)
+            } else {
+                f64::INFINITY
+            };
             braking_plan(
                 &self.problem.u_prev,
                 self.problem.a_max,
@@ -408,6 +455,19 @@ impl Planner {
                     let x = var(n, k, i);
                     self.sqp.u[x] = self.output.u[k * n + i].x;
                     self.sqp.u[x + 1] = self.output.u[k * n + i].y;
+                }
+            }
+            if infeasible {
+                let v_brake = self.sqp.total_violation(&self.problem);
+                if v_brake > RECOVERY_MIN_VIOLATION && v_plan <= RECOVERY_RATIO * v_brake {
+                    self.sqp.u.copy_from_slice(&self.rejected);
+                    for k in 0..h {
+                        for i in 0..n {
+                            let x = var(n, k, i);
+                            self.output.u[k * n + i] = Vec2::new(self.sqp.u[x], self.sqp.u[x + 1]);
+                        }
+                    }
+                    status.recovery = true;
                 }
             }
             status.cost = linearisation::Linearisation::cost(

@@ -712,6 +712,29 @@ impl Linearisation {
         total
     }
 
+    /// Sum of the violations over every step, candidate obstacle pair,
+    /// the human constraint and the speed/acceleration facets (`c_u`), at
+    /// the positions in `pos`: how badly a rejected plan breaks the
+    /// constraints, to compare it with braking.
+    pub fn total_violation_all(&self, prob: &Problem) -> f64 {
+        let n = prob.n_robots;
+        let mut total: f64 = self.c_u.iter().map(|&c| c.max(0.0)).sum();
+        for &o in &self.candidates {
+            for k in 0..prob.horizon {
+                if let Some((c, _, _)) = part_value(prob, &self.pos, o, k, 0) {
+                    total += c.max(0.0);
+                }
+            }
+        }
+        if prob.hard_human_constraint {
+            for k in 0..prob.horizon {
+                let com = com_of(&self.pos[k * n..(k + 1) * n]);
+                total += (prob.weights.r_total - (com - prob.human_cv[k]).norm()).max(0.0);
+            }
+        }
+        total
+    }
+
     /// Largest violation over every candidate obstacle pair and the human
     /// constraint, row set or not (for accepting a plan).
     pub fn max_violation_all(&self, prob: &Problem) -> f64 {

@@ -5,7 +5,7 @@
 use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
 use crate::linearisation::{constant_hessian, Linearisation, Polygon};
-use crate::problem::{CostWeights, Problem, Tube};
+use crate::problem::{integrate, CostWeights, Problem, Tube};
 use crate::qp::{at_mul, inf_norm, sym_mul, DenseQp, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
@@ -83,6 +83,15 @@ impl Sqp {
 
     pub fn polygon(&self) -> &Polygon {
         &self.polygon
+    }
+
+    /// Total violation of the plan in `self.u` over the candidate obstacle
+    /// pairs of the last solve (`Linearisation::total_violation_all`);
+    /// leaves its positions in `self.lin.pos`.
+    pub fn total_violation(&mut self, prob: &Problem) -> f64 {
+        integrate(prob, &self.u, &mut self.lin.pos);
+        self.lin.constraint_values_u(prob, &self.u, &self.polygon);
+        self.lin.total_violation_all(prob)
     }
 
     fn qp_data<'a>(lin: &'a Linearisation, prob: &Problem, polygon: &'a Polygon) -> QpData<'a> {

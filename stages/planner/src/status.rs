@@ -50,8 +50,15 @@ pub struct SolveStatus {
     pub converged: bool,
     /// Clarabel was called on at least one subproblem.
     pub fallback_used: bool,
-    /// `Some` when the plan was rejected and a braking command returned.
+    /// `Some` when the plan was rejected: a braking command is returned,
+    /// unless `recovery` is set.
     pub failure: Option<Failure>,
+    /// The plan is infeasible (`failure` is `Infeasible`) but violates the
+    /// constraints far less than braking would, so it is returned and
+    /// driven instead: a formation a moving obstacle is driving into backs
+    /// away rather than stopping in its path, and one that starts inside
+    /// its obstacle margin moves out instead of braking there for ever.
+    pub recovery: bool,
     /// Largest constraint violation of the returned plan (m or m/s; ≤ 0 is feasible).
     pub max_violation: f64,
     /// Final KKT stationarity residual (relative).
@@ -65,5 +72,10 @@ pub struct SolveStatus {
 impl SolveStatus {
     pub fn failed(&self) -> bool {
         self.failure.is_some()
+    }
+
+    /// The returned plan is to be driven (not replaced by braking).
+    pub fn drivable(&self) -> bool {
+        self.failure.is_none() || self.recovery
     }
 }

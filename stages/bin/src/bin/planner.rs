@@ -68,6 +68,47 @@ fn mode_of(d: &Directive) -> Mode {
     }
 }
 
+/// With `TANDEM_PLANNER_DUMP=DIR` in the environment, the first
+/// `DUMP_MAX` failed solves are written to `DIR/failed-<t_sim>.json` as
+/// planner instances (`tandem-bench solver --instances` and
+/// `Planner::solve_instance` replay them). Off by default; allocates only
+/// when it writes.
+struct FailureDump {
+    dir: Option<std::path::PathBuf>,
+    written: usize,
+}
+
+const DUMP_MAX: usize = 20;
+
+impl FailureDump {
+    fn from_env() -> Self {
+        Self {
+            dir: std::env::var_os("TANDEM_PLANNER_DUMP").map(Into::into),
+            written: 0,
+        }
+    }
+
+    fn failed(&mut self, planner: &Planner, tube: &[[f32; 2]], m: usize, t_sim: f64) {
+        let Some(dir) = &self.dir else { return };
+        if self.written >= DUMP_MAX {
+            return;
+        }
+        self.written += 1;
+        let path = dir.join(format!("failed-{t_sim:.2}.json"));
+        let inst = planner.export_instance(tube, m);
+        let st = planner.output().status;
+        eprintln!(
+            "planner: t = {t_sim:.2} s, failed solve {st:?} written to {}",
+            path.display()
+        );
+        if let Err(e) =
+            std::fs::create_dir_all(dir).and_then(|_| std::fs::write(&path, inst.to_json()))
+        {
+            eprintln!("planner: cannot write {}: {e}", path.display());
+        }
+    }
+}
+
 fn run(args: Args) -> Result<()> {
     let mut cfg = args.files.load_config()?;
     if args.baseline {
@@ -94,6 +135,8 @@ fn run(args: Args) -> Result<()> {
     let mut positions = [Vec2::zeros(); MAX_ROBOTS];
     let mut velocities = [Vec2::zeros(); MAX_ROBOTS];
     let mut obstacles: Vec<Obstacle> = Vec::with_capacity(MAX_OBSTACLES);
+
+    let mut dump = FailureDump::from_env();
 
     rt.run(&input, |cycle, event| {
         let Event::Input(forecast) = event else {
@@ -157,7 +200,17 @@ fn run(args: Args) -> Result<()> {
                 deadline: realtime.then(|| t0 + budget),
             };
             match planner.plan(&input) {
-                Ok(out) => Some(out),
+                Ok(out) => {
+                    if out.status.failed() {
+                        dump.failed(
+                            planner,
+                            &forecast.particles[..m * h],
+                            m,
+                            forecast.header.t_sim,
+                        );
+                    }
+                    Some(planner.output())
+                }
                 Err(e) => {
                     eprintln!(
                         "planner: rejected input at t = {:.2}: {e}",
@@ -177,7 +230,7 @@ fn run(args: Args) -> Result<()> {
             c.n_robots = n as u32;
             c.velocity = [[0.0; 2]; MAX_ROBOTS];
             match planned {
-                Some(out) if !out.status.failed() => {
+                Some(out) if out.status.drivable() => {
                     c.kind = COMMAND_DRIVE;
                     for (i, u) in out.u0.iter().enumerate().take(n) {
                         c.velocity[i] = [u.x, u.y];
