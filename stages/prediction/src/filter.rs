@@ -1,7 +1,7 @@
 //! The particle filter over `x = [p, v]` (paper section 2.2) and its forecast
 //! tube (DESIGN section 4).
 
-use crate::motion::{disc_usable, Motion, StepCounts};
+use crate::motion::{disc_usable, Mode, Motion, StepCounts};
 use crate::{
     check_buffers, checked_fix, max_eigen, Config, Counters, Fix, FixStatus, ForecastError,
     ForecastInfo, HumanPredictor, MovingDisc, Particle, PredictorError, RejectReason, RestoreError,
@@ -18,6 +18,9 @@ const STEER_EVERY: usize = 4;
 /// Bandwidth `h` of the regularisation kernel after resampling (see
 /// `resample`); 0.4–1.0 scored alike on the tuning seeds.
 const REGULARISE_H: f64 = 0.7;
+/// A start course passing the inflated map closer than this counts as
+/// running into it (steering gate in `forecast_into`), metres.
+const INTENT_MARGIN_M: f64 = 0.05;
 /// How far `project_free` may search for a free point for a particle, metres.
 const MAX_PROJECT_M: f64 = 3.0;
 
@@ -41,6 +44,9 @@ pub struct Predictor {
     /// Forecast working set (equally weighted positions and velocities).
     fp: Vec<Vec2>,
     fv: Vec<Vec2>,
+    /// Per forecast particle: whether its course at the start of the
+    /// forecast runs into the map (only those steer).
+    gate: Vec<bool>,
     /// Filter randomness; the forecast has its own stream, so forecasting
     /// (or not) never changes what the filter does.
     rng: ChaCha8Rng,
@@ -74,6 +80,7 @@ impl Predictor {
             scratch: vec![blank; m],
             fp: vec![Vec2::zeros(); m],
             fv: vec![Vec2::zeros(); m],
+            gate: vec![true; m],
             rng: ChaCha8Rng::seed_from_u64(seed),
             forecast_rng: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15),
             t: None,
@@ -248,7 +255,7 @@ impl Predictor {
                         0.0,
                         // The filter slides but does not steer: at 50 Hz the fixes
                         // pin the state, and steering on the prior biased it.
-                        false,
+                        Mode::Slide,
                         &mut counts,
                     );
                 }
@@ -353,7 +360,8 @@ impl Predictor {
         for i in 0..pairs {
             // Steering casts a ray, the costliest part of a step: each
             // particle steers every `STEER_EVERY` steps, staggered.
-            let steering = (i + step_index).is_multiple_of(STEER_EVERY);
+            let steering = (i + step_index).is_multiple_of(STEER_EVERY) && self.gate[i];
+            let mode = if steering { Mode::Steer } else { Mode::Walk };
             self.motion.advance_pair(
                 (&mut p_lo[i], &mut v_lo[i]),
                 (&mut p_hi[i], &mut v_hi[i]),
@@ -363,12 +371,13 @@ impl Predictor {
                 &mut self.forecast_rng,
                 moving,
                 t_rel,
-                steering,
+                mode,
                 counts,
             );
         }
         for i in pairs..distinct {
-            let steering = (i + step_index).is_multiple_of(STEER_EVERY);
+            let steering = (i + step_index).is_multiple_of(STEER_EVERY) && self.gate[i];
+            let mode = if steering { Mode::Steer } else { Mode::Walk };
             self.motion.advance(
                 &mut p_lo[i],
                 &mut v_lo[i],
@@ -378,7 +387,7 @@ impl Predictor {
                 &mut self.forecast_rng,
                 moving,
                 t_rel,
-                steering,
+                mode,
                 counts,
             );
         }
@@ -564,6 +573,23 @@ impl HumanPredictor for Predictor {
         // for a little after the last fix). Moving discs are given at t_sim,
         // so they are not applied to this lead-in.
         let lead = (t_sim - t0).clamp(0.0, self.cfg.max_predict_s);
+        // Steering is for particles whose course, as they start, runs
+        // into the map within the horizon plus the look-ahead: a particle
+        // heading past an obstacle does not steer away from it when the
+        // noise later turns it towards it (it still slides and wraps).
+        // Without this gate the tube's mean was pushed off the line of
+        // walkers passing obstacles closely (slalom ADE +3 % vs +1 %).
+        let look = lead + h as f64 * dt + self.cfg.avoid_time_s;
+        let steers = self.cfg.avoid_time_s > 0.0;
+        for i in 0..distinct {
+            let reach = self.fv[i].norm() * look;
+            self.gate[i] = steers
+                && self
+                    .motion
+                    .heads_into(self.fp[i], self.fv[i], reach, INTENT_MARGIN_M);
+        }
+        let (lo, hi) = self.gate.split_at_mut(distinct);
+        hi[..pairs].copy_from_slice(&lo[..pairs]);
         if lead > 1e-9 {
             let sub = self.motion.substeps(lead);
             self.propagate(pairs, distinct, lead, sub, noise, &[], 0.0, 0, &mut counts);
@@ -1100,5 +1126,41 @@ mod tests {
             ours.fde(),
             cv.fde()
         );
+    }
+
+    #[test]
+    fn beats_constant_velocity_on_each_walk_that_turns_round_obstacles() {
+        // Each kind on its own (seeds 500..520, not used for tuning), with
+        // a margin: the map-aware forecast must be at least 5 % better in
+        // ADE where the route turns round an obstacle. Doorway walks go
+        // straight through the door and are only required in the pooled
+        // test above.
+        for kind in [WalkKind::Pillar, WalkKind::Slalom, WalkKind::Corner] {
+            let (ours, cv) = scores_on(&[kind], 500..520);
+            assert!(
+                ours.forecasts > 300,
+                "{kind:?}: {} forecasts",
+                ours.forecasts
+            );
+            assert!(
+                ours.ade() < 0.95 * cv.ade(),
+                "{kind:?}: ADE ours {} vs constant velocity {}",
+                ours.ade(),
+                cv.ade()
+            );
+            assert!(
+                ours.fde() < cv.fde(),
+                "{kind:?}: FDE ours {} vs constant velocity {}",
+                ours.fde(),
+                cv.fde()
+            );
+            for h in [5, 10, 20] {
+                let c = ours.coverage(h);
+                assert!(
+                    (0.88..=0.99).contains(&c),
+                    "{kind:?}: coverage at h = {h}: {c}"
+                );
+            }
+        }
     }
 }

@@ -26,6 +26,15 @@ pub(crate) const FREE_GUARD_M: f64 = 2e-5;
 const RAY_PROBE_M: f64 = 0.45;
 const MAX_RAY_PROBES: usize = 4;
 const RAY_HIT_M: f64 = 0.05;
+/// Wrapping round an obstacle passed closely (see `Motion::wrap`): reach
+/// beyond the inflated surface, metres, and the largest fraction of the
+/// outward velocity removed per step. 0.1–0.3 and 0.5–0.8 m were tried; a
+/// gain of 0.6 over-turned (slalom coverage at h = 10 fell to 0.89).
+const WRAP_DISTANCE_M: f64 = 0.8;
+const WRAP_GAIN: f64 = 0.2;
+/// Probing of the intent ray (`heads_into`).
+const GATE_MIN_STEP_M: f64 = 0.1;
+const MAX_GATE_PROBES: usize = 16;
 /// Cap on the grid size (cells); a bigger map gets coarser cells.
 const MAX_GRID_CELLS: usize = 1 << 20;
 
@@ -45,6 +54,20 @@ struct ClearanceGrid {
     half_diag: f64,
     distance_mm: Vec<i16>,
     normal: Vec<[f32; 2]>,
+}
+
+/// Thresholds of the hot checks in the grid's integer millimetres, so a
+/// check is one load and one integer compare.
+#[derive(Clone, Copy, Debug)]
+struct Thresholds {
+    /// A cell whose stored distance is at least this is free everywhere
+    /// for the person's disc (plus `FREE_GUARD_M`).
+    free_mm: i32,
+    /// Radius of the person, mm (rounded down: a probe reads as a hit no
+    /// later than with the exact radius).
+    radius_mm: i32,
+    /// A ray probe whose clearance is at most this is a hit, mm.
+    hit_mm: i32,
 }
 
 impl ClearanceGrid {
@@ -100,11 +123,38 @@ impl ClearanceGrid {
         self.distance_mm[i] as f64 * 1e-3
     }
 
+    /// The stored distance of cell `i`, mm.
+    #[inline]
+    fn distance_mm(&self, i: usize) -> i32 {
+        self.distance_mm[i] as i32
+    }
+
+    /// Index of the cell at grid coordinates `q` (cell units from the
+    /// origin), clamped into the grid (NaN gives the first row or column).
+    #[inline]
+    fn index_clamped(&self, q: Vec2) -> usize {
+        // `as i64` saturates and maps NaN to 0.
+        let x = (q.x as i64).clamp(0, self.width as i64 - 1) as usize;
+        let y = (q.y as i64).clamp(0, self.height as i64 - 1) as usize;
+        y * self.width + x
+    }
+
     #[inline]
     fn normal(&self, i: usize) -> Vec2 {
         let n = self.normal[i];
         Vec2::new(n[0] as f64, n[1] as f64)
     }
+}
+
+/// What a motion step does besides the velocity random walk and sliding.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Mode {
+    /// The filter's prediction: slide only.
+    Slide,
+    /// A forecast step: slide and wrap round obstacles passed closely.
+    Walk,
+    /// A forecast step that also steers round an obstacle ahead.
+    Steer,
 }
 
 /// Counts of what one propagation did.
@@ -119,6 +169,11 @@ pub(crate) struct StepCounts {
 pub(crate) struct Motion {
     map: Map,
     grid: ClearanceGrid,
+    thresholds: Thresholds,
+    /// Wrapping acts where the grid's stored distance is at most this, mm.
+    wrap_mm: i32,
+    /// 1 / (`wrap_mm` - radius), per mm.
+    wrap_inv_span: f64,
     radius: f64,
     max_speed: f64,
     avoid_time: f64,
@@ -132,9 +187,22 @@ impl Motion {
     pub fn new(map: Map, radius: f64, max_speed: f64, avoid_time: f64, resolution: f64) -> Self {
         let grid = ClearanceGrid::new(&map, resolution);
         let max_step_m = radius.max(0.05);
+        // One millimetre more than the exact bound: rounding can only send
+        // a point to the exact check, never skip it.
+        let free_mm = ((radius + FREE_GUARD_M + grid.half_diag) * 1000.0).ceil() as i32 + 1;
+        let radius_mm = (radius * 1000.0).floor() as i32;
+        let thresholds = Thresholds {
+            free_mm,
+            radius_mm,
+            hit_mm: radius_mm + (RAY_HIT_M * 1000.0).round() as i32,
+        };
+        let wrap_mm = radius_mm + (WRAP_DISTANCE_M * 1000.0) as i32;
         Self {
             map,
             grid,
+            thresholds,
+            wrap_mm,
+            wrap_inv_span: 1.0 / (wrap_mm - radius_mm).max(1) as f64,
             radius,
             max_speed,
             avoid_time,
@@ -156,7 +224,7 @@ impl Motion {
     #[inline]
     pub fn is_free(&self, p: Vec2) -> bool {
         if let Some(i) = self.grid.index(p) {
-            if self.grid.distance(i) - self.grid.half_diag >= self.radius + FREE_GUARD_M {
+            if self.grid.distance_mm(i) >= self.thresholds.free_mm {
                 return true;
             }
         }
@@ -239,7 +307,7 @@ impl Motion {
         rng: &mut ChaCha8Rng,
         moving: &[MovingDisc],
         t_rel: f64,
-        steering: bool,
+        mode: Mode,
         counts: &mut StepCounts,
     ) {
         let h = dt / substeps as f64;
@@ -253,7 +321,7 @@ impl Motion {
                 dv,
                 moving,
                 t_rel + (s + 1) as f64 * h,
-                steering,
+                mode,
                 counts,
             );
         }
@@ -274,7 +342,7 @@ impl Motion {
         rng: &mut ChaCha8Rng,
         moving: &[MovingDisc],
         t_rel: f64,
-        steering: bool,
+        mode: Mode,
         counts: &mut StepCounts,
     ) {
         let h = dt / substeps as f64;
@@ -282,8 +350,8 @@ impl Motion {
         for s in 0..substeps {
             let dv = gaussian2(rng, sigma);
             let t = t_rel + (s + 1) as f64 * h;
-            self.step(a.0, a.1, h, dv, moving, t, steering, counts);
-            self.step(b.0, b.1, h, -dv, moving, t, steering, counts);
+            self.step(a.0, a.1, h, dv, moving, t, mode, counts);
+            self.step(b.0, b.1, h, -dv, moving, t, mode, counts);
         }
     }
 
@@ -299,7 +367,7 @@ impl Motion {
         dv: Vec2,
         moving: &[MovingDisc],
         t_end: f64,
-        steering: bool,
+        mode: Mode,
         counts: &mut StepCounts,
     ) {
         // Velocity random walk (paper 2.2: noise on each particle's velocity
@@ -309,8 +377,14 @@ impl Motion {
         if speed_sq > self.max_speed * self.max_speed {
             *v *= self.max_speed / speed_sq.sqrt();
         }
-        if steering {
-            self.steer(*p, v);
+        if mode != Mode::Slide {
+            // One grid look-up for both behaviours.
+            if let Some(cell) = self.grid.index(*p) {
+                if mode == Mode::Steer {
+                    self.steer(*p, cell, v);
+                }
+                self.wrap(cell, v);
+            }
         }
         let to = *p + *v * h;
         *p = self.slide(*p, to, v, counts);
@@ -336,22 +410,83 @@ impl Motion {
         if span <= 0.0 {
             return None;
         }
-        let n = ((span / RAY_PROBE_M).ceil() as usize).clamp(1, MAX_RAY_PROBES);
+        // ceil(span / RAY_PROBE_M) (but for exact multiples) without a libm
+        // call: the x86-64 baseline has no rounding instruction.
+        let n = ((span * (1.0 / RAY_PROBE_M)) as usize + 1).min(MAX_RAY_PROBES);
         let spacing = span / n as f64;
+        // Probes in grid coordinates. A probe beyond the grid reads the
+        // border cell, which lies on the workspace wall.
+        let q0 = (p - g.origin) * g.inv_resolution;
+        let dq = dir * g.inv_resolution;
         let mut prev = skip;
         for i in 1..=n {
             let s = skip + spacing * i as f64;
-            let c = g.index(p + dir * s)?;
-            let free = g.distance(c) - self.radius;
-            if free <= RAY_HIT_M {
+            let c = g.index_clamped(q0 + dq * s);
+            let d_mm = g.distance_mm(c);
+            if d_mm <= self.thresholds.hit_mm {
                 // The surface lies about `free` before the probe (further
                 // back if the probe is inside), not before the last probe.
+                let free = (d_mm - self.thresholds.radius_mm) as f64 * 1e-3;
                 let at = (s + free.min(0.0)).max(prev);
                 return Some((at, g.normal(c)));
             }
             prev = s;
         }
         None
+    }
+
+    /// True when the straight line from `p` along `v` comes within
+    /// `margin_m` of the inflated map within `reach_m` metres. Sphere
+    /// tracing on the clearance grid: each probe advances by the clearance
+    /// it reads (at least `GATE_MIN_STEP_M`), at most `MAX_GATE_PROBES`
+    /// probes (a ray still grazing a surface then counts as heading into it).
+    pub fn heads_into(&self, p: Vec2, v: Vec2, reach_m: f64, margin_m: f64) -> bool {
+        let speed_sq = v.norm_squared();
+        if speed_sq < 1e-12 {
+            return false;
+        }
+        let g = &self.grid;
+        let dir = v / speed_sq.sqrt();
+        let q0 = (p - g.origin) * g.inv_resolution;
+        let dq = dir * g.inv_resolution;
+        let hit_mm = self.thresholds.radius_mm + (margin_m * 1000.0) as i32;
+        let mut s = 0.0;
+        for _ in 0..MAX_GATE_PROBES {
+            let d_mm = g.distance_mm(g.index_clamped(q0 + dq * s));
+            if d_mm <= hit_mm {
+                return true;
+            }
+            s += ((d_mm - hit_mm) as f64 * 1e-3 - g.half_diag).max(GATE_MIN_STEP_M);
+            if s > reach_m {
+                return false;
+            }
+        }
+        true
+    }
+
+    /// People who pass close beside an obstacle tend to wrap round it
+    /// (a shortest path bends only round obstacles, towards them): within
+    /// `WRAP_DISTANCE_M` of the inflated map, a velocity leading away from
+    /// the nearest surface loses the fraction `WRAP_GAIN · (1 - clearance /
+    /// WRAP_DISTANCE_M)` of its outward component per step, at unchanged
+    /// speed, so the particle turns round the surface it is leaving. A
+    /// velocity towards the surface is left to steering and sliding. (Tuned
+    /// on seeds 0..40: slalom ADE from 1 % above the Kalman baseline's to
+    /// 14 % below, pillar 10 % to 15 % below; doorway 2 % to 3.5 % above,
+    /// since its walker goes straight through the door first.)
+    #[inline]
+    fn wrap(&self, i: usize, v: &mut Vec2) {
+        let d = self.grid.distance_mm(i);
+        if d > self.wrap_mm {
+            return;
+        }
+        // Branch-free from here: `out = 0` leaves `v` as it is.
+        let n = self.grid.normal(i);
+        let out = v.dot(&n).max(0.0);
+        let f = ((self.wrap_mm - d) as f64 * self.wrap_inv_span).min(1.0) * WRAP_GAIN;
+        let speed_sq = v.norm_squared();
+        let turned = *v - n * (out * f);
+        *v = turned * (speed_sq / turned.norm_squared().max(1e-18)).sqrt();
     }
 
     /// People steer round an obstacle that lies on their course: when the
@@ -363,7 +498,7 @@ impl Motion {
     /// the nearest surface deflected particles walking past obstacles and
     /// lost both coverage and ADE on the synthetic walks.)
     #[inline]
-    fn steer(&self, p: Vec2, v: &mut Vec2) {
+    fn steer(&self, p: Vec2, i: usize, v: &mut Vec2) {
         if self.avoid_time <= 0.0 {
             return;
         }
@@ -371,16 +506,15 @@ impl Motion {
         if speed_sq < 1e-12 {
             return;
         }
-        let speed = speed_sq.sqrt();
-        let reach = speed * self.avoid_time;
-        let Some(i) = self.grid.index(p) else {
-            return;
-        };
         let clear = self.grid.distance(i) - self.grid.half_diag - self.radius;
-        if clear > reach {
+        // clear > speed * avoid_time, without the square root.
+        if clear > 0.0 && clear * clear > speed_sq * (self.avoid_time * self.avoid_time) {
             return;
         }
-        let dir = *v / speed;
+        let speed = speed_sq.sqrt();
+        let inv_speed = 1.0 / speed;
+        let reach = speed * self.avoid_time;
+        let dir = *v * inv_speed;
         let Some((len, n)) = self.ray_hit(p, dir, clear.max(0.0), reach) else {
             return;
         };
@@ -388,7 +522,7 @@ impl Motion {
         if approach <= 0.0 {
             return;
         }
-        let ttc = len / speed;
+        let ttc = len * inv_speed;
         let allowed = approach * (ttc / self.avoid_time);
         let tangential = *v + n * approach;
         let t_norm = tangential.norm();
@@ -511,9 +645,11 @@ pub(crate) fn disc_usable(d: &MovingDisc) -> bool {
 #[inline]
 fn gaussian2(rng: &mut ChaCha8Rng, sigma: f64) -> Vec2 {
     if sigma > 0.0 {
-        let nx: f64 = rng.sample(StandardNormal);
-        let ny: f64 = rng.sample(StandardNormal);
-        Vec2::new(nx, ny) * sigma
+        // f32 draws: half the random bits of f64 ones and a cheaper
+        // ziggurat; a velocity increment needs no more precision.
+        let nx: f32 = rng.sample(StandardNormal);
+        let ny: f32 = rng.sample(StandardNormal);
+        Vec2::new(nx as f64, ny as f64) * sigma
     } else {
         Vec2::zeros()
     }
@@ -574,7 +710,7 @@ mod tests {
                 &mut rng,
                 &[],
                 0.0,
-                true,
+                Mode::Steer,
                 &mut counts,
             );
             assert!(motion.map().distance(p) >= 0.25);
@@ -602,7 +738,7 @@ mod tests {
                 &mut rng,
                 &[],
                 0.0,
-                true,
+                Mode::Steer,
                 &mut counts,
             );
             assert!(motion.map().distance(p) >= 0.25);
