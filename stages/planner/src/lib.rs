@@ -140,14 +140,24 @@ pub struct Planner {
     instance_tube: Vec<[f32; 2]>,
     /// The SQP's rejected plan while it is compared with braking.
     rejected: Vec<f64>,
+    /// The escape manoeuvre, likewise.
+    escape: Vec<f64>,
 }
 
-/// A rejected (infeasible) plan is driven instead of braking only when
+/// Obstacles closer than this to the footprint push the escape manoeuvre
+/// (`Linearisation::escape_plan`), metres: about the distance covered at
+/// `v_max` in half the horizon, so a disc closing at 0.4 m/s is fled from
+/// before it arrives while obstacles across a corridor barely count.
+const ESCAPE_BAND_M: f64 = 0.5;
+
+/// When the solvers fail, a plan other than braking is driven only when
 /// braking itself violates the constraints by more than this in total
 /// (metres summed over steps and pairs)...
 const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
-/// ...and the plan violates them at most this fraction as much. A boxed-in
-/// formation, where no plan does much better than braking, still brakes.
+/// ...and the plan (the SQP's rejected iterate or the escape manoeuvre,
+/// whichever violates less) violates them at most this fraction as much.
+/// A boxed-in formation, where nothing does much better than braking,
+/// still brakes.
 const RECOVERY_RATIO: f64 = 0.5;
 
 impl Planner {
@@ -179,6 +189,7 @@ impl Planner {
             warm_t: None,
             instance_tube: Vec::new(),
             rejected: vec![0.0; 2 * n_robots * horizon],
+            escape: vec![0.0; 2 * n_robots * horizon],
             cfg,
             n_robots,
             horizon,
@@ -457,10 +468,27 @@ impl Planner {
                     self.sqp.u[x + 1] = self.output.u[k * n + i].y;
                 }
             }
-            if infeasible {
+            let solver_failed = matches!(
+                status.failure,
+                Some(Failure::Infeasible | Failure::QpFailed)
+            );
+            if solver_failed {
                 let v_brake = self.sqp.total_violation(&self.problem);
-                if v_brake > RECOVERY_MIN_VIOLATION && v_plan <= RECOVERY_RATIO * v_brake {
-                    self.sqp.u.copy_from_slice(&self.rejected);
+                self.sqp.lin.escape_plan(
+                    &self.problem,
+                    ESCAPE_BAND_M,
+                    self.sqp.polygon().inscribed,
+                    &mut self.escape,
+                );
+                self.sqp.u.copy_from_slice(&self.escape);
+                let v_escape = self.sqp.total_violation(&self.problem);
+                let (best, v_best) = if v_plan <= v_escape {
+                    (&self.rejected, v_plan)
+                } else {
+                    (&self.escape, v_escape)
+                };
+                if v_brake > RECOVERY_MIN_VIOLATION && v_best <= RECOVERY_RATIO * v_brake {
+                    self.sqp.u.copy_from_slice(best);
                     for k in 0..h {
                         for i in 0..n {
                             let x = var(n, k, i);
@@ -468,6 +496,15 @@ impl Planner {
                         }
                     }
                     status.recovery = true;
+                } else {
+                    // Braking stands: back into the iterate.
+                    for k in 0..h {
+                        for i in 0..n {
+                            let x = var(n, k, i);
+                            self.sqp.u[x] = self.output.u[k * n + i].x;
+                            self.sqp.u[x + 1] = self.output.u[k * n + i].y;
+                        }
+                    }
                 }
             }
             status.cost = linearisation::Linearisation::cost(

@@ -712,6 +712,64 @@ impl Linearisation {
         total
     }
 
+    /// A rigid escape manoeuvre for when no feasible plan exists (a moving
+    /// obstacle driving into the formation, an obstacle that appeared on
+    /// it): at every step each robot accelerates (at most `a_max`, up to
+    /// `v_max`, both shrunk by `inscribed` to stay inside the polygon
+    /// facets) towards `v_max` along the sum of the outward normals of the
+    /// candidate obstacles whose footprint clearance at that step is under
+    /// `band` metres, each weighted by how far inside the band it is. With
+    /// nothing within the band it brakes. Writes the plan into `u` (SQP
+    /// layout) and its positions into `self.pos`. Allocates nothing.
+    pub fn escape_plan(&mut self, prob: &Problem, band: f64, inscribed: f64, u: &mut [f64]) {
+        let n = prob.n_robots;
+        let v_lim = prob.v_max * inscribed;
+        let dv = prob.a_max * prob.dt * inscribed;
+        for k in 0..prob.horizon {
+            // Coast one step to see the obstacles where they will be.
+            for i in 0..n {
+                let (p, v) = if k == 0 {
+                    (prob.p0[i], prob.u_prev[i])
+                } else {
+                    let j = var(n, k - 1, i);
+                    (self.pos[(k - 1) * n + i], Vec2::new(u[j], u[j + 1]))
+                };
+                self.pos[k * n + i] = p + v * prob.dt;
+            }
+            let mut away = Vec2::zeros();
+            for &o in &self.candidates {
+                if let Some((c, ga, gb)) = part_value(prob, &self.pos, o, k, 0) {
+                    let w = (c + band).max(0.0);
+                    away -= (ga + gb) * w;
+                }
+            }
+            let v_des = if away.norm() > 1e-9 {
+                away * (v_lim / away.norm())
+            } else {
+                Vec2::zeros()
+            };
+            for i in 0..n {
+                let j = var(n, k, i);
+                let (p, v) = if k == 0 {
+                    (prob.p0[i], prob.u_prev[i])
+                } else {
+                    let jm = var(n, k - 1, i);
+                    (self.pos[(k - 1) * n + i], Vec2::new(u[jm], u[jm + 1]))
+                };
+                let dvel = v_des - v;
+                let step = if dvel.norm() > dv {
+                    dvel * (dv / dvel.norm())
+                } else {
+                    dvel
+                };
+                let v = v + step;
+                u[j] = v.x;
+                u[j + 1] = v.y;
+                self.pos[k * n + i] = p + v * prob.dt;
+            }
+        }
+    }
+
     /// Sum of the violations over every step, candidate obstacle pair,
     /// the human constraint and the speed/acceleration facets (`c_u`), at
     /// the positions in `pos`: how badly a rejected plan breaks the

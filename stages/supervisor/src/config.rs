@@ -92,6 +92,12 @@ pub struct GapTriggerConfig {
     pub d_max: f64,
     /// `v_min`: formation velocity towards the person below this, m/s.
     pub v_min: f64,
+    /// Measure `v_com_to_h` as the closing speed, the formation's velocity
+    /// relative to the person's along the line to them, instead of the
+    /// formation's own velocity: a team at its top speed behind a faster
+    /// person still falls behind (paper 4.2.3), and only a closing speed
+    /// shows it.
+    pub closing_speed: bool,
     /// Fraction of window samples that must show the gap.
     pub fraction: f64,
     /// Debounce, seconds.
@@ -106,6 +112,7 @@ impl Default for GapTriggerConfig {
             window_s: 2.0,
             d_max: 4.0,
             v_min: 0.2,
+            closing_speed: true,
             fraction: 0.9,
             hold_s: 0.8,
             release_s: 1.0,

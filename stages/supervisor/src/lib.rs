@@ -104,7 +104,8 @@ pub struct Diagnostics {
     pub c_task: bool,
     /// `|p_com - p_h|`, metres.
     pub separation_m: f64,
-    /// Formation velocity towards the person, m/s.
+    /// Formation velocity towards the person (the closing speed with
+    /// `d_gap.closing_speed`), m/s.
     pub v_towards_m_s: f64,
     /// Fraction of the `D_gap` window showing the gap.
     pub gap_fraction: Option<f64>,
@@ -335,8 +336,13 @@ impl Supervisor {
 
         let to_h = o.human - o.formation_center;
         let separation = to_h.norm();
+        let relative = if self.cfg.d_gap.closing_speed {
+            o.formation_velocity - o.human_velocity
+        } else {
+            o.formation_velocity
+        };
         let v_towards = if separation > 1e-9 {
-            o.formation_velocity.dot(&(to_h / separation))
+            relative.dot(&(to_h / separation))
         } else {
             0.0
         };

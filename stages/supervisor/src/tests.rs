@@ -484,6 +484,41 @@ fn a_falling_behind_team_gets_a_high_effort_gap_alert() {
     assert_eq!(a.message, "Warning: High-Effort Maneuver Ahead");
 }
 
+/// The team at its top speed (0.8 m/s) behind a person at 1.3 m/s: with
+/// the closing speed (default) the gap alert comes once the separation
+/// passes `D_max`; judged on the formation's own velocity it never does.
+fn full_speed_team_behind_a_faster_person(closing_speed: bool) -> Option<(f64, Alert, f64)> {
+    let mut cfg = Config::default();
+    cfg.d_gap.closing_speed = closing_speed;
+    let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    w.human_v = Vec2::new(1.3, 0.0);
+    w.center_v = Vec2::new(0.8, 0.0);
+    for _ in 0..1500 {
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if let Some(a) = out.new_alert {
+            return Some((w.t, a, (w.human - w.center).norm()));
+        }
+        w.advance();
+    }
+    None
+}
+
+#[test]
+fn a_team_at_full_speed_behind_a_faster_person_gets_the_gap_alert() {
+    let (t, a, sep) = full_speed_team_behind_a_faster_person(true).expect("gap alert");
+    assert_eq!(a.kind, TriggerKind::DGap);
+    // 1.5 m at the start, growing at 0.5 m/s: 4 m (D_max) at 5 s, then a
+    // 2 s window and 0.8 s hold.
+    assert!((7.0..9.5).contains(&t), "alert at {t} s");
+    assert!(sep > 4.0, "separation {sep} m");
+    assert!(
+        full_speed_team_behind_a_faster_person(false).is_none(),
+        "the formation's own speed (0.8 m/s) is above v_min"
+    );
+}
+
 #[test]
 fn planner_failures_count_as_high_effort() {
     let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
