@@ -1,7 +1,7 @@
 //! The particle filter over `x = [p, v]` (paper section 2.2) and its forecast
 //! tube (DESIGN section 4).
 
-use crate::motion::{disc_usable, Mode, Motion, StepCounts};
+use crate::motion::{disc_usable, Mode, Motion, StepCounts, NO_CELL};
 use crate::{
     check_buffers, checked_fix, max_eigen, Config, Counters, Fix, FixStatus, ForecastError,
     ForecastInfo, HumanPredictor, MovingDisc, Particle, PredictorError, RejectReason, RestoreError,
@@ -47,6 +47,9 @@ pub struct Predictor {
     /// Per forecast particle: whether its course at the start of the
     /// forecast runs into the map (only those steer).
     gate: Vec<bool>,
+    /// Per forecast particle: its grid cell after the last step (a cache
+    /// of `Motion::step`), or `NO_CELL`.
+    cells: Vec<u32>,
     /// Filter randomness; the forecast has its own stream, so forecasting
     /// (or not) never changes what the filter does.
     rng: ChaCha8Rng,
@@ -81,6 +84,7 @@ impl Predictor {
             fp: vec![Vec2::zeros(); m],
             fv: vec![Vec2::zeros(); m],
             gate: vec![true; m],
+            cells: vec![NO_CELL; m],
             rng: ChaCha8Rng::seed_from_u64(seed),
             forecast_rng: ChaCha8Rng::seed_from_u64(seed ^ 0x9e37_79b9_7f4a_7c15),
             t: None,
@@ -256,6 +260,7 @@ impl Predictor {
                         // The filter slides but does not steer: at 50 Hz the fixes
                         // pin the state, and steering on the prior biased it.
                         Mode::Slide,
+                        &mut NO_CELL.clone(),
                         &mut counts,
                     );
                 }
@@ -357,14 +362,15 @@ impl Predictor {
     ) {
         let (p_lo, p_hi) = self.fp.split_at_mut(distinct);
         let (v_lo, v_hi) = self.fv.split_at_mut(distinct);
+        let (c_lo, c_hi) = self.cells.split_at_mut(distinct);
         for i in 0..pairs {
             // Steering casts a ray, the costliest part of a step: each
             // particle steers every `STEER_EVERY` steps, staggered.
             let steering = (i + step_index).is_multiple_of(STEER_EVERY) && self.gate[i];
             let mode = if steering { Mode::Steer } else { Mode::Walk };
             self.motion.advance_pair(
-                (&mut p_lo[i], &mut v_lo[i]),
-                (&mut p_hi[i], &mut v_hi[i]),
+                (&mut p_lo[i], &mut v_lo[i], &mut c_lo[i]),
+                (&mut p_hi[i], &mut v_hi[i], &mut c_hi[i]),
                 dt,
                 sub,
                 noise,
@@ -388,6 +394,7 @@ impl Predictor {
                 moving,
                 t_rel,
                 mode,
+                &mut c_lo[i],
                 counts,
             );
         }
@@ -590,6 +597,7 @@ impl HumanPredictor for Predictor {
         }
         let (lo, hi) = self.gate.split_at_mut(distinct);
         hi[..pairs].copy_from_slice(&lo[..pairs]);
+        self.cells.fill(NO_CELL);
         if lead > 1e-9 {
             let sub = self.motion.substeps(lead);
             self.propagate(pairs, distinct, lead, sub, noise, &[], 0.0, 0, &mut counts);

@@ -33,8 +33,8 @@ const RAY_HIT_M: f64 = 0.05;
 const WRAP_DISTANCE_M: f64 = 0.8;
 const WRAP_GAIN: f64 = 0.2;
 /// Probing of the intent ray (`heads_into`).
-const GATE_MIN_STEP_M: f64 = 0.1;
-const MAX_GATE_PROBES: usize = 16;
+const GATE_MIN_STEP_M: f64 = 0.2;
+const MAX_GATE_PROBES: usize = 12;
 /// Cap on the grid size (cells); a bigger map gets coarser cells.
 const MAX_GRID_CELLS: usize = 1 << 20;
 
@@ -156,6 +156,9 @@ pub(crate) enum Mode {
     /// A forecast step that also steers round an obstacle ahead.
     Steer,
 }
+
+/// "No cell known" for the per-particle grid cell cache of `Motion::step`.
+pub(crate) const NO_CELL: u32 = u32::MAX;
 
 /// Counts of what one propagation did.
 #[derive(Clone, Copy, Debug, Default)]
@@ -308,6 +311,7 @@ impl Motion {
         moving: &[MovingDisc],
         t_rel: f64,
         mode: Mode,
+        cell: &mut u32,
         counts: &mut StepCounts,
     ) {
         let h = dt / substeps as f64;
@@ -317,6 +321,7 @@ impl Motion {
             self.step(
                 p,
                 v,
+                cell,
                 h,
                 dv,
                 moving,
@@ -334,8 +339,8 @@ impl Motion {
     #[inline]
     pub fn advance_pair(
         &self,
-        a: (&mut Vec2, &mut Vec2),
-        b: (&mut Vec2, &mut Vec2),
+        a: (&mut Vec2, &mut Vec2, &mut u32),
+        b: (&mut Vec2, &mut Vec2, &mut u32),
         dt: f64,
         substeps: usize,
         noise: f64,
@@ -350,19 +355,22 @@ impl Motion {
         for s in 0..substeps {
             let dv = gaussian2(rng, sigma);
             let t = t_rel + (s + 1) as f64 * h;
-            self.step(a.0, a.1, h, dv, moving, t, mode, counts);
-            self.step(b.0, b.1, h, -dv, moving, t, mode, counts);
+            self.step(a.0, a.1, a.2, h, dv, moving, t, mode, counts);
+            self.step(b.0, b.1, b.2, h, -dv, moving, t, mode, counts);
         }
     }
 
     /// One motion step of length `h` with velocity increment `dv`; `t_end`
-    /// is the time of its end relative to the moving discs' stamp.
+    /// is the time of its end relative to the moving discs' stamp. `cell`
+    /// is the grid cell of `p` from the step before, or [`NO_CELL`]; it is
+    /// updated to the cell of the new `p`.
     #[allow(clippy::too_many_arguments)]
     #[inline]
     fn step(
         &self,
         p: &mut Vec2,
         v: &mut Vec2,
+        cell: &mut u32,
         h: f64,
         dv: Vec2,
         moving: &[MovingDisc],
@@ -378,16 +386,34 @@ impl Motion {
             *v *= self.max_speed / speed_sq.sqrt();
         }
         if mode != Mode::Slide {
-            // One grid look-up for both behaviours.
-            if let Some(cell) = self.grid.index(*p) {
+            // One grid look-up for both behaviours, usually the one the
+            // step before made for its end point.
+            let here = if *cell != NO_CELL {
+                Some(*cell as usize)
+            } else {
+                self.grid.index(*p)
+            };
+            if let Some(c) = here {
                 if mode == Mode::Steer {
-                    self.steer(*p, cell, v);
+                    self.steer(*p, c, v);
                 }
-                self.wrap(cell, v);
+                self.wrap(c, v);
             }
         }
         let to = *p + *v * h;
+        // The fast path of `slide`: the end point's cell is free.
+        if let Some(c) = self.grid.index(to) {
+            if self.grid.distance_mm(c) >= self.thresholds.free_mm {
+                *p = to;
+                *cell = c as u32;
+                if !moving.is_empty() && self.avoid_moving(p, v, moving, t_end, counts) {
+                    *cell = NO_CELL;
+                }
+                return;
+            }
+        }
         *p = self.slide(*p, to, v, counts);
+        *cell = NO_CELL;
         if !moving.is_empty() {
             self.avoid_moving(p, v, moving, t_end, counts);
         }
@@ -575,7 +601,8 @@ impl Motion {
         moving: &[MovingDisc],
         t_rel: f64,
         counts: &mut StepCounts,
-    ) {
+    ) -> bool {
+        let before = counts.pushed;
         for d in moving {
             if !disc_usable(d) {
                 continue;
@@ -629,6 +656,7 @@ impl Motion {
                 counts.unresolved += 1;
             }
         }
+        counts.pushed != before
     }
 }
 
@@ -711,6 +739,7 @@ mod tests {
                 &[],
                 0.0,
                 Mode::Steer,
+                &mut NO_CELL.clone(),
                 &mut counts,
             );
             assert!(motion.map().distance(p) >= 0.25);
@@ -739,6 +768,7 @@ mod tests {
                 &[],
                 0.0,
                 Mode::Steer,
+                &mut NO_CELL.clone(),
                 &mut counts,
             );
             assert!(motion.map().distance(p) >= 0.25);
