@@ -810,3 +810,76 @@ fn three_robots_hold_the_bar_and_follow() {
     // It followed: the person walked 3.6 m.
     assert!(scene.com().x > 2.5 && (scene.human - scene.com()).norm() < 2.2);
 }
+
+/// A disc (radius 1 m) drives at 0.8 m/s straight at a formation standing
+/// still 0.4 m from it, with the person behind: braking would leave the
+/// team in its path; the planner backs it away, and in closed loop the
+/// capsule never touches the disc.
+#[test]
+fn a_disc_driving_at_the_standing_formation_is_fled_not_braked_for() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(-2.0, 0.0), Vec2::zeros(), 7);
+    // 0.4 m from the robots and closing at 0.8 m/s: the robots, at rest
+    // and limited to 1 m/s², keep 8 cm at best by fleeing at once.
+    scene.obstacles = vec![Obstacle::Disc {
+        center: Vec2::new(1.7, 0.0),
+        radius: 1.0,
+        velocity: Vec2::new(-0.8, 0.0),
+    }];
+    let mut min_clearance = f64::INFINITY;
+    let mut recoveries = 0;
+    for _ in 0..60 {
+        let out = scene.step(&mut planner);
+        assert!(out.u0.iter().all(|u| u.x.is_finite() && u.y.is_finite()));
+        recoveries += out.status.recovery as usize;
+        min_clearance = min_clearance.min(scene.clearance());
+    }
+    assert!(
+        min_clearance > 0.0,
+        "the capsule touched the disc: clearance {min_clearance} m"
+    );
+    // 6 s at 0.8 m/s: the disc came 4.8 m, the formation gave way.
+    assert!(
+        scene.com().x < -0.5 || scene.com().y.abs() > 0.5,
+        "the formation stayed in the disc's path at {}",
+        scene.com()
+    );
+    // The SQP keeps this one feasible by itself (no recovery needed); the
+    // margin test below goes through the recovery path.
+    let _ = recoveries;
+}
+
+/// A formation that starts 1.5 cm inside its 2 cm obstacle margin of a wall
+/// (at 1 m/s² the first step moves it 1 cm, so the solve is infeasible) moves out
+/// instead of braking there for ever, and plans feasibly again.
+#[test]
+fn a_formation_starting_inside_its_margin_moves_out_and_recovers() {
+    let cfg = Config::default();
+    let margin = cfg.obstacle_margin_m;
+    let mut planner = Planner::new(cfg, 2, H).unwrap();
+    // Person ahead (+x) beside the wall's end, so following pulls along it.
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(3.0, -2.0), Vec2::zeros(), 8);
+    // Wall face 5 mm from the robot discs.
+    let face = 0.3 + margin - 0.015;
+    scene.obstacles = vec![Obstacle::Box {
+        center: Vec2::new(face + 0.5, 0.0),
+        half_extents: Vec2::new(0.5, 3.0),
+        angle: 0.0,
+        velocity: Vec2::zeros(),
+    }];
+    let first = scene.step(&mut planner);
+    assert!(first.status.failed(), "{:?}", first.status);
+    assert!(first.status.recovery, "{:?}", first.status);
+    assert!(
+        first.u0.iter().any(|u| u.norm() > 1e-6),
+        "the formation brakes where it stands"
+    );
+    let mut feasible_again = false;
+    for _ in 0..20 {
+        let out = scene.step(&mut planner);
+        feasible_again |= !out.status.failed();
+        assert!(scene.clearance() > 0.0, "contact: {}", scene.clearance());
+    }
+    assert!(feasible_again, "never planned feasibly again");
+    assert!(scene.clearance() >= margin - 1e-3, "{}", scene.clearance());
+}
