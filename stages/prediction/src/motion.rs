@@ -54,6 +54,9 @@ struct ClearanceGrid {
     half_diag: f64,
     distance_mm: Vec<i16>,
     normal: Vec<[f32; 2]>,
+    /// Largest grid coordinates inside the grid, `width - 0.5`, `height - 0.5`.
+    x_max: f64,
+    y_max: f64,
 }
 
 /// Thresholds of the hot checks in the grid's integer millimetres, so a
@@ -101,6 +104,8 @@ impl ClearanceGrid {
             half_diag: res * std::f64::consts::FRAC_1_SQRT_2,
             distance_mm,
             normal,
+            x_max: width as f64 - 0.5,
+            y_max: height as f64 - 0.5,
         }
     }
 
@@ -133,9 +138,9 @@ impl ClearanceGrid {
     /// origin), clamped into the grid (NaN gives the first row or column).
     #[inline]
     fn index_clamped(&self, q: Vec2) -> usize {
-        // `as i64` saturates and maps NaN to 0.
-        let x = (q.x as i64).clamp(0, self.width as i64 - 1) as usize;
-        let y = (q.y as i64).clamp(0, self.height as i64 - 1) as usize;
+        // Clamped as floats (`max` maps NaN to 0), then one truncation each.
+        let x = q.x.max(0.0).min(self.x_max) as i64 as usize;
+        let y = q.y.max(0.0).min(self.y_max) as i64 as usize;
         y * self.width + x
     }
 
