@@ -9,9 +9,8 @@
 //! near a surface.
 
 use crate::{MovingDisc, Vec2};
-use rand::Rng;
+use rand::RngCore;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::StandardNormal;
 use tandem_map::Map;
 
 /// A pushed-out particle is placed this far outside the inflated surface,
@@ -177,6 +176,7 @@ pub(crate) struct StepCounts {
 pub(crate) struct Motion {
     map: Map,
     grid: ClearanceGrid,
+    normal: NormalTable,
     thresholds: Thresholds,
     /// Wrapping acts where the grid's stored distance is at most this, mm.
     wrap_mm: i32,
@@ -208,6 +208,7 @@ impl Motion {
         Self {
             map,
             grid,
+            normal: NormalTable::new(),
             thresholds,
             wrap_mm,
             wrap_inv_span: 1.0 / (wrap_mm - radius_mm).max(1) as f64,
@@ -322,7 +323,7 @@ impl Motion {
         let h = dt / substeps as f64;
         let sigma = noise * h.sqrt();
         for s in 0..substeps {
-            let dv = gaussian2(rng, sigma);
+            let dv = self.normal.gaussian2(rng, sigma);
             self.step(
                 p,
                 v,
@@ -358,7 +359,7 @@ impl Motion {
         let h = dt / substeps as f64;
         let sigma = noise * h.sqrt();
         for s in 0..substeps {
-            let dv = gaussian2(rng, sigma);
+            let dv = self.normal.gaussian2(rng, sigma);
             let t = t_rel + (s + 1) as f64 * h;
             self.step(a.0, a.1, a.2, h, dv, moving, t, mode, counts);
             self.step(b.0, b.1, b.2, h, -dv, moving, t, mode, counts);
@@ -675,16 +676,114 @@ pub(crate) fn disc_usable(d: &MovingDisc) -> bool {
         && d.radius > 0.0
 }
 
-#[inline]
-fn gaussian2(rng: &mut ChaCha8Rng, sigma: f64) -> Vec2 {
-    if sigma > 0.0 {
-        // f32 draws: half the random bits of f64 ones and a cheaper
-        // ziggurat; a velocity increment needs no more precision.
-        let nx: f32 = rng.sample(StandardNormal);
-        let ny: f32 = rng.sample(StandardNormal);
-        Vec2::new(nx as f64, ny as f64) * sigma
+/// Bins of the normal sampler's inverse-CDF table (a power of two).
+const NORMAL_BINS: usize = 1024;
+
+/// Standard normal draws by the inverse CDF: a 32-bit uniform picks one of
+/// `NORMAL_BINS` equal-probability bins and a point in it, interpolated
+/// linearly between the bin's exact quantiles; the two outermost bins
+/// (probability 1/1024 each) use the exact quantile, so the tails reach
+/// ±6.3 σ. One 64-bit draw gives two normals, about three times cheaper
+/// than the ziggurat of `rand_distr` (which also needs 64 bits per f32
+/// draw). The interpolation errs most in the bins next to the outermost
+/// ones (about 0.03 σ); mean, variance and the mass beyond 1.96 σ and 3 σ
+/// match N(0, 1) (test `normal_sampler_matches_the_gaussian`).
+#[derive(Clone, Debug)]
+pub(crate) struct NormalTable {
+    /// Per bin: quantile at its lower edge and its width in z.
+    bins: Vec<[f32; 2]>,
+}
+
+impl NormalTable {
+    pub fn new() -> Self {
+        let edge = |k: usize| inverse_normal_cdf(k as f64 / NORMAL_BINS as f64);
+        let bins = (0..NORMAL_BINS)
+            .map(|k| {
+                if k == 0 || k + 1 == NORMAL_BINS {
+                    [0.0, 0.0]
+                } else {
+                    let (a, b) = (edge(k), edge(k + 1));
+                    [a as f32, (b - a) as f32]
+                }
+            })
+            .collect();
+        Self { bins }
+    }
+
+    /// One N(0, 1) draw from 32 uniform bits.
+    #[inline]
+    fn quantile_of_bits(&self, x: u32) -> f64 {
+        const SHIFT: u32 = 32 - NORMAL_BINS.trailing_zeros();
+        let k = (x >> SHIFT) as usize;
+        if k == 0 || k + 1 == NORMAL_BINS {
+            return inverse_normal_cdf((x as f64 + 0.5) * (1.0 / 4_294_967_296.0));
+        }
+        let f = (x & ((1u32 << SHIFT) - 1)) as f32 * (1.0 / (1u32 << SHIFT) as f32);
+        let [a, w] = self.bins[k];
+        (a + w * f) as f64
+    }
+
+    /// Two independent N(0, σ²) draws.
+    #[inline]
+    pub fn gaussian2(&self, rng: &mut ChaCha8Rng, sigma: f64) -> Vec2 {
+        if sigma > 0.0 {
+            let x = rng.next_u64();
+            Vec2::new(
+                self.quantile_of_bits(x as u32),
+                self.quantile_of_bits((x >> 32) as u32),
+            ) * sigma
+        } else {
+            Vec2::zeros()
+        }
+    }
+}
+
+/// Quantile function of N(0, 1) for `0 < p < 1` (Acklam's rational
+/// approximation, relative error under 1.2e-9).
+fn inverse_normal_cdf(p: f64) -> f64 {
+    const A: [f64; 6] = [
+        -3.969_683_028_665_376e1,
+        2.209_460_984_245_205e2,
+        -2.759_285_104_469_687e2,
+        1.383_577_518_672_69e2,
+        -3.066_479_806_614_716e1,
+        2.506_628_277_459_239,
+    ];
+    const B: [f64; 5] = [
+        -5.447_609_879_822_406e1,
+        1.615_858_368_580_409e2,
+        -1.556_989_798_598_866e2,
+        6.680_131_188_771_972e1,
+        -1.328_068_155_288_572e1,
+    ];
+    const C: [f64; 6] = [
+        -7.784_894_002_430_293e-3,
+        -3.223_964_580_411_365e-1,
+        -2.400_758_277_161_838,
+        -2.549_732_539_343_734,
+        4.374_664_141_464_968,
+        2.938_163_982_698_783,
+    ];
+    const D: [f64; 4] = [
+        7.784_695_709_041_462e-3,
+        3.224_671_290_700_398e-1,
+        2.445_134_137_142_996,
+        3.754_408_661_907_416,
+    ];
+    const P_LOW: f64 = 0.02425;
+    let tail = |q: f64| {
+        (((((C[0] * q + C[1]) * q + C[2]) * q + C[3]) * q + C[4]) * q + C[5])
+            / ((((D[0] * q + D[1]) * q + D[2]) * q + D[3]) * q + 1.0)
+    };
+    if p < P_LOW {
+        tail((-2.0 * p.ln()).sqrt())
+    } else if p <= 1.0 - P_LOW {
+        let q = p - 0.5;
+        let r = q * q;
+        (((((A[0] * r + A[1]) * r + A[2]) * r + A[3]) * r + A[4]) * r + A[5]) * q
+            / (((((B[0] * r + B[1]) * r + B[2]) * r + B[3]) * r + B[4]) * r + 1.0)
     } else {
-        Vec2::zeros()
+        -tail((-2.0 * (1.0 - p).ln()).sqrt())
     }
 }
 
@@ -698,7 +797,7 @@ fn outside_discs(q: Vec2, moving: &[MovingDisc], radius: f64, t_rel: f64) -> boo
 #[cfg(test)]
 mod tests {
     use super::*;
-    use rand::SeedableRng;
+    use rand::{Rng, SeedableRng};
     use tandem_map::Shape;
 
     fn room() -> Map {
@@ -708,6 +807,37 @@ mod tests {
             radius: 1.0,
         });
         m
+    }
+
+    #[test]
+    fn normal_sampler_matches_the_gaussian() {
+        let table = NormalTable::new();
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let n = 400_000;
+        let (mut sum, mut sq, mut out_196, mut out_3, mut max) = (0.0, 0.0, 0, 0, 0.0f64);
+        for _ in 0..n / 2 {
+            let z = table.gaussian2(&mut rng, 1.0);
+            for x in [z.x, z.y] {
+                sum += x;
+                sq += x * x;
+                out_196 += usize::from(x.abs() > 1.959_964);
+                out_3 += usize::from(x.abs() > 3.0);
+                max = max.max(x.abs());
+            }
+        }
+        let mean = sum / n as f64;
+        let var = sq / n as f64 - mean * mean;
+        assert!(mean.abs() < 0.005, "mean {mean}");
+        assert!((var - 1.0).abs() < 0.01, "variance {var}");
+        let p196 = out_196 as f64 / n as f64;
+        let p3 = out_3 as f64 / n as f64;
+        assert!((p196 - 0.05).abs() < 0.002, "P(|z| > 1.96) = {p196}");
+        assert!((p3 - 0.0027).abs() < 0.0004, "P(|z| > 3) = {p3}");
+        assert!(max > 4.0, "tails reach {max}");
+        // The quantile function against known values.
+        assert!((inverse_normal_cdf(0.975) - 1.959_964).abs() < 1e-6);
+        assert!((inverse_normal_cdf(0.001) + 3.090_232).abs() < 1e-5);
+        assert_eq!(table.gaussian2(&mut rng, 0.0), Vec2::zeros());
     }
 
     #[test]
