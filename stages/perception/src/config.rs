@@ -59,15 +59,27 @@ pub struct Config {
     /// A second multilateration solution is kept as a candidate only if its
     /// χ² exceeds the best one by less than this.
     pub ghost_chi2_margin: f64,
-    /// With a merged candidate (no side information), a prediction that
-    /// drifted behind the robots' line by more than this many of its own
-    /// standard deviations across the line is mirrored to the `v_front`
-    /// side; 0 disables.
+    /// Baselines only (ours updates sign-free, see `across_noise_factor`):
+    /// with a merged candidate, a prediction that drifted behind the
+    /// robots' line by more than this many of its own standard deviations
+    /// across the line is mirrored to the `v_front` side; 0 (default)
+    /// disables. Off because the planner never turns the bar by more than
+    /// 90°: after the person walks back past the team, the person *is*
+    /// behind `v_front`, and this rule forced the ghost.
     pub front_side_sigmas: f64,
     /// With two robots, a track that stays behind the robots' line (against
     /// `v_front`) while its mirror candidate is in front for longer than
-    /// this is re-initialised with eq. (1), seconds; 0 disables it.
+    /// this is re-initialised with eq. (1), seconds; 0 (default) disables
+    /// it, for the same reason as `front_side_sigmas` (it gave thousands of
+    /// ghost picks with the person beside or behind the team).
     pub behind_to_reinit_s: f64,
+    /// Two ranges: factor on the variance of the measured squared distance
+    /// from the robots' line (the sign-free across-line measurement of the
+    /// Kalman update). On 8 seeds × 3 walks at σ = 0.05 m: 1 → 2 lock-ins
+    /// onto the mirror path where the team's turn sweeps the line over the
+    /// person, 2 and 4 → none; 8 → ghost picks of a person standing beside
+    /// the team.
+    pub across_noise_factor: f64,
     /// Two anchors closer than this give no usable pair geometry, metres.
     pub min_baseline_m: f64,
     /// Two mirrored candidates closer together than this many standard
@@ -90,8 +102,9 @@ impl Default for Config {
             residual_threshold: 4.0,
             ghost_chi2_margin: 16.0,
             innovation_gate_chi2: 16.0,
-            front_side_sigmas: 1.0,
-            behind_to_reinit_s: 1.0,
+            front_side_sigmas: 0.0,
+            behind_to_reinit_s: 0.0,
+            across_noise_factor: 4.0,
             min_baseline_m: 0.05,
             merge_separation_sigmas: 4.0,
         }
@@ -112,7 +125,8 @@ pub enum ConfigError {
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 9] = [
+        let positive: [(&'static str, f64); 10] = [
+            ("across_noise_factor", self.across_noise_factor),
             ("innovation_gate_chi2", self.innovation_gate_chi2),
             ("sigma_m", self.sigma_m),
             ("buffer_sigmas", self.buffer_sigmas),

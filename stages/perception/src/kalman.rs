@@ -84,6 +84,41 @@ impl ConstantVelocityKf {
         true
     }
 
+    /// Extended-Kalman step with a nonlinear measurement of the position,
+    /// `z = h(p) + noise(r)`, linearised at `p_lin` (the prediction, or a
+    /// better point: one step of the iterated filter). `model(p)` returns
+    /// `h(p)` and its Jacobian. Returns the measurement's negative
+    /// log-likelihood under the prediction, `½(νᵀS⁻¹ν + ln det S)`, or
+    /// `None` (state unchanged) when the update would not be finite.
+    pub fn update_nonlinear(
+        &mut self,
+        z: Vec2,
+        p_lin: Vec2,
+        model: impl Fn(Vec2) -> (Vec2, Mat2),
+        r: &Mat2,
+    ) -> Option<f64> {
+        let (hz, h_pos) = model(p_lin);
+        let mut h = Matrix2x4::zeros();
+        h.fixed_view_mut::<2, 2>(0, 0).copy_from(&h_pos);
+        let s = h * self.p * h.transpose() + r;
+        let s_inv = s.try_inverse()?;
+        let k = self.p * h.transpose() * s_inv;
+        let innov = z - hz - h_pos * (self.position() - p_lin);
+        let x = self.x + k * innov;
+        let ikh = Matrix4::identity() - k * h;
+        let p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
+        let nll =
+            0.5 * ((innov.transpose() * s_inv * innov)[(0, 0)] + s.determinant().max(1e-300).ln());
+        if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) && nll.is_finite())
+        {
+            return None;
+        }
+        self.x = x;
+        self.p = (p + p.transpose()) * 0.5;
+        self.cap();
+        Some(nll)
+    }
+
     /// Scalar measurement of the position along the unit vector `u` only:
     /// `z = uᵀp` with variance `r`. Returns false (state unchanged) when the
     /// update would not be finite.

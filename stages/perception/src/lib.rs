@@ -260,6 +260,13 @@ struct CandidateSet {
     /// Set for a merged pair candidate: the unit direction of the robots'
     /// line, the only direction in which it measures the person.
     along: Option<Vec2>,
+    /// Set when the candidates come from one pair of ranges: their indices
+    /// in `obs`.
+    pair: Option<(usize, usize)>,
+    /// A pair's two mirrored half-region candidates and covariances, also
+    /// when they were merged into one.
+    halves: [Vec2; 2],
+    halves_cov: [Mat2; 2],
     used_mask: u32,
     used: u32,
 }
@@ -272,6 +279,9 @@ impl CandidateSet {
             n: 0,
             merged: false,
             along: None,
+            pair: None,
+            halves: [Vec2::zeros(); 2],
+            halves_cov: [Mat2::zeros(); 2],
             used_mask: 0,
             used: 0,
         }
@@ -435,12 +445,16 @@ impl Perception {
         if let Some(i) = chosen {
             let (z, r) = (cands.pos[i], cands.cov[i]);
             if tracking {
-                measured = match cands.along {
+                let pair = cands
+                    .pair
+                    .filter(|_| self.cfg.method == Method::RegionTwoPhase);
+                measured = match (pair, cands.along) {
+                    (Some((i, j)), _) => self.update_from_pair(i, j, &cands),
                     // A merged candidate says nothing about the side of the
                     // robots' line (its mirror image is itself): update only
                     // along the line and let the prediction carry the person
                     // across it.
-                    Some(u) => {
+                    (None, Some(u)) => {
                         // Every measurement of this kind is its own mirror
                         // image, so the side comes from the prior that the
                         // person is on the `v_front` side (eq. 1's premise):
@@ -461,7 +475,7 @@ impl Perception {
                         }
                         self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)])
                     }
-                    None => self.kf.update(z, &r),
+                    (None, None) => self.kf.update(z, &r),
                 };
             } else {
                 self.kf.reset(z, &r, self.cfg.init_velocity_std_mps);
@@ -881,7 +895,29 @@ impl Perception {
         }
         c.used = 2;
         c.used_mask = (1 << oi.robot_id) | (1 << oj.robot_id);
+        c.pair = Some((i, j));
+        c.halves = [left.candidate, right.candidate];
+        c.halves_cov = [r_left, mirror(&r_left)];
         c
+    }
+
+    /// The Kalman update from the pair `i`, `j` (see [`pair_update`]);
+    /// where that fails to stay consistent with the ranges, from the
+    /// half-region candidate nearest the prediction (eq. 2) instead.
+    fn update_from_pair(&mut self, i: usize, j: usize, c: &CandidateSet) -> bool {
+        let (oa, ob) = (&self.obs[i], &self.obs[j]);
+        let Some(line) = PairLine::new(oa, ob, self.cfg.min_baseline_m) else {
+            return false;
+        };
+        match pair_update(&mut self.kf, &line, oa, ob, &self.cfg) {
+            PairStep::Updated => true,
+            PairStep::Failed => false,
+            PairStep::SideUnknown => {
+                let k =
+                    ambiguity::min_displacement_pick(&c.halves, self.kf.position()).unwrap_or(0);
+                self.kf.update(c.halves[k], &c.halves_cov[k])
+            }
+        }
     }
 
     /// The brittle baseline: plain circle intersection of the widest pair;
@@ -1026,6 +1062,147 @@ fn clamp_cov(c: &Mat2, lo: f64, hi: f64) -> Mat2 {
     let (l1, l2, v1) = crb::sym_eigen(c);
     let v2 = Vec2::new(-v1.y, v1.x);
     v1 * v1.transpose() * l1.clamp(lo, hi) + v2 * v2.transpose() * l2.clamp(lo, hi)
+}
+
+/// The frame of a pair's line: midpoint, unit vector from `a` to `b`,
+/// its left normal, half the baseline.
+#[derive(Clone, Copy, Debug)]
+struct PairLine {
+    mid: Vec2,
+    e: Vec2,
+    n: Vec2,
+    a: f64,
+}
+
+impl PairLine {
+    fn new(oa: &RangeObs, ob: &RangeObs, min_baseline_m: f64) -> Option<Self> {
+        let half = (ob.anchor - oa.anchor) * 0.5;
+        let a = half.norm();
+        if !(a > 0.5 * min_baseline_m) {
+            return None;
+        }
+        let e = half / a;
+        Some(Self {
+            mid: oa.anchor + half,
+            e,
+            n: Vec2::new(-e.y, e.x),
+            a,
+        })
+    }
+}
+
+/// What [`pair_update`] did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum PairStep {
+    Updated,
+    /// Not finite: state unchanged.
+    Failed,
+    /// The step left the prediction's spread: state unchanged, update
+    /// with the candidate.
+    SideUnknown,
+}
+
+/// The Kalman update of `kf` from one pair of ranges, sign-free across the
+/// robots' line. In the frame of the line (`x` along it, `y` across) the two
+/// plane ranges measure `x = (ρ_a² − ρ_b²)/(4a)` and
+/// `y² = (ρ_a² + ρ_b²)/2 − x² − a²`; `y` itself only up to its sign. The
+/// filter is updated with `(x, y²)`, an extended Kalman step at the
+/// prediction with the second-order term (`E[y²] = ŷ² + P_yy`): the
+/// measurement moves the estimate towards or away from the line, its
+/// information about `y` fades near the line (`∂y²/∂y = 2y`) instead of
+/// claiming an accuracy across it that the geometry does not give, and the
+/// filter's motion carries the person from one side to the other. The
+/// candidate on the prediction's side (eq. 2 for mirrored candidates) is
+/// the same point.
+fn pair_update(
+    kf: &mut ConstantVelocityKf,
+    line: &PairLine,
+    oa: &RangeObs,
+    ob: &RangeObs,
+    cfg: &Config,
+) -> PairStep {
+    let PairLine { mid, e, n, a } = *line;
+    let (ra, rb) = (oa.annulus.r_m, ob.annulus.r_m);
+    // σ of a plane range: the 3D σ stretched by d/ρ (projection).
+    let floor = 0.1 * cfg.sigma_m.max(cfg.dz_m);
+    let sa = cfg.sigma_m * oa.range_3d_m / ra.max(floor);
+    let sb = cfg.sigma_m * ob.range_3d_m / rb.max(floor);
+    let rel = kf.position() - mid;
+    let (xp, yp) = (e.dot(&rel), n.dot(&rel));
+    // Jacobian of (x, y²) by (ρ_a, ρ_b), at the prediction.
+    let (pa, pb) = (
+        ((xp + a).powi(2) + yp * yp).sqrt(),
+        ((xp - a).powi(2) + yp * yp).sqrt(),
+    );
+    let ja = Vec2::new(pa / (2.0 * a), pa * (1.0 - xp / a));
+    let jb = Vec2::new(-pb / (2.0 * a), pb * (1.0 + xp / a));
+    let mut r = ja * ja.transpose() * (sa * sa) + jb * jb.transpose() * (sb * sb);
+    let x_m = (ra * ra - rb * rb) / (4.0 * a);
+    // E[ρ²] = ρ² + σ² and E[x²] = x² + var(x): an unbiased y²; negative
+    // when the circles do not meet.
+    let mut q_m =
+        (ra * ra + rb * rb) * 0.5 - x_m * x_m - a * a - 0.5 * (sa * sa + sb * sb) + r[(0, 0)];
+    // Second order: under the prediction E[y²] = ŷ² + P_yy and
+    // var(y²) = 4ŷ²P_yy + 2P_yy²; to first order only, the expected y² is
+    // too small near the line and the estimate is held off it.
+    let p_yy = (n.transpose() * kf.position_covariance() * n)[(0, 0)].max(0.0);
+    q_m -= p_yy;
+    // The y² noise is inflated by `across_noise_factor` (its std by the
+    // square root, the correlation with x kept): linearised at the
+    // prediction rather than at the truth, and non-Gaussian near the line,
+    // the plain value lets noisy y² steps bend the track's velocity where
+    // the line sweeps over the person (see README).
+    let f = cfg.across_noise_factor;
+    r[(1, 1)] *= f;
+    r[(0, 1)] *= f.sqrt();
+    r[(1, 0)] *= f.sqrt();
+    r[(1, 1)] += 2.0 * p_yy * p_yy;
+    let model = |p: Vec2| {
+        let rel = p - mid;
+        let (x, y) = (e.dot(&rel), n.dot(&rel));
+        // Rows: ∂x/∂p = eᵀ, ∂y²/∂p = 2y nᵀ.
+        (
+            Vec2::new(x, y * y),
+            Mat2::new(e.x, e.y, 2.0 * y * n.x, 2.0 * y * n.y),
+        )
+    };
+    // The ranges put the person clearly off the line (y² over 3 of its σ)
+    // while the prediction sits on it (|ŷ| under a tenth of the measured
+    // distance, its spread wider than that distance): linearised at the
+    // prediction, y² has no slope there (y = 0 is a fixed point of the
+    // filter) and the track would hug the line while the person walks off
+    // it. Linearise on the prediction's side at the measured distance
+    // instead (one step of the iterated filter); the side itself is only as
+    // good as the prediction's. Seen at σ = 0.2 m: 104 m errors without.
+    let p_pred = kf.position();
+    let mut p_lin = p_pred;
+    if q_m > 3.0 * r[(1, 1)].sqrt() && p_yy > q_m && 100.0 * yp * yp < q_m {
+        let s = if yp < 0.0 { -1.0 } else { 1.0 };
+        p_lin = p_pred + n * (s * q_m.sqrt() - yp);
+    }
+    let before = kf.clone();
+    if kf
+        .update_nonlinear(Vec2::new(x_m, q_m), p_lin, model, &r)
+        .is_none()
+    {
+        return PairStep::Failed;
+    }
+    // A step far outside the prediction's own spread is a linearisation
+    // gone wrong (near the line y² bends): undo it, use the candidate.
+    let step = kf.position() - p_pred;
+    let spread = crb::inverse_floored(&before.position_covariance(), 1e-12);
+    // Outside either annulus after the step: the track has left the region
+    // of plausibility (it hugged the line while the person walked off it).
+    let p_new = kf.position();
+    let outside = [oa, ob].iter().any(|o| {
+        let w = o.annulus.r_out - o.annulus.r_in;
+        !((o.annulus.r_in - w..=o.annulus.r_out + w).contains(&(p_new - o.anchor).norm()))
+    });
+    if outside || (step.transpose() * spread * step)[(0, 0)] > cfg.innovation_gate_chi2 {
+        *kf = before;
+        return PairStep::SideUnknown;
+    }
+    PairStep::Updated
 }
 
 #[cfg(test)]

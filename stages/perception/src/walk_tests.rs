@@ -10,29 +10,111 @@ fn cfg(method: Method) -> Config {
     }
 }
 
+/// The person's speed on every walk: the scenarios' 0.7 m/s, below the
+/// robots' 0.8 m/s (at 1.0 m/s the team falls metres behind).
+const SPEED: f64 = 0.7;
+
+/// Steps where the person is within `deg` of the robots' line, seen from
+/// the team's midpoint.
+fn near_line_steps(frames: &[Frame], deg: f64) -> usize {
+    frames
+        .iter()
+        .filter(|f| {
+            let e = (f.anchors[1] - f.anchors[0]).normalize();
+            let r = f.truth - f.p_mid;
+            (e.perp(&r) / r.norm()).abs() < deg.to_radians().sin()
+        })
+        .count()
+}
+
 #[test]
-fn perception_walk_with_two_robots_has_no_failures_and_no_ghost_picks() {
+fn walks_use_the_perception_scenario_route() {
+    let file: toml::Value =
+        toml::from_str(include_str!("../../../scenarios/perception.toml")).unwrap();
+    let person = &file["person"];
+    let xy = |v: &toml::Value| {
+        let a = v.as_array().unwrap();
+        Vec2::new(a[0].as_float().unwrap(), a[1].as_float().unwrap())
+    };
     let (start, wps) = scenario_route();
-    let frames = walk(start, &wps, 1.0, 2, 0.6);
+    assert_eq!(xy(&person["start"]), start);
+    let file_wps: Vec<Vec2> = person["waypoints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(xy)
+        .collect();
+    assert_eq!(file_wps, wps);
+    assert_eq!(person["speed_mps"].as_float(), Some(SPEED));
+    assert_eq!(file["uwb"]["sigma_m"].as_float(), Some(0.05));
+}
+
+#[test]
+fn perception_walk_two_robots_ours_has_no_failures_or_ghosts_and_the_baseline_fails() {
+    // The paper's Fig. 6c contrast, σ = 0.05 m, seed 1. The walk has two
+    // hairpins where the person walks back past the team: the planner
+    // never turns the bar by more than 90°, so afterwards the person is
+    // behind `v_front` for minutes and, while the team turns, within 20° of
+    // the robots' line, where the noisy circles often do not meet.
+    let (start, wps) = scenario_route();
+    let frames = walk(start, &wps, SPEED, 2, 0.6);
+    let near = near_line_steps(&frames, 20.0);
     let ours = run(&frames, cfg(Method::RegionTwoPhase), 1, None);
-    // 127 m, 6359 steps; seen: RMSE 0.078 m, raw candidate RMSE 0.22 m.
+    let base = run(&frames, cfg(Method::CircleIntersection), 1, None);
+    let front = run(&frames, cfg(Method::FrontVectorOnly), 1, None);
+    eprintln!(
+        "{} steps, {near} within 20 deg of the line, min line {:.2} m | ours f {} g {} rmse {:.3} max {:.2} | circle f {} g {} rmse {:.3} | front-only g {}",
+        frames.len(), ours.min_line_dist, ours.failures, ours.ghost_picks, ours.rmse(), ours.max_err,
+        base.failures, base.ghost_picks, base.rmse(), front.ghost_picks
+    );
+    // Seen: 10348 steps (145 m), 130 within 20°, person to 1.56 m behind
+    // the line; ours 0 / 0 / 0.047 m (max 0.33 m); circle intersection 60
+    // failures, 2375 ghost picks, 1.36 m; front-vector-only 2335 ghosts.
+    assert!(frames.len() as f64 * DT > 200.0);
+    assert!(near > 50, "the walk must pass beside the team: {near}");
+    assert!(
+        ours.min_line_dist < -1.0,
+        "the walk must go behind the line"
+    );
     assert_eq!(ours.steps, frames.len());
-    assert!(frames.len() as f64 * DT > 120.0);
     assert_eq!(ours.failures, 0);
     assert_eq!(ours.ghost_picks, 0);
-    assert!(ours.rmse() < 0.1, "rmse {}", ours.rmse());
-    assert!(ours.max_err < 0.4, "max error {}", ours.max_err);
+    assert!(ours.rmse() < 0.08, "rmse {}", ours.rmse());
+    assert!(ours.max_err < 0.6, "max error {}", ours.max_err);
+    assert!(
+        base.failures > 20,
+        "circle baseline failures {}",
+        base.failures
+    );
+    assert!(base.rmse() > 2.0 * ours.rmse());
+    assert!(
+        front.ghost_picks > 100,
+        "front-vector-only ghosts {}",
+        front.ghost_picks
+    );
+}
+
+#[test]
+fn perception_walk_two_robots_has_no_ghosts_over_eight_seeds() {
+    let (start, wps) = scenario_route();
+    let frames = walk(start, &wps, SPEED, 2, 0.6);
+    for seed in 1..=8 {
+        let s = run(&frames, cfg(Method::RegionTwoPhase), seed, None);
+        // Seen: 0 / 0 every seed, max error 0.41 m.
+        assert_eq!((s.failures, s.ghost_picks), (0, 0), "seed {seed}");
+        assert!(s.max_err < 0.6, "seed {seed}: max {}", s.max_err);
+    }
 }
 
 #[test]
 fn near_the_robots_line_ours_has_no_failures_or_ghost_picks_and_the_baselines_do() {
     let mut walked = 0.0;
     let mut min_line = f64::INFINITY;
-    let (mut base_failures, mut velocity_ghosts) = (0, 0);
+    let (mut base_failures, mut front_ghosts) = (0, 0);
     for (route, seed) in [(sharp_route(), 2), (uturn_route(), 3)] {
         let (start, wps) = route;
-        let frames = walk(start, &wps, 1.0, 2, 0.6);
-        walked += frames.len() as f64 * DT;
+        let frames = walk(start, &wps, SPEED, 2, 0.6);
+        walked += frames.len() as f64 * DT * SPEED;
         let ours = run(&frames, cfg(Method::RegionTwoPhase), seed, None);
         let base = run(&frames, cfg(Method::CircleIntersection), seed, None);
         let front = run(&frames, cfg(Method::FrontVectorOnly), seed, None);
@@ -44,29 +126,97 @@ fn near_the_robots_line_ours_has_no_failures_or_ghost_picks_and_the_baselines_do
         );
         assert_eq!(ours.failures, 0);
         assert_eq!(ours.ghost_picks, 0);
-        assert!(ours.rmse() < 0.15, "rmse {}", ours.rmse());
-        assert!(ours.rmse() < base.rmse());
+        assert!(ours.rmse() < 0.08, "rmse {}", ours.rmse());
+        assert!(ours.rmse() <= base.rmse());
         min_line = min_line.min(ours.min_line_dist);
         base_failures += base.failures;
-        velocity_ghosts += velocity.ghost_picks;
+        front_ghosts += front.ghost_picks;
     }
-    // Seen: sharp turns, 102 m, person to 0.37 m behind the robots' line:
-    // ours 0 / 0 / 0.099 m; circle 217 failures, 85 ghosts, 0.248 m;
-    // velocity-only 5 ghosts, 0.122 m; front-vector-only 0 ghosts. U-turns,
-    // 93 m: ours 0 / 0 / 0.094 m; circle 84 failures, 0.120 m.
+    // Seen: sharp turns, 102 m, person to 1.56 m behind the line: ours
+    // 0 / 0 / 0.048 m; circle 46 failures, 2212 ghosts; front-vector-only
+    // 2166 ghosts. U-turns (the team turns with the person): all 0.
     assert!(walked > 190.0, "walked {walked} m");
     assert!(min_line < 0.0, "the walks must cross the robots' line");
     assert!(
-        base_failures > 100,
+        base_failures > 20,
         "circle baseline failures {base_failures}"
     );
-    assert!(velocity_ghosts > 0);
+    assert!(front_ghosts > 100);
+}
+
+/// A stationary team (bar on the x-axis, robots at ±0.6 m, `v_front` +y)
+/// and a person who walks in along `path` at 0.7 m/s and then stands at
+/// its end for `stand_s`.
+fn standing_frames(path: &[Vec2], stand_s: f64) -> Vec<Frame> {
+    let anchors = vec![Vec2::new(-W / 2.0, 0.0), Vec2::new(W / 2.0, 0.0)];
+    let mut frames = Vec::new();
+    let mut t = 0.0;
+    let mut push = |p: Vec2| {
+        t += DT;
+        frames.push(Frame {
+            t,
+            truth: p,
+            anchors: anchors.clone(),
+            v_front: Vec2::new(0.0, 1.0),
+            p_mid: Vec2::zeros(),
+        });
+    };
+    let mut p = path[0];
+    for &wp in &path[1..] {
+        while (wp - p).norm() > SPEED * DT {
+            p += (wp - p).normalize() * SPEED * DT;
+            push(p);
+        }
+    }
+    for _ in 0..(stand_s / DT) as usize {
+        push(p);
+    }
+    frames
+}
+
+#[test]
+fn a_person_standing_beside_a_stationary_team_keeps_its_side() {
+    // The ambiguous case of a stuck team: the ranges are the same from
+    // both sides of the robots' line, only the history tells. The person
+    // walks in from the front and stops 1.2 m beyond robot 1, in front of
+    // the line or (after crossing it) behind it, and stands for 60 s.
+    let v = |x: f64, y: f64| Vec2::new(x, y);
+    let cases = [
+        ("behind, 5 deg", vec![v(1.8, 3.0), v(1.8, -0.15)]),
+        ("behind, 10 deg", vec![v(1.8, 3.0), v(1.8, -0.3)]),
+        ("behind, 20 deg", vec![v(1.8, 3.0), v(1.8, -0.6)]),
+        ("front, 5 deg", vec![v(1.8, 3.0), v(1.8, 0.15)]),
+        ("front, 10 deg", vec![v(1.8, 3.0), v(1.8, 0.3)]),
+        ("on the line", vec![v(1.8, 3.0), v(1.8, 0.0)]),
+        ("walks out along the line", vec![v(4.0, 0.3), v(1.4, 0.3)]),
+    ];
+    for (name, path) in cases {
+        let frames = standing_frames(&path, 60.0);
+        for seed in 1..=3 {
+            let s = evaluate(
+                &frames,
+                cfg(Method::RegionTwoPhase),
+                &RangeModel::clean(0.05),
+                seed,
+                None,
+            );
+            eprintln!(
+                "{name} seed {seed}: f {} g {} rmse {:.3} max {:.2}",
+                s.failures,
+                s.ghost_picks,
+                s.rmse(),
+                s.max_err
+            );
+            assert_eq!((s.failures, s.ghost_picks), (0, 0), "{name} seed {seed}");
+            assert!(s.max_err < 1.0, "{name} seed {seed}: max {}", s.max_err);
+        }
+    }
 }
 
 #[test]
 fn three_robots_with_one_nlos_anchor_stay_within_1_5x_of_the_clean_rmse() {
     let (start, wps) = scenario_route();
-    let frames = walk(start, &wps, 1.0, 3, 0.6);
+    let frames = walk(start, &wps, SPEED, 3, 0.6);
     let clean = run(&frames, cfg(Method::RegionTwoPhase), 5, None);
     assert_eq!(clean.failures, 0);
     for robot in [0, 2] {
@@ -101,12 +251,12 @@ fn three_robots_with_one_nlos_anchor_stay_within_1_5x_of_the_clean_rmse() {
 fn four_robots_beat_two_and_shrug_off_an_nlos_anchor() {
     let (start, wps) = scenario_route();
     let two = run(
-        &walk(start, &wps, 1.0, 2, 0.6),
+        &walk(start, &wps, SPEED, 2, 0.6),
         cfg(Method::RegionTwoPhase),
         7,
         None,
     );
-    let frames = walk(start, &wps, 1.0, 4, 0.6);
+    let frames = walk(start, &wps, SPEED, 4, 0.6);
     let clean = run(&frames, cfg(Method::RegionTwoPhase), 7, None);
     let nlos = run(&frames, cfg(Method::RegionTwoPhase), 7, Some((3, 0.1, 0.3)));
     eprintln!(
@@ -132,7 +282,7 @@ fn three_and_four_robots_have_no_failures_or_ghost_picks_up_to_sigma_0_2() {
     // two-robot side rules must stay off). Seen: 0 and 0 in every case.
     for n in [3usize, 4] {
         for (k, (_, start, wps)) in routes().into_iter().enumerate() {
-            let frames = walk(start, &wps, 1.0, n, 0.6);
+            let frames = walk(start, &wps, SPEED, n, 0.6);
             for sigma in [0.05, 0.1, 0.2] {
                 let cfg = Config {
                     sigma_m: sigma,

@@ -36,13 +36,31 @@ fn wrap(a: f64) -> f64 {
     (a + std::f64::consts::PI).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI
 }
 
-/// The person walks the polyline at `speed`. The team (a bar of width `W`
-/// across its direction of travel) reacts with a delay: it steers its
-/// centre towards `FOLLOW` m behind where the person was `REACTION_S` ago,
-/// along the person's walking direction then, and turns its heading
-/// towards its own direction of travel at a limited rate. At a sharp turn
-/// or a U-turn the person therefore walks past the team, close to and
-/// across the robots' line.
+/// Robot speed and acceleration limits (DESIGN 2).
+pub const V_MAX: f64 = 0.8;
+pub const A_MAX: f64 = 1.0;
+/// `R_total` (DESIGN 5): the planner's risk term keeps the bar's centre this
+/// far from the person, metres.
+pub const R_TOTAL: f64 = 1.0;
+/// Robot disc (0.30 m) plus person disc (0.25 m) plus a margin: no robot
+/// comes closer to the person, metres.
+pub const CONTACT_M: f64 = 0.6;
+/// Age of the person's estimate the team acts on (perception, prediction
+/// and planner together), seconds.
+pub const LAG_S: f64 = 0.5;
+
+/// The person walks the polyline at `speed`. The team follows like the
+/// planner (DESIGN 5) drives it: its centre tracks `FOLLOW` m behind the
+/// person along the person's direction of travel, the bar is held across
+/// that direction (robot 0 on the right, `v_front` = the bar turned −90°,
+/// as in the sim), both from an estimate `LAG_S` old extrapolated at
+/// constant velocity. The robots are holonomic with `V_MAX`/`A_MAX`;
+/// turning the bar at ω costs each robot `ω W/2` of its speed, so the
+/// team slows while it turns (at most `turn_rate` rad/s), and the risk
+/// term keeps the centre `R_TOTAL` and every robot `CONTACT_M` from the
+/// person. At a sharp turn or a hairpin the person therefore walks beside
+/// the team, close to and across the robots' line, before the bar has
+/// turned.
 pub fn walk(
     start: Vec2,
     waypoints: &[Vec2],
@@ -50,13 +68,20 @@ pub fn walk(
     n_robots: usize,
     turn_rate: f64,
 ) -> Vec<Frame> {
-    const REACTION_S: f64 = 1.0;
-    let delay = (REACTION_S / DT) as usize;
+    let lag = (LAG_S / DT).round() as usize;
     let mut p = start;
-    let mut heading_h = 0.0f64;
+    let first = waypoints.first().map_or(Vec2::new(1.0, 0.0), |w| {
+        (w - start)
+            .try_normalize(1e-9)
+            .unwrap_or(Vec2::new(1.0, 0.0))
+    });
+    let mut heading_h = first.y.atan2(first.x);
     let mut history: Vec<(Vec2, f64)> = Vec::new();
-    let mut c = start - Vec2::new(FOLLOW, 0.0);
-    let mut psi = 0.0f64;
+    let mut c = start - first * FOLLOW;
+    let mut v_c = Vec2::zeros();
+    let mut psi = heading_h;
+    let mut omega = 0.0f64;
+    let alpha_max = A_MAX / (W / 2.0);
     let mut frames = Vec::new();
     let mut t = 0.0;
     for &wp in waypoints {
@@ -65,44 +90,69 @@ pub fn walk(
             p += dir * speed * DT;
             heading_h += wrap(dir.y.atan2(dir.x) - heading_h) * (DT / 0.3);
             history.push((p, heading_h));
-            let (p_then, h_then) = history[history.len().saturating_sub(delay + 1)];
-            let goal = p_then - Vec2::new(h_then.cos(), h_then.sin()) * FOLLOW;
-            let mut v = (goal - c) * 1.0;
-            if v.norm() > 1.1 {
-                v = v.normalize() * 1.1;
+            let (p_then, h_then) = history[history.len().saturating_sub(lag + 1)];
+            let d_then = Vec2::new(h_then.cos(), h_then.sin());
+            let v_then = d_then * speed;
+            let goal = p_then + v_then * LAG_S - d_then * FOLLOW;
+            // The planner holds the bar across the direction of travel on
+            // the side of the current bar, so it never turns by more than
+            // 90° (stages/planner reference.rs): after a reversal the bar
+            // stays and `v_front` (fixed to the robots' order) points away
+            // from the person.
+            let mut err = wrap(h_then - psi);
+            if err.abs() > std::f64::consts::FRAC_PI_2 {
+                err = wrap(err + std::f64::consts::PI);
             }
-            c += v * DT;
-            if v.norm() > 0.2 {
-                let want = v.y.atan2(v.x);
-                psi += wrap(want - psi).clamp(-turn_rate * DT, turn_rate * DT);
+            let omega_want = (2.0 * err).clamp(-turn_rate, turn_rate);
+            omega += (omega_want - omega).clamp(-alpha_max * DT, alpha_max * DT);
+            let budget = (V_MAX - omega.abs() * W / 2.0).max(0.0);
+            let mut v_want = v_then + (goal - c);
+            if v_want.norm() > budget {
+                v_want = v_want.normalize() * budget;
             }
+            let dv = v_want - v_c;
+            v_c += if dv.norm() > A_MAX * DT {
+                dv.normalize() * A_MAX * DT
+            } else {
+                dv
+            };
+            if v_c.norm() > budget {
+                v_c = v_c.normalize() * budget;
+            }
+            c += v_c * DT;
+            psi += omega * DT;
             let front = Vec2::new(psi.cos(), psi.sin());
-            let across = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
-            // The planner keeps the robots R_total = 1 m from the person:
-            // the team backs away when the person walks past it.
-            for end in [c + across, c - across] {
+            let left = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
+            // The risk term and the discs: the team gives way to the person.
+            let away = c - p;
+            if away.norm() < R_TOTAL {
+                c = p + away.try_normalize(1e-9).unwrap_or(-front) * R_TOTAL;
+            }
+            for end in [c - left, c + left] {
                 let gap = end - p;
-                if gap.norm() < 1.0 {
-                    c += gap.normalize() * (1.0 - gap.norm());
+                if gap.norm() < CONTACT_M {
+                    c += gap.try_normalize(1e-9).unwrap_or(-front) * (CONTACT_M - gap.norm());
                 }
             }
             let anchors = match n_robots {
-                2 => vec![c + across, c - across],
-                3 => vec![c + across, c - across, c - front * 0.6],
+                2 => vec![c - left, c + left],
+                3 => vec![c - left, c + left, c - front * 0.6],
                 _ => vec![
-                    c + across,
-                    c - across,
-                    c + across - front * 0.8,
-                    c - across - front * 0.8,
+                    c - left,
+                    c + left,
+                    c - left - front * 0.8,
+                    c + left - front * 0.8,
                 ],
             };
             t += DT;
+            // The stage's p_mid: the mean of all robots.
+            let p_mid = anchors.iter().sum::<Vec2>() / anchors.len() as f64;
             frames.push(Frame {
                 t,
                 truth: p,
                 anchors,
                 v_front: front,
-                p_mid: c,
+                p_mid,
             });
         }
     }
@@ -112,14 +162,14 @@ pub fn walk(
 /// The `perception` scenario's route (scenarios/perception.toml).
 pub fn scenario_route() -> (Vec2, Vec<Vec2>) {
     let wps = [
-        [34.0, 4.0],
-        [36.0, 14.0],
-        [30.0, 26.0],
+        [28.0, 4.0],
+        [16.0, 7.0],
+        [34.0, 10.0],
+        [34.0, 26.0],
         [8.0, 26.0],
-        [5.0, 14.0],
-        [14.0, 9.0],
-        [28.0, 20.0],
-        [36.0, 27.0],
+        [8.0, 12.0],
+        [26.0, 24.0],
+        [14.0, 22.0],
     ];
     (
         Vec2::new(3.5, 4.0),
