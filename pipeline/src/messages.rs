@@ -296,7 +296,9 @@ pub struct PlannerStatus {
     pub qp_iterations: u32,
     /// 1 when Clarabel solved the subproblem.
     pub fallback: u32,
-    /// 1 when both solvers failed and a brake command went out.
+    /// 0: a feasible plan. 1: the solvers failed and a brake command went
+    /// out. 2: they failed and the recovery plan (the least-violating one,
+    /// far better than braking) went out instead.
     pub failure: u32,
     pub converged: u32,
     /// The mode and directive id the planner executed.

@@ -23,6 +23,13 @@ pub struct FrameRecord {
     pub fix_status: Option<u32>,
     pub fix_error_m: Option<f64>,
     pub cost: Option<f64>,
+    /// The planner's cost by term: effort, rate, tracking, formation, risk.
+    #[serde(default)]
+    pub cost_terms: Option<[f64; 5]>,
+    /// The planner's solve failed (0 ok, 1 failed, 2 failed but drove its
+    /// recovery plan), with 4 added when Clarabel was used.
+    #[serde(default)]
+    pub planner_flags: Option<u32>,
     pub solve_us: Option<f64>,
     /// Supervisor protocol state when the frame was published.
     pub state: u32,
@@ -311,10 +318,18 @@ impl Recorder {
         let p = &mut self.summary.planner;
         p.solves += 1;
         p.fallbacks += st.fallback as u64;
-        p.failures += st.failure as u64;
+        p.failures += (st.failure != 0) as u64;
         self.solve.record_ns((st.solve_us * 1000.0).max(1.0) as u64);
         if let Some(f) = self.frames.get_mut(st.header.seq as usize) {
             f.cost = Some(st.cost_total);
+            f.cost_terms = Some([
+                st.cost_effort,
+                st.cost_rate,
+                st.cost_tracking,
+                st.cost_formation,
+                st.cost_risk,
+            ]);
+            f.planner_flags = Some(st.failure + 4 * st.fallback);
             f.solve_us = Some(st.solve_us);
         }
     }

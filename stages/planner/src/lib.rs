@@ -452,7 +452,7 @@ impl Planner {
                 self.rejected.copy_from_slice(&self.sqp.u);
                 self.sqp.total_violation(&self.problem)
             } else {
-                f64::INFINITY
+                (f64::INFINITY, f64::INFINITY)
             };
             braking_plan(
                 &self.problem.u_prev,
@@ -482,12 +482,17 @@ impl Planner {
                 );
                 self.sqp.u.copy_from_slice(&self.escape);
                 let v_escape = self.sqp.total_violation(&self.problem);
-                let (best, v_best) = if v_plan <= v_escape {
+                let (best, v_best) = if v_plan.0 <= v_escape.0 {
                     (&self.rejected, v_plan)
                 } else {
                     (&self.escape, v_escape)
                 };
-                if v_brake > RECOVERY_MIN_VIOLATION && v_best <= RECOVERY_RATIO * v_brake {
+                // Less in total, and never deeper at any single step than
+                // braking goes.
+                if v_brake.0 > RECOVERY_MIN_VIOLATION
+                    && v_best.0 <= RECOVERY_RATIO * v_brake.0
+                    && v_best.1 <= v_brake.1
+                {
                     self.sqp.u.copy_from_slice(best);
                     for k in 0..h {
                         for i in 0..n {

@@ -774,23 +774,28 @@ impl Linearisation {
     /// the human constraint and the speed/acceleration facets (`c_u`), at
     /// the positions in `pos`: how badly a rejected plan breaks the
     /// constraints, to compare it with braking.
-    pub fn total_violation_all(&self, prob: &Problem) -> f64 {
+    /// Returns the sum and the largest single violation.
+    pub fn total_violation_all(&self, prob: &Problem) -> (f64, f64) {
         let n = prob.n_robots;
         let mut total: f64 = self.c_u.iter().map(|&c| c.max(0.0)).sum();
+        let mut worst = self.c_u.iter().fold(0.0f64, |m, &c| m.max(c));
         for &o in &self.candidates {
             for k in 0..prob.horizon {
                 if let Some((c, _, _)) = part_value(prob, &self.pos, o, k, 0) {
                     total += c.max(0.0);
+                    worst = worst.max(c);
                 }
             }
         }
         if prob.hard_human_constraint {
             for k in 0..prob.horizon {
                 let com = com_of(&self.pos[k * n..(k + 1) * n]);
-                total += (prob.weights.r_total - (com - prob.human_cv[k]).norm()).max(0.0);
+                let c = prob.weights.r_total - (com - prob.human_cv[k]).norm();
+                total += c.max(0.0);
+                worst = worst.max(c);
             }
         }
-        total
+        (total, worst)
     }
 
     /// Largest violation over every candidate obstacle pair and the human

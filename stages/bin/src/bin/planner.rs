@@ -258,7 +258,7 @@ fn run(args: Args) -> Result<()> {
                     s.sqp_iterations = st.sqp_iterations;
                     s.qp_iterations = st.qp_iterations;
                     s.fallback = st.fallback_used as u32;
-                    s.failure = st.failed() as u32;
+                    s.failure = if st.recovery { 2 } else { st.failed() as u32 };
                     s.converged = st.converged as u32;
                     s.solve_us = st.solve_us as f64;
                     let com0 = out.com.first().copied().unwrap_or_else(Vec2::zeros);
