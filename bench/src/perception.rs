@@ -52,6 +52,21 @@ struct Row {
     raw_rmse_over_crb: f64,
 }
 
+/// One method on one route (two robots, σ = 0.05 m, no NLOS): the
+/// paper's Fig. 6c contrast per walk.
+#[derive(Serialize)]
+struct RouteRow {
+    route: &'static str,
+    method: Method,
+    steps: usize,
+    near_line_steps: usize,
+    rmse_m: f64,
+    p95_m: f64,
+    max_m: f64,
+    failures: usize,
+    ghost_picks: usize,
+}
+
 #[derive(Serialize)]
 struct Timing {
     robots: usize,
@@ -66,6 +81,7 @@ struct Report {
     routes: Vec<(&'static str, f64)>,
     nlos_bias_m: f64,
     rows: Vec<Row>,
+    per_route: Vec<RouteRow>,
     timing: Vec<Timing>,
     plots: Vec<PathBuf>,
 }
@@ -81,7 +97,7 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
         .map(|&n| {
             let frames = walks::routes()
                 .iter()
-                .map(|(_, start, wps)| walks::walk(*start, wps, 1.0, n, 0.6))
+                .map(|(_, start, wps)| walks::walk(*start, wps, walks::SPEED, n, 0.6))
                 .collect();
             (n, frames)
         })
@@ -139,6 +155,35 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
         }
     }
 
+    let mut per_route = Vec::new();
+    for (k, ((name, ..), frames)) in walks::routes().iter().zip(&walks_by_team[0].1).enumerate() {
+        let near = near_line_steps(frames, 20.0);
+        for method in METHODS {
+            let cfg = Config {
+                method,
+                ..Config::default()
+            };
+            let s = walks::evaluate(
+                frames,
+                cfg,
+                &RangeModel::clean(0.05),
+                args.seed * 100 + k as u64,
+                None,
+            );
+            per_route.push(RouteRow {
+                route: name,
+                method,
+                steps: s.steps,
+                near_line_steps: near,
+                rmse_m: s.rmse(),
+                p95_m: s.p95(),
+                max_m: s.max_err,
+                failures: s.failures,
+                ghost_picks: s.ghost_picks,
+            });
+        }
+    }
+
     let timing = [2usize, 4]
         .iter()
         .map(|&n| {
@@ -154,12 +199,13 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
     std::fs::create_dir_all(&args.out)
         .with_context(|| format!("creating {}", args.out.display()))?;
     let two = &walks_by_team[0].1;
-    let plots = write_plots(&args.out, &two[1], &two[0], args.seed).context("writing plots")?;
+    let plots = write_plots(&args.out, &two[0], &two[0], args.seed).context("writing plots")?;
 
     let report = Report {
         routes,
         nlos_bias_m: NLOS_BIAS_M,
         rows,
+        per_route,
         timing,
         plots,
     };
@@ -214,6 +260,19 @@ fn time_updates(frames: &[Frame], n: usize, reps: usize, seed: u64) -> Timing {
     }
 }
 
+/// Steps where the person is within `deg` of the robots' line (robots 0
+/// and 1), seen from the team's midpoint.
+fn near_line_steps(frames: &[Frame], deg: f64) -> usize {
+    frames
+        .iter()
+        .filter(|f| {
+            let e = (f.anchors[1] - f.anchors[0]).normalize();
+            let r = f.truth - f.p_mid;
+            (e.perp(&r) / r.norm()).abs() < deg.to_radians().sin()
+        })
+        .count()
+}
+
 fn method_name(m: Method) -> &'static str {
     match m {
         Method::RegionTwoPhase => "region + two-phase (ours)",
@@ -230,8 +289,9 @@ fn print_markdown(r: &Report) {
         .map(|(n, s)| format!("{n} ({s:.0} s)"))
         .collect();
     println!(
-        "Perception over {} at 50 Hz, person 1.0 m/s; NLOS: each range +{} m with probability p.\n",
+        "Perception over {} at 50 Hz, person {} m/s; NLOS: each range +{} m with probability p.\n",
         routes.join(", "),
+        walks::SPEED,
         r.nlos_bias_m
     );
     println!("| method | robots | σ (m) | NLOS p | steps | RMSE (m) | p95 (m) | max (m) | failures | ghost picks | candidate RMSE / CRB |");
@@ -252,6 +312,23 @@ fn print_markdown(r: &Report) {
             row.raw_rmse_over_crb
         );
     }
+    println!("\nPer walk, two robots, σ = 0.05 m, no NLOS (\"near line\": steps with the person within 20° of the robots' line):\n");
+    println!("| walk | method | steps | near line | RMSE (m) | p95 (m) | max (m) | failures | ghost picks |");
+    println!("|---|---|---|---|---|---|---|---|---|");
+    for row in &r.per_route {
+        println!(
+            "| {} | {} | {} | {} | {:.3} | {:.3} | {:.2} | {} | {} |",
+            row.route,
+            method_name(row.method),
+            row.steps,
+            row.near_line_steps,
+            row.rmse_m,
+            row.p95_m,
+            row.max_m,
+            row.failures,
+            row.ghost_picks
+        );
+    }
     println!("\n| robots | updates | mean (ns) | p50 (ns) | p99 (ns) |\n|---|---|---|---|---|");
     for t in &r.timing {
         println!(
@@ -266,8 +343,8 @@ fn print_markdown(r: &Report) {
 }
 
 /// Fig. 6 (error over time, chosen vs rejected candidate, failures of the
-/// baseline) on the sharp-turn route, which passes the robots' line, and
-/// Fig. 7 (paths and ghosts) on the `perception` route; two robots,
+/// baseline) and Fig. 7 (paths and ghosts) on the `perception` route, which
+/// passes beside the team and across the robots' line; two robots,
 /// σ = 0.05 m.
 fn write_plots(
     dir: &Path,
@@ -317,7 +394,7 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
     let e_max = err.iter().map(|p| p.1).fold(0.05, f64::max);
     let mut c = ChartBuilder::on(&panels[0])
         .caption(
-            "(a) estimation error, ours (sharp-turn walk, 2 robots, σ = 0.05 m)",
+            "(a) estimation error, ours (perception walk, 2 robots, σ = 0.05 m)",
             ("sans-serif", 20),
         )
         .margin(10)

@@ -87,9 +87,9 @@ impl ConstantVelocityKf {
     /// Extended-Kalman step with a nonlinear measurement of the position,
     /// `z = h(p) + noise(r)`, linearised at `p_lin` (the prediction, or a
     /// better point: one step of the iterated filter). `model(p)` returns
-    /// `h(p)` and its Jacobian. Returns the measurement's negative
-    /// log-likelihood under the prediction, `½(νᵀS⁻¹ν + ln det S)`, or
-    /// `None` (state unchanged) when the update would not be finite.
+    /// `h(p)` and its Jacobian. Returns the normalised innovation squared
+    /// `νᵀS⁻¹ν` (χ², 2 degrees of freedom), or `None` (state unchanged)
+    /// when the update would not be finite.
     pub fn update_nonlinear(
         &mut self,
         z: Vec2,
@@ -107,16 +107,15 @@ impl ConstantVelocityKf {
         let x = self.x + k * innov;
         let ikh = Matrix4::identity() - k * h;
         let p = ikh * self.p * ikh.transpose() + k * r * k.transpose();
-        let nll =
-            0.5 * ((innov.transpose() * s_inv * innov)[(0, 0)] + s.determinant().max(1e-300).ln());
-        if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) && nll.is_finite())
+        let nis = (innov.transpose() * s_inv * innov)[(0, 0)];
+        if !(x.iter().all(|v| v.is_finite()) && p.iter().all(|v| v.is_finite()) && nis.is_finite())
         {
             return None;
         }
         self.x = x;
         self.p = (p + p.transpose()) * 0.5;
         self.cap();
-        Some(nll)
+        Some(nis)
     }
 
     /// Scalar measurement of the position along the unit vector `u` only:

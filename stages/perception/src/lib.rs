@@ -1188,11 +1188,11 @@ fn pair_update(
         return PairStep::Failed;
     }
     // A step far outside the prediction's own spread is a linearisation
-    // gone wrong (near the line y² bends): undo it, use the candidate.
+    // gone wrong (near the line y² bends); a track outside either annulus
+    // (by more than its width) has left the region of plausibility. Either
+    // way: undo the step, use the half-region candidate.
     let step = kf.position() - p_pred;
     let spread = crb::inverse_floored(&before.position_covariance(), 1e-12);
-    // Outside either annulus after the step: the track has left the region
-    // of plausibility (it hugged the line while the person walked off it).
     let p_new = kf.position();
     let outside = [oa, ob].iter().any(|o| {
         let w = o.annulus.r_out - o.annulus.r_in;

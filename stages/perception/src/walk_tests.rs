@@ -10,10 +10,6 @@ fn cfg(method: Method) -> Config {
     }
 }
 
-/// The person's speed on every walk: the scenarios' 0.7 m/s, below the
-/// robots' 0.8 m/s (at 1.0 m/s the team falls metres behind).
-const SPEED: f64 = 0.7;
-
 /// Steps where the person is within `deg` of the robots' line, seen from
 /// the team's midpoint.
 fn near_line_steps(frames: &[Frame], deg: f64) -> usize {

@@ -16,6 +16,9 @@ pub const DT: f64 = 0.02;
 pub const W: f64 = 1.2;
 /// Follow distance behind the person, metres (`D_safe`, DESIGN 5).
 pub const FOLLOW: f64 = 1.5;
+/// The person's speed on the walks: the scenarios' 0.7 m/s, below the
+/// robots' 0.8 m/s (at 1.0 m/s the team falls metres behind).
+pub const SPEED: f64 = 0.7;
 
 /// One step of a walk: the person's true position and the team.
 #[derive(Clone, Debug)]
