@@ -1138,20 +1138,22 @@ mod tests {
 
     #[test]
     fn beats_constant_velocity_on_each_walk_that_turns_round_obstacles() {
-        // Each kind on its own (seeds 500..520, not used for tuning), with
-        // a margin: the map-aware forecast must be at least 5 % better in
-        // ADE where the route turns round an obstacle. Doorway walks go
-        // straight through the door and are only required in the pooled
-        // test above.
-        for kind in [WalkKind::Pillar, WalkKind::Slalom, WalkKind::Corner] {
+        // Each kind on its own (seeds 500..520, not used for tuning): where
+        // the route turns round an obstacle the map-aware forecast must be
+        // at least 5 % better in ADE than constant velocity, and better on
+        // doorway walks too (no margin: the walker goes straight through
+        // the door, 2 % better here). Coverage per kind is checked where it
+        // is not saturated (doorway walks are covered ≈ 100 % by both).
+        for kind in WalkKind::TURNING {
             let (ours, cv) = scores_on(&[kind], 500..520);
             assert!(
                 ours.forecasts > 300,
                 "{kind:?}: {} forecasts",
                 ours.forecasts
             );
+            let margin = if kind == WalkKind::Doorway { 1.0 } else { 0.95 };
             assert!(
-                ours.ade() < 0.95 * cv.ade(),
+                ours.ade() < margin * cv.ade(),
                 "{kind:?}: ADE ours {} vs constant velocity {}",
                 ours.ade(),
                 cv.ade()
@@ -1162,6 +1164,9 @@ mod tests {
                 ours.fde(),
                 cv.fde()
             );
+            if kind == WalkKind::Doorway {
+                continue;
+            }
             for h in [5, 10, 20] {
                 let c = ours.coverage(h);
                 assert!(

@@ -30,6 +30,12 @@ const RAY_HIT_M: f64 = 0.05;
 /// outward velocity removed per step. 0.1–0.3 and 0.5–0.8 m were tried; a
 /// gain of 0.6 over-turned (slalom coverage at h = 10 fell to 0.89).
 const WRAP_DISTANCE_M: f64 = 0.8;
+/// Gap search of the steering (see `Motion::steer`): turns of 15° up to
+/// 90° either way. Up to 30°, 45°, 60° and 90° were tried: 90° was best
+/// on corner walks (ADE 24 % below the baseline's against 15 % with 45°),
+/// alike elsewhere.
+const GAP_STEP_RAD: f64 = std::f64::consts::PI / 12.0;
+const MAX_GAP_STEPS: usize = 6;
 const WRAP_GAIN: f64 = 0.2;
 /// Probing of the intent ray (`heads_into`).
 const GATE_MIN_STEP_M: f64 = 0.2;
@@ -180,6 +186,8 @@ pub(crate) struct Motion {
     thresholds: Thresholds,
     /// Wrapping acts where the grid's stored distance is at most this, mm.
     wrap_mm: i32,
+    /// Cosine and sine of the turns tried by the gap search, k · GAP_STEP_RAD.
+    gap_turns: [(f64, f64); MAX_GAP_STEPS],
     /// 1 / (`wrap_mm` - radius), per mm.
     wrap_inv_span: f64,
     radius: f64,
@@ -211,6 +219,10 @@ impl Motion {
             normal: NormalTable::new(),
             thresholds,
             wrap_mm,
+            gap_turns: std::array::from_fn(|k| {
+                let a = (k + 1) as f64 * GAP_STEP_RAD;
+                (a.cos(), a.sin())
+            }),
             wrap_inv_span: 1.0 / (wrap_mm - radius_mm).max(1) as f64,
             radius,
             max_speed,
@@ -523,7 +535,13 @@ impl Motion {
 
     /// People steer round an obstacle that lies on their course: when the
     /// ray along the velocity meets the inflated map within `avoid_time`
-    /// seconds, the velocity's component into that surface is scaled by
+    /// seconds, the smallest turn (15° steps up to 90°, the side the
+    /// velocity leans to first) whose ray is clear is taken, the fraction
+    /// `1 - time_to_contact / avoid_time` of it now: round a disc that is
+    /// the edge of the disc, in front of a door it is the way through the
+    /// door (turning along the wall walked past doors: doorway ADE 4 % above
+    /// the baseline's, 3 % below with the search). When no turn clears the
+    /// course, the velocity's component into the surface is scaled by
     /// `time_to_contact / avoid_time` and the speed is kept by turning the
     /// rest along the surface. A particle passing beside an obstacle (ray
     /// clear) is left alone. (A cheaper rule limiting the approach speed to
@@ -555,6 +573,26 @@ impl Motion {
             return;
         }
         let ttc = len * inv_speed;
+        // The smallest turn that clears the course within the look-ahead,
+        // the side the velocity leans to (away from the normal) first.
+        let lean = if dir.x * n.y - dir.y * n.x > 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        for (k, &(cs, sn)) in self.gap_turns.iter().enumerate() {
+            for side in [lean, -lean] {
+                let sn = side * sn;
+                let d = Vec2::new(cs * dir.x - sn * dir.y, sn * dir.x + cs * dir.y);
+                if self.ray_hit(p, d, clear.max(0.0), reach).is_none() {
+                    // Turn part of the way now, all of it at contact.
+                    let f = (1.0 - ttc / self.avoid_time).clamp(0.0, 1.0);
+                    let (sn, cs) = (side * (k + 1) as f64 * GAP_STEP_RAD * f).sin_cos();
+                    *v = Vec2::new(cs * v.x - sn * v.y, sn * v.x + cs * v.y);
+                    return;
+                }
+            }
+        }
         let allowed = approach * (ttc / self.avoid_time);
         let tangential = *v + n * approach;
         let t_norm = tangential.norm();
@@ -910,6 +948,50 @@ mod tests {
         }
         assert!(p.x > 6.0, "went round the disc: {p:?}");
         assert!((v.norm() - 1.0).abs() < 0.05, "speed kept: {v:?}");
+    }
+
+    #[test]
+    fn steering_finds_the_door_beside_the_wall_ahead() {
+        // A wall across the room at x = 5 with a door at y = 1.0..2.6; the
+        // particle heads at the wall above the door, leaning away from it.
+        // Turning along the wall (the side it leans to) would walk it up
+        // the wall; the smallest turn that clears its course is the door.
+        let mut m = Map::open([0.0, 0.0], [10.0, 7.0]);
+        m.obstacles.push(Shape::Box {
+            center: Vec2::new(5.0, 0.5),
+            half_extents: Vec2::new(0.1, 0.5),
+            angle: 0.0,
+        });
+        m.obstacles.push(Shape::Box {
+            center: Vec2::new(5.0, 4.8),
+            half_extents: Vec2::new(0.1, 2.2),
+            angle: 0.0,
+        });
+        let motion = Motion::new(m, 0.25, 2.5, 2.0, 0.1);
+        let mut rng = ChaCha8Rng::seed_from_u64(4);
+        let mut p = Vec2::new(2.5, 3.0);
+        let a = 5f64.to_radians();
+        let mut v = Vec2::new(a.cos(), a.sin());
+        let (mut cell, mut counts) = (NO_CELL, StepCounts::default());
+        for _ in 0..50 {
+            motion.advance(
+                &mut p,
+                &mut v,
+                0.1,
+                1,
+                0.0,
+                &mut rng,
+                &[],
+                0.0,
+                Mode::Steer,
+                &mut cell,
+                &mut counts,
+            );
+            assert!(motion.map().distance(p) >= 0.25);
+        }
+        assert!(p.x > 6.0, "went through the door: {p:?}");
+        // Sliding along a door jamb costs some speed.
+        assert!(v.norm() > 0.5 && v.x > 0.5, "still walking on: {v:?}");
     }
 
     #[test]
