@@ -377,3 +377,49 @@ fn draw_tube(
     root.present()?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_quick_prediction_bench_writes_every_row_timing_and_the_plot() {
+        let out = std::env::temp_dir().join(format!(
+            "tandem-bench-prediction-test-{}",
+            std::process::id()
+        ));
+        let args = PredictionArgs {
+            json: true,
+            out: out.clone(),
+            seed: 500,
+            walks: 20,
+            tracks: None,
+            quick: true,
+        };
+        run(&args).unwrap();
+        let text = std::fs::read_to_string(out.join("prediction.json")).unwrap();
+        let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+        let rows = json["rows"].as_array().unwrap();
+        // Five walk kinds plus the pooled turning row.
+        assert_eq!(rows.len(), 6);
+        for r in rows {
+            assert!(r["forecasts"].as_u64().unwrap() > 20, "{r}");
+            assert_eq!(r["inside_fraction"].as_f64().unwrap(), 0.0, "{r}");
+            for c in r["coverage"].as_array().unwrap() {
+                assert!((0.0..=1.0).contains(&c.as_f64().unwrap()), "{r}");
+            }
+            assert!(r["ade_m"].as_f64().unwrap() > 0.0);
+            assert!(r["ade_cv_m"].as_f64().unwrap() > 0.0);
+        }
+        let ms: Vec<u64> = json["timing"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["m"].as_u64().unwrap())
+            .collect();
+        assert_eq!(ms, [64, 256, 1024, 4096]);
+        let png = std::fs::metadata(out.join("prediction_tube.png")).unwrap();
+        assert!(png.len() > 10_000, "{} bytes", png.len());
+        std::fs::remove_dir_all(&out).ok();
+    }
+}
