@@ -170,10 +170,49 @@ pub struct Recorder {
     pub solve: Latency,
     in_contact: bool,
     stuck_run_s: f64,
+    /// Formation centres of the last `2 * STUCK_WINDOW_S`, newest last.
+    recent: std::collections::VecDeque<Vec2>,
     last_command: Option<Vec<Vec2>>,
 }
 
+/// Progress is judged on the centroids of two consecutive windows of this
+/// length, seconds: a team wiggling in place against an obstacle (the
+/// baseline at the dropped box slides ±0.5 m along its face) moves, but
+/// its centroid does not.
+const STUCK_WINDOW_S: f64 = 2.0;
+
 impl Recorder {
+    /// The formation's progress, m/s: how fast the centroid of its last
+    /// `STUCK_WINDOW_S` of positions approaches the person compared with
+    /// the window before; while it executes a redirect or a role reversal
+    /// (routes that may lead away from the person) the centroid's speed in
+    /// any direction. Infinite until two windows have been seen.
+    fn progress_mps(&mut self, w: &World, state: u32) -> f64 {
+        let n = ((STUCK_WINDOW_S / w.dt).round() as usize).max(1);
+        if self.recent.capacity() < 2 * n + 1 {
+            self.recent.reserve(2 * n + 1);
+        }
+        self.recent.push_back(w.center());
+        while self.recent.len() > 2 * n {
+            self.recent.pop_front();
+        }
+        if self.recent.len() < 2 * n {
+            return f64::INFINITY;
+        }
+        let old = self.recent.iter().take(n).sum::<Vec2>() / n as f64;
+        let new = self.recent.iter().skip(n).sum::<Vec2>() / n as f64;
+        let moved = (new - old) / STUCK_WINDOW_S;
+        // Supervisor states 4 and 5: executing redirect, role reversal.
+        if state == 4 || state == 5 {
+            return moved.norm();
+        }
+        let to_h = w.person.position - new;
+        if to_h.norm() < 1e-9 {
+            return moved.norm();
+        }
+        moved.dot(&(to_h / to_h.norm()))
+    }
+
     pub fn new(scenario: &str, seed: u64) -> Self {
         Self {
             frames: Vec::new(),
@@ -189,6 +228,7 @@ impl Recorder {
             solve: Latency::new("planner.solve"),
             in_contact: false,
             stuck_run_s: 0.0,
+            recent: std::collections::VecDeque::new(),
             last_command: None,
         }
     }
@@ -210,6 +250,7 @@ impl Recorder {
             braking,
             ..FrameRecord::default()
         });
+        let progress = self.progress_mps(w, state);
         let s = &mut self.summary;
         s.cycles = w.k + 1;
         s.sim_time_s = w.t;
@@ -235,13 +276,28 @@ impl Recorder {
             s.collision_frames += 1;
             if !self.in_contact {
                 s.collisions += 1;
+                let r: Vec<String> = w
+                    .robots
+                    .iter()
+                    .map(|r| format!("({:.2}, {:.2})", r.position.x, r.position.y))
+                    .collect();
+                eprintln!(
+                    "sim-driver: t = {:.2} s, contact {} (robot-obstacle {}, bar-obstacle {}, team-person {}, robot-robot {}); robots at {}",
+                    w.t,
+                    s.collisions,
+                    c.robot_obstacle,
+                    c.bar_obstacle,
+                    c.team_person,
+                    c.robot_robot,
+                    r.join(" ")
+                );
             }
         }
         self.in_contact = contact;
         // Motion is needed while the person walks or the team is far away.
         let task = &w.scenario.task;
         let needs_motion = w.person.velocity.norm() > 0.1 || sep > task.done_distance_m;
-        if needs_motion && w.center_velocity().norm() < task.stuck_speed_mps {
+        if needs_motion && progress < task.stuck_speed_mps {
             s.time_stuck_s += w.dt;
             self.stuck_run_s += w.dt;
         } else {

@@ -247,8 +247,10 @@ pub struct Task {
     /// Done when the person reached the goal and the formation centre is
     /// within this distance of them, metres.
     pub done_distance_m: f64,
-    /// Stuck: the formation moved less than `stuck_speed_mps` while the
-    /// task needed motion for at least this long at the end, seconds.
+    /// Stuck: the formation made progress under `stuck_speed_mps` (its
+    /// centroid over 2 s windows approaching the person; along any
+    /// direction while it executes a redirect or role reversal) while the
+    /// task needed motion, for at least this long at the end, seconds.
     pub stuck_after_s: f64,
     pub stuck_speed_mps: f64,
 }

@@ -142,6 +142,12 @@ pub struct Planner {
     rejected: Vec<f64>,
     /// The escape manoeuvre, likewise.
     escape: Vec<f64>,
+    /// The braking plan in the SQP layout, likewise.
+    braking: Vec<f64>,
+    /// This cycle's shifted warm start (the previous plan) and whether
+    /// there is one.
+    tail: Vec<f64>,
+    have_tail: bool,
 }
 
 /// Obstacles closer than this to the footprint push the escape manoeuvre
@@ -150,14 +156,33 @@ pub struct Planner {
 /// before it arrives while obstacles across a corridor barely count.
 const ESCAPE_BAND_M: f64 = 0.5;
 
+/// The plans weighed against braking when the solvers fail.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Recovery {
+    Brake,
+    /// The SQP's last (infeasible) iterate.
+    Rejected,
+    /// The previous cycle's plan, shifted: it was feasible when made and
+    /// already holds whatever braking it needed.
+    Tail,
+    /// `Linearisation::escape_plan`.
+    Escape,
+}
+
+/// `v` (sum, largest violation) beats `best`: clearly shallower at its
+/// worst step, or as deep at worst with at most `RECOVERY_RATIO` of the
+/// total.
+fn better_recovery(v: (f64, f64), best: (f64, f64)) -> bool {
+    v.1 < best.1 - 1e-3 || (v.1 <= best.1 + 1e-4 && v.0 <= RECOVERY_RATIO * best.0)
+}
+
 /// When the solvers fail, a plan other than braking is driven only when
 /// braking itself violates the constraints by more than this in total
 /// (metres summed over steps and pairs)...
 const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
-/// ...and the plan (the SQP's rejected iterate or the escape manoeuvre,
-/// whichever violates less) violates them at most this fraction as much.
-/// A boxed-in formation, where nothing does much better than braking,
-/// still brakes.
+/// ...and another plan (`Recovery`) beats braking by `better_recovery`,
+/// with this fraction. A boxed-in formation, where nothing does much
+/// better than braking, still brakes.
 const RECOVERY_RATIO: f64 = 0.5;
 
 impl Planner {
@@ -190,6 +215,9 @@ impl Planner {
             instance_tube: Vec::new(),
             rejected: vec![0.0; 2 * n_robots * horizon],
             escape: vec![0.0; 2 * n_robots * horizon],
+            braking: vec![0.0; 2 * n_robots * horizon],
+            tail: vec![0.0; 2 * n_robots * horizon],
+            have_tail: false,
             cfg,
             n_robots,
             horizon,
@@ -374,8 +402,11 @@ impl Planner {
                         self.sqp.u[x + 1] = v.y;
                     }
                 }
+                self.tail.copy_from_slice(&self.sqp.u);
+                self.have_tail = true;
             }
             _ => {
+                self.have_tail = false;
                 for k in 0..h {
                     for i in 0..n {
                         let x = var(n, k, i);
@@ -448,12 +479,9 @@ impl Planner {
             }
         } else {
             let infeasible = status.failure == Some(Failure::Infeasible);
-            let v_plan = if infeasible {
+            if infeasible {
                 self.rejected.copy_from_slice(&self.sqp.u);
-                self.sqp.total_violation(&self.problem)
-            } else {
-                (f64::INFINITY, f64::INFINITY)
-            };
+            }
             braking_plan(
                 &self.problem.u_prev,
                 self.problem.a_max,
@@ -473,27 +501,41 @@ impl Planner {
                 Some(Failure::Infeasible | Failure::QpFailed)
             );
             if solver_failed {
+                self.braking.copy_from_slice(&self.sqp.u);
                 let v_brake = self.sqp.total_violation(&self.problem);
-                self.sqp.lin.escape_plan(
-                    &self.problem,
-                    ESCAPE_BAND_M,
-                    self.sqp.polygon().inscribed,
-                    &mut self.escape,
-                );
-                self.sqp.u.copy_from_slice(&self.escape);
-                let v_escape = self.sqp.total_violation(&self.problem);
-                let (best, v_best) = if v_plan.0 <= v_escape.0 {
-                    (&self.rejected, v_plan)
-                } else {
-                    (&self.escape, v_escape)
+                let mut chosen = Recovery::Brake;
+                let mut v_best = v_brake;
+                for cand in [Recovery::Rejected, Recovery::Tail, Recovery::Escape] {
+                    match cand {
+                        Recovery::Rejected if infeasible => {
+                            self.sqp.u.copy_from_slice(&self.rejected)
+                        }
+                        Recovery::Tail if self.have_tail => self.sqp.u.copy_from_slice(&self.tail),
+                        Recovery::Escape => {
+                            self.sqp.lin.escape_plan(
+                                &self.problem,
+                                ESCAPE_BAND_M,
+                                self.sqp.polygon().inscribed,
+                                &mut self.escape,
+                            );
+                            self.sqp.u.copy_from_slice(&self.escape);
+                        }
+                        _ => continue,
+                    }
+                    let v = self.sqp.total_violation(&self.problem);
+                    if better_recovery(v, v_best) {
+                        chosen = cand;
+                        v_best = v;
+                    }
+                }
+                let plan = match chosen {
+                    Recovery::Brake => &self.braking,
+                    Recovery::Rejected => &self.rejected,
+                    Recovery::Tail => &self.tail,
+                    Recovery::Escape => &self.escape,
                 };
-                // Less in total, and never deeper at any single step than
-                // braking goes.
-                if v_brake.0 > RECOVERY_MIN_VIOLATION
-                    && v_best.0 <= RECOVERY_RATIO * v_brake.0
-                    && v_best.1 <= v_brake.1
-                {
-                    self.sqp.u.copy_from_slice(best);
+                self.sqp.u.copy_from_slice(plan);
+                if chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
                     for k in 0..h {
                         for i in 0..n {
                             let x = var(n, k, i);
@@ -502,14 +544,7 @@ impl Planner {
                     }
                     status.recovery = true;
                 } else {
-                    // Braking stands: back into the iterate.
-                    for k in 0..h {
-                        for i in 0..n {
-                            let x = var(n, k, i);
-                            self.sqp.u[x] = self.output.u[k * n + i].x;
-                            self.sqp.u[x + 1] = self.output.u[k * n + i].y;
-                        }
-                    }
+                    self.sqp.u.copy_from_slice(&self.braking);
                 }
             }
             status.cost = linearisation::Linearisation::cost(
@@ -677,6 +712,8 @@ impl Planner {
                 self.sqp.u[x + 1] = prob.u_prev[i].y;
             }
         }
+        // A cold start: no previous plan to fall back on.
+        self.have_tail = false;
         let tube_data = std::mem::take(&mut self.instance_tube);
         let tube = Tube {
             data: if baseline { &[] } else { &tube_data },
