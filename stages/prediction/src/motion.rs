@@ -1,7 +1,9 @@
 //! The map-aware motion model `p(x_t | x_{t-1}, M)` of eq. (3): velocity
-//! random walk, speed cap, steering along obstacles ahead, and sliding along
-//! any boundary a step would cross, so a particle never stands inside the
-//! map inflated by the person's radius, nor inside a known moving disc.
+//! random walk, speed cap, steering round obstacles ahead (the smallest
+//! turn that clears the course, else along the surface), wrapping round
+//! obstacles passed closely, and sliding along any boundary a step would
+//! cross, so a particle never stands inside the map inflated by the
+//! person's radius, nor inside a known moving disc.
 //!
 //! A clearance grid (signed distance and its normal at every cell centre,
 //! built once) answers the common case, a particle far from everything, in
@@ -25,17 +27,18 @@ pub(crate) const FREE_GUARD_M: f64 = 2e-5;
 const RAY_PROBE_M: f64 = 0.45;
 const MAX_RAY_PROBES: usize = 4;
 const RAY_HIT_M: f64 = 0.05;
-/// Wrapping round an obstacle passed closely (see `Motion::wrap`): reach
-/// beyond the inflated surface, metres, and the largest fraction of the
-/// outward velocity removed per step. 0.1–0.3 and 0.5–0.8 m were tried; a
-/// gain of 0.6 over-turned (slalom coverage at h = 10 fell to 0.89).
-const WRAP_DISTANCE_M: f64 = 0.8;
 /// Gap search of the steering (see `Motion::steer`): turns of 15° up to
 /// 90° either way. Up to 30°, 45°, 60° and 90° were tried: 90° was best
 /// on corner walks (ADE 24 % below the baseline's against 15 % with 45°),
 /// alike elsewhere.
 const GAP_STEP_RAD: f64 = std::f64::consts::PI / 12.0;
 const MAX_GAP_STEPS: usize = 6;
+/// Wrapping round an obstacle passed closely (see `Motion::wrap`): reach
+/// beyond the inflated surface, metres, and the largest fraction of the
+/// outward velocity removed per step. Reaches of 0.5–1.2 m and gains of
+/// 0.1–0.6 were tried; a gain of 0.6 over-turned (slalom coverage at h = 10
+/// fell to 0.89).
+const WRAP_DISTANCE_M: f64 = 0.8;
 const WRAP_GAIN: f64 = 0.2;
 /// Probing of the intent ray (`heads_into`).
 const GATE_MIN_STEP_M: f64 = 0.2;
@@ -515,9 +518,10 @@ impl Motion {
     /// WRAP_DISTANCE_M)` of its outward component per step, at unchanged
     /// speed, so the particle turns round the surface it is leaving. A
     /// velocity towards the surface is left to steering and sliding. (Tuned
-    /// on seeds 0..40: slalom ADE from 1 % above the Kalman baseline's to
-    /// 14 % below, pillar 10 % to 15 % below; doorway 2 % to 3.5 % above,
-    /// since its walker goes straight through the door first.)
+    /// on seeds 0..40, before the gap search of the steering: slalom ADE
+    /// from 1 % above the Kalman baseline's to 14 % below, pillar 10 % to
+    /// 15 % below; doorway 2 % to 3.5 % above, since its walker goes
+    /// straight through the door first.)
     #[inline]
     fn wrap(&self, i: usize, v: &mut Vec2) {
         let d = self.grid.distance_mm(i);
