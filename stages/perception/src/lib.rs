@@ -909,7 +909,10 @@ impl Perception {
         let Some(line) = PairLine::new(oa, ob, self.cfg.min_baseline_m) else {
             return false;
         };
-        match pair_update(&mut self.kf, &line, oa, ob, &self.cfg) {
+        // Only for a two-robot team: with more, the residual test has had
+        // its say and the pair left need not share a bias.
+        let nlos_test = self.obs.len() == 2;
+        match pair_update(&mut self.kf, &line, oa, ob, &self.cfg, nlos_test) {
             PairStep::Updated => true,
             PairStep::Failed => false,
             PairStep::SideUnknown => {
@@ -1091,6 +1094,49 @@ impl PairLine {
     }
 }
 
+/// Extended-Kalman update of `kf` with one plane range `o` (σ `s_r`);
+/// undone (false: the caller uses both ranges) when the step leaves the
+/// prediction's spread, leaves
+/// `o`'s annulus (by more than its width) or goes beyond the outer circle
+/// of the biased range `long` (a positive bias: the person is inside it).
+fn single_range_update(
+    kf: &mut ConstantVelocityKf,
+    o: &RangeObs,
+    s_r: f64,
+    long: &RangeObs,
+    cfg: &Config,
+) -> bool {
+    let before = kf.clone();
+    let c = o.anchor;
+    let model = |p: Vec2| {
+        let d = p - c;
+        let rho = d.norm().max(1e-9);
+        let g = d / rho;
+        // Second row unused (zero Jacobian, huge noise): one measurement.
+        (Vec2::new(rho, 0.0), Mat2::new(g.x, g.y, 0.0, 0.0))
+    };
+    let r = Mat2::new(s_r * s_r, 0.0, 0.0, 1.0);
+    if kf
+        .update_nonlinear(Vec2::new(o.annulus.r_m, 0.0), kf.position(), model, &r)
+        .is_none()
+    {
+        return false;
+    }
+    let p = kf.position();
+    let step = p - before.position();
+    let spread = crb::inverse_floored(&before.position_covariance(), 1e-12);
+    let w = o.annulus.r_out - o.annulus.r_in;
+    let in_shell = (o.annulus.r_in - w..=o.annulus.r_out + w).contains(&(p - o.anchor).norm());
+    let inside_long = (p - long.anchor).norm() <= long.annulus.r_out + w;
+    if !(in_shell && inside_long)
+        || (step.transpose() * spread * step)[(0, 0)] > cfg.innovation_gate_chi2
+    {
+        *kf = before;
+        return false;
+    }
+    true
+}
+
 /// What [`pair_update`] did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum PairStep {
@@ -1120,6 +1166,7 @@ fn pair_update(
     oa: &RangeObs,
     ob: &RangeObs,
     cfg: &Config,
+    nlos_test: bool,
 ) -> PairStep {
     let PairLine { mid, e, n, a } = *line;
     let (ra, rb) = (oa.annulus.r_m, ob.annulus.r_m);
@@ -1127,6 +1174,37 @@ fn pair_update(
     let floor = 0.1 * cfg.sigma_m.max(cfg.dz_m);
     let sa = cfg.sigma_m * oa.range_3d_m / ra.max(floor);
     let sb = cfg.sigma_m * ob.range_3d_m / rb.max(floor);
+    // Temporal consistency per range (paper 2.1.2): a range longer than
+    // the prediction allows by `residual_threshold` of its innovation σ is
+    // a biased (NLOS) one; with two ranges the geometry cannot tell, the
+    // track can. One: update with the other range alone (a circle:
+    // sign-free too).
+    let nlos_k = cfg.residual_threshold;
+    let pc = kf.position_covariance();
+    let long = |o: &RangeObs, s_r: f64| {
+        let d = kf.position() - o.anchor;
+        let rho = d.norm();
+        if !(rho > 1e-9) {
+            return false;
+        }
+        let g = d / rho;
+        let s2 = (g.transpose() * pc * g)[(0, 0)] + s_r * s_r;
+        o.annulus.r_m - rho > nlos_k * s2.sqrt()
+    };
+    // Not for a track hugging the line (closer to it than half its spread
+    // across: step 7's ambiguous case): it predicts the ranges short. At
+    // σ = 0.05 m: half → 0 ghost picks with NLOS, one spread → 1329.
+    let y0 = n.dot(&(kf.position() - mid));
+    let p_yy0 = (n.transpose() * pc * n)[(0, 0)].max(0.0);
+    if nlos_test && y0.abs() >= 0.5 * p_yy0.sqrt() {
+        match (long(oa, sa), long(ob, sb)) {
+            // Both long: the prediction is short of both (a track hugging
+            // the line, step 7), not two biases at once; update as usual.
+            (true, false) if single_range_update(kf, ob, sb, oa, cfg) => return PairStep::Updated,
+            (false, true) if single_range_update(kf, oa, sa, ob, cfg) => return PairStep::Updated,
+            _ => {}
+        }
+    }
     let rel = kf.position() - mid;
     let (xp, yp) = (e.dot(&rel), n.dot(&rel));
     // Jacobian of (x, y²) by (ρ_a, ρ_b), at the prediction.
