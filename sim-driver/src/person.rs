@@ -1,12 +1,20 @@
 //! The simulated person: walks a route (roadmap or replayed track) with a
 //! speed profile, and reacts to the protocol like a cooperative partner:
-//! stops on wait, walks to their own goal on redirect, follows the guide
+//! stops on wait, walks to their own goal on redirect (waiting for the
+//! team when it is more than `REDIRECT_MAX_LEAD_M` away), follows the guide
 //! path behind the team on role reversal, and resumes when the supervisor
 //! returns to following.
 
 use crate::route::{Polyline, Roadmap};
 use crate::scenario::{read_track, RouteKind, Scenario, ScenarioError};
 use crate::Vec2;
+
+/// While the team drives the route of a redirect, the person walks on to
+/// their destination but no farther than this from the team, metres: a
+/// partner who sent their team around an obstacle waits for it to come
+/// round instead of leaving it 20 m behind, where two-robot ranging at a
+/// 1.2 m baseline no longer locates them.
+pub const REDIRECT_MAX_LEAD_M: f64 = 8.0;
 
 /// What the person is doing.
 #[derive(Clone, Debug, PartialEq)]
@@ -18,7 +26,8 @@ pub enum Activity {
     Waiting {
         since_s: f64,
     },
-    /// Chose redirect: sent the team to a goal, walks on to their own destination.
+    /// Chose redirect: sent the team to a goal, walks on to their own
+    /// destination, staying within `REDIRECT_MAX_LEAD_M` of the team.
     Redirecting,
     /// Chose role reversal: follows the guide path behind the team.
     FollowingGuide,
@@ -180,6 +189,10 @@ impl Person {
                     self.activity = Activity::Walking;
                 }
             }
+            Activity::Redirecting if (self.position - team_center).norm() > REDIRECT_MAX_LEAD_M => {
+                // The team is away on its own route: the person waits for it
+                // rather than walking out of sight (and out of UWB range).
+            }
             Activity::Walking | Activity::Redirecting => {
                 if let Some(track) = &self.track {
                     self.track_t += dt;
@@ -279,6 +292,38 @@ mod tests {
         }
         assert!(p.arrived());
         assert!((p.position - Vec2::new(30.0, 8.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn on_redirect_walks_on_but_waits_for_a_team_left_far_behind() {
+        let s = Scenario::built_in("dropped-obstacle").unwrap();
+        let mut p = Person::new(&s).unwrap();
+        let dt = 0.02;
+        let mut t = 0.0;
+        // Walk to x = 11.5 with the team close behind.
+        while t < 12.0 {
+            p.step(t, dt, 0.8, 2.0, p.position - Vec2::new(2.0, 0.0));
+            t += dt;
+        }
+        p.redirect(Vec2::new(20.0, 3.0));
+        let team = Vec2::new(p.position.x - 2.0, 8.0);
+        while t < 40.0 {
+            p.step(t, dt, 0.8, 2.0, team);
+            t += dt;
+        }
+        // The team stood still: the person stopped REDIRECT_MAX_LEAD_M ahead.
+        let lead = (p.position - team).norm();
+        assert!(
+            (lead - REDIRECT_MAX_LEAD_M).abs() < 0.05,
+            "{lead} m ahead of the team"
+        );
+        assert_eq!(p.velocity.norm(), 0.0);
+        // The team comes round: the person walks on to the destination.
+        while t < 80.0 {
+            p.step(t, dt, 0.8, 2.0, p.position - Vec2::new(2.0, 0.0));
+            t += dt;
+        }
+        assert!(p.arrived());
     }
 
     #[test]
