@@ -174,3 +174,53 @@ fn narrow_gap_baseline_ends_stuck_at_the_gap() {
     );
     assert_no_contact(&s);
 }
+
+/// Paper 4.2.3, ours: the team, at its top speed behind the hurrying
+/// person, falls behind; `D_gap` fires, the person waits, the team rejoins
+/// (the episode ends on "team rejoined"), and the task completes without
+/// contact.
+#[test]
+fn fast_human_raises_d_gap_and_wait_rejoins() {
+    let s = run("fast-human", 1, &[]);
+    let t = triggers(&s);
+    assert!(!t.is_empty(), "no trigger: {s}");
+    assert_eq!(t[0].0, "D_gap", "first trigger: {t:?}");
+    // The person speeds up at 10 s.
+    assert!(t[0].1 > 10.0 && t[0].1 < 30.0, "D_gap at {} s", t[0].1);
+    assert_eq!(s["alerts"][0]["text"], "Warning: High-Effort Maneuver Ahead");
+    assert_eq!(choices(&s).first().map(String::as_str), Some("wait"));
+    assert!(completed(&s), "not completed: {s}");
+    assert_no_contact(&s);
+    // The wait closed the gap: the team ends near the person again.
+    let end = f(&s, "final_separation_m");
+    assert!(end < D_MAX_M, "final separation {end} m");
+}
+
+/// Paper 4.2.1, ours: the protocol (the scripted role reversal) leads the
+/// team around the wall and the task completes without contact with
+/// obstacles. (Which trigger fires first is reported in the issue: today
+/// it is `D_prog`, not the paper's `D_cost`.)
+#[test]
+fn narrow_gap_role_reversal_leads_around_the_wall_and_completes() {
+    let s = run("narrow-gap", 1, &[]);
+    assert!(!triggers(&s).is_empty(), "no trigger: {s}");
+    assert_eq!(
+        choices(&s).first().map(String::as_str),
+        Some("role-reversal")
+    );
+    assert!(completed(&s), "not completed: {s}");
+    let c = &s["contact_frames"];
+    assert_eq!(c[0], 0, "robot-obstacle contact: {c}");
+    assert_eq!(c[1], 0, "bar-obstacle contact: {c}");
+}
+
+/// Paper 4.3: the cluttered map with every kind of event completes with the
+/// protocol and without collision.
+#[test]
+fn integrated_completes_with_the_protocol_and_no_collision() {
+    let s = run("integrated", 1, &[]);
+    assert!(!triggers(&s).is_empty(), "no trigger: {s}");
+    assert!(!choices(&s).is_empty(), "no choice: {s}");
+    assert!(completed(&s), "not completed: {s}");
+    assert_no_contact(&s);
+}
