@@ -235,6 +235,56 @@ pub fn pid_alive(pid: i32) -> bool {
     pid > 0 && unsafe { libc::kill(pid, 0) } == 0
 }
 
+/// Shared memory one run needs, bytes: the services of a run measured at
+/// 11.7 MB (apparent size of its `/dev/shm` files, dominated by the 1.31 MB
+/// `Forecast` slots), doubled for a swap's second publisher and rounded up.
+pub const RUN_SHM_BYTES: u64 = 32 << 20;
+
+/// Why shared memory cannot host a run.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ShmError {
+    #[error("{dir} does not exist or is not a directory: iceoryx2 needs a tmpfs there (mount -t tmpfs tmpfs {dir})")]
+    Missing { dir: String },
+    #[error("{dir} is not writable by this user: iceoryx2 creates its shared memory there")]
+    NotWritable { dir: String },
+    #[error("{dir} has {free_mib:.1} MiB free, a run needs about {need_mib:.1} MiB of shared memory: free some (leftovers of other programs?) or enlarge it (mount -o remount,size=256m {dir})")]
+    Full {
+        dir: String,
+        free_mib: f64,
+        need_mib: f64,
+    },
+}
+
+/// Checks before a run starts that `dir` (`/dev/shm`) exists, is writable
+/// and has `need` bytes free, so a full or missing shared-memory mount is
+/// one clear message instead of every stage failing to create its services.
+pub fn check_shm(dir: &Path, need: u64) -> Result<(), ShmError> {
+    let name = dir.display().to_string();
+    if !dir.is_dir() {
+        return Err(ShmError::Missing { dir: name });
+    }
+    let c = std::ffi::CString::new(dir.as_os_str().as_encoded_bytes())
+        .map_err(|_| ShmError::Missing { dir: name.clone() })?;
+    // SAFETY: `c` is a valid NUL-terminated path for the duration of both calls.
+    if unsafe { libc::access(c.as_ptr(), libc::W_OK) } != 0 {
+        return Err(ShmError::NotWritable { dir: name });
+    }
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: as above; `st` is a valid out-pointer.
+    if unsafe { libc::statvfs(c.as_ptr(), &mut st) } != 0 {
+        return Err(ShmError::Missing { dir: name });
+    }
+    let free = st.f_bavail as u64 * st.f_frsize as u64;
+    if free < need {
+        return Err(ShmError::Full {
+            dir: name,
+            free_mib: free as f64 / (1 << 20) as f64,
+            need_mib: need as f64 / (1 << 20) as f64,
+        });
+    }
+    Ok(())
+}
+
 /// Removes leftover shared-memory files of a run whose processes are all
 /// gone (e.g. after `kill -9` of the whole run). Returns the files removed.
 pub fn remove_run_leftovers(run_id: &str) -> Vec<PathBuf> {
@@ -264,6 +314,31 @@ fn remove_matching(dir: &Path, prefix: &str, removed: &mut Vec<PathBuf>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn shared_memory_that_is_missing_or_too_small_is_refused_with_the_reason() {
+        let e = check_shm(Path::new("/no/such/shm"), RUN_SHM_BYTES).unwrap_err();
+        assert!(matches!(e, ShmError::Missing { .. }), "{e}");
+        assert!(e.to_string().contains("mount -t tmpfs"), "{e}");
+        // A file is not a mount point either.
+        let f = std::env::temp_dir().join(format!("tandem-shm-file-{}", std::process::id()));
+        std::fs::write(&f, b"x").unwrap();
+        assert!(matches!(check_shm(&f, 1), Err(ShmError::Missing { .. })));
+        std::fs::remove_file(&f).unwrap();
+        // Full: more than any filesystem here has free.
+        let e = check_shm(&std::env::temp_dir(), u64::MAX / 2).unwrap_err();
+        match &e {
+            ShmError::Full {
+                free_mib, need_mib, ..
+            } => {
+                assert!(free_mib < need_mib, "{e}")
+            }
+            other => panic!("{other}"),
+        }
+        assert!(e.to_string().contains("MiB free"), "{e}");
+        // /dev/shm on this machine has room for a run.
+        check_shm(Path::new("/dev/shm"), RUN_SHM_BYTES).unwrap();
+    }
 
     #[test]
     fn a_missing_binary_names_where_it_looked() {

@@ -16,8 +16,8 @@ use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use tandem_pipeline::ipc::RunContext;
 use tandem_pipeline::process::{
-    alive_nodes, clean_dead_nodes, describe_exit, find_binary, remove_run_leftovers, RestartPolicy,
-    Supervised,
+    alive_nodes, check_shm, clean_dead_nodes, describe_exit, find_binary, remove_run_leftovers,
+    RestartPolicy, Supervised, RUN_SHM_BYTES,
 };
 use tandem_pipeline::registry::{self, RunRecord};
 use tandem_pipeline::runtime::{stop_flag, StageReport};
@@ -157,6 +157,9 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     for msg in clean_stale_runs() {
         eprintln!("tandem: {msg}");
     }
+    // A missing or full /dev/shm: one clear error before any stage starts.
+    check_shm(std::path::Path::new("/dev/shm"), RUN_SHM_BYTES)
+        .context("shared memory for the run's iceoryx2 services")?;
     let ctx = RunContext::new(&opts.run_id)?;
     // Our own run id may have leftovers when an earlier launcher with the
     // same id was killed.
