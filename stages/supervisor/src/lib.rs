@@ -17,6 +17,7 @@
 //! (the A* search), which happens once per choice.
 
 pub mod config;
+pub mod handover;
 pub mod hmi;
 pub mod protocol;
 mod reference;
@@ -25,6 +26,7 @@ pub mod triggers;
 mod window;
 
 pub use config::{Config, ConfigError};
+pub use handover::ProtocolSnapshot;
 pub use protocol::{
     message_for, Alert, Cause, Choice, ChoiceKind, Directive, DirectiveKind, Mode, State,
     Transition, Waypoints, MAX_WAYPOINTS, MSG_HIGH_EFFORT, MSG_STAGNATION, OFFERED_CHOICES,
@@ -56,6 +58,8 @@ pub enum SupervisorError {
     BadObservation(&'static str),
     #[error("sim time went backwards: {now} after {last}")]
     TimeWentBackwards { last: f64, now: f64 },
+    #[error("protocol snapshot refused: {0}")]
+    BadSnapshot(&'static str),
 }
 
 /// What the supervisor sees each planner cycle.
@@ -148,7 +152,9 @@ pub struct Supervisor {
     /// distance to the rendezvous), for the stall rule.
     exec_progress: TimeWindow<f64>,
     resolve_since: Option<f64>,
-    cooldown_until: f64,
+    /// Sim time the last episode ended (`-inf` before the first); the
+    /// cooldown runs from here.
+    episode_ended: f64,
     last_t: Option<f64>,
     last_human: Option<Vec2>,
     log: VecDeque<Transition>,
@@ -185,7 +191,7 @@ impl Supervisor {
                 TimeWindow::<f64>::capacity_for(cfg.protocol.stall_window_s, rate),
             ),
             resolve_since: None,
-            cooldown_until: f64::NEG_INFINITY,
+            episode_ended: f64::NEG_INFINITY,
             last_t: None,
             last_human: None,
             log: VecDeque::with_capacity(cfg.protocol.log_capacity),
@@ -267,11 +273,7 @@ impl Supervisor {
     }
 
     fn transition(&mut self, t: f64, to: State, cause: Cause) {
-        if self.log.len() == self.cfg.protocol.log_capacity {
-            self.log.pop_front();
-            self.log_dropped += 1;
-        }
-        self.log.push_back(Transition {
+        self.push_log(Transition {
             t_sim: t,
             episode: self.episode,
             from: self.state,
@@ -279,6 +281,14 @@ impl Supervisor {
             cause,
         });
         self.state = to;
+    }
+
+    fn push_log(&mut self, tr: Transition) {
+        if self.log.len() == self.cfg.protocol.log_capacity {
+            self.log.pop_front();
+            self.log_dropped += 1;
+        }
+        self.log.push_back(tr);
     }
 
     fn set_directive(&mut self, kind: DirectiveKind) {
@@ -388,7 +398,7 @@ impl Supervisor {
                 if o.choice.is_some() {
                     self.ignored_choices += 1;
                 }
-                if t >= self.cooldown_until {
+                if t - self.episode_ended >= self.cfg.protocol.cooldown_s {
                     if let Some(kind) = active.primary() {
                         self.episode += 1;
                         let alert = Alert::new(self.episode, t, kind, active);
@@ -501,7 +511,7 @@ impl Supervisor {
 
     fn finish(&mut self, t: f64, cause: Cause) {
         self.set_directive(DirectiveKind::Follow);
-        self.cooldown_until = t + self.cfg.protocol.cooldown_s;
+        self.episode_ended = t;
         self.resolve_since = None;
         // Evidence gathered under another directive says nothing about following.
         self.reset_triggers();

@@ -281,6 +281,9 @@ pub enum Cause {
     ExecutionStalled,
     /// Executing -> Following: not resolved within `execute_timeout_s`.
     ExecutionTimeout,
+    /// Any -> any: the state of another supervisor process was taken over
+    /// (a swap replacement mirroring the active process).
+    Adopted,
 }
 
 impl fmt::Display for Cause {
@@ -307,6 +310,7 @@ impl fmt::Display for Cause {
             Cause::GoalReached => write!(f, "route end reached"),
             Cause::ExecutionStalled => write!(f, "execution stalled"),
             Cause::ExecutionTimeout => write!(f, "execution timed out"),
+            Cause::Adopted => write!(f, "adopted from the active process"),
         }
     }
 }

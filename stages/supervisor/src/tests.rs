@@ -860,3 +860,330 @@ fn step_allocates_nothing_outside_route_planning() {
     );
     assert_eq!(allocs, 0);
 }
+
+/// Steps `a` and `b` on the same observations and asserts that they say the
+/// same thing every step; `drive` moves the world under `a`'s directive.
+/// Returns the steps run and the transitions both logged.
+fn in_lockstep(
+    a: &mut Supervisor,
+    b: &mut Supervisor,
+    w: &mut World,
+    steps: usize,
+    mut choice_at: impl FnMut(&World) -> Option<Choice>,
+    mut drive: impl FnMut(&mut World, &Directive),
+) -> (Vec<Transition>, Vec<Transition>, Vec<Alert>) {
+    let (mut la, mut lb, mut alerts) = (Vec::new(), Vec::new(), Vec::new());
+    for _ in 0..steps {
+        let d = *a.directive();
+        drive(w, &d);
+        w.advance();
+        let o = w.obs(choice_at(w));
+        let oa = a.step(&o).unwrap();
+        let (sa, da, ca, aa, ga) = (
+            oa.state,
+            *oa.directive,
+            oa.directive_changed,
+            oa.new_alert,
+            oa.guide_path.map(|g| g.to_vec()),
+        );
+        let ob = b.step(&o).unwrap();
+        assert_eq!(ob.state, sa, "state at t = {}", o.t_sim);
+        assert_eq!(*ob.directive, da, "directive at t = {}", o.t_sim);
+        assert_eq!(ob.directive_changed, ca, "t = {}", o.t_sim);
+        assert_eq!(ob.new_alert, aa, "alert at t = {}", o.t_sim);
+        assert_eq!(ob.guide_path.map(|g| g.to_vec()), ga, "t = {}", o.t_sim);
+        alerts.extend(aa);
+        la.extend(a.drain_log());
+        lb.extend(b.drain_log());
+        assert_eq!(a.snapshot(), b.snapshot(), "t = {}", o.t_sim);
+    }
+    (la, lb, alerts)
+}
+
+/// The planner's rendezvous for `Wait`, the route for `Track`/`Lead`, and
+/// a team stuck in place while following (so the triggers ask again).
+fn drive_protocol(w: &mut World, d: &Directive, next: &mut usize) {
+    w.cost = 5.0;
+    w.center_v = match &d.kind {
+        DirectiveKind::Wait { target } if (*target - w.center).norm() > D_SAFE => {
+            (*target - w.center).normalize() * 0.8
+        }
+        DirectiveKind::Track { path } | DirectiveKind::Lead { path } => {
+            w.along(path.as_slice(), next, 0.8)
+        }
+        _ => Vec2::zeros(),
+    };
+    if d.path().is_none() {
+        *next = 0;
+    }
+}
+
+/// The person waits 2 s after the alert; `a` is mid-wait with the team
+/// still far from the person.
+fn mid_wait() -> (Supervisor, World, Alert) {
+    let mut a = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    let mut rec = Record::default();
+    let alert = run_until_alert(&mut a, &mut w, 5.0, 5.0, &mut rec);
+    let mut next = 0;
+    while w.t < alert.t_sim + 3.0 {
+        let d = *a.directive();
+        drive_protocol(&mut w, &d, &mut next);
+        w.advance();
+        let choice = (a.state() == State::AwaitingChoice && w.t >= alert.t_sim + 2.0)
+            .then_some(Choice::Wait);
+        if choice.is_some() {
+            w.human_v = Vec2::zeros();
+        }
+        a.step(&w.obs(choice)).unwrap();
+    }
+    a.drain_log().for_each(drop);
+    assert_eq!(a.state(), State::Executing(ChoiceKind::Wait));
+    assert!((w.human - w.center).norm() > Config::default().protocol.rejoin_distance_m + 1.0);
+    (a, w, alert)
+}
+
+#[test]
+fn a_fresh_supervisor_adopting_a_snapshot_mid_wait_continues_the_episode() {
+    let cfg = Config::default();
+    let (mut a, mut w, alert) = mid_wait();
+    let snap = a.snapshot();
+    assert_eq!(snap.state, State::Executing(ChoiceKind::Wait));
+    assert_eq!(snap.episode, 1);
+    assert_eq!(snap.alert_triggers, alert.triggers);
+    assert!((snap.since - (alert.t_sim + 2.0)).abs() <= DT + 1e-9);
+    assert_eq!(snap.hold_since, None);
+    // The replacement: same config and map, nothing seen yet.
+    let mut b = Supervisor::new(cfg.clone(), open_room()).unwrap();
+    assert!(b.adopt(&snap).unwrap());
+    assert_eq!(b.snapshot(), snap);
+    assert_eq!(b.episodes(), 1);
+    assert_eq!(b.alert().map(|a| a.episode), Some(1));
+    let log: Vec<Transition> = b.drain_log().collect();
+    assert_eq!(log.len(), 1);
+    assert_eq!(
+        (log[0].from, log[0].to, log[0].cause),
+        (
+            State::Following,
+            State::Executing(ChoiceKind::Wait),
+            Cause::Adopted
+        )
+    );
+    // Adopting the same state again changes nothing.
+    assert!(!b.adopt(&snap).unwrap());
+    assert_eq!(b.drain_log().count(), 0);
+
+    // From here on both see the same: the wait goes on (same directive and
+    // id), the team rejoins, then the person walks off while the team is
+    // stuck: the next alert is episode 2 on both, after the cooldown.
+    let mut next = 0;
+    let walk_off = std::cell::Cell::new(None::<f64>);
+    let (la, lb, alerts) = in_lockstep(
+        &mut a,
+        &mut b,
+        &mut w,
+        3000,
+        |_| None,
+        |w, d| {
+            drive_protocol(w, d, &mut next);
+            if d.kind == DirectiveKind::Follow && walk_off.get().is_none() {
+                walk_off.set(Some(w.t));
+            }
+            if walk_off.get().is_some() {
+                w.human_v = Vec2::new(1.0, 0.0);
+            }
+        },
+    );
+    assert_eq!(la, lb);
+    let rejoined: Vec<&Transition> = la.iter().filter(|t| t.cause == Cause::Rejoined).collect();
+    assert_eq!(rejoined.len(), 1, "{la:?}");
+    assert_eq!(rejoined[0].episode, 1);
+    assert!(!alerts.is_empty(), "no second episode: {la:?}");
+    assert_eq!(alerts[0].episode, 2, "the episode number continues");
+    assert!(alerts[0].t_sim - rejoined[0].t_sim >= cfg.protocol.cooldown_s);
+}
+
+#[test]
+fn a_shadow_mirroring_the_active_supervisor_takes_over_during_the_rejoin_hold() {
+    let cfg = Config::default();
+    let (mut a, mut w, _) = mid_wait();
+    let mut next = 0;
+    // Drive on until the rejoin hold runs (the team within the distance).
+    while a.snapshot().hold_since.is_none() {
+        let d = *a.directive();
+        drive_protocol(&mut w, &d, &mut next);
+        w.advance();
+        a.step(&w.obs(None)).unwrap();
+        assert_eq!(a.state(), State::Executing(ChoiceKind::Wait));
+    }
+    a.drain_log().for_each(drop);
+    // The replacement starts now in shadow mode: each cycle it reads the
+    // snapshot the active one published on the previous cycle, adopts it,
+    // then steps itself on the same input. 25 cycles, then takeover.
+    let mut b = Supervisor::new(cfg.clone(), open_room()).unwrap();
+    let mut published = a.snapshot();
+    for k in 0..25 {
+        let d = *a.directive();
+        drive_protocol(&mut w, &d, &mut next);
+        w.advance();
+        let o = w.obs(None);
+        let changed = b.adopt(&published).unwrap();
+        // Only the first adoption changes anything: from then on the shadow
+        // computes what the active one does.
+        assert_eq!(changed, k == 0, "cycle {k}");
+        a.step(&o).unwrap();
+        b.step(&o).unwrap();
+        published = a.snapshot();
+        assert_eq!(b.snapshot(), published, "cycle {k}");
+    }
+    assert_eq!(
+        a.state(),
+        State::Executing(ChoiceKind::Wait),
+        "resolved too early for the test"
+    );
+    let adopted: Vec<Cause> = b.drain_log().map(|t| t.cause).collect();
+    assert_eq!(adopted, vec![Cause::Adopted]);
+    let hold = a.snapshot().hold_since.unwrap();
+    // Takeover: both end the wait on the same step (the hold carried over).
+    let (la, lb, _) = in_lockstep(
+        &mut a,
+        &mut b,
+        &mut w,
+        200,
+        |_| None,
+        |w, d| drive_protocol(w, d, &mut next),
+    );
+    assert_eq!(la, lb);
+    let end = la
+        .iter()
+        .find(|t| t.cause == Cause::Rejoined)
+        .expect("rejoined");
+    assert!((end.t_sim - hold - cfg.protocol.resolve_hold_s).abs() <= DT + 1e-9);
+}
+
+#[test]
+fn an_adopted_role_reversal_keeps_its_route_and_guide_path() {
+    let (mut a, mut w, alert) = narrow_gap_alert(Some(3.0));
+    let out = a
+        .step(&w.obs(Some(Choice::RoleReversal { goal: None })))
+        .unwrap();
+    let (id, guide) = (out.directive.id, out.guide_path.unwrap().to_vec());
+    let mut next = 0;
+    for _ in 0..100 {
+        let d = *a.directive();
+        drive_protocol(&mut w, &d, &mut next);
+        w.advance();
+        a.step(&w.obs(None)).unwrap();
+    }
+    let snap = a.snapshot();
+    assert_eq!(snap.state, State::Executing(ChoiceKind::RoleReversal));
+    assert_eq!(snap.directive.id, id);
+    let mut b = Supervisor::new(Config::default(), gap_map(1.0, Some(3.0))).unwrap();
+    assert!(b.adopt(&snap).unwrap());
+    assert_eq!(b.directive().path(), Some(guide.as_slice()));
+    a.drain_log().for_each(drop);
+    b.drain_log().for_each(drop);
+    let (la, lb, alerts) = in_lockstep(
+        &mut a,
+        &mut b,
+        &mut w,
+        1500,
+        |_| None,
+        |w, d| drive_protocol(w, d, &mut next),
+    );
+    assert_eq!(la, lb);
+    assert_eq!(
+        la.first().map(|t| t.cause),
+        Some(Cause::GoalReached),
+        "{la:?}"
+    );
+    assert_eq!(la[0].episode, alert.episode);
+    assert!(alerts.iter().all(|x| x.episode > alert.episode));
+}
+
+#[test]
+fn an_adopted_alert_times_out_to_wait_on_the_original_schedule() {
+    let cfg = Config::default();
+    let mut a = Supervisor::new(cfg.clone(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 6.0), Vec2::new(2.5, 6.0));
+    let alert = run_until_alert(&mut a, &mut w, 5.0, 5.0, &mut Record::default());
+    for _ in 0..100 {
+        w.advance();
+        a.step(&w.obs(None)).unwrap();
+    }
+    let snap = a.snapshot();
+    assert_eq!(snap.state, State::AwaitingChoice);
+    assert_eq!(snap.since, alert.t_sim);
+    let mut b = Supervisor::new(cfg.clone(), open_room()).unwrap();
+    b.adopt(&snap).unwrap();
+    assert_eq!(b.alert(), Some(&alert));
+    assert_eq!(b.episodes(), 1);
+    a.drain_log().for_each(drop);
+    b.drain_log().for_each(drop);
+    let mut next = 0;
+    let (la, _, _) = in_lockstep(
+        &mut a,
+        &mut b,
+        &mut w,
+        500,
+        |_| None,
+        |w, d| drive_protocol(w, d, &mut next),
+    );
+    assert_eq!(la[0].cause, Cause::AnswerTimeout);
+    assert!((la[0].t_sim - alert.t_sim - cfg.protocol.answer_timeout_s).abs() <= DT + 1e-9);
+}
+
+#[test]
+fn inconsistent_snapshots_are_refused_without_changing_anything() {
+    let (a, _, _) = mid_wait();
+    let good = a.snapshot();
+    let mut b = Supervisor::new(Config::default(), open_room()).unwrap();
+    let before = b.snapshot();
+    let mut bad = Vec::new();
+    let mut s = good;
+    s.since = f64::NAN;
+    bad.push(s);
+    let mut s = good;
+    s.since = f64::NEG_INFINITY;
+    bad.push(s);
+    let mut s = good;
+    s.hold_since = Some(f64::INFINITY);
+    bad.push(s);
+    let mut s = good;
+    s.directive.kind = DirectiveKind::Follow;
+    bad.push(s);
+    let mut s = good;
+    s.directive.kind = DirectiveKind::Wait {
+        target: Vec2::new(f64::NAN, 0.0),
+    };
+    bad.push(s);
+    let mut s = good;
+    s.episode = 0;
+    bad.push(s);
+    let mut s = good;
+    s.directive.episode = 0;
+    bad.push(s);
+    let mut s = good;
+    s.alert_triggers = TriggerSet::EMPTY;
+    bad.push(s);
+    let mut s = good;
+    s.state = State::Following;
+    s.hold_since = Some(1.0);
+    s.directive.kind = DirectiveKind::Follow;
+    bad.push(s);
+    let mut s = good;
+    s.state = State::Executing(ChoiceKind::Redirect);
+    s.directive.kind = DirectiveKind::Track {
+        path: Waypoints::from_route(&[]),
+    };
+    bad.push(s);
+    for s in &bad {
+        assert!(
+            matches!(b.adopt(s), Err(SupervisorError::BadSnapshot(_))),
+            "{s:?}"
+        );
+        assert_eq!(b.snapshot(), before);
+        assert_eq!(b.drain_log().count(), 0);
+    }
+    assert!(b.adopt(&good).unwrap());
+}
