@@ -440,13 +440,7 @@ impl Planner {
                 h,
                 &mut self.output.u,
             );
-            for k in 0..h {
-                for i in 0..n {
-                    let x = var(n, k, i);
-                    self.sqp.u[x] = self.output.u[k * n + i].x;
-                    self.sqp.u[x + 1] = self.output.u[k * n + i].y;
-                }
-            }
+            self.output_to_iterate();
             status = self.sqp.solve(&self.problem, tube, &settings);
             status.sqp_iterations += first.sqp_iterations;
             status.qp_iterations += first.qp_iterations;
@@ -467,16 +461,30 @@ impl Planner {
         Ok(&self.output)
     }
 
+    /// `output.u` (per step, per robot) into the SQP iterate's layout.
+    fn output_to_iterate(&mut self) {
+        let n = self.n_robots;
+        for (j, v) in self.output.u.iter().enumerate() {
+            let x = var(n, j / n, j % n);
+            self.sqp.u[x] = v.x;
+            self.sqp.u[x + 1] = v.y;
+        }
+    }
+
+    /// The SQP iterate into `output.u`.
+    fn iterate_to_output(&mut self) {
+        let n = self.n_robots;
+        for (j, v) in self.output.u.iter_mut().enumerate() {
+            let x = var(n, j / n, j % n);
+            *v = Vec2::new(self.sqp.u[x], self.sqp.u[x + 1]);
+        }
+    }
+
     /// Copies the SQP result into the output, or the braking plan on failure.
     fn finish(&mut self, status: &mut SolveStatus, tube: Tube<'_>) {
         let (n, h) = (self.n_robots, self.horizon);
         if status.failure.is_none() {
-            for k in 0..h {
-                for i in 0..n {
-                    let x = var(n, k, i);
-                    self.output.u[k * n + i] = Vec2::new(self.sqp.u[x], self.sqp.u[x + 1]);
-                }
-            }
+            self.iterate_to_output();
         } else {
             let infeasible = status.failure == Some(Failure::Infeasible);
             if infeasible {
@@ -489,13 +497,7 @@ impl Planner {
                 h,
                 &mut self.output.u,
             );
-            for k in 0..h {
-                for i in 0..n {
-                    let x = var(n, k, i);
-                    self.sqp.u[x] = self.output.u[k * n + i].x;
-                    self.sqp.u[x + 1] = self.output.u[k * n + i].y;
-                }
-            }
+            self.output_to_iterate();
             let solver_failed = matches!(
                 status.failure,
                 Some(Failure::Infeasible | Failure::QpFailed)
@@ -536,12 +538,7 @@ impl Planner {
                 };
                 self.sqp.u.copy_from_slice(plan);
                 if chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
-                    for k in 0..h {
-                        for i in 0..n {
-                            let x = var(n, k, i);
-                            self.output.u[k * n + i] = Vec2::new(self.sqp.u[x], self.sqp.u[x + 1]);
-                        }
-                    }
+                    self.iterate_to_output();
                     status.recovery = true;
                 } else {
                     self.sqp.u.copy_from_slice(&self.braking);
