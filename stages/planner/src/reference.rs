@@ -59,6 +59,9 @@ fn across(dir: Vec2, bar: Vec2, w: f64) -> Vec2 {
 
 /// Predicted displacements shorter than this (m) give no direction of travel.
 const MIN_CHORD_M: f64 = 0.05;
+/// A person whose velocity is within acos(this) (60°) of the direction to
+/// the formation walks towards it.
+const APPROACH_COS: f64 = 0.5;
 /// Human speeds below this (m/s) count as standing.
 const MIN_SPEED_MPS: f64 = 0.05;
 
@@ -86,6 +89,16 @@ pub fn fill_reference(
                 Vec2::new(-bar_dir.y, bar_dir.x),
             );
             let moving = input.human_velocity.norm() >= MIN_SPEED_MPS;
+            // A person walking back towards the team (a hairpin): the set-back
+            // point along their travel lies beyond them, and tracking it
+            // drives the team through them. Treat them as standing instead:
+            // the team keeps `D_safe` on its own side and gives way.
+            let towards_team = moving
+                && input.human_velocity.dot(&(input.com - input.human_position))
+                    > APPROACH_COS
+                        * input.human_velocity.norm()
+                        * (input.com - input.human_position).norm();
+            let moving = moving && !towards_team;
             let fallback = if moving {
                 unit_or(input.human_velocity, standing)
             } else {
@@ -94,7 +107,9 @@ pub fn fill_reference(
             for k in 0..h {
                 let m = input.prediction[k];
                 let chord = m - input.human_position;
-                let dir = if chord.norm() > MIN_CHORD_M {
+                let dir = if towards_team {
+                    unit_or(m - input.com, standing)
+                } else if chord.norm() > MIN_CHORD_M {
                     chord / chord.norm()
                 } else if moving {
                     fallback
@@ -304,6 +319,33 @@ mod tests {
         );
         assert_eq!(w, cfg.weights.w_rendezvous);
         assert!((r[0] - Vec2::new(2.5, 0.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_person_walking_back_at_the_team_is_given_way_not_driven_through() {
+        let cfg = Config::default();
+        // The team at the origin, the person 2 m ahead walking back at it.
+        let pred: Vec<Vec2> = (1..=20)
+            .map(|k| Vec2::new(2.0 - 0.07 * k as f64, 0.0))
+            .collect();
+        let (mut r, mut o) = (vec![Vec2::zeros(); 20], vec![Vec2::zeros(); 20]);
+        fill_reference(
+            &cfg,
+            &Mode::Follow,
+            &input(&pred, Vec2::new(-0.7, 0.0)),
+            &mut r,
+            &mut o,
+        );
+        for k in 0..20 {
+            // D_safe short of the person on the team's side: never beyond them.
+            assert!(
+                (r[k] - (pred[k] - Vec2::new(1.5, 0.0))).norm() < 1e-12,
+                "step {k}: {}",
+                r[k]
+            );
+        }
+        // The last step backs the team off (the person is 0.6 m from the start).
+        assert!(r[19].x < 0.0, "{}", r[19]);
     }
 
     #[test]
