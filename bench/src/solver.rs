@@ -45,6 +45,11 @@ pub struct SolverArgs {
     /// obstacles configuration).
     #[arg(long)]
     pub no_scaling: bool,
+    /// Closed-loop cycles (at 50 Hz) per recorded instance: the loop covers
+    /// `count × stride / 5` cycles per seed. Longer loops meet more
+    /// obstacles, hence more of the hard tail.
+    #[arg(long, default_value_t = 5)]
+    pub stride: usize,
     /// A smoke run: 20 instances per configuration.
     #[arg(long)]
     pub quick: bool,
@@ -84,6 +89,9 @@ struct Stats {
     p99_us: u64,
     max_us: u64,
     mean_sqp_iterations: f64,
+    /// SQP iterations of the 99th-percentile and the worst solve.
+    p99_sqp_iterations: u32,
+    max_sqp_iterations: u32,
     mean_qp_iterations: f64,
     converged: f64,
     fallback: f64,
@@ -100,6 +108,13 @@ fn stats(solver: &str, s: &[SolveStatus]) -> Stats {
             .copied()
             .unwrap_or(0)
     };
+    let mut it: Vec<u32> = s.iter().map(|s| s.sqp_iterations).collect();
+    it.sort_unstable();
+    let it_pct = |q: f64| {
+        it.get(((it.len() as f64 * q) as usize).min(it.len().saturating_sub(1)))
+            .copied()
+            .unwrap_or(0)
+    };
     Stats {
         solver: solver.to_string(),
         solves: s.len(),
@@ -107,6 +122,8 @@ fn stats(solver: &str, s: &[SolveStatus]) -> Stats {
         p99_us: pct(0.99),
         max_us: t.last().copied().unwrap_or(0),
         mean_sqp_iterations: s.iter().map(|s| s.sqp_iterations as f64).sum::<f64>() / n,
+        p99_sqp_iterations: it_pct(0.99),
+        max_sqp_iterations: it.last().copied().unwrap_or(0),
         mean_qp_iterations: s.iter().map(|s| s.qp_iterations as f64).sum::<f64>() / n,
         converged: s.iter().filter(|s| s.converged).count() as f64 / n,
         fallback: s.iter().filter(|s| s.fallback_used).count() as f64 / n,
@@ -134,16 +151,30 @@ struct Report {
     target: &'static str,
 }
 
+/// A warm closed-loop solve that took at least this many SQP iterations (or
+/// the fallback) is kept as a hard instance (the p99 tail).
+const HARD_ITERATIONS: u32 = 4;
+
+/// Instances recorded from one closed loop.
+struct Generated {
+    /// One every `stride` cycles.
+    instances: Vec<Instance>,
+    /// Every cycle whose warm solve was hard (`HARD_ITERATIONS`).
+    hard: Vec<Instance>,
+    /// The warm `plan()` statuses of every cycle.
+    statuses: Vec<SolveStatus>,
+}
+
 /// Runs the closed loop for `setup` and records one instance every
-/// `stride` cycles. Returns the instances and the warm `plan()` statuses.
-fn generate(setup: Setup, count: usize, seed: u64) -> Result<(Vec<Instance>, Vec<SolveStatus>)> {
+/// `stride` cycles, plus every hard cycle.
+fn generate(setup: Setup, count: usize, seed: u64, stride: usize) -> Result<Generated> {
     const RATE_DT: f64 = 0.02;
-    const STRIDE: usize = 5;
     const SEEDS: u64 = 5;
     let (h, m, n) = (setup.horizon, setup.m, setup.robots);
     let per_seed = count.div_ceil(SEEDS as usize);
     let mut instances = Vec::with_capacity(count);
     let mut statuses = Vec::new();
+    let mut hard = Vec::new();
     for s in 0..SEEDS {
         let mut rng = ChaCha8Rng::seed_from_u64(seed * 1000 + s);
         let mut planner = Planner::new(Config::default(), n, h).context("planner")?;
@@ -219,7 +250,10 @@ fn generate(setup: Setup, count: usize, seed: u64) -> Result<(Vec<Instance>, Vec
             // Skip the start-up transient from rest.
             if cycle >= 10 {
                 statuses.push(out.status);
-                if cycle.is_multiple_of(STRIDE) {
+                if out.status.sqp_iterations >= HARD_ITERATIONS || out.status.fallback_used {
+                    hard.push(planner.export_instance(&tube, m));
+                }
+                if cycle.is_multiple_of(stride.max(1)) {
                     instances.push(planner.export_instance(&tube, m));
                     recorded += 1;
                 }
@@ -241,7 +275,11 @@ fn generate(setup: Setup, count: usize, seed: u64) -> Result<(Vec<Instance>, Vec
             cycle += 1;
         }
     }
-    Ok((instances, statuses))
+    Ok(Generated {
+        instances,
+        hard,
+        statuses,
+    })
 }
 
 /// Both solvers' statuses, their largest relative cost difference, and the
@@ -358,10 +396,15 @@ pub fn run(args: &SolverArgs) -> Result<()> {
             // Large problems: fewer instances (a dense n = 480 QP costs ms).
             let vars = 2 * setup.robots * setup.horizon;
             let count = if vars > 160 { count.min(40) } else { count };
-            let (instances, closed) = generate(setup, count, args.seed)?;
+            let Generated {
+                instances,
+                hard,
+                statuses: closed,
+            } = generate(setup, count, args.seed, args.stride)?;
             let solved = solve_all(&instances)?;
             if let Some(dir) = &args.export {
                 export(dir, &setup.name(), &solved.instances)?;
+                export(dir, &format!("hard_{}", setup.name()), &hard)?;
             }
             rows.push(Row {
                 label: setup.name(),
@@ -388,12 +431,12 @@ pub fn run(args: &SolverArgs) -> Result<()> {
 
 fn markdown(r: &Report) -> String {
     let mut s = String::new();
-    s.push_str("| instances | solver | solves | p50 µs | p99 µs | max µs | SQP it | QP it | converged | fallback | failure | mean cost |\n");
-    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    s.push_str("| instances | solver | solves | p50 µs | p99 µs | max µs | SQP it | SQP it p99 / max | QP it | converged | fallback | failure | mean cost |\n");
+    s.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
     for row in &r.rows {
         for st in row.closed_loop.iter().chain([&row.dense, &row.clarabel]) {
             s.push_str(&format!(
-                "| {} | {} | {} | {} | {} | {} | {:.2} | {:.1} | {:.1} % | {:.1} % | {:.1} % | {:.4} |\n",
+                "| {} | {} | {} | {} | {} | {} | {:.2} | {} / {} | {:.1} | {:.1} % | {:.1} % | {:.1} % | {:.4} |\n",
                 row.label,
                 st.solver,
                 st.solves,
@@ -401,6 +444,8 @@ fn markdown(r: &Report) -> String {
                 st.p99_us,
                 st.max_us,
                 st.mean_sqp_iterations,
+                st.p99_sqp_iterations,
+                st.max_sqp_iterations,
                 st.mean_qp_iterations,
                 100.0 * st.converged,
                 100.0 * st.fallback,
@@ -432,7 +477,11 @@ mod tests {
             robots: 2,
             obstacles: 4,
         };
-        let (instances, closed) = generate(setup, 6, 1).unwrap();
+        let Generated {
+            instances,
+            statuses: closed,
+            ..
+        } = generate(setup, 6, 1, 5).unwrap();
         assert_eq!(instances.len(), 6);
         assert!(!closed.is_empty());
         let dir = std::env::temp_dir().join(format!("tandem-bench-solver-{}", std::process::id()));

@@ -61,19 +61,14 @@ pub fn solve_with_clarabel(
             }
         }
     }
-    // Formation plus com blocks (tracking and clipped risk) on δp(k).
+    // Formation plus the position blocks (tracking, clipped risk and the
+    // obstacle rows' curvature) on δp(k): the same model as the dense QP.
     let form = formation_block(nr, w.w_f);
-    let s = 1.0 / (nr * nr) as f64;
     for k in 0..h {
-        let b = lin.com_blocks[k];
+        let blk = &lin.blocks[k * q * q..(k + 1) * q * q];
         for a in 0..q {
             for c in a..q {
-                let com = match (a % 2, c % 2) {
-                    (0, 0) => b[0],
-                    (1, 1) => b[2],
-                    _ => b[1],
-                };
-                let v = form[a * q + c] + com * s;
+                let v = form[a * q + c] + blk[a * q + c];
                 if v != 0.0 {
                     pi.push(pidx(k, a));
                     pj.push(pidx(k, c));

@@ -9,7 +9,7 @@
 //! integration matrix.
 
 use crate::problem::{integrate, var, Problem, Tube};
-use crate::smd::{capsule_smd, end_disc_smd};
+use crate::smd::{capsule_smd, corner_smd, end_disc_smd};
 use crate::status::CostTerms;
 use tandem_map::Vec2;
 
@@ -59,7 +59,8 @@ pub fn clip_psd(m: [f64; 3]) -> [f64; 3] {
 
 /// Identifies a position-space constraint: obstacle `o` at step `k`, or the
 /// baseline's human-distance constraint at step `k` (`o == usize::MAX`).
-/// `part` 0 is the capsule; for boxes, 1 and 2 are the end robots' discs.
+/// `part` 0 is the capsule; for boxes, 1 and 2 are the end robots' discs
+/// and 3 to 6 the box corners against the segment (`smd::corner_smd`).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct RowId {
     pub o: usize,
@@ -67,8 +68,9 @@ pub struct RowId {
     pub part: u8,
 }
 
-/// Constraint parts per (obstacle, step): capsule, end a, end b.
-const PARTS: usize = 3;
+/// Constraint parts per (obstacle, step): capsule, end a, end b, four box
+/// corners.
+pub const PARTS: usize = 7;
 
 /// `margin − smd` of one row and its gradient with respect to the positions
 /// of robot 0 and robot N−1 at step k+1; `None` for a part a shape lacks.
@@ -80,9 +82,20 @@ fn part_value(
     part: u8,
 ) -> Option<(f64, Vec2, Vec2)> {
     let n = prob.n_robots;
+    part_value_at(prob, pos[k * n], pos[k * n + n - 1], o, k, part)
+}
+
+/// [`part_value`] with the end robots at `a` and `b`.
+fn part_value_at(
+    prob: &Problem,
+    a: Vec2,
+    b: Vec2,
+    o: usize,
+    k: usize,
+    part: u8,
+) -> Option<(f64, Vec2, Vec2)> {
     let obs = &prob.obstacles[o];
     let center = obs.center_at(prob.dt * (k + 1) as f64);
-    let (a, b) = (pos[k * n], pos[k * n + n - 1]);
     match part {
         0 => {
             let s = capsule_smd(a, b, prob.robot_radius, obs, center);
@@ -90,10 +103,133 @@ fn part_value(
         }
         1 => end_disc_smd(a, prob.robot_radius, obs, center)
             .map(|(d, nrm)| (prob.margin - d, -nrm, Vec2::zeros())),
-        _ => end_disc_smd(b, prob.robot_radius, obs, center)
+        2 => end_disc_smd(b, prob.robot_radius, obs, center)
             .map(|(d, nrm)| (prob.margin - d, Vec2::zeros(), -nrm)),
+        _ => corner_smd(a, b, prob.robot_radius, obs, center, (part - 3) as usize)
+            .map(|s| (prob.margin - s.distance, -s.grad_a, -s.grad_b)),
     }
 }
+
+/// Step of the central differences of the analytic smd gradient that give
+/// a row's curvature, m.
+const CURVATURE_FD_M: f64 = 1e-6;
+
+/// A finite-difference curvature larger than this (1/m) straddles a kink of
+/// the smd (closest point jumping between features) and is dropped.
+const CURVATURE_MAX: f64 = 50.0;
+
+/// Hessian of row `(o, k, part)`'s value `margin − smd` with respect to
+/// `[a; b]` (row-major 4 × 4), by central differences of the analytic
+/// gradient. For a convex obstacle smd is convex in each end, so this is
+/// negative semidefinite: the tangential curvature that lets SQP slide the
+/// capsule round an obstacle. `None` at a kink or for a missing part.
+fn part_hessian(
+    prob: &Problem,
+    a: Vec2,
+    b: Vec2,
+    o: usize,
+    k: usize,
+    part: u8,
+) -> Option<[f64; 16]> {
+    let h = CURVATURE_FD_M;
+    let mut m = [0.0; 16];
+    for col in 0..4 {
+        let mut e = [Vec2::zeros(); 2];
+        e[col / 2][col % 2] = h;
+        let (_, ga_p, gb_p) = part_value_at(prob, a + e[0], b + e[1], o, k, part)?;
+        let (_, ga_m, gb_m) = part_value_at(prob, a - e[0], b - e[1], o, k, part)?;
+        let d = [ga_p - ga_m, gb_p - gb_m];
+        for row in 0..4 {
+            m[row * 4 + col] = d[row / 2][row % 2] / (2.0 * h);
+        }
+    }
+    for r in 0..4 {
+        for c in 0..r {
+            let v = 0.5 * (m[r * 4 + c] + m[c * 4 + r]);
+            m[r * 4 + c] = v;
+            m[c * 4 + r] = v;
+        }
+    }
+    if m.iter().any(|v| !v.is_finite() || v.abs() > CURVATURE_MAX) {
+        return None;
+    }
+    Some(m)
+}
+
+/// Projects the symmetric row-major `q × q` matrix `m` onto the PSD cone
+/// (cyclic Jacobi eigen-decomposition, negative eigenvalues set to zero).
+/// `v` is q × q scratch.
+pub fn project_psd(m: &mut [f64], v: &mut [f64], q: usize) {
+    v.iter_mut().for_each(|x| *x = 0.0);
+    for i in 0..q {
+        v[i * q + i] = 1.0;
+    }
+    let norm: f64 = m.iter().map(|x| x * x).sum::<f64>().sqrt();
+    if norm == 0.0 {
+        return;
+    }
+    for _sweep in 0..30 {
+        let mut off = 0.0;
+        for i in 0..q {
+            for j in 0..i {
+                off += m[i * q + j] * m[i * q + j];
+            }
+        }
+        if off.sqrt() <= 1e-14 * norm {
+            break;
+        }
+        for p in 0..q {
+            for r in p + 1..q {
+                let apr = m[p * q + r];
+                if apr.abs() <= 1e-300 {
+                    continue;
+                }
+                let theta = (m[r * q + r] - m[p * q + p]) / (2.0 * apr);
+                let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
+                let t = if theta == 0.0 { 1.0 } else { t };
+                let c = 1.0 / (t * t + 1.0).sqrt();
+                let s = t * c;
+                // m ← Jᵀ m J with the rotation in the (p, r) plane.
+                for k in 0..q {
+                    let mkp = m[k * q + p];
+                    let mkr = m[k * q + r];
+                    m[k * q + p] = c * mkp - s * mkr;
+                    m[k * q + r] = s * mkp + c * mkr;
+                }
+                for k in 0..q {
+                    let mpk = m[p * q + k];
+                    let mrk = m[r * q + k];
+                    m[p * q + k] = c * mpk - s * mrk;
+                    m[r * q + k] = s * mpk + c * mrk;
+                }
+                for k in 0..q {
+                    let vkp = v[k * q + p];
+                    let vkr = v[k * q + r];
+                    v[k * q + p] = c * vkp - s * vkr;
+                    v[k * q + r] = s * vkp + c * vkr;
+                }
+            }
+        }
+    }
+    // m ← V diag(max(λ, 0)) Vᵀ; the eigenvalues sit on m's diagonal.
+    let mut lam = [0.0f64; 2 * MAX_CURVATURE_ROBOTS];
+    for i in 0..q {
+        lam[i] = m[i * q + i].max(0.0);
+    }
+    for i in 0..q {
+        for j in 0..q {
+            let mut acc = 0.0;
+            for e in 0..q {
+                acc += v[i * q + e] * lam[e] * v[j * q + e];
+            }
+            m[i * q + j] = acc;
+        }
+    }
+}
+
+/// Teams up to this size get the constraint curvature (the projection's
+/// eigenvalues live on the stack).
+pub const MAX_CURVATURE_ROBOTS: usize = 8;
 
 pub const HUMAN: usize = usize::MAX;
 
@@ -201,7 +337,16 @@ pub struct Linearisation {
     /// Polygon orientation (cos, sin) per speed block then per accel block.
     orient: Vec<Vec2>,
     suffix: Vec<f64>,
-    blocks: Vec<f64>,
+    /// Per step: the position-space Hessian block beyond formation (com
+    /// blocks spread to the robots, plus the obstacle rows' curvature
+    /// weighted by their multipliers, the sum with formation projected onto
+    /// the PSD cone), row-major `2N × 2N`. The Clarabel fallback reads it.
+    pub blocks: Vec<f64>,
+    /// Formation block (row-major `2N × 2N`) of the current weights.
+    form: Vec<f64>,
+    /// Per step: whether a curvature term was added (projection needed).
+    curved: Vec<bool>,
+    eig: Vec<f64>,
 }
 
 const NO_ROW: u32 = u32::MAX;
@@ -233,6 +378,9 @@ impl Linearisation {
             orient: vec![Vec2::new(1.0, 0.0); 2 * n_robots * horizon],
             suffix: vec![0.0; horizon * q * q],
             blocks: vec![0.0; horizon * q * q],
+            form: vec![0.0; q * q],
+            curved: vec![false; horizon],
+            eig: vec![0.0; q * q],
         }
     }
 
@@ -439,6 +587,7 @@ impl Linearisation {
         polygon: &Polygon,
         activation: f64,
         facet_activation: f64,
+        lambda_rows: &[f64],
     ) {
         let n = prob.n_robots;
         let h = prob.horizon;
@@ -533,6 +682,7 @@ impl Linearisation {
                 }
             }
         }
+        self.add_constraint_curvature(prob, lambda_rows);
         scatter_suffix(
             &mut self.hessian,
             &self.blocks,
@@ -545,6 +695,59 @@ impl Linearisation {
         self.constraint_values_u(prob, u, polygon);
         self.update_urows(prob, polygon, facet_activation);
         self.update_rows(prob, activation, true);
+    }
+
+    /// Lagrangian Hessian of the obstacle rows: `Σ_r λ_r ∇²c_r` on the end
+    /// robots' positions (rows of the previous QP with their multipliers
+    /// `lambda_rows`). Gauss–Newton alone leaves out this (negative,
+    /// tangential) curvature, and a formation pinned against an obstacle
+    /// with the reference behind it then creeps round it over many SQP
+    /// iterations. Each affected step's block, with formation, is
+    /// projected onto the PSD cone so the QP stays convex.
+    fn add_constraint_curvature(&mut self, prob: &Problem, lambda_rows: &[f64]) {
+        let n = prob.n_robots;
+        let q = 2 * n;
+        if !(2..=MAX_CURVATURE_ROBOTS).contains(&n) {
+            return;
+        }
+        self.curved.iter_mut().for_each(|c| *c = false);
+        for (r, &lam) in lambda_rows.iter().enumerate().take(self.rows.len()) {
+            let id = self.rows[r];
+            if lam <= 1e-12 || id.o == HUMAN {
+                continue;
+            }
+            let k = id.k;
+            let (a, b) = (self.pos[k * n], self.pos[k * n + n - 1]);
+            let Some(hs) = part_hessian(prob, a, b, id.o, k, id.part) else {
+                continue;
+            };
+            self.curved[k] = true;
+            let blk = &mut self.blocks[k * q * q..(k + 1) * q * q];
+            // [a; b] are the coordinates 0, 1 and q−2, q−1.
+            let map = [0, 1, q - 2, q - 1];
+            for (ri, &gr) in map.iter().enumerate() {
+                for (ci, &gc) in map.iter().enumerate() {
+                    blk[gr * q + gc] += lam * hs[ri * 4 + ci];
+                }
+            }
+        }
+        if !self.curved.iter().any(|&c| c) {
+            return;
+        }
+        formation_block_into(n, prob.weights.w_f, &mut self.form);
+        for k in 0..prob.horizon {
+            if !self.curved[k] {
+                continue;
+            }
+            let blk = &mut self.blocks[k * q * q..(k + 1) * q * q];
+            for (b, f) in blk.iter_mut().zip(&self.form) {
+                *b += f;
+            }
+            project_psd(blk, &mut self.eig, q);
+            for (b, f) in blk.iter_mut().zip(&self.form) {
+                *b -= f;
+            }
+        }
     }
 
     /// Values of the speed and acceleration facet rows at `u`.
@@ -984,10 +1187,17 @@ pub fn constant_hessian(prob: &Problem) -> Vec<f64> {
 
 /// Position-space Hessian of the formation term (row-major q × q).
 pub fn formation_block(n: usize, w_f: f64) -> Vec<f64> {
+    let mut b = vec![0.0; 4 * n * n];
+    formation_block_into(n, w_f, &mut b);
+    b
+}
+
+/// [`formation_block`] into `b` (`2N × 2N`), without allocating.
+pub fn formation_block_into(n: usize, w_f: f64, b: &mut [f64]) {
     let q = 2 * n;
-    let mut b = vec![0.0; q * q];
+    b.iter_mut().for_each(|x| *x = 0.0);
     if n < 2 {
-        return b;
+        return;
     }
     // The offset fraction i/(N−1) only shifts the gradient, not the Hessian.
     for i in 1..n {
@@ -999,7 +1209,6 @@ pub fn formation_block(n: usize, w_f: f64) -> Vec<f64> {
             b[i0 * q + ii] -= 2.0 * w_f;
         }
     }
-    b
 }
 
 #[cfg(test)]
@@ -1028,6 +1237,68 @@ mod tests {
         let c = clip_psd([0.5, 2.0, -1.0]);
         let det = c[0] * c[2] - c[1] * c[1];
         assert!(det.abs() < 1e-9 && c[0] >= 0.0 && c[2] >= 0.0);
+    }
+
+    #[test]
+    fn project_psd_keeps_psd_blocks_and_clips_negative_eigenvalues() {
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let q = 4;
+        let mut v = vec![0.0; q * q];
+        for trial in 0..50 {
+            let mut m = vec![0.0; q * q];
+            for i in 0..q {
+                for j in 0..=i {
+                    let x = rng.random_range(-2.0..2.0);
+                    m[i * q + j] = x;
+                    m[j * q + i] = x;
+                }
+            }
+            if trial % 2 == 0 {
+                // Make it PSD: mᵀm.
+                let mut p = vec![0.0; q * q];
+                for i in 0..q {
+                    for j in 0..q {
+                        p[i * q + j] = (0..q).map(|e| m[e * q + i] * m[e * q + j]).sum();
+                    }
+                }
+                m = p;
+            }
+            let orig = m.clone();
+            project_psd(&mut m, &mut v, q);
+            // PSD: xᵀ m x ≥ 0 for random x; and no change for PSD input.
+            for _ in 0..20 {
+                let x: Vec<f64> = (0..q).map(|_| rng.random_range(-1.0..1.0)).collect();
+                let quad: f64 = (0..q)
+                    .flat_map(|i| (0..q).map(move |j| (i, j)))
+                    .map(|(i, j)| x[i] * m[i * q + j] * x[j])
+                    .sum();
+                assert!(quad > -1e-9, "trial {trial}: {quad}");
+            }
+            if trial % 2 == 0 {
+                for (a, b) in m.iter().zip(&orig) {
+                    assert!((a - b).abs() < 1e-9);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn disc_row_curvature_is_the_tangential_curvature_of_the_distance() {
+        // End contact (closest point at robot 0): smd = |a − c| − r − ro,
+        // so ∇²_a (margin − smd) = −(I − n nᵀ)/|a − c| and b takes none.
+        let mut p = Problem::new(2, 1, 1);
+        p.obstacles.push(Obstacle::Disc {
+            center: Vec2::new(-1.0, 0.0),
+            radius: 0.3,
+            velocity: Vec2::zeros(),
+        });
+        let (a, b) = (Vec2::new(0.0, 0.0), Vec2::new(1.2, 0.0));
+        let hs = part_hessian(&p, a, b, 0, 0, 0).unwrap();
+        // n = (1, 0), |a − c| = 1: only the a_y a_y entry, −1.
+        for (e, &v) in hs.iter().enumerate() {
+            let want = if e == 5 { -1.0 } else { 0.0 };
+            assert!((v - want).abs() < 1e-4, "entry {e}: {v}");
+        }
     }
 
     fn random_problem(rng: &mut ChaCha8Rng, n: usize, h: usize) -> (Problem, Vec<[f32; 2]>, usize) {
@@ -1079,7 +1350,7 @@ mod tests {
             let hc = constant_hessian(&prob);
             let mut lin = Linearisation::new(n, h, 4, 8);
             lin.begin(&prob, 1.0, &u);
-            lin.linearise(&prob, tube, &u, &hc, &Polygon::new(8), 1.0, 2.0);
+            lin.linearise(&prob, tube, &u, &hc, &Polygon::new(8), 1.0, 2.0, &[]);
             let mut pos = vec![Vec2::zeros(); n * h];
             let base = Linearisation::cost(&prob, tube, &u, &mut pos);
             assert!((base.total - lin.terms.total).abs() < 1e-12);
@@ -1114,13 +1385,13 @@ mod tests {
         let poly = Polygon::new(8);
         let mut lin = Linearisation::new(3, 5, 4, 8);
         lin.begin(&prob, 1.0, &u);
-        lin.linearise(&prob, tube, &u, &hc, &poly, 1.0, 2.0);
+        lin.linearise(&prob, tube, &u, &hc, &poly, 1.0, 2.0, &[]);
         let g0 = lin.grad.clone();
         let hm = lin.hessian.clone();
         for j in 0..nv {
             let mut up = u.clone();
             up[j] += 1.0;
-            lin.linearise(&prob, tube, &up, &hc, &poly, 1.0, 2.0);
+            lin.linearise(&prob, tube, &up, &hc, &poly, 1.0, 2.0, &[]);
             for i in 0..nv {
                 assert!((lin.grad[i] - g0[i] - hm[j * nv + i]).abs() < 1e-9);
             }

@@ -136,6 +136,92 @@ pub fn end_disc_smd(
     }
 }
 
+/// Signed distance between the capsule (a, b, radius) and corner `v` (0..4)
+/// of a box obstacle centred at `center`, with its gradients; `None` for a
+/// disc. Between a segment and a convex polygon that do not overlap, the
+/// distance is attained at a segment end or at a polygon corner, so the
+/// capsule–box smd is the minimum of the two end-disc distances and the
+/// four corner–segment distances. Each of these is smooth where their
+/// minimum is not: a capsule pressed against a box corner near one end
+/// (the minimiser jumping between the end's face contact and the corner)
+/// gave a capsule row whose linearisation the QP step violated at once,
+/// and the line search failed (832 failed line searches in 5000
+/// closed-loop solves of `tandem-bench solver --stride 25`).
+pub fn corner_smd(
+    a: Vec2,
+    b: Vec2,
+    radius: f64,
+    obstacle: &Obstacle,
+    center: Vec2,
+    v: usize,
+) -> Option<Smd> {
+    match obstacle {
+        Obstacle::Box {
+            half_extents,
+            angle,
+            ..
+        } => {
+            let (sn, cs) = angle.sin_cos();
+            if segment_crosses_box(a, b, center, *half_extents, sn, cs) {
+                // Overlap: the corner rows do not bound it; the capsule
+                // row (negative smd) does. Inactive here.
+                return Some(Smd {
+                    distance: CORNER_INACTIVE_M,
+                    grad_a: Vec2::zeros(),
+                    grad_b: Vec2::zeros(),
+                });
+            }
+            let sx = if v & 1 == 0 { 1.0 } else { -1.0 };
+            let sy = if v & 2 == 0 { 1.0 } else { -1.0 };
+            let l = Vec2::new(sx * half_extents.x, sy * half_extents.y);
+            let corner = center + Vec2::new(cs * l.x - sn * l.y, sn * l.x + cs * l.y);
+            let point = Obstacle::Disc {
+                center: corner,
+                radius: 0.0,
+                velocity: Vec2::zeros(),
+            };
+            Some(capsule_smd(a, b, radius, &point, corner))
+        }
+        Obstacle::Disc { .. } => None,
+    }
+}
+
+/// Distance a corner row reports while the segment overlaps the box: past
+/// any activation distance, small enough not to loosen the QP's scaled
+/// primal tolerance.
+const CORNER_INACTIVE_M: f64 = 2.0;
+
+/// Whether the segment a–b meets the box (centre, half extents, rotation
+/// sin/cos): slab test in the box frame.
+fn segment_crosses_box(a: Vec2, b: Vec2, center: Vec2, half: Vec2, sn: f64, cs: f64) -> bool {
+    let local = |p: Vec2| {
+        let d = p - center;
+        Vec2::new(cs * d.x + sn * d.y, -sn * d.x + cs * d.y)
+    };
+    let (la, lb) = (local(a), local(b));
+    let d = lb - la;
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
+    for ax in 0..2 {
+        let (p, dp, h) = (la[ax], d[ax], half[ax]);
+        if dp.abs() < 1e-15 {
+            if p.abs() > h {
+                return false;
+            }
+            continue;
+        }
+        let (mut ta, mut tb) = ((-h - p) / dp, (h - p) / dp);
+        if ta > tb {
+            std::mem::swap(&mut ta, &mut tb);
+        }
+        t0 = t0.max(ta);
+        t1 = t1.min(tb);
+        if t0 > t1 {
+            return false;
+        }
+    }
+    true
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -192,6 +278,73 @@ mod tests {
                     s.grad_b
                 );
             }
+        }
+    }
+
+    #[test]
+    fn box_smd_is_the_least_of_end_and_corner_distances() {
+        let boxes = [
+            Obstacle::Box {
+                center: Vec2::new(0.7, 1.6),
+                half_extents: Vec2::new(0.5, 0.3),
+                angle: 0.4,
+                velocity: Vec2::zeros(),
+            },
+            Obstacle::Box {
+                center: Vec2::new(-0.4, 0.2),
+                half_extents: Vec2::new(0.2, 0.9),
+                angle: -1.1,
+                velocity: Vec2::zeros(),
+            },
+        ];
+        let caps = [
+            (Vec2::new(0.0, 0.0), Vec2::new(1.2, 0.1)),
+            (Vec2::new(-0.5, 2.6), Vec2::new(0.7, 2.5)),
+            (Vec2::new(1.9, 1.0), Vec2::new(2.2, 2.1)),
+            (Vec2::new(-1.8, -0.9), Vec2::new(-1.6, 0.3)),
+        ];
+        let r = 0.3;
+        let h = 1e-6;
+        for o in &boxes {
+            let c = o.center_at(0.0);
+            for &(a, b) in &caps {
+                let full = capsule_smd(a, b, r, o, c).distance;
+                let ends = end_disc_smd(a, r, o, c)
+                    .unwrap()
+                    .0
+                    .min(end_disc_smd(b, r, o, c).unwrap().0);
+                let corners = (0..4)
+                    .map(|v| corner_smd(a, b, r, o, c, v).unwrap().distance)
+                    .fold(f64::INFINITY, f64::min);
+                assert!(
+                    (full - ends.min(corners)).abs() < 1e-6,
+                    "{a:?} {b:?}: {full} vs {ends} / {corners}"
+                );
+                for v in 0..4 {
+                    let s = corner_smd(a, b, r, o, c, v).unwrap();
+                    let d = |a: Vec2, b: Vec2| corner_smd(a, b, r, o, c, v).unwrap().distance;
+                    let ex = Vec2::new(h, 0.0);
+                    let ey = Vec2::new(0.0, h);
+                    let ga = Vec2::new(
+                        (d(a + ex, b) - d(a - ex, b)) / (2.0 * h),
+                        (d(a + ey, b) - d(a - ey, b)) / (2.0 * h),
+                    );
+                    let gb = Vec2::new(
+                        (d(a, b + ex) - d(a, b - ex)) / (2.0 * h),
+                        (d(a, b + ey) - d(a, b - ey)) / (2.0 * h),
+                    );
+                    assert!((s.grad_a - ga).norm() < 1e-4 && (s.grad_b - gb).norm() < 1e-4);
+                }
+            }
+        }
+        // A segment through the box: corner rows stand aside (inactive).
+        let o = &boxes[0];
+        let c = o.center_at(0.0);
+        let (a, b) = (Vec2::new(0.0, 1.6), Vec2::new(1.4, 1.6));
+        assert!(capsule_smd(a, b, r, o, c).distance < 0.0);
+        for v in 0..4 {
+            let s = corner_smd(a, b, r, o, c, v).unwrap();
+            assert!(s.distance > 1.0 && s.grad_a == Vec2::zeros());
         }
     }
 

@@ -4,7 +4,7 @@
 
 use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
-use crate::linearisation::{constant_hessian, Linearisation, Polygon};
+use crate::linearisation::{constant_hessian, Linearisation, Polygon, PARTS};
 use crate::problem::{integrate, CostWeights, Problem, Tube};
 use crate::qp::{at_mul, inf_norm, sym_mul, DenseQp, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
@@ -62,7 +62,7 @@ pub struct Sqp {
 impl Sqp {
     pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
         let n = 2 * n_robots * horizon;
-        let m_cap = 2 * sides * n_robots * horizon + (3 * obstacle_capacity + 1) * horizon;
+        let m_cap = 2 * sides * n_robots * horizon + (PARTS * obstacle_capacity + 1) * horizon;
         Self {
             lin: Linearisation::new(n_robots, horizon, obstacle_capacity, sides),
             qp: DenseQp::new(n_robots, horizon, m_cap),
@@ -158,6 +158,7 @@ impl Sqp {
                 &self.polygon,
                 s.activation,
                 s.facet_activation,
+                &self.lambda_p,
             );
             // Multipliers in the current row layout (rows only grow; new
             // rows start at zero).
@@ -234,6 +235,7 @@ impl Sqp {
                 &self.polygon,
                 s.activation,
                 s.facet_activation,
+                &self.lambda_p,
             );
             st.fallback_used = true;
             if self.qp_step(prob, QpBackend::Clarabel, s, &mut st) {
