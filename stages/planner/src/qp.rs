@@ -135,6 +135,13 @@ impl DenseQp {
     /// Solves the QP; on success `x` holds δ and `z` the multipliers.
     /// Returns the number of interior-point iterations.
     pub fn solve(&mut self, qp: &QpData<'_>) -> Result<u32, (QpError, u32)> {
+        self.solve_warm(qp, &[])
+    }
+
+    /// As [`DenseQp::solve`], with the rows' multipliers started from
+    /// `z_warm` (the previous SQP iteration's, in the same row order; rows
+    /// past its end start cold).
+    pub fn solve_warm(&mut self, qp: &QpData<'_>, z_warm: &[f64]) -> Result<u32, (QpError, u32)> {
         assert_eq!(qp.n(), self.n, "QP size differs from the workspace");
         let n = self.n;
         let m = qp.m();
@@ -158,11 +165,8 @@ impl DenseQp {
             let b = qp.rhs(r);
             self.b[r] = b;
             rhs_inf = rhs_inf.max(b.abs());
-            // Slack starts at the row's own slack (floored): rows far from
-            // active start near their answer, and the floor of 0.01 (m or
-            // m/s) cost fewer iterations than 0.1 or 0.5 in closed loop.
-            self.s[r] = b.max(0.01);
-            self.z[r] = 1.0;
+            self.s[r] = b.max(S_FLOOR);
+            self.z[r] = z_warm.get(r).map_or(1.0, |&z| z.max(Z_FLOOR));
         }
         let g_inf = qp.gradient.iter().fold(0.0f64, |a, &g| a.max(g.abs()));
         let tol = self.tolerance;
@@ -370,6 +374,17 @@ impl DenseQp {
         ratio(&self.s, &self.ds).min(ratio(&self.z, &self.dz))
     }
 }
+
+/// Start of the slacks (floor on the row's own slack): rows far from
+/// active start near their answer; 0.01 (m or m/s) cost fewer iterations
+/// than 0.1 or 0.5 in closed loop.
+const S_FLOOR: f64 = 0.01;
+/// Floor on warm-started multipliers. Started from the previous SQP
+/// iteration's λ (floored here) instead of 1, the interior point's p99
+/// fell from 54 to 38 iterations per solve in the `solve_timing` closed
+/// loop (mean 13.3 → 13.7); a floor of 0.1 did the same, 0.001 worse
+/// (p99 43, mean 16.1).
+const Z_FLOOR: f64 = 0.01;
 
 /// Cap on the barrier scaling z/s entering K: beyond it a row is fully
 /// active and more weight only destroys the factorisation's accuracy.

@@ -343,7 +343,13 @@ impl Sqp {
     ) -> bool {
         if backend == QpBackend::Dense {
             let qp = Self::qp_data(&self.lin, prob, &self.polygon);
-            match self.qp.solve(&qp) {
+            // Multipliers of the last QP in this row layout (facet rows
+            // added by screening sit at the end of the facet block).
+            self.lambda_u.resize(self.lin.urows.len(), 0.0);
+            self.lambda.clear();
+            self.lambda.extend_from_slice(&self.lambda_u);
+            self.lambda.extend_from_slice(&self.lambda_p);
+            match self.qp.solve_warm(&qp, &self.lambda) {
                 Ok(iters) => {
                     st.qp_iterations += iters;
                     self.delta.copy_from_slice(&self.qp.x);
