@@ -10,7 +10,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on every layout change; part of each type name below.
-pub const LAYOUT_VERSION: u32 = 1;
+pub const LAYOUT_VERSION: u32 = 2;
 
 /// Most robots a sample can describe.
 pub const MAX_ROBOTS: usize = 6;
@@ -188,7 +188,7 @@ pub struct ObstacleMsg {
 /// sim-driver (or robot driver) → perception, supervisor, planner.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::SensorFrame::v1")]
+#[type_name("tandem::SensorFrame::v2")]
 pub struct SensorFrame {
     pub header: Header,
     pub n_robots: u32,
@@ -210,7 +210,7 @@ pub const FIX_LOST: u32 = 2;
 /// perception → prediction, supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::HumanFix::v1")]
+#[type_name("tandem::HumanFix::v2")]
 pub struct HumanFix {
     pub header: Header,
     /// `FIX_OK`, `FIX_COASTING` or `FIX_LOST`.
@@ -236,7 +236,7 @@ message!(HumanFix, "human_fix");
 /// prediction → planner. 1.3 MB; only the first `m * h` particles are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Forecast::v1")]
+#[type_name("tandem::Forecast::v2")]
 pub struct Forecast {
     pub header: Header,
     pub m: u32,
@@ -264,7 +264,7 @@ pub const COMMAND_BRAKE: u32 = 1;
 /// planner → sim-driver (robot driver).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Command::v1")]
+#[type_name("tandem::Command::v2")]
 pub struct Command {
     pub header: Header,
     pub n_robots: u32,
@@ -283,7 +283,7 @@ pub const MODE_LEAD: u32 = 3;
 /// planner → supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::PlannerStatus::v1")]
+#[type_name("tandem::PlannerStatus::v2")]
 pub struct PlannerStatus {
     pub header: Header,
     pub cost_total: f64,
@@ -313,7 +313,7 @@ message!(PlannerStatus, "planner_status");
 /// supervisor → planner.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Directive::v1")]
+#[type_name("tandem::Directive::v2")]
 pub struct Directive {
     pub header: Header,
     /// Changes whenever the directive changes.
@@ -325,8 +325,21 @@ pub struct Directive {
     pub target: [f64; 2],
     /// Track / Lead: reference path.
     pub path: [[f64; 2]; MAX_PATH],
-    /// Supervisor protocol state (for display), see supervisor's `State`.
+    /// Supervisor protocol state, see supervisor's `State`.
     pub state: u32,
+    /// The supervisor's episode: the id of the current (or last) `Alert`,
+    /// 0 before the first.
+    pub episode: u32,
+    /// Sim time `state` began: the alert (alerted, awaiting choice), the
+    /// execution's start (executing), the end of the last episode
+    /// (following; `-inf` before the first). With `episode`, `hold_since`
+    /// and `alert_triggers` this is the supervisor's protocol state, which a
+    /// swap replacement adopts so an episode continues across the swap.
+    pub since: f64,
+    /// Executing wait: sim time the rejoin hold began, `-inf` when not holding.
+    pub hold_since: f64,
+    /// Bit set of the triggers of the episode's alert (`1 << TRIGGER_*`).
+    pub alert_triggers: u32,
     pub _pad: u32,
 }
 message!(Directive, "directive");
@@ -342,7 +355,7 @@ pub const CHOICE_ROLE_REVERSAL: u32 = 2;
 /// supervisor → hmi / scripted human.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Alert::v1")]
+#[type_name("tandem::Alert::v2")]
 pub struct Alert {
     pub header: Header,
     pub id: u64,
@@ -376,7 +389,7 @@ impl Alert {
 /// supervisor → hmi / scripted human: the route the team leads along.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::GuidePath::v1")]
+#[type_name("tandem::GuidePath::v2")]
 pub struct GuidePath {
     pub header: Header,
     pub id: u64,
@@ -389,7 +402,7 @@ message!(GuidePath, "guide_path");
 /// hmi / scripted human → supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::HumanChoice::v1")]
+#[type_name("tandem::HumanChoice::v2")]
 pub struct HumanChoice {
     pub header: Header,
     /// The alert answered.
@@ -416,7 +429,7 @@ pub struct Percentiles {
 /// every process → `tandem status`, launcher.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::Health::v1")]
+#[type_name("tandem::Health::v2")]
 pub struct Health {
     pub header: Header,
     pub stage: u32,
@@ -442,7 +455,7 @@ message!(Health, "health");
 /// launcher → one process: control requests (swap handover, stop).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::Control::v1")]
+#[type_name("tandem::Control::v2")]
 pub struct Control {
     pub header: Header,
     pub stage: u32,

@@ -368,3 +368,154 @@ fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
         "shared-memory files of the crashed run remain"
     );
 }
+
+/// The supervisor swapped while it executes a wait (fast-human: `D_gap`
+/// at about 16 s, the person answers wait, the team rejoins at about
+/// 28 s): the replacement adopts the episode, so there is one alert for
+/// it, the wait goes on across the swap, and it ends with "team rejoined".
+#[test]
+fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
+    let _serial = heavy();
+    let (p, run, dir) = start_run("swap-wait", "fast-human", "150");
+    // Wait until the team has been waiting for a while.
+    let t0 = Instant::now();
+    let t_swap = loop {
+        let v = status(&run);
+        let t = v["t_sim"].as_f64().unwrap();
+        let state = v["supervisor_state"].as_str().unwrap().to_string();
+        if state == "Executing(wait)" && t >= 20.0 {
+            break t;
+        }
+        assert!(
+            t < 27.0 || state != "Following",
+            "no wait to swap in: {state} at t = {t}"
+        );
+        assert!(t0.elapsed() < Duration::from_secs(90), "run too slow");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let out = tandem(&["swap", "supervisor", "--run-id", &run]);
+    assert!(
+        out.status.success(),
+        "swap failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let after = status(&run);
+    let st = {
+        let mut p = p;
+        let s = p.wait_secs(200.0).expect("run did not end");
+        drop(p);
+        s
+    };
+    assert!(st.success(), "launcher exited with {st:?}");
+    let summary = json(&dir.join("summary.json"));
+    let frames = json(&dir.join("trace.json"))["frames"]
+        .as_array()
+        .unwrap()
+        .clone();
+    let log = std::fs::read_to_string(dir.join("logs").join("supervisor.log")).unwrap();
+    let swapped = events(&summary, "supervisor", "swapped");
+    assert_eq!(swapped.len(), 1, "{:?}", summary["events"]);
+    let t_swapped = swapped[0]["t_sim"].as_f64().unwrap();
+
+    // The protocol state at the robots' side, frame by frame: the wait
+    // (state 3) runs without a break from its start, across the swap, to
+    // its end, and the episode is not restarted (no Following, no alert).
+    let state_at = |f: &serde_json::Value| f["state"].as_u64().unwrap();
+    let t_of = |f: &serde_json::Value| f["t"].as_f64().unwrap();
+    let start = frames
+        .iter()
+        .position(|f| state_at(f) == 3)
+        .expect("no wait in the trace");
+    let end = start
+        + frames[start..]
+            .iter()
+            .position(|f| state_at(f) != 3)
+            .expect("the wait never ended");
+    let (t_wait, t_end) = (t_of(&frames[start]), t_of(&frames[end]));
+    assert!(
+        t_wait < t_swap && t_end > t_swapped,
+        "the swap ({t_swap}..{t_swapped} s) is not inside the wait ({t_wait}..{t_end} s)"
+    );
+    assert_eq!(
+        state_at(&frames[end]),
+        0,
+        "the wait ended in state {} at {t_end} s",
+        state_at(&frames[end])
+    );
+
+    // One alert (episode 1, D_gap) and one choice before the wait ended,
+    // and every alert the supervisors logged reached the person under a
+    // new id (the sim drops repeated ids, so compare with the logs).
+    let alerts = summary["alerts"].as_array().unwrap();
+    let in_episode: Vec<&serde_json::Value> = alerts
+        .iter()
+        .filter(|a| a["t_s"].as_f64().unwrap() < t_end)
+        .collect();
+    assert_eq!(in_episode.len(), 1, "alerts: {alerts:?}");
+    assert_eq!(in_episode[0]["id"], 1);
+    assert_eq!(in_episode[0]["kind"], "D_gap");
+    let choices = summary["choices"].as_array().unwrap();
+    assert_eq!(
+        choices
+            .iter()
+            .filter(|c| c["t_s"].as_f64().unwrap() < t_end)
+            .count(),
+        1,
+        "choices: {choices:?}"
+    );
+    let active: Vec<&str> = log
+        .lines()
+        .filter(|l| l.starts_with("supervisor: t = "))
+        .collect();
+    let raised = active.iter().filter(|l| l.contains("-> alerted")).count();
+    assert_eq!(
+        raised,
+        alerts.len(),
+        "alerts logged vs delivered: {active:#?}"
+    );
+    let mut ids: Vec<u64> = alerts.iter().map(|a| a["id"].as_u64().unwrap()).collect();
+    ids.dedup();
+    assert_eq!(ids.len(), alerts.len(), "repeated alert ids: {alerts:?}");
+
+    // The replacement took the wait over and ended it.
+    assert!(
+        log.lines().any(|l| l.starts_with("supervisor (shadow): ")
+            && l.contains(
+                "episode 1: following -> executing_wait (adopted from the active process)"
+            )),
+        "no adoption logged:\n{log}"
+    );
+    let rejoined: Vec<&&str> = active
+        .iter()
+        .filter(|l| l.contains("episode 1: executing_wait -> following (team rejoined the person)"))
+        .collect();
+    assert_eq!(rejoined.len(), 1, "{active:#?}");
+    // ...and that is what ended the wait at the robots' side.
+    let t_rejoined: f64 = rejoined[0]
+        .trim_start_matches("supervisor: t = ")
+        .split(' ')
+        .next()
+        .and_then(|t| t.parse().ok())
+        .expect("time of the rejoin");
+    assert!(
+        t_rejoined > t_swapped && (t_end - t_rejoined).abs() < 0.2,
+        "the wait ended at {t_end} s, the replacement logged the rejoin at {t_rejoined} s"
+    );
+    assert!(
+        active
+            .iter()
+            .filter(|l| l.contains("episode 1:"))
+            .all(|l| !l.contains("adopted")),
+        "{active:#?}"
+    );
+    assert_eq!(summary["task_completed"], true, "task not completed");
+    eprintln!(
+        "swap at {t_swap:.2} s (status after: {} at {:.2} s), swapped at {t_swapped:.2} s; \
+         wait {t_wait:.2}..{t_end:.2} s; alerts {}; {}; completed at {} s",
+        after["supervisor_state"],
+        after["t_sim"].as_f64().unwrap_or(0.0),
+        alerts.len(),
+        rejoined[0],
+        summary["completion_time_s"]
+    );
+}

@@ -2,16 +2,29 @@
 //! `HumanFix` and `HumanChoice`) → `Directive` every cycle, `Alert` and
 //! `GuidePath` when they change (DESIGN section 6). Every protocol
 //! transition is logged with its cause and sim time.
-//! Swap: a replacement rebuilds its trigger windows from live input during
-//! shadow mode; an episode in progress is not handed over (the replacement
-//! starts in Following), so swap the supervisor between episodes.
+//! Swap: an episode in progress is handed over. Each `Directive` carries
+//! the protocol state (state, episode, directive id and kind, the alert's
+//! triggers, since when the state holds, the rejoin hold); a replacement in
+//! shadow mode reads the active process's newest `Directive` from an
+//! earlier frame every cycle and adopts it (`Supervisor::adopt`) before its
+//! own step, so at takeover it continues the episode: a wait keeps waiting
+//! (same directive id), a route keeps its path, a role reversal its guide
+//! path, and the next alert gets the next episode number. The trigger
+//! windows and the person's path are rebuilt from live input during shadow
+//! mode (and reset at the end of each episode anyway); the stall window of
+//! an adopted execution restarts (a stall is seen at most `stall_window_s`
+//! later, never earlier). Adoptions are logged as "supervisor (shadow): ...
+//! (adopted from the active process)".
 
 use anyhow::{Context, Result};
 use clap::Parser;
 use tandem_map::Shape;
 use tandem_pipeline::*;
 use tandem_stages::StageFiles;
-use tandem_supervisor::{Choice, DirectiveKind, Observation, Supervisor, Vec2};
+use tandem_supervisor::{
+    Choice, DirectiveKind, Observation, ProtocolSnapshot, State, Supervisor, TriggerSet, Vec2,
+    Waypoints,
+};
 
 #[derive(Parser, Debug)]
 #[command(about = "tandem supervisor stage: dual-trigger failsafe and shared-autonomy protocol")]
@@ -45,6 +58,71 @@ fn shape_of(o: &ObstacleMsg) -> Shape {
     }
 }
 
+/// The protocol state the active process published on `m` (`None` for a
+/// sample that does not decode; `Supervisor::adopt` checks the rest).
+fn published_snapshot(m: &Directive) -> Option<ProtocolSnapshot> {
+    let state = State::from_code(m.state)?;
+    let n = (m.n_path as usize).min(MAX_PATH);
+    let mut pts = [Vec2::zeros(); MAX_PATH];
+    for (q, p) in pts.iter_mut().zip(&m.path[..n]) {
+        *q = Vec2::new(p[0], p[1]);
+    }
+    let path = Waypoints::from_route(&pts[..n]);
+    let kind = match m.mode {
+        MODE_FOLLOW => DirectiveKind::Follow,
+        MODE_WAIT => DirectiveKind::Wait {
+            target: Vec2::new(m.target[0], m.target[1]),
+        },
+        MODE_TRACK => DirectiveKind::Track { path },
+        MODE_LEAD => DirectiveKind::Lead { path },
+        _ => return None,
+    };
+    if m.alert_triggers > 7 {
+        return None;
+    }
+    Some(ProtocolSnapshot::from_published(
+        state,
+        m.episode,
+        u32::try_from(m.id).ok()?,
+        kind,
+        TriggerSet::from_bits(m.alert_triggers as u8),
+        m.since,
+        m.hold_since.is_finite().then_some(m.hold_since),
+    ))
+}
+
+/// While in shadow mode: the active process's newest `Directive` from a
+/// frame before the one being processed (that process has stepped on it;
+/// a sample of the current frame or later is kept for the next cycle).
+#[derive(Default)]
+struct ActiveOutput {
+    ready: Option<Directive>,
+    ahead: Option<Directive>,
+}
+
+impl ActiveOutput {
+    fn read(&mut self, input: &In<Directive>, my_epoch: u32, seq: u64) -> Option<&Directive> {
+        if self.ahead.is_some_and(|a| a.header.seq < seq) {
+            self.ready = self.ahead.take();
+        }
+        while let Ok(Some(s)) = input.receive() {
+            let m = *s.payload();
+            if m.header.epoch >= my_epoch {
+                continue;
+            }
+            let slot = if m.header.seq < seq {
+                &mut self.ready
+            } else {
+                &mut self.ahead
+            };
+            if slot.is_none_or(|o| o.header.seq <= m.header.seq) {
+                *slot = Some(m);
+            }
+        }
+        self.ready.as_ref()
+    }
+}
+
 fn run(args: Args) -> Result<()> {
     let cfg = args.files.load_config()?;
     let map = args.files.load_map()?;
@@ -57,6 +135,14 @@ fn run(args: Args) -> Result<()> {
     let directive_out = Out::<Directive>::new(&rt.node)?;
     let alert_out = Out::<Alert>::new(&rt.node)?;
     let guide_out = Out::<GuidePath>::new(&rt.node)?;
+    // A swap replacement mirrors the active process until it has published.
+    let mut active_directives = if rt.active() {
+        None
+    } else {
+        Some(In::<Directive>::new(&rt.node)?)
+    };
+    let mut active_out = ActiveOutput::default();
+    let mut adopt_errors = 0u64;
     let (mut fg, mut xg, mut cg) = (
         SeqGuard::default(),
         SeqGuard::default(),
@@ -69,6 +155,25 @@ fn run(args: Args) -> Result<()> {
 
     rt.run(&input, |cycle, event| {
         let Event::Input(status) = event else { return };
+        if let Some(input) = &active_directives {
+            let (epoch, seq) = (cycle.epoch(), status.header.seq);
+            if let Some(m) = active_out.read(input, epoch, seq) {
+                let adopted = published_snapshot(m)
+                    .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
+                        "undecodable Directive sample",
+                    ))
+                    .and_then(|s| sup.adopt(&s));
+                if let Err(e) = adopted {
+                    adopt_errors += 1;
+                    if adopt_errors.is_power_of_two() {
+                        eprintln!(
+                            "supervisor (shadow): not adopting frame {}: {e} ({adopt_errors} so far)",
+                            m.header.seq
+                        );
+                    }
+                }
+            }
+        }
         if let Ok((Some(f), _)) = frames.newest(&mut fg) {
             frame = Some(*f.payload());
         }
@@ -165,13 +270,17 @@ fn run(args: Args) -> Result<()> {
             None
         };
         cycle.set_detail(state as u64, sup.episodes() as u64);
+        let role = if cycle.active() { "" } else { " (shadow)" };
         for t in sup.drain_log() {
-            eprintln!("supervisor: {t}");
+            eprintln!("supervisor{role}: {t}");
         }
+        let snap = sup.snapshot();
         let header = cycle.stamp_out(&status.header);
         if !cycle.active() {
             return;
         }
+        // Active from here on: this process's own samples are the protocol.
+        active_directives = None;
         if let Some(a) = alert {
             let r = alert_out.publish(|m| {
                 m.header = header;
@@ -202,6 +311,10 @@ fn run(args: Args) -> Result<()> {
             m.header = header;
             m.id = d.id as u64;
             m.state = state;
+            m.episode = snap.episode;
+            m.since = snap.since;
+            m.hold_since = snap.hold_since.unwrap_or(f64::NEG_INFINITY);
+            m.alert_triggers = snap.alert_triggers.bits() as u32;
             m._pad = 0;
             m.target = [0.0; 2];
             m.n_path = 0;
