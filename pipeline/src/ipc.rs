@@ -326,10 +326,11 @@ mod tests {
     use crate::messages::{Header, SensorFrame};
 
     /// What a process built against another `SensorFrame` layout would
-    /// bring: same service, same type name, different size.
+    /// bring: same service, same type name (keep it equal to the real one's
+    /// at the current `LAYOUT_VERSION`), different size.
     #[repr(C)]
     #[derive(Clone, Copy, Debug, iceoryx2::prelude::ZeroCopySend)]
-    #[type_name("tandem::SensorFrame::v1")]
+    #[type_name("tandem::SensorFrame::v2")]
     struct OtherSensorFrame {
         header: Header,
         extra: [u64; 3],
