@@ -8,7 +8,7 @@
 //! computes with suffix sums in O(H² (2N)²) instead of forming the dense
 //! integration matrix.
 
-use crate::problem::{integrate, var, Problem, Tube};
+use crate::problem::{integrate, var, Obstacle, Problem, Tube};
 use crate::smd::{capsule_smd, corner_smd, end_disc_smd};
 use crate::status::CostTerms;
 use tandem_map::Vec2;
@@ -113,6 +113,9 @@ fn part_value_at(
 /// Step of the central differences of the analytic smd gradient that give
 /// a row's curvature, m.
 const CURVATURE_FD_M: f64 = 1e-6;
+
+/// Rows with a smaller multiplier add no curvature (inactive).
+const CURVATURE_MIN_MULTIPLIER: f64 = 1e-6;
 
 /// A finite-difference curvature larger than this (1/m) straddles a kink of
 /// the smd (closest point jumping between features) and is dropped.
@@ -713,7 +716,13 @@ impl Linearisation {
         self.curved.iter_mut().for_each(|c| *c = false);
         for (r, &lam) in lambda_rows.iter().enumerate().take(self.rows.len()) {
             let id = self.rows[r];
-            if lam <= 1e-12 || id.o == HUMAN {
+            // The interior point leaves λ ~ μ/s > 0 on every inactive row;
+            // and a box's capsule row is the least of its end and corner
+            // rows, which carry its curvature (and need no parry query).
+            if lam <= CURVATURE_MIN_MULTIPLIER
+                || id.o == HUMAN
+                || (id.part == 0 && matches!(prob.obstacles[id.o], Obstacle::Box { .. }))
+            {
                 continue;
             }
             let k = id.k;
@@ -1214,7 +1223,7 @@ pub fn formation_block_into(n: usize, w_f: f64, b: &mut [f64]) {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::problem::{CostWeights, Obstacle};
+    use crate::problem::CostWeights;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
