@@ -86,6 +86,14 @@ pub struct Config {
     /// deviations of their own spread across the robots' line are one
     /// merged candidate on the line (it then measures only along the line).
     pub merge_separation_sigmas: f64,
+    /// Largest speed of the tracked person, m/s: a faster filter velocity
+    /// is scaled down to it; 0 disables. The scenarios' walkers reach
+    /// 1.3 m/s. A static person 6.5 m from a team translating across its
+    /// bar, 4–10° off it (2 offsets × 12 seeds): off 4 lock-ins onto the
+    /// mirror, 1.5 → 2, 1.8 → 2, 2.0 → 3. Six pipeline runs' geometry
+    /// replayed (4 seeds each): off 4016 ghost picks, 1.5 → 224, 1.8 → 223,
+    /// 2.0 → 4584 (one lock-in).
+    pub max_speed_mps: f64,
 }
 
 impl Default for Config {
@@ -107,6 +115,7 @@ impl Default for Config {
             across_noise_factor: 4.0,
             min_baseline_m: 0.05,
             merge_separation_sigmas: 4.0,
+            max_speed_mps: 1.8,
         }
     }
 }
@@ -146,7 +155,8 @@ impl Config {
                 });
             }
         }
-        let non_negative: [(&'static str, f64); 5] = [
+        let non_negative: [(&'static str, f64); 6] = [
+            ("max_speed_mps", self.max_speed_mps),
             ("front_side_sigmas", self.front_side_sigmas),
             ("behind_to_reinit_s", self.behind_to_reinit_s),
             ("dz_m", self.dz_m),

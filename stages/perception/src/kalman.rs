@@ -154,6 +154,18 @@ impl ConstantVelocityKf {
         self.p = t * self.p * t.transpose();
     }
 
+    /// Scales the velocity down to `max_speed` when it is faster (a
+    /// person's physical limit); the covariance is kept.
+    pub fn limit_speed(&mut self, max_speed: f64) {
+        let v = self.velocity();
+        let speed = v.norm();
+        if speed > max_speed && max_speed > 0.0 {
+            let v = v * (max_speed / speed);
+            self.x[2] = v.x;
+            self.x[3] = v.y;
+        }
+    }
+
     /// Stops the constant-velocity extrapolation (used once `Lost`).
     pub fn freeze_velocity(&mut self) {
         self.x[2] = 0.0;

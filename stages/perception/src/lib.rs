@@ -483,6 +483,13 @@ impl Perception {
                 measured = true;
             }
         }
+        if self.initialised && self.cfg.max_speed_mps > 0.0 {
+            // A person walks, at most runs: a faster track is the filter
+            // running off (after the ranges' across-line part misled it), and
+            // at that speed it follows the mirror image of a person standing
+            // beside a turning team. Seen without: 160 m errors (narrow-gap).
+            self.kf.limit_speed(self.cfg.max_speed_mps);
+        }
         if measured {
             self.status = Status::Ok;
             self.coast_s = 0.0;
@@ -918,7 +925,15 @@ impl Perception {
             PairStep::SideUnknown => {
                 let k =
                     ambiguity::min_displacement_pick(&c.halves, self.kf.position()).unwrap_or(0);
-                self.kf.update(c.halves[k], &c.halves_cov[k])
+                // Along the robots' line only: the step failed because the
+                // ranges' across-line part disagrees with the track, and the
+                // candidate carries the same across-line part. Used in full
+                // it pulled a track 2 m across in one step (its velocity by
+                // 2 m/s) where the line swept over a person 6 m out, and the
+                // track then followed the mirror (narrow-gap, dropped-obstacle).
+                let (z, r) = (c.halves[k], c.halves_cov[k]);
+                let u = line.e;
+                self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)])
             }
         }
     }
@@ -992,6 +1007,15 @@ impl Perception {
         }
         if c.n == 1 {
             return (Some(0), Pick::Single);
+        }
+        if !tracking && self.initialised && self.cfg.method == Method::RegionTwoPhase {
+            // Re-initialisation after `Lost` with a track behind it: the
+            // candidate nearest the held position. eq. (1) would pick the
+            // ghost whenever the person is behind `v_front` (after a
+            // hairpin the planner keeps the bar, see step 6 of the README).
+            if let Some(i) = ambiguity::min_displacement_pick(pos, self.kf.position()) {
+                return (Some(i), Pick::MinDisplacement);
+            }
         }
         let front = match self.cfg.method {
             Method::RegionTwoPhase | Method::CircleIntersection => (!tracking).then_some(v_front),
@@ -1356,7 +1380,7 @@ mod tests {
     }
 
     #[test]
-    fn coasts_without_ranges_then_is_lost_then_recovers_with_eq1() {
+    fn coasts_without_ranges_then_is_lost_then_recovers_from_its_history() {
         let cfg = Config::default();
         let mut per = Perception::new(cfg.clone(), 2).unwrap();
         let p0 = Vec2::new(0.0, 1.5);
@@ -1394,13 +1418,21 @@ mod tests {
             lost_at.is_some(),
             "coasting past coast_to_lost_s must give Lost"
         );
-        // The person reappears behind the old track: eq. 1 re-initialises.
+        // The person reappears behind the old track, and behind `v_front`
+        // (as after a hairpin: the planner keeps the bar): the track's
+        // history re-initialises on the person's side; eq. 1 would take
+        // the mirror image (-0.5, -2.0).
         let back = Vec2::new(-0.5, 2.0);
-        let e = per.update(t + 0.02, seq + 1, &ranges_to(back), FRONT, Vec2::zeros());
+        let e = per.update(t + 0.02, seq + 1, &ranges_to(back), -FRONT, Vec2::zeros());
         assert_eq!(
             (e.status, e.pick, e.coast_s),
-            (Status::Ok, Pick::FrontVector, 0.0)
+            (Status::Ok, Pick::MinDisplacement, 0.0)
         );
+        assert!((e.position - back).norm() < 1e-6);
+        // Without a track (never initialised) eq. 1 starts it.
+        let mut fresh = Perception::new(cfg, 2).unwrap();
+        let e = fresh.update(0.0, 0, &ranges_to(back), FRONT, Vec2::zeros());
+        assert_eq!(e.pick, Pick::FrontVector);
         assert!((e.position - back).norm() < 1e-6);
     }
 

@@ -311,3 +311,87 @@ fn three_and_four_robots_have_no_failures_or_ghost_picks_up_to_sigma_0_2() {
         }
     }
 }
+
+/// Replays the geometry of a whole-pipeline run (`PERCEPTION_REPLAY`: a
+/// file of [`frames_from_text`] lines; `PERCEPTION_REPLAY_DUMP`: write
+/// every step there) through the stage with fresh range noise, seeds 1–4.
+#[test]
+#[ignore]
+fn replay_a_pipeline_trace() {
+    let Ok(path) = std::env::var("PERCEPTION_REPLAY") else {
+        return;
+    };
+    let frames = frames_from_text(&std::fs::read_to_string(&path).unwrap());
+    for seed in 1..=4 {
+        let mut recs = Vec::new();
+        let s = evaluate(
+            &frames,
+            cfg(Method::RegionTwoPhase),
+            &RangeModel::clean(0.05),
+            seed,
+            Some(&mut recs),
+        );
+        eprintln!(
+            "{path} seed {seed}: {} steps, f {} g {} rmse {:.3} max {:.2}",
+            s.steps,
+            s.failures,
+            s.ghost_picks,
+            s.rmse(),
+            s.max_err
+        );
+        let dump_seed =
+            std::env::var("PERCEPTION_REPLAY_SEED").map_or(1, |v| v.parse().unwrap_or(1));
+        if let (true, Ok(out)) = (seed == dump_seed, std::env::var("PERCEPTION_REPLAY_DUMP")) {
+            let mut text = String::new();
+            for r in &recs {
+                let g = r.rejected.unwrap_or(Vec2::new(f64::NAN, f64::NAN));
+                text += &format!(
+                    "{:.2} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {}\n",
+                    r.t,
+                    r.truth.x,
+                    r.truth.y,
+                    r.estimate.x,
+                    r.estimate.y,
+                    g.x,
+                    g.y,
+                    r.ghost_pick as u8
+                );
+            }
+            std::fs::write(out, text).unwrap();
+        }
+    }
+}
+
+#[test]
+fn a_team_translating_across_its_bar_pointing_at_a_standing_person_keeps_its_side() {
+    // The narrow-gap lock-in of the whole pipeline: the bar points nearly at
+    // a person standing 6.5 m away while the team translates across it; the
+    // mirror image moves at twice the team's speed. Two offsets, 4 seeds.
+    let mut ghosts = Vec::new();
+    for offset in [0.5, 1.0] {
+        let frames = translating_bar_frames(offset);
+        for seed in 1..=4 {
+            let s = evaluate(
+                &frames,
+                cfg(Method::RegionTwoPhase),
+                &RangeModel::clean(0.05),
+                seed,
+                None,
+            );
+            eprintln!(
+                "offset {offset} seed {seed}: {} steps, f {} g {} rmse {:.3} max {:.2}",
+                s.steps,
+                s.failures,
+                s.ghost_picks,
+                s.rmse(),
+                s.max_err
+            );
+            ghosts.push((offset, seed, s.ghost_picks));
+        }
+    }
+    // Seen: 0 ghost picks in all 8 (RMSE 0.46-0.57 m, max < 2.3 m: the
+    // person is 6.5 m out). Before the along-line fallback and the speed
+    // limit: 845, 32, 23, 849 / 892, 793, 62, 40. Over seeds 1-12 seed 9
+    // still locks onto the mirror at both offsets (README, known limits).
+    assert!(ghosts.iter().all(|g| g.2 == 0), "{ghosts:?}");
+}

@@ -426,3 +426,81 @@ pub fn run(frames: &[Frame], cfg: Config, seed: u64, nlos: Option<(usize, f64, f
     }
     evaluate(frames, cfg, &model, seed, None)
 }
+
+/// Frames from a whole-pipeline trace flattened to text, one frame a line:
+/// `t, person x, person y, robot 0 x, robot 0 y, robot 1 x, ...` (comma
+/// separated). `v_front` is the bar (last robot minus robot 0) turned
+/// −90°, as the sim's; `p_mid` the robots' mean. Lines that do not parse
+/// are skipped. For replaying a pipeline run's geometry through the stage
+/// offline (`replay_a_pipeline_trace`).
+pub fn frames_from_text(text: &str) -> Vec<Frame> {
+    let mut frames = Vec::new();
+    for line in text.lines() {
+        let v: Vec<f64> = line
+            .split(',')
+            .filter_map(|s| s.trim().parse().ok())
+            .collect();
+        if v.len() < 7 || !(v.len() - 3).is_multiple_of(2) {
+            continue;
+        }
+        let anchors: Vec<Vec2> = v[3..].chunks(2).map(|c| Vec2::new(c[0], c[1])).collect();
+        let bar = anchors[anchors.len() - 1] - anchors[0];
+        let Some(b) = bar.try_normalize(1e-9) else {
+            continue;
+        };
+        let p_mid = anchors.iter().sum::<Vec2>() / anchors.len() as f64;
+        frames.push(Frame {
+            t: v[0],
+            truth: Vec2::new(v[1], v[2]),
+            anchors,
+            v_front: Vec2::new(b.y, -b.x),
+            p_mid,
+        });
+    }
+    frames
+}
+
+/// The narrow-gap case of the whole pipeline (role reversal around a
+/// wall): a person stands still 6.5 m from a two-robot team. The team
+/// faces the person (bar across the line of sight) for 4 s, turns its bar
+/// by 90° in 2 s so that the bar points at the person (`offset_m` across
+/// the robots' line, 4–10° off), translates across its bar at 0.6 m/s for
+/// 10 s (the person's mirror image moves at 1.2 m/s while the person
+/// stands), turns back in 2.5 s, stands 5 s and drives 5 s along its old
+/// bar direction.
+pub fn translating_bar_frames(offset_m: f64) -> Vec<Frame> {
+    let person = Vec2::new(6.5, -offset_m);
+    let half = std::f64::consts::FRAC_PI_2;
+    // (duration, mid at the end, bar angle at the end); start: mid at
+    // (0.6, 0), bar along +y, the person in front at 5.9 m.
+    let phases = [
+        (4.0, Vec2::new(0.6, -0.05), half),
+        (2.0, Vec2::new(0.0, 0.0), 0.0),
+        (10.0, Vec2::new(0.0, 6.0), 0.0),
+        (2.5, Vec2::new(0.5, 6.1), half),
+        (5.0, Vec2::new(0.5, 6.1), half),
+        (5.0, Vec2::new(3.5, 6.1), half),
+    ];
+    let (mut mid, mut ang) = (Vec2::new(0.6, -0.05), half);
+    let mut frames = Vec::new();
+    let mut t = 0.0;
+    for (dur, mid_end, ang_end) in phases {
+        let n = (dur / DT).round() as usize;
+        let (mid0, ang0) = (mid, ang);
+        for k in 1..=n {
+            let s = k as f64 / n as f64;
+            mid = mid0 + (mid_end - mid0) * s;
+            ang = ang0 + (ang_end - ang0) * s;
+            let bar = Vec2::new(ang.cos(), ang.sin());
+            t += DT;
+            frames.push(Frame {
+                t,
+                truth: person,
+                anchors: vec![mid - bar * (W / 2.0), mid + bar * (W / 2.0)],
+                v_front: Vec2::new(bar.y, -bar.x),
+                p_mid: mid,
+            });
+        }
+    }
+    frames
+}
