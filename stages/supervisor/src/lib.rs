@@ -325,7 +325,16 @@ impl Supervisor {
         let t = o.t_sim;
         self.last_t = Some(t);
         if o.human_status_ok {
-            self.person.observe(o.human);
+            // Breadcrumbs only while the person walks; standing at the start
+            // refines the first one. A standing person's estimate jitters,
+            // now and then by a whole crumb spacing, and such a crumb hooked
+            // the path's start backwards, so a team starting up behind it
+            // showed no progress (D_prog false alarms at 5 s in nominal).
+            if o.human_velocity.norm() >= self.cfg.d_prog.v_task {
+                self.person.observe(o.human);
+            } else {
+                self.person.observe_standing(o.human);
+            }
             self.last_human = Some(o.human);
         }
         let judged = if self.cfg.d_cost.exclude_tracking {

@@ -5,9 +5,12 @@
 //! (an estimated position every `spacing` metres, each with its cumulative
 //! arc length), in a ring of fixed capacity. The formation's progress is the
 //! change over the window of the arc length of its centre's projection onto
-//! this polyline (`arc_length_of`). The first and last segments are extended
-//! as lines, so a formation still behind the person's first breadcrumb (at
-//! start-up) gains arc length as it approaches, instead of being clamped.
+//! this polyline (`arc_length_of`). The last segment is extended as a line;
+//! a formation still behind the person's first breadcrumb (at start-up)
+//! gets minus its distance to that crumb, so it gains arc length as it
+//! approaches. Crumbs are dropped only while the person walks; while they
+//! stand at the start, the first crumb is the mean of their estimates, so
+//! the estimate's jitter cannot hook the path's start backwards.
 
 use crate::Vec2;
 
@@ -18,6 +21,8 @@ pub(crate) struct PersonPath {
     buf: Vec<(Vec2, f64)>,
     head: usize,
     len: usize,
+    /// Estimates averaged into the first crumb (while it is the only one).
+    first_n: u32,
 }
 
 impl PersonPath {
@@ -27,6 +32,22 @@ impl PersonPath {
             buf: vec![(Vec2::zeros(), 0.0); capacity.max(2)],
             head: 0,
             len: 0,
+            first_n: 0,
+        }
+    }
+
+    /// The person stands (before walking off): the only crumb so far becomes
+    /// the running mean of their estimates; with none, this is the first.
+    pub fn observe_standing(&mut self, p: Vec2) {
+        match self.len {
+            0 => self.observe(p),
+            1 => {
+                self.first_n = self.first_n.saturating_add(1);
+                let i = self.head;
+                let (q, s) = self.buf[i];
+                self.buf[i] = (q + (p - q) / (self.first_n as f64 + 1.0), s);
+            }
+            _ => {}
         }
     }
 
@@ -60,10 +81,10 @@ impl PersonPath {
         (self.len > 0).then(|| self.at(self.len - 1))
     }
 
-    /// Arc length of the projection of `q` onto the path (extended at both
-    /// ends); `None` before the first breadcrumb. With one breadcrumb, the
-    /// path is the point itself and the arc length is minus the distance to
-    /// it (approaching it is progress).
+    /// Arc length of the projection of `q` onto the path (the last segment
+    /// extended forwards); `None` before the first breadcrumb. Behind the
+    /// first breadcrumb, and with only one, it is minus the distance to that
+    /// crumb (approaching it is progress).
     pub fn arc_length_of(&self, q: Vec2) -> Option<f64> {
         match self.len {
             0 => None,
@@ -84,13 +105,20 @@ impl PersonPath {
                     let d2 = (a + ab * uc - q).norm_squared();
                     if d2 < best_d2 {
                         best_d2 = d2;
-                        // Extend the first segment backwards and the last forwards.
-                        let ue = if (i == 0 && u < 0.0) || (i == n - 2 && u > 1.0) {
-                            u
+                        best_s = if i == 0 && u < 0.0 {
+                            // Behind the path's start (a team still
+                            // closing in at start-up): minus the distance to
+                            // the first crumb, as with one crumb. Extending
+                            // the first segment instead made its direction,
+                            // set by two noisy estimates 0.25 m apart,
+                            // decide whether an approaching team progressed.
+                            sa - (q - a).norm()
+                        } else if i == n - 2 && u > 1.0 {
+                            // Extend the last segment forwards.
+                            sa + u * (sb - sa)
                         } else {
-                            uc
+                            sa + uc * (sb - sa)
                         };
-                        best_s = sa + ue * (sb - sa);
                     }
                 }
                 Some(best_s)

@@ -1187,3 +1187,56 @@ fn inconsistent_snapshots_are_refused_without_changing_anything() {
     }
     assert!(b.adopt(&good).unwrap());
 }
+
+/// Start-up: the person stands for 2 s (their estimate jittering by
+/// σ = 0.1 m, their estimated speed by 0.05 m/s), then walks off at
+/// 0.7 m/s; the team, 2 m behind, sets off 1.5 s later. No seed may raise
+/// an alert (the jitter once made a breadcrumb point the path's first
+/// segment sideways, and a team behind it showed no progress: D_prog at
+/// 5 s in nominal).
+#[test]
+fn a_standing_then_walking_person_with_a_jittery_estimate_raises_no_alert() {
+    for seed in 0..20 {
+        let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let noise = Normal::new(0.0, 0.1).unwrap();
+        let (mut human, mut center) = (Vec2::new(4.0, 6.0), Vec2::new(2.0, 6.0));
+        let v_noise = Normal::new(0.0, 0.05).unwrap();
+        for k in 0..750 {
+            let t = k as f64 * DT;
+            let v_h = if t >= 2.0 {
+                Vec2::new(0.7, 0.0)
+            } else {
+                Vec2::zeros()
+            };
+            let v_c = if t >= 3.5 {
+                Vec2::new(0.7, 0.0)
+            } else {
+                Vec2::zeros()
+            };
+            human += v_h * DT;
+            center += v_c * DT;
+            let seen = human + Vec2::new(noise.sample(&mut rng), noise.sample(&mut rng));
+            let o = Observation {
+                t_sim: t,
+                human: seen,
+                human_velocity: v_h + Vec2::new(v_noise.sample(&mut rng), v_noise.sample(&mut rng)),
+                human_status_ok: true,
+                formation_center: center,
+                formation_velocity: v_c,
+                planner_cost: 5.0,
+                planner_cost_tracking: 0.0,
+                planner_failed: false,
+                planner_fallback: false,
+                tracking_error: 0.1,
+                choice: None,
+            };
+            let out = sup.step(&o).unwrap();
+            assert!(
+                out.new_alert.is_none(),
+                "seed {seed}: alert {:?} at {t} s",
+                out.new_alert
+            );
+        }
+    }
+}
