@@ -318,11 +318,17 @@ pub struct Perception {
     range_rejects: RangeRejectCounts,
     update_rejects: UpdateRejectCounts,
     last: Option<Estimate>,
+    /// Time the two-range step has disagreed with the track in a row.
+    side_unknown_s: f64,
 }
 
 /// Formation speed below which its direction is not trusted
 /// ([`Method::VelocityOnly`]), m/s.
 const MIN_FORMATION_SPEED_MPS: f64 = 0.05;
+
+/// Two ranges: the fallback step goes along the robots' line only until
+/// the two-range step has disagreed with the track this long, seconds.
+const SIDE_UNKNOWN_FULL_S: f64 = 0.5;
 
 impl Perception {
     /// `n_robots_max`: robot ids `0..n_robots_max` are known, at most
@@ -351,6 +357,7 @@ impl Perception {
             range_rejects: RangeRejectCounts::default(),
             update_rejects: UpdateRejectCounts::default(),
             last: None,
+            side_unknown_s: 0.0,
         })
     }
 
@@ -449,7 +456,7 @@ impl Perception {
                     .pair
                     .filter(|_| self.cfg.method == Method::RegionTwoPhase);
                 measured = match (pair, cands.along) {
-                    (Some((i, j)), _) => self.update_from_pair(i, j, &cands),
+                    (Some((i, j)), _) => self.update_from_pair(i, j, &cands, dt),
                     // A merged candidate says nothing about the side of the
                     // robots' line (its mirror image is itself): update only
                     // along the line and let the prediction carry the person
@@ -911,7 +918,7 @@ impl Perception {
     /// The Kalman update from the pair `i`, `j` (see [`pair_update`]);
     /// where that fails to stay consistent with the ranges, from the
     /// half-region candidate nearest the prediction (eq. 2) instead.
-    fn update_from_pair(&mut self, i: usize, j: usize, c: &CandidateSet) -> bool {
+    fn update_from_pair(&mut self, i: usize, j: usize, c: &CandidateSet, dt: f64) -> bool {
         let (oa, ob) = (&self.obs[i], &self.obs[j]);
         let Some(line) = PairLine::new(oa, ob, self.cfg.min_baseline_m) else {
             return false;
@@ -919,7 +926,11 @@ impl Perception {
         // Only for a two-robot team: with more, the residual test has had
         // its say and the pair left need not share a bias.
         let nlos_test = self.obs.len() == 2;
-        match pair_update(&mut self.kf, &line, oa, ob, &self.cfg, nlos_test) {
+        let step = pair_update(&mut self.kf, &line, oa, ob, &self.cfg, nlos_test);
+        if step != PairStep::SideUnknown {
+            self.side_unknown_s = 0.0;
+        }
+        match step {
             PairStep::Updated => true,
             PairStep::Failed => false,
             PairStep::SideUnknown => {
@@ -931,9 +942,18 @@ impl Perception {
                 // it pulled a track 2 m across in one step (its velocity by
                 // 2 m/s) where the line swept over a person 6 m out, and the
                 // track then followed the mirror (narrow-gap, dropped-obstacle).
+                // A disagreement that lasts `SIDE_UNKNOWN_FULL_S` is the
+                // track's, not the ranges': then the candidate in full (a
+                // track held off across for good reached 19 m errors at
+                // σ = 0.1 m on the bench's walks).
                 let (z, r) = (c.halves[k], c.halves_cov[k]);
                 let u = line.e;
-                self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)])
+                self.side_unknown_s += dt;
+                if self.side_unknown_s > SIDE_UNKNOWN_FULL_S {
+                    self.kf.update(z, &r)
+                } else {
+                    self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)])
+                }
             }
         }
     }
