@@ -122,6 +122,13 @@ pub struct Config {
     pub lead_speed_mps: f64,
     /// In lead mode the reference slows once the person is this far behind, m.
     pub lead_max_gap_m: f64,
+    /// S-MPC: the person is also a hard disc obstacle of this radius (their
+    /// 0.25 m plus a margin for the estimate's error) moving at their
+    /// estimated velocity, so the formation footprint never touches them;
+    /// the risk term alone is soft and measured from the formation centre,
+    /// and a person beside a robot end is 0.9 m from that centre. 0 turns
+    /// it off; the baseline keeps the paper's hard centre distance instead.
+    pub person_keepout_m: f64,
     /// Smpc or baseline.
     pub controller: Controller,
 }
@@ -149,6 +156,7 @@ impl Default for Config {
             track_speed_mps: 0.6,
             lead_speed_mps: 0.6,
             lead_max_gap_m: 3.0,
+            person_keepout_m: 0.35,
             controller: Controller::Smpc,
         }
     }
@@ -277,6 +285,12 @@ impl Config {
             self.lead_max_gap_m,
             self.lead_max_gap_m > 0.0,
             "> 0",
+        )?;
+        check(
+            "person_keepout_m",
+            self.person_keepout_m,
+            self.person_keepout_m >= 0.0,
+            ">= 0",
         )?;
         Ok(())
     }

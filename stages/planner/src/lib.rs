@@ -380,6 +380,13 @@ impl Planner {
         prob.obstacles.extend_from_slice(input.obstacles);
         prob.obstacles
             .extend(input.map.obstacles.iter().map(Obstacle::from_shape));
+        if self.cfg.person_keepout_m > 0.0 && !baseline {
+            prob.obstacles.push(Obstacle::Disc {
+                center: input.human_position,
+                radius: self.cfg.person_keepout_m,
+                velocity: input.human_velocity,
+            });
+        }
         prob.obstacles.extend(wall_boxes(input.map));
         prob.hard_human_constraint = baseline;
         prob.human_cv.copy_from_slice(&self.prediction);

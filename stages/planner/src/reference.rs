@@ -94,7 +94,9 @@ pub fn fill_reference(
             // drives the team through them. Treat them as standing instead:
             // the team keeps `D_safe` on its own side and gives way.
             let towards_team = moving
-                && input.human_velocity.dot(&(input.com - input.human_position))
+                && input
+                    .human_velocity
+                    .dot(&(input.com - input.human_position))
                     > APPROACH_COS
                         * input.human_velocity.norm()
                         * (input.com - input.human_position).norm();

@@ -812,13 +812,13 @@ fn three_robots_hold_the_bar_and_follow() {
 }
 
 /// A disc (radius 1 m) drives at 0.8 m/s straight at a formation standing
-/// still 0.4 m from it, with the person behind: braking would leave the
-/// team in its path; the planner backs it away, and in closed loop the
+/// still 0.4 m from it, with the person 6 m behind: braking would leave
+/// the team in its path; the planner backs it away, and in closed loop the
 /// capsule never touches the disc.
 #[test]
 fn a_disc_driving_at_the_standing_formation_is_fled_not_braked_for() {
     let mut planner = Planner::new(Config::default(), 2, H).unwrap();
-    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(-2.0, 0.0), Vec2::zeros(), 7);
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(-6.0, 0.0), Vec2::zeros(), 7);
     // 0.4 m from the robots and closing at 0.8 m/s: the robots, at rest
     // and limited to 1 m/s², keep 8 cm at best by fleeing at once.
     scene.obstacles = vec![Obstacle::Disc {
@@ -882,4 +882,33 @@ fn a_formation_starting_inside_its_margin_moves_out_and_recovers() {
     }
     assert!(feasible_again, "never planned feasibly again");
     assert!(scene.clearance() >= margin - 1e-3, "{}", scene.clearance());
+}
+
+/// The person walks at the standing formation along its bar's axis (they
+/// reach a robot end first, 0.9 m from the centre the risk term measures):
+/// the team gives way and its footprint never touches the person's 0.25 m
+/// disc. (Risk and the `person_keepout_m` disc both act here; in this
+/// open-space case the risk term alone already suffices.)
+#[test]
+fn a_person_walking_at_a_robot_end_is_never_touched() {
+    let mut planner = Planner::new(Config::default(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(0.0, 3.5),
+        Vec2::new(0.0, -0.7),
+        9,
+    );
+    let mut closest = f64::INFINITY;
+    for _ in 0..80 {
+        let out = scene.step(&mut planner);
+        assert!(out.u0.iter().all(|u| u.x.is_finite() && u.y.is_finite()));
+        let (a, b) = (scene.positions[0], scene.positions[1]);
+        let e = b - a;
+        let t = ((scene.human - a).dot(&e) / e.norm_squared()).clamp(0.0, 1.0);
+        closest = closest.min((a + e * t - scene.human).norm() - 0.3 - 0.25);
+    }
+    assert!(
+        closest > 0.0,
+        "the footprint touched the person: {closest} m"
+    );
 }
