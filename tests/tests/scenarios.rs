@@ -187,7 +187,10 @@ fn fast_human_raises_d_gap_and_wait_rejoins() {
     assert_eq!(t[0].0, "D_gap", "first trigger: {t:?}");
     // The person speeds up at 10 s.
     assert!(t[0].1 > 10.0 && t[0].1 < 30.0, "D_gap at {} s", t[0].1);
-    assert_eq!(s["alerts"][0]["text"], "Warning: High-Effort Maneuver Ahead");
+    assert_eq!(
+        s["alerts"][0]["text"],
+        "Warning: High-Effort Maneuver Ahead"
+    );
     assert_eq!(choices(&s).first().map(String::as_str), Some("wait"));
     assert!(completed(&s), "not completed: {s}");
     assert_no_contact(&s);
