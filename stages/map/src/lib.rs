@@ -18,6 +18,32 @@ use serde::{Deserialize, Serialize};
 /// Planar vector in metres (or metres per second).
 pub type Vec2 = nalgebra::Vector2<f64>;
 
+/// Projection of `q` onto the polyline `path` (clamped to its ends): the
+/// arc length of the nearest point and the distance to it. `(0, ∞)` for an
+/// empty path, `(0, |q − p0|)` for a single point. No allocation.
+pub fn polyline_projection(path: &[Vec2], q: Vec2) -> (f64, f64) {
+    if path.len() < 2 {
+        return (0.0, path.first().map_or(f64::INFINITY, |p| (q - p).norm()));
+    }
+    let (mut acc, mut best_d2, mut best_s) = (0.0, f64::INFINITY, 0.0);
+    for w in path.windows(2) {
+        let ab = w[1] - w[0];
+        let l = ab.norm();
+        let u = if l > 1e-12 {
+            ((q - w[0]).dot(&ab) / (l * l)).clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
+        let d2 = (w[0] + ab * u - q).norm_squared();
+        if d2 < best_d2 {
+            best_d2 = d2;
+            best_s = acc + u * l;
+        }
+        acc += l;
+    }
+    (best_s, best_d2.sqrt())
+}
+
 /// Rectangular workspace `[min, max]` plus static obstacles.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -160,6 +186,31 @@ impl Map {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn polyline_projection_gives_arc_length_and_distance() {
+        let path = [
+            Vec2::new(0.0, 0.0),
+            Vec2::new(4.0, 0.0),
+            Vec2::new(4.0, 3.0),
+        ];
+        let (s, d) = polyline_projection(&path, Vec2::new(1.0, 0.5));
+        assert!((s - 1.0).abs() < 1e-12 && (d - 0.5).abs() < 1e-12);
+        let (s, d) = polyline_projection(&path, Vec2::new(4.5, 2.0));
+        assert!((s - 6.0).abs() < 1e-12 && (d - 0.5).abs() < 1e-12);
+        // Clamped to the ends.
+        assert_eq!(polyline_projection(&path, Vec2::new(-3.0, 0.0)), (0.0, 3.0));
+        let (s, d) = polyline_projection(&path, Vec2::new(4.0, 9.0));
+        assert!((s - 7.0).abs() < 1e-12 && (d - 6.0).abs() < 1e-12);
+        assert_eq!(
+            polyline_projection(&path[..1], Vec2::new(3.0, 4.0)),
+            (0.0, 5.0)
+        );
+        assert_eq!(
+            polyline_projection(&[], Vec2::zeros()),
+            (0.0, f64::INFINITY)
+        );
+    }
 
     fn room() -> Map {
         let mut m = Map::open([0.0, 0.0], [10.0, 6.0]);

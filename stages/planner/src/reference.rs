@@ -3,7 +3,7 @@
 
 use crate::config::Config;
 use serde::{Deserialize, Serialize};
-use tandem_map::Vec2;
+use tandem_map::{polyline_projection, Vec2};
 
 /// What the supervisor's `Directive` asks of the planner.
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
@@ -171,28 +171,6 @@ pub fn fill_reference(
     }
 }
 
-/// Arc length of the projection of `p` onto the polyline `path` and its
-/// distance from it.
-fn project(path: &[Vec2], p: Vec2) -> (f64, f64) {
-    let (mut best, mut s0, mut acc) = (f64::INFINITY, 0.0, 0.0);
-    for seg in path.windows(2) {
-        let e = seg[1] - seg[0];
-        let l = e.norm();
-        let t = if l > 1e-12 {
-            ((p - seg[0]).dot(&e) / (l * l)).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let d = (seg[0] + e * t - p).norm();
-        if d < best {
-            best = d;
-            s0 = acc + t * l;
-        }
-        acc += l;
-    }
-    (s0, best)
-}
-
 /// Role reversal's gap between the leading team at `com` and the person,
 /// metres: the person's arc-length lag behind the team along `path`
 /// (zero when they are ahead) combined with their distance off the path.
@@ -200,8 +178,8 @@ fn lead_gap(path: &[Vec2], com: Vec2, person: Vec2) -> f64 {
     if path.len() < 2 {
         return (person - com).norm();
     }
-    let (s_team, _) = project(path, com);
-    let (s_person, off) = project(path, person);
+    let (s_team, _) = polyline_projection(path, com);
+    let (s_person, off) = polyline_projection(path, person);
     (s_team - s_person).max(0.0).hypot(off)
 }
 
@@ -234,7 +212,7 @@ fn follow_path(
         }
         return;
     }
-    let (s0, _) = project(path, com);
+    let (s0, _) = polyline_projection(path, com);
     for k in 0..reference.len() {
         let (p, tangent) = point_at(path, s0 + speed * dt * (k + 1) as f64);
         reference[k] = p;

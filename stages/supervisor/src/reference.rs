@@ -146,25 +146,7 @@ impl PersonPath {
 /// Arc length of the projection of `q` onto `path` (clamped to its ends);
 /// 0 for fewer than two points. No allocation.
 pub(crate) fn arc_length_on(path: &[Vec2], q: Vec2) -> f64 {
-    let mut s = 0.0;
-    let mut best_d2 = f64::INFINITY;
-    let mut best_s = 0.0;
-    for w in path.windows(2) {
-        let ab = w[1] - w[0];
-        let l = ab.norm();
-        let u = if l > 0.0 {
-            ((q - w[0]).dot(&ab) / (l * l)).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        let d2 = (w[0] + ab * u - q).norm_squared();
-        if d2 < best_d2 {
-            best_d2 = d2;
-            best_s = s + u * l;
-        }
-        s += l;
-    }
-    best_s
+    tandem_map::polyline_projection(path, q).0
 }
 
 #[cfg(test)]
