@@ -157,7 +157,7 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
 
     let mut per_route = Vec::new();
     for (k, ((name, ..), frames)) in walks::routes().iter().zip(&walks_by_team[0].1).enumerate() {
-        let near = near_line_steps(frames, 20.0);
+        let near = walks::near_line_steps(frames, 20.0);
         for method in METHODS {
             let cfg = Config {
                 method,
@@ -258,19 +258,6 @@ fn time_updates(frames: &[Frame], n: usize, reps: usize, seed: u64) -> Timing {
         p50_ns: pct(0.5),
         p99_ns: pct(0.99),
     }
-}
-
-/// Steps where the person is within `deg` of the robots' line (robots 0
-/// and 1), seen from the team's midpoint.
-fn near_line_steps(frames: &[Frame], deg: f64) -> usize {
-    frames
-        .iter()
-        .filter(|f| {
-            let e = (f.anchors[1] - f.anchors[0]).normalize();
-            let r = f.truth - f.p_mid;
-            (e.perp(&r) / r.norm()).abs() < deg.to_radians().sin()
-        })
-        .count()
 }
 
 fn method_name(m: Method) -> &'static str {

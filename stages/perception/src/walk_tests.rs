@@ -10,19 +10,6 @@ fn cfg(method: Method) -> Config {
     }
 }
 
-/// Steps where the person is within `deg` of the robots' line, seen from
-/// the team's midpoint.
-fn near_line_steps(frames: &[Frame], deg: f64) -> usize {
-    frames
-        .iter()
-        .filter(|f| {
-            let e = (f.anchors[1] - f.anchors[0]).normalize();
-            let r = f.truth - f.p_mid;
-            (e.perp(&r) / r.norm()).abs() < deg.to_radians().sin()
-        })
-        .count()
-}
-
 #[test]
 fn walks_use_the_perception_scenario_route() {
     let file: toml::Value =
@@ -54,7 +41,7 @@ fn perception_walk_two_robots_ours_has_no_failures_or_ghosts_and_the_baseline_fa
     // the robots' line, where the noisy circles often do not meet.
     let (start, wps) = scenario_route();
     let frames = walk(start, &wps, SPEED, 2, 0.6);
-    let near = near_line_steps(&frames, 20.0);
+    let near = walks::near_line_steps(&frames, 20.0);
     let ours = run(&frames, cfg(Method::RegionTwoPhase), 1, None);
     let base = run(&frames, cfg(Method::CircleIntersection), 1, None);
     let front = run(&frames, cfg(Method::FrontVectorOnly), 1, None);

@@ -504,3 +504,16 @@ pub fn translating_bar_frames(offset_m: f64) -> Vec<Frame> {
     }
     frames
 }
+
+/// Steps where the person is within `deg` of the robots' line (robots 0
+/// and 1), seen from the team's midpoint.
+pub fn near_line_steps(frames: &[Frame], deg: f64) -> usize {
+    frames
+        .iter()
+        .filter(|f| {
+            let e = (f.anchors[1] - f.anchors[0]).normalize();
+            let r = f.truth - f.p_mid;
+            (e.perp(&r) / r.norm()).abs() < deg.to_radians().sin()
+        })
+        .count()
+}
