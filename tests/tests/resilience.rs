@@ -86,16 +86,21 @@ fn stage_pid(run: &str, stage: &str) -> i32 {
 }
 
 /// Stops a run early (like Ctrl-C) and waits for its summary.
-fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
-    p.signal(libc::SIGINT);
-    let st = p.wait_secs(60.0).expect("launcher did not stop");
-    assert!(st.success(), "launcher exited with {st:?}");
+/// A finished run's summary and trace frames.
+fn outputs(dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
     let summary = json(&dir.join("summary.json"));
     let frames = json(&dir.join("trace.json"))["frames"]
         .as_array()
         .unwrap()
         .clone();
     (summary, frames)
+}
+
+fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
+    p.signal(libc::SIGINT);
+    let st = p.wait_secs(60.0).expect("launcher did not stop");
+    assert!(st.success(), "launcher exited with {st:?}");
+    outputs(dir)
 }
 
 fn events<'a>(
@@ -407,11 +412,7 @@ fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
         s
     };
     assert!(st.success(), "launcher exited with {st:?}");
-    let summary = json(&dir.join("summary.json"));
-    let frames = json(&dir.join("trace.json"))["frames"]
-        .as_array()
-        .unwrap()
-        .clone();
+    let (summary, frames) = outputs(&dir);
     let log = std::fs::read_to_string(dir.join("logs").join("supervisor.log")).unwrap();
     let swapped = events(&summary, "supervisor", "swapped");
     assert_eq!(swapped.len(), 1, "{:?}", summary["events"]);
