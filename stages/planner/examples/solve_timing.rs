@@ -35,6 +35,7 @@ fn main() {
     let rate_dt = 0.02;
     let mut times = Vec::new();
     let mut cpu = Vec::new();
+    let mut qp_per_solve = Vec::new();
     let (mut conv, mut fb, mut fail, mut iters, mut qp_iters, mut n) = (0, 0, 0, 0u64, 0u64, 0);
     for seed in 0..5u64 {
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -143,6 +144,7 @@ fn main() {
                 fail += st.failure.is_some() as usize;
                 iters += st.sqp_iterations as u64;
                 qp_iters += st.qp_iterations as u64;
+                qp_per_solve.push(st.qp_iterations);
             }
             for (p, u) in pos.iter_mut().zip(&out.u0) {
                 *p += u * rate_dt;
@@ -162,12 +164,15 @@ fn main() {
     }
     times.sort_unstable();
     cpu.sort_unstable();
+    qp_per_solve.sort_unstable();
+    let qp_p99 =
+        qp_per_solve[((qp_per_solve.len() as f64 * 0.99) as usize).min(qp_per_solve.len() - 1)];
     let pct = |p: f64| times[((times.len() as f64 * p) as usize).min(times.len() - 1)];
     let cpct = |p: f64| cpu[((cpu.len() as f64 * p) as usize).min(cpu.len() - 1)];
-    println!("| M | obstacles | H | robots | solves | wall p50 / p90 / p99 / max µs | CPU p50 / p90 / p99 / max µs | converged | fallback | failure | SQP it | QP it |");
-    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    println!("| M | obstacles | H | robots | solves | wall p50 / p90 / p99 / max µs | CPU p50 / p90 / p99 / max µs | converged | fallback | failure | SQP it | QP it | QP it p99 / max per solve |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
     println!(
-        "| {m} | {n_obs} | {h} | {n_robots} | {n} | {} / {} / {} / {} | {} / {} / {} / {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} |",
+        "| {m} | {n_obs} | {h} | {n_robots} | {n} | {} / {} / {} / {} | {} / {} / {} / {} | {:.1} % | {:.1} % | {:.1} % | {:.2} | {:.1} | {} / {} |",
         pct(0.5),
         pct(0.9),
         pct(0.99),
@@ -180,6 +185,8 @@ fn main() {
         100.0 * fb as f64 / n as f64,
         100.0 * fail as f64 / n as f64,
         iters as f64 / n as f64,
-        qp_iters as f64 / n as f64
+        qp_iters as f64 / n as f64,
+        qp_p99,
+        qp_per_solve[qp_per_solve.len() - 1]
     );
 }

@@ -345,8 +345,10 @@ pub struct Linearisation {
     /// weighted by their multipliers, the sum with formation projected onto
     /// the PSD cone), row-major `2N × 2N`. The Clarabel fallback reads it.
     pub blocks: Vec<f64>,
-    /// Formation block (row-major `2N × 2N`) of the current weights.
-    form: Vec<f64>,
+    /// Formation block (row-major `2N × 2N`) of the current weights; the
+    /// condensed Hessian is effort and rate plus `formation + blocks[k]`
+    /// at every step (`qp::HessianParts`).
+    pub formation: Vec<f64>,
     /// Per step: whether a curvature term was added (projection needed).
     curved: Vec<bool>,
     eig: Vec<f64>,
@@ -381,7 +383,7 @@ impl Linearisation {
             orient: vec![Vec2::new(1.0, 0.0); 2 * n_robots * horizon],
             suffix: vec![0.0; horizon * q * q],
             blocks: vec![0.0; horizon * q * q],
-            form: vec![0.0; q * q],
+            formation: vec![0.0; q * q],
             curved: vec![false; horizon],
             eig: vec![0.0; q * q],
         }
@@ -685,6 +687,7 @@ impl Linearisation {
                 }
             }
         }
+        formation_block_into(n, w.w_f, &mut self.formation);
         self.add_constraint_curvature(prob, lambda_rows);
         scatter_suffix(
             &mut self.hessian,
@@ -743,17 +746,16 @@ impl Linearisation {
         if !self.curved.iter().any(|&c| c) {
             return;
         }
-        formation_block_into(n, prob.weights.w_f, &mut self.form);
         for k in 0..prob.horizon {
             if !self.curved[k] {
                 continue;
             }
             let blk = &mut self.blocks[k * q * q..(k + 1) * q * q];
-            for (b, f) in blk.iter_mut().zip(&self.form) {
+            for (b, f) in blk.iter_mut().zip(&self.formation) {
                 *b += f;
             }
             project_psd(blk, &mut self.eig, q);
-            for (b, f) in blk.iter_mut().zip(&self.form) {
+            for (b, f) in blk.iter_mut().zip(&self.formation) {
                 *b -= f;
             }
         }
@@ -1376,6 +1378,66 @@ mod tests {
                     "n {n} var {j}: fd {fd} vs {}",
                     lin.grad[j]
                 );
+            }
+        }
+    }
+
+    #[test]
+    fn hessian_parts_add_up_to_the_condensed_hessian() {
+        // The banded QP reads the parts, the dense QP and Clarabel's
+        // residuals the condensed matrix: both must be the same H, also with
+        // the obstacle rows' curvature and more than two robots.
+        use crate::qp::{hess_mul, HessianParts, QpData};
+        let mut rng = ChaCha8Rng::seed_from_u64(13);
+        for n in [2, 3] {
+            let h = 6;
+            let (mut prob, tube, m) = random_problem(&mut rng, n, h);
+            // A disc the formation sits next to, so its rows are active.
+            prob.obstacles[0] = Obstacle::Disc {
+                center: prob.p0[0] + Vec2::new(0.2, -0.6),
+                radius: 0.2,
+                velocity: Vec2::zeros(),
+            };
+            let tube = Tube { data: &tube, m };
+            let nv = prob.n_vars();
+            let u: Vec<f64> = (0..nv).map(|_| rng.random_range(-0.5..0.5)).collect();
+            let hc = constant_hessian(&prob);
+            let poly = Polygon::new(8);
+            let mut lin = Linearisation::new(n, h, 4, 8);
+            lin.begin(&prob, 2.0, &u);
+            lin.linearise(&prob, tube, &u, &hc, &poly, 2.0, 2.0, &[]);
+            assert!(lin.n_rows() > 0);
+            let lambda = vec![0.5; lin.n_rows()];
+            lin.linearise(&prob, tube, &u, &hc, &poly, 2.0, 2.0, &lambda);
+            assert!(lin.curved.iter().any(|&c| c), "curvature should be added");
+            let qp = QpData {
+                n_robots: n,
+                horizon: h,
+                dt: prob.dt,
+                polygon: &poly,
+                hessian: &lin.hessian,
+                parts: Some(HessianParts {
+                    w_u: prob.weights.w_u,
+                    w_rate: prob.weights.w_rate,
+                    formation: &lin.formation,
+                    blocks: &lin.blocks,
+                }),
+                gradient: &lin.grad,
+                urows: &lin.urows,
+                urow_c: &lin.urow_c,
+                rows: &lin.rows,
+                row_c: &lin.row_c,
+                row_coef: &lin.row_coef,
+            };
+            let (mut col, mut t1, mut t2) = (vec![0.0; nv], vec![0.0; nv], vec![0.0; nv]);
+            for j in 0..nv {
+                let mut e = vec![0.0; nv];
+                e[j] = 1.0;
+                hess_mul(&qp, &e, &mut col, &mut t1, &mut t2);
+                for i in 0..nv {
+                    let want = lin.hessian[j * nv + i];
+                    assert!((col[i] - want).abs() < 1e-12 * (1.0 + want.abs()));
+                }
             }
         }
     }

@@ -6,7 +6,7 @@ use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
 use crate::linearisation::{constant_hessian, Linearisation, Polygon, PARTS};
 use crate::problem::{integrate, CostWeights, Problem, Tube};
-use crate::qp::{at_mul, inf_norm, sym_mul, DenseQp, QpData};
+use crate::qp::{at_mul, inf_norm, sym_mul, DenseQp, HessianParts, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::Vec2;
@@ -101,6 +101,12 @@ impl Sqp {
             dt: prob.dt,
             polygon,
             hessian: &lin.hessian,
+            parts: Some(HessianParts {
+                w_u: prob.weights.w_u,
+                w_rate: prob.weights.w_rate,
+                formation: &lin.formation,
+                blocks: &lin.blocks,
+            }),
             gradient: &lin.grad,
             urows: &lin.urows,
             urow_c: &lin.urow_c,
