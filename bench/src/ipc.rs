@@ -358,6 +358,8 @@ fn ours_peer<I: Payload, O: Payload>(a: &PeerArgs) -> Result<()> {
         spin_us: a.spin_us,
         deadline_periods: 1.5,
         budget_periods: 0.5,
+        // The bare iceoryx2 chain it is compared with runs unprioritised.
+        rt_priority: 0,
     };
     let mut rt = Runtime::new(StageId::Aux, args)?;
     let input = In::<I>::new(&rt.node)?;

@@ -28,6 +28,57 @@ pub enum WaitStrategy {
     BusyPoll,
 }
 
+/// Moves the calling thread back to the normal scheduler.
+pub fn normal_scheduler() {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: plain syscall on the calling thread with a valid parameter.
+    unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) };
+}
+
+/// Scheduling of a stage process in a realtime run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum RtLevel {
+    /// The normal scheduler (lockstep, `rt_priority = 0`, busy-poll, or
+    /// `SCHED_FIFO` refused).
+    Normal,
+    /// `SCHED_FIFO` one below the pipeline: a shadow warming up preempts
+    /// compilers and test harnesses but never an active stage.
+    Shadow,
+    /// `SCHED_FIFO` at `rt_priority`.
+    Active,
+}
+
+/// Applies the scheduling an (active or shadow) process of this run gets.
+/// Busy-polling processes stay normal: at `SCHED_FIFO` they would hold a
+/// whole core.
+fn rt_level(args: &StageArgs, stage: StageId, active: bool) -> RtLevel {
+    if args.rt_priority == 0 || args.clock != ClockMode::Realtime {
+        return RtLevel::Normal;
+    }
+    if args.wait == WaitStrategy::BusyPoll {
+        eprintln!(
+            "{}: busy-poll: keeping the normal scheduler (rt_priority ignored)",
+            stage.name()
+        );
+        return RtLevel::Normal;
+    }
+    let (priority, level) = if active {
+        (args.rt_priority, RtLevel::Active)
+    } else {
+        (args.rt_priority.saturating_sub(1).max(1), RtLevel::Shadow)
+    };
+    match realtime_priority(priority) {
+        Ok(()) => level,
+        Err(e) => {
+            eprintln!(
+                "{}: SCHED_FIFO priority {priority} refused ({e}); running under the normal scheduler",
+                stage.name()
+            );
+            RtLevel::Normal
+        }
+    }
+}
+
 /// Common command line of every stage process; the launcher fills it.
 #[derive(Clone, Debug, clap::Args)]
 pub struct StageArgs {
@@ -62,6 +113,35 @@ pub struct StageArgs {
     /// Compute budget in periods.
     #[arg(long, default_value_t = 0.5)]
     pub budget_periods: f64,
+    /// `SCHED_FIFO` priority (1–99) of an active process in a realtime run;
+    /// 0 keeps the normal scheduler. See [`realtime_priority`].
+    #[arg(long, default_value_t = 0)]
+    pub rt_priority: u8,
+}
+
+/// Moves the calling thread to `SCHED_FIFO` at `priority` (1–99).
+///
+/// On a shared 2-core machine the stage processes otherwise queue behind
+/// compilers and test harnesses for whole scheduler slices (several ms),
+/// which is what made commands miss their period. Fails (and the caller
+/// carries on under the normal scheduler) without `CAP_SYS_NICE` or an
+/// `RLIMIT_RTPRIO` allowance. The kernel's RT throttling
+/// (`sched_rt_runtime_us`, 95 % by default) still leaves the other
+/// processes a share if a stage spins.
+pub fn realtime_priority(priority: u8) -> Result<(), String> {
+    if !(1..=99).contains(&priority) {
+        return Err(format!("priority {priority} is outside 1..=99"));
+    }
+    let param = libc::sched_param {
+        sched_priority: i32::from(priority),
+    };
+    // SAFETY: plain syscall on the calling thread with a valid parameter.
+    let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error().to_string())
+    }
 }
 
 impl StageArgs {
@@ -177,6 +257,8 @@ pub struct Runtime {
     active: bool,
     /// Frame from which a pending takeover applies (`Some` while pending).
     takeover_from: Option<(u64, bool)>,
+    /// The scheduling this process obtained.
+    rt_level: RtLevel,
     stop: Arc<AtomicBool>,
     health: Out<Health>,
     control: In<Control>,
@@ -268,6 +350,10 @@ impl Cycle<'_> {
 
 impl Runtime {
     pub fn new(stage: StageId, args: StageArgs) -> Result<Self, IpcError> {
+        // Before any iceoryx2 resource is opened: a process that holds one
+        // of iceoryx2's locks while starved by normal-priority work would
+        // stall the prioritised pipeline (priority inversion).
+        let rt_level = rt_level(&args, stage, !args.shadow);
         let ctx = RunContext::new(&args.run_id)?;
         let pid = std::process::id();
         let suffix = if args.shadow || args.epoch > 0 {
@@ -278,7 +364,7 @@ impl Runtime {
         let node = ctx.node(stage, &suffix)?;
         let health = Out::<Health>::new(&node)?;
         let control = In::<Control>::new(&node)?;
-        Ok(Self {
+        let rt = Self {
             ctx,
             node,
             stage,
@@ -300,8 +386,17 @@ impl Runtime {
                 &format!("{}.compute", stage.name()),
                 &format!("{}.from_origin", stage.name()),
             ]),
+            rt_level,
             args,
-        })
+        };
+        Ok(rt)
+    }
+
+    /// At takeover a shadow moves up to the pipeline's priority.
+    fn raise_rt_priority(&mut self) {
+        if self.rt_level == RtLevel::Shadow {
+            self.rt_level = rt_level(&self.args, self.stage, true);
+        }
     }
 
     pub fn stopping(&self) -> bool {
@@ -470,6 +565,7 @@ impl Runtime {
             if me && seq >= from {
                 self.active = true;
                 self.takeover_from = None;
+                self.raise_rt_priority();
             } else if !me && seq >= from {
                 self.active = false;
             }

@@ -149,6 +149,37 @@ pub fn clean_stale_runs() -> Vec<String> {
 }
 
 /// Runs a whole scenario and returns its summary.
+/// `SCHED_FIFO` for the launcher thread during a realtime run (two below
+/// `pipeline.rt_priority`, under the shadows' one below), reset on drop.
+struct LauncherPriority(bool);
+
+impl LauncherPriority {
+    fn raise(opts: &RunOptions) -> Self {
+        let p = opts.config.pipeline.rt_priority;
+        if p == 0 || opts.clock != ClockMode::Realtime {
+            return Self(false);
+        }
+        let prio = p.saturating_sub(2).max(1);
+        match tandem_pipeline::runtime::realtime_priority(prio) {
+            Ok(()) => Self(true),
+            Err(e) => {
+                eprintln!(
+                    "tandem: SCHED_FIFO priority {prio} refused ({e}); stages and launcher run under the normal scheduler"
+                );
+                Self(false)
+            }
+        }
+    }
+}
+
+impl Drop for LauncherPriority {
+    fn drop(&mut self) {
+        if self.0 {
+            tandem_pipeline::runtime::normal_scheduler();
+        }
+    }
+}
+
 pub fn run(opts: RunOptions) -> Result<Summary> {
     let out = &opts.out;
     std::fs::create_dir_all(out)
@@ -160,6 +191,10 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     // A missing or full /dev/shm: one clear error before any stage starts.
     check_shm(std::path::Path::new("/dev/shm"), RUN_SHM_BYTES)
         .context("shared memory for the run's iceoryx2 services")?;
+    // The launcher itself (swap handshakes, crash and stall detection)
+    // runs just below the stages' priority in a realtime run, so a loaded
+    // machine delays neither; back to normal when the run ends (plots).
+    let _launcher_priority = LauncherPriority::raise(&opts);
     let ctx = RunContext::new(&opts.run_id)?;
     // Our own run id may have leftovers when an earlier launcher with the
     // same id was killed.
@@ -207,6 +242,8 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         &p.deadline_periods.to_string(),
         "--budget-periods",
         &p.budget_periods.to_string(),
+        "--rt-priority",
+        &p.rt_priority.to_string(),
     ]
     .iter()
     .map(|s| s.to_string())

@@ -26,6 +26,11 @@ pub struct PipelineConfig {
     pub stall_timeout_s: f64,
     /// Restarts allowed per stage in one run.
     pub max_restarts: u32,
+    /// `SCHED_FIFO` priority (1–99) of the stage processes and the
+    /// sim-driver in realtime runs; 0 keeps the normal scheduler. Needs
+    /// root or `CAP_SYS_NICE`; without it a run says so on stderr and goes
+    /// on under the normal scheduler. Lockstep runs ignore it.
+    pub rt_priority: u8,
 }
 
 impl Default for PipelineConfig {
@@ -39,6 +44,7 @@ impl Default for PipelineConfig {
             spin_us: 200,
             stall_timeout_s: 1.5,
             max_restarts: 20,
+            rt_priority: 40,
         }
     }
 }
