@@ -39,6 +39,10 @@ pub struct FrameRecord {
     pub command_age: Option<u64>,
     /// Velocity set-points applied after this frame, m/s per robot.
     pub command: Vec<[f64; 2]>,
+    /// Sensor→command latency of this frame's own command, µs, when it
+    /// arrived (the sim-driver's receive time minus the frame's origin).
+    #[serde(default)]
+    pub command_latency_us: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -306,6 +310,14 @@ impl Recorder {
         if !s.task_completed && w.person.arrived() && sep <= task.done_distance_m {
             s.task_completed = true;
             s.completion_time_s = Some(w.t);
+        }
+    }
+
+    /// The command answering the newest frame arrived `ns` after its origin.
+    pub fn command_latency(&mut self, ns: u64) {
+        self.e2e.record_ns(ns);
+        if let Some(f) = self.frames.last_mut() {
+            f.command_latency_us = Some(ns as f64 / 1e3);
         }
     }
 

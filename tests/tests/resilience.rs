@@ -154,6 +154,7 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     let max_step = 0.22 + 1e-3;
     let mut checked = 0;
     let mut late_in_windows = 0;
+    let mut max_latency_us = 0.0f64;
     for (stage, t0, t1) in &windows {
         let in_window: Vec<&serde_json::Value> = frames
             .iter()
@@ -163,6 +164,11 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
             })
             .collect();
         assert!(!in_window.is_empty());
+        for f in &in_window {
+            if let Some(l) = f["command_latency_us"].as_f64() {
+                max_latency_us = max_latency_us.max(l);
+            }
+        }
         for w in in_window.windows(2) {
             if w[0]["command_age"] != 0 {
                 late_in_windows += 1;
@@ -187,9 +193,27 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
         checked > 80 * 20,
         "only {checked} frame pairs inside swap windows"
     );
+    let mut durations: Vec<f64> = stages
+        .iter()
+        .flat_map(|s| events(&summary, s, "swapped"))
+        .filter_map(|e| {
+            let w = e["what"].as_str()?;
+            w.split("total ").nth(1)?.split(' ').next()?.parse().ok()
+        })
+        .collect();
+    durations.sort_by(f64::total_cmp);
     eprintln!(
-        "swap windows: {checked} frames, {late_in_windows} late; whole run: {} late, {} stale of {} frames",
-        summary["command_late"], summary["command_stale"], summary["cycles"]
+        "swap windows: {checked} frames, {late_in_windows} late, max sensor→command latency {max_latency_us:.0} µs; \
+         swap duration p50 {:.3} s, max {:.3} s; whole run: {} late, {} stale of {} frames",
+        durations[durations.len() / 2],
+        durations[durations.len() - 1],
+        summary["command_late"],
+        summary["command_stale"],
+        summary["cycles"]
+    );
+    assert!(
+        max_latency_us > 0.0,
+        "the trace carries no command latencies"
     );
     // Age 0 at every frame: the robots applied the command answering that
     // very frame, so the command seq has no gap and no deadline was missed.

@@ -197,7 +197,12 @@ fn run(args: Args) -> Result<()> {
                     continue;
                 }
                 let now = monotonic_ns();
-                rec.e2e.record_ns(now.saturating_sub(c.header.t_origin_ns));
+                let latency = now.saturating_sub(c.header.t_origin_ns);
+                if c.header.seq == k {
+                    rec.command_latency(latency);
+                } else {
+                    rec.e2e.record_ns(latency);
+                }
                 newest_cmd = Some(c);
                 seen_first_command = true;
             }
