@@ -559,7 +559,11 @@ pub struct Band {
     bw: usize,
     data: Vec<f64>,
     inv_diag: Vec<f64>,
-    work: Vec<f64>,
+    /// `L` by rows: `L[i, i − t]` at `i * (bw + 1) + t` (zero where
+    /// i − t < 0), for the back substitution.
+    rows: Vec<f64>,
+    /// Pending updates of the substitutions (bw + 1).
+    acc: Vec<f64>,
 }
 
 impl Band {
@@ -569,7 +573,8 @@ impl Band {
             bw,
             data: vec![0.0; (n + bw) * (bw + 1)],
             inv_diag: vec![0.0; n],
-            work: vec![0.0; n + bw],
+            rows: vec![0.0; (n + bw) * (bw + 1)],
+            acc: vec![0.0; bw + 1],
         };
         b.clear();
         b
@@ -607,28 +612,32 @@ impl Band {
     /// below `REG_EPS` is replaced by `REG_DELTA`.
     pub fn factor(&mut self) -> Result<(), QpError> {
         match self.bw {
-            5 => band_factor::<6>(&mut self.data, &mut self.inv_diag, self.n),
-            9 => band_factor::<10>(&mut self.data, &mut self.inv_diag, self.n),
-            13 => band_factor::<14>(&mut self.data, &mut self.inv_diag, self.n),
-            17 => band_factor::<18>(&mut self.data, &mut self.inv_diag, self.n),
-            _ => band_factor_dyn(&mut self.data, &mut self.inv_diag, self.n, self.bw),
+            5 => band_factor::<6>(&mut self.data, &mut self.rows, &mut self.inv_diag, self.n),
+            9 => band_factor::<10>(&mut self.data, &mut self.rows, &mut self.inv_diag, self.n),
+            13 => band_factor::<14>(&mut self.data, &mut self.rows, &mut self.inv_diag, self.n),
+            17 => band_factor::<18>(&mut self.data, &mut self.rows, &mut self.inv_diag, self.n),
+            _ => band_factor_dyn(
+                &mut self.data,
+                &mut self.rows,
+                &mut self.inv_diag,
+                self.n,
+                self.bw,
+            ),
         }
     }
 
     /// Solves `L Lᵀ x = b` in place (`b` has n entries).
     pub fn solve(&mut self, b: &mut [f64]) {
         let n = self.n;
-        self.work[..n].copy_from_slice(&b[..n]);
-        self.work[n..].iter_mut().for_each(|v| *v = 0.0);
-        let (d, inv, w) = (&self.data, &self.inv_diag, &mut self.work);
+        let b = &mut b[..n];
+        let (d, r, inv) = (&self.data, &self.rows, &self.inv_diag);
         match self.bw {
-            5 => band_solve::<6>(d, inv, w, n),
-            9 => band_solve::<10>(d, inv, w, n),
-            13 => band_solve::<14>(d, inv, w, n),
-            17 => band_solve::<18>(d, inv, w, n),
-            _ => band_solve_dyn(d, inv, w, n, self.bw),
+            5 => band_solve::<6>(d, r, inv, b),
+            9 => band_solve::<10>(d, r, inv, b),
+            13 => band_solve::<14>(d, r, inv, b),
+            17 => band_solve::<18>(d, r, inv, b),
+            _ => band_solve_dyn(d, r, inv, b, &mut self.acc),
         }
-        b[..n].copy_from_slice(&self.work[..n]);
     }
 }
 
@@ -640,7 +649,12 @@ fn pivot(d: f64) -> Result<f64, QpError> {
     Ok(if d <= REG_EPS { REG_DELTA } else { d }.sqrt())
 }
 
-fn band_factor<const LD: usize>(a: &mut [f64], inv: &mut [f64], n: usize) -> Result<(), QpError> {
+fn band_factor<const LD: usize>(
+    a: &mut [f64],
+    rows: &mut [f64],
+    inv: &mut [f64],
+    n: usize,
+) -> Result<(), QpError> {
     let bw = LD - 1;
     // Column j's subdiagonal, zero-padded: each trailing column then takes a
     // full-length (LD) update, which vectorises; the extra entries are
@@ -657,6 +671,9 @@ fn band_factor<const LD: usize>(a: &mut [f64], inv: &mut [f64], n: usize) -> Res
             *v *= r;
         }
         l[..LD - 1].copy_from_slice(&col[1..]);
+        for t in 1..LD {
+            rows[(j + t) * LD + t] = col[t];
+        }
         let tail = &mut tail[..bw * LD];
         for kk in 1..LD {
             let lk = l[kk - 1];
@@ -675,7 +692,13 @@ fn band_factor<const LD: usize>(a: &mut [f64], inv: &mut [f64], n: usize) -> Res
 /// Largest column stride of the unrolled band kernels.
 const MAX_UNROLLED_LD: usize = 18;
 
-fn band_factor_dyn(a: &mut [f64], inv: &mut [f64], n: usize, bw: usize) -> Result<(), QpError> {
+fn band_factor_dyn(
+    a: &mut [f64],
+    rows: &mut [f64],
+    inv: &mut [f64],
+    n: usize,
+    bw: usize,
+) -> Result<(), QpError> {
     let ld = bw + 1;
     for j in 0..n {
         let (head, tail) = a[j * ld..].split_at_mut(ld);
@@ -684,6 +707,9 @@ fn band_factor_dyn(a: &mut [f64], inv: &mut [f64], n: usize, bw: usize) -> Resul
         let r = 1.0 / l;
         inv[j] = r;
         head[1..].iter_mut().for_each(|v| *v *= r);
+        for t in 1..=bw {
+            rows[(j + t) * ld + t] = head[t];
+        }
         for kk in 1..=bw {
             let lk = head[kk];
             if lk == 0.0 {
@@ -698,56 +724,47 @@ fn band_factor_dyn(a: &mut [f64], inv: &mut [f64], n: usize, bw: usize) -> Resul
     Ok(())
 }
 
-fn band_solve<const LD: usize>(a: &[f64], inv: &[f64], b: &mut [f64], n: usize) {
-    let bw = LD - 1;
-    for j in 0..n {
-        let col: &[f64; LD] = a[j * LD..(j + 1) * LD].try_into().expect("band column");
-        let x = b[j] * inv[j];
-        b[j] = x;
-        let rest = &mut b[j + 1..j + 1 + bw];
-        for (t, v) in rest.iter_mut().enumerate() {
-            *v -= col[t + 1] * x;
+/// Forward and back substitution with the pending updates of the next
+/// `bw` unknowns held in a sliding window (registers, for a fixed `LD`):
+/// each unknown then waits only on its own window entry.
+fn band_solve<const LD: usize>(cols: &[f64], rows: &[f64], inv: &[f64], b: &mut [f64]) {
+    let mut acc = [0.0f64; LD];
+    for (j, bj) in b.iter_mut().enumerate() {
+        let col: &[f64; LD] = cols[j * LD..(j + 1) * LD].try_into().expect("band column");
+        let x = (*bj - acc[0]) * inv[j];
+        *bj = x;
+        for t in 0..LD - 1 {
+            acc[t] = acc[t + 1] + col[t + 1] * x;
         }
+        acc[LD - 1] = 0.0;
     }
-    // Lᵀ x = z by rows of L (stride LD − 1 in the band): each x_j updates
-    // the entries above it at once, instead of a dot product per x_j whose
-    // additions form one dependency chain.
-    for j in (0..n).rev() {
-        let x = b[j] * inv[j];
-        b[j] = x;
-        if j >= bw {
-            let base = (j - bw) * LD;
-            let row = &a[base..base + bw * LD];
-            let above = &mut b[j - bw..j];
-            for t in 0..bw {
-                above[t] -= row[t * LD + (bw - t)] * x;
-            }
-        } else {
-            for t in 1..=j {
-                b[j - t] -= a[(j - t) * LD + t] * x;
-            }
+    let mut acc = [0.0f64; LD];
+    for (j, bj) in b.iter_mut().enumerate().rev() {
+        let row: &[f64; LD] = rows[j * LD..(j + 1) * LD].try_into().expect("band row");
+        let x = (*bj - acc[0]) * inv[j];
+        *bj = x;
+        for t in 0..LD - 1 {
+            acc[t] = acc[t + 1] + row[t + 1] * x;
         }
+        acc[LD - 1] = 0.0;
     }
 }
 
-fn band_solve_dyn(a: &[f64], inv: &[f64], b: &mut [f64], n: usize, bw: usize) {
-    let ld = bw + 1;
-    for j in 0..n {
-        let col = &a[j * ld + 1..(j + 1) * ld];
-        let x = b[j] * inv[j];
-        b[j] = x;
-        for (v, &l) in b[j + 1..j + 1 + bw].iter_mut().zip(col) {
-            *v -= l * x;
+fn band_solve_dyn(cols: &[f64], rows: &[f64], inv: &[f64], b: &mut [f64], acc: &mut [f64]) {
+    let ld = acc.len();
+    for (m, l) in [(cols, false), (rows, true)] {
+        acc.iter_mut().for_each(|v| *v = 0.0);
+        let n = b.len();
+        for step in 0..n {
+            let j = if l { n - 1 - step } else { step };
+            let x = (b[j] - acc[0]) * inv[j];
+            b[j] = x;
+            let v = &m[j * ld..(j + 1) * ld];
+            for t in 0..ld - 1 {
+                acc[t] = acc[t + 1] + v[t + 1] * x;
+            }
+            acc[ld - 1] = 0.0;
         }
-    }
-    for j in (0..n).rev() {
-        let col = &a[j * ld + 1..(j + 1) * ld];
-        let s: f64 = b[j + 1..j + 1 + bw]
-            .iter()
-            .zip(col)
-            .map(|(v, l)| v * l)
-            .sum();
-        b[j] = (b[j] - s) * inv[j];
     }
 }
 
