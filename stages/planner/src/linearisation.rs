@@ -442,6 +442,35 @@ impl Linearisation {
         self.rows.len()
     }
 
+    /// Slots of the position rows (obstacle parts per step, then the
+    /// human row per step): a row's identity across solves.
+    pub fn row_slots(prob: &Problem) -> usize {
+        (PARTS * prob.obstacles.len() + 1) * prob.horizon
+    }
+
+    /// The slot of row `id` moved to step `k` (see
+    /// [`Linearisation::row_slots`]).
+    pub fn row_slot(prob: &Problem, id: &RowId, k: usize) -> usize {
+        let h = prob.horizon;
+        if id.o == HUMAN {
+            PARTS * prob.obstacles.len() * h + k
+        } else {
+            (id.o * h + k) * PARTS + id.part as usize
+        }
+    }
+
+    /// Index in `c_u` (speed facets, then acceleration facets) of facet row
+    /// `row` moved to step `k`: its identity across solves.
+    pub fn facet_index(prob: &Problem, sides: usize, row: &URow, k: usize) -> usize {
+        let n = prob.n_robots;
+        let base = (k * n + row.i as usize) * sides + row.f as usize;
+        base + if row.accel {
+            sides * n * prob.horizon
+        } else {
+            0
+        }
+    }
+
     /// Facet normal `f` of polygon `p` (speed blocks first, then accel).
     #[inline]
     fn normal(&self, polygon: &Polygon, p: usize, f: usize) -> Vec2 {

@@ -57,6 +57,15 @@ pub struct Sqp {
     pos_trial: Vec<Vec2>,
     scratch: Vec<f64>,
     scratch2: Vec<f64>,
+    /// The last solve's final multipliers by row identity
+    /// (`Linearisation::facet_index`, `Linearisation::row_slot`; NaN for
+    /// rows it did not have), to start the next solve's first QP.
+    warm_u: Vec<f64>,
+    warm_p: Vec<f64>,
+    /// Whether the last solve converged (its multipliers are worth
+    /// starting from), and its plan.
+    warm_valid: bool,
+    warm_plan: Vec<f64>,
 }
 
 impl Sqp {
@@ -78,6 +87,10 @@ impl Sqp {
             pos_trial: vec![Vec2::zeros(); n_robots * horizon],
             scratch: vec![0.0; n],
             scratch2: vec![0.0; n],
+            warm_u: Vec::with_capacity(2 * sides * n_robots * horizon),
+            warm_p: Vec::with_capacity((PARTS * obstacle_capacity + 1) * horizon),
+            warm_valid: false,
+            warm_plan: vec![0.0; n],
         }
     }
 
@@ -145,6 +158,19 @@ impl Sqp {
         let mut st = SolveStatus::default();
         self.qp.max_iterations = s.qp_max_iterations;
         self.qp.tolerance = s.qp_tol;
+        // The first QP starts from the last solve's multipliers when this
+        // solve continues it. A start holding one velocity per robot over
+        // the horizon is a cold start (the planner's without a previous
+        // plan, an instance's re-solve): it starts cold, so that a cold
+        // solve does not depend on what was solved before.
+        let q = 2 * prob.n_robots;
+        let held = self.u.chunks_exact(q).all(|step| step == &self.u[..q]);
+        let warm_multipliers = self.warm_valid && !held;
+        let shift = if warm_multipliers {
+            self.plan_shift(q)
+        } else {
+            0
+        };
         self.lin.begin(prob, s.activation, &self.u);
         self.lambda.clear();
         self.lambda_u.clear();
@@ -170,6 +196,9 @@ impl Sqp {
             // rows start at zero).
             self.lambda_u.resize(self.lin.urows.len(), 0.0);
             self.lambda_p.resize(self.lin.n_rows(), 0.0);
+            if it == 0 && warm_multipliers {
+                self.warm_first_multipliers(prob, shift);
+            }
             self.lambda.clear();
             self.lambda.extend_from_slice(&self.lambda_u);
             self.lambda.extend_from_slice(&self.lambda_p);
@@ -270,7 +299,80 @@ impl Sqp {
         if st.failure.is_some() {
             st.converged = false;
         }
+        self.keep_multipliers(prob, st.converged);
         st
+    }
+
+    /// Stores the final multipliers by row identity, and the plan, for the
+    /// next solve.
+    fn keep_multipliers(&mut self, prob: &Problem, converged: bool) {
+        self.warm_valid = converged;
+        if !converged {
+            return;
+        }
+        self.warm_plan.copy_from_slice(&self.u);
+        let sides = self.polygon.normals.len();
+        self.warm_u.clear();
+        self.warm_u.resize(self.lin.c_u.len(), f64::NAN);
+        for (row, &l) in self.lin.urows.iter().zip(&self.lambda_u) {
+            self.warm_u[Linearisation::facet_index(prob, sides, row, row.k as usize)] = l;
+        }
+        self.warm_p.clear();
+        self.warm_p.resize(Linearisation::row_slots(prob), f64::NAN);
+        for (id, &l) in self.lin.rows.iter().zip(&self.lambda_p) {
+            self.warm_p[Linearisation::row_slot(prob, id, id.k)] = l;
+        }
+    }
+
+    /// Whole model steps the warm start in `u` is the last plan moved by
+    /// (0, 1 or 2; the planner shifts it by the elapsed time): the one that
+    /// matches the last plan best.
+    fn plan_shift(&self, q: usize) -> usize {
+        let h = self.u.len() / q;
+        (0..3.min(h))
+            .map(|s| {
+                let len = (h - s) * q;
+                let d: f64 = self.u[..len]
+                    .iter()
+                    .zip(&self.warm_plan[s * q..])
+                    .map(|(a, b)| (a - b) * (a - b))
+                    .sum();
+                (s, d / len as f64)
+            })
+            .fold(
+                (0, f64::INFINITY),
+                |best, x| if x.1 < best.1 { x } else { best },
+            )
+            .0
+    }
+
+    /// The first QP's multipliers from the last solve's: the same row
+    /// identity, at the step the warm start moved it to; rows it did not
+    /// have start cold (1).
+    fn warm_first_multipliers(&mut self, prob: &Problem, shift: usize) {
+        let sides = self.polygon.normals.len();
+        let h = prob.horizon;
+        for (row, l) in self.lin.urows.iter().zip(self.lambda_u.iter_mut()) {
+            let k = row.k as usize + shift;
+            let w = if k < h {
+                self.warm_u[Linearisation::facet_index(prob, sides, row, k)]
+            } else {
+                f64::NAN
+            };
+            *l = if w.is_nan() { 1.0 } else { w };
+        }
+        for (id, l) in self.lin.rows.iter().zip(self.lambda_p.iter_mut()) {
+            let k = id.k + shift;
+            let w = if k < h {
+                self.warm_p
+                    .get(Linearisation::row_slot(prob, id, k))
+                    .copied()
+                    .unwrap_or(f64::NAN)
+            } else {
+                f64::NAN
+            };
+            *l = if w.is_nan() { 1.0 } else { w };
+        }
     }
 
     fn store_multipliers(

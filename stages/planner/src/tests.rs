@@ -91,6 +91,11 @@ impl Scene {
     /// Plans and applies the first command for one model step.
     fn step(&mut self, planner: &mut Planner) -> PlanOutput {
         self.forecast();
+        self.step_planned(planner)
+    }
+
+    /// As [`Scene::step`] with the current forecast.
+    fn step_planned(&mut self, planner: &mut Planner) -> PlanOutput {
         let out = planner.plan(&self.input()).expect("valid input").clone();
         for i in 0..self.positions.len() {
             self.positions[i] += out.u0[i] * 0.1;
@@ -547,13 +552,73 @@ fn warm_start_hands_over_to_a_replacement_planner() {
     scene.forecast();
     let oa = a.plan(&scene.input()).unwrap().clone();
     let ob = b.plan(&scene.input()).unwrap().clone();
-    assert_eq!(oa.u, ob.u);
+    // The replacement has the plan but not the interior point's warm
+    // multipliers (solver state, not handed over), so its first QP starts
+    // cold: the same plan to the solver's accuracy, not bit for bit.
+    let diff =
+        oa.u.iter()
+            .zip(&ob.u)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0f64, f64::max);
+    assert!(diff < 1e-6, "commands differ by {diff:e} m/s");
+    assert!(oa.status.converged && ob.status.converged);
     assert_eq!(oa.status.sqp_iterations, ob.status.sqp_iterations);
     let bad = WarmStart {
         horizon: 10,
         ..ws.clone()
     };
     assert!(b.import_warm_start(&bad).is_err());
+}
+
+#[test]
+fn the_last_solves_multipliers_start_the_next_qp_and_cold_solves_ignore_them() {
+    // Planner `a` runs the closed loop past a disc and keeps its
+    // multipliers between cycles; every cycle a fresh planner `b` gets a's
+    // warm start (the plan only), so it solves the same problem with its
+    // first QP started cold.
+    let cfg = Config::default();
+    let mut a = Planner::new(cfg.clone(), 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(40.0, 0.0), Vec2::zeros(), 3);
+    scene.m = 16;
+    scene.mode = Mode::Track {
+        path: vec![Vec2::new(0.0, 0.0), Vec2::new(14.0, 0.0)],
+    };
+    scene.obstacles.push(Obstacle::Disc {
+        center: Vec2::new(3.0, 0.8),
+        radius: 0.4,
+        velocity: Vec2::zeros(),
+    });
+    let (mut qp_a, mut qp_b, mut worst, mut worst_cost) = (0u32, 0u32, 0.0f64, 0.0f64);
+    for _ in 0..60 {
+        scene.forecast();
+        let mut b = Planner::new(cfg.clone(), 2, H).unwrap();
+        if let Some(ws) = a.export_warm_start() {
+            b.import_warm_start(&ws).unwrap();
+        }
+        let ob = b.plan(&scene.input()).unwrap().clone();
+        let oa = scene.step_planned(&mut a);
+        assert!(oa.status.converged && ob.status.converged);
+        qp_a += oa.status.qp_iterations;
+        qp_b += ob.status.qp_iterations;
+        for (u, v) in oa.u.iter().zip(&ob.u) {
+            worst = worst.max((u - v).norm());
+        }
+        let (ca, cb) = (oa.status.cost.total, ob.status.cost.total);
+        worst_cost = worst_cost.max((ca - cb).abs() / ca.abs().max(1.0));
+    }
+    eprintln!(
+        "QP iterations: warm multipliers {qp_a}, cold {qp_b}; plans differ by {worst:e} m/s, \
+         cost by {worst_cost:e} (relative)"
+    );
+    // Both stop within the SQP's tolerances of the same optimum.
+    assert!(worst < 1e-3, "plans differ by {worst:e} m/s");
+    assert!(worst_cost < 1e-6, "costs differ by {worst_cost:e}");
+    assert!(qp_a * 10 < qp_b * 9, "warm {qp_a} vs cold {qp_b}");
+    // A cold solve (an instance's re-solve) does not depend on history.
+    let inst = a.export_instance(&scene.tube, scene.m);
+    let after_loop = a.solve_instance(&inst, QpBackend::Dense).unwrap();
+    let fresh = solve_instance(&cfg, &inst, QpBackend::Dense).unwrap();
+    assert_eq!(after_loop.solution.u, fresh.solution.u);
 }
 
 #[test]
