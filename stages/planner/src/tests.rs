@@ -251,6 +251,10 @@ fn sqp_optimum_matches_the_clarabel_subproblem_sqp() {
         assert!(dense.status.active_rows > 0, "obstacles must be in play");
         let (a, b) = (dense.status.cost.total, clar.status.cost.total);
         let rel = (a - b).abs() / a.abs().max(1e-12);
+        eprintln!(
+            "seed {seed}: relative cost difference {rel:e}, SQP it {} / {}",
+            dense.status.sqp_iterations, clar.status.sqp_iterations
+        );
         assert!(
             rel < 1e-6,
             "seed {seed}: dense {a} vs clarabel {b} (rel {rel:e})"
