@@ -212,18 +212,12 @@ impl DenseQp {
         self.residuals(qp);
         let mut fresh = true;
         loop {
-            let mut gap = 0.0;
-            for r in 0..m {
-                gap += self.s[r] * self.z[r];
-            }
+            let gap = dot(&self.s, &self.z);
             let mu = if m > 0 { gap / m as f64 } else { 0.0 };
             let rp_inf = inf_norm(&self.rp);
             let rd_inf = inf_norm(&self.rd);
-            if !(rd_inf.is_finite()
-                && rp_inf.is_finite()
-                && mu.is_finite()
-                && inf_norm(&self.x).is_finite())
-            {
+            let x_inf = inf_norm(&self.x);
+            if !(rd_inf.is_finite() && rp_inf.is_finite() && mu.is_finite() && x_inf.is_finite()) {
                 return Err((QpError::NotFinite, it));
             }
             // Full accuracy, or reduced accuracy once complementarity has
@@ -244,8 +238,7 @@ impl DenseQp {
             if it as usize >= self.max_iterations {
                 return Err((QpError::MaxIterations, it));
             }
-            let z_inf = self.z.iter().fold(0.0f64, |a, &v| a.max(v));
-            let x_inf = self.x.iter().fold(0.0f64, |a, &v| a.max(v.abs()));
+            let z_inf = max_abs(&self.z);
             if z_inf > 1e12 || x_inf > 1e6 {
                 return Err((QpError::Diverged, it));
             }
@@ -262,11 +255,7 @@ impl DenseQp {
             }
             self.direction(qp);
             let alpha_aff = self.max_step();
-            let mut gap_aff = 0.0;
-            for r in 0..m {
-                gap_aff +=
-                    (self.s[r] + alpha_aff * self.ds[r]) * (self.z[r] + alpha_aff * self.dz[r]);
-            }
+            let gap_aff = affine_gap(&self.s, &self.ds, &self.z, &self.dz, alpha_aff);
             let mu_aff = if m > 0 { gap_aff / m as f64 } else { 0.0 };
             let sigma = if mu > 0.0 {
                 (mu_aff / mu).clamp(0.0, 1.0).powi(3)
@@ -507,14 +496,7 @@ impl DenseQp {
 
     /// Largest α ≤ 1 keeping s + α ds ≥ 0 and z + α dz ≥ 0.
     fn max_step(&self) -> f64 {
-        // Branch-free so it vectorises: α ≤ −s/ds wherever ds < 0.
-        let ratio = |v: &[f64], dv: &[f64]| {
-            v.iter()
-                .zip(dv)
-                .map(|(&x, &d)| if d < 0.0 { -x / d } else { f64::INFINITY })
-                .fold(1.0f64, f64::min)
-        };
-        ratio(&self.s, &self.ds).min(ratio(&self.z, &self.dz))
+        step_to_boundary(&self.s, &self.ds).min(step_to_boundary(&self.z, &self.dz))
     }
 }
 
@@ -768,16 +750,94 @@ fn band_solve_dyn(cols: &[f64], rows: &[f64], inv: &[f64], b: &mut [f64], acc: &
     }
 }
 
+// The reductions below run four lanes: a single accumulator chains every
+// element's add or max on the one before (latency-bound, and `f64::max`
+// folds do not vectorise); with four the loop vectorises.
+
 /// Max |v|, NaN if any entry is NaN (`f64::max` would hide it).
 pub fn inf_norm(v: &[f64]) -> f64 {
-    let mut m = 0.0f64;
-    for &x in v {
-        if x.is_nan() {
-            return f64::NAN;
+    // x · 0 is NaN exactly for NaN and ±∞ entries.
+    let mut poison = [0.0f64; 4];
+    let chunks = v.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..4 {
+            poison[l] += c[l] * 0.0;
         }
-        m = m.max(x.abs());
     }
-    m
+    let tail: f64 = rest.iter().map(|x| x * 0.0).sum();
+    let m = max_abs(v);
+    if (poison.iter().sum::<f64>() + tail).is_nan() && v.iter().any(|x| x.is_nan()) {
+        f64::NAN
+    } else {
+        m
+    }
+}
+
+/// Max |v| (NaN entries ignored).
+fn max_abs(v: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let chunks = v.chunks_exact(4);
+    let rest = chunks.remainder();
+    for c in chunks {
+        for l in 0..4 {
+            acc[l] = acc[l].max(c[l].abs());
+        }
+    }
+    let m = rest.iter().fold(0.0f64, |a, x| a.max(x.abs()));
+    acc[0].max(acc[1]).max(acc[2].max(acc[3])).max(m)
+}
+
+/// aᵀb.
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for l in 0..4 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// (s + α ds)ᵀ(z + α dz).
+fn affine_gap(s: &[f64], ds: &[f64], z: &[f64], dz: &[f64], alpha: f64) -> f64 {
+    let mut acc = [0.0f64; 4];
+    let n4 = s.len() / 4 * 4;
+    for r in (0..n4).step_by(4) {
+        for l in 0..4 {
+            let i = r + l;
+            acc[l] += (s[i] + alpha * ds[i]) * (z[i] + alpha * dz[i]);
+        }
+    }
+    let tail: f64 = (n4..s.len())
+        .map(|i| (s[i] + alpha * ds[i]) * (z[i] + alpha * dz[i]))
+        .sum();
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
+/// Largest α ≤ 1 keeping v + α dv ≥ 0: min of −v/dv over dv < 0.
+fn step_to_boundary(v: &[f64], dv: &[f64]) -> f64 {
+    let ratio = |x: f64, d: f64| if d < 0.0 { -x / d } else { f64::INFINITY };
+    let mut acc = [1.0f64; 4];
+    let (cv, cd) = (v.chunks_exact(4), dv.chunks_exact(4));
+    let tail = cv
+        .remainder()
+        .iter()
+        .zip(cd.remainder())
+        .fold(1.0f64, |a, (&x, &d)| a.min(ratio(x, d)));
+    for (x, d) in cv.zip(cd) {
+        for l in 0..4 {
+            acc[l] = acc[l].min(ratio(x[l], d[l]));
+        }
+    }
+    acc[0].min(acc[1]).min(acc[2].min(acc[3])).min(tail)
 }
 
 #[inline]
