@@ -320,8 +320,11 @@ pub struct Linearisation {
     pub grad: Vec<f64>,
     /// Per step: com-space Hessian block `[xx, xy, yy]` (tracking + clipped risk).
     pub com_blocks: Vec<[f64; 3]>,
-    /// Condensed Gauss–Newton Hessian, n × n column-major (symmetric).
+    /// Condensed Gauss–Newton Hessian, n × n column-major (symmetric);
+    /// built only with `dense_hessian` (the SQP's banded QP reads the parts,
+    /// `formation` and `blocks`, instead).
     pub hessian: Vec<f64>,
+    pub dense_hessian: bool,
     /// Every facet's value `c ≤ 0`: speed facets, then acceleration facets.
     pub c_u: Vec<f64>,
     /// Facet rows in the QP, in insertion order, and their values.
@@ -371,6 +374,7 @@ impl Linearisation {
             grad: vec![0.0; n],
             com_blocks: vec![[0.0; 3]; horizon],
             hessian: vec![0.0; n * n],
+            dense_hessian: true,
             c_u: vec![0.0; 2 * sides * n_robots * horizon],
             urows: Vec::with_capacity(2 * sides * n_robots * horizon),
             urow_c: Vec::with_capacity(2 * sides * n_robots * horizon),
@@ -699,9 +703,9 @@ impl Linearisation {
             }
         }
 
-        // Condensed Hessian: constant part plus com blocks spread to every
-        // robot pair with weight 1/N² (p_com is the mean position).
-        self.hessian.copy_from_slice(h_const);
+        // Position blocks: com blocks spread to every robot pair with weight
+        // 1/N² (p_com is the mean position), plus the rows' curvature; the
+        // condensed Hessian is the constant part plus their suffix sums.
         let q = 2 * n;
         let s = inv_n * inv_n;
         for k in 0..h {
@@ -718,14 +722,17 @@ impl Linearisation {
         }
         formation_block_into(n, w.w_f, &mut self.formation);
         self.add_constraint_curvature(prob, lambda_rows);
-        scatter_suffix(
-            &mut self.hessian,
-            &self.blocks,
-            &mut self.suffix,
-            n,
-            h,
-            prob.dt,
-        );
+        if self.dense_hessian {
+            self.hessian.copy_from_slice(h_const);
+            scatter_suffix(
+                &mut self.hessian,
+                &self.blocks,
+                &mut self.suffix,
+                n,
+                h,
+                prob.dt,
+            );
+        }
 
         self.constraint_values_u(prob, u, polygon);
         self.update_urows(prob, polygon, facet_activation);
@@ -1416,7 +1423,7 @@ mod tests {
         // The banded QP reads the parts, the dense QP and Clarabel's
         // residuals the condensed matrix: both must be the same H, also with
         // the obstacle rows' curvature and more than two robots.
-        use crate::qp::{hess_mul, HessianParts, QpData};
+        use crate::qp::{hess_mul, Hessian, HessianParts, QpData};
         let mut rng = ChaCha8Rng::seed_from_u64(13);
         for n in [2, 3] {
             let h = 6;
@@ -1444,8 +1451,7 @@ mod tests {
                 horizon: h,
                 dt: prob.dt,
                 polygon: &poly,
-                hessian: &lin.hessian,
-                parts: Some(HessianParts {
+                hessian: Hessian::Parts(HessianParts {
                     w_u: prob.weights.w_u,
                     w_rate: prob.weights.w_rate,
                     formation: &lin.formation,

@@ -20,7 +20,7 @@
 //! `2q + 1` for q = 2N (the tridiagonal part couples a robot only with
 //! itself). K_y is assembled from the parts, never by differencing K, and
 //! factored by a banded Cholesky in a preallocated band: about n (2q+2)²/2
-//! flops instead of n³/3. Without [`HessianParts`] (a dense H of unknown
+//! flops instead of n³/3. With [`Hessian::Dense`] (a dense H of unknown
 //! structure) K is formed densely and factored with faer's in-place
 //! Cholesky (`Par::Seq`). Nothing allocates per solve once the row capacity
 //! is reached.
@@ -44,16 +44,22 @@ pub struct HessianParts<'a> {
     pub blocks: &'a [f64],
 }
 
+/// The QP's Hessian, and with it the Newton solve.
+#[derive(Clone, Copy)]
+pub enum Hessian<'a> {
+    /// n × n column-major of unknown structure: dense K, faer's Cholesky.
+    Dense(&'a [f64]),
+    /// The planner's parts: banded K_y.
+    Parts(HessianParts<'a>),
+}
+
 /// One QP subproblem, borrowed from the linearisation.
 pub struct QpData<'a> {
     pub n_robots: usize,
     pub horizon: usize,
     pub dt: f64,
     pub polygon: &'a Polygon,
-    /// n × n column-major.
-    pub hessian: &'a [f64],
-    /// What `hessian` is made of; `Some` selects the banded solve.
-    pub parts: Option<HessianParts<'a>>,
+    pub hessian: Hessian<'a>,
     pub gradient: &'a [f64],
     /// Speed and acceleration facet rows and their values `c ≤ 0`.
     pub urows: &'a [URow],
@@ -303,14 +309,14 @@ impl DenseQp {
     /// parts are known, else dense.
     fn factor(&mut self, qp: &QpData<'_>) -> Result<(), QpError> {
         self.scale_rows(qp);
-        match qp.parts {
-            Some(parts) => {
+        match qp.hessian {
+            Hessian::Parts(parts) => {
                 self.banded = true;
                 self.factor_banded(qp, &parts)
             }
-            None => {
+            Hessian::Dense(h) => {
                 self.banded = false;
-                self.factor_dense(qp)
+                self.factor_dense(qp, h)
             }
         }
     }
@@ -357,11 +363,14 @@ impl DenseQp {
     }
 
     /// Dense K, faer's Cholesky in place.
-    fn factor_dense(&mut self, qp: &QpData<'_>) -> Result<(), QpError> {
+    fn factor_dense(&mut self, qp: &QpData<'_>, hessian: &[f64]) -> Result<(), QpError> {
         let n = self.n;
         let nr = self.n_robots;
         let h = self.horizon;
-        self.kkt.copy_from_slice(qp.hessian);
+        if hessian.len() != n * n {
+            return Err(QpError::Factorisation);
+        }
+        self.kkt.copy_from_slice(hessian);
         for blk in 0..nr * h {
             let j = 2 * blk;
             add_block(&mut self.kkt, n, j, j, self.diag[blk], 1.0);
@@ -862,12 +871,14 @@ pub fn sym_mul(h: &[f64], x: &[f64], out: &mut [f64], n: usize) {
     }
 }
 
-/// out = H x, from the Hessian's parts when known (O(n q)), else the
-/// dense product. `pos` and `acc` are n scratch.
+/// out = H x, from the Hessian's parts (O(n q)) or the dense product. `pos` and `acc` are n scratch.
 pub fn hess_mul(qp: &QpData<'_>, x: &[f64], out: &mut [f64], pos: &mut [f64], acc: &mut [f64]) {
-    let Some(parts) = qp.parts else {
-        sym_mul(qp.hessian, x, out, x.len());
-        return;
+    let parts = match qp.hessian {
+        Hessian::Parts(p) => p,
+        Hessian::Dense(h) => {
+            sym_mul(h, x, out, x.len());
+            return;
+        }
     };
     let h = qp.horizon;
     let q = 2 * qp.n_robots;
@@ -1094,8 +1105,7 @@ mod tests {
             horizon: h,
             dt: 0.1,
             polygon: poly,
-            hessian: &o.hessian,
-            parts: None,
+            hessian: Hessian::Dense(&o.hessian),
             gradient: &o.gradient,
             urows: &o.urows,
             urow_c: &o.urow_c,
@@ -1235,7 +1245,7 @@ mod tests {
     ) -> QpData<'a> {
         let mut d = data(&st.o, nr, h, poly);
         if banded {
-            d.parts = Some(HessianParts {
+            d.hessian = Hessian::Parts(HessianParts {
                 w_u: st.w_u,
                 w_rate: st.w_rate,
                 formation: &st.formation,

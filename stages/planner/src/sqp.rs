@@ -4,9 +4,9 @@
 
 use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
-use crate::linearisation::{constant_hessian, Linearisation, Polygon, PARTS};
-use crate::problem::{integrate, CostWeights, Problem, Tube};
-use crate::qp::{at_mul, inf_norm, sym_mul, DenseQp, HessianParts, QpData};
+use crate::linearisation::{Linearisation, Polygon, PARTS};
+use crate::problem::{integrate, Problem, Tube};
+use crate::qp::{at_mul, hess_mul, inf_norm, DenseQp, Hessian, HessianParts, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::Vec2;
@@ -44,8 +44,6 @@ pub struct Sqp {
     pub lin: Linearisation,
     qp: DenseQp,
     polygon: Polygon,
-    h_const: Vec<f64>,
-    h_key: Option<(CostWeights, f64)>,
     /// Iterate; the caller writes the warm start here, the solve leaves the
     /// solution here.
     pub u: Vec<f64>,
@@ -57,6 +55,7 @@ pub struct Sqp {
     pos_trial: Vec<Vec2>,
     scratch: Vec<f64>,
     scratch2: Vec<f64>,
+    scratch3: Vec<f64>,
     /// The last solve's final multipliers by row identity
     /// (`Linearisation::facet_index`, `Linearisation::row_slot`; NaN for
     /// rows it did not have), to start the next solve's first QP.
@@ -71,13 +70,15 @@ pub struct Sqp {
 impl Sqp {
     pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
         let n = 2 * n_robots * horizon;
+        // The banded QP and the Clarabel subproblem read the Hessian's
+        // parts; the condensed matrix is not needed.
+        let mut lin = Linearisation::new(n_robots, horizon, obstacle_capacity, sides);
+        lin.dense_hessian = false;
         let m_cap = 2 * sides * n_robots * horizon + (PARTS * obstacle_capacity + 1) * horizon;
         Self {
-            lin: Linearisation::new(n_robots, horizon, obstacle_capacity, sides),
+            lin,
             qp: DenseQp::new(n_robots, horizon, m_cap),
             polygon: Polygon::new(sides),
-            h_const: vec![0.0; n * n],
-            h_key: None,
             u: vec![0.0; n],
             trial: vec![0.0; n],
             delta: vec![0.0; n],
@@ -87,6 +88,7 @@ impl Sqp {
             pos_trial: vec![Vec2::zeros(); n_robots * horizon],
             scratch: vec![0.0; n],
             scratch2: vec![0.0; n],
+            scratch3: vec![0.0; n],
             warm_u: Vec::with_capacity(2 * sides * n_robots * horizon),
             warm_p: Vec::with_capacity((PARTS * obstacle_capacity + 1) * horizon),
             warm_valid: false,
@@ -113,8 +115,7 @@ impl Sqp {
             horizon: prob.horizon,
             dt: prob.dt,
             polygon,
-            hessian: &lin.hessian,
-            parts: Some(HessianParts {
+            hessian: Hessian::Parts(HessianParts {
                 w_u: prob.weights.w_u,
                 w_rate: prob.weights.w_rate,
                 formation: &lin.formation,
@@ -150,11 +151,6 @@ impl Sqp {
     /// Solves from the warm start in `self.u`. On return `self.u` holds the
     /// plan (unless `failure` is set) and `self.lin.pos` its positions.
     pub fn solve(&mut self, prob: &Problem, tube: Tube<'_>, s: &SqpSettings) -> SolveStatus {
-        let key = (prob.weights, prob.dt);
-        if self.h_key != Some(key) {
-            self.h_const = constant_hessian(prob);
-            self.h_key = Some(key);
-        }
         let mut st = SolveStatus::default();
         self.qp.max_iterations = s.qp_max_iterations;
         self.qp.tolerance = s.qp_tol;
@@ -186,7 +182,7 @@ impl Sqp {
                 prob,
                 tube,
                 &self.u,
-                &self.h_const,
+                &[],
                 &self.polygon,
                 s.activation,
                 s.facet_activation,
@@ -235,7 +231,7 @@ impl Sqp {
             // the accuracy the interior point delivers (its barrier
             // multipliers on ~m inactive rows leave an O(m·μ) residual that
             // the KKT test alone cannot get under).
-            let flat = self.predicted_reduction()
+            let flat = self.predicted_reduction(prob)
                 <= s.predicted_reduction_tol * self.lin.terms.total.abs().max(1.0);
             let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
             nu = update_penalty(nu, lambda_inf);
@@ -266,7 +262,7 @@ impl Sqp {
                 prob,
                 tube,
                 &self.u,
-                &self.h_const,
+                &[],
                 &self.polygon,
                 s.activation,
                 s.facet_activation,
@@ -391,9 +387,15 @@ impl Sqp {
     }
 
     /// Model decrease `−(gᵀδ + ½ δᵀHδ)` predicted by the last QP.
-    fn predicted_reduction(&mut self) -> f64 {
-        let n = self.delta.len();
-        sym_mul(&self.lin.hessian, &self.delta, &mut self.scratch, n);
+    fn predicted_reduction(&mut self, prob: &Problem) -> f64 {
+        let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+        hess_mul(
+            &qp,
+            &self.delta,
+            &mut self.scratch,
+            &mut self.scratch2,
+            &mut self.scratch3,
+        );
         let quad: f64 = self
             .delta
             .iter()
