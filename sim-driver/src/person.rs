@@ -16,6 +16,10 @@ use crate::Vec2;
 /// 1.2 m baseline no longer locates them.
 pub const REDIRECT_MAX_LEAD_M: f64 = 8.0;
 
+/// A person given a guide path joins it within this arc length of its
+/// start (the team's position when the route was planned), metres.
+const GUIDE_JOIN_M: f64 = 2.0;
+
 /// What the person is doing.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Activity {
@@ -50,6 +54,8 @@ pub struct Person {
     guide: Option<Polyline>,
     /// Keep this far behind the formation centre along the guide path.
     guide_gap_m: f64,
+    /// The person's arc length along the guide path.
+    guide_s: f64,
     max_wait_s: f64,
     map: tandem_map::Map,
 }
@@ -103,6 +109,7 @@ impl Person {
             roadmap,
             guide: None,
             guide_gap_m: 1.5,
+            guide_s: 0.0,
             max_wait_s: 60.0,
             map: scenario.map.clone(),
         })
@@ -141,9 +148,15 @@ impl Person {
         self.activity = Activity::FollowingGuide;
     }
 
+    /// A guide path (from the team's position when it was planned): the
+    /// person joins it near its start, behind the team, and walks along it
+    /// from there; following its arc length locally keeps a path that runs
+    /// round a wall from snapping to its far side.
     pub fn set_guide(&mut self, path: Vec<Vec2>) {
         if path.len() >= 2 {
-            self.guide = Some(Polyline::new(path));
+            let g = Polyline::new(path);
+            self.guide_s = g.project_between(self.position, 0.0, GUIDE_JOIN_M);
+            self.guide = Some(g);
         }
     }
 
@@ -217,7 +230,7 @@ impl Person {
             }
             Activity::FollowingGuide => {
                 if let Some(g) = &self.guide {
-                    let mine = g.project(self.position);
+                    let mine = self.guide_s;
                     let team = g.project(team_center);
                     let target = (team - self.guide_gap_m).max(mine);
                     let s = (mine + speed * dt).min(target);
@@ -231,6 +244,7 @@ impl Person {
                         } else {
                             step
                         };
+                        self.guide_s = g.project_between(self.position, mine, s);
                     }
                 }
             }
@@ -363,6 +377,42 @@ mod tests {
             t += 0.02;
         }
         assert!((p.position.y - 9.5).abs() < 0.05, "{:?}", p.position);
+    }
+
+    #[test]
+    fn follows_a_guide_round_a_wall_from_its_start_not_its_far_side() {
+        // narrow-gap, seed 1: the route leads round the wall's upper end;
+        // the person, before the gap, is about as near the route's last leg
+        // (beyond the wall) as its first one.
+        let s = Scenario::built_in("narrow-gap").unwrap();
+        let mut p = Person::new(&s).unwrap();
+        p.position = Vec2::new(19.33, 8.0);
+        p.follow_guide();
+        let guide = vec![
+            Vec2::new(17.26, 7.99),
+            Vec2::new(19.05, 14.35),
+            Vec2::new(21.55, 13.85),
+            Vec2::new(21.31, 8.25),
+        ];
+        p.set_guide(guide.clone());
+        let g = Polyline::new(guide);
+        let mut t = 0.0;
+        let mut team_s: f64 = 1.5;
+        for _ in 0..2000 {
+            team_s = (team_s + 0.5 * 0.02).min(g.length());
+            p.step(t, 0.02, 0.7, 0.0, g.at(team_s).0);
+            t += 0.02;
+        }
+        // The team at the end of the route (14.8 m along): the person 1.5 m
+        // behind it on the far side, having walked round, not through.
+        assert!((team_s - g.length()).abs() < 1e-9);
+        let mine = g.project(p.position);
+        assert!(
+            (mine - (g.length() - 1.5)).abs() < 0.1,
+            "person at {:?}",
+            p.position
+        );
+        assert!(p.position.x > 21.0, "person at {:?}", p.position);
     }
 
     #[test]

@@ -235,14 +235,27 @@ impl Polyline {
 
     /// Arc length of the point of the polyline nearest to `p`.
     pub fn project(&self, p: Vec2) -> f64 {
-        let mut best = (f64::INFINITY, 0.0);
+        self.project_between(p, 0.0, f64::INFINITY)
+    }
+
+    /// Arc length of the point nearest to `p` among those with arc length
+    /// in `[lo, hi]` (for tracking progress along a path that passes near
+    /// itself, e.g. around both sides of a wall).
+    pub fn project_between(&self, p: Vec2, lo: f64, hi: f64) -> f64 {
+        let mut best = (f64::INFINITY, lo.clamp(0.0, self.length()));
         for i in 0..self.points.len().saturating_sub(1) {
             let (a, b) = (self.points[i], self.points[i + 1]);
             let e = b - a;
-            let t = ((p - a).dot(&e) / e.norm_squared().max(1e-12)).clamp(0.0, 1.0);
+            let len = e.norm();
+            let (s0, s1) = (self.cum[i], self.cum[i] + len);
+            if s1 < lo || s0 > hi || len < 1e-12 {
+                continue;
+            }
+            let (t_lo, t_hi) = (((lo - s0) / len).max(0.0), ((hi - s0) / len).min(1.0));
+            let t = ((p - a).dot(&e) / (len * len)).clamp(t_lo, t_hi);
             let d = (a + e * t - p).norm();
             if d < best.0 {
-                best = (d, self.cum[i] + t * e.norm());
+                best = (d, s0 + t * len);
             }
         }
         best.1

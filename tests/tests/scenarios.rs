@@ -27,6 +27,17 @@ fn run(scenario: &str, seed: u64, extra: &[&str]) -> serde_json::Value {
 /// Runs `scenario` in lockstep; its summary and the formation centre in
 /// the last frame of its trace.
 fn run_with_end(scenario: &str, seed: u64, extra: &[&str]) -> (serde_json::Value, [f64; 2]) {
+    let (s, frames) = run_with_frames(scenario, seed, extra);
+    let c = &frames.last().unwrap()["center"];
+    (s, [c[0].as_f64().unwrap(), c[1].as_f64().unwrap()])
+}
+
+/// Runs `scenario` in lockstep; its summary and its trace frames.
+fn run_with_frames(
+    scenario: &str,
+    seed: u64,
+    extra: &[&str],
+) -> (serde_json::Value, Vec<serde_json::Value>) {
     let _one_at_a_time = heavy();
     let dir = temp_dir(&format!("sc-{scenario}"));
     let seed = seed.to_string();
@@ -57,10 +68,38 @@ fn run_with_end(scenario: &str, seed: u64, extra: &[&str]) -> (serde_json::Value
     );
     let s = json(&dir.join("summary.json"));
     let trace = json(&dir.join("trace.json"));
-    let last = trace["frames"].as_array().unwrap().last().unwrap()["center"].clone();
-    let end = [last[0].as_f64().unwrap(), last[1].as_f64().unwrap()];
+    let frames = trace["frames"].as_array().unwrap().clone();
     let _ = std::fs::remove_dir_all(&dir);
-    (s, end)
+    (s, frames)
+}
+
+/// Sim time at which the formation first comes to a complete stop after
+/// `after_s`: its centre moves less than 0.05 m/s for 0.5 s on end.
+fn first_complete_stop(frames: &[serde_json::Value], after_s: f64) -> Option<f64> {
+    let at = |f: &serde_json::Value| {
+        (
+            f["t"].as_f64().unwrap(),
+            f["center"][0].as_f64().unwrap(),
+            f["center"][1].as_f64().unwrap(),
+        )
+    };
+    let mut still_since: Option<f64> = None;
+    for w in frames.windows(2) {
+        let ((t0, x0, y0), (t1, x1, y1)) = (at(&w[0]), at(&w[1]));
+        if t1 <= after_s {
+            continue;
+        }
+        let v = (x1 - x0).hypot(y1 - y0) / (t1 - t0);
+        if v < 0.05 {
+            let since = *still_since.get_or_insert(t0);
+            if t1 - since >= 0.5 {
+                return Some(since);
+            }
+        } else {
+            still_since = None;
+        }
+    }
+    None
 }
 
 fn triggers(s: &serde_json::Value) -> Vec<(String, f64)> {
@@ -199,14 +238,26 @@ fn fast_human_raises_d_gap_and_wait_rejoins() {
     assert!(end < D_MAX_M, "final separation {end} m");
 }
 
-/// Paper 4.2.1, ours: the protocol (the scripted role reversal) leads the
-/// team around the wall and the task completes without contact with
-/// obstacles. (Which trigger fires first is reported in the issue: today
-/// it is `D_prog`, not the paper's `D_cost`.)
+/// Paper 4.2.1, ours: `D_cost` fires before the team comes to a complete
+/// stop (the gap ahead is narrower than the formation: `J_passage`), the
+/// scripted role reversal leads the team around the wall and the task
+/// completes without contact with obstacles.
 #[test]
-fn narrow_gap_role_reversal_leads_around_the_wall_and_completes() {
-    let s = run("narrow-gap", 1, &[]);
-    assert!(!triggers(&s).is_empty(), "no trigger: {s}");
+fn narrow_gap_raises_d_cost_before_the_stop_and_role_reversal_completes() {
+    let (s, frames) = run_with_frames("narrow-gap", 1, &[]);
+    let t = triggers(&s);
+    assert_eq!(
+        t.first().map(|t| t.0.as_str()),
+        Some("D_cost"),
+        "first trigger: {t:?}"
+    );
+    // The person starts walking at 2 s; the team is still moving then.
+    let stop = first_complete_stop(&frames, 3.0);
+    assert!(
+        stop.is_none_or(|stop| t[0].1 < stop),
+        "D_cost at {} s, the team stopped at {stop:?} s",
+        t[0].1
+    );
     assert_eq!(
         choices(&s).first().map(String::as_str),
         Some("role-reversal")

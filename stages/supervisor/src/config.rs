@@ -28,6 +28,20 @@ pub struct CostTriggerConfig {
     /// a team merely falling behind (tracking cost) is left to `D_prog` and
     /// `D_gap` and `D_cost` sees only effort, formation and risk.
     pub exclude_tracking: bool,
+    /// Weight of `J_passage` (cost per m² of width deficit), the cost-to-go
+    /// of the person's path ahead added to the judged cost: where that path
+    /// runs through a passage narrower than the formation (bar plus robot
+    /// radii across the direction of travel), the team cannot follow it
+    /// without a high-effort manoeuvre. 200 puts a passage narrower than
+    /// 1.3 m (deficit 0.5 m) above `tau_sustained` and one narrower than
+    /// 0.93 m above `tau_severe`; 0 disables the term.
+    pub passage_weight: f64,
+    /// How far beyond the person's estimate (along their velocity) the path
+    /// is searched for passages, metres. The path from the team to the
+    /// person (the breadcrumbs) is always searched.
+    pub passage_look_ahead_m: f64,
+    /// Spacing of the width samples along that path, metres.
+    pub passage_sample_m: f64,
 }
 
 impl Default for CostTriggerConfig {
@@ -41,6 +55,9 @@ impl Default for CostTriggerConfig {
             release_s: 1.0,
             count_fallbacks: true,
             exclude_tracking: true,
+            passage_weight: 200.0,
+            passage_look_ahead_m: 3.0,
+            passage_sample_m: 0.2,
         }
     }
 }
@@ -291,6 +308,24 @@ impl Config {
             "must be in (0, 1]",
         )?;
         check("d_cost.hold_s", c.hold_s, c.hold_s >= 0.0, NON_NEGATIVE)?;
+        check(
+            "d_cost.passage_weight",
+            c.passage_weight,
+            c.passage_weight >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "d_cost.passage_look_ahead_m",
+            c.passage_look_ahead_m,
+            c.passage_look_ahead_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "d_cost.passage_sample_m",
+            c.passage_sample_m,
+            c.passage_sample_m >= 0.01,
+            "must be at least 0.01 m",
+        )?;
         check(
             "d_cost.release_s",
             c.release_s,

@@ -19,6 +19,7 @@
 pub mod config;
 pub mod handover;
 pub mod hmi;
+mod passage;
 pub mod protocol;
 mod reference;
 pub mod route;
@@ -113,6 +114,9 @@ pub struct Diagnostics {
     pub v_towards_m_s: f64,
     /// Fraction of the `D_gap` window showing the gap.
     pub gap_fraction: Option<f64>,
+    /// Width deficit of the narrowest passage on the path ahead (formation
+    /// width minus passage width), metres; 0 when none (`J_passage`).
+    pub passage_deficit_m: f64,
 }
 
 /// Result of one step.
@@ -133,6 +137,10 @@ pub struct Output<'a> {
     pub active: TriggerSet,
     pub diagnostics: Diagnostics,
 }
+
+/// Length of the person's walked path whose direction the passage search
+/// extends ahead of them, metres.
+const PASSAGE_HEADING_LOOKBACK_M: f64 = 2.0;
 
 /// The supervisor: triggers, protocol state machine, routes.
 #[derive(Debug)]
@@ -160,6 +168,8 @@ pub struct Supervisor {
     log: VecDeque<Transition>,
     log_dropped: u64,
     ignored_choices: u64,
+    /// Width deficit of the narrowest passage ahead at the last step.
+    passage_deficit_m: f64,
 }
 
 impl Supervisor {
@@ -197,6 +207,7 @@ impl Supervisor {
             log: VecDeque::with_capacity(cfg.protocol.log_capacity),
             log_dropped: 0,
             ignored_choices: 0,
+            passage_deficit_m: 0.0,
             cfg,
         })
     }
@@ -319,6 +330,33 @@ impl Supervisor {
         s
     }
 
+    /// `J_passage` of this cycle (see [`passage`]): only while following,
+    /// as nothing else judges it.
+    fn passage_cost(&mut self, o: &Observation) -> f64 {
+        self.passage_deficit_m = 0.0;
+        let c = &self.cfg.d_cost;
+        if c.passage_weight == 0.0 || self.state != State::Following || !o.human_status_ok {
+            return 0.0;
+        }
+        let speed = o.human_velocity.norm();
+        let q = passage::PassageQuery {
+            formation_center: o.formation_center,
+            person: o.human,
+            // The direction of the last metres walked: the estimate's
+            // velocity swings by ±30° at σ = 0.05 m, which at 3 m ahead
+            // misses a half-metre gap.
+            person_heading: (speed >= self.cfg.d_prog.v_task)
+                .then(|| self.person.heading(PASSAGE_HEADING_LOOKBACK_M))
+                .flatten(),
+            look_ahead_m: c.passage_look_ahead_m,
+            sample_m: c.passage_sample_m,
+            w_form: self.cfg.route.bar_length_m + 2.0 * self.cfg.route.robot_radius_m,
+        };
+        let deficit = passage::max_deficit(self.router.current_map(), &self.person, &q);
+        self.passage_deficit_m = deficit;
+        c.passage_weight * deficit * deficit
+    }
+
     /// One planner cycle. On an error nothing changes (the directive stays).
     pub fn step(&mut self, o: &Observation) -> Result<Output<'_>, SupervisorError> {
         self.validate(o)?;
@@ -342,6 +380,7 @@ impl Supervisor {
         } else {
             o.planner_cost
         };
+        let judged = judged + self.passage_cost(o);
         let failed = o.planner_failed
             || (o.planner_fallback && self.cfg.d_cost.count_fallbacks)
             || !judged.is_finite()
@@ -398,6 +437,7 @@ impl Supervisor {
             c_task: self.d_prog.c_task,
             separation_m: separation,
             v_towards_m_s: v_towards,
+            passage_deficit_m: self.passage_deficit_m,
             gap_fraction: self.d_gap.fraction,
         };
         let active = self.active();

@@ -77,6 +77,11 @@ impl PersonPath {
         self.len += 1;
     }
 
+    /// The breadcrumbs, oldest first, with their arc lengths.
+    pub fn crumbs(&self) -> impl Iterator<Item = (Vec2, f64)> + '_ {
+        (0..self.len).map(|i| self.at(i))
+    }
+
     pub fn last(&self) -> Option<(Vec2, f64)> {
         (self.len > 0).then(|| self.at(self.len - 1))
     }

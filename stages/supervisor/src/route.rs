@@ -63,6 +63,13 @@ impl Router {
         self.cfg.inflation_m()
     }
 
+    /// The map with the latest extra obstacles applied (rebuilds the grid
+    /// only when they changed).
+    pub fn current_map(&mut self) -> &Map {
+        self.refresh();
+        &self.map
+    }
+
     /// Replaces the obstacles added at run time (e.g. a dropped obstacle
     /// seen in the `SensorFrame`). Cheap when unchanged; the grid is rebuilt
     /// lazily at the next route.

@@ -10,6 +10,7 @@ use rand_distr::{Distribution, Normal};
 const DT: f64 = 0.02;
 const D_SAFE: f64 = 1.5;
 
+#[derive(Debug)]
 struct World {
     t: f64,
     human: Vec2,
@@ -309,10 +310,95 @@ fn wait_rendezvous_resolves_and_a_new_episode_waits_for_the_cooldown() {
     assert_eq!(rec.alerts.len(), 2);
 }
 
+/// The protocol tests at the gap raise `D_cost` from the planner's own cost
+/// (a spike when stuck, as the paper's baseline shows), without the
+/// look-ahead `J_passage`, which has its own tests below.
+fn gap_cfg() -> Config {
+    let mut cfg = Config::default();
+    cfg.d_cost.passage_weight = 0.0;
+    cfg
+}
+
+/// The person walks towards the 1 m gap at y = 3 and through it; the
+/// formation follows at `D_SAFE` and stops 1.3 m before the wall (as the
+/// planner does) at `stop_t`, all with a low planner cost.
+fn follow_to_the_gap(cfg: Config, stop_t: f64) -> (World, Vec<(f64, Vec2, TriggerKind)>) {
+    let mut sup = Supervisor::new(cfg, gap_map(1.0, None)).unwrap();
+    let mut w = World::new(Vec2::new(4.0, 3.0), Vec2::new(2.5, 3.0));
+    w.human_v = Vec2::new(1.0, 0.0);
+    let mut alerts = Vec::new();
+    for _ in 0..1500 {
+        w.center_v = if w.t >= stop_t {
+            Vec2::zeros()
+        } else {
+            w.follow_velocity(1.2)
+        };
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if let Some(a) = out.new_alert {
+            alerts.push((w.t, w.center, a.kind));
+        }
+        w.advance();
+    }
+    (w, alerts)
+}
+
+#[test]
+fn a_passage_narrower_than_the_formation_ahead_raises_d_cost_before_the_stop() {
+    // Stopped at t = 6 s (x = 8.5), the planner's cost never high.
+    let (_, alerts) = follow_to_the_gap(Config::default(), 6.0);
+    let &(t, center, kind) = alerts.first().expect("an alert");
+    assert_eq!(kind, TriggerKind::DCost);
+    assert!(t < 6.0, "D_cost at {t} s, after the stop");
+    assert!(center.x < 8.4, "team at {center:?}");
+    // Without the look-ahead the same run is left to D_prog after the stop.
+    let (_, alerts) = follow_to_the_gap(gap_cfg(), 6.0);
+    let &(t, _, kind) = alerts.first().expect("an alert");
+    assert_eq!(kind, TriggerKind::DProg);
+    assert!(t > 6.0);
+}
+
+#[test]
+fn a_box_dropped_on_the_path_is_no_passage_and_stays_with_d_prog() {
+    // Scenario B: a box lands across the path between team and person.
+    let mut room = open_room();
+    room.obstacles.push(Shape::Box {
+        center: Vec2::new(9.75, 6.0),
+        half_extents: Vec2::new(0.3, 3.0),
+        angle: 0.0,
+    });
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(3.5, 6.0), Vec2::new(2.0, 6.0));
+    w.human_v = Vec2::new(0.8, 0.0);
+    let mut first = None;
+    for k in 0..2000 {
+        if k == 437 {
+            // t = 8.74 s: the person (x = 10.5) is past the box's far face
+            // (10.05), the team (about 1.5 m behind) before it; the sim
+            // reports the new box, and the team stops in front of it.
+            sup.set_extra_obstacles(&room.obstacles);
+            assert!(w.center.x < 9.2 && w.human.x > 10.1, "{w:?}");
+        }
+        w.center_v = if k >= 437 {
+            Vec2::zeros()
+        } else {
+            w.follow_velocity(1.2)
+        };
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if let (None, Some(a)) = (first, out.new_alert) {
+            first = Some((w.t, a.kind));
+        }
+        w.advance();
+    }
+    let (t, kind) = first.expect("an alert");
+    assert_eq!(kind, TriggerKind::DProg, "first alert at {t} s");
+    assert!(t > 8.74);
+}
 /// Scenario A on the gap map: the person walks through a 1 m gap at y = 3,
 /// the formation gets stuck before it with a high cost.
 fn narrow_gap_alert(wide: Option<f64>) -> (Supervisor, World, Alert) {
-    let mut sup = Supervisor::new(Config::default(), gap_map(1.0, wide)).unwrap();
+    let mut sup = Supervisor::new(gap_cfg(), gap_map(1.0, wide)).unwrap();
     let mut w = World::new(Vec2::new(4.0, 3.0), Vec2::new(2.5, 3.0));
     let mut rec = Record::default();
     // Stuck at x = 8.5 (1.3 m before the wall) from t = 6 s.
@@ -1078,7 +1164,7 @@ fn an_adopted_role_reversal_keeps_its_route_and_guide_path() {
     let snap = a.snapshot();
     assert_eq!(snap.state, State::Executing(ChoiceKind::RoleReversal));
     assert_eq!(snap.directive.id, id);
-    let mut b = Supervisor::new(Config::default(), gap_map(1.0, Some(3.0))).unwrap();
+    let mut b = Supervisor::new(gap_cfg(), gap_map(1.0, Some(3.0))).unwrap();
     assert!(b.adopt(&snap).unwrap());
     assert_eq!(b.directive().path(), Some(guide.as_slice()));
     a.drain_log().for_each(drop);
