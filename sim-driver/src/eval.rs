@@ -20,6 +20,11 @@ pub struct Score {
     /// Per expectation: the trigger kind and its delay after the event
     /// (`None` = missed).
     pub detections: Vec<(String, Option<f64>)>,
+    /// Further triggers of a detected expectation's kind inside its window
+    /// (a new episode for the same scripted difficulty, after the first
+    /// resolution did not clear it): counted apart, not as false alarms.
+    #[serde(default)]
+    pub repeats: Vec<(String, f64)>,
     /// Triggers that match no expectation (in `nominal`: every trigger).
     pub false_alarms: Vec<(String, f64)>,
 }
@@ -43,16 +48,30 @@ impl Score {
                 None => detections.push((e.trigger.clone(), None)),
             }
         }
-        let false_alarms = summary
+        let repeat_of_detected = |kind: &str, t: f64| {
+            expect.iter().zip(&detections).any(|(e, (_, d))| {
+                d.is_some_and(|d| {
+                    e.trigger == kind && t > e.after_s + d && t <= e.after_s + e.within_s
+                })
+            })
+        };
+        let (mut repeats, mut false_alarms) = (Vec::new(), Vec::new());
+        for (t, _) in summary
             .world
             .triggers
             .iter()
             .zip(&used)
             .filter(|(_, u)| !**u)
-            .map(|(t, _)| (t.kind.clone(), t.t_s))
-            .collect();
+        {
+            if repeat_of_detected(&t.kind, t.t_s) {
+                repeats.push((t.kind.clone(), t.t_s));
+            } else {
+                false_alarms.push((t.kind.clone(), t.t_s));
+            }
+        }
         Score {
             detections,
+            repeats,
             false_alarms,
         }
     }
@@ -156,7 +175,7 @@ fn mean(v: impl Iterator<Item = f64>) -> Option<f64> {
 /// The evaluation table: one row per scenario and controller.
 pub fn markdown(runs: &[EvalRun]) -> String {
     let mut out = String::from(
-        "| scenario | controller | completed | time to completion s | triggers fired (delay after the event) | false alarms | time stuck s | final separation m | collisions | min person distance m |\n|---|---|---|---|---|---|---|---|---|---|\n",
+        "| scenario | controller | completed | time to completion s | triggers fired (delay after the event) | repeats | false alarms | time stuck s | final separation m | collisions | min person distance m |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     let mut keys: Vec<(String, String)> = runs
         .iter()
@@ -195,16 +214,17 @@ pub fn markdown(runs: &[EvalRun]) -> String {
                 .join(", ")
         };
         let fa: usize = rs.iter().map(|r| r.score.false_alarms.len()).sum();
+        let rep: usize = rs.iter().map(|r| r.score.repeats.len()).sum();
+        let (rep, fa) = if ctl == "baseline" {
+            ("-".to_string(), "-".to_string())
+        } else {
+            (rep.to_string(), fa.to_string())
+        };
         out.push_str(&format!(
-            "| {sc} | {ctl} | {done}/{k} | {} | {triggers} | {} | {:.1} | {:.2} | {} | {:.2} |\n",
+            "| {sc} | {ctl} | {done}/{k} | {} | {triggers} | {rep} | {fa} | {:.1} | {:.2} | {} | {:.2} |\n",
             t_done
                 .map(|t| format!("{t:.1}"))
                 .unwrap_or_else(|| "-".into()),
-            if ctl == "baseline" {
-                "-".to_string()
-            } else {
-                fa.to_string()
-            },
             mean(rs.iter().map(|r| r.time_stuck_s)).unwrap_or(0.0),
             mean(rs.iter().map(|r| r.final_separation_m)).unwrap_or(0.0),
             rs.iter().map(|r| r.collisions).sum::<u64>(),
@@ -251,8 +271,8 @@ pub struct SoakTotals {
     pub collisions: u64,
     pub sim_time_s: f64,
     pub wall_time_s: f64,
-    /// kind -> (true positives, false positives, misses)
-    pub triggers: BTreeMap<String, (u64, u64, u64)>,
+    /// kind -> (true positives, false positives, misses, repeats)
+    pub triggers: BTreeMap<String, (u64, u64, u64, u64)>,
 }
 
 impl SoakTotals {
@@ -276,11 +296,14 @@ impl SoakTotals {
         for (kind, _) in &r.score.false_alarms {
             self.triggers.entry(kind.clone()).or_default().1 += 1;
         }
+        for (kind, _) in &r.score.repeats {
+            self.triggers.entry(kind.clone()).or_default().3 += 1;
+        }
     }
 
     pub fn markdown(&self) -> String {
         let mut s = format!(
-            "| runs | completed | collisions | sim time s | wall time s | sim s per wall s |\n|---|---|---|---|---|---|\n| {} | {} | {} | {:.0} | {:.0} | {:.1} |\n\n| trigger | true positives | false positives | misses |\n|---|---|---|---|\n",
+            "| runs | completed | collisions | sim time s | wall time s | sim s per wall s |\n|---|---|---|---|---|---|\n| {} | {} | {} | {:.0} | {:.0} | {:.1} |\n\n| trigger | true positives | false positives | misses | repeats |\n|---|---|---|---|---|\n",
             self.runs,
             self.completed,
             self.collisions,
@@ -288,8 +311,8 @@ impl SoakTotals {
             self.wall_time_s,
             self.sim_time_s / self.wall_time_s.max(1e-9)
         );
-        for (k, (tp, fp, miss)) in &self.triggers {
-            s.push_str(&format!("| {k} | {tp} | {fp} | {miss} |\n"));
+        for (k, (tp, fp, miss, rep)) in &self.triggers {
+            s.push_str(&format!("| {k} | {tp} | {fp} | {miss} | {rep} |\n"));
         }
         s
     }
@@ -348,10 +371,13 @@ mod tests {
             &summary(&[("D_cost", 3.0), ("D_prog", 17.5), ("D_prog", 30.0)]),
         );
         assert_eq!(s.detections, vec![("D_prog".to_string(), Some(3.5))]);
-        assert_eq!(
-            s.false_alarms,
-            vec![("D_cost".to_string(), 3.0), ("D_prog".to_string(), 30.0)]
-        );
+        // A second D_prog inside the window is a repeat; D_cost outside any
+        // expectation, and a D_prog after the window, are false alarms.
+        assert_eq!(s.repeats, vec![("D_prog".to_string(), 30.0)]);
+        assert_eq!(s.false_alarms, vec![("D_cost".to_string(), 3.0)]);
+        let s = Score::of(&expect, &summary(&[("D_prog", 17.5), ("D_prog", 44.5)]));
+        assert!(s.repeats.is_empty());
+        assert_eq!(s.false_alarms, vec![("D_prog".to_string(), 44.5)]);
         let s = Score::of(&expect, &summary(&[("D_prog", 10.0)]));
         assert_eq!(s.detections, vec![("D_prog".to_string(), None)]);
         assert_eq!(s.false_alarms.len(), 1);

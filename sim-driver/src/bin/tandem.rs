@@ -512,11 +512,12 @@ fn cmd_soak(
         )?;
         totals.add(&r);
         eprintln!(
-            "[soak {:>6.0} s] run {i}: {} seed {run_seed}: completed {}, detections {:?}, false alarms {:?}",
+            "[soak {:>6.0} s] run {i}: {} seed {run_seed}: completed {}, detections {:?}, repeats {:?}, false alarms {:?}",
             t0.elapsed().as_secs_f64(),
             r.scenario,
             r.task_completed,
             r.score.detections,
+            r.score.repeats,
             r.score.false_alarms
         );
         runs.push(r);
