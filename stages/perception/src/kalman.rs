@@ -166,6 +166,18 @@ impl ConstantVelocityKf {
         }
     }
 
+    /// Sets the velocity; the covariance is kept.
+    pub fn set_velocity(&mut self, v: Vec2) {
+        self.x[2] = v.x;
+        self.x[3] = v.y;
+    }
+
+    /// Keeps only the fraction `lambda` of the change of the state since
+    /// `before` (the covariance of the full step is kept).
+    pub fn shorten_step(&mut self, before: &Self, lambda: f64) {
+        self.x = before.x + (self.x - before.x) * lambda;
+    }
+
     /// Stops the constant-velocity extrapolation (used once `Lost`).
     pub fn freeze_velocity(&mut self) {
         self.x[2] = 0.0;

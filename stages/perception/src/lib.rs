@@ -317,9 +317,16 @@ pub struct Perception {
     behind_s: f64,
     range_rejects: RangeRejectCounts,
     update_rejects: UpdateRejectCounts,
+    /// Two-robot tracks mirrored by the side decision (`check_side`).
+    side_flips: u64,
     last: Option<Estimate>,
     /// Time the two-range step has disagreed with the track in a row.
     side_unknown_s: f64,
+    /// Two robots: the track's side of the robots' line is in doubt (it is
+    /// closer to the line than `SIDE_DOUBT_SIGMAS` of its spread across).
+    side_in_doubt: bool,
+    /// The last filter state whose side was clear, and its time.
+    side_clear: Option<(f64, ConstantVelocityKf)>,
 }
 
 /// Formation speed below which its direction is not trusted
@@ -329,6 +336,31 @@ const MIN_FORMATION_SPEED_MPS: f64 = 0.05;
 /// Two ranges: the fallback step goes along the robots' line only until
 /// the two-range step has disagreed with the track this long, seconds.
 const SIDE_UNKNOWN_FULL_S: f64 = 0.5;
+
+/// Two robots: where one step's fix is less precise across the robots'
+/// line than this (std at the track, metres), the step's change of the
+/// track's across-line velocity is scaled down by (this / that std)²: a
+/// step that says next to nothing about the position across cannot say
+/// more about the velocity across. Tuned on replays of seven pipeline runs
+/// × 8 seeds (`examples/replay.rs`, README), before the step-level no-cross
+/// rule (`update_from_pair`; all in: 1902): 0.3 → 4982 ghost picks,
+/// 0.5 → 2042, 0.7 → 3501; without the scaling 10010 (the velocity of a
+/// standing person 6.6 m out, where the bar points at them, ran to 1.8 m/s
+/// across and took the track to the mirror).
+const SIDE_INFO_STD_M: f64 = 0.5;
+
+/// Two robots: the track's side is in doubt once it is closer to the line
+/// than this many of its across-line spreads, and clear again beyond
+/// `SIDE_CLEAR_SIGMAS` (hysteresis). Same replays: 1.5/2.5 → 2278,
+/// 2/3 → 2743, 3/4 → 2042 ghost picks (noise: one lock-in is 300–600);
+/// without the side decision 8084.
+const SIDE_DOUBT_SIGMAS: f64 = 3.0;
+const SIDE_CLEAR_SIGMAS: f64 = 4.0;
+
+/// The side decision after a doubt compares with the last clear state only
+/// if that is at most this old, seconds (the motion model says little
+/// beyond). Same replays: 4 s → 7114, 8 s → 2042, 16 s → 3184 ghost picks.
+const SIDE_LOOKBACK_S: f64 = 8.0;
 
 impl Perception {
     /// `n_robots_max`: robot ids `0..n_robots_max` are known, at most
@@ -356,8 +388,11 @@ impl Perception {
             behind_s: 0.0,
             range_rejects: RangeRejectCounts::default(),
             update_rejects: UpdateRejectCounts::default(),
+            side_flips: 0,
             last: None,
             side_unknown_s: 0.0,
+            side_in_doubt: false,
+            side_clear: None,
         })
     }
 
@@ -375,9 +410,17 @@ impl Perception {
         &self.update_rejects
     }
 
+    /// Two robots: how often the side decision after a doubt mirrored the
+    /// track since construction.
+    pub fn side_flips(&self) -> u64 {
+        self.side_flips
+    }
+
     /// Forgets the track (the next valid region initialises with eq. 1);
     /// counters and the seq/time order are kept.
     pub fn reset_track(&mut self) {
+        self.side_in_doubt = false;
+        self.side_clear = None;
         self.initialised = false;
         self.status = Status::Lost;
         self.coast_s = 0.0;
@@ -488,6 +531,14 @@ impl Perception {
                 self.kf.reset(z, &r, self.cfg.init_velocity_std_mps);
                 self.initialised = true;
                 measured = true;
+            }
+        }
+        if self.cfg.method == Method::RegionTwoPhase && self.obs.len() == 2 && measured {
+            if tracking {
+                self.check_side(t_sim);
+            } else {
+                self.side_in_doubt = false;
+                self.side_clear = None;
             }
         }
         if self.initialised && self.cfg.max_speed_mps > 0.0 {
@@ -926,6 +977,49 @@ impl Perception {
         // Only for a two-robot team: with more, the residual test has had
         // its say and the pair left need not share a bias.
         let nlos_test = self.obs.len() == 2;
+        let before = self.kf.clone();
+        let (anchors, (sigma, dz)) = ([oa.anchor, ob.anchor], (self.cfg.sigma_m, self.cfg.dz_m));
+        let ok = self.pair_or_candidate_update(i, j, &line, c, dt, nlos_test);
+        if ok {
+            // Two ranges never tell the side (see `pair_update`): whichever
+            // way this step went (one range alone, the candidate), it must
+            // not take the track across the line; the motion can. Seen: a
+            // candidate step took a track 1.5 m behind the line to 2.2 m in
+            // front in one step (replays 2042 → 1902 ghost picks).
+            let y0 = line.n.dot(&(before.position() - line.mid));
+            let y1 = line.n.dot(&(self.kf.position() - line.mid));
+            if y0 * y1 < 0.0 {
+                self.kf.shorten_step(&before, 0.5 * y0 / (y0 - y1));
+            }
+        }
+        let v_pred = before.velocity();
+        if ok {
+            // Scale this step's change of the across-line velocity by the
+            // step's information across (SIDE_INFO_STD_M).
+            let n = line.n;
+            let f = crb::fisher(anchors, self.kf.position(), sigma, dz);
+            let var_across = (n.transpose() * crb::inverse_floored(&f, 1e-12) * n)[(0, 0)];
+            let w = (SIDE_INFO_STD_M * SIDE_INFO_STD_M / var_across.max(1e-12)).min(1.0);
+            let v = self.kf.velocity();
+            let dv = n.dot(&(v - v_pred));
+            self.kf.set_velocity(v - n * ((1.0 - w) * dv));
+        }
+        ok
+    }
+
+    /// [`pair_update`], or where it fails to stay consistent with the
+    /// ranges the half-region candidate nearest the prediction.
+    fn pair_or_candidate_update(
+        &mut self,
+        i: usize,
+        j: usize,
+        line: &PairLine,
+        c: &CandidateSet,
+        dt: f64,
+        nlos_test: bool,
+    ) -> bool {
+        let (oa, ob) = (&self.obs[i], &self.obs[j]);
+        let line = *line;
         let step = pair_update(&mut self.kf, &line, oa, ob, &self.cfg, nlos_test);
         if step != PairStep::SideUnknown {
             self.side_unknown_s = 0.0;
@@ -956,6 +1050,58 @@ impl Perception {
                 }
             }
         }
+    }
+
+    /// Two robots: the side of the robots' line after a passage where the
+    /// track's side was in doubt (`SIDE_DOUBT_SIGMAS`). The ranges are the
+    /// same from the track and from its mirror image about the line, at
+    /// every step, so only the motion can tell them apart: where the line
+    /// sweeps over a person (the team turns or translates across its bar)
+    /// the mirror image moves with the line, the person does not. Both are
+    /// scored against the last state whose side was clear, carried to now
+    /// by the constant-velocity model (squared Mahalanobis distance), and
+    /// the track is mirrored when its image is the more plausible one.
+    fn check_side(&mut self, t: f64) {
+        let (a, b) = (self.obs[0].anchor, self.obs[1].anchor);
+        let Some(e) = (b - a).try_normalize(1e-9) else {
+            return;
+        };
+        let mid = (a + b) * 0.5;
+        let n = Vec2::new(-e.y, e.x);
+        let p = self.kf.position();
+        let pc = self.kf.position_covariance();
+        let y = n.dot(&(p - mid));
+        let sy = (n.transpose() * pc * n)[(0, 0)].max(0.0).sqrt();
+        if !self.side_in_doubt {
+            if y.abs() < SIDE_DOUBT_SIGMAS * sy {
+                self.side_in_doubt = true;
+            } else {
+                self.side_clear = Some((t, self.kf.clone()));
+            }
+            return;
+        }
+        if y.abs() <= SIDE_CLEAR_SIGMAS * sy {
+            return;
+        }
+        self.side_in_doubt = false;
+        if let Some((t0, mut then)) = self.side_clear.take() {
+            if t - t0 <= SIDE_LOOKBACK_S {
+                then.predict(t - t0);
+                let m = crb::inverse_floored(&(then.position_covariance() + pc), 1e-12);
+                let nis = |q: Vec2| {
+                    let d = q - then.position();
+                    (d.transpose() * m * d)[(0, 0)]
+                };
+                if nis(p - n * (2.0 * y)) < nis(p) {
+                    // The image's velocity is the line's doing, not the
+                    // person's: restart from the clear state's.
+                    self.kf.reflect(mid, e);
+                    self.kf.set_velocity(then.velocity());
+                    self.side_flips += 1;
+                }
+            }
+        }
+        self.side_clear = Some((t, self.kf.clone()));
     }
 
     /// The brittle baseline: plain circle intersection of the widest pair;
@@ -1275,9 +1421,19 @@ fn pair_update(
     // the plain value lets noisy y² steps bend the track's velocity where
     // the line sweeps over the person (see README).
     let f = cfg.across_noise_factor;
+    // Only the part of the y² noise that is not shared with x is inflated:
+    // the regression of x on y² (β = cov/var(y²)) and the variance of x
+    // given y² stay. Inflating var(y²) alone (its covariance by √f) changed
+    // β: where the line points at a person 6.6 m out (correlation 0.996)
+    // the filter then took x − βy² as a 4 cm measurement while its error was
+    // 20 cm, and put the difference into the position and velocity across
+    // the line (the replays of `SIDE_INFO_STD_M`: 41559 → 2042 ghost picks
+    // with the other changes of that commit).
+    let beta = r[(0, 1)] / r[(1, 1)].max(1e-300);
+    r[(0, 0)] += (f - 1.0) * beta * r[(0, 1)];
     r[(1, 1)] *= f;
-    r[(0, 1)] *= f.sqrt();
-    r[(1, 0)] *= f.sqrt();
+    r[(0, 1)] *= f;
+    r[(1, 0)] *= f;
     r[(1, 1)] += 2.0 * p_yy * p_yy;
     let model = |p: Vec2| {
         let rel = p - mid;
@@ -1308,6 +1464,14 @@ fn pair_update(
         .is_none()
     {
         return PairStep::Failed;
+    }
+    // Sign-free: the ranges move the track towards the line or away from
+    // it, never across it; a linearised step can overshoot the line. Such
+    // a step is shortened to end halfway to the line (the replays of
+    // `SIDE_INFO_STD_M`: 3369 → 2042 ghost picks).
+    let y_new = n.dot(&(kf.position() - mid));
+    if yp * y_new < 0.0 {
+        kf.shorten_step(&before, 0.5 * yp / (yp - y_new));
     }
     // A step far outside the prediction's own spread is a linearisation
     // gone wrong (near the line y² bends); a track outside either annulus

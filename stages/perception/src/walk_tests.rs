@@ -382,3 +382,60 @@ fn a_team_translating_across_its_bar_pointing_at_a_standing_person_keeps_its_sid
     // still locks onto the mirror at both offsets (README, known limits).
     assert!(ghosts.iter().all(|g| g.2 == 0), "{ghosts:?}");
 }
+
+#[test]
+fn a_bar_turning_to_point_at_a_far_standing_person_keeps_its_side() {
+    // The narrow-gap role reversal of the whole pipeline (seed 1 at
+    // 36.7 s): the team turns its bar until it points at a person standing
+    // 6.5 m away, 0.1 or 0.25 m off the robots' line, then translates
+    // across it, the line moving away from the person. Near the line one
+    // step's fix says next to nothing across it (std ~10 m at 0.25 m off),
+    // so the side can come only from the track's history and the motion.
+    // Bounded: never on the mirror (no ghost picks), never further from the
+    // person than the person is from the line plus 1 m (a track left on the
+    // line while the line moves away is that far off until the side is
+    // decided; one on the mirror is twice that far).
+    let mut seen = Vec::new();
+    for offset in [0.1, 0.25] {
+        let frames = translating_bar_frames(offset);
+        assert!(walks::near_line_steps(&frames, 3.0) > 5);
+        for seed in 1..=8 {
+            let mut recs = Vec::new();
+            let s = evaluate(
+                &frames,
+                cfg(Method::RegionTwoPhase),
+                &RangeModel::clean(0.05),
+                seed,
+                Some(&mut recs),
+            );
+            // Largest error beyond the person's distance from the line.
+            let excess = recs
+                .iter()
+                .zip(&frames)
+                .map(|(r, f)| {
+                    let e = (f.anchors[1] - f.anchors[0]).normalize();
+                    (r.estimate - r.truth).norm() - e.perp(&(f.truth - f.p_mid)).abs()
+                })
+                .fold(f64::NEG_INFINITY, f64::max);
+            eprintln!(
+                "offset {offset} seed {seed}: {} steps, f {} g {} rmse {:.3} p95 {:.2} max {:.2} excess {excess:.2}",
+                s.steps,
+                s.failures,
+                s.ghost_picks,
+                s.rmse(),
+                s.p95(),
+                s.max_err
+            );
+            seen.push((offset, seed, s.ghost_picks, s.rmse(), s.max_err, excess));
+        }
+    }
+    // Seen: 0 ghost picks in all 16, RMSE 0.17-0.89 m, max 0.53-4.71 m,
+    // excess under 0.9 m. Before (commit 1b314a1): 3 of 16 on the mirror
+    // (949-958 ghost picks, RMSE 11 m, max 16.4 m).
+    for &(offset, seed, ghosts, rmse, max, excess) in &seen {
+        assert_eq!(ghosts, 0, "offset {offset} seed {seed}");
+        assert!(rmse < 1.0, "offset {offset} seed {seed}: rmse {rmse}");
+        assert!(max < 5.0, "offset {offset} seed {seed}: max {max}");
+        assert!(excess < 1.0, "offset {offset} seed {seed}: excess {excess}");
+    }
+}
