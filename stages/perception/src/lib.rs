@@ -342,8 +342,9 @@ const SIDE_UNKNOWN_FULL_S: f64 = 0.5;
 /// track's across-line velocity is scaled down by (this / that std)²: a
 /// step that says next to nothing about the position across cannot say
 /// more about the velocity across. Tuned on replays of seven pipeline runs
-/// × 8 seeds (`examples/replay.rs`, README), before the step-level no-cross
-/// rule (`update_from_pair`; all in: 1902): 0.3 → 4982 ghost picks,
+/// × 8 seeds (`examples/replay.rs`, README; 63556 ghost picks before), before
+/// the step-level no-cross rule, the candidate-step bound and
+/// `SIDE_FLIP_MARGIN` (all in: 1391): 0.3 → 4982 ghost picks,
 /// 0.5 → 2042, 0.7 → 3501; without the scaling 10010 (the velocity of a
 /// standing person 6.6 m out, where the bar points at them, ran to 1.8 m/s
 /// across and took the track to the mirror).
@@ -361,6 +362,13 @@ const SIDE_CLEAR_SIGMAS: f64 = 4.0;
 /// if that is at most this old, seconds (the motion model says little
 /// beyond). Same replays: 4 s → 7114, 8 s → 2042, 16 s → 3184 ghost picks.
 const SIDE_LOOKBACK_S: f64 = 8.0;
+
+/// The image must be more plausible than the track by this much (χ²) for
+/// the track to be mirrored: the motion model is weak evidence where a
+/// walking person passes a turning team (seen: a right track mirrored
+/// there, 440 ghost picks). Replays: 0 → 2341, 1 → 1413, 2 → 1692,
+/// 4 → 3100 ghost picks.
+const SIDE_FLIP_MARGIN: f64 = 1.0;
 
 impl Perception {
     /// `n_robots_max`: robot ids `0..n_robots_max` are known, at most
@@ -985,7 +993,8 @@ impl Perception {
             // way this step went (one range alone, the candidate), it must
             // not take the track across the line; the motion can. Seen: a
             // candidate step took a track 1.5 m behind the line to 2.2 m in
-            // front in one step (replays 2042 → 1902 ghost picks).
+            // front in one step (the replays of `SIDE_INFO_STD_M`: 2042 →
+            // 1902 ghost picks).
             let y0 = line.n.dot(&(before.position() - line.mid));
             let y1 = line.n.dot(&(self.kf.position() - line.mid));
             if y0 * y1 < 0.0 {
@@ -1043,11 +1052,27 @@ impl Perception {
                 let (z, r) = (c.halves[k], c.halves_cov[k]);
                 let u = line.e;
                 self.side_unknown_s += dt;
-                if self.side_unknown_s > SIDE_UNKNOWN_FULL_S {
-                    self.kf.update(z, &r)
+                let before = self.kf.clone();
+                let (ok, reach) = if self.side_unknown_s > SIDE_UNKNOWN_FULL_S {
+                    (self.kf.update(z, &r), (z - before.position()).norm())
                 } else {
-                    self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)])
+                    let along = u.dot(&(z - before.position())).abs();
+                    (
+                        self.kf.update_along(z, u, (u.transpose() * r * u)[(0, 0)]),
+                        along,
+                    )
+                };
+                // Never past the candidate (along the line: past its along
+                // part): where the track's spread is large and correlated
+                // the gain overshoots. Seen: an along-only step took a track
+                // stuck on the line, spread 5.4 m across, 9 m across it; a
+                // full one put a track 0.1 m from the line 14 m out, the
+                // candidate 3.5 m out.
+                let step = (self.kf.position() - before.position()).norm();
+                if ok && step > reach {
+                    self.kf.shorten_step(&before, reach / step);
                 }
+                ok
             }
         }
     }
@@ -1092,7 +1117,7 @@ impl Perception {
                     let d = q - then.position();
                     (d.transpose() * m * d)[(0, 0)]
                 };
-                if nis(p - n * (2.0 * y)) < nis(p) {
+                if nis(p - n * (2.0 * y)) + SIDE_FLIP_MARGIN < nis(p) {
                     // The image's velocity is the line's doing, not the
                     // person's: restart from the clear state's.
                     self.kf.reflect(mid, e);

@@ -429,9 +429,10 @@ fn a_bar_turning_to_point_at_a_far_standing_person_keeps_its_side() {
             seen.push((offset, seed, s.ghost_picks, s.rmse(), s.max_err, excess));
         }
     }
-    // Seen: 0 ghost picks in all 16, RMSE 0.17-0.89 m, max 0.53-4.71 m,
-    // excess under 0.9 m. Before (commit 1b314a1): 3 of 16 on the mirror
-    // (949-958 ghost picks, RMSE 11 m, max 16.4 m).
+    // Seen: 0 ghost picks in all 16, RMSE 0.17-0.91 m, max 0.53-3.40 m,
+    // excess at most 0.32 m. Before (commit 1b314a1): 3 of 16 on the mirror
+    // (949-958 ghost picks, RMSE 11 m, max 16.4 m, excess 10.6 m), excess
+    // over 1 m in 15 of 16.
     for &(offset, seed, ghosts, rmse, max, excess) in &seen {
         assert_eq!(ghosts, 0, "offset {offset} seed {seed}");
         assert!(rmse < 1.0, "offset {offset} seed {seed}: rmse {rmse}");
