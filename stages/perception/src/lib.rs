@@ -344,8 +344,9 @@ const SIDE_UNKNOWN_FULL_S: f64 = 0.5;
 /// more about the velocity across. Tuned on replays of seven pipeline runs
 /// × 8 seeds (`examples/replay.rs`, README; 63556 ghost picks before), before
 /// the step-level no-cross rule, the candidate-step bound and
-/// `SIDE_FLIP_MARGIN` (all in: 1391): 0.3 → 4982 ghost picks,
-/// 0.5 → 2042, 0.7 → 3501; without the scaling 10010 (the velocity of a
+/// `SIDE_FLIP_MARGIN` (all in: 1391), with the doubt thresholds at 2/3:
+/// 0.3 → 4982 ghost picks, 0.5 → 2743, 0.7 → 3501; without the scaling
+/// 10010 (the velocity of a
 /// standing person 6.6 m out, where the bar points at them, ran to 1.8 m/s
 /// across and took the track to the mirror).
 const SIDE_INFO_STD_M: f64 = 0.5;
@@ -354,13 +355,14 @@ const SIDE_INFO_STD_M: f64 = 0.5;
 /// than this many of its across-line spreads, and clear again beyond
 /// `SIDE_CLEAR_SIGMAS` (hysteresis). Same replays: 1.5/2.5 → 2278,
 /// 2/3 → 2743, 3/4 → 2042 ghost picks (noise: one lock-in is 300–600);
-/// without the side decision 8084.
+/// without the side decision 8084 (at 2/3).
 const SIDE_DOUBT_SIGMAS: f64 = 3.0;
 const SIDE_CLEAR_SIGMAS: f64 = 4.0;
 
 /// The side decision after a doubt compares with the last clear state only
 /// if that is at most this old, seconds (the motion model says little
-/// beyond). Same replays: 4 s → 7114, 8 s → 2042, 16 s → 3184 ghost picks.
+/// beyond). Same replays (doubt at 2/3): 4 s → 7114, 8 s → 2743,
+/// 16 s → 3184 ghost picks.
 const SIDE_LOOKBACK_S: f64 = 8.0;
 
 /// The image must be more plausible than the track by this much (χ²) for
@@ -1452,8 +1454,8 @@ fn pair_update(
     // β: where the line points at a person 6.6 m out (correlation 0.996)
     // the filter then took x − βy² as a 4 cm measurement while its error was
     // 20 cm, and put the difference into the position and velocity across
-    // the line (the replays of `SIDE_INFO_STD_M`: 41559 → 2042 ghost picks
-    // with the other changes of that commit).
+    // the line (the replays of `SIDE_INFO_STD_M`, doubt at 2/3: 41559 →
+    // 2743 ghost picks with the other rules of README step 8).
     let beta = r[(0, 1)] / r[(1, 1)].max(1e-300);
     r[(0, 0)] += (f - 1.0) * beta * r[(0, 1)];
     r[(1, 1)] *= f;
@@ -1493,7 +1495,7 @@ fn pair_update(
     // Sign-free: the ranges move the track towards the line or away from
     // it, never across it; a linearised step can overshoot the line. Such
     // a step is shortened to end halfway to the line (the replays of
-    // `SIDE_INFO_STD_M`: 3369 → 2042 ghost picks).
+    // `SIDE_INFO_STD_M`, doubt at 2/3: 3369 → 2743 ghost picks).
     let y_new = n.dot(&(kf.position() - mid));
     if yp * y_new < 0.0 {
         kf.shorten_step(&before, 0.5 * yp / (yp - y_new));
