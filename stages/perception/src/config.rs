@@ -75,10 +75,12 @@ pub struct Config {
     pub behind_to_reinit_s: f64,
     /// Two ranges: factor on the variance of the measured squared distance
     /// from the robots' line (the sign-free across-line measurement of the
-    /// Kalman update). On 8 seeds × 3 walks at σ = 0.05 m: 1 → 2 lock-ins
-    /// onto the mirror path where the team's turn sweeps the line over the
-    /// person, 2 and 4 → none; 8 → ghost picks of a person standing beside
-    /// the team.
+    /// Kalman update), on its part not shared with the along-line
+    /// measurement (their regression kept; README step 8). Tuned when it
+    /// scaled the whole variance: on 8 seeds × 3 walks at σ = 0.05 m:
+    /// 1 → 2 lock-ins onto the mirror path where the team's turn sweeps the
+    /// line over the person, 2 and 4 → none; 8 → ghost picks of a person
+    /// standing beside the team.
     pub across_noise_factor: f64,
     /// Two anchors closer than this give no usable pair geometry, metres.
     pub min_baseline_m: f64,
