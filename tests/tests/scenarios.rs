@@ -269,11 +269,16 @@ fn narrow_gap_raises_d_cost_before_the_stop_and_role_reversal_completes() {
 }
 
 /// Paper 4.3: the cluttered map with every kind of event completes with the
-/// protocol and without collision.
+/// protocol (both episodes) and without collision.
 #[test]
 fn integrated_completes_with_the_protocol_and_no_collision() {
     let s = run("integrated", 1, &[]);
-    assert!(!triggers(&s).is_empty(), "no trigger: {s}");
+    // The gap in the wall ahead (D_cost, before the box drops at 88 s),
+    // then the dropped box (D_prog).
+    let t = triggers(&s);
+    let first = |kind: &str| t.iter().find(|(k, _)| k == kind).map(|x| x.1);
+    assert!(first("D_cost").is_some_and(|t| t < 88.0), "triggers {t:?}");
+    assert!(first("D_prog").is_some_and(|t| t > 88.0), "triggers {t:?}");
     assert!(!choices(&s).is_empty(), "no choice: {s}");
     assert!(completed(&s), "not completed: {s}");
     assert_no_contact(&s);

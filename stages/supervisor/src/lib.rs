@@ -414,7 +414,18 @@ impl Supervisor {
             if self.d_cost.update(t, cost) {
                 fired.insert(TriggerKind::DCost);
             }
-            if self.d_prog.update(
+            // Progress along the person's path is asked for only while the
+            // team is behind the person on it: after leading (role
+            // reversal) it stands ahead of them, waiting, which is no
+            // stagnation (it fired D_prog seconds after a lead ended). The
+            // window starts afresh once the person has passed the team.
+            let ahead = match (arc, self.person.last()) {
+                (Some(a), Some((_, s_person))) => a > s_person,
+                _ => false,
+            };
+            if ahead {
+                self.d_prog.reset();
+            } else if self.d_prog.update(
                 t,
                 arc,
                 o.human_velocity.norm(),

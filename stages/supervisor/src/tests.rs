@@ -359,6 +359,40 @@ fn a_passage_narrower_than_the_formation_ahead_raises_d_cost_before_the_stop() {
 }
 
 #[test]
+fn a_team_standing_ahead_of_the_person_is_not_stagnating() {
+    // After a lead the team waits 3 m ahead of the person on their path
+    // while the person walks up to it (and past it).
+    let mut sup = Supervisor::new(Config::default(), open_room()).unwrap();
+    let mut w = World::new(Vec2::new(3.5, 6.0), Vec2::new(2.0, 6.0));
+    w.human_v = Vec2::new(0.8, 0.0);
+    let mut fired = Vec::new();
+    for k in 0..1500 {
+        if k < 500 {
+            w.center_v = w.follow_velocity(1.2);
+        } else if k == 500 {
+            // The person's path so far ends at x = 11.5; the team jumps
+            // ahead of it (as after leading round an obstacle) and stands.
+            w.center = w.human + Vec2::new(3.0, 0.0);
+            w.center_v = Vec2::zeros();
+        }
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if let Some(a) = out.new_alert {
+            fired.push((w.t, a.kind));
+        }
+        // Once the person is D_SAFE past the team, it follows again.
+        if k > 500 && w.human.x > w.center.x + D_SAFE {
+            w.center_v = w.follow_velocity(1.2);
+        }
+        w.advance();
+    }
+    assert!(
+        !fired.iter().any(|&(_, k)| k == TriggerKind::DProg),
+        "alerts {fired:?}"
+    );
+}
+
+#[test]
 fn a_box_dropped_on_the_path_is_no_passage_and_stays_with_d_prog() {
     // Scenario B: a box lands across the path between team and person.
     let mut room = open_room();
@@ -955,8 +989,24 @@ fn in_lockstep(
     b: &mut Supervisor,
     w: &mut World,
     steps: usize,
+    choice_at: impl FnMut(&World) -> Option<Choice>,
+    drive: impl FnMut(&mut World, &Directive),
+) -> (Vec<Transition>, Vec<Transition>, Vec<Alert>) {
+    in_lockstep_until(a, b, w, steps, choice_at, drive, false)
+}
+
+/// As [`in_lockstep`]; with `until_episode_ends`, stops after the step on
+/// which `a` returned to `Following`: from there on the triggers judge the
+/// person's path, which a replacement rebuilds from what it sees after the
+/// handover (shorter than the original's), so they may differ.
+fn in_lockstep_until(
+    a: &mut Supervisor,
+    b: &mut Supervisor,
+    w: &mut World,
+    steps: usize,
     mut choice_at: impl FnMut(&World) -> Option<Choice>,
     mut drive: impl FnMut(&mut World, &Directive),
+    until_episode_ends: bool,
 ) -> (Vec<Transition>, Vec<Transition>, Vec<Alert>) {
     let (mut la, mut lb, mut alerts) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..steps {
@@ -982,6 +1032,9 @@ fn in_lockstep(
         la.extend(a.drain_log());
         lb.extend(b.drain_log());
         assert_eq!(a.snapshot(), b.snapshot(), "t = {}", o.t_sim);
+        if until_episode_ends && sa == State::Following {
+            break;
+        }
     }
     (la, lb, alerts)
 }
@@ -1169,13 +1222,14 @@ fn an_adopted_role_reversal_keeps_its_route_and_guide_path() {
     assert_eq!(b.directive().path(), Some(guide.as_slice()));
     a.drain_log().for_each(drop);
     b.drain_log().for_each(drop);
-    let (la, lb, alerts) = in_lockstep(
+    let (la, lb, alerts) = in_lockstep_until(
         &mut a,
         &mut b,
         &mut w,
         1500,
         |_| None,
         |w, d| drive_protocol(w, d, &mut next),
+        true,
     );
     assert_eq!(la, lb);
     assert_eq!(

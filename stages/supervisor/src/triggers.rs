@@ -207,6 +207,15 @@ impl ProgressTrigger {
         tracking_error: f64,
         human_ok: bool,
     ) -> bool {
+        // C_task: the person is moving or the formation is far off its reference.
+        self.c_task =
+            human_ok && (person_speed >= self.cfg.v_task || tracking_error >= self.cfg.e_task);
+        // Progress is judged over a window in which motion was needed
+        // throughout: a team still standing (or backing off) while the
+        // person stood at the start fired D_prog 2.5 s after they set off.
+        if !self.c_task {
+            self.window.clear();
+        }
         if let Some(s) = arc_length {
             self.window.push(t, s);
         }
@@ -214,9 +223,6 @@ impl ProgressTrigger {
             (Some((_, s0)), Some((_, s1))) => Some(s1 - s0),
             _ => None,
         };
-        // C_task: the person is moving or the formation is far off its reference.
-        self.c_task =
-            human_ok && (person_speed >= self.cfg.v_task || tracking_error >= self.cfg.e_task);
         // eq. (10)
         let raw = self.c_task
             && self.window.covers(t)
@@ -470,6 +476,34 @@ mod tests {
             let pause = |t: f64| if (5.0..5.0 + w).contains(&t) { 0.0 } else { v };
             assert_eq!(run_prog_with(&no_hold, 20.0, pause, v).len(), 1);
         }
+    }
+
+    #[test]
+    fn d_prog_judges_only_a_window_in_which_motion_was_needed_throughout() {
+        // The person stands 2 s, then walks at 0.7 m/s; the team stands
+        // until 2.5 s and then accelerates slowly (0.25 m/s²) to 0.9 m/s.
+        let cfg = ProgressTriggerConfig::default();
+        let mut path =
+            crate::reference::PersonPath::new(cfg.breadcrumb_spacing_m, cfg.breadcrumb_capacity);
+        let mut tr = ProgressTrigger::new(&cfg, 200.0);
+        let (mut x, mut person) = (0.0, 1.5);
+        let mut fired = Vec::new();
+        for k in 0..1000 {
+            let t = k as f64 * DT;
+            let v_p = if t < 2.0 { 0.0 } else { 0.7 };
+            person += v_p * DT;
+            x += (0.25 * (t - 2.5)).clamp(0.0, 0.9) * DT;
+            if v_p > 0.0 {
+                path.observe(Vec2::new(person, 0.0));
+            } else {
+                path.observe_standing(Vec2::new(person, 0.0));
+            }
+            let s = path.arc_length_of(Vec2::new(x, 0.0));
+            if tr.update(t, s, v_p, 0.0, true) {
+                fired.push(t);
+            }
+        }
+        assert!(fired.is_empty(), "{fired:?}");
     }
 
     #[test]
