@@ -63,7 +63,10 @@ fn two_lockstep_runs_of_one_seed_are_identical() {
         worlds.push(without_timing(json(&dir.join("world.json"))));
         let mut t = json(&dir.join("trace.json"));
         for f in t["frames"].as_array_mut().unwrap() {
-            f.as_object_mut().unwrap().remove("solve_us");
+            let f = f.as_object_mut().unwrap();
+            // Wall-clock figures.
+            f.remove("solve_us");
+            f.remove("command_latency_us");
         }
         traces.push(t);
         let s = json(&dir.join("summary.json"));
