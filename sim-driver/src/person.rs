@@ -160,13 +160,17 @@ impl Person {
         }
     }
 
-    /// The supervisor is back to following: continue to the goal.
+    /// The supervisor is back to following: after a wait, walk on along
+    /// the route where they stopped (every waypoint still ahead); after a
+    /// redirect or a guided detour, re-plan to the destination.
     pub fn resume(&mut self) {
-        if matches!(
-            self.activity,
-            Activity::Arrived | Activity::Walking | Activity::Standing
-        ) {
-            return;
+        match self.activity {
+            Activity::Arrived | Activity::Walking | Activity::Standing => return,
+            Activity::Waiting { .. } => {
+                self.activity = Activity::Walking;
+                return;
+            }
+            Activity::Redirecting | Activity::FollowingGuide => {}
         }
         let path = self.plan(self.position, self.goal);
         self.route = Polyline::new(path);
@@ -338,6 +342,34 @@ mod tests {
             t += dt;
         }
         assert!(p.arrived());
+    }
+
+    #[test]
+    fn after_a_wait_the_route_goes_on_through_every_waypoint() {
+        // perception: eight waypoints; the person waits on the first leg.
+        let s = Scenario::built_in("perception").unwrap();
+        let mut p = Person::new(&s).unwrap();
+        let route = p.route().to_vec();
+        let mut t = 0.0;
+        for _ in 0..1000 {
+            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros());
+            t += 0.02;
+        }
+        p.wait(t);
+        for _ in 0..100 {
+            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros());
+            t += 0.02;
+        }
+        p.resume();
+        assert_eq!(p.route(), route.as_slice());
+        // The second waypoint (16, 7) is still visited.
+        let mut nearest = f64::INFINITY;
+        while t < 200.0 && !p.arrived() {
+            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros());
+            nearest = nearest.min((p.position - Vec2::new(16.0, 7.0)).norm());
+            t += 0.02;
+        }
+        assert!(nearest < 0.05, "passed (16, 7) at {nearest} m");
     }
 
     #[test]
