@@ -152,6 +152,41 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     // (0.02 m/s) per frame: consecutive commands differ by at most
     // 2 * 0.1 + 0.02 m/s unless something jumps.
     let max_step = 0.22 + 1e-3;
+    // A planner that cannot solve brakes (or drives its recovery plan):
+    // the documented failure path, ramped by the robots at `a_max`, not a
+    // handover artifact (the perception walk's first hairpin, at 37 s, can
+    // make the planner fail while swaps go on). Such frames are left out of
+    // the jump check, and none may fall next to a takeover.
+    let planner_failed =
+        |f: &serde_json::Value| f["planner_flags"].as_u64().is_some_and(|x| x & 3 != 0);
+    let takeovers: Vec<f64> = stages
+        .iter()
+        .flat_map(|s| events(&summary, s, "swapped"))
+        .filter_map(|e| {
+            let w = e["what"].as_str()?;
+            let n: f64 = w
+                .split("takeover at frame ")
+                .nth(1)?
+                .split(',')
+                .next()?
+                .parse()
+                .ok()?;
+            Some(n * 0.02)
+        })
+        .collect();
+    assert_eq!(takeovers.len(), 80);
+    // A takeover never starts a failure: when the frame before it solved,
+    // the three from it on solve too.
+    for w in frames.windows(4) {
+        let t = w[1]["t"].as_f64().unwrap();
+        if takeovers.iter().any(|&k| (t - k).abs() < 0.005) && !planner_failed(&w[0]) {
+            assert!(
+                !w[1..].iter().any(planner_failed),
+                "planner failure started at the takeover at t = {t}"
+            );
+        }
+    }
+    let mut failure_pairs = 0;
     let mut checked = 0;
     let mut late_in_windows = 0;
     let mut max_latency_us = 0.0f64;
@@ -173,6 +208,10 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
             if w[0]["command_age"] != 0 {
                 late_in_windows += 1;
             }
+            if planner_failed(w[0]) || planner_failed(w[1]) {
+                failure_pairs += 1;
+                continue;
+            }
             let (a, b) = (
                 w[0]["command"].as_array().unwrap(),
                 w[1]["command"].as_array().unwrap(),
@@ -193,6 +232,7 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
         checked > 80 * 20,
         "only {checked} frame pairs inside swap windows"
     );
+    eprintln!("frame pairs left out of the jump check (planner failure): {failure_pairs}");
     let mut durations: Vec<f64> = stages
         .iter()
         .flat_map(|s| events(&summary, s, "swapped"))
