@@ -257,9 +257,9 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     );
     // Late and stale commands are reported, not asserted: they are wall
     // time. Under SCHED_FIFO (`rt_priority`) most runs here show none, but
-    // a prediction swap once stalled the planner for about 60 ms while the
-    // replacement's 1.3 MB `Forecast` publisher was being connected (2
-    // late frames), so zero is measured (README), not guaranteed.
+    // once the commands came 20–40 ms late for three frames during a
+    // prediction replacement's warm-up (2 late frames; cause not yet
+    // established), so zero is measured (README), not guaranteed.
     let late: Vec<f64> = frames
         .iter()
         .filter(|f| f["command_age"] != 0)
