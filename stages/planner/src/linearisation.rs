@@ -1423,7 +1423,7 @@ mod tests {
         // The banded QP reads the parts, the dense QP and Clarabel's
         // residuals the condensed matrix: both must be the same H, also with
         // the obstacle rows' curvature and more than two robots.
-        use crate::qp::{hess_mul, Hessian, HessianParts, QpData};
+        use crate::qp::hess_mul;
         let mut rng = ChaCha8Rng::seed_from_u64(13);
         for n in [2, 3] {
             let h = 6;
@@ -1446,24 +1446,7 @@ mod tests {
             let lambda = vec![0.5; lin.n_rows()];
             lin.linearise(&prob, tube, &u, &hc, &poly, 2.0, 2.0, &lambda);
             assert!(lin.curved.iter().any(|&c| c), "curvature should be added");
-            let qp = QpData {
-                n_robots: n,
-                horizon: h,
-                dt: prob.dt,
-                polygon: &poly,
-                hessian: Hessian::Parts(HessianParts {
-                    w_u: prob.weights.w_u,
-                    w_rate: prob.weights.w_rate,
-                    formation: &lin.formation,
-                    blocks: &lin.blocks,
-                }),
-                gradient: &lin.grad,
-                urows: &lin.urows,
-                urow_c: &lin.urow_c,
-                rows: &lin.rows,
-                row_c: &lin.row_c,
-                row_coef: &lin.row_coef,
-            };
+            let qp = crate::sqp::Sqp::qp_data(&lin, &prob, &poly);
             let (mut col, mut t1, mut t2) = (vec![0.0; nv], vec![0.0; nv], vec![0.0; nv]);
             for j in 0..nv {
                 let mut e = vec![0.0; nv];

@@ -109,7 +109,12 @@ impl Sqp {
         self.lin.total_violation_all(prob)
     }
 
-    fn qp_data<'a>(lin: &'a Linearisation, prob: &Problem, polygon: &'a Polygon) -> QpData<'a> {
+    /// The QP subproblem of the linearisation `lin` (Hessian as parts).
+    pub(crate) fn qp_data<'a>(
+        lin: &'a Linearisation,
+        prob: &Problem,
+        polygon: &'a Polygon,
+    ) -> QpData<'a> {
         QpData {
             n_robots: prob.n_robots,
             horizon: prob.horizon,
