@@ -8,12 +8,14 @@
 //! - [`runtime`]: the stage loop (wait, deadline, stamp, health, control).
 //! - [`latency`]: hdrhistogram recording and HdrHistogram logs.
 //! - [`clock`]: monotonic stamps and the clock modes.
+//! - [`machine`]: the machine stall probe (is the CPU itself available?).
 //! - [`process`]: child processes for the launcher (spawn, watch, restart).
 //! - [`registry`]: which runs are alive, for `tandem status` / `swap`.
 
 pub mod clock;
 pub mod ipc;
 pub mod latency;
+pub mod machine;
 pub mod messages;
 pub mod process;
 pub mod registry;

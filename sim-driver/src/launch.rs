@@ -291,6 +291,8 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         opts.seed.to_string(),
         "--command-timeout-periods".into(),
         p.command_timeout_periods.to_string(),
+        "--machine-probe-ms".into(),
+        p.machine_probe_ms.to_string(),
     ]);
     if let Some(d) = opts.duration {
         sim_args.extend(["--duration".to_string(), d.to_string()]);

@@ -43,6 +43,11 @@ pub struct FrameRecord {
     /// arrived (the sim-driver's receive time minus the frame's origin).
     #[serde(default)]
     pub command_latency_us: Option<f64>,
+    /// When this frame's command was late: the longest machine stall (ms)
+    /// the stall probe saw within the frame's period, if one was at least
+    /// a quarter period long (see `command_late_in_machine_stall`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub machine_stall_ms: Option<f64>,
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -141,11 +146,34 @@ pub struct WorldSummary {
     /// Ticks at which the newest command was older than `command_timeout`
     /// (the robots braked).
     pub command_stale: u64,
+    /// Late commands (counted in `command_late`) whose period overlapped a
+    /// machine stall of at least a quarter period: the stall probe's
+    /// `SCHED_FIFO` threads, above every stage, could not run either, so
+    /// the CPUs themselves were unavailable (hypervisor or non-preemptible
+    /// kernel work), not the pipeline slow.
+    #[serde(default)]
+    pub command_late_in_machine_stall: u64,
+    /// What the machine stall probe saw over the run; `None` when it did
+    /// not run (lockstep, `rt_priority = 0`, `machine_probe_ms = 0`, or
+    /// `SCHED_FIFO` refused).
+    #[serde(default)]
+    pub machine_stalls: Option<MachineStalls>,
     /// Largest change of a robot's commanded velocity between two frames
     /// (m/s), to check that swaps do not make the trajectory jump.
     pub max_command_step_mps: f64,
     pub e2e_latency_us: LatencySummary,
     pub planner: PlannerSummary,
+}
+
+/// The machine stall probe's counts: wake-ups of its per-CPU threads at
+/// least 2 ms late.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct MachineStalls {
+    pub probe_period_ms: f64,
+    pub cpus: u32,
+    pub count: u64,
+    pub max_ms: f64,
+    pub total_ms: f64,
 }
 
 pub fn trigger_name(kind: u32) -> &'static str {
@@ -340,6 +368,20 @@ impl Recorder {
             }
         }
         self.last_command = Some(velocities.to_vec());
+    }
+
+    /// The newest frame's command was late during a machine stall of
+    /// `stall_ms`.
+    pub fn late_in_machine_stall(&mut self, stall_ms: f64) {
+        self.summary.command_late_in_machine_stall += 1;
+        if let Some(f) = self.frames.last_mut() {
+            f.machine_stall_ms = Some(stall_ms);
+        }
+    }
+
+    /// Forgets the newest frame (the run stopped before its step).
+    pub fn drop_last_frame(&mut self) {
+        self.frames.pop();
     }
 
     /// No command was usable at a tick (counted as stale).

@@ -245,17 +245,46 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
         max_latency_us > 0.0,
         "the trace carries no command latencies"
     );
-    // Late and stale commands are reported, not asserted: they are wall
-    // time. Under SCHED_FIFO (`rt_priority`) most runs here show none, but
-    // once the commands came 20–40 ms late for three frames during a
-    // prediction replacement's warm-up (2 late frames; cause not yet
-    // established), so zero is measured (README), not guaranteed.
-    let late: Vec<f64> = frames
+    // Zero missed command deadlines, except where the machine itself
+    // stopped: this VM halts both vCPUs for 10-26 ms now and then, even
+    // idle, which no process inside meets a 20 ms deadline through. The
+    // sim-driver's stall probe (SCHED_FIFO threads above every stage, one
+    // per CPU) marks a late frame whose period overlapped such a stall of
+    // at least a quarter period; every other late frame is the pipeline's
+    // and fails the test.
+    // From the first command on, every frame's command is counted.
+    let started = frames
+        .iter()
+        .position(|f| !f["command_age"].is_null())
+        .expect("no command arrived");
+    let late: Vec<(f64, Option<f64>)> = frames[started..]
         .iter()
         .filter(|f| f["command_age"] != 0)
-        .map(|f| f["t"].as_f64().unwrap())
+        .map(|f| (f["t"].as_f64().unwrap(), f["machine_stall_ms"].as_f64()))
         .collect();
-    eprintln!("late frames at t = {late:?}");
+    eprintln!("late frames (t, machine stall ms): {late:?}");
+    eprintln!("machine stalls: {}", summary["machine_stalls"]);
+    assert_eq!(
+        summary["command_late"].as_u64(),
+        Some(late.len() as u64),
+        "the summary and the trace disagree on late commands"
+    );
+    if summary["machine_stalls"].is_null() {
+        // Without SCHED_FIFO (no CAP_SYS_NICE) neither the stages nor the
+        // probe are realtime; lateness then measures the other load.
+        eprintln!("not realtime (SCHED_FIFO refused): late commands not judged");
+    } else {
+        let ours: Vec<f64> = late
+            .iter()
+            .filter(|(_, stall)| stall.is_none())
+            .map(|(t, _)| *t)
+            .collect();
+        assert!(
+            ours.is_empty(),
+            "{} command(s) missed their deadline without a machine stall, at t = {ours:?}",
+            ours.len()
+        );
+    }
 }
 
 #[test]

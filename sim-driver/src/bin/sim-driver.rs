@@ -10,9 +10,10 @@ use std::time::Duration;
 use tandem_pipeline::clock::{monotonic_ns, sleep_until_ns};
 use tandem_pipeline::iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use tandem_pipeline::latency::LatencySet;
+use tandem_pipeline::machine::StallProbe;
 use tandem_pipeline::runtime::{write_stage_report, SeqGuard};
 use tandem_pipeline::*;
-use tandem_sim::metrics::Recorder;
+use tandem_sim::metrics::{MachineStalls, Recorder};
 use tandem_sim::scenario::{ChoiceName, Scenario};
 use tandem_sim::world::{Drive, World};
 use tandem_sim::Vec2;
@@ -43,6 +44,12 @@ struct Args {
     /// Lockstep: give up waiting for a frame's command after this long.
     #[arg(long, default_value_t = 3000)]
     lockstep_timeout_ms: u64,
+    /// Realtime runs under `SCHED_FIFO`: wake the machine stall probe
+    /// (one thread per CPU, 10 above `--rt-priority`) every this many ms,
+    /// to tell late commands during machine stalls from the pipeline's
+    /// own; 0 turns it off.
+    #[arg(long, default_value_t = 0.0)]
+    machine_probe_ms: f64,
     /// Keep running this long after the task completed, seconds.
     #[arg(long, default_value_t = 2.0)]
     linger_s: f64,
@@ -74,6 +81,7 @@ fn run(args: Args) -> Result<()> {
     let mut rec = Recorder::new(&world.scenario.name, args.seed);
     let mut rt = Runtime::new(StageId::SimDriver, args.stage.clone())?;
 
+    let probe = start_machine_probe(&args);
     let frame_out = Out::<SensorFrame>::new(&rt.node)?;
     let choice_out = Out::<HumanChoice>::new(&rt.node)?;
     let cmd_in = In::<Command>::new(&rt.node)?;
@@ -198,6 +206,15 @@ fn run(args: Args) -> Result<()> {
                 }
                 let now = monotonic_ns();
                 let latency = now.saturating_sub(c.header.t_origin_ns);
+                if clock == ClockMode::Realtime && latency > period_ns / 2 {
+                    // Slow (over half a period) or late: say where the time went.
+                    eprintln!(
+                        "sim-driver: t = {:.2} s: command of frame {} came {}",
+                        c.header.t_sim,
+                        c.header.seq,
+                        late_breakdown(&c.header, now)
+                    );
+                }
                 if c.header.seq == k {
                     rec.command_latency(latency);
                 } else {
@@ -290,6 +307,12 @@ fn run(args: Args) -> Result<()> {
             }
         }
 
+        if rt.stopping() && newest_cmd.is_none_or(|c| c.header.seq != k) {
+            // Stopped while frame k's command was still due: the run ends
+            // before step k, which is not a missed deadline.
+            rec.drop_last_frame();
+            break;
+        }
         // Apply the newest valid command for the step k -> k+1.
         let drive = match newest_cmd {
             Some(c)
@@ -321,6 +344,20 @@ fn run(args: Args) -> Result<()> {
                 Drive::Brake
             }
         };
+        let late = seen_first_command && newest_cmd.is_none_or(|c| c.header.seq != k);
+        if let (true, Some(p)) = (late, &probe) {
+            if let Some(stall) = p.log.longest_overlapping(tick_ns, next_tick) {
+                if stall.len_ns() >= period_ns / 4 {
+                    let ms = stall.len_ns() as f64 / 1e6;
+                    rec.late_in_machine_stall(ms);
+                    eprintln!(
+                        "sim-driver: t = {:.2} s: frame {k}'s command missed its period during a \
+                         machine stall of {ms:.1} ms (CPU {})",
+                        world.t, stall.cpu
+                    );
+                }
+            }
+        }
         world.drive(drive);
         world.advance();
 
@@ -340,6 +377,16 @@ fn run(args: Args) -> Result<()> {
     }
 
     rec.finish(&world);
+    if let Some(p) = &probe {
+        let st = p.log.stats();
+        rec.summary.machine_stalls = Some(MachineStalls {
+            probe_period_ms: args.machine_probe_ms,
+            cpus: p.cpus.len() as u32,
+            count: st.count,
+            max_ms: st.max_ms,
+            total_ms: st.total_ms,
+        });
+    }
     rt.publish_health()?;
     if let Some(dir) = &args.stage.out {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -376,6 +423,53 @@ fn run(args: Args) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// Starts the machine stall probe where it means something: a realtime run
+/// whose stages run under `SCHED_FIFO`.
+fn start_machine_probe(args: &Args) -> Option<StallProbe> {
+    let st = &args.stage;
+    if st.clock != ClockMode::Realtime || st.rt_priority == 0 || args.machine_probe_ms <= 0.0 {
+        return None;
+    }
+    let period_ns = (args.machine_probe_ms.clamp(0.1, 1000.0) * 1e6) as u64;
+    let priority = st.rt_priority.saturating_add(10).min(99);
+    match StallProbe::start(priority, period_ns, 2_000_000) {
+        Ok(p) => Some(p),
+        Err(e) => {
+            eprintln!("sim-driver: machine stall probe not started: {e}");
+            None
+        }
+    }
+}
+
+/// Where a late command's time went: each stage's in/out stamp after the
+/// frame's tick, in ms (`-` for a stage the sample did not pass).
+fn late_breakdown(h: &Header, arrival_ns: u64) -> String {
+    let ms = |ns: u64| {
+        if ns == 0 {
+            "-".to_string()
+        } else {
+            format!("{:.1}", ns.saturating_sub(h.t_origin_ns) as f64 / 1e6)
+        }
+    };
+    let mut s = format!("{} ms after its tick;", ms(arrival_ns));
+    for stage in [
+        StageId::SimDriver,
+        StageId::Perception,
+        StageId::Prediction,
+        StageId::Planner,
+    ] {
+        let st = h.stamp(stage);
+        s.push_str(&format!(
+            " {} in {} out {};",
+            stage.name(),
+            ms(st.in_ns),
+            ms(st.out_ns)
+        ));
+    }
+    s.push_str(&format!(" epoch {}, tick at {} ns", h.epoch, h.t_origin_ns));
+    s
 }
 
 fn publish_frame(out: &Out<SensorFrame>, w: &World, k: u64, t_origin: u64) -> Result<(), IpcError> {

@@ -31,6 +31,12 @@ pub struct PipelineConfig {
     /// root or `CAP_SYS_NICE`; without it a run says so on stderr and goes
     /// on under the normal scheduler. Lockstep runs ignore it.
     pub rt_priority: u8,
+    /// Period of the machine stall probe, ms (realtime runs under
+    /// `SCHED_FIFO`): one thread per CPU, 10 above `rt_priority`, records
+    /// wake-ups at least 2 ms late, so a late command can be told apart as
+    /// the machine's (summary `command_late_in_machine_stall`); 0 turns it
+    /// off.
+    pub machine_probe_ms: f64,
 }
 
 impl Default for PipelineConfig {
@@ -45,6 +51,7 @@ impl Default for PipelineConfig {
             stall_timeout_s: 1.5,
             max_restarts: 20,
             rt_priority: 40,
+            machine_probe_ms: 2.0,
         }
     }
 }
@@ -110,6 +117,12 @@ impl TandemConfig {
             if !(v.is_finite() && v > 0.0) {
                 return Err(format!("{k} must be > 0, got {v}"));
             }
+        }
+        if !(p.machine_probe_ms.is_finite() && (0.0..=1000.0).contains(&p.machine_probe_ms)) {
+            return Err(format!(
+                "pipeline.machine_probe_ms must be in [0, 1000] (0: off), got {}",
+                p.machine_probe_ms
+            ));
         }
         if p.command_timeout_periods == 0 {
             return Err("pipeline.command_timeout_periods must be >= 1".into());

@@ -34,6 +34,7 @@ pub fn solve_with_clarabel(
     lin: &Linearisation,
     qp: &QpData<'_>,
     max_iterations: u32,
+    time_limit_s: Option<f64>,
 ) -> Result<ClarabelStep, (ClarabelError, u32)> {
     let nr = prob.n_robots;
     let h = prob.horizon;
@@ -139,6 +140,7 @@ pub fn solve_with_clarabel(
         .presolve_enable(false)
         .iterative_refinement_enable(false)
         .max_iter(max_iterations)
+        .time_limit(time_limit_s.unwrap_or(f64::INFINITY))
         .tol_gap_abs(1e-8)
         .tol_gap_rel(1e-8)
         .tol_feas(1e-8)

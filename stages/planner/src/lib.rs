@@ -42,6 +42,7 @@ use linearisation::com_of;
 use problem::{integrate, var, wall_boxes, CostWeights, Problem};
 use reference::{fill_reference, ReferenceInput};
 use serde::{Deserialize, Serialize};
+pub use sqp::Deadline;
 use sqp::{Sqp, SqpSettings};
 use std::time::Instant;
 pub use tandem_map::{Map, Vec2};
@@ -90,8 +91,8 @@ pub struct PlanInput<'a> {
     pub map: &'a Map,
     /// Ignored by the baseline controller.
     pub mode: &'a Mode,
-    /// Optional wall-clock budget; `None` = iteration cap only.
-    pub deadline: Option<Instant>,
+    /// Optional wall-clock budget; `None` = iteration caps only.
+    pub deadline: Option<Deadline>,
 }
 
 /// The plan.
@@ -233,7 +234,7 @@ impl Planner {
         &self.output
     }
 
-    fn settings(&self, backend: QpBackend, deadline: Option<Instant>) -> SqpSettings {
+    fn settings(&self, backend: QpBackend, deadline: Option<Deadline>) -> SqpSettings {
         let t = &self.cfg.tolerances;
         SqpSettings {
             max_iterations: self.cfg.sqp_max_iterations,
@@ -434,6 +435,7 @@ impl Planner {
             status.failure,
             Some(Failure::QpFailed | Failure::Infeasible)
         ) && shift.is_some()
+            && !Deadline::answer_due(input.deadline)
         {
             // A warm start that drives into an obstacle which just appeared
             // (or moved) linearises into an infeasible QP; the braking plan
@@ -452,6 +454,7 @@ impl Planner {
             status.sqp_iterations += first.sqp_iterations;
             status.qp_iterations += first.qp_iterations;
             status.fallback_used |= first.fallback_used;
+            status.out_of_time |= first.out_of_time;
         }
         self.finish(&mut status, tube);
         if status.drivable() {

@@ -35,8 +35,39 @@ pub struct SqpSettings {
     pub activation: f64,
     pub facet_activation: f64,
     pub backend: QpBackend,
-    /// Stop iterating once this instant has passed (never used in tests).
-    pub deadline: Option<Instant>,
+    /// Wall-clock budget (realtime runs only; `None` = iteration caps
+    /// only, so lockstep runs and tests are reproducible).
+    pub deadline: Option<Deadline>,
+}
+
+/// A realtime solve's two instants.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Deadline {
+    /// Stop iterating (then one Clarabel subproblem may still run).
+    pub iterate_until: Instant,
+    /// The command is due: no QP starts after this, Clarabel is given only
+    /// the time left before it, and a solve that runs out of it fails into
+    /// the documented failure path (braking or the recovery plan).
+    pub answer_by: Instant,
+}
+
+impl Deadline {
+    fn iterations_over(d: Option<Deadline>) -> bool {
+        d.is_some_and(|d| Instant::now() >= d.iterate_until)
+    }
+
+    /// Seconds left before `answer_by` (`None` without a deadline).
+    pub fn time_left_s(d: Option<Deadline>) -> Option<f64> {
+        d.map(|d| {
+            d.answer_by
+                .saturating_duration_since(Instant::now())
+                .as_secs_f64()
+        })
+    }
+
+    pub fn answer_due(d: Option<Deadline>) -> bool {
+        Self::time_left_s(d).is_some_and(|t| t <= 0.0)
+    }
 }
 
 /// SQP workspace, sized for one (N, H) at construction.
@@ -211,7 +242,11 @@ impl Sqp {
                     break;
                 }
             }
-            if it == s.max_iterations || s.deadline.is_some_and(|d| Instant::now() >= d) {
+            if it == s.max_iterations {
+                break;
+            }
+            if Deadline::iterations_over(s.deadline) {
+                st.out_of_time = true;
                 break;
             }
             it += 1;
@@ -261,7 +296,11 @@ impl Sqp {
 
         // Budget spent without convergence: one more subproblem through
         // Clarabel (DESIGN section 5 fallback).
-        if !converged && st.failure.is_none() && !st.fallback_used && s.backend == QpBackend::Dense
+        if !converged
+            && st.failure.is_none()
+            && !st.fallback_used
+            && s.backend == QpBackend::Dense
+            && !Deadline::answer_due(s.deadline)
         {
             self.lin.linearise(
                 prob,
@@ -456,6 +495,10 @@ impl Sqp {
         s: &SqpSettings,
         st: &mut SolveStatus,
     ) -> bool {
+        if Deadline::answer_due(s.deadline) {
+            st.out_of_time = true;
+            return false;
+        }
         if backend == QpBackend::Dense {
             let qp = Self::qp_data(&self.lin, prob, &self.polygon);
             // Multipliers of the last QP in this row layout (facet rows
@@ -484,7 +527,14 @@ impl Sqp {
             }
         }
         let qp = Self::qp_data(&self.lin, prob, &self.polygon);
-        match solve_with_clarabel(prob, &self.lin, &qp, s.qp_max_iterations.max(50) as u32) {
+        let time_left = Deadline::time_left_s(s.deadline);
+        match solve_with_clarabel(
+            prob,
+            &self.lin,
+            &qp,
+            s.qp_max_iterations.max(50) as u32,
+            time_left,
+        ) {
             Ok(step) => {
                 st.qp_iterations += step.iterations;
                 self.delta.copy_from_slice(&step.delta);

@@ -65,6 +65,10 @@ pub struct SolveStatus {
     pub kkt_residual: f64,
     /// Position rows (obstacle / human pairs) in the final QP.
     pub active_rows: u32,
+    /// A realtime solve was cut by its deadline: iterations stopped at
+    /// `iterate_until`, or a QP was not started after `answer_by` (see
+    /// `sqp::Deadline`).
+    pub out_of_time: bool,
     /// Wall-clock solve time, microseconds (reported, never used to decide).
     pub solve_us: u64,
 }

@@ -981,3 +981,73 @@ fn a_person_walking_at_a_robot_end_is_never_touched() {
         "the footprint touched the person: {closest} m"
     );
 }
+
+#[test]
+fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
+    // Realtime deadline passed before the first QP: the planner returns its
+    // warm start (the last plan, shifted) if it satisfies the constraints,
+    // and else fails into braking; no QP runs, so the command stays on time.
+    let cfg = Config::default();
+    let a_step = cfg.a_max_mps2 * 0.1 + 1e-9;
+    let mut planner = Planner::new(cfg, 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(8.0, 0.0), Vec2::zeros(), 3);
+    for _ in 0..5 {
+        scene.step(&mut planner);
+    }
+    let moving = scene.u_prev.clone();
+    assert!(moving.iter().all(|u| u.x > 0.2), "{moving:?}");
+    let due = || {
+        let now = Instant::now();
+        Some(Deadline {
+            iterate_until: now,
+            answer_by: now,
+        })
+    };
+    scene.forecast();
+    let mut input = scene.input();
+    input.deadline = due();
+    let out = planner.plan(&input).unwrap().clone();
+    let st = &out.status;
+    assert!(st.out_of_time && st.failure.is_none(), "{st:?}");
+    assert_eq!((st.sqp_iterations, st.qp_iterations), (0, 0));
+    for (u, v) in out.u0.iter().zip(&moving) {
+        assert!(
+            (u - v).norm() <= a_step,
+            "the kept plan jumps: {u:?} after {v:?}"
+        );
+    }
+
+    // A disc appears across the path: the kept plan would drive into it.
+    let com = scene.com();
+    scene.obstacles.push(Obstacle::Disc {
+        center: com + Vec2::new(1.0, 0.0),
+        radius: 0.3,
+        velocity: Vec2::zeros(),
+    });
+    let mut input = scene.input();
+    input.deadline = due();
+    let out = planner.plan(&input).unwrap().clone();
+    let st = &out.status;
+    assert!(st.out_of_time && st.failed() && !st.recovery, "{st:?}");
+    assert_eq!(st.qp_iterations, 0);
+    for (u, v) in out.u0.iter().zip(&moving) {
+        assert!(u.norm() < v.norm(), "not braking: {u:?} after {v:?}");
+        assert!(
+            (u - v).norm() <= a_step,
+            "braked harder than a_max: {u:?} after {v:?}"
+        );
+    }
+
+    // With time left the same scene is planned around the disc.
+    let mut input = scene.input();
+    let later = Instant::now() + std::time::Duration::from_secs(5);
+    input.deadline = Some(Deadline {
+        iterate_until: later,
+        answer_by: later,
+    });
+    let st = planner.plan(&input).unwrap().status;
+    assert!(
+        !st.out_of_time && st.failure.is_none() && st.qp_iterations > 0,
+        "{st:?}"
+    );
+}

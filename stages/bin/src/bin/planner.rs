@@ -9,7 +9,7 @@ use anyhow::Result;
 use clap::Parser;
 use std::time::Instant;
 use tandem_pipeline::*;
-use tandem_planner::{Controller, Mode, Obstacle, PlanInput, Planner, Vec2};
+use tandem_planner::{Controller, Deadline, Mode, Obstacle, PlanInput, Planner, Vec2};
 use tandem_stages::StageFiles;
 
 #[derive(Parser, Debug)]
@@ -117,6 +117,11 @@ fn run(args: Args) -> Result<()> {
     let map = args.files.load_map()?;
     let horizon = cfg.planner.horizon;
     let budget = args.stage.period().mul_f64(args.stage.budget_periods);
+    // The command is due within the period; the stages before the planner
+    // take ~1 ms. From 0.75 period on the planner starts no QP, gives
+    // Clarabel only the time left, and else brakes (the failure path), so
+    // its own compute never makes a command miss its deadline.
+    let answer_budget = args.stage.period().mul_f64(0.75).max(budget);
     let realtime = args.stage.clock == ClockMode::Realtime;
     let mut rt = Runtime::new(StageId::Planner, args.stage)?;
     let input = In::<Forecast>::new(&rt.node)?;
@@ -197,7 +202,10 @@ fn run(args: Args) -> Result<()> {
                 map: &map,
                 mode: &mode,
                 // Lockstep runs are reproducible: iteration caps only.
-                deadline: realtime.then(|| t0 + budget),
+                deadline: realtime.then(|| Deadline {
+                    iterate_until: t0 + budget,
+                    answer_by: t0 + answer_budget,
+                }),
             };
             match planner.plan(&input) {
                 Ok(out) => {
