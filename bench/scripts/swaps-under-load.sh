@@ -40,5 +40,6 @@ swaps = sorted(float(re.search(r"total ([0-9.]+) s", e["what"]).group(1))
 lat = [f["command_latency_us"] for f in frames if f.get("command_latency_us")]
 print(f"swaps done {len(swaps)}: p50 {swaps[len(swaps)//2]:.3f} s, max {swaps[-1]:.3f} s")
 print(f"commands late {s['command_late']}, stale {s['command_stale']} of {s['cycles']} frames; late at {late[:20]}")
+print(f"late during machine stalls {s.get('command_late_in_machine_stall')}; machine stalls {s.get('machine_stalls')}")
 print(f"sensor->command latency max {max(lat)/1000:.1f} ms")
 PY

@@ -8,6 +8,7 @@ mod child;
 mod e2e;
 mod ipc;
 mod load;
+mod machine;
 mod perception;
 mod prediction;
 mod report;
@@ -45,6 +46,10 @@ enum Command {
     /// SQP on recorded or loaded instances, plus scaling in M, H, robots
     /// and obstacles.
     Solver(solver::SolverArgs),
+    /// How often and how long the CPUs themselves are unavailable (the
+    /// sim-driver's machine stall probe, alone): can this machine meet a
+    /// realtime pipeline's deadlines at all?
+    Machine(machine::MachineArgs),
 }
 
 fn main() {
@@ -65,6 +70,7 @@ fn main() {
         Command::Child(args) => child::run(args),
         Command::Prediction(args) => prediction::run(&args),
         Command::Solver(args) => solver::run(&args),
+        Command::Machine(args) => machine::run(&args),
     };
     if let Err(e) = result {
         eprintln!("tandem-bench: {e:#}");

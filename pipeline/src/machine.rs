@@ -106,27 +106,30 @@ impl StallLog {
         self.total_ns.fetch_add(s.len_ns(), Ordering::Relaxed);
     }
 
-    /// The longest recorded stall that overlaps `[from_ns, to_ns]`.
-    pub fn longest_overlapping(&self, from_ns: u64, to_ns: u64) -> Option<Stall> {
-        let mut best: Option<Stall> = None;
-        for slot in &self.slots {
+    /// The recorded stalls, in ring order (no allocation).
+    fn entries(&self) -> impl Iterator<Item = Stall> + '_ {
+        self.slots.iter().filter_map(|slot| {
             let end = slot[2].load(Ordering::Acquire);
-            if end == 0 {
-                continue;
-            }
-            let s = Stall {
+            (end != 0).then(|| Stall {
                 from_ns: slot[0].load(Ordering::Relaxed),
                 to_ns: end,
                 cpu: slot[1].load(Ordering::Relaxed) as u32,
-            };
-            if s.from_ns <= to_ns
-                && s.to_ns >= from_ns
-                && best.is_none_or(|b| s.len_ns() > b.len_ns())
-            {
-                best = Some(s);
-            }
-        }
-        best
+            })
+        })
+    }
+
+    /// The longest recorded stall that overlaps `[from_ns, to_ns]`.
+    pub fn longest_overlapping(&self, from_ns: u64, to_ns: u64) -> Option<Stall> {
+        self.entries()
+            .filter(|s| s.from_ns <= to_ns && s.to_ns >= from_ns)
+            .max_by_key(Stall::len_ns)
+    }
+
+    /// Every stall still in the ring (the newest `RING`), oldest first.
+    pub fn all(&self) -> Vec<Stall> {
+        let mut v: Vec<Stall> = self.entries().collect();
+        v.sort_by_key(|s| s.from_ns);
+        v
     }
 
     pub fn stats(&self) -> StallStats {

@@ -319,6 +319,12 @@ fn print_summary(s: &Summary, out: &std::path::Path) {
         "| command late / stale (robots braked) | {} / {} |",
         w.command_late, w.command_stale
     );
+    if let Some(m) = &w.machine_stalls {
+        println!(
+            "| machine stalls ≥ 2 ms (probe) / late commands in them | {} (max {:.1} ms) / {} |",
+            m.count, m.max_ms, w.command_late_in_machine_stall
+        );
+    }
     println!("\nOutputs in {}:", out.display());
     for f in [
         "summary.json",

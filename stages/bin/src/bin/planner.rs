@@ -7,7 +7,7 @@
 
 use anyhow::Result;
 use clap::Parser;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use tandem_pipeline::*;
 use tandem_planner::{Controller, Deadline, Mode, Obstacle, PlanInput, Planner, Vec2};
 use tandem_stages::StageFiles;
@@ -117,11 +117,12 @@ fn run(args: Args) -> Result<()> {
     let map = args.files.load_map()?;
     let horizon = cfg.planner.horizon;
     let budget = args.stage.period().mul_f64(args.stage.budget_periods);
-    // The command is due within the period; the stages before the planner
-    // take ~1 ms. From 0.75 period on the planner starts no QP, gives
-    // Clarabel only the time left, and else brakes (the failure path), so
-    // its own compute never makes a command miss its deadline.
-    let answer_budget = args.stage.period().mul_f64(0.75).max(budget);
+    // The command is due one period after the frame's tick. From 0.7
+    // period after the tick on, the planner starts no QP and gives Clarabel
+    // only the time left (then it keeps a feasible warm start or brakes:
+    // the failure path), so its own compute, including a late start behind
+    // slow stages, leaves the command about 5 ms of the period.
+    let answer_after_tick_ns = (args.stage.period().as_nanos() as f64 * 0.7) as u64;
     let realtime = args.stage.clock == ClockMode::Realtime;
     let mut rt = Runtime::new(StageId::Planner, args.stage)?;
     let input = In::<Forecast>::new(&rt.node)?;
@@ -202,9 +203,14 @@ fn run(args: Args) -> Result<()> {
                 map: &map,
                 mode: &mode,
                 // Lockstep runs are reproducible: iteration caps only.
-                deadline: realtime.then(|| Deadline {
-                    iterate_until: t0 + budget,
-                    answer_by: t0 + answer_budget,
+                deadline: realtime.then(|| {
+                    let due_ns = forecast.header.t_origin_ns + answer_after_tick_ns;
+                    let answer_by =
+                        t0 + Duration::from_nanos(due_ns.saturating_sub(monotonic_ns()));
+                    Deadline {
+                        iterate_until: (t0 + budget).min(answer_by),
+                        answer_by,
+                    }
                 }),
             };
             match planner.plan(&input) {
