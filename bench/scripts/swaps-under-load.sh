@@ -34,7 +34,8 @@ import json, re, sys
 d = sys.argv[1]
 s = json.load(open(d + "/summary.json"))
 frames = json.load(open(d + "/trace.json"))["frames"]
-late = [round(f["t"], 2) for f in frames if f.get("command_age") != 0]
+first = next(i for i, f in enumerate(frames) if f.get("command_age") is not None)
+late = [round(f["t"], 2) for f in frames[first:] if f.get("command_age") != 0]
 swaps = sorted(float(re.search(r"total ([0-9.]+) s", e["what"]).group(1))
                for e in s["events"] if e["what"].startswith("swapped"))
 lat = [f["command_latency_us"] for f in frames if f.get("command_latency_us")]

@@ -466,14 +466,41 @@ fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
     );
 }
 
+/// How the supervisor is replaced in the middle of an episode.
+#[derive(Clone, Copy, PartialEq, Debug)]
+enum Replace {
+    /// `tandem swap supervisor`: the shadow adopts the active process's
+    /// state from its `Directive`s.
+    Swap,
+    /// `kill -9`: the launcher restarts it, and the new process continues
+    /// from the last protocol state the old one stored.
+    Kill,
+}
+
 /// The supervisor swapped while it executes a wait (fast-human: `D_gap`
 /// at about 16 s, the person answers wait, the team rejoins at about
 /// 28 s): the replacement adopts the episode, so there is one alert for
 /// it, the wait goes on across the swap, and it ends with "team rejoined".
 #[test]
 fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
+    supervisor_replaced_during_a_wait(Replace::Swap);
+}
+
+/// The same with the supervisor killed (-9) during the wait: restarted by
+/// the launcher, it continues the episode instead of starting over.
+#[test]
+fn a_supervisor_killed_during_a_wait_continues_the_episode_after_its_restart() {
+    supervisor_replaced_during_a_wait(Replace::Kill);
+}
+
+fn supervisor_replaced_during_a_wait(how: Replace) {
     let _serial = heavy();
-    let (p, run, dir) = start_run("swap-wait", "fast-human", "150");
+    let tag = if how == Replace::Swap {
+        "swap-wait"
+    } else {
+        "kill-wait"
+    };
+    let (p, run, dir) = start_run(tag, "fast-human", "150");
     // Wait until the team has been waiting for a while.
     let t0 = Instant::now();
     let t_swap = loop {
@@ -490,12 +517,21 @@ fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
         assert!(t0.elapsed() < Duration::from_secs(90), "run too slow");
         std::thread::sleep(Duration::from_millis(100));
     };
-    let out = tandem(&["swap", "supervisor", "--run-id", &run]);
-    assert!(
-        out.status.success(),
-        "swap failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    match how {
+        Replace::Swap => {
+            let out = tandem(&["swap", "supervisor", "--run-id", &run]);
+            assert!(
+                out.status.success(),
+                "swap failed: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        Replace::Kill => {
+            let pid = stage_pid(&run, "supervisor");
+            unsafe { libc::kill(pid, libc::SIGKILL) };
+            std::thread::sleep(Duration::from_secs(1));
+        }
+    }
     let after = status(&run);
     let st = {
         let mut p = p;
@@ -506,7 +542,15 @@ fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
     assert!(st.success(), "launcher exited with {st:?}");
     let (summary, frames) = outputs(&dir);
     let log = std::fs::read_to_string(dir.join("logs").join("supervisor.log")).unwrap();
-    let swapped = events(&summary, "supervisor", "swapped");
+    let swapped = events(
+        &summary,
+        "supervisor",
+        if how == Replace::Swap {
+            "swapped"
+        } else {
+            "restarted"
+        },
+    );
     assert_eq!(swapped.len(), 1, "{:?}", summary["events"]);
     let t_swapped = swapped[0]["t_sim"].as_f64().unwrap();
 
@@ -571,13 +615,20 @@ fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
     assert_eq!(ids.len(), alerts.len(), "repeated alert ids: {alerts:?}");
 
     // The replacement took the wait over and ended it.
-    assert!(
-        log.lines().any(|l| l.starts_with("supervisor (shadow): ")
-            && l.contains(
-                "episode 1: following -> executing_wait (adopted from the active process)"
-            )),
-        "no adoption logged:\n{log}"
-    );
+    let adoption = "episode 1: following -> executing_wait (adopted from the active process)";
+    match how {
+        Replace::Swap => assert!(
+            log.lines()
+                .any(|l| l.starts_with("supervisor (shadow): ") && l.contains(adoption)),
+            "no adoption logged:\n{log}"
+        ),
+        Replace::Kill => assert!(
+            log.lines().any(|l| l.starts_with(
+                "supervisor: restarted: continuing episode 1 in state executing_wait"
+            )) && log.lines().any(|l| l.contains(adoption)),
+            "no resumption logged:\n{log}"
+        ),
+    }
     let rejoined: Vec<&&str> = active
         .iter()
         .filter(|l| l.contains("episode 1: executing_wait -> following (team rejoined the person)"))
@@ -594,16 +645,18 @@ fn a_supervisor_swapped_during_a_wait_continues_the_episode() {
         t_rejoined > t_swapped && (t_end - t_rejoined).abs() < 0.2,
         "the wait ended at {t_end} s, the replacement logged the rejoin at {t_rejoined} s"
     );
-    assert!(
+    // An active process adopts only when it was restarted.
+    assert_eq!(
         active
             .iter()
-            .filter(|l| l.contains("episode 1:"))
-            .all(|l| !l.contains("adopted")),
+            .filter(|l| l.contains("episode 1:") && l.contains("adopted"))
+            .count(),
+        usize::from(how == Replace::Kill),
         "{active:#?}"
     );
     assert_eq!(summary["task_completed"], true, "task not completed");
     eprintln!(
-        "swap at {t_swap:.2} s (status after: {} at {:.2} s), swapped at {t_swapped:.2} s; \
+        "{how:?} at {t_swap:.2} s (status after: {} at {:.2} s), replaced at {t_swapped:.2} s; \
          wait {t_wait:.2}..{t_end:.2} s; alerts {}; {}; completed at {} s",
         after["supervisor_state"],
         after["t_sim"].as_f64().unwrap_or(0.0),

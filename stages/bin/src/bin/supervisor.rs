@@ -18,6 +18,7 @@
 
 use anyhow::{Context, Result};
 use clap::Parser;
+use std::path::{Path, PathBuf};
 use tandem_map::Shape;
 use tandem_pipeline::*;
 use tandem_stages::StageFiles;
@@ -55,6 +56,80 @@ fn shape_of(o: &ObstacleMsg) -> Shape {
             center,
             radius: o.size[0],
         }
+    }
+}
+
+/// The active process's protocol state on disk (`DIR/state/supervisor.directive`,
+/// the raw bytes of its newest `Directive`, rewritten atomically whenever
+/// the protocol state in it changes, which is at transitions only), for a
+/// process restarted after a crash.
+struct StateStore {
+    path: PathBuf,
+    tmp: PathBuf,
+    last: Option<Directive>,
+}
+
+impl StateStore {
+    fn new(out: &Path) -> Self {
+        let dir = out.join("state");
+        Self {
+            path: dir.join("supervisor.directive"),
+            tmp: dir.join("supervisor.directive.tmp"),
+            last: None,
+        }
+    }
+
+    /// The protocol fields of a Directive (everything but the header).
+    fn same_state(a: &Directive, b: &Directive) -> bool {
+        (a.id, a.state, a.episode, a.mode, a.alert_triggers, a.n_path)
+            == (b.id, b.state, b.episode, b.mode, b.alert_triggers, b.n_path)
+            && a.since.to_bits() == b.since.to_bits()
+            && a.hold_since.to_bits() == b.hold_since.to_bits()
+            && a.target == b.target
+            && a.path == b.path
+    }
+
+    fn keep(&mut self, d: &Directive) {
+        if self.last.is_some_and(|l| Self::same_state(&l, d)) {
+            return;
+        }
+        self.last = Some(*d);
+        // SAFETY: `Directive` is `#[repr(C)]` plain numbers (`Message`);
+        // its bytes are read back only by a process of the same build
+        // (`load` checks the size).
+        let bytes = unsafe {
+            std::slice::from_raw_parts(
+                (d as *const Directive).cast::<u8>(),
+                std::mem::size_of::<Directive>(),
+            )
+        };
+        let written = self
+            .path
+            .parent()
+            .map_or(Ok(()), std::fs::create_dir_all)
+            .and_then(|()| std::fs::write(&self.tmp, bytes))
+            .and_then(|()| std::fs::rename(&self.tmp, &self.path));
+        if let Err(e) = written {
+            eprintln!(
+                "supervisor: storing the protocol state in {}: {e}",
+                self.path.display()
+            );
+        }
+    }
+
+    fn load(&self) -> Option<Directive> {
+        let bytes = std::fs::read(&self.path).ok()?;
+        if bytes.len() != std::mem::size_of::<Directive>() {
+            eprintln!(
+                "supervisor: {} has {} bytes, not a Directive of this build: ignored",
+                self.path.display(),
+                bytes.len()
+            );
+            return None;
+        }
+        // SAFETY: the length matches and every bit pattern is a valid
+        // `Directive` (`Message`); the read is unaligned-safe.
+        Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<Directive>()) })
     }
 }
 
@@ -142,6 +217,13 @@ fn run(args: Args) -> Result<()> {
         Some(In::<Directive>::new(&rt.node)?)
     };
     let mut active_out = ActiveOutput::default();
+    // A restart (an active process with a raised epoch) continues the
+    // episode of the process before it from its last stored Directive.
+    let mut store = rt.args.out.as_deref().map(StateStore::new);
+    let mut resume = match store.as_ref() {
+        Some(st) if rt.active() && rt.epoch() > 0 => st.load(),
+        _ => None,
+    };
     let mut adopt_errors = 0u64;
     let (mut fg, mut xg, mut cg) = (
         SeqGuard::default(),
@@ -172,6 +254,24 @@ fn run(args: Args) -> Result<()> {
                         );
                     }
                 }
+            }
+        }
+        if let Some(last) = resume.take() {
+            let adopted = published_snapshot(&last)
+                .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
+                    "undecodable stored Directive",
+                ))
+                .and_then(|s| sup.adopt(&s));
+            match adopted {
+                Ok(_) => eprintln!(
+                    "supervisor: restarted: continuing episode {} in state {} from the \
+                     process before's last Directive (frame {})",
+                    last.episode,
+                    State::from_code(last.state)
+                        .map_or_else(|| format!("code {}", last.state), |s| s.name().to_string()),
+                    last.header.seq
+                ),
+                Err(e) => eprintln!("supervisor: restarted: not continuing the stored state: {e}"),
             }
         }
         if let Ok((Some(f), _)) = frames.newest(&mut fg) {
@@ -307,6 +407,7 @@ fn run(args: Args) -> Result<()> {
                 eprintln!("supervisor: {e}");
             }
         }
+        let mut published: Option<Directive> = None;
         let r = directive_out.publish(|m| {
             m.header = header;
             m.id = d.id as u64;
@@ -341,9 +442,13 @@ fn run(args: Args) -> Result<()> {
                 m.path[i] = [p.x, p.y];
             }
             m.n_path = path.len().min(MAX_PATH) as u32;
+            published = Some(*m);
         });
         if let Err(e) = r {
             eprintln!("supervisor: {e}");
+        }
+        if let (Some(store), Some(d)) = (store.as_mut(), published.as_ref()) {
+            store.keep(d);
         }
     })?;
     Ok(())
