@@ -153,6 +153,10 @@ pub struct WorldSummary {
     /// kernel work), not the pipeline slow.
     #[serde(default)]
     pub command_late_in_machine_stall: u64,
+    /// Frames whose command never came: the command seq went from k to
+    /// more than k + 1 (each such frame is also a late one).
+    #[serde(default)]
+    pub command_seq_gaps: u64,
     /// What the machine stall probe saw over the run; `None` when it did
     /// not run (lockstep, `rt_priority = 0`, `machine_probe_ms = 0`, or
     /// `SCHED_FIFO` refused).
@@ -377,6 +381,11 @@ impl Recorder {
         if let Some(f) = self.frames.last_mut() {
             f.machine_stall_ms = Some(stall_ms);
         }
+    }
+
+    /// `n` frames were skipped by the command seq.
+    pub fn command_seq_gap(&mut self, n: u64) {
+        self.summary.command_seq_gaps += n;
     }
 
     /// Forgets the newest frame (the run stopped before its step).

@@ -284,6 +284,15 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
             "{} command(s) missed their deadline without a machine stall, at t = {ours:?}",
             ours.len()
         );
+        // A frame the command seq skipped is a late frame too: so the seq
+        // has no gap outside machine stalls either.
+        let gaps = summary["command_seq_gaps"].as_u64().unwrap();
+        let in_stalls = summary["command_late_in_machine_stall"].as_u64().unwrap();
+        eprintln!("command seq gaps: {gaps}");
+        assert!(
+            gaps <= in_stalls,
+            "{gaps} seq gaps, {in_stalls} late frames in stalls"
+        );
     }
 }
 

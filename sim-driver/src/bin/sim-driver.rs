@@ -201,8 +201,12 @@ fn run(args: Args) -> Result<()> {
         loop {
             while let Some(s) = cmd_in.receive()? {
                 let c = *s.payload();
+                let prev_seq = cmd_guard.last_seq();
                 if cmd_guard.accept(&c.header).is_err() {
                     continue;
+                }
+                if let Some(p) = prev_seq {
+                    rec.command_seq_gap(c.header.seq.saturating_sub(p + 1));
                 }
                 let now = monotonic_ns();
                 let latency = now.saturating_sub(c.header.t_origin_ns);
