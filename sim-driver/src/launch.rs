@@ -688,9 +688,17 @@ impl Launcher {
         );
         repl.epoch = epoch;
         let new_pid = repl.spawn(&["--shadow".into(), "--epoch".into(), epoch.to_string()])?;
-        // Warm up as an idle-class process: on two cores the shadow must
-        // not take CPU from the stages that drive the robots now.
-        set_idle_class(new_pid, true);
+        // On two cores the shadow must not take CPU from the stages that
+        // drive the robots now. Under SCHED_FIFO (the launcher's own policy
+        // says so) the shadow starts at the launcher's priority and puts
+        // itself one below the stages; moving it to SCHED_IDLE would starve
+        // its start-up behind any other work (swaps took 1.5-5 s instead of
+        // 0.65 s with two busy loops) and SCHED_OTHER before the takeover
+        // would drop it below that work. Otherwise it warms up idle-class.
+        let idle_warm_up = !launcher_is_realtime();
+        if idle_warm_up {
+            set_idle_class(new_pid, true);
+        }
         self.log(
             stage,
             format!("swap: replacement pid {new_pid} started in shadow mode (epoch {epoch})"),
@@ -730,7 +738,9 @@ impl Launcher {
         }
         let margin = (self.opts.config.pipeline.rate_hz * 0.1).ceil().max(3.0) as u64;
         let from_seq = self.sim_k + margin;
-        set_idle_class(new_pid, false);
+        if idle_warm_up {
+            set_idle_class(new_pid, false);
+        }
         control.publish(|c| {
             c.header = Header::default();
             c.stage = sid as u32;
@@ -832,6 +842,13 @@ impl Launcher {
 /// when a core would otherwise be idle. Best effort: leaving SCHED_IDLE
 /// needs CAP_SYS_NICE (root has it); without it the replacement keeps
 /// running, just at idle priority.
+/// The launcher thread runs under `SCHED_FIFO` (a realtime run whose
+/// stages set their own priorities).
+fn launcher_is_realtime() -> bool {
+    // SAFETY: plain syscall on the calling thread.
+    unsafe { libc::sched_getscheduler(0) == libc::SCHED_FIFO }
+}
+
 fn set_idle_class(pid: u32, idle: bool) {
     let param = libc::sched_param { sched_priority: 0 };
     let policy = if idle {
