@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# 20 swaps of each stage during a realtime `perception` run while two busy
-# loops compete for the 2 cores; prints late/stale commands and the swap
+# 20 swaps of each stage during a realtime `perception` run while busy
+# loops (LOAD_LOOPS, default 2) compete for the 2 cores; prints late/stale commands and the swap
 # durations. Usage (from the repository root, after `cargo build --release`):
 #   bench/scripts/swaps-under-load.sh [CONFIG.toml] [SWAPS_PER_STAGE]
 # Compare the default (SCHED_FIFO) with a config that sets
@@ -15,9 +15,9 @@ args=(run --scenario perception --clock realtime --duration 400 --quiet --no-plo
 [ -n "$CONFIG" ] && args+=(--config "$CONFIG")
 "$B/tandem" "${args[@]}" > "$OUT/run.log" 2>&1 &
 launcher=$!
-yes > /dev/null & y1=$!
-yes > /dev/null & y2=$!
-trap 'kill $y1 $y2 2>/dev/null || true' EXIT
+loops=()
+for _ in $(seq 1 "${LOAD_LOOPS:-2}"); do yes > /dev/null & loops+=($!); done
+trap 'kill "${loops[@]}" 2>/dev/null || true' EXIT
 sleep 6
 failed=0
 for s in perception prediction planner supervisor; do
@@ -26,7 +26,7 @@ for s in perception prediction planner supervisor; do
   done
 done
 echo "swaps refused: $failed (reasons in $OUT/swap.err)"
-kill $y1 $y2
+kill "${loops[@]}" 2>/dev/null || true
 kill -INT $launcher
 wait $launcher || true
 python3 - "$OUT/run" <<'PY'
