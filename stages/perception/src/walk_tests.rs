@@ -299,56 +299,6 @@ fn three_and_four_robots_have_no_failures_or_ghost_picks_up_to_sigma_0_2() {
     }
 }
 
-/// Replays the geometry of a whole-pipeline run (`PERCEPTION_REPLAY`: a
-/// file of [`frames_from_text`] lines; `PERCEPTION_REPLAY_DUMP`: write
-/// every step there) through the stage with fresh range noise, seeds 1–4.
-#[test]
-#[ignore]
-fn replay_a_pipeline_trace() {
-    let Ok(path) = std::env::var("PERCEPTION_REPLAY") else {
-        return;
-    };
-    let frames = frames_from_text(&std::fs::read_to_string(&path).unwrap());
-    for seed in 1..=4 {
-        let mut recs = Vec::new();
-        let s = evaluate(
-            &frames,
-            cfg(Method::RegionTwoPhase),
-            &RangeModel::clean(0.05),
-            seed,
-            Some(&mut recs),
-        );
-        eprintln!(
-            "{path} seed {seed}: {} steps, f {} g {} rmse {:.3} max {:.2}",
-            s.steps,
-            s.failures,
-            s.ghost_picks,
-            s.rmse(),
-            s.max_err
-        );
-        let dump_seed =
-            std::env::var("PERCEPTION_REPLAY_SEED").map_or(1, |v| v.parse().unwrap_or(1));
-        if let (true, Ok(out)) = (seed == dump_seed, std::env::var("PERCEPTION_REPLAY_DUMP")) {
-            let mut text = String::new();
-            for r in &recs {
-                let g = r.rejected.unwrap_or(Vec2::new(f64::NAN, f64::NAN));
-                text += &format!(
-                    "{:.2} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {}\n",
-                    r.t,
-                    r.truth.x,
-                    r.truth.y,
-                    r.estimate.x,
-                    r.estimate.y,
-                    g.x,
-                    g.y,
-                    r.ghost_pick as u8
-                );
-            }
-            std::fs::write(out, text).unwrap();
-        }
-    }
-}
-
 #[test]
 fn a_team_translating_across_its_bar_pointing_at_a_standing_person_keeps_its_side() {
     // The narrow-gap lock-in of the whole pipeline: the bar points nearly at

@@ -432,7 +432,7 @@ pub fn run(frames: &[Frame], cfg: Config, seed: u64, nlos: Option<(usize, f64, f
 /// separated). `v_front` is the bar (last robot minus robot 0) turned
 /// −90°, as the sim's; `p_mid` the robots' mean. Lines that do not parse
 /// are skipped. For replaying a pipeline run's geometry through the stage
-/// offline (`replay_a_pipeline_trace`).
+/// offline (`examples/replay.rs`).
 pub fn frames_from_text(text: &str) -> Vec<Frame> {
     let mut frames = Vec::new();
     for line in text.lines() {
