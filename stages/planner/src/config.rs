@@ -122,12 +122,14 @@ pub struct Config {
     pub lead_speed_mps: f64,
     /// In lead mode the reference slows once the person is this far behind, m.
     pub lead_max_gap_m: f64,
-    /// S-MPC: the person is also a hard disc obstacle of this radius (their
-    /// 0.25 m plus a margin for the estimate's error) moving at their
-    /// estimated velocity, so the formation footprint never touches them;
-    /// the risk term alone is soft and measured from the formation centre,
-    /// and a person beside a robot end is 0.9 m from that centre. 0 turns
-    /// it off; the baseline keeps the paper's hard centre distance instead.
+    /// S-MPC: the person is also a hard disc obstacle of this radius,
+    /// centred on their estimate and moving at their estimated velocity, at
+    /// every step of the horizon, for the whole footprint: their 0.25 m plus
+    /// 0.25 m for the estimate's error (p99 of the error is 0.2-0.3 m at
+    /// σ = 0.05-0.10 m), so that the footprint keeps clear of the person
+    /// even when the estimate is that far off. The risk term is soft; this
+    /// disc and the give-way disc (`give_way_disc`) are the hard part. 0
+    /// turns both off; the baseline keeps the paper's hard centre distance.
     pub person_keepout_m: f64,
     /// Smpc or baseline.
     pub controller: Controller,
@@ -156,7 +158,7 @@ impl Default for Config {
             track_speed_mps: 0.6,
             lead_speed_mps: 0.6,
             lead_max_gap_m: 3.0,
-            person_keepout_m: 0.35,
+            person_keepout_m: 0.5,
             controller: Controller::Smpc,
         }
     }

@@ -186,6 +186,63 @@ const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
 /// better than braking, still brakes.
 const RECOVERY_RATIO: f64 = 0.5;
 
+/// DESIGN section 5, give way: within `R_total` of the person the team
+/// never moves towards them. While the person's estimate is nearer than
+/// `R_total` to the footprint's axis (the segment between the end robots),
+/// this static disc at the estimate keeps every step of the plan at least
+/// as far from it as the footprint is now, less the distance the closest
+/// point of the footprint still covers towards the person while braking
+/// from its current velocity at the polygon's acceleration limit (a plan
+/// must stay feasible). The team may back off or move round the person,
+/// never at them; `person_keepout_m` (moving with the person's estimated
+/// velocity) bounds how close a person walking at the team comes.
+pub fn give_way_disc(
+    cfg: &Config,
+    positions: &[Vec2],
+    u_prev: &[Vec2],
+    person: Vec2,
+) -> Option<Obstacle> {
+    let n = positions.len();
+    if cfg.person_keepout_m <= 0.0 || n == 0 || u_prev.len() != n {
+        return None;
+    }
+    let (a, b) = (positions[0], positions[n - 1]);
+    let e = b - a;
+    let l2 = e.norm_squared();
+    let tau = if l2 > 1e-18 {
+        ((person - a).dot(&e) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let q = a + e * tau;
+    let d_now = (person - q).norm();
+    if d_now >= cfg.r_total_m || d_now < 1e-9 {
+        return None;
+    }
+    let towards = (person - q) / d_now;
+    let v0 = (u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau)
+        .dot(&towards)
+        .max(0.0);
+    let sides = cfg.polygon_sides.max(3) as f64;
+    let dv = cfg.a_max_mps2 * cfg.dt_s * (std::f64::consts::PI / sides).cos();
+    let mut braking = 0.0;
+    let mut v = v0;
+    while v > 0.0 {
+        v -= dv;
+        braking += v.max(0.0) * cfg.dt_s;
+    }
+    let radius = d_now - braking - cfg.robot_radius_m - cfg.obstacle_margin_m - GIVE_WAY_SLACK_M;
+    (radius > 0.0).then_some(Obstacle::Disc {
+        center: person,
+        radius,
+        velocity: Vec2::zeros(),
+    })
+}
+
+/// The give-way disc sits this much inside the footprint's current
+/// distance, so the plan that holds still is strictly feasible, m.
+const GIVE_WAY_SLACK_M: f64 = 0.005;
+
 impl Planner {
     /// `horizon` overrides `cfg.horizon`.
     pub fn new(cfg: Config, n_robots: usize, horizon: usize) -> Result<Self, PlanError> {
@@ -389,6 +446,18 @@ impl Planner {
             });
         }
         prob.obstacles.extend(wall_boxes(input.map));
+        // Last, so that switching it on and off leaves every other
+        // obstacle's index (and its rows' identity for the warm start) alone.
+        if !baseline {
+            if let Some(give_way) = give_way_disc(
+                &self.cfg,
+                input.positions,
+                input.u_prev,
+                input.human_position,
+            ) {
+                prob.obstacles.push(give_way);
+            }
+        }
         prob.hard_human_constraint = baseline;
         prob.human_cv.copy_from_slice(&self.prediction);
 

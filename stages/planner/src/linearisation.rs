@@ -318,8 +318,11 @@ pub struct Linearisation {
     pub grad_p: Vec<Vec2>,
     /// Condensed gradient.
     pub grad: Vec<f64>,
-    /// Per step: com-space Hessian block `[xx, xy, yy]` (tracking + clipped risk).
+    /// Per step: com-space Hessian block `[xx, xy, yy]` (tracking).
     pub com_blocks: Vec<[f64; 3]>,
+    /// Per step: the risk's Hessian on the end robots `[a; b]`, row-major
+    /// 4 × 4, projected onto the PSD cone.
+    pub risk_blocks: Vec<f64>,
     /// Condensed Gauss–Newton Hessian, n × n column-major (symmetric);
     /// built only with `dense_hessian` (the SQP's banded QP reads the parts,
     /// `formation` and `blocks`, instead).
@@ -373,6 +376,7 @@ impl Linearisation {
             grad_p: vec![Vec2::zeros(); n_robots * horizon],
             grad: vec![0.0; n],
             com_blocks: vec![[0.0; 3]; horizon],
+            risk_blocks: vec![0.0; 16 * horizon],
             hessian: vec![0.0; n * n],
             dense_hessian: true,
             c_u: vec![0.0; 2 * sides * n_robots * horizon],
@@ -389,7 +393,7 @@ impl Linearisation {
             blocks: vec![0.0; horizon * q * q],
             formation: vec![0.0; q * q],
             curved: vec![false; horizon],
-            eig: vec![0.0; q * q],
+            eig: vec![0.0; (q * q).max(16)],
         }
     }
 
@@ -600,7 +604,8 @@ impl Linearisation {
             t.formation += w.w_f * formation_error_sq(p, prob.formation_offset[k]);
             if w.q_risk > 0.0 && tube.m > 0 {
                 t.risk += risk_value(
-                    com,
+                    p[0],
+                    p[n - 1],
                     &tube.data[k * tube.m..(k + 1) * tube.m],
                     w.r_total,
                     w.hinge_eps,
@@ -655,29 +660,14 @@ impl Linearisation {
             }
         }
         let inv_n = 1.0 / n as f64;
+        let q = 2 * n;
         for k in 0..h {
             let p = &self.pos[k * n..(k + 1) * n];
             let com = com_of(p);
             let e = com - prob.reference[k];
             t.tracking += w.w_track * e.norm_squared();
-            let mut g_com = e * (2.0 * w.w_track);
-            let mut block = [2.0 * w.w_track, 0.0, 2.0 * w.w_track];
-            if w.q_risk > 0.0 && tube.m > 0 {
-                let scale = w.q_risk / tube.m as f64;
-                let (v, g, hb) = risk_derivatives(
-                    com,
-                    &tube.data[k * tube.m..(k + 1) * tube.m],
-                    w.r_total,
-                    w.hinge_eps,
-                );
-                t.risk += v * scale;
-                g_com += g * scale;
-                let hb = clip_psd([hb[0] * scale, hb[1] * scale, hb[2] * scale]);
-                block[0] += hb[0];
-                block[1] += hb[1];
-                block[2] += hb[2];
-            }
-            self.com_blocks[k] = block;
+            let g_com = e * (2.0 * w.w_track);
+            self.com_blocks[k] = [2.0 * w.w_track, 0.0, 2.0 * w.w_track];
             t.formation += w.w_f * formation_error_sq(p, prob.formation_offset[k]);
             for i in 0..n {
                 self.grad_p[k * n + i] = g_com * inv_n;
@@ -687,6 +677,27 @@ impl Linearisation {
                 let ei = p[i] - p[0] - off * (i as f64 / (n - 1) as f64);
                 self.grad_p[k * n + i] += ei * (2.0 * w.w_f);
                 self.grad_p[k * n] -= ei * (2.0 * w.w_f);
+            }
+            self.risk_blocks[k * 16..(k + 1) * 16].fill(0.0);
+            if w.q_risk > 0.0 && tube.m > 0 {
+                let scale = w.q_risk / tube.m as f64;
+                let r = risk_derivatives(
+                    p[0],
+                    p[n - 1],
+                    &tube.data[k * tube.m..(k + 1) * tube.m],
+                    w.r_total,
+                    w.hinge_eps,
+                );
+                t.risk += r.value * scale;
+                self.grad_p[k * n] += r.grad_a * scale;
+                self.grad_p[k * n + n - 1] += r.grad_b * scale;
+                if r.value > 0.0 {
+                    let blk = &mut self.risk_blocks[k * 16..(k + 1) * 16];
+                    for (d, s) in blk.iter_mut().zip(r.hessian) {
+                        *d = s * scale;
+                    }
+                    project_psd(blk, &mut self.eig[..16], 4);
+                }
             }
         }
         t.total = t.effort + t.rate + t.tracking + t.formation + t.risk;
@@ -704,10 +715,11 @@ impl Linearisation {
         }
 
         // Position blocks: com blocks spread to every robot pair with weight
-        // 1/N² (p_com is the mean position), plus the rows' curvature; the
-        // condensed Hessian is the constant part plus their suffix sums.
-        let q = 2 * n;
+        // 1/N² (p_com is the mean position), the risk's 4 × 4 block on the
+        // end robots, plus the rows' curvature; the condensed Hessian is the
+        // constant part plus their suffix sums.
         let s = inv_n * inv_n;
+        let ends = [0, n - 1];
         for k in 0..h {
             let b = self.com_blocks[k];
             let blk = &mut self.blocks[k * q * q..(k + 1) * q * q];
@@ -717,6 +729,16 @@ impl Linearisation {
                     blk[(2 * a) * q + 2 * bb + 1] = b[1] * s;
                     blk[(2 * a + 1) * q + 2 * bb] = b[1] * s;
                     blk[(2 * a + 1) * q + 2 * bb + 1] = b[2] * s;
+                }
+            }
+            let rb = &self.risk_blocks[k * 16..(k + 1) * 16];
+            for (ri, &ra) in ends.iter().enumerate() {
+                for (ci, &ca) in ends.iter().enumerate() {
+                    for x in 0..2 {
+                        for y in 0..2 {
+                            blk[(2 * ra + x) * q + 2 * ca + y] += rb[(2 * ri + x) * 4 + 2 * ci + y];
+                        }
+                    }
                 }
             }
         }
@@ -1084,44 +1106,138 @@ pub fn formation_error_sq(p: &[Vec2], offset: Vec2) -> f64 {
         .sum()
 }
 
-/// eq. (7) without the `Q_risk/M` factor: `Σ_i φ_ε(R² − |p_com − p_h^(i)|²)`.
-pub fn risk_value(com: Vec2, particles: &[[f32; 2]], r_total: f64, eps: f64) -> f64 {
+/// Closest point parameter `τ ∈ [0, 1]` of `p` on the segment `a + τ e`
+/// (`inv_l2 = 1/|e|²`, 0 for a degenerate segment).
+#[inline]
+fn segment_tau(a: Vec2, e: Vec2, inv_l2: f64, px: f64, py: f64) -> f64 {
+    (((px - a.x) * e.x + (py - a.y) * e.y) * inv_l2).clamp(0.0, 1.0)
+}
+
+#[inline]
+fn inv_len2(e: Vec2) -> f64 {
+    let l2 = e.norm_squared();
+    if l2 > 1e-18 {
+        1.0 / l2
+    } else {
+        0.0
+    }
+}
+
+/// eq. (7) without the `Q_risk/M` factor: `Σ_i φ_ε(R² − d_i²)`, with `d_i`
+/// the distance from particle i to the footprint's axis, the segment
+/// between the end robots `a` and `b` (DESIGN section 5). The paper's
+/// `d_i = |p_com − p_h^(i)|` leaves a person beside a robot end ~0.9 m from
+/// the centre and barely inside `R_total`; measured to the segment, a robot
+/// end approaching the person costs what the centre approaching costs.
+/// `a == b` is the paper's centre form.
+pub fn risk_value(a: Vec2, b: Vec2, particles: &[[f32; 2]], r_total: f64, eps: f64) -> f64 {
     let r2 = r_total * r_total;
+    let e = b - a;
+    let inv_l2 = inv_len2(e);
     let mut v = 0.0;
     for p in particles {
-        let dx = com.x - p[0] as f64;
-        let dy = com.y - p[1] as f64;
+        let (px, py) = (p[0] as f64, p[1] as f64);
+        let tau = segment_tau(a, e, inv_l2, px, py);
+        let dx = a.x + tau * e.x - px;
+        let dy = a.y + tau * e.y - py;
         v += hinge(r2 - dx * dx - dy * dy, eps).0;
     }
     v
 }
 
-/// Value, gradient and exact Hessian `[xx, xy, yy]` of [`risk_value`] with
-/// respect to `p_com`.
+/// Value, gradients and Gauss–Newton Hessian of [`risk_value`] with
+/// respect to the end robots `a` and `b`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RiskDerivatives {
+    pub value: f64,
+    pub grad_a: Vec2,
+    pub grad_b: Vec2,
+    /// Row-major 4 × 4 over `[a; b]`, not yet projected onto the PSD cone.
+    pub hessian: [f64; 16],
+}
+
+/// [`risk_value`] with its exact derivatives. Particle i's closest point
+/// is `q_i = a + τ_i e` (`e = b − a`) and `d_i = q_i − p_i`; by the envelope
+/// theorem `∇_a d² = 2 (1 − τ) d`, `∇_b d² = 2 τ d`. Where `τ` is inside
+/// (0, 1) it moves with the robots (`∂τ/∂b = (r − 2τ e)/|e|²`,
+/// `∂τ/∂a = −(r + e − 2τ e)/|e|²`, `r = p − a`), which the Hessian of `d²`
+/// carries; at a clamped end `τ` is fixed.
 pub fn risk_derivatives(
-    com: Vec2,
+    a: Vec2,
+    b: Vec2,
     particles: &[[f32; 2]],
     r_total: f64,
     eps: f64,
-) -> (f64, Vec2, [f64; 3]) {
+) -> RiskDerivatives {
     let r2 = r_total * r_total;
-    let (mut v, mut gx, mut gy, mut hxx, mut hxy, mut hyy) = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0);
+    let e = b - a;
+    let inv_l2 = inv_len2(e);
+    let mut v = 0.0;
+    let (mut ga, mut gb) = (Vec2::zeros(), Vec2::zeros());
+    let mut hessian = [0.0; 16];
     for p in particles {
-        let dx = com.x - p[0] as f64;
-        let dy = com.y - p[1] as f64;
-        let z = r2 - dx * dx - dy * dy;
+        let (px, py) = (p[0] as f64, p[1] as f64);
+        let tau = segment_tau(a, e, inv_l2, px, py);
+        let d = Vec2::new(a.x + tau * e.x - px, a.y + tau * e.y - py);
+        let z = r2 - d.norm_squared();
         if z <= 0.0 {
             continue;
         }
         let (f, f1, f2) = hinge(z, eps);
         v += f;
-        gx -= 2.0 * f1 * dx;
-        gy -= 2.0 * f1 * dy;
-        hxx += 4.0 * f2 * dx * dx - 2.0 * f1;
-        hxy += 4.0 * f2 * dx * dy;
-        hyy += 4.0 * f2 * dy * dy - 2.0 * f1;
+        // ∇d² over [a; b].
+        let g = [
+            2.0 * (1.0 - tau) * d.x,
+            2.0 * (1.0 - tau) * d.y,
+            2.0 * tau * d.x,
+            2.0 * tau * d.y,
+        ];
+        ga -= Vec2::new(g[0], g[1]) * f1;
+        gb -= Vec2::new(g[2], g[3]) * f1;
+        // ∇²d²: rows of ∂(∇_a d²)/∂[a; b] and ∂(∇_b d²)/∂[a; b].
+        let interior = tau > 0.0 && tau < 1.0 && inv_l2 > 0.0;
+        let (ta, tb) = if interior {
+            let r = Vec2::new(px, py) - a;
+            (
+                -(r + e - e * (2.0 * tau)) * inv_l2,
+                (r - e * (2.0 * tau)) * inv_l2,
+            )
+        } else {
+            (Vec2::zeros(), Vec2::zeros())
+        };
+        // ∂d/∂a = (1 − τ) I + e taᵀ, ∂d/∂b = τ I + e tbᵀ.
+        let dd = |x: usize, c: usize| -> f64 {
+            let (w, t) = if c < 2 { (1.0 - tau, ta) } else { (tau, tb) };
+            let cc = c % 2;
+            let id = if x == cc { w } else { 0.0 };
+            id + e[x] * t[cc]
+        };
+        let mut hd = [0.0; 16];
+        for row in 0..4 {
+            let (w, sign) = if row < 2 {
+                (1.0 - tau, -1.0)
+            } else {
+                (tau, 1.0)
+            };
+            let x = row % 2;
+            for c in 0..4 {
+                let t = if c < 2 { ta[c % 2] } else { tb[c % 2] };
+                hd[row * 4 + c] = 2.0 * w * dd(x, c) + sign * 2.0 * d[x] * t;
+            }
+        }
+        for row in 0..4 {
+            for c in 0..4 {
+                let sym = 0.5 * (hd[row * 4 + c] + hd[c * 4 + row]);
+                hessian[row * 4 + c] += f2 * g[row] * g[c] - f1 * sym;
+            }
+        }
     }
-    (v, Vec2::new(gx, gy), [hxx, hxy, hyy])
+    RiskDerivatives {
+        value: v,
+        grad_a: ga,
+        grad_b: gb,
+        hessian,
+    }
 }
 
 /// Adds `dt² Σ_{k ≥ max(j,l)} W_k[a,b]` to `m[j*q + a, l*q + b]`, where
@@ -1458,6 +1574,65 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn footprint_risk_derivatives_match_finite_differences() {
+        // Particles in front of the bar, beside both ends and behind it;
+        // the hinge's curvature is bounded, so central differences of the
+        // analytic gradient give the Hessian wherever no particle sits on
+        // the hinge's or the segment's kinks.
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let particles: Vec<[f32; 2]> = (0..200)
+            .map(|_| {
+                [
+                    rng.random_range(-1.2..1.2f32),
+                    rng.random_range(-1.6..1.6f32),
+                ]
+            })
+            .collect();
+        let a = Vec2::new(0.05, -0.6);
+        let b = Vec2::new(-0.1, 0.62);
+        let x0 = [a.x, a.y, b.x, b.y];
+        let eval = |x: &[f64; 4]| {
+            risk_derivatives(
+                Vec2::new(x[0], x[1]),
+                Vec2::new(x[2], x[3]),
+                &particles,
+                1.0,
+                0.05,
+            )
+        };
+        let r = eval(&x0);
+        let h = 1e-6;
+        for j in 0..4 {
+            let (mut xp, mut xm) = (x0, x0);
+            xp[j] += h;
+            xm[j] -= h;
+            let (rp, rm) = (eval(&xp), eval(&xm));
+            let fd = (rp.value - rm.value) / (2.0 * h);
+            let g = [r.grad_a.x, r.grad_a.y, r.grad_b.x, r.grad_b.y][j];
+            assert!(
+                (fd - g).abs() < 1e-5 * (1.0 + g.abs()),
+                "grad {j}: {g} vs {fd}"
+            );
+            let gp = [rp.grad_a.x, rp.grad_a.y, rp.grad_b.x, rp.grad_b.y];
+            let gm = [rm.grad_a.x, rm.grad_a.y, rm.grad_b.x, rm.grad_b.y];
+            for i in 0..4 {
+                let fd = (gp[i] - gm[i]) / (2.0 * h);
+                let an = r.hessian[i * 4 + j];
+                assert!(
+                    (fd - an).abs() < 1e-3 * (1.0 + an.abs()),
+                    "hessian ({i}, {j}): {an} vs {fd}"
+                );
+            }
+        }
+        // a == b is the centre form of the paper.
+        let c = Vec2::new(0.1, 0.2);
+        assert!(
+            (risk_value(c, c, &particles, 1.0, 0.05) - eval(&[c.x, c.y, c.x, c.y]).value).abs()
+                < 1e-9
+        );
     }
 
     #[test]

@@ -57,13 +57,22 @@ fn across(dir: Vec2, bar: Vec2, w: f64) -> Vec2 {
     }
 }
 
-/// Predicted displacements shorter than this (m) give no direction of travel.
-const MIN_CHORD_M: f64 = 0.05;
+/// A predicted displacement (person → forecast mean) shorter than this
+/// gives no direction of travel, m: a standing person's forecast mean
+/// wanders by several centimetres, and a direction read from that noise
+/// swings `p_ref` round the person (and drags the team along its own bar
+/// towards them).
+const MIN_CHORD_M: f64 = 0.3;
 /// A person whose velocity is within acos(this) (60°) of the direction to
 /// the formation walks towards it.
 const APPROACH_COS: f64 = 0.5;
-/// Human speeds below this (m/s) count as standing.
-const MIN_SPEED_MPS: f64 = 0.05;
+/// Below this estimated speed the person stands (m/s); a standing person's
+/// velocity estimate jitters up to about this.
+const STAND_SPEED_MPS: f64 = 0.1;
+/// From this speed on the person walks (m/s); between the two the
+/// direction of travel blends from "as seen from the team" to "where they
+/// walk", so `p_ref` never jumps as they start or stop.
+const WALK_SPEED_MPS: f64 = 0.35;
 
 /// Fills `reference` and `offset` (H each) for `mode` and returns the
 /// tracking weight to use (`w_e`, or `w_rendezvous` in wait mode).
@@ -80,44 +89,40 @@ pub fn fill_reference(
     match mode {
         Mode::Follow => {
             // p_ref(k) = mean(k) − D_safe · (direction of travel at k). The
-            // direction is the chord from the person's position to mean(k),
-            // not the step mean(k) − mean(k−1): the particle mean jitters by
-            // a few cm per step, which on a 9 cm step swings the direction
-            // (and the bar across it) by tens of degrees every cycle.
-            let standing = unit_or(
+            // direction is the chord from the person's position to mean(k)
+            // where that chord is long enough to mean something, else their
+            // velocity; not the step mean(k) − mean(k−1), whose few cm of
+            // jitter on a 9 cm step would swing the bar by tens of degrees
+            // every cycle. For a standing person it is the direction from
+            // the team to them: the team keeps `D_safe` on its own side.
+            let speed = input.human_velocity.norm();
+            // A person walking back towards the team (a hairpin): the
+            // set-back point along their travel lies beyond them, and
+            // tracking it drives the team through them. Treat them as
+            // standing: the team keeps `D_safe` on its own side and gives way.
+            let to_team = input.com - input.human_position;
+            let towards_team =
+                input.human_velocity.dot(&to_team) > APPROACH_COS * speed * to_team.norm();
+            let walking = if towards_team {
+                0.0
+            } else {
+                ((speed - STAND_SPEED_MPS) / (WALK_SPEED_MPS - STAND_SPEED_MPS)).clamp(0.0, 1.0)
+            };
+            let seen = unit_or(
                 input.human_position - input.com,
                 Vec2::new(-bar_dir.y, bar_dir.x),
             );
-            let moving = input.human_velocity.norm() >= MIN_SPEED_MPS;
-            // A person walking back towards the team (a hairpin): the set-back
-            // point along their travel lies beyond them, and tracking it
-            // drives the team through them. Treat them as standing instead:
-            // the team keeps `D_safe` on its own side and gives way.
-            let towards_team = moving
-                && input
-                    .human_velocity
-                    .dot(&(input.com - input.human_position))
-                    > APPROACH_COS
-                        * input.human_velocity.norm()
-                        * (input.com - input.human_position).norm();
-            let moving = moving && !towards_team;
-            let fallback = if moving {
-                unit_or(input.human_velocity, standing)
-            } else {
-                standing
-            };
+            let heading = unit_or(input.human_velocity, seen);
             for k in 0..h {
                 let m = input.prediction[k];
+                let standing = unit_or(m - input.com, seen);
                 let chord = m - input.human_position;
-                let dir = if towards_team {
-                    unit_or(m - input.com, standing)
-                } else if chord.norm() > MIN_CHORD_M {
+                let travel = if chord.norm() > MIN_CHORD_M {
                     chord / chord.norm()
-                } else if moving {
-                    fallback
                 } else {
-                    unit_or(m - input.com, standing)
+                    heading
                 };
+                let dir = unit_or(travel * walking + standing * (1.0 - walking), standing);
                 reference[k] = m - dir * cfg.d_safe_m;
                 offset[k] = across(dir, input.bar, w);
             }
@@ -326,6 +331,42 @@ mod tests {
         }
         // The last step backs the team off (the person is 0.6 m from the start).
         assert!(r[19].x < 0.0, "{}", r[19]);
+    }
+
+    #[test]
+    fn a_standing_persons_jittery_forecast_keeps_the_reference_on_our_side() {
+        // Issue 14: a standing person whose forecast mean wanders by up to
+        // 8 cm and whose velocity estimate jitters at 0.08 m/s: the
+        // reference stays D_safe from them on the line from the team, and
+        // never swings round them.
+        let cfg = Config::default();
+        let mut seed = 7u64;
+        let mut jitter = || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((seed >> 33) as f64 / (1u64 << 31) as f64 - 0.5) * 0.16
+        };
+        let pred: Vec<Vec2> = (0..20)
+            .map(|_| Vec2::new(2.0 + jitter(), jitter()))
+            .collect();
+        let (mut r, mut o) = (vec![Vec2::zeros(); 20], vec![Vec2::zeros(); 20]);
+        for vel in [Vec2::new(0.08, 0.0), Vec2::new(0.0, -0.08), Vec2::zeros()] {
+            fill_reference(&cfg, &Mode::Follow, &input(&pred, vel), &mut r, &mut o);
+            for k in 0..20 {
+                let expect = pred[k] - (pred[k] / pred[k].norm()) * 1.5;
+                assert!(
+                    (r[k] - expect).norm() < 1e-9,
+                    "step {k}: {} vs {expect}",
+                    r[k]
+                );
+                assert!(
+                    r[k].x < 0.7,
+                    "step {k}: reference beside the person {}",
+                    r[k]
+                );
+            }
+        }
     }
 
     #[test]

@@ -224,13 +224,18 @@ fn fixed_instance(seed: u64, m: usize) -> Instance {
     }
 }
 
+/// Tolerances far below the production ones, for optimality comparisons.
+/// The footprint risk's Hessian is projected onto the PSD cone where the
+/// bar's rotation has negative curvature, so the SQP converges linearly
+/// (about ×0.1 per iteration) in the last digits; 1e-7 is reached without
+/// the interior point running into its own precision limit.
 fn tight_config() -> Config {
     let mut cfg = Config::default();
-    cfg.tolerances.kkt = 1e-8;
+    cfg.tolerances.kkt = 1e-7;
     cfg.tolerances.feasibility = 1e-8;
     cfg.tolerances.step = 1e-9;
     cfg.tolerances.predicted_reduction = 1e-14;
-    cfg.tolerances.qp = 1e-10;
+    cfg.tolerances.qp = 1e-9;
     cfg.sqp_max_iterations = 60;
     cfg
 }
@@ -1049,5 +1054,164 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     assert!(
         !st.out_of_time && st.failure.is_none() && st.qp_iterations > 0,
         "{st:?}"
+    );
+}
+
+/// Footprint distance from the segment `a`–`b` (axis) to `p`, and the
+/// closest point's parameter.
+fn axis_distance(a: Vec2, b: Vec2, p: Vec2) -> (f64, f64) {
+    let e = b - a;
+    let t = ((p - a).dot(&e) / e.norm_squared().max(1e-18)).clamp(0.0, 1.0);
+    ((a + e * t - p).norm(), t)
+}
+
+/// Issue 14: over a few hundred random scenes with the person near the
+/// team (standing or walking, in any direction, with references that pull
+/// the team at or through them), a converged plan keeps the whole
+/// footprint outside `person_keepout_m` of the person's forecast at every
+/// step of the horizon, and while the person is within `R_total` it never
+/// brings the footprint closer to them than it is now (less the distance
+/// braking from the current velocity needs).
+#[test]
+fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
+    let cfg = Config::default();
+    let (r, margin, keep) = (
+        cfg.robot_radius_m,
+        cfg.obstacle_margin_m,
+        cfg.person_keepout_m,
+    );
+    let dv = cfg.a_max_mps2 * cfg.dt_s * (std::f64::consts::PI / cfg.polygon_sides as f64).cos();
+    let mut rng = ChaCha8Rng::seed_from_u64(14);
+    let uni =
+        |rng: &mut ChaCha8Rng, lo: f64, hi: f64| lo + (hi - lo) * rand::Rng::random::<f64>(rng);
+    let (mut converged, mut near, mut scenes) = (0, 0, 0);
+    let mut s = 0u64;
+    while scenes < 300 {
+        s += 1;
+        let mut planner = Planner::new(cfg.clone(), 2, H).unwrap();
+        let theta = uni(&mut rng, 0.0, std::f64::consts::TAU);
+        let bar = Vec2::new(theta.cos(), theta.sin()) * 0.6;
+        let mut scene = Scene::new(Vec2::zeros(), Vec2::zeros(), Vec2::zeros(), s);
+        scene.positions = vec![-bar, bar];
+        let v0 = Vec2::new(uni(&mut rng, -0.6, 0.6), uni(&mut rng, -0.6, 0.6));
+        scene.u_prev = vec![v0; 2];
+        // The person somewhere around the footprint, 0.05-1.4 m outside the
+        // keep-out, often on the bar's extension.
+        let along = uni(&mut rng, -1.0, 1.0);
+        let phi = uni(&mut rng, 0.0, std::f64::consts::TAU);
+        let far = if s % 4 < 2 { 0.3 } else { 1.4 };
+        let dist = keep + r + margin + uni(&mut rng, 0.03, far);
+        let base = if along.abs() > 0.6 {
+            bar * along.signum()
+        } else {
+            bar * along
+        };
+        let person = base + Vec2::new(phi.cos(), phi.sin()) * dist;
+        if axis_distance(-bar, bar, person).0 < keep + r + margin + 0.02 {
+            continue;
+        }
+        scene.human = person;
+        scene.human_vel = if s.is_multiple_of(2) {
+            Vec2::zeros()
+        } else {
+            let psi = uni(&mut rng, 0.0, std::f64::consts::TAU);
+            Vec2::new(psi.cos(), psi.sin()) * uni(&mut rng, 0.2, 1.2)
+        };
+        // References that pull the team at the person, through them, or
+        // the normal follow.
+        scene.mode = match s % 3 {
+            0 => Mode::Follow,
+            1 => Mode::Track {
+                path: vec![Vec2::zeros(), person * 2.0],
+            },
+            _ => Mode::Wait {
+                target: person * 1.8,
+            },
+        };
+        scenes += 1;
+        scene.forecast();
+        let out = planner.plan(&scene.input()).unwrap().clone();
+        if !out.status.converged {
+            continue;
+        }
+        converged += 1;
+        let (d0, tau) = axis_distance(-bar, bar, person);
+        let mut p = scene.positions.clone();
+        let towards = (person - (-bar + bar * 2.0 * tau)) / d0;
+        let mut v = v0.dot(&towards).max(0.0);
+        let mut braking = 0.0;
+        while v > 0.0 {
+            v -= dv;
+            braking += v.max(0.0) * cfg.dt_s;
+        }
+        if d0 < cfg.r_total_m {
+            near += 1;
+        }
+        for k in 0..H {
+            for i in 0..2 {
+                p[i] += out.u[k * 2 + i] * cfg.dt_s;
+            }
+            let forecast = person + scene.human_vel * (cfg.dt_s * (k + 1) as f64);
+            let (d, _) = axis_distance(p[0], p[1], forecast);
+            assert!(
+                d - r >= keep + margin - 2e-3,
+                "scene {s}, step {k}: footprint {:.3} m from the person's forecast (keep-out {keep})",
+                d - r
+            );
+            if d0 < cfg.r_total_m {
+                let (d, _) = axis_distance(p[0], p[1], person);
+                assert!(
+                    d >= d0 - braking - 2e-3 - 0.005,
+                    "scene {s}, step {k}: moved towards the person: {d:.3} m after {d0:.3} m (braking {braking:.3} m); {:?} {:?}",
+                    out.status,
+                    planner.problem.obstacles.last()
+                );
+            }
+        }
+    }
+    assert!(
+        converged * 10 >= scenes * 8,
+        "only {converged} of {scenes} scenes converged"
+    );
+    assert!(
+        near >= 60,
+        "only {near} scenes had the person within R_total"
+    );
+}
+
+/// eq. (7) literally, `Q_risk/M · Σ φ(R² − d²)`, on a small particle set,
+/// from the centre (`a == b`); and measured to the footprint, a person
+/// beside a robot end costs what a person as far in front of the centre
+/// costs.
+#[test]
+fn risk_is_eq_7_and_is_measured_from_the_footprint() {
+    let eps = 0.05;
+    let c = Vec2::new(1.0, 2.0);
+    let particles = [[1.5f32, 2.0], [1.0, 2.9], [3.0, 2.0], [0.2, 1.7]];
+    let expected: f64 = particles
+        .iter()
+        .map(|p| {
+            let d2 = (c.x - p[0] as f64).powi(2) + (c.y - p[1] as f64).powi(2);
+            linearisation::hinge(1.0 - d2, eps).0
+        })
+        .sum();
+    let v = linearisation::risk_value(c, c, &particles, 1.0, eps);
+    assert!((v - expected).abs() < 1e-12, "{v} vs {expected}");
+    // 0.75 (z = 1 − 0.25), 0.19 (z = 1 − 0.81), 0, and 0.27 (z = 1 − 0.73):
+    // the hinge is linear beyond eps, so φ(z) = z − eps/2 each.
+    let literal = (0.75 - 0.025) + (0.19 - 0.025) + (0.27 - 0.025);
+    assert!((v - literal).abs() < 1e-6, "{v} vs {literal}");
+
+    let (a, b) = (Vec2::new(0.0, -0.6), Vec2::new(0.0, 0.6));
+    let in_front = [[0.7f32, 0.0]];
+    let beside_end = [[0.0f32, 1.3]];
+    let f = linearisation::risk_value(a, b, &in_front, 1.0, eps);
+    let e = linearisation::risk_value(a, b, &beside_end, 1.0, eps);
+    assert!(f > 0.4 && (f - e).abs() < 1e-6, "front {f}, end {e}");
+    // From the centre alone the end's person would be 1.3 m away: no risk.
+    let com = Vec2::zeros();
+    assert_eq!(
+        linearisation::risk_value(com, com, &beside_end, 1.0, eps),
+        0.0
     );
 }
