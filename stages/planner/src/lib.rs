@@ -149,6 +149,9 @@ pub struct Planner {
     /// there is one.
     tail: Vec<f64>,
     have_tail: bool,
+    /// Indices in `problem.obstacles` of this cycle's person discs
+    /// (keep-out, give-way).
+    person_obstacles: Vec<usize>,
 }
 
 /// Obstacles closer than this to the footprint push the escape manoeuvre
@@ -187,36 +190,31 @@ const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
 const RECOVERY_RATIO: f64 = 0.5;
 
 /// DESIGN section 5, give way: within `R_total` of the person the team
-/// never moves towards them. While the person's estimate is nearer than
-/// `R_total` to the footprint's axis (the segment between the end robots),
-/// this static disc at the estimate keeps every step of the plan at least
-/// as far from it as the footprint is now, less the distance the closest
-/// point of the footprint still covers towards the person while braking
-/// from its current velocity at the polygon's acceleration limit (a plan
-/// must stay feasible). The team may back off or move round the person,
-/// never at them; `person_keepout_m` (moving with the person's estimated
-/// velocity) bounds how close a person walking at the team comes.
+/// never moves towards them. A disc at the person's estimate keeps the
+/// footprint's axis (the segment between the end robots) at least
+/// `min(R_total, d_now − braking)` from them at every step: `d_now` is the
+/// axis's distance now, `braking` what the closest point still covers
+/// towards the person while braking from its current velocity at the
+/// polygon's acceleration limit (so the plan that brakes is feasible). A
+/// team approaching from afar stops at `R_total`; one already nearer (the
+/// person walked in) holds or backs off. The disc stands still unless the
+/// person walks away from the team, when it moves with them: the team may
+/// follow, not close in. `person_keepout_m` (moving with the person's
+/// velocity, also towards the team) bounds how close a person walking at
+/// the team comes.
 pub fn give_way_disc(
     cfg: &Config,
     positions: &[Vec2],
     u_prev: &[Vec2],
     person: Vec2,
+    person_velocity: Vec2,
 ) -> Option<Obstacle> {
     let n = positions.len();
     if cfg.person_keepout_m <= 0.0 || n == 0 || u_prev.len() != n {
         return None;
     }
-    let (a, b) = (positions[0], positions[n - 1]);
-    let e = b - a;
-    let l2 = e.norm_squared();
-    let tau = if l2 > 1e-18 {
-        ((person - a).dot(&e) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let q = a + e * tau;
-    let d_now = (person - q).norm();
-    if d_now >= cfg.r_total_m || d_now < 1e-9 {
+    let (tau, q, d_now) = closest_on_axis(positions, person);
+    if d_now < 1e-9 {
         return None;
     }
     let towards = (person - q) / d_now;
@@ -231,12 +229,33 @@ pub fn give_way_disc(
         v -= dv;
         braking += v.max(0.0) * cfg.dt_s;
     }
-    let radius = d_now - braking - cfg.robot_radius_m - cfg.obstacle_margin_m - GIVE_WAY_SLACK_M;
+    let axis = cfg.r_total_m.min(d_now - braking - GIVE_WAY_SLACK_M);
+    let radius = axis - cfg.robot_radius_m - cfg.obstacle_margin_m;
+    let velocity = if person_velocity.dot(&towards) > 0.0 {
+        person_velocity
+    } else {
+        Vec2::zeros()
+    };
     (radius > 0.0).then_some(Obstacle::Disc {
         center: person,
         radius,
-        velocity: Vec2::zeros(),
+        velocity,
     })
+}
+
+/// The closest point `q = a + τ (b − a)` of the footprint's axis (end
+/// robots `a`, `b`) to `p`: `(τ, q, |p − q|)`.
+fn closest_on_axis(positions: &[Vec2], p: Vec2) -> (f64, Vec2, f64) {
+    let (a, b) = (positions[0], positions[positions.len() - 1]);
+    let e = b - a;
+    let l2 = e.norm_squared();
+    let tau = if l2 > 1e-18 {
+        ((p - a).dot(&e) / l2).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let q = a + e * tau;
+    (tau, q, (p - q).norm())
 }
 
 /// The give-way disc sits this much inside the footprint's current
@@ -276,6 +295,7 @@ impl Planner {
             braking: vec![0.0; 2 * n_robots * horizon],
             tail: vec![0.0; 2 * n_robots * horizon],
             have_tail: false,
+            person_obstacles: Vec::with_capacity(2),
             cfg,
             n_robots,
             horizon,
@@ -438,7 +458,9 @@ impl Planner {
         prob.obstacles.extend_from_slice(input.obstacles);
         prob.obstacles
             .extend(input.map.obstacles.iter().map(Obstacle::from_shape));
+        self.person_obstacles.clear();
         if self.cfg.person_keepout_m > 0.0 && !baseline {
+            self.person_obstacles.push(prob.obstacles.len());
             prob.obstacles.push(Obstacle::Disc {
                 center: input.human_position,
                 radius: self.cfg.person_keepout_m,
@@ -454,7 +476,9 @@ impl Planner {
                 input.positions,
                 input.u_prev,
                 input.human_position,
+                input.human_velocity,
             ) {
+                self.person_obstacles.push(prob.obstacles.len());
                 prob.obstacles.push(give_way);
             }
         }
@@ -525,6 +549,34 @@ impl Planner {
             status.fallback_used |= first.fallback_used;
             status.out_of_time |= first.out_of_time;
         }
+        if matches!(
+            status.failure,
+            Some(Failure::QpFailed | Failure::Infeasible)
+        ) && !Deadline::answer_due(input.deadline)
+            && self.relax_person_discs(input)
+        {
+            // The person walks into the team faster than it can back off:
+            // no plan keeps the forecast keep-out. Hold both person discs
+            // where the person is now, no nearer than the footprint is
+            // (less braking), which the braking plan satisfies, and let the
+            // risk term and the reference (D_safe on the team's side) move
+            // the team away as far as its limits allow.
+            let first = status;
+            braking_plan(
+                &self.problem.u_prev,
+                self.problem.a_max,
+                dt,
+                h,
+                &mut self.output.u,
+            );
+            self.output_to_iterate();
+            status = self.sqp.solve(&self.problem, tube, &settings);
+            status.sqp_iterations += first.sqp_iterations;
+            status.qp_iterations += first.qp_iterations;
+            status.fallback_used |= first.fallback_used;
+            status.out_of_time |= first.out_of_time;
+            status.person_relaxed = true;
+        }
         self.finish(&mut status, tube);
         if status.drivable() {
             self.warm.copy_from_slice(&self.output.u);
@@ -538,6 +590,67 @@ impl Planner {
             .reference
             .copy_from_slice(&self.problem.reference);
         Ok(&self.output)
+    }
+
+    /// Makes the person's discs keepable when the person walks into the
+    /// team faster than it can back off: the keep-out keeps moving with the
+    /// person, but towards the team no faster than the team can reach from
+    /// its current velocity within the gap left (`v_away + √(2 a g)`, with a
+    /// tenth to spare), and never larger than the footprint's current
+    /// distance less braking allows; the give-way disc shrinks likewise.
+    /// False when the problem has no person disc (baseline, keep-out off).
+    fn relax_person_discs(&mut self, input: &PlanInput<'_>) -> bool {
+        if self.cfg.controller == Controller::Baseline
+            || self.cfg.person_keepout_m <= 0.0
+            || self.person_obstacles.is_empty()
+        {
+            return false;
+        }
+        let mut cfg = self.cfg.clone();
+        cfg.r_total_m = f64::INFINITY;
+        let Some(Obstacle::Disc { radius: hold, .. }) = give_way_disc(
+            &cfg,
+            input.positions,
+            input.u_prev,
+            input.human_position,
+            Vec2::zeros(),
+        ) else {
+            return false;
+        };
+        let (tau, q, d_now) = closest_on_axis(input.positions, input.human_position);
+        let n = input.positions.len();
+        let towards = (input.human_position - q) / d_now.max(1e-9);
+        let v_away = -(input.u_prev[0] * (1.0 - tau) + input.u_prev[n - 1] * tau).dot(&towards);
+        let inscribed = (std::f64::consts::PI / self.cfg.polygon_sides.max(3) as f64).cos();
+        let gap = d_now
+            - self.cfg.person_keepout_m
+            - self.cfg.robot_radius_m
+            - self.cfg.obstacle_margin_m
+            - GIVE_WAY_SLACK_M;
+        let reach = (v_away + (2.0 * self.cfg.a_max_mps2 * inscribed * gap.max(0.0)).sqrt())
+            .clamp(0.0, self.cfg.v_max_mps * inscribed);
+        let closing = -input.human_velocity.dot(&towards);
+        let velocity = if closing > 0.9 * reach {
+            input.human_velocity + towards * (closing - 0.9 * reach)
+        } else {
+            input.human_velocity
+        };
+        for (j, &o) in self.person_obstacles.iter().enumerate() {
+            if let Obstacle::Disc {
+                radius,
+                velocity: v,
+                ..
+            } = &mut self.problem.obstacles[o]
+            {
+                *radius = radius.min(hold);
+                if j == 0 {
+                    *v = velocity;
+                } else {
+                    *v = Vec2::zeros();
+                }
+            }
+        }
+        true
     }
 
     /// `output.u` (per step, per robot) into the SQP iterate's layout.

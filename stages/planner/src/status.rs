@@ -69,6 +69,12 @@ pub struct SolveStatus {
     /// `iterate_until`, or a QP was not started after `answer_by` (see
     /// `sqp::Deadline`).
     pub out_of_time: bool,
+    /// The person's discs could not all be kept (they walked into the
+    /// team faster than it can back off): the plan was made with them held
+    /// where the person is now, no nearer than the footprint is (give way
+    /// without a forecast; see `Planner::plan`).
+    #[serde(default)]
+    pub person_relaxed: bool,
     /// Wall-clock solve time, microseconds (reported, never used to decide).
     pub solve_us: u64,
 }

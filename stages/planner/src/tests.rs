@@ -1069,9 +1069,10 @@ fn axis_distance(a: Vec2, b: Vec2, p: Vec2) -> (f64, f64) {
 /// team (standing or walking, in any direction, with references that pull
 /// the team at or through them), a converged plan keeps the whole
 /// footprint outside `person_keepout_m` of the person's forecast at every
-/// step of the horizon, and while the person is within `R_total` it never
-/// brings the footprint closer to them than it is now (less the distance
-/// braking from the current velocity needs).
+/// step of the horizon, and never brings the footprint's axis nearer to
+/// them than `R_total`, or than it is now when it is nearer already (less
+/// the distance braking from the current velocity needs; a person walking
+/// away may be followed, not closed in on).
 #[test]
 fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
     let cfg = Config::default();
@@ -1084,7 +1085,7 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
     let mut rng = ChaCha8Rng::seed_from_u64(14);
     let uni =
         |rng: &mut ChaCha8Rng, lo: f64, hi: f64| lo + (hi - lo) * rand::Rng::random::<f64>(rng);
-    let (mut converged, mut near, mut scenes) = (0, 0, 0);
+    let (mut converged, mut near, mut scenes, mut relaxed) = (0, 0, 0, 0);
     let mut s = 0u64;
     while scenes < 300 {
         s += 1;
@@ -1135,6 +1136,7 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
             continue;
         }
         converged += 1;
+        relaxed += out.status.person_relaxed as usize;
         let (d0, tau) = axis_distance(-bar, bar, person);
         let mut p = scene.positions.clone();
         let towards = (person - (-bar + bar * 2.0 * tau)) / d0;
@@ -1153,25 +1155,33 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
             }
             let forecast = person + scene.human_vel * (cfg.dt_s * (k + 1) as f64);
             let (d, _) = axis_distance(p[0], p[1], forecast);
+            // A relaxed plan (the person walks in faster than the team can
+            // back off) keeps the person where they are now, no nearer than
+            // the footprint is: checked by the give-way floor below.
             assert!(
-                d - r >= keep + margin - 2e-3,
+                out.status.person_relaxed || d - r >= keep + margin - 2e-3,
                 "scene {s}, step {k}: footprint {:.3} m from the person's forecast (keep-out {keep})",
                 d - r
             );
-            if d0 < cfg.r_total_m {
-                let (d, _) = axis_distance(p[0], p[1], person);
-                assert!(
-                    d >= d0 - braking - 2e-3 - 0.005,
-                    "scene {s}, step {k}: moved towards the person: {d:.3} m after {d0:.3} m (braking {braking:.3} m); {:?} {:?}",
+            let receding = scene.human_vel.dot(&towards) > 0.0 && !out.status.person_relaxed;
+            let hold = if receding { forecast } else { person };
+            let (d, _) = axis_distance(p[0], p[1], hold);
+            let floor = cfg.r_total_m.min(d0 - braking - 0.005);
+            assert!(
+                d >= floor - 2e-3,
+                "scene {s}, step {k}: moved towards the person: {d:.3} m after {d0:.3} m (floor {floor:.3} m); {:?} {:?}",
                     out.status,
                     planner.problem.obstacles.last()
                 );
-            }
         }
     }
     assert!(
         converged * 10 >= scenes * 8,
         "only {converged} of {scenes} scenes converged"
+    );
+    assert!(
+        relaxed * 5 <= converged,
+        "{relaxed} of {converged} converged plans relaxed the person's discs"
     );
     assert!(
         near >= 60,
