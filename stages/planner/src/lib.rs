@@ -229,6 +229,9 @@ pub fn give_way_disc(
         v -= dv;
         braking += v.max(0.0) * cfg.dt_s;
     }
+    if d_now - braking > cfg.r_total_m + GIVE_WAY_RANGE_M {
+        return None;
+    }
     let axis = cfg.r_total_m.min(d_now - braking - GIVE_WAY_SLACK_M);
     let radius = axis - cfg.robot_radius_m - cfg.obstacle_margin_m;
     let velocity = if person_velocity.dot(&towards) > 0.0 {
@@ -257,6 +260,11 @@ fn closest_on_axis(positions: &[Vec2], p: Vec2) -> (f64, Vec2, f64) {
     let q = a + e * tau;
     (tau, q, (p - q).norm())
 }
+
+/// The give-way disc joins once the footprint, braked, is within this of
+/// `R_total`, m: a team at the follow distance (`D_safe` = 1.5 m) carries
+/// no rows for it.
+const GIVE_WAY_RANGE_M: f64 = 0.3;
 
 /// The give-way disc sits this much inside the footprint's current
 /// distance, so the plan that holds still is strictly feasible, m.

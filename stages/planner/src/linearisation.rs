@@ -1113,6 +1113,19 @@ fn segment_tau(a: Vec2, e: Vec2, inv_l2: f64, px: f64, py: f64) -> f64 {
     (((px - a.x) * e.x + (py - a.y) * e.y) * inv_l2).clamp(0.0, 1.0)
 }
 
+/// The segment's bounding box grown by `r`: a particle outside it is
+/// farther than `r` from the segment (the cheap test that lets most of a
+/// cloud ahead of the team skip the distance).
+#[inline]
+fn grown_box(a: Vec2, b: Vec2, r: f64) -> (f64, f64, f64, f64) {
+    (
+        a.x.min(b.x) - r,
+        a.x.max(b.x) + r,
+        a.y.min(b.y) - r,
+        a.y.max(b.y) + r,
+    )
+}
+
 #[inline]
 fn inv_len2(e: Vec2) -> f64 {
     let l2 = e.norm_squared();
@@ -1134,9 +1147,13 @@ pub fn risk_value(a: Vec2, b: Vec2, particles: &[[f32; 2]], r_total: f64, eps: f
     let r2 = r_total * r_total;
     let e = b - a;
     let inv_l2 = inv_len2(e);
+    let (x0, x1, y0, y1) = grown_box(a, b, r_total);
     let mut v = 0.0;
     for p in particles {
         let (px, py) = (p[0] as f64, p[1] as f64);
+        if px < x0 || px > x1 || py < y0 || py > y1 {
+            continue;
+        }
         let tau = segment_tau(a, e, inv_l2, px, py);
         let dx = a.x + tau * e.x - px;
         let dy = a.y + tau * e.y - py;
@@ -1156,12 +1173,14 @@ pub struct RiskDerivatives {
     pub hessian: [f64; 16],
 }
 
-/// [`risk_value`] with its exact derivatives. Particle i's closest point
-/// is `q_i = a + τ_i e` (`e = b − a`) and `d_i = q_i − p_i`; by the envelope
-/// theorem `∇_a d² = 2 (1 − τ) d`, `∇_b d² = 2 τ d`. Where `τ` is inside
-/// (0, 1) it moves with the robots (`∂τ/∂b = (r − 2τ e)/|e|²`,
-/// `∂τ/∂a = −(r + e − 2τ e)/|e|²`, `r = p − a`), which the Hessian of `d²`
-/// carries; at a clamped end `τ` is fixed.
+/// [`risk_value`] with its derivatives. Particle i's closest point is
+/// `q_i = a + τ_i (b − a)` and `d_i = q_i − p_i`; by the envelope theorem
+/// the gradient is exact with `τ_i` held: `∇_a d² = 2 (1 − τ) d`,
+/// `∇_b d² = 2 τ d`. The Hessian holds `τ_i` too (Gauss–Newton in τ: exact
+/// for particles beside an end, where τ is clamped): the per-particle
+/// `H_i = 4 φ'' d dᵀ − 2 φ' I` in `q` maps to `[a; b]` as
+/// `[(1−τ)² H, τ(1−τ) H; τ(1−τ) H, τ² H]`. The exact Hessian (τ moving with
+/// the robots) cost more per solve at M = 256 and converged no faster.
 pub fn risk_derivatives(
     a: Vec2,
     b: Vec2,
@@ -1174,63 +1193,46 @@ pub fn risk_derivatives(
     let inv_l2 = inv_len2(e);
     let mut v = 0.0;
     let (mut ga, mut gb) = (Vec2::zeros(), Vec2::zeros());
-    let mut hessian = [0.0; 16];
+    // [xx, xy, yy] sums weighted by (1−τ)², τ(1−τ), τ².
+    let mut s = [[0.0f64; 3]; 3];
+    let (x0, x1, y0, y1) = grown_box(a, b, r_total);
     for p in particles {
         let (px, py) = (p[0] as f64, p[1] as f64);
+        if px < x0 || px > x1 || py < y0 || py > y1 {
+            continue;
+        }
         let tau = segment_tau(a, e, inv_l2, px, py);
-        let d = Vec2::new(a.x + tau * e.x - px, a.y + tau * e.y - py);
-        let z = r2 - d.norm_squared();
+        let dx = a.x + tau * e.x - px;
+        let dy = a.y + tau * e.y - py;
+        let z = r2 - dx * dx - dy * dy;
         if z <= 0.0 {
             continue;
         }
         let (f, f1, f2) = hinge(z, eps);
         v += f;
-        // ∇d² over [a; b].
-        let g = [
-            2.0 * (1.0 - tau) * d.x,
-            2.0 * (1.0 - tau) * d.y,
-            2.0 * tau * d.x,
-            2.0 * tau * d.y,
+        let g = Vec2::new(-2.0 * f1 * dx, -2.0 * f1 * dy);
+        ga += g * (1.0 - tau);
+        gb += g * tau;
+        let h = [
+            4.0 * f2 * dx * dx - 2.0 * f1,
+            4.0 * f2 * dx * dy,
+            4.0 * f2 * dy * dy - 2.0 * f1,
         ];
-        ga -= Vec2::new(g[0], g[1]) * f1;
-        gb -= Vec2::new(g[2], g[3]) * f1;
-        // ∇²d²: rows of ∂(∇_a d²)/∂[a; b] and ∂(∇_b d²)/∂[a; b].
-        let interior = tau > 0.0 && tau < 1.0 && inv_l2 > 0.0;
-        let (ta, tb) = if interior {
-            let r = Vec2::new(px, py) - a;
-            (
-                -(r + e - e * (2.0 * tau)) * inv_l2,
-                (r - e * (2.0 * tau)) * inv_l2,
-            )
-        } else {
-            (Vec2::zeros(), Vec2::zeros())
-        };
-        // ∂d/∂a = (1 − τ) I + e taᵀ, ∂d/∂b = τ I + e tbᵀ.
-        let dd = |x: usize, c: usize| -> f64 {
-            let (w, t) = if c < 2 { (1.0 - tau, ta) } else { (tau, tb) };
-            let cc = c % 2;
-            let id = if x == cc { w } else { 0.0 };
-            id + e[x] * t[cc]
-        };
-        let mut hd = [0.0; 16];
-        for row in 0..4 {
-            let (w, sign) = if row < 2 {
-                (1.0 - tau, -1.0)
-            } else {
-                (tau, 1.0)
-            };
-            let x = row % 2;
-            for c in 0..4 {
-                let t = if c < 2 { ta[c % 2] } else { tb[c % 2] };
-                hd[row * 4 + c] = 2.0 * w * dd(x, c) + sign * 2.0 * d[x] * t;
-            }
+        let w = [(1.0 - tau) * (1.0 - tau), tau * (1.0 - tau), tau * tau];
+        for (sj, wj) in s.iter_mut().zip(w) {
+            sj[0] += wj * h[0];
+            sj[1] += wj * h[1];
+            sj[2] += wj * h[2];
         }
-        for row in 0..4 {
-            for c in 0..4 {
-                let sym = 0.5 * (hd[row * 4 + c] + hd[c * 4 + row]);
-                hessian[row * 4 + c] += f2 * g[row] * g[c] - f1 * sym;
-            }
-        }
+    }
+    let mut hessian = [0.0; 16];
+    for (bi, bj, sk) in [(0, 0, 0), (0, 1, 1), (1, 0, 1), (1, 1, 2)] {
+        let m = s[sk];
+        let (r, c) = (2 * bi, 2 * bj);
+        hessian[r * 4 + c] = m[0];
+        hessian[r * 4 + c + 1] = m[1];
+        hessian[(r + 1) * 4 + c] = m[1];
+        hessian[(r + 1) * 4 + c + 1] = m[2];
     }
     RiskDerivatives {
         value: v,
@@ -1578,10 +1580,10 @@ mod tests {
 
     #[test]
     fn footprint_risk_derivatives_match_finite_differences() {
-        // Particles in front of the bar, beside both ends and behind it;
-        // the hinge's curvature is bounded, so central differences of the
-        // analytic gradient give the Hessian wherever no particle sits on
-        // the hinge's or the segment's kinks.
+        // Particles in front of the bar, beside both ends and behind it:
+        // the gradient is exact everywhere. The Hessian holds τ, so it is
+        // exact for particles beside the ends (τ clamped), checked on a
+        // second cloud beyond the ends.
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let particles: Vec<[f32; 2]> = (0..200)
             .map(|_| {
@@ -1616,6 +1618,27 @@ mod tests {
                 (fd - g).abs() < 1e-5 * (1.0 + g.abs()),
                 "grad {j}: {g} vs {fd}"
             );
+        }
+        let ends: Vec<[f32; 2]> = particles
+            .iter()
+            .map(|p| [p[0] * 0.5, p[1].signum() * (1.5 + p[1].abs() * 0.3)])
+            .collect();
+        let eval_ends = |x: &[f64; 4]| {
+            risk_derivatives(
+                Vec2::new(x[0], x[1]),
+                Vec2::new(x[2], x[3]),
+                &ends,
+                1.0,
+                0.05,
+            )
+        };
+        let r = eval_ends(&x0);
+        assert!(r.value > 0.0);
+        for j in 0..4 {
+            let (mut xp, mut xm) = (x0, x0);
+            xp[j] += h;
+            xm[j] -= h;
+            let (rp, rm) = (eval_ends(&xp), eval_ends(&xm));
             let gp = [rp.grad_a.x, rp.grad_a.y, rp.grad_b.x, rp.grad_b.y];
             let gm = [rm.grad_a.x, rm.grad_a.y, rm.grad_b.x, rm.grad_b.y];
             for i in 0..4 {
