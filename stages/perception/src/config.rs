@@ -36,6 +36,10 @@ pub struct Config {
     pub method: Method,
     /// Standard deviation of one 3D UWB range, metres.
     pub sigma_m: f64,
+    /// Take σ from the ranges themselves where they show more noise than
+    /// `sigma_m` (the median of each robot's range second differences,
+    /// README step 0); `sigma_m` stays the floor.
+    pub sigma_from_ranges: bool,
     /// Height of the tag above the anchors (Δz), metres.
     pub dz_m: f64,
     /// Half-width of each annulus in units of `sigma_m` (paper: 3σ).
@@ -52,6 +56,11 @@ pub struct Config {
     /// Largest normalised range residual (Baarda w-test) accepted by the
     /// multilateration before a range is rejected as NLOS or faulty.
     pub residual_threshold: f64,
+    /// Two robots: a range longer than the track's prediction allows by
+    /// this many of its innovation σ is taken as biased (NLOS) and the
+    /// step uses the other range alone. One-sided: NLOS only lengthens a
+    /// range. README step 7.
+    pub nlos_sigmas: f64,
     /// With three or more ranges, a solution whose squared Mahalanobis
     /// distance from the prediction exceeds this triggers the search for a
     /// bad range (χ², 2 degrees of freedom: 16 ≈ 99.97%).
@@ -103,6 +112,7 @@ impl Default for Config {
         Self {
             method: Method::RegionTwoPhase,
             sigma_m: 0.05,
+            sigma_from_ranges: true,
             dz_m: 0.6,
             buffer_sigmas: 3.0,
             max_range_m: 50.0,
@@ -110,6 +120,7 @@ impl Default for Config {
             accel_psd: 1.0,
             init_velocity_std_mps: 1.5,
             residual_threshold: 4.0,
+            nlos_sigmas: 2.5,
             ghost_chi2_margin: 16.0,
             innovation_gate_chi2: 16.0,
             front_side_sigmas: 0.0,
@@ -136,7 +147,8 @@ pub enum ConfigError {
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 10] = [
+        let positive: [(&'static str, f64); 11] = [
+            ("nlos_sigmas", self.nlos_sigmas),
             ("across_noise_factor", self.across_noise_factor),
             ("innovation_gate_chi2", self.innovation_gate_chi2),
             ("sigma_m", self.sigma_m),

@@ -24,6 +24,7 @@ pub mod config;
 pub mod crb;
 pub mod kalman;
 pub mod multilateration;
+pub mod noise;
 pub mod projection;
 pub mod region;
 pub mod walks;
@@ -300,7 +301,12 @@ impl CandidateSet {
 /// The perception stage's algorithm: one per stage process.
 #[derive(Clone, Debug)]
 pub struct Perception {
+    /// The configuration as given.
+    base: Config,
+    /// The configuration in use: `base` with `sigma_m` from the ranges
+    /// (`sigma_from_ranges`).
     cfg: Config,
+    noise: noise::RangeNoise,
     n_robots_max: usize,
     obs: Vec<RangeObs>,
     active: Vec<usize>,
@@ -327,7 +333,15 @@ pub struct Perception {
     side_in_doubt: bool,
     /// The last filter state whose side was clear, and its time.
     side_clear: Option<(f64, ConstantVelocityKf)>,
+    /// Two robots: the time the track left its last doubt, while it has
+    /// not yet stayed clear for `SIDE_CLEAR_HOLD_S` (until then
+    /// `side_clear` stays the state from before that doubt).
+    side_clear_since: Option<f64>,
 }
+
+/// Largest σ of one range taken from the ranges (`sigma_from_ranges`),
+/// metres: beyond it the ranges are not UWB ranges of a walking person.
+const MAX_SIGMA_M: f64 = 1.0;
 
 /// Formation speed below which its direction is not trusted
 /// ([`Method::VelocityOnly`]), m/s.
@@ -359,6 +373,16 @@ const SIDE_INFO_STD_M: f64 = 0.5;
 const SIDE_DOUBT_SIGMAS: f64 = 3.0;
 const SIDE_CLEAR_SIGMAS: f64 = 4.0;
 
+/// Two robots: the state the side decision compares with is the last one
+/// before the doubt, and stays so until the track has been clear for this
+/// long after it, seconds. Near the robots' line a biased (NLOS) range
+/// pushes the track away from the line (both ranges long: the squared
+/// distance from it too large), out of the doubt for a step or two, with
+/// its across-line velocity reversed; a reference taken there told the
+/// next decision that the track had turned back (the person walking past
+/// the end of the bar at σ = 0.1 m with 5 % NLOS, README).
+const SIDE_CLEAR_HOLD_S: f64 = 1.0;
+
 /// The side decision after a doubt compares with the last clear state only
 /// if that is at most this old, seconds (the motion model says little
 /// beyond). Same replays (doubt at 2/3): 4 s → 7114, 8 s → 2743,
@@ -368,9 +392,16 @@ const SIDE_LOOKBACK_S: f64 = 8.0;
 /// The image must be more plausible than the track by this much (χ²) for
 /// the track to be mirrored: the motion model is weak evidence where a
 /// walking person passes a turning team (seen: a right track mirrored
-/// there, 440 ghost picks). Replays: 0 → 2341, 1 → 1413, 2 → 1692,
-/// 4 → 3100 ghost picks.
-const SIDE_FLIP_MARGIN: f64 = 1.0;
+/// there, 440 ghost picks). Replays of seven σ = 0.05 m pipeline runs:
+/// 0 → 2341, 1 → 1413, 2 → 1692, 4 → 3100 ghost picks. Since the
+/// reference hold (`SIDE_CLEAR_HOLD_S`), the fixed range escape and the
+/// one-sided NLOS test at `nlos_sigmas` = 2.5 (README, σ = 0.1 m): the
+/// walks with 5 % NLOS (7 walks × 16 seeds) 1 → 2 lock-ins onto the
+/// mirror (a person crossing the line at 1 m/s beside the bar's end: the
+/// evidence after a 1–2 s doubt is a χ² difference of 0.9–1.0), 0.5 → 0;
+/// 0 → 3 lock-ins on nine σ = 0.05 m pipeline geometries (1722 ghost
+/// picks), 0.5 → 0.
+const SIDE_FLIP_MARGIN: f64 = 0.5;
 
 impl Perception {
     /// `n_robots_max`: robot ids `0..n_robots_max` are known, at most
@@ -382,6 +413,8 @@ impl Perception {
         }
         Ok(Self {
             kf: ConstantVelocityKf::new(cfg.accel_psd),
+            noise: noise::RangeNoise::new(n_robots_max, cfg.sigma_m),
+            base: cfg.clone(),
             cfg,
             n_robots_max,
             obs: Vec::with_capacity(n_robots_max),
@@ -403,11 +436,24 @@ impl Perception {
             side_unknown_s: 0.0,
             side_in_doubt: false,
             side_clear: None,
+            side_clear_since: None,
         })
     }
 
+    /// The configuration as given (`sigma_m` the configured one).
     pub fn config(&self) -> &Config {
-        &self.cfg
+        &self.base
+    }
+
+    /// The σ of one range in use, metres: the configured `sigma_m`, or
+    /// more where the ranges show more (`sigma_from_ranges`).
+    pub fn sigma_m(&self) -> f64 {
+        self.cfg.sigma_m
+    }
+
+    /// The σ the ranges show (second differences, [`noise`]), metres.
+    pub fn measured_sigma_m(&self) -> f64 {
+        self.noise.sigma()
     }
 
     /// Ranges rejected since construction, by reason.
@@ -426,11 +472,18 @@ impl Perception {
         self.side_flips
     }
 
+    /// Two robots: the track's side of the robots' line is in doubt
+    /// (README step 8).
+    pub fn side_in_doubt(&self) -> bool {
+        self.side_in_doubt
+    }
+
     /// Forgets the track (the next valid region initialises with eq. 1);
     /// counters and the seq/time order are kept.
     pub fn reset_track(&mut self) {
         self.side_in_doubt = false;
         self.side_clear = None;
+        self.side_clear_since = None;
         self.initialised = false;
         self.status = Status::Lost;
         self.coast_s = 0.0;
@@ -462,8 +515,16 @@ impl Perception {
         self.last_t = Some(t_sim);
         self.track_formation(dt, p_mid);
 
+        if self.base.sigma_from_ranges {
+            // Never below the configured σ (a sensor's stated noise), never
+            // absurd.
+            self.cfg.sigma_m = self
+                .noise
+                .sigma()
+                .clamp(self.base.sigma_m, self.base.sigma_m.max(MAX_SIGMA_M));
+        }
         let mut rejected = RangeRejectCounts::default();
-        self.validate_ranges(ranges, &mut rejected);
+        self.validate_ranges(t_sim, ranges, &mut rejected);
 
         if self.initialised && self.status != Status::Lost && dt > self.cfg.coast_to_lost_s {
             // A gap longer than the coast limit: extrapolating across it
@@ -549,6 +610,7 @@ impl Perception {
             } else {
                 self.side_in_doubt = false;
                 self.side_clear = None;
+                self.side_clear_since = None;
             }
         }
         if self.initialised && self.cfg.max_speed_mps > 0.0 {
@@ -642,7 +704,12 @@ impl Perception {
         self.last_p_mid = Some(p_mid);
     }
 
-    fn validate_ranges(&mut self, ranges: &[RangeMeasurement], rejected: &mut RangeRejectCounts) {
+    fn validate_ranges(
+        &mut self,
+        t_sim: f64,
+        ranges: &[RangeMeasurement],
+        rejected: &mut RangeRejectCounts,
+    ) {
         self.obs.clear();
         self.seen.iter_mut().for_each(|s| *s = false);
         let buffer = self.cfg.buffer_m();
@@ -669,6 +736,7 @@ impl Perception {
                 continue;
             }
             self.seen[m.robot_id as usize] = true;
+            self.noise.observe(m.robot_id as usize, t_sim, m.range_3d_m);
             let (r_in, r_out) = projection::project_shell(m.range_3d_m, self.cfg.dz_m, buffer);
             self.obs.push(RangeObs {
                 robot_id: m.robot_id,
@@ -1102,7 +1170,13 @@ impl Perception {
         if !self.side_in_doubt {
             if y.abs() < SIDE_DOUBT_SIGMAS * sy {
                 self.side_in_doubt = true;
-            } else {
+                return;
+            }
+            let held = self
+                .side_clear_since
+                .is_some_and(|t0| t - t0 < SIDE_CLEAR_HOLD_S);
+            if !held {
+                self.side_clear_since = None;
                 self.side_clear = Some((t, self.kf.clone()));
             }
             return;
@@ -1111,8 +1185,10 @@ impl Perception {
             return;
         }
         self.side_in_doubt = false;
-        if let Some((t0, mut then)) = self.side_clear.take() {
+        self.side_clear_since = Some(t);
+        if let Some((t0, then)) = &self.side_clear {
             if t - t0 <= SIDE_LOOKBACK_S {
+                let mut then = then.clone();
                 then.predict(t - t0);
                 let m = crb::inverse_floored(&(then.position_covariance() + pc), 1e-12);
                 let nis = |q: Vec2| {
@@ -1128,7 +1204,6 @@ impl Perception {
                 }
             }
         }
-        self.side_clear = Some((t, self.kf.clone()));
     }
 
     /// The brittle baseline: plain circle intersection of the widest pair;
@@ -1392,11 +1467,11 @@ fn pair_update(
     let sa = cfg.sigma_m * oa.range_3d_m / ra.max(floor);
     let sb = cfg.sigma_m * ob.range_3d_m / rb.max(floor);
     // Temporal consistency per range (paper 2.1.2): a range longer than
-    // the prediction allows by `residual_threshold` of its innovation σ is
-    // a biased (NLOS) one; with two ranges the geometry cannot tell, the
+    // the prediction allows by `nlos_sigmas` of its innovation σ is a
+    // biased (NLOS) one; with two ranges the geometry cannot tell, the
     // track can. One: update with the other range alone (a circle:
     // sign-free too).
-    let nlos_k = cfg.residual_threshold;
+    let nlos_k = cfg.nlos_sigmas;
     let pc = kf.position_covariance();
     let long = |o: &RangeObs, s_r: f64| {
         let d = kf.position() - o.anchor;
@@ -1461,6 +1536,8 @@ fn pair_update(
     r[(1, 1)] *= f;
     r[(0, 1)] *= f;
     r[(1, 0)] *= f;
+    // The ranges' own y² noise, for the escape below.
+    let var_q_ranges = r[(1, 1)];
     r[(1, 1)] += 2.0 * p_yy * p_yy;
     let model = |p: Vec2| {
         let rel = p - mid;
@@ -1471,19 +1548,26 @@ fn pair_update(
             Mat2::new(e.x, e.y, 2.0 * y * n.x, 2.0 * y * n.y),
         )
     };
-    // The ranges put the person clearly off the line (y² over 3 of its σ)
-    // while the prediction sits on it (|ŷ| under a tenth of the measured
-    // distance, its spread wider than that distance): linearised at the
+    // The ranges put the person clearly off the line (their y², before the
+    // second-order term, over 3 of its σ, the ranges' own) while the
+    // prediction sits on it (|ŷ| under a tenth of the measured distance,
+    // its spread wider than that distance): linearised at the
     // prediction, y² has no slope there (y = 0 is a fixed point of the
     // filter) and the track would hug the line while the person walks off
     // it. Linearise on the prediction's side at the measured distance
     // instead (one step of the iterated filter); the side itself is only as
     // good as the prediction's. Seen at σ = 0.2 m: 104 m errors without.
+    // Judged with the y² after the second-order term (−P_yy) and with
+    // its noise after +2P_yy², the test could not pass once the spread was
+    // wide, the case it is for: a track held on the line for 4 s, spread
+    // 2.8 m, while the person stood 1.5 m off it (σ = 0.1 m), then put on
+    // the mirror.
     let p_pred = kf.position();
     let mut p_lin = p_pred;
-    if q_m > 3.0 * r[(1, 1)].sqrt() && p_yy > q_m && 100.0 * yp * yp < q_m {
+    let q_ranges = q_m + p_yy;
+    if q_ranges > 3.0 * var_q_ranges.sqrt() && p_yy > q_ranges && 100.0 * yp * yp < q_ranges {
         let s = if yp < 0.0 { -1.0 } else { 1.0 };
-        p_lin = p_pred + n * (s * q_m.sqrt() - yp);
+        p_lin = p_pred + n * (s * q_ranges.sqrt() - yp);
     }
     let before = kf.clone();
     if kf

@@ -71,15 +71,43 @@ pub fn walk(
     n_robots: usize,
     turn_rate: f64,
 ) -> Vec<Frame> {
+    let legs: Vec<Leg> = waypoints.iter().map(|&w| Leg::To(w)).collect();
+    walk_legs(start, &legs, speed, n_robots, turn_rate)
+}
+
+/// One leg of a scripted walk ([`walk_legs`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Leg {
+    /// Walk straight to this point at the walk's speed.
+    To(Vec2),
+    /// Stand still this long, seconds.
+    Stand(f64),
+}
+
+/// [`walk`] with stops: the person walks the `To` legs and stands for the
+/// `Stand` legs (the team's reference then stands too: the planner follows
+/// the person's estimated velocity).
+pub fn walk_legs(
+    start: Vec2,
+    legs: &[Leg],
+    speed: f64,
+    n_robots: usize,
+    turn_rate: f64,
+) -> Vec<Frame> {
     let lag = (LAG_S / DT).round() as usize;
-    let mut p = start;
-    let first = waypoints.first().map_or(Vec2::new(1.0, 0.0), |w| {
-        (w - start)
-            .try_normalize(1e-9)
-            .unwrap_or(Vec2::new(1.0, 0.0))
-    });
+    let first = legs
+        .iter()
+        .find_map(|l| match l {
+            Leg::To(w) => Some(w),
+            Leg::Stand(_) => None,
+        })
+        .map_or(Vec2::new(1.0, 0.0), |w| {
+            (w - start)
+                .try_normalize(1e-9)
+                .unwrap_or(Vec2::new(1.0, 0.0))
+        });
     let mut heading_h = first.y.atan2(first.x);
-    let mut history: Vec<(Vec2, f64)> = Vec::new();
+    let mut history: Vec<(Vec2, f64, f64)> = Vec::new();
     let mut c = start - first * FOLLOW;
     let mut v_c = Vec2::zeros();
     let mut psi = heading_h;
@@ -87,77 +115,99 @@ pub fn walk(
     let alpha_max = A_MAX / (W / 2.0);
     let mut frames = Vec::new();
     let mut t = 0.0;
-    for &wp in waypoints {
-        while (wp - p).norm() > speed * DT {
-            let dir = (wp - p).normalize();
-            p += dir * speed * DT;
-            heading_h += wrap(dir.y.atan2(dir.x) - heading_h) * (DT / 0.3);
-            history.push((p, heading_h));
-            let (p_then, h_then) = history[history.len().saturating_sub(lag + 1)];
-            let d_then = Vec2::new(h_then.cos(), h_then.sin());
-            let v_then = d_then * speed;
-            let goal = p_then + v_then * LAG_S - d_then * FOLLOW;
-            // The planner holds the bar across the direction of travel on
-            // the side of the current bar, so it never turns by more than
-            // 90° (stages/planner reference.rs): after a reversal the bar
-            // stays and `v_front` (fixed to the robots' order) points away
-            // from the person.
-            let mut err = wrap(h_then - psi);
-            if err.abs() > std::f64::consts::FRAC_PI_2 {
-                err = wrap(err + std::f64::consts::PI);
-            }
-            let omega_want = (2.0 * err).clamp(-turn_rate, turn_rate);
-            omega += (omega_want - omega).clamp(-alpha_max * DT, alpha_max * DT);
-            let budget = (V_MAX - omega.abs() * W / 2.0).max(0.0);
-            let mut v_want = v_then + (goal - c);
-            if v_want.norm() > budget {
-                v_want = v_want.normalize() * budget;
-            }
-            let dv = v_want - v_c;
-            v_c += if dv.norm() > A_MAX * DT {
-                dv.normalize() * A_MAX * DT
-            } else {
-                dv
-            };
-            if v_c.norm() > budget {
-                v_c = v_c.normalize() * budget;
-            }
-            c += v_c * DT;
-            psi += omega * DT;
-            let front = Vec2::new(psi.cos(), psi.sin());
-            let left = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
-            // The risk term and the discs: the team gives way to the person.
-            let away = c - p;
-            if away.norm() < R_TOTAL {
-                c = p + away.try_normalize(1e-9).unwrap_or(-front) * R_TOTAL;
-            }
-            for end in [c - left, c + left] {
-                let gap = end - p;
-                if gap.norm() < CONTACT_M {
-                    c += gap.try_normalize(1e-9).unwrap_or(-front) * (CONTACT_M - gap.norm());
+    // The person's steps: the position after each, and its direction
+    // (none while standing).
+    let mut steps: Vec<(Vec2, Option<Vec2>)> = Vec::new();
+    let mut q = start;
+    for leg in legs {
+        match *leg {
+            Leg::To(wp) => {
+                while (wp - q).norm() > speed * DT {
+                    let dir = (wp - q).normalize();
+                    q += dir * speed * DT;
+                    steps.push((q, Some(dir)));
                 }
             }
-            let anchors = match n_robots {
-                2 => vec![c - left, c + left],
-                3 => vec![c - left, c + left, c - front * 0.6],
-                _ => vec![
-                    c - left,
-                    c + left,
-                    c - left - front * 0.8,
-                    c + left - front * 0.8,
-                ],
-            };
-            t += DT;
-            // The stage's p_mid: the mean of all robots.
-            let p_mid = anchors.iter().sum::<Vec2>() / anchors.len() as f64;
-            frames.push(Frame {
-                t,
-                truth: p,
-                anchors,
-                v_front: front,
-                p_mid,
-            });
+            Leg::Stand(secs) => {
+                for _ in 0..(secs / DT).round() as usize {
+                    steps.push((q, None));
+                }
+            }
         }
+    }
+    for (p, dir) in steps {
+        let v_now = match dir {
+            Some(dir) => {
+                heading_h += wrap(dir.y.atan2(dir.x) - heading_h) * (DT / 0.3);
+                speed
+            }
+            None => 0.0,
+        };
+        history.push((p, heading_h, v_now));
+        let (p_then, h_then, s_then) = history[history.len().saturating_sub(lag + 1)];
+        let d_then = Vec2::new(h_then.cos(), h_then.sin());
+        let v_then = d_then * s_then;
+        let goal = p_then + v_then * LAG_S - d_then * FOLLOW;
+        // The planner holds the bar across the direction of travel on
+        // the side of the current bar, so it never turns by more than
+        // 90° (stages/planner reference.rs): after a reversal the bar
+        // stays and `v_front` (fixed to the robots' order) points away
+        // from the person.
+        let mut err = wrap(h_then - psi);
+        if err.abs() > std::f64::consts::FRAC_PI_2 {
+            err = wrap(err + std::f64::consts::PI);
+        }
+        let omega_want = (2.0 * err).clamp(-turn_rate, turn_rate);
+        omega += (omega_want - omega).clamp(-alpha_max * DT, alpha_max * DT);
+        let budget = (V_MAX - omega.abs() * W / 2.0).max(0.0);
+        let mut v_want = v_then + (goal - c);
+        if v_want.norm() > budget {
+            v_want = v_want.normalize() * budget;
+        }
+        let dv = v_want - v_c;
+        v_c += if dv.norm() > A_MAX * DT {
+            dv.normalize() * A_MAX * DT
+        } else {
+            dv
+        };
+        if v_c.norm() > budget {
+            v_c = v_c.normalize() * budget;
+        }
+        c += v_c * DT;
+        psi += omega * DT;
+        let front = Vec2::new(psi.cos(), psi.sin());
+        let left = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
+        // The risk term and the discs: the team gives way to the person.
+        let away = c - p;
+        if away.norm() < R_TOTAL {
+            c = p + away.try_normalize(1e-9).unwrap_or(-front) * R_TOTAL;
+        }
+        for end in [c - left, c + left] {
+            let gap = end - p;
+            if gap.norm() < CONTACT_M {
+                c += gap.try_normalize(1e-9).unwrap_or(-front) * (CONTACT_M - gap.norm());
+            }
+        }
+        let anchors = match n_robots {
+            2 => vec![c - left, c + left],
+            3 => vec![c - left, c + left, c - front * 0.6],
+            _ => vec![
+                c - left,
+                c + left,
+                c - left - front * 0.8,
+                c + left - front * 0.8,
+            ],
+        };
+        t += DT;
+        // The stage's p_mid: the mean of all robots.
+        let p_mid = anchors.iter().sum::<Vec2>() / anchors.len() as f64;
+        frames.push(Frame {
+            t,
+            truth: p,
+            anchors,
+            v_front: front,
+            p_mid,
+        });
     }
     frames
 }
@@ -227,14 +277,16 @@ pub fn routes() -> [(&'static str, Vec2, Vec<Vec2>); 3] {
 }
 
 /// The range model: `d = √(|p − a|² + Δz²) + N(0, σ²)`, plus `nlos_bias_m`
-/// with probability `nlos_p` on robot `nlos_robot` (or on every robot
-/// independently when `None`).
+/// (drawn uniformly from `[nlos_bias_m, nlos_bias_max_m]` when that is
+/// wider, as the sim's `[uwb] nlos_bias_m`) with probability `nlos_p` on
+/// robot `nlos_robot` (or on every robot independently when `None`).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RangeModel {
     pub sigma_m: f64,
     pub dz_m: f64,
     pub nlos_p: f64,
     pub nlos_bias_m: f64,
+    pub nlos_bias_max_m: f64,
     pub nlos_robot: Option<usize>,
 }
 
@@ -245,7 +297,18 @@ impl RangeModel {
             dz_m: 0.6,
             nlos_p: 0.0,
             nlos_bias_m: 0.0,
+            nlos_bias_max_m: 0.0,
             nlos_robot: None,
+        }
+    }
+
+    /// σ with the sim's NLOS: every range +0.2–0.5 m with probability `p`.
+    pub fn nlos(sigma_m: f64, p: f64) -> Self {
+        Self {
+            nlos_p: p,
+            nlos_bias_m: 0.2,
+            nlos_bias_max_m: 0.5,
+            ..Self::clean(sigma_m)
         }
     }
 }
@@ -352,7 +415,11 @@ pub fn evaluate(
             let mut d = ((f.truth - a).norm_squared() + dz2).sqrt() + rng.sample(noise);
             let hit = model.nlos_robot.is_none_or(|r| r == i);
             if model.nlos_p > 0.0 && hit && rng.random::<f64>() < model.nlos_p {
-                d += model.nlos_bias_m;
+                d += if model.nlos_bias_max_m > model.nlos_bias_m {
+                    rng.random_range(model.nlos_bias_m..model.nlos_bias_max_m)
+                } else {
+                    model.nlos_bias_m
+                };
             }
             ranges.push(RangeMeasurement {
                 robot_id: i as u32,
@@ -516,4 +583,28 @@ pub fn near_line_steps(frames: &[Frame], deg: f64) -> usize {
             (e.perp(&r) / r.norm()).abs() < deg.to_radians().sin()
         })
         .count()
+}
+
+/// A person who walks ahead, stops, turns back and walks past the team on
+/// one side (`offset_m` beside the line of the walk out, positive left),
+/// stops again behind it, and walks off ahead a second time, past the
+/// team on the other side: the recorded pedestrians' walks that the
+/// scenarios lack (issue 14). The person turns back with the team 1.5 m
+/// behind, so the person walks through the team's line (beside its bar)
+/// while the team is still facing the way out.
+pub fn turn_back_legs(offset_m: f64) -> (Vec2, Vec<Leg>) {
+    let v = Vec2::new;
+    (
+        v(1.5, 0.0),
+        vec![
+            Leg::To(v(9.0, 0.0)),
+            Leg::Stand(3.0),
+            Leg::To(v(6.0, offset_m)),
+            Leg::To(v(-2.0, offset_m)),
+            Leg::Stand(4.0),
+            Leg::To(v(1.0, -offset_m)),
+            Leg::To(v(12.0, -offset_m)),
+            Leg::Stand(2.0),
+        ],
+    )
 }
