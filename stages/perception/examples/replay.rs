@@ -2,6 +2,9 @@
 //! lines: `t, person x, y, robot 0 x, y, robot 1 x, y`) through the stage
 //! with fresh σ = 0.05 m range noise and prints steps, failures, ghost
 //! picks, RMSE, p95 and max error per file and seed, as a Markdown table.
+//! `REPLAY_SIGMA=0.1 REPLAY_NLOS=0.05`: σ of the ranges and the share of
+//! NLOS ranges (+0.2–0.5 m, as the sim's `[uwb]`) for the table; the
+//! stage keeps its default configuration (σ = 0.05 m), as in the pipeline.
 //! A measurement, not a test:
 //! `cargo run --release -p tandem-perception --example replay -- FILE... [--seeds N]`
 //! `REPLAY_DUMP=out.txt` (`REPLAY_SEED`, default 1): every step of the
@@ -39,6 +42,13 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1);
+    let env = |k: &str, d: f64| {
+        std::env::var(k)
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(d)
+    };
+    let model = RangeModel::nlos(env("REPLAY_SIGMA", 0.05), env("REPLAY_NLOS", 0.0));
     println!("| trace | seed | steps | failures | ghost picks | RMSE (m) | p95 (m) | max (m) |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for (fi, path) in files.iter().enumerate() {
@@ -55,13 +65,7 @@ fn main() {
             .map_or(path.clone(), |s| s.to_string_lossy().into_owned());
         for seed in 1..=seeds {
             let mut recs = Vec::new();
-            let s = evaluate(
-                &frames,
-                Config::default(),
-                &RangeModel::clean(0.05),
-                seed,
-                Some(&mut recs),
-            );
+            let s = evaluate(&frames, Config::default(), &model, seed, Some(&mut recs));
             println!(
                 "| {name} | {seed} | {} | {} | {} | {:.3} | {:.3} | {:.2} |",
                 s.steps,

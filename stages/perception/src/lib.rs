@@ -515,16 +515,9 @@ impl Perception {
         self.last_t = Some(t_sim);
         self.track_formation(dt, p_mid);
 
-        if self.base.sigma_from_ranges {
-            // Never below the configured σ (a sensor's stated noise), never
-            // absurd.
-            self.cfg.sigma_m = self
-                .noise
-                .sigma()
-                .clamp(self.base.sigma_m, self.base.sigma_m.max(MAX_SIGMA_M));
-        }
         let mut rejected = RangeRejectCounts::default();
         self.validate_ranges(t_sim, ranges, &mut rejected);
+        self.choose_sigma();
 
         if self.initialised && self.status != Status::Lost && dt > self.cfg.coast_to_lost_s {
             // A gap longer than the coast limit: extrapolating across it
@@ -749,6 +742,35 @@ impl Perception {
                     r_out,
                 },
             });
+        }
+    }
+
+    /// The σ of this step: with exactly two ranges (the two-robot method,
+    /// which has no redundancy to expose a wrong σ) the one the ranges
+    /// show when it is larger than the configured one, else the configured
+    /// one; the annuli follow. With three or more ranges the residual test
+    /// rejects biased ranges, and a σ raised by their share (the estimate
+    /// counts each once above its median) took the bench's 3 and 4 robots
+    /// at σ = 0.05 m, 10 % NLOS from 0.077 / 0.058 m RMSE to 0.092 / 0.075 m.
+    fn choose_sigma(&mut self) {
+        let sigma = if self.base.sigma_from_ranges && self.obs.len() == 2 {
+            // Never below the configured σ (a sensor's stated noise), never
+            // absurd.
+            self.noise
+                .sigma()
+                .clamp(self.base.sigma_m, self.base.sigma_m.max(MAX_SIGMA_M))
+        } else {
+            self.base.sigma_m
+        };
+        if sigma == self.cfg.sigma_m {
+            return;
+        }
+        self.cfg.sigma_m = sigma;
+        let (dz, buffer) = (self.cfg.dz_m, self.cfg.buffer_m());
+        for o in &mut self.obs {
+            let (r_in, r_out) = projection::project_shell(o.range_3d_m, dz, buffer);
+            o.annulus.r_in = r_in;
+            o.annulus.r_out = r_out;
         }
     }
 

@@ -390,3 +390,62 @@ fn a_bar_turning_to_point_at_a_far_standing_person_keeps_its_side() {
         assert!(excess < 1.0, "offset {offset} seed {seed}: excess {excess}");
     }
 }
+
+#[test]
+fn a_person_who_turns_back_past_the_team_under_real_uwb_noise_is_never_mirrored() {
+    // Issue 14: real ranging is noisier than the stage is told (σ = 0.1 m
+    // against the configured 0.05 m) and has NLOS (+0.2–0.5 m on 5 % of
+    // the ranges, as the sim's `[uwb]`). The person walks ahead, stops,
+    // turns back and walks past the team beside its bar (0.3–2.5 m
+    // beside the line of the walk out: through the robots' line just past
+    // a robot, where the ranges tell the least about the side), stops
+    // behind it and walks off ahead past the other side.
+    let model = RangeModel::nlos(0.10, 0.05);
+    let mut seen = Vec::new();
+    for offset in [0.3, 0.8, 1.5, 2.5] {
+        let (start, legs) = turn_back_legs(offset);
+        let frames = walk_legs(start, &legs, SPEED, 2, 0.6);
+        assert!(walks::near_line_steps(&frames, 10.0) > 10);
+        for seed in 1..=8 {
+            let s = evaluate(&frames, cfg(Method::RegionTwoPhase), &model, seed, None);
+            eprintln!(
+                "offset {offset} seed {seed}: {} steps, f {} ghosts {} (distinct {}) rmse {:.3} p95 {:.3} max {:.2}",
+                s.steps, s.failures, s.ghost_picks, s.distinct_ghost_picks, s.rmse(), s.p95(), s.max_err
+            );
+            seen.push((offset, seed, s));
+        }
+    }
+    // Seen: no lock-in in 32 runs, RMSE 0.082-0.124 m, max 0.28-1.31 m;
+    // ghost picks 0 in 31, 7 in one (offset 0.3, seed 7: the person crosses
+    // the robots' line 0.6 m past robot 0 at 1 m/s, the track stays on its
+    // side for 0.14 s until the side decision mirrors it). Before (the
+    // stage at its configured σ, the NLOS test at 4 innovation σ, no
+    // reference hold, flip margin 1): 8 of 32 runs on the mirror (924-1073
+    // ghost picks, RMSE 1.55-1.75 m, max 3.1-3.3 m), ghost picks in 18.
+    let total: usize = seen.iter().map(|s| s.2.distinct_ghost_picks).sum();
+    assert!(total <= 10, "{total} ghost picks over {} runs", seen.len());
+    for (offset, seed, s) in &seen {
+        // A transient before the side decision, never a lock-in (one is
+        // ~1000 picks, RMSE > 1.5 m).
+        assert!(
+            s.distinct_ghost_picks <= 10,
+            "offset {offset} seed {seed}: {} ghost picks",
+            s.distinct_ghost_picks
+        );
+        assert!(
+            s.failures <= 2,
+            "offset {offset} seed {seed}: {} failures",
+            s.failures
+        );
+        assert!(
+            s.rmse() < 0.15,
+            "offset {offset} seed {seed}: rmse {}",
+            s.rmse()
+        );
+        assert!(
+            s.max_err < 2.0,
+            "offset {offset} seed {seed}: max {}",
+            s.max_err
+        );
+    }
+}

@@ -313,6 +313,10 @@ impl RangeModel {
     }
 }
 
+/// Candidates closer than this are one place for [`Score::distinct_ghost_picks`],
+/// metres (the pipeline's metrics use the same).
+pub const DISTINCT_GHOST_M: f64 = 0.3;
+
 /// One evaluated step.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct StepRecord {
@@ -336,6 +340,9 @@ pub struct Score {
     pub failures: usize,
     /// Steps where the rejected candidate was nearer the truth.
     pub ghost_picks: usize,
+    /// Ghost picks between candidates more than [`DISTINCT_GHOST_M`] apart:
+    /// as the pipeline's metrics count them (sim-driver `metrics.rs`).
+    pub distinct_ghost_picks: usize,
     pub sq_err: f64,
     pub sq_raw_err: f64,
     pub n_raw: usize,
@@ -378,6 +385,7 @@ impl Score {
         self.steps += o.steps;
         self.failures += o.failures;
         self.ghost_picks += o.ghost_picks;
+        self.distinct_ghost_picks += o.distinct_ghost_picks;
         self.sq_err += o.sq_err;
         self.sq_raw_err += o.sq_raw_err;
         self.n_raw += o.n_raw;
@@ -465,6 +473,9 @@ pub fn evaluate(
                     if (other - f.truth).norm() < (raw - f.truth).norm() {
                         s.ghost_picks += 1;
                         rec.ghost_pick = true;
+                        if (other - raw).norm() > DISTINCT_GHOST_M {
+                            s.distinct_ghost_picks += 1;
+                        }
                     }
                 }
             }
