@@ -134,9 +134,11 @@ pub fn run(args: &PredictionArgs) -> Result<()> {
     if let Some(path) = &args.tracks {
         let text =
             std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-        // obsmat: 10 frames (0.4 s) between observations; resampled to the
-        // 50 Hz fix rate; walks of at least warm-up + horizon + 1 s.
-        let tracks = walks::tracks_from_obsmat(&text, 10.0, 0.4, walks::WALK_DT_S, 4.0)?;
+        // obsmat: one annotation every 0.4 s (the frame step is read from
+        // the file); resampled to the 50 Hz fix rate; walks of at least
+        // warm-up + horizon + 1 s. A file without such a walk is an error.
+        let tracks = walks::tracks_from_obsmat(&text, walks::OBSMAT_DT_S, walks::WALK_DT_S, 4.0)
+            .with_context(|| format!("{}", path.display()))?;
         let map = walks::map_around(&tracks, 3.0);
         let (mut ours, mut cv) = (Scores::default(), Scores::default());
         for (i, t) in tracks.iter().enumerate() {

@@ -4,7 +4,7 @@
 //! The launcher merges `world.json` with the stages' reports into
 //! `summary.json` (DESIGN section 7).
 
-use crate::world::World;
+use crate::world::{World, AT_FAULT_APPROACH_MPS};
 use crate::Vec2;
 use serde::{Deserialize, Serialize};
 use tandem_pipeline::latency::{Latency, PercentileTable};
@@ -132,6 +132,14 @@ pub struct WorldSummary {
     pub min_human_distance_m: f64,
     /// Minimum clearance between the formation footprint and the person.
     pub min_footprint_clearance_m: f64,
+    /// The team-person contact frames (`contact_frames[2]`) by who moved:
+    /// see [`PersonContactFrames`].
+    #[serde(default)]
+    pub person_contact_frames: PersonContactFrames,
+    /// Minimum footprint clearance to the person over the frames that are
+    /// not walked-into contacts (the team's own approach), metres.
+    #[serde(default)]
+    pub min_footprint_clearance_not_walked_into_m: f64,
     pub max_separation_m: f64,
     pub final_separation_m: f64,
     pub time_stuck_s: f64,
@@ -167,6 +175,17 @@ pub struct WorldSummary {
     pub max_command_step_mps: f64,
     pub e2e_latency_us: LatencySummary,
     pub planner: PlannerSummary,
+}
+
+/// Team-person contact frames split by who moved into whom.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq, Eq)]
+pub struct PersonContactFrames {
+    /// The footprint point nearest the person moved towards them faster
+    /// than `AT_FAULT_APPROACH_MPS` in that frame.
+    pub at_fault: u64,
+    /// Otherwise: the person walked into a team that stood or moved away
+    /// (a recorded person does not react to robots).
+    pub walked_into: u64,
 }
 
 /// The machine stall probe's counts: wake-ups of its per-CPU threads at
@@ -257,6 +276,7 @@ impl Recorder {
                 seed,
                 min_human_distance_m: f64::INFINITY,
                 min_footprint_clearance_m: f64::INFINITY,
+                min_footprint_clearance_not_walked_into_m: f64::INFINITY,
                 ..WorldSummary::default()
             },
             errors: Vec::new(),
@@ -292,10 +312,24 @@ impl Recorder {
         s.sim_time_s = w.t;
         let sep = (c - h).norm();
         s.min_human_distance_m = s.min_human_distance_m.min(sep);
-        s.min_footprint_clearance_m = s.min_footprint_clearance_m.min(w.team_person_distance());
+        let clearance = w.team_person_distance();
+        s.min_footprint_clearance_m = s.min_footprint_clearance_m.min(clearance);
         s.max_separation_m = s.max_separation_m.max(sep);
         s.final_separation_m = sep;
         let c = w.contact();
+        let walked_into = c.team_person && w.team_approach_mps() <= AT_FAULT_APPROACH_MPS;
+        if c.team_person {
+            let split = &mut s.person_contact_frames;
+            if walked_into {
+                split.walked_into += 1;
+            } else {
+                split.at_fault += 1;
+            }
+        }
+        if !walked_into {
+            s.min_footprint_clearance_not_walked_into_m =
+                s.min_footprint_clearance_not_walked_into_m.min(clearance);
+        }
         for (i, on) in [
             c.robot_obstacle,
             c.bar_obstacle,
@@ -485,6 +519,9 @@ impl Recorder {
         if !s.min_footprint_clearance_m.is_finite() {
             s.min_footprint_clearance_m = 0.0;
         }
+        if !s.min_footprint_clearance_not_walked_into_m.is_finite() {
+            s.min_footprint_clearance_not_walked_into_m = s.min_footprint_clearance_m;
+        }
         let n = self.errors.len();
         if n > 0 {
             s.perception.rmse_m =
@@ -496,5 +533,58 @@ impl Recorder {
         s.e2e_latency_us = LatencySummary::from_ns(&self.e2e.table());
         s.planner.solve_us = LatencySummary::from_ns(&self.solve.table());
         &self.summary
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::scenario::Scenario;
+
+    #[test]
+    fn person_contact_frames_are_split_by_who_moved() {
+        let mut w = World::new(Scenario::built_in("nominal").unwrap(), 50.0, 1).unwrap();
+        let mut rec = Recorder::new("nominal", 1);
+        let set = |w: &mut World, person: Vec2, v: Vec2| {
+            w.robots[0].position = Vec2::new(10.0, 4.4);
+            w.robots[1].position = Vec2::new(10.0, 5.6);
+            for r in &mut w.robots {
+                r.velocity = v;
+            }
+            w.person.position = person;
+        };
+        // Clear of the person: no contact, clearance counted.
+        set(&mut w, Vec2::new(11.5, 5.0), Vec2::new(0.5, 0.0));
+        rec.frame(&w, 0, false);
+        // Team standing, person 0.4 m in front of the bar (overlapping by
+        // 0.15 m): walked into.
+        set(&mut w, Vec2::new(10.4, 5.0), Vec2::zeros());
+        rec.frame(&w, 0, false);
+        // Team backing away at 0.3 m/s: walked into.
+        set(&mut w, Vec2::new(10.45, 5.0), Vec2::new(-0.3, 0.0));
+        rec.frame(&w, 0, false);
+        // Team driving at the person at 0.5 m/s: at fault.
+        set(&mut w, Vec2::new(10.5, 5.0), Vec2::new(0.5, 0.0));
+        rec.frame(&w, 0, false);
+        // Driving along the bar into a person on its extension (the near
+        // robot end touches): at fault.
+        set(&mut w, Vec2::new(10.0, 6.05), Vec2::new(0.0, 0.4));
+        rec.frame(&w, 0, false);
+        // Creeping at 0.04 m/s (under the threshold): walked into.
+        set(&mut w, Vec2::new(10.5, 5.0), Vec2::new(0.04, 0.0));
+        rec.frame(&w, 0, false);
+        let s = rec.finish(&w);
+        assert_eq!(s.contact_frames[2], 5);
+        assert_eq!(
+            s.person_contact_frames,
+            PersonContactFrames {
+                at_fault: 2,
+                walked_into: 3
+            }
+        );
+        // Deepest overlap overall: 0.4 - 0.3 - 0.25 = -0.15 m (walked into);
+        // outside those frames: 0.45 - 0.55 = -0.10 m (along the bar).
+        assert!((s.min_footprint_clearance_m + 0.15).abs() < 1e-9);
+        assert!((s.min_footprint_clearance_not_walked_into_m + 0.10).abs() < 1e-9);
     }
 }

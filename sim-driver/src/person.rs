@@ -6,7 +6,7 @@
 //! returns to following.
 
 use crate::route::{Polyline, Roadmap};
-use crate::scenario::{read_track, RouteKind, Scenario, ScenarioError};
+use crate::scenario::{check_track, read_track, RouteKind, Scenario, ScenarioError};
 use crate::Vec2;
 
 /// While the team drives the route of a redirect, the person walks on to
@@ -64,7 +64,22 @@ impl Person {
     pub fn new(scenario: &Scenario) -> Result<Self, ScenarioError> {
         let p = &scenario.person;
         let track = match &p.track {
-            Some(path) => Some(read_track(path)?),
+            Some(path) => Some(read_track(path, &scenario.map)?),
+            None if !p.track_points.is_empty() => {
+                let points: Vec<(f64, Vec2)> = p
+                    .track_points
+                    .iter()
+                    .map(|&[t, x, y]| (t, Vec2::new(x, y)))
+                    .collect();
+                check_track(&points, &scenario.map, |i| {
+                    format!("person.track_points[{i}]")
+                })
+                .map_err(|message| ScenarioError::Invalid {
+                    path: scenario.name.clone(),
+                    message,
+                })?;
+                Some(points)
+            }
             None => None,
         };
         let roadmap = Some(Roadmap::new(&scenario.map, 0.1, p.radius_m));

@@ -134,6 +134,12 @@ pub struct Person {
     /// A recorded walk (CSV `t,x,y`, relative to the scenario file) to
     /// replay instead of the waypoints.
     pub track: Option<PathBuf>,
+    /// A recorded walk given in the scenario itself, `[t, x, y]` per sample
+    /// (seconds, metres), the same as a track file's lines; e.g. made by
+    /// `tandem eval --tracks` from a pedestrian data set. At most one of
+    /// `track` and `track_points`.
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub track_points: Vec<[f64; 3]>,
     pub speed_mps: f64,
     pub speed_profile: Vec<SpeedChange>,
     /// The person starts walking after this delay, seconds.
@@ -148,6 +154,7 @@ impl Default for Person {
             waypoints: Vec::new(),
             route: RouteKind::Roadmap,
             track: None,
+            track_points: Vec::new(),
             speed_mps: 1.0,
             speed_profile: Vec::new(),
             start_delay_s: 2.0,
@@ -321,6 +328,10 @@ impl Scenario {
             path: origin.to_string(),
             message,
         })?;
+        // A track file is checked now, not when the sim-driver starts.
+        if let Some(track) = &s.person.track {
+            read_track(track, &s.map)?;
+        }
         Ok(s)
     }
 
@@ -356,8 +367,19 @@ impl Scenario {
         if !finite2(&p.start) || !p.waypoints.iter().all(finite2) {
             return Err("person.start and person.waypoints must be finite".into());
         }
-        if p.waypoints.is_empty() && p.track.is_none() {
-            return Err("person needs waypoints or a track".into());
+        if p.waypoints.is_empty() && p.track.is_none() && p.track_points.is_empty() {
+            return Err("person needs waypoints, a track or track_points".into());
+        }
+        if p.track.is_some() && !p.track_points.is_empty() {
+            return Err("person: give either track or track_points, not both".into());
+        }
+        if !p.track_points.is_empty() {
+            let points: Vec<(f64, Vec2)> = p
+                .track_points
+                .iter()
+                .map(|&[t, x, y]| (t, Vec2::new(x, y)))
+                .collect();
+            check_track(&points, &self.map, |i| format!("person.track_points[{i}]"))?;
         }
         if !(p.speed_mps.is_finite() && p.speed_mps > 0.0 && p.speed_mps < 3.0) {
             return Err(format!(
@@ -497,18 +519,60 @@ impl Scenario {
     }
 }
 
+/// Checks a recorded walk: at least two samples, finite values, strictly
+/// increasing times, every position inside the map's workspace. `at(i)`
+/// names where sample `i` came from (a file's line, a key).
+pub fn check_track(
+    points: &[(f64, Vec2)],
+    map: &Map,
+    at: impl Fn(usize) -> String,
+) -> Result<(), String> {
+    if points.len() < 2 {
+        return Err(format!(
+            "a track needs at least two points, found {}",
+            points.len()
+        ));
+    }
+    for (i, &(t, p)) in points.iter().enumerate() {
+        if !(t.is_finite() && p.x.is_finite() && p.y.is_finite()) {
+            return Err(format!("{}: values must be finite", at(i)));
+        }
+        if i > 0 && t <= points[i - 1].0 {
+            return Err(format!(
+                "{}: times must increase ({t} s after {} s)",
+                at(i),
+                points[i - 1].0
+            ));
+        }
+        if map.wall_clearance(p).distance < 0.0 {
+            return Err(format!(
+                "{}: ({:.2}, {:.2}) leaves the map [{}, {}] x [{}, {}]",
+                at(i),
+                p.x,
+                p.y,
+                map.min[0],
+                map.max[0],
+                map.min[1],
+                map.max[1]
+            ));
+        }
+    }
+    Ok(())
+}
+
 /// Reads a recorded walk: CSV lines `t,x,y` (a header line is allowed),
-/// times increasing.
-pub fn read_track(path: &Path) -> Result<Vec<(f64, Vec2)>, ScenarioError> {
+/// checked with [`check_track`] against `map`; errors name the file and line.
+pub fn read_track(path: &Path, map: &Map) -> Result<Vec<(f64, Vec2)>, ScenarioError> {
     let text = std::fs::read_to_string(path).map_err(|source| ScenarioError::Read {
         path: path.display().to_string(),
         source,
     })?;
-    let bad = |line: usize, what: &str| ScenarioError::Parse {
+    let bad = |message: String| ScenarioError::Parse {
         path: path.display().to_string(),
-        message: format!("line {line}: {what}"),
+        message,
     };
     let mut out: Vec<(f64, Vec2)> = Vec::new();
+    let mut lines: Vec<usize> = Vec::new();
     for (i, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty() || line.starts_with('#') {
@@ -516,28 +580,22 @@ pub fn read_track(path: &Path) -> Result<Vec<(f64, Vec2)>, ScenarioError> {
         }
         let fields: Vec<&str> = line.split(',').map(str::trim).collect();
         if fields.len() != 3 {
-            return Err(bad(i + 1, "expected 3 comma-separated fields t,x,y"));
+            return Err(bad(format!(
+                "line {}: expected 3 comma-separated fields t,x,y",
+                i + 1
+            )));
         }
         let parsed: Result<Vec<f64>, _> = fields.iter().map(|f| f.parse::<f64>()).collect();
         let Ok(v) = parsed else {
             if out.is_empty() && i == 0 {
                 continue; // header
             }
-            return Err(bad(i + 1, "not a number"));
+            return Err(bad(format!("line {}: not a number", i + 1)));
         };
-        if !v.iter().all(|x| x.is_finite()) {
-            return Err(bad(i + 1, "values must be finite"));
-        }
-        if let Some((t_prev, _)) = out.last() {
-            if v[0] <= *t_prev {
-                return Err(bad(i + 1, "times must increase"));
-            }
-        }
         out.push((v[0], Vec2::new(v[1], v[2])));
+        lines.push(i + 1);
     }
-    if out.len() < 2 {
-        return Err(bad(0, "a track needs at least two points"));
-    }
+    check_track(&out, map, |i| format!("line {}", lines[i])).map_err(bad)?;
     Ok(out)
 }
 
@@ -581,16 +639,85 @@ mod tests {
     }
 
     #[test]
-    fn tracks_read_and_bad_tracks_fail_with_a_line() {
+    fn tracks_read_and_bad_tracks_fail_with_the_file_and_line() {
         let dir = std::env::temp_dir().join(format!("tandem-track-{}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
+        let map = Map::open([-1.0, -1.0], [5.0, 5.0]);
         let good = dir.join("good.csv");
-        std::fs::write(&good, "t,x,y\n0,0,0\n1,1,0\n2,2,1\n").unwrap();
-        assert_eq!(read_track(&good).unwrap().len(), 3);
-        let bad = dir.join("bad.csv");
-        std::fs::write(&bad, "0,0,0\n1,1,0\n0.5,2,1\n").unwrap();
-        let e = read_track(&bad).unwrap_err().to_string();
-        assert!(e.contains("line 3"), "{e}");
+        std::fs::write(&good, "t,x,y\n0,0,0\n1,1,0\n\n2,2,1\n").unwrap();
+        assert_eq!(read_track(&good, &map).unwrap().len(), 3);
+        let cases = [
+            (
+                "backwards.csv",
+                "0,0,0\n1,1,0\n0.5,2,1\n",
+                "line 3: times must increase",
+            ),
+            (
+                "repeated.csv",
+                "t,x,y\n0,0,0\n0,1,0\n",
+                "line 3: times must increase",
+            ),
+            (
+                "nan.csv",
+                "0,0,0\n1,NaN,0\n2,2,1\n",
+                "line 2: values must be finite",
+            ),
+            (
+                "inf.csv",
+                "0,0,0\n1,1,0\n2,2,inf\n",
+                "line 3: values must be finite",
+            ),
+            ("one.csv", "t,x,y\n0,0,0\n", "at least two points, found 1"),
+            ("empty.csv", "", "at least two points, found 0"),
+            ("word.csv", "0,0,0\n1,one,0\n", "line 2: not a number"),
+            ("fields.csv", "0,0,0\n1,1\n", "line 2: expected 3"),
+            (
+                "leaves.csv",
+                "0,0,0\n1,3,0\n# out\n2,6,0\n",
+                "line 4: (6.00, 0.00) leaves the map",
+            ),
+        ];
+        for (name, text, want) in cases {
+            let path = dir.join(name);
+            std::fs::write(&path, text).unwrap();
+            let e = read_track(&path, &map).unwrap_err().to_string();
+            assert!(e.contains(name), "{name}: {e}");
+            assert!(e.contains(want), "{name}: {e}");
+        }
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_scenario_with_a_bad_track_fails_on_load() {
+        let mut s = Scenario::built_in("nominal").unwrap();
+        s.person.waypoints.clear();
+        s.person.track_points = vec![[0.0, 3.0, 5.0], [0.4, 3.5, 5.0], [0.8, 4.0, 5.0]];
+        s.validate().unwrap();
+        // Through TOML and back, as the launcher hands it to the sim-driver.
+        let text = toml::to_string_pretty(&s).unwrap();
+        assert_eq!(Scenario::parse(&text, "x.toml", None).unwrap(), s);
+        let mut late = s.clone();
+        late.person.track_points[2][0] = 0.4;
+        let e = late.validate().unwrap_err();
+        assert!(
+            e.contains("person.track_points[2]: times must increase"),
+            "{e}"
+        );
+        let mut out = s.clone();
+        out.person.track_points[1][2] = s.map.max[1] + 1.0;
+        let e = out.validate().unwrap_err();
+        assert!(
+            e.contains("person.track_points[1]") && e.contains("leaves the map"),
+            "{e}"
+        );
+        let mut nan = s.clone();
+        nan.person.track_points[0][1] = f64::NAN;
+        assert!(nan.validate().unwrap_err().contains("finite"));
+        let mut one = s.clone();
+        one.person.track_points.truncate(1);
+        assert!(one.validate().unwrap_err().contains("at least two points"));
+        let mut both = s.clone();
+        both.person.track = Some(PathBuf::from("walk.csv"));
+        assert!(both.validate().unwrap_err().contains("not both"));
     }
 }

@@ -337,6 +337,12 @@ impl World {
         c
     }
 
+    /// How fast the footprint moves towards the person, m/s: see
+    /// [`footprint_approach_mps`].
+    pub fn team_approach_mps(&self) -> f64 {
+        footprint_approach_mps(&self.robots, self.person.position)
+    }
+
     /// Distance between the person's disc and the formation footprint
     /// (capsule along the bar), metres; negative when they overlap.
     pub fn team_person_distance(&self) -> f64 {
@@ -355,6 +361,38 @@ impl World {
         };
         d - rr - self.person.radius
     }
+}
+
+/// A team-person contact frame is the team's fault when its footprint
+/// moves towards the person faster than this, m/s; otherwise the person
+/// walked into a team that stood or moved away.
+pub const AT_FAULT_APPROACH_MPS: f64 = 0.05;
+
+/// The velocity of the footprint point nearest the person, projected on
+/// the unit vector from that point to the person's centre, m/s (positive:
+/// towards the person). The footprint is the capsule between the first
+/// and the last robot; the point's velocity is interpolated between the
+/// two robots' velocities along the bar (exact for the rigid bar). With the
+/// person's centre on the bar itself the direction is undefined and the
+/// point's whole speed counts.
+pub fn footprint_approach_mps(robots: &[Robot], person: Vec2) -> f64 {
+    let (Some(first), Some(last)) = (robots.first(), robots.last()) else {
+        return 0.0;
+    };
+    let e = last.position - first.position;
+    let f = if e.norm_squared() > 1e-12 {
+        ((person - first.position).dot(&e) / e.norm_squared()).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    let point = first.position + e * f;
+    let velocity = first.velocity * (1.0 - f) + last.velocity * f;
+    let to_person = person - point;
+    let d = to_person.norm();
+    if d < 1e-9 {
+        return velocity.norm();
+    }
+    velocity.dot(&(to_person / d))
 }
 
 #[cfg(test)]
@@ -452,6 +490,38 @@ mod tests {
         // Person inside the team's footprint.
         w.person.position = Vec2::new(20.0, 6.1);
         assert!(w.contact().team_person);
+    }
+
+    #[test]
+    fn the_approach_is_measured_at_the_footprint_point_nearest_the_person() {
+        let robot = |x: f64, y: f64, vx: f64, vy: f64| Robot {
+            position: Vec2::new(x, y),
+            velocity: Vec2::new(vx, vy),
+        };
+        // Bar along y from (0, -0.6) to (0, 0.6), translating at 0.5 m/s
+        // along +x: a person ahead is approached at 0.5 m/s, one behind is
+        // left at 0.5 m/s, one beside the bar's end is not approached.
+        let team = [robot(0.0, -0.6, 0.5, 0.0), robot(0.0, 0.6, 0.5, 0.0)];
+        assert!((footprint_approach_mps(&team, Vec2::new(0.5, 0.2)) - 0.5).abs() < 1e-12);
+        assert!((footprint_approach_mps(&team, Vec2::new(-0.5, 0.0)) + 0.5).abs() < 1e-12);
+        assert!(footprint_approach_mps(&team, Vec2::new(0.0, 1.2)).abs() < 1e-12);
+        // Driving along the bar axis towards a person on its extension (the
+        // issue's case): the near robot end approaches at the full speed.
+        let along = [robot(0.0, -0.6, 0.0, 0.6), robot(0.0, 0.6, 0.0, 0.6)];
+        assert!((footprint_approach_mps(&along, Vec2::new(0.0, 1.3)) - 0.6).abs() < 1e-12);
+        // Turning about the centre: robot 1 moves at -0.3 m/s in x, robot 0
+        // at +0.3; a person in front of robot 1's end is left behind, one in
+        // front of robot 0's end is approached, one in front of the centre
+        // sees no motion.
+        let turn = [robot(0.0, -0.6, 0.3, 0.0), robot(0.0, 0.6, -0.3, 0.0)];
+        assert!((footprint_approach_mps(&turn, Vec2::new(0.5, 0.6)) + 0.3).abs() < 1e-12);
+        assert!((footprint_approach_mps(&turn, Vec2::new(0.5, -0.6)) - 0.3).abs() < 1e-12);
+        assert!(footprint_approach_mps(&turn, Vec2::new(0.5, 0.0)).abs() < 1e-12);
+        // Half way to the end: the interpolated 0.15 m/s.
+        assert!((footprint_approach_mps(&turn, Vec2::new(0.5, -0.3)) - 0.15).abs() < 1e-12);
+        // A person centred on the bar: the point's whole speed.
+        assert!((footprint_approach_mps(&team, Vec2::new(0.0, 0.0)) - 0.5).abs() < 1e-12);
+        assert_eq!(footprint_approach_mps(&[], Vec2::zeros()), 0.0);
     }
 
     #[test]

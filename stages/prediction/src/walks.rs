@@ -129,10 +129,16 @@ impl Walk {
     }
 }
 
+/// Seconds between two annotations in the EWAP sequences (2.5 per second
+/// in Hotel, 10 frames at 25 fps, and in ETH, 6 frames at 15 fps).
+pub const OBSMAT_DT_S: f64 = 0.4;
+
 /// One pedestrian's recorded path, sampled every `dt_s` seconds.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Track {
     pub id: i64,
+    /// Video frame of the first observation (to name the walk).
+    pub first_frame: f64,
     pub dt_s: f64,
     pub points: Vec<Vec2>,
 }
@@ -141,17 +147,51 @@ pub struct Track {
 pub enum TrackError {
     #[error("line {line}: expected 8 numbers `frame id x z y vx vz vy`")]
     BadLine { line: usize },
+    #[error(
+        "no walk of at least {min_duration_s} s: {observations} observations of {pedestrians} \
+         pedestrians{step}",
+        step = match frame_step {
+            Some(s) => format!(", annotation step {s} frames"),
+            None => ", no pedestrian observed twice".to_string(),
+        }
+    )]
+    NoWalk {
+        observations: usize,
+        pedestrians: usize,
+        frame_step: Option<f64>,
+        min_duration_s: f64,
+    },
+}
+
+/// The annotation step of an obsmat file, in video frames: the most common
+/// frame difference between consecutive observations of one pedestrian
+/// (`rows` sorted by pedestrian, then frame). Ties go to the smaller step;
+/// `None` when no pedestrian is observed twice.
+fn annotation_step(rows: &[(i64, f64, Vec2)]) -> Option<f64> {
+    let mut counts: std::collections::BTreeMap<i64, usize> = std::collections::BTreeMap::new();
+    for w in rows.windows(2) {
+        let d = (w[1].1 - w[0].1).round() as i64;
+        if w[0].0 == w[1].0 && d > 0 {
+            *counts.entry(d).or_default() += 1;
+        }
+    }
+    let best = counts.values().copied().max()?;
+    counts
+        .into_iter()
+        .find(|&(_, n)| n == best)
+        .map(|(d, _)| d as f64)
 }
 
 /// Parses the ETH/OpenTraj `obsmat` format (`frame id x z y vx vz vy`, one
-/// observation per line, `frame_step` frames between observations that are
-/// `obs_dt_s` apart; see `shared/data/pedestrians/README.md`) into tracks
-/// resampled to `dt_s` by linear interpolation. A pedestrian missing an
-/// observation starts a new track; tracks shorter than `min_duration_s` are
-/// dropped.
+/// observation per line; see `shared/data/pedestrians/README.md`) into
+/// tracks resampled to `dt_s` by linear interpolation. The annotation step
+/// in video frames is read from the file ([`annotation_step`]: 10 in Hotel,
+/// 6 in ETH); consecutive observations are `obs_dt_s` apart (EWAP:
+/// [`OBSMAT_DT_S`]). A pedestrian missing an observation starts a new
+/// track; tracks shorter than `min_duration_s` are dropped, and a file that
+/// leaves no track is an error.
 pub fn tracks_from_obsmat(
     text: &str,
-    frame_step: f64,
     obs_dt_s: f64,
     dt_s: f64,
     min_duration_s: f64,
@@ -172,36 +212,58 @@ pub fn tracks_from_obsmat(
         rows.push((v[1] as i64, v[0], Vec2::new(v[2], v[4])));
     }
     rows.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let frame_step = annotation_step(&rows);
     let mut tracks = Vec::new();
-    let mut segment: Vec<Vec2> = Vec::new();
-    let mut flush = |id: i64, segment: &mut Vec<Vec2>| {
-        let duration = segment.len().saturating_sub(1) as f64 * obs_dt_s;
-        if segment.len() >= 2 && duration >= min_duration_s {
-            let n = (duration / dt_s).floor() as usize;
-            let points = (0..=n)
-                .map(|k| {
-                    let x = k as f64 * dt_s / obs_dt_s;
-                    let i = (x.floor() as usize).min(segment.len() - 2);
-                    let f = x - i as f64;
-                    segment[i] * (1.0 - f) + segment[i + 1] * f
-                })
-                .collect();
-            tracks.push(Track { id, dt_s, points });
-        }
-        segment.clear();
-    };
-    let mut last: Option<(i64, f64)> = None;
-    for &(id, frame, p) in &rows {
-        if let Some((lid, lframe)) = last {
-            if lid != id || (frame - lframe - frame_step).abs() > 0.5 {
-                flush(lid, &mut segment);
+    if let Some(frame_step) = frame_step {
+        let mut segment: Vec<Vec2> = Vec::new();
+        let mut first_frame = 0.0;
+        let mut flush = |id: i64, first_frame: f64, segment: &mut Vec<Vec2>| {
+            let duration = segment.len().saturating_sub(1) as f64 * obs_dt_s;
+            if segment.len() >= 2 && duration >= min_duration_s {
+                let n = (duration / dt_s + 1e-9).floor() as usize;
+                let points = (0..=n)
+                    .map(|k| {
+                        let x = k as f64 * dt_s / obs_dt_s;
+                        let i = (x.floor() as usize).min(segment.len() - 2);
+                        let f = x - i as f64;
+                        segment[i] * (1.0 - f) + segment[i + 1] * f
+                    })
+                    .collect();
+                tracks.push(Track {
+                    id,
+                    first_frame,
+                    dt_s,
+                    points,
+                });
             }
+            segment.clear();
+        };
+        let mut last: Option<(i64, f64)> = None;
+        for &(id, frame, p) in &rows {
+            if let Some((lid, lframe)) = last {
+                if lid != id || (frame - lframe - frame_step).abs() > 0.5 {
+                    flush(lid, first_frame, &mut segment);
+                }
+            }
+            if segment.is_empty() {
+                first_frame = frame;
+            }
+            segment.push(p);
+            last = Some((id, frame));
         }
-        segment.push(p);
-        last = Some((id, frame));
+        if let Some((lid, _)) = last {
+            flush(lid, first_frame, &mut segment);
+        }
     }
-    if let Some((lid, _)) = last {
-        flush(lid, &mut segment);
+    if tracks.is_empty() {
+        let mut ids: Vec<i64> = rows.iter().map(|r| r.0).collect();
+        ids.dedup();
+        return Err(TrackError::NoWalk {
+            observations: rows.len(),
+            pedestrians: ids.len(),
+            frame_step,
+            min_duration_s,
+        });
     }
     Ok(tracks)
 }
@@ -487,7 +549,7 @@ mod tests {
             61 1 5.0 0 5.0 0 0 0\n\
             71 1 5.4 0 5.0 0 0 0\n\
             1 2 3.0 0 3.0 0 0 0\n";
-        let tracks = tracks_from_obsmat(text, 10.0, 0.4, 0.1, 0.3).unwrap();
+        let tracks = tracks_from_obsmat(text, 0.4, 0.1, 0.3).unwrap();
         assert_eq!(tracks.len(), 2);
         assert_eq!(tracks[0].id, 1);
         // 1.2 s at 0.1 s: 13 points; the middle of the first interval.
@@ -495,13 +557,86 @@ mod tests {
         assert!((tracks[0].points[1] - Vec2::new(0.1, 0.0)).norm() < 1e-12);
         assert!((tracks[0].points[12] - Vec2::new(1.2, 0.4)).norm() < 1e-12);
         assert_eq!(tracks[1].points.len(), 5);
-        assert!(tracks_from_obsmat("1 2 3", 10.0, 0.4, 0.1, 0.0).is_err());
+        assert!(tracks_from_obsmat("1 2 3", 0.4, 0.1, 0.0).is_err());
+        assert_eq!(tracks[0].first_frame, 1.0);
+        assert_eq!(tracks[1].first_frame, 61.0);
         let map = map_around(&tracks, 2.0);
         assert_eq!(map.min, [-2.0, -2.0]);
         assert_eq!(map.max, [7.4, 7.0]);
         let walk = Walk::from_path(map, 0.1, tracks[0].points.clone(), 1);
         assert_eq!(walk.fixes.len(), 13);
         assert!((walk.truth_velocity[0] - Vec2::new(1.0, 0.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn obsmat_annotation_step_is_read_from_the_file() {
+        // An ETH-like file: every 6 frames, 0.4 s apart. Pedestrian 7 walks
+        // 2 s along x at 1 m/s, misses one annotation, then walks on;
+        // pedestrian 8 walks 1.6 s. Written in the file's scientific notation.
+        let mut text = String::new();
+        for k in 0..6 {
+            let f = 100.0 + 6.0 * k as f64;
+            text += &format!("{f:.7e} 7.0 {:.7e} 0 2.0 1 0 0\n", 0.4 * k as f64);
+        }
+        for k in 7..10 {
+            let f = 100.0 + 6.0 * k as f64;
+            text += &format!("{f:.7e} 7.0 {:.7e} 0 2.0 1 0 0\n", 0.4 * k as f64);
+        }
+        for k in 0..5 {
+            let f = 130.0 + 6.0 * k as f64;
+            text += &format!("{f:.7e} 8.0 0.0 0 {:.7e} 0 0 1\n", -0.4 * k as f64);
+        }
+        assert_eq!(
+            annotation_step(&{
+                let mut rows: Vec<(i64, f64, Vec2)> = text
+                    .lines()
+                    .map(|l| {
+                        let v: Vec<f64> =
+                            l.split_whitespace().map(|w| w.parse().unwrap()).collect();
+                        (v[1] as i64, v[0], Vec2::new(v[2], v[4]))
+                    })
+                    .collect();
+                rows.sort_by(|a, b| a.0.cmp(&b.0).then(a.1.total_cmp(&b.1)));
+                rows
+            }),
+            Some(6.0)
+        );
+        let tracks = tracks_from_obsmat(&text, OBSMAT_DT_S, 0.1, 1.0).unwrap();
+        // 7: 2.0 s (split at the missed annotation; its 0.8 s tail dropped);
+        // 8: 1.6 s.
+        assert_eq!(tracks.len(), 2, "{tracks:?}");
+        assert_eq!((tracks[0].id, tracks[0].points.len()), (7, 21));
+        assert!((tracks[0].points[20] - Vec2::new(2.0, 2.0)).norm() < 1e-9);
+        assert!((tracks[0].points[5] - Vec2::new(0.5, 2.0)).norm() < 1e-9);
+        assert_eq!((tracks[1].id, tracks[1].points.len()), (8, 17));
+        assert!((tracks[1].points[16] - Vec2::new(0.0, -1.6)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn an_obsmat_file_without_a_usable_walk_is_an_error() {
+        let short = "1 1 0 0 0 0 0 0\n11 1 0.4 0 0 0 0 0\n1 2 5 0 5 0 0 0\n";
+        let e = tracks_from_obsmat(short, OBSMAT_DT_S, 0.1, 4.0).unwrap_err();
+        assert_eq!(
+            e,
+            TrackError::NoWalk {
+                observations: 3,
+                pedestrians: 2,
+                frame_step: Some(10.0),
+                min_duration_s: 4.0
+            }
+        );
+        let msg = e.to_string();
+        assert!(msg.contains("no walk of at least 4 s"), "{msg}");
+        assert!(msg.contains("annotation step 10 frames"), "{msg}");
+        // Only single observations: no step at all.
+        let e = tracks_from_obsmat("1 1 0 0 0 0 0 0\n1 2 1 0 1 0 0 0\n", OBSMAT_DT_S, 0.1, 0.0)
+            .unwrap_err();
+        assert!(
+            e.to_string().contains("no pedestrian observed twice"),
+            "{e}"
+        );
+        let e = tracks_from_obsmat("# empty\n", OBSMAT_DT_S, 0.1, 0.0).unwrap_err();
+        assert!(e.to_string().contains("0 observations"), "{e}");
     }
 
     #[test]
