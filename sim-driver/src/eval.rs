@@ -103,13 +103,14 @@ pub struct EvalOptions {
     pub out: PathBuf,
 }
 
-fn run_one(
+/// One lockstep run of `scenario`: its scored row and its whole summary.
+pub(crate) fn run_one(
     scenario: &Scenario,
     baseline: bool,
     seed: u64,
     config: &TandemConfig,
     out: PathBuf,
-) -> Result<EvalRun> {
+) -> Result<(EvalRun, Summary)> {
     let opts = RunOptions {
         scenario: scenario.clone(),
         baseline,
@@ -130,7 +131,7 @@ fn run_one(
     } else {
         Score::of(&scenario.expect, &s)
     };
-    Ok(EvalRun {
+    let run = EvalRun {
         scenario: scenario.name.clone(),
         controller: s.controller.clone(),
         seed,
@@ -144,7 +145,8 @@ fn run_one(
         sim_time_s: s.world.sim_time_s,
         wall_time_s: s.wall_time_s,
         out,
-    })
+    };
+    Ok((run, s))
 }
 
 /// Runs every scenario × controller × seed in lockstep.
@@ -158,7 +160,7 @@ pub fn eval(o: &EvalOptions, mut progress: impl FnMut(&EvalRun)) -> Result<Vec<E
                     sc.name,
                     if baseline { "baseline" } else { "smpc" }
                 ));
-                let r = run_one(sc, baseline, seed, &o.config, dir)?;
+                let (r, _) = run_one(sc, baseline, seed, &o.config, dir)?;
                 progress(&r);
                 runs.push(r);
             }
@@ -326,7 +328,7 @@ pub fn soak_run(
     out: PathBuf,
 ) -> Result<EvalRun> {
     let s = randomise(base, seed);
-    run_one(&s, false, seed, config, out)
+    Ok(run_one(&s, false, seed, config, out)?.0)
 }
 
 #[cfg(test)]

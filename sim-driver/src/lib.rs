@@ -11,6 +11,7 @@ pub mod launch;
 pub mod metrics;
 pub mod person;
 pub mod plots;
+pub mod recorded;
 pub mod route;
 pub mod scenario;
 pub mod uwb;

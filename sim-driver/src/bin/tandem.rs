@@ -72,6 +72,14 @@ enum Cmd {
         /// Write the runs as JSON to this file.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Instead of the scenarios: every walk of an EWAP `obsmat` file
+        /// (recorded pedestrians) replayed as the person, the team 1.5 m
+        /// behind its start in an open map with a disc and a box.
+        #[arg(long, conflicts_with = "scenarios")]
+        tracks: Option<PathBuf>,
+        /// With --tracks: only walks at least this long, seconds.
+        #[arg(long, default_value_t = 12.0, requires = "tracks")]
+        min_s: f64,
     },
     /// Randomised seeded scenarios back to back for a wall-clock duration:
     /// true/false positives and misses per trigger, and throughput.
@@ -157,10 +165,21 @@ fn main() {
         },
         Cmd::Eval {
             seeds,
+            config,
+            out,
+            json,
+            tracks: Some(file),
+            min_s,
+            ..
+        } => cmd_eval_tracks(&file, min_s, seeds, config, out, json),
+        Cmd::Eval {
+            seeds,
             scenarios,
             config,
             out,
             json,
+            tracks: None,
+            ..
         } => cmd_eval(seeds, scenarios, config, out, json),
         Cmd::Soak {
             duration,
@@ -460,6 +479,78 @@ fn cmd_eval(
         );
     })?;
     println!("{}", eval::markdown(&runs));
+    if let Some(p) = json {
+        std::fs::write(&p, serde_json::to_vec_pretty(&runs)?)?;
+        println!("runs written to {}", p.display());
+    }
+    Ok(())
+}
+
+fn cmd_eval_tracks(
+    file: &std::path::Path,
+    min_s: f64,
+    seeds: u64,
+    config: Option<PathBuf>,
+    out: PathBuf,
+    json: Option<PathBuf>,
+) -> Result<()> {
+    use tandem_sim::recorded;
+    recorded::check_min_s(min_s)?;
+    if seeds == 0 {
+        bail!("--seeds must be at least 1");
+    }
+    let (walks, skipped) = recorded::walks_of(file, min_s)?;
+    for (name, why) in &skipped {
+        eprintln!("skipped {name}: {why}");
+    }
+    if walks.is_empty() {
+        bail!(
+            "{}: no usable walk of at least {min_s} s ({} skipped)",
+            file.display(),
+            skipped.len()
+        );
+    }
+    let total = walks.len() as u64 * 2 * seeds;
+    eprintln!(
+        "{}: {} walks of at least {min_s} s to run ({} skipped), {total} runs",
+        file.display(),
+        walks.len(),
+        skipped.len()
+    );
+    let n_walks = walks.len();
+    let opts = recorded::TrackEvalOptions {
+        walks,
+        seeds: (1..=seeds).collect(),
+        controllers: vec![false, true],
+        config: load_config(&config)?,
+        out,
+    };
+    let t0 = std::time::Instant::now();
+    let mut n = 0;
+    let runs = recorded::eval_tracks(&opts, |r| {
+        n += 1;
+        eprintln!(
+            "[{n}/{total}] {} {} seed {}: completed {}, person contact at-fault {} / walked-into {}, min clearance {:.2} m, {} triggers, {:.1} sim s in {:.1} s",
+            r.walk.name,
+            r.run.controller,
+            r.run.seed,
+            r.run.task_completed,
+            r.person_contact_frames.at_fault,
+            r.person_contact_frames.walked_into,
+            r.min_footprint_clearance_m,
+            r.triggers.len(),
+            r.run.sim_time_s,
+            r.run.wall_time_s
+        );
+    })?;
+    println!("{}", recorded::markdown(&runs));
+    println!(
+        "Ran {n_walks} walks of {} ({} skipped), {} runs in {:.0} s wall.",
+        file.display(),
+        skipped.len(),
+        runs.len(),
+        t0.elapsed().as_secs_f64()
+    );
     if let Some(p) = json {
         std::fs::write(&p, serde_json::to_vec_pretty(&runs)?)?;
         println!("runs written to {}", p.display());

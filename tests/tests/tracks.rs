@@ -1,0 +1,97 @@
+//! `tandem eval --tracks` end to end on a synthetic `obsmat` file (the
+//! recorded data set is not part of the repository): one walk long enough,
+//! one too short; both controllers in lockstep, the contact split reported.
+
+use std::process::Command;
+use tandem_tests::{bin, heavy, temp_dir};
+
+/// Pedestrian 5 walks 3 s ahead at 1 m/s, then turns back and walks 12 m
+/// back at 1.2 m/s, through where the team started; pedestrian 6 is seen
+/// for 2 s only. EWAP Hotel layout: 10 frames per annotation, 0.4 s.
+fn obsmat() -> String {
+    let mut text = String::new();
+    let mut x = 1.0;
+    for k in 0..=33 {
+        let t = k as f64 * 0.4;
+        text += &format!("{:.7e} 5.0 {x:.7e} 0 -2.0 0 0 0\n", 1.0 + 10.0 * k as f64);
+        x += if t < 3.0 { 0.4 } else { -0.48 };
+    }
+    for k in 0..=5 {
+        text += &format!("{} 6 0 0 {} 0 0 0\n", 1 + 10 * k, 0.4 * k as f64);
+    }
+    text
+}
+
+#[test]
+fn eval_tracks_runs_a_recorded_walk_and_splits_person_contacts() {
+    let _one_at_a_time = heavy();
+    let dir = temp_dir("tracks");
+    let file = dir.join("synthetic_obsmat.txt");
+    std::fs::write(&file, obsmat()).unwrap();
+    let json = dir.join("runs.json");
+    let out = Command::new(bin("tandem"))
+        .args(["eval", "--seeds", "1", "--min-s", "12", "--tracks"])
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("runs"))
+        .arg("--json")
+        .arg(&json)
+        .output()
+        .expect("running tandem");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(
+        stderr.contains("skipped synthetic_obsmat-p6-f1: 2.0 s long, shorter than --min-s 12 s"),
+        "{stderr}"
+    );
+    assert!(stdout.contains("Ran 1 walks"), "{stdout}");
+    assert!(stdout.contains("at-fault / walked-into"), "{stdout}");
+    let runs: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(runs.len(), 2);
+    let mut controllers = Vec::new();
+    for r in &runs {
+        let ctl = r["controller"].as_str().unwrap().to_string();
+        assert_eq!(r["walk"]["name"], "synthetic_obsmat-p5-f1");
+        let split = &r["person_contact_frames"];
+        let (at_fault, walked_into) = (
+            split["at_fault"].as_u64().unwrap(),
+            split["walked_into"].as_u64().unwrap(),
+        );
+        // The split covers every team-person contact frame of the run's
+        // own summary, and the table row says the same.
+        let summary: serde_json::Value = serde_json::from_slice(
+            &std::fs::read(std::path::Path::new(r["out"].as_str().unwrap()).join("summary.json"))
+                .unwrap(),
+        )
+        .unwrap();
+        let total = summary["contact_frames"][2].as_u64().unwrap();
+        assert_eq!(at_fault + walked_into, total, "{ctl}");
+        assert_eq!(summary["person_contact_frames"], *split);
+        let row = format!("| {ctl} | ");
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with("| synthetic_obsmat-p5-f1") && l.contains(&row))
+            .unwrap_or_else(|| panic!("no row for {ctl}:\n{stdout}"));
+        assert!(
+            line.contains(&format!("| {at_fault} / {walked_into} |")),
+            "{line}"
+        );
+        // The person walked 3 m ahead and 12 m back: the run lasted the walk.
+        assert!(r["sim_time_s"].as_f64().unwrap() > 2.0 + 13.0, "{ctl}");
+        if ctl == "smpc" {
+            // Every alert of ours is listed with the situation at its time.
+            let alerts = summary["alerts"].as_array().unwrap().len();
+            let triggers = r["triggers"].as_array().unwrap();
+            assert_eq!(triggers.len(), alerts);
+            for t in triggers {
+                assert!(t["situation"].as_str().unwrap().starts_with("sep "), "{t}");
+            }
+        }
+        controllers.push(ctl);
+    }
+    controllers.sort();
+    assert_eq!(controllers, ["baseline", "smpc"]);
+    let _ = std::fs::remove_dir_all(&dir);
+}
