@@ -186,6 +186,12 @@ pub struct PersonContactFrames {
     /// Otherwise: the person walked into a team that stood or moved away
     /// (a recorded person does not react to robots).
     pub walked_into: u64,
+    /// Of the walked-into frames, those in which the person did not move
+    /// towards the team faster than `AT_FAULT_APPROACH_MPS` either: an
+    /// overlap left from earlier motion (e.g. a team that drove into a
+    /// standing person and stopped there).
+    #[serde(default)]
+    pub neither_approaching: u64,
 }
 
 /// The machine stall probe's counts: wake-ups of its per-CPU threads at
@@ -322,6 +328,9 @@ impl Recorder {
             let split = &mut s.person_contact_frames;
             if walked_into {
                 split.walked_into += 1;
+                if w.person_approach_mps() <= AT_FAULT_APPROACH_MPS {
+                    split.neither_approaching += 1;
+                }
             } else {
                 split.at_fault += 1;
             }
@@ -557,10 +566,13 @@ mod tests {
         set(&mut w, Vec2::new(11.5, 5.0), Vec2::new(0.5, 0.0));
         rec.frame(&w, 0, false);
         // Team standing, person 0.4 m in front of the bar (overlapping by
-        // 0.15 m): walked into.
+        // 0.15 m) walking at it: walked into.
         set(&mut w, Vec2::new(10.4, 5.0), Vec2::zeros());
+        w.person.velocity = Vec2::new(-0.8, 0.0);
         rec.frame(&w, 0, false);
-        // Team backing away at 0.3 m/s: walked into.
+        w.person.velocity = Vec2::zeros();
+        // Team backing away at 0.3 m/s, person standing: walked into, with
+        // neither approaching.
         set(&mut w, Vec2::new(10.45, 5.0), Vec2::new(-0.3, 0.0));
         rec.frame(&w, 0, false);
         // Team driving at the person at 0.5 m/s: at fault.
@@ -570,7 +582,8 @@ mod tests {
         // robot end touches): at fault.
         set(&mut w, Vec2::new(10.0, 6.05), Vec2::new(0.0, 0.4));
         rec.frame(&w, 0, false);
-        // Creeping at 0.04 m/s (under the threshold): walked into.
+        // Creeping at 0.04 m/s (under the threshold) into a standing
+        // person: walked into, neither approaching.
         set(&mut w, Vec2::new(10.5, 5.0), Vec2::new(0.04, 0.0));
         rec.frame(&w, 0, false);
         let s = rec.finish(&w);
@@ -579,7 +592,8 @@ mod tests {
             s.person_contact_frames,
             PersonContactFrames {
                 at_fault: 2,
-                walked_into: 3
+                walked_into: 3,
+                neither_approaching: 2
             }
         );
         // Deepest overlap overall: 0.4 - 0.3 - 0.25 = -0.15 m (walked into);

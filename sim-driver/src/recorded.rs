@@ -6,7 +6,8 @@
 //! Placement of a walk (all in [`scenario_from_track`]):
 //! - the frame: the walk's start is the origin and its heading, the
 //!   direction from the start to where the person is after their first
-//!   [`HEADING_WINDOW_S`] of motion, is +x;
+//!   [`HEADING_WINDOW_S`] of motion, is +x (a person who never moves
+//!   0.3 m stands: the recording's own axes are kept);
 //! - the team: centre [`TEAM_BEHIND_M`] behind the start along the
 //!   heading, the bar across it (the default team);
 //! - the map: open, the bounding box of the walk and the team's start
@@ -79,8 +80,6 @@ pub struct WalkInfo {
 pub enum Unusable {
     #[error("{duration_s:.1} s long, shorter than --min-s {min_s} s")]
     TooShort { duration_s: f64, min_s: f64 },
-    #[error("moves only {moved_m:.2} m from its start: no heading")]
-    NoMotion { moved_m: f64 },
     #[error("no room for the obstacles {OBSTACLE_CLEARANCE_M} m from the walk")]
     NoRoomForObstacles,
     #[error("not a valid scenario: {0}")]
@@ -91,29 +90,36 @@ fn length(points: &[Vec2]) -> f64 {
     points.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
 }
 
-/// The walk's heading (unit vector) from its first `HEADING_WINDOW_S` of
-/// motion, extended until it has moved `MIN_HEADING_M`.
-fn heading(track: &Track) -> Result<Vec2, Unusable> {
+/// The walk's heading (unit vector): from its start to where the person
+/// is `HEADING_WINDOW_S` after they first move, or later once they are
+/// `MIN_HEADING_M` away. A person who never gets that far stands: any
+/// heading is as good, the recording's +x is taken.
+fn heading(track: &Track) -> Vec2 {
     let p0 = track.points[0];
-    let moved_m = track
+    let dist = |p: &Vec2| (p - p0).norm();
+    let far = track
         .points
         .iter()
-        .map(|p| (p - p0).norm())
-        .fold(0.0, f64::max);
-    let Some(start) = track
+        .copied()
+        .max_by(|a, b| dist(a).total_cmp(&dist(b)))
+        .unwrap_or(p0);
+    if dist(&far) < MIN_HEADING_M {
+        return Vec2::new(1.0, 0.0);
+    }
+    let start = track
         .points
         .iter()
-        .position(|p| (p - p0).norm() > MOTION_START_M)
-    else {
-        return Err(Unusable::NoMotion { moved_m });
-    };
+        .position(|p| dist(p) > MOTION_START_M)
+        .unwrap_or(0);
     let window = (HEADING_WINDOW_S / track.dt_s).round() as usize;
-    let end = track.points[start + window.min(track.points.len() - 1 - start)..]
+    let end = track
+        .points
         .iter()
-        .find(|p| (*p - p0).norm() >= MIN_HEADING_M)
-        .ok_or(Unusable::NoMotion { moved_m })?;
-    let d = end - p0;
-    Ok(d / d.norm())
+        .skip(start + window)
+        .find(|p| dist(p) >= MIN_HEADING_M)
+        .copied()
+        .unwrap_or(far);
+    (end - p0) / dist(&end)
 }
 
 /// The scenario of one recorded walk (placement: see the module docs).
@@ -124,7 +130,7 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
             min_s: 0.0,
         });
     }
-    let h = heading(track)?;
+    let h = heading(track);
     let p0 = track.points[0];
     // Rotate by -heading about the start: the walk heads along +x.
     let local = |p: Vec2| {
@@ -524,13 +530,17 @@ pub fn eval_tracks(
 /// pooled row per controller.
 pub fn markdown(runs: &[TrackRun]) -> String {
     let mut out = String::from(
-        "| walk | controller | completed | person contact frames at-fault / walked-into | min footprint clearance m (outside walked-into) | triggers fired (time: situation) | planner failures / fallbacks |\n|---|---|---|---|---|---|---|\n",
+        "| walk | controller | completed | person contact frames at-fault / walked-into (neither approaching) | min footprint clearance m (outside walked-into) | triggers fired (time: situation) | planner failures / fallbacks |\n|---|---|---|---|---|---|---|\n",
     );
     let row = |label: String, ctl: &str, rs: &[&TrackRun], list_triggers: bool| {
         let k = rs.len();
         let done = rs.iter().filter(|r| r.run.task_completed).count();
         let at_fault: u64 = rs.iter().map(|r| r.person_contact_frames.at_fault).sum();
         let walked: u64 = rs.iter().map(|r| r.person_contact_frames.walked_into).sum();
+        let neither: u64 = rs
+            .iter()
+            .map(|r| r.person_contact_frames.neither_approaching)
+            .sum();
         let clear = rs
             .iter()
             .map(|r| r.min_footprint_clearance_m)
@@ -569,7 +579,7 @@ pub fn markdown(runs: &[TrackRun]) -> String {
                 .join(", ")
         };
         format!(
-            "| {label} | {ctl} | {done}/{k} | {at_fault} / {walked} | {clear:.2} ({own:.2}) | {triggers} | {} / {} |\n",
+            "| {label} | {ctl} | {done}/{k} | {at_fault} / {walked} ({neither}) | {clear:.2} ({own:.2}) | {triggers} | {} / {} |\n",
             rs.iter().map(|r| r.planner_failures).sum::<u64>(),
             rs.iter().map(|r| r.planner_fallbacks).sum::<u64>(),
         )
@@ -743,17 +753,26 @@ mod tests {
     }
 
     #[test]
-    fn a_walk_without_motion_is_unusable() {
+    fn a_standing_person_faces_the_recordings_x_axis() {
+        // Jitter of a few centimetres around (1, 1): no heading of its own.
         let t = Track {
             id: 1,
             first_frame: 0.0,
             dt_s: 0.1,
-            points: vec![Vec2::new(1.0, 1.0); 200],
+            points: (0..200)
+                .map(|i| Vec2::new(1.0 + 0.02 * (i % 3) as f64, 1.0))
+                .collect(),
         };
-        assert_eq!(
-            scenario_from_track(&t, "x"),
-            Err(Unusable::NoMotion { moved_m: 0.0 })
-        );
+        let s = scenario_from_track(&t, "x").unwrap();
+        assert!((s.team.center - (s.person.start - Vec2::new(TEAM_BEHIND_M, 0.0))).norm() < 1e-9);
+        // Walking off along -y after 1 s of standing: heading -y.
+        let t = Track {
+            points: (0..200)
+                .map(|i| Vec2::new(1.0, 1.0 - 0.1 * (i as f64 - 10.0).max(0.0)))
+                .collect(),
+            ..t
+        };
+        assert!((heading(&t) - Vec2::new(0.0, -1.0)).norm() < 1e-12);
     }
 
     #[test]

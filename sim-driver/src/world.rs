@@ -343,6 +343,13 @@ impl World {
         footprint_approach_mps(&self.robots, self.person.position)
     }
 
+    /// How fast the person moves towards the footprint point nearest them,
+    /// m/s (positive: towards the team).
+    pub fn person_approach_mps(&self) -> f64 {
+        let (_, _, u) = nearest_footprint_point(&self.robots, self.person.position);
+        -self.person.velocity.dot(&u.unwrap_or_else(Vec2::zeros))
+    }
+
     /// Distance between the person's disc and the formation footprint
     /// (capsule along the bar), metres; negative when they overlap.
     pub fn team_person_distance(&self) -> f64 {
@@ -376,8 +383,18 @@ pub const AT_FAULT_APPROACH_MPS: f64 = 0.05;
 /// person's centre on the bar itself the direction is undefined and the
 /// point's whole speed counts.
 pub fn footprint_approach_mps(robots: &[Robot], person: Vec2) -> f64 {
+    match nearest_footprint_point(robots, person) {
+        (_, velocity, Some(u)) => velocity.dot(&u),
+        (_, velocity, None) => velocity.norm(),
+    }
+}
+
+/// The footprint point nearest `person`, its velocity (interpolated along
+/// the bar) and the unit vector from it to the person (`None` when the
+/// person's centre is on the bar or there are no robots).
+fn nearest_footprint_point(robots: &[Robot], person: Vec2) -> (Vec2, Vec2, Option<Vec2>) {
     let (Some(first), Some(last)) = (robots.first(), robots.last()) else {
-        return 0.0;
+        return (person, Vec2::zeros(), None);
     };
     let e = last.position - first.position;
     let f = if e.norm_squared() > 1e-12 {
@@ -389,10 +406,7 @@ pub fn footprint_approach_mps(robots: &[Robot], person: Vec2) -> f64 {
     let velocity = first.velocity * (1.0 - f) + last.velocity * f;
     let to_person = person - point;
     let d = to_person.norm();
-    if d < 1e-9 {
-        return velocity.norm();
-    }
-    velocity.dot(&(to_person / d))
+    (point, velocity, (d >= 1e-9).then(|| to_person / d))
 }
 
 #[cfg(test)]

@@ -74,8 +74,10 @@ fn eval_tracks_runs_a_recorded_walk_and_splits_person_contacts() {
             .lines()
             .find(|l| l.starts_with("| synthetic_obsmat-p5-f1") && l.contains(&row))
             .unwrap_or_else(|| panic!("no row for {ctl}:\n{stdout}"));
+        let neither = split["neither_approaching"].as_u64().unwrap();
+        assert!(neither <= walked_into);
         assert!(
-            line.contains(&format!("| {at_fault} / {walked_into} |")),
+            line.contains(&format!("| {at_fault} / {walked_into} ({neither}) |")),
             "{line}"
         );
         // The person walked 3 m ahead and 12 m back: the run lasted the walk.
