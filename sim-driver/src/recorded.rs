@@ -187,7 +187,7 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
         &bar,
         rr,
         third(2.0 / 3.0),
-        &[disc.clone()],
+        std::slice::from_ref(&disc),
         |c| Shape::Box {
             center: c,
             half_extents: Vec2::new(BOX_HALF_EXTENTS_M[0], BOX_HALF_EXTENTS_M[1]),
@@ -276,13 +276,13 @@ fn place(
     })
 }
 
+/// Usable walks with their scenarios, and skipped walks with the reason.
+pub type Walks = (Vec<(WalkInfo, Scenario)>, Vec<(String, Unusable)>);
+
 /// The walks of an obsmat file: those at least `min_s` long as scenarios,
 /// the others with the reason they are skipped. Errors when the file
 /// cannot be read or holds no walk at all.
-pub fn walks_of(
-    file: &Path,
-    min_s: f64,
-) -> Result<(Vec<(WalkInfo, Scenario)>, Vec<(String, Unusable)>)> {
+pub fn walks_of(file: &Path, min_s: f64) -> Result<Walks> {
     let text =
         std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
     let tracks = walks::tracks_from_obsmat(&text, walks::OBSMAT_DT_S, REPLAY_DT_S, 0.0)
