@@ -125,10 +125,10 @@ fn heading(track: &Track) -> Vec2 {
 /// The scenario of one recorded walk (placement: see the module docs).
 pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusable> {
     if track.points.len() < 2 {
-        return Err(Unusable::TooShort {
-            duration_s: 0.0,
-            min_s: 0.0,
-        });
+        return Err(Unusable::Invalid(format!(
+            "{} point(s), a walk needs two",
+            track.points.len()
+        )));
     }
     let h = heading(track);
     let p0 = track.points[0];
