@@ -121,6 +121,16 @@ pub struct GapTriggerConfig {
     pub hold_s: f64,
     /// Re-arm delay, seconds.
     pub release_s: f64,
+    /// The team counts as blocked when the straight line to the person, or
+    /// the person's path from the team on, runs into an obstacle of the map
+    /// (a dropped one included) within this many metres of the formation
+    /// centre. A blocked team's gap is a stagnation: `D_gap` does not fire
+    /// while it lasts, so `D_prog` raises the alert. 0 disables the check.
+    pub blocked_look_m: f64,
+    /// `D_gap` does not fire while `D_prog`'s condition holds (its debounce
+    /// is running): a team that makes no progress is stagnating, and its
+    /// growing gap is a consequence.
+    pub defer_to_d_prog: bool,
 }
 
 impl Default for GapTriggerConfig {
@@ -133,6 +143,43 @@ impl Default for GapTriggerConfig {
             fraction: 0.9,
             hold_s: 0.8,
             release_s: 1.0,
+            blocked_look_m: 2.0,
+            defer_to_d_prog: true,
+        }
+    }
+}
+
+/// A person who turned back (walks towards the team, or stands near it
+/// after doing so) is not a failure of the team: the rules that keep the
+/// triggers from asking for progress towards them, from calling their
+/// approach a gap, and from counting the planner's giving way as effort.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct GiveWayConfig {
+    /// The person's own velocity towards the formation centre at or above
+    /// this, m/s: they come to the team. Walking away from it at this speed
+    /// ends "having come".
+    pub v_approach: f64,
+    /// `D_prog`: within this separation (formation centre to person) a
+    /// person who is not walking away needs no progress, metres.
+    pub near_m: f64,
+    /// `D_cost`: a person within this of the footprint (the capsule of the
+    /// bar and the robot discs) is inside the planner's `R_total`; the
+    /// planner's cost there is giving way, not effort. Metres.
+    pub r_total_m: f64,
+    /// `D_cost`: a person coming at `v` counts from `r_total_m + v *
+    /// horizon_s`, the planner's horizon: its risk term sees the forecast
+    /// that far ahead. Seconds.
+    pub horizon_s: f64,
+}
+
+impl Default for GiveWayConfig {
+    fn default() -> Self {
+        Self {
+            v_approach: 0.2,
+            near_m: 2.0,
+            r_total_m: 1.0,
+            horizon_s: 2.0,
         }
     }
 }
@@ -244,6 +291,7 @@ pub struct Config {
     pub d_cost: CostTriggerConfig,
     pub d_prog: ProgressTriggerConfig,
     pub d_gap: GapTriggerConfig,
+    pub give_way: GiveWayConfig,
     pub protocol: ProtocolConfig,
     pub route: RouteConfig,
     /// Highest expected `step` rate, Hz; sizes the window ring buffers
@@ -278,6 +326,7 @@ impl Default for Config {
             d_cost: CostTriggerConfig::default(),
             d_prog: ProgressTriggerConfig::default(),
             d_gap: GapTriggerConfig::default(),
+            give_way: GiveWayConfig::default(),
             protocol: ProtocolConfig::default(),
             route: RouteConfig::default(),
             max_rate_hz: 200.0,
@@ -373,6 +422,33 @@ impl Config {
             "d_gap.release_s",
             g.release_s,
             g.release_s >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "d_gap.blocked_look_m",
+            g.blocked_look_m,
+            g.blocked_look_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+
+        let w = &self.give_way;
+        check(
+            "give_way.v_approach",
+            w.v_approach,
+            w.v_approach > 0.0,
+            POSITIVE,
+        )?;
+        check("give_way.near_m", w.near_m, w.near_m >= 0.0, NON_NEGATIVE)?;
+        check(
+            "give_way.r_total_m",
+            w.r_total_m,
+            w.r_total_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "give_way.horizon_s",
+            w.horizon_s,
+            w.horizon_s >= 0.0,
             NON_NEGATIVE,
         )?;
 

@@ -77,6 +77,10 @@ pub struct Observation {
     /// Formation centre `p_com` and its velocity.
     pub formation_center: Vec2,
     pub formation_velocity: Vec2,
+    /// The ends of the formation's bar (the outer robots' centres; both
+    /// the centre for a single robot). With `route.robot_radius_m` they
+    /// make the footprint the person's distance is measured from.
+    pub bar: [Vec2; 2],
     /// The planner's total cost `J` of this cycle's solve. Non-finite or
     /// negative is treated as a failure.
     pub planner_cost: f64,
@@ -117,6 +121,52 @@ pub struct Diagnostics {
     /// Width deficit of the narrowest passage on the path ahead (formation
     /// width minus passage width), metres; 0 when none (`J_passage`).
     pub passage_deficit_m: f64,
+    /// The person's own velocity towards the formation centre, m/s
+    /// (negative: walking away).
+    pub person_approach_m_s: f64,
+    /// Distance from the person's estimate to the footprint, metres.
+    pub person_footprint_m: f64,
+    /// The person came to the team (walked towards it at `v_approach`)
+    /// and has not walked away since.
+    pub person_came: bool,
+    /// This step's cost was no `D_cost` evidence: the planner gives way to
+    /// the person (`give_way`).
+    pub give_way: bool,
+    /// The team is blocked (`d_gap.blocked_look_m`): `D_gap` defers.
+    pub blocked: bool,
+}
+
+impl std::fmt::Display for Diagnostics {
+    /// The evidence behind the triggers, for the log line of an alert.
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let opt = |v: Option<f64>| match v {
+            Some(v) if v >= FAILURE_COST => "failure".to_string(),
+            Some(v) => format!("{v:.2}"),
+            None => "-".to_string(),
+        };
+        write!(
+            f,
+            "cost median {} (fraction above tau_sustained {}), d_prog {} m (C_task {}), \
+             separation {:.2} m closing at {:.2} m/s (gap fraction {}), person approaching at \
+             {:.2} m/s, {:.2} m from the footprint{}{}{}",
+            opt(self.cost_median),
+            opt(self.cost_fraction),
+            opt(self.progress_m),
+            self.c_task,
+            self.separation_m,
+            self.v_towards_m_s,
+            opt(self.gap_fraction),
+            self.person_approach_m_s,
+            self.person_footprint_m,
+            if self.person_came {
+                ", came to the team"
+            } else {
+                ""
+            },
+            if self.give_way { ", giving way" } else { "" },
+            if self.blocked { ", blocked" } else { "" },
+        )
+    }
 }
 
 /// Result of one step.
@@ -170,6 +220,11 @@ pub struct Supervisor {
     ignored_choices: u64,
     /// Width deficit of the narrowest passage ahead at the last step.
     passage_deficit_m: f64,
+    /// The person walked towards the team and has not walked away since.
+    person_came: bool,
+    /// Planner failures and fallbacks while giving way to the person (not
+    /// `D_cost` evidence), counted.
+    give_way_failures: u64,
 }
 
 impl Supervisor {
@@ -208,6 +263,8 @@ impl Supervisor {
             log_dropped: 0,
             ignored_choices: 0,
             passage_deficit_m: 0.0,
+            person_came: false,
+            give_way_failures: 0,
             cfg,
         })
     }
@@ -237,6 +294,12 @@ impl Supervisor {
     /// Choices that arrived while no episode was open.
     pub fn ignored_choices(&self) -> u64 {
         self.ignored_choices
+    }
+
+    /// Planner failures and fallbacks that came while the planner gave way
+    /// to the person and so were no `D_cost` evidence.
+    pub fn give_way_failures(&self) -> u64 {
+        self.give_way_failures
     }
 
     /// Transitions dropped because the log was full (drain it every cycle).
@@ -271,6 +334,9 @@ impl Supervisor {
         }
         if !fin(&o.formation_velocity) {
             return Err(SupervisorError::BadObservation("formation_velocity"));
+        }
+        if !(fin(&o.bar[0]) && fin(&o.bar[1])) {
+            return Err(SupervisorError::BadObservation("bar"));
         }
         if !(o.tracking_error.is_finite() && o.tracking_error >= 0.0) {
             return Err(SupervisorError::BadObservation("tracking_error"));
@@ -405,13 +471,51 @@ impl Supervisor {
             0.0
         };
 
+        // Whether the person turned back (GiveWayConfig): they come to the
+        // team, or came and have not walked away since.
+        let gw = &self.cfg.give_way;
+        let v_approach = if separation > 1e-9 {
+            -o.human_velocity.dot(&(to_h / separation))
+        } else {
+            0.0
+        };
+        let comes = o.human_status_ok && v_approach >= gw.v_approach;
+        let leaves = o.human_status_ok && -v_approach >= gw.v_approach;
+        if comes {
+            self.person_came = true;
+            // Their path so far runs back past the team: the reference
+            // starts again where they are.
+            self.person.restart();
+        } else if leaves {
+            self.person_came = false;
+        }
+        let footprint = (tandem_map::polyline_projection(&o.bar, o.human).1
+            - self.cfg.route.robot_radius_m)
+            .max(0.0);
+        // D_prog asks no progress towards a person who comes to the team,
+        // came and has not walked away, or is near it without walking away.
+        let no_task = comes || self.person_came || (separation <= gw.near_m && !leaves);
+        // D_cost takes no evidence while the planner gives way: the person
+        // is inside R_total of the footprint, or coming and reaching it
+        // within the planner's horizon.
+        let give_way = o.human_status_ok
+            && (footprint <= gw.r_total_m
+                || (comes && footprint <= gw.r_total_m + v_approach * gw.horizon_s));
+        let mut blocked = false;
+
         let id_before = self.directive.id;
         let mut fired = TriggerSet::EMPTY;
         let mut new_alert = None;
 
         if self.state == State::Following {
             let arc = self.person.arc_length_of(o.formation_center);
-            if self.d_cost.update(t, cost) {
+            if give_way && failed {
+                self.give_way_failures += 1;
+            }
+            // A give-way frame is a sample without effort: the window keeps
+            // its length, so the frames just after a give-way do not make
+            // a window of their own.
+            if self.d_cost.update(t, if give_way { 0.0 } else { cost }) {
                 fired.insert(TriggerKind::DCost);
             }
             // Progress along the person's path is asked for only while the
@@ -431,12 +535,25 @@ impl Supervisor {
                 o.human_velocity.norm(),
                 o.tracking_error,
                 o.human_status_ok,
+                no_task,
             ) {
                 fired.insert(TriggerKind::DProg);
             }
+            // A blocked team, or one whose progress condition holds, is
+            // stagnating: its gap waits for D_prog.
+            blocked = o.human_status_ok
+                && passage::blocked(
+                    self.router.current_map(),
+                    &self.person,
+                    o.formation_center,
+                    o.human,
+                    self.cfg.d_gap.blocked_look_m,
+                    self.cfg.d_cost.passage_sample_m,
+                );
+            let defer = blocked || (self.cfg.d_gap.defer_to_d_prog && self.d_prog.pending());
             if self
                 .d_gap
-                .update(t, separation, v_towards, o.human_status_ok)
+                .update(t, separation, v_towards, o.human_status_ok, comes, defer)
             {
                 fired.insert(TriggerKind::DGap);
             }
@@ -450,6 +567,11 @@ impl Supervisor {
             v_towards_m_s: v_towards,
             passage_deficit_m: self.passage_deficit_m,
             gap_fraction: self.d_gap.fraction,
+            person_approach_m_s: v_approach,
+            person_footprint_m: footprint,
+            person_came: self.person_came,
+            give_way,
+            blocked,
         };
         let active = self.active();
 

@@ -47,6 +47,79 @@ pub(crate) fn free_run(map: &Map, p: Vec2, n: Vec2, max: f64) -> f64 {
     t.min(max)
 }
 
+/// True when the ray from `p` along the unit direction `n` meets an
+/// obstacle or wall within `max` (sphere tracing; a march that runs out of
+/// steps, grazing a surface, is no hit).
+fn hits(map: &Map, p: Vec2, n: Vec2, max: f64) -> bool {
+    let mut t = 0.0;
+    for _ in 0..MAX_MARCH_STEPS {
+        let d = map.distance(p + n * t);
+        if d <= HIT_M {
+            return true;
+        }
+        t += d;
+        if t >= max {
+            return false;
+        }
+    }
+    false
+}
+
+/// The team is blocked: the straight line from the formation centre
+/// towards the person, or the person's path from the team on (the
+/// breadcrumbs ahead of the team, then the person), enters an obstacle
+/// within `look_m` of the centre. The person walked that path, so an
+/// obstacle on it appeared after they passed (a dropped box).
+pub(crate) fn blocked(
+    map: &Map,
+    path: &PersonPath,
+    center: Vec2,
+    person: Vec2,
+    look_m: f64,
+    sample_m: f64,
+) -> bool {
+    if look_m <= 0.0 {
+        return false;
+    }
+    let d = person - center;
+    let sep = d.norm();
+    if sep > 1e-9 && hits(map, center, d / sep, look_m.min(sep)) {
+        return true;
+    }
+    let mut walked = 0.0;
+    let mut prev = center;
+    let inside = |a: Vec2, b: Vec2, walked: &mut f64| -> bool {
+        let ab = b - a;
+        let len = ab.norm();
+        if len < 1e-9 {
+            return false;
+        }
+        let mut s = 0.0;
+        while s <= len && *walked + s <= look_m {
+            if map.distance(a + ab * (s / len)) < 0.0 {
+                return true;
+            }
+            s += sample_m;
+        }
+        *walked += len;
+        false
+    };
+    if let Some(s_team) = path.arc_length_of(center) {
+        for (c, s) in path.crumbs() {
+            if walked > look_m {
+                return false;
+            }
+            if s > s_team {
+                if inside(prev, c, &mut walked) {
+                    return true;
+                }
+                prev = c;
+            }
+        }
+    }
+    walked <= look_m && inside(prev, person, &mut walked)
+}
+
 /// Width deficit `max(0, w_form − width)` at `p` for travel along `dir`
 /// (unit); 0 inside an obstacle.
 pub(crate) fn width_deficit(map: &Map, p: Vec2, dir: Vec2, w_form: f64) -> f64 {
@@ -203,6 +276,67 @@ mod tests {
             &query(Vec2::new(22.5, 8.0), Vec2::new(25.0, 8.0)),
         );
         assert_eq!(d, 0.0);
+    }
+
+    #[test]
+    fn a_box_on_the_line_or_the_path_ahead_blocks_the_team() {
+        let mut m = Map::open([0.0, 0.0], [40.0, 16.0]);
+        m.obstacles = vec![Shape::Box {
+            center: Vec2::new(10.8, 8.0),
+            half_extents: Vec2::new(0.3, 3.0),
+            angle: 0.0,
+        }];
+        let path = walked(&[Vec2::new(3.5, 8.0), Vec2::new(14.0, 8.0)]);
+        // Team 0.9 m before the box's face, the person 3.4 m past it.
+        assert!(blocked(
+            &m,
+            &path,
+            Vec2::new(9.6, 8.0),
+            Vec2::new(14.0, 8.0),
+            2.0,
+            0.2
+        ));
+        // The same 2.5 m before it: the box is beyond the look distance.
+        assert!(!blocked(
+            &m,
+            &path,
+            Vec2::new(8.0, 8.0),
+            Vec2::new(14.0, 8.0),
+            2.0,
+            0.2
+        ));
+        // Disabled.
+        assert!(!blocked(
+            &m,
+            &path,
+            Vec2::new(9.6, 8.0),
+            Vec2::new(14.0, 8.0),
+            0.0,
+            0.2
+        ));
+        // Open space, a person walking beside a wall: not blocked.
+        let open = Map::open([0.0, 0.0], [40.0, 16.0]);
+        let path = walked(&[Vec2::new(3.5, 0.5), Vec2::new(14.0, 0.5)]);
+        assert!(!blocked(
+            &open,
+            &path,
+            Vec2::new(12.0, 0.5),
+            Vec2::new(14.0, 0.5),
+            2.0,
+            0.2
+        ));
+        // The person walked through where the box landed, then turned
+        // back beside it: the straight line to them is clear, the path
+        // from the team on runs through the box.
+        let path = walked(&[
+            Vec2::new(3.5, 8.0),
+            Vec2::new(11.5, 8.0),
+            Vec2::new(11.5, 12.0),
+            Vec2::new(10.0, 12.0),
+        ]);
+        let (team, person) = (Vec2::new(9.8, 8.0), Vec2::new(10.0, 12.0));
+        assert!(!hits(&m, team, (person - team).normalize(), 2.0));
+        assert!(blocked(&m, &path, team, person, 2.0, 0.2));
     }
 
     #[test]

@@ -23,6 +23,8 @@ pub(crate) struct PersonPath {
     len: usize,
     /// Estimates averaged into the first crumb (while it is the only one).
     first_n: u32,
+    /// Logical index of the crumb the reference starts at (`restart`).
+    start: usize,
 }
 
 impl PersonPath {
@@ -33,7 +35,17 @@ impl PersonPath {
             head: 0,
             len: 0,
             first_n: 0,
+            start: 0,
         }
+    }
+
+    /// The reference starts afresh at the newest crumb: projections ignore
+    /// the path walked before it. For a person who turned back towards the
+    /// team: their path before the turn runs back past the team, and a
+    /// team projected onto that older leg loses arc length as it turns and
+    /// follows them (a hairpin read as negative progress).
+    pub fn restart(&mut self) {
+        self.start = self.len.saturating_sub(1);
     }
 
     /// The person stands (before walking off): the only crumb so far becomes
@@ -72,6 +84,7 @@ impl PersonPath {
         if self.len == cap {
             self.head = (self.head + 1) % cap;
             self.len -= 1;
+            self.start = self.start.saturating_sub(1);
         }
         self.buf[(self.head + self.len) % cap] = (p, s);
         self.len += 1;
@@ -90,17 +103,20 @@ impl PersonPath {
     /// extended forwards); `None` before the first breadcrumb. Behind the
     /// first breadcrumb, and with only one, it is minus the distance to that
     /// crumb (approaching it is progress).
+    /// Only the crumbs from the last `restart` on count.
     pub fn arc_length_of(&self, q: Vec2) -> Option<f64> {
-        match self.len {
+        let first = self.start.min(self.len.saturating_sub(1));
+        match self.len - first.min(self.len) {
             0 => None,
             1 => {
-                let (p, s) = self.at(0);
+                let (p, s) = self.at(first);
                 Some(s - (q - p).norm())
             }
-            n => {
+            _ => {
+                let n = self.len;
                 let mut best_d2 = f64::INFINITY;
                 let mut best_s = 0.0;
-                for i in 0..n - 1 {
+                for i in first..n - 1 {
                     let (a, sa) = self.at(i);
                     let (b, sb) = self.at(i + 1);
                     let ab = b - a;
@@ -110,7 +126,7 @@ impl PersonPath {
                     let d2 = (a + ab * uc - q).norm_squared();
                     if d2 < best_d2 {
                         best_d2 = d2;
-                        best_s = if i == 0 && u < 0.0 {
+                        best_s = if i == first && u < 0.0 {
                             // Behind the path's start (a team still
                             // closing in at start-up): minus the distance to
                             // the first crumb, as with one crumb. Extending
@@ -193,6 +209,49 @@ mod tests {
         assert!((s1 + 2.0).abs() < 1e-9 && (s2 + 1.0).abs() < 1e-9);
         let h = p.heading(1.0).unwrap();
         assert!((h - Vec2::new(0.0, 1.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_restarted_path_ignores_the_leg_before_the_turn() {
+        // Out along x to 10, then back along y = 0.5 (a hairpin); the team
+        // at x = 8, between the legs, a little nearer the outbound one.
+        let mut p = PersonPath::new(0.25, 256);
+        for k in 0..=100 {
+            p.observe(Vec2::new(k as f64 * 0.1, 0.0));
+        }
+        for k in 0..=30 {
+            p.observe(Vec2::new(10.0 - k as f64 * 0.1, 0.5));
+        }
+        let team = |x: f64| Vec2::new(x, 0.2);
+        // The whole path: the team following the person back (x falling)
+        // projects onto the outbound leg and loses arc length.
+        let (a, b) = (p.arc_length_of(team(8.0)), p.arc_length_of(team(7.5)));
+        assert!(b.unwrap() < a.unwrap() - 0.4, "{a:?} {b:?}");
+        // Restarted where the person turned towards the team (x = 8.5):
+        // the team is behind the new start, and following gains arc length.
+        let mut p = PersonPath::new(0.25, 256);
+        for k in 0..=100 {
+            p.observe(Vec2::new(k as f64 * 0.1, 0.0));
+        }
+        for k in 0..=15 {
+            p.observe(Vec2::new(10.0 - k as f64 * 0.1, 0.5));
+        }
+        p.restart();
+        let s0 = p.arc_length_of(team(8.0)).unwrap();
+        for k in 16..=40 {
+            p.observe(Vec2::new(10.0 - k as f64 * 0.1, 0.5));
+        }
+        let (a, b) = (p.arc_length_of(team(8.0)), p.arc_length_of(team(7.0)));
+        assert!(b.unwrap() > a.unwrap() + 0.9, "{a:?} {b:?}");
+        assert!(a.unwrap() >= s0 - 1e-9);
+        // The ring dropping old crumbs keeps the start on the same crumb.
+        let mut p = PersonPath::new(1.0, 4);
+        for k in 0..4 {
+            p.observe(Vec2::new(k as f64, 0.0));
+        }
+        p.restart();
+        p.observe(Vec2::new(3.0, 1.0));
+        assert!((p.arc_length_of(Vec2::new(3.0, -1.0)).unwrap() - 2.0).abs() < 1e-9);
     }
 
     #[test]

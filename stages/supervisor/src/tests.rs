@@ -58,6 +58,7 @@ impl World {
             human_status_ok: true,
             formation_center: self.center,
             formation_velocity: self.center_v,
+            bar: bar_across(self.center, self.human - self.center),
             planner_cost: (self.cost + noise).max(0.0),
             planner_cost_tracking: 0.0,
             planner_failed: self.failed,
@@ -96,6 +97,18 @@ impl World {
             d.normalize() * speed.min(d.norm() / DT)
         }
     }
+}
+
+/// The bar's ends (1.2 m apart) held across `towards` (the direction of
+/// travel, as the planner's formation term holds it).
+fn bar_across(center: Vec2, towards: Vec2) -> [Vec2; 2] {
+    let d = if towards.norm() > 1e-9 {
+        towards.normalize()
+    } else {
+        Vec2::new(1.0, 0.0)
+    };
+    let half = Vec2::new(-d.y, d.x) * 0.6;
+    [center - half, center + half]
 }
 
 /// Records what a run showed.
@@ -1364,6 +1377,7 @@ fn a_standing_then_walking_person_with_a_jittery_estimate_raises_no_alert() {
                 human_status_ok: true,
                 formation_center: center,
                 formation_velocity: v_c,
+                bar: bar_across(center, Vec2::new(1.0, 0.0)),
                 planner_cost: 5.0,
                 planner_cost_tracking: 0.0,
                 planner_failed: false,
@@ -1379,4 +1393,194 @@ fn a_standing_then_walking_person_with_a_jittery_estimate_raises_no_alert() {
             );
         }
     }
+}
+
+/// The give-way rules switched off: nobody comes, nobody is near.
+fn without_give_way() -> Config {
+    let mut cfg = Config::default();
+    cfg.give_way.v_approach = 1.0e9;
+    cfg.give_way.near_m = 0.0;
+    cfg.give_way.r_total_m = 0.0;
+    cfg.give_way.horizon_s = 0.0;
+    cfg
+}
+
+/// The person walks 10 s ahead of the team, turns, walks back through the
+/// team's position at 1.0 m/s and on the other way. The team gives way
+/// (backs off and steps aside at a high cost while the person comes or
+/// is within 1.3 m, its solves failing within 0.9 m), stands 1.5 s to turn its bar once the
+/// person has passed, and follows them back; `stop_at`: the person stops
+/// then, 1.5 m beyond the team, and the team stands. Returns the alerts
+/// and the minimum separation.
+fn person_walks_back_through_the_team(cfg: Config, stop_at: Option<f64>) -> (Vec<Alert>, f64) {
+    let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+    let mut w = World::new(Vec2::new(3.5, 6.0), Vec2::new(2.0, 6.0));
+    let mut alerts = Vec::new();
+    let mut passed_at: Option<f64> = None;
+    let mut min_sep = f64::INFINITY;
+    for _ in 0..2500 {
+        let t = w.t;
+        let rel = w.human - w.center;
+        min_sep = min_sep.min(rel.norm());
+        let stopped = stop_at.is_some_and(|s| t >= s);
+        w.human_v = if t < 10.0 {
+            Vec2::new(0.7, 0.0)
+        } else if stopped {
+            Vec2::zeros()
+        } else {
+            Vec2::new(-1.0, 0.0)
+        };
+        if t >= 10.0 && rel.x < -0.5 && passed_at.is_none() {
+            passed_at = Some(t);
+        }
+        w.center_v = match passed_at {
+            _ if t < 10.0 => w.follow_velocity(1.2),
+            None if rel.norm() < 3.0 => Vec2::new(-0.4, -0.4),
+            None => Vec2::zeros(),
+            Some(_) if stopped => Vec2::zeros(),
+            Some(p) if t - p < 1.5 => Vec2::zeros(),
+            Some(_) => w.follow_velocity(1.2),
+        };
+        // The planner's cost is high while the person comes (its risk term
+        // sees the forecast reach the team) and while they are inside
+        // R_total = 1 m of the footprint (1.3 m from the centre).
+        let giving_way = t >= 10.0 && passed_at.is_none_or(|p| t - p < 1.5);
+        let coming = w.human_v.x < 0.0 && rel.x > 0.0;
+        w.cost = if giving_way && (coming || rel.norm() < 1.3) {
+            250.0
+        } else {
+            5.0
+        };
+        w.failed = giving_way && rel.norm() < 0.9;
+        let o = w.obs(None);
+        let out = sup.step(&o).unwrap();
+        if let Some(a) = out.new_alert {
+            alerts.push(a);
+        }
+        // The choice never comes: an alert times out to a Wait, which the
+        // team "executes" by going on as above.
+        w.advance();
+    }
+    (alerts, min_sep)
+}
+
+#[test]
+fn a_person_walking_back_through_the_team_raises_nothing() {
+    let (alerts, min_sep) = person_walks_back_through_the_team(Config::default(), None);
+    assert!(min_sep < 1.0, "the person came within {min_sep} m");
+    assert!(alerts.is_empty(), "{alerts:?}");
+    // The same walk without the give-way rules: the planner's cost while
+    // giving way (D_cost), and the team turning to follow, read as
+    // failures of the team.
+    let (alerts, _) = person_walks_back_through_the_team(without_give_way(), None);
+    assert!(!alerts.is_empty());
+    assert!(
+        alerts[0].t_sim > 10.0 && alerts[0].t_sim < 20.0,
+        "{alerts:?}"
+    );
+}
+
+#[test]
+fn a_person_who_walked_back_and_stands_near_the_team_raises_nothing() {
+    // 11.5 s: the person stops 1 m in front of the team, which backs off
+    // to 3 m and stands (the person came, and has not walked away since).
+    // 13.5 s: they stop 1.7 m past it, the team standing to turn (near it,
+    // not walking away). Either way the tracking error is 1.5-3 m (the
+    // reference is 1.5 m behind the person along x), so C_task holds
+    // unless the person's coming or nearness counts.
+    for stop in [11.5, 13.5] {
+        let (alerts, _) = person_walks_back_through_the_team(Config::default(), Some(stop));
+        assert!(alerts.is_empty(), "stop at {stop} s: {alerts:?}");
+        let mut cfg = without_give_way();
+        cfg.d_cost.tau_severe = 1.0e9;
+        cfg.d_cost.tau_sustained = 1.0e9;
+        let (alerts, _) = person_walks_back_through_the_team(cfg, Some(stop));
+        assert!(
+            alerts.iter().any(|a| a.kind == TriggerKind::DProg),
+            "stop at {stop} s: {alerts:?}"
+        );
+    }
+}
+
+#[test]
+fn no_gap_while_the_person_walks_towards_the_team() {
+    // The team 6 m from the person backs off at 0.9 m/s as they walk at it
+    // at 1.0 m/s: the separation stays above D_max and closes at only
+    // 0.1 m/s, under v_min, but the person is closing it.
+    let run = |cfg: Config| {
+        let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+        let mut w = World::new(Vec2::new(30.0, 6.0), Vec2::new(24.0, 6.0));
+        w.human_v = Vec2::new(-1.0, 0.0);
+        w.center_v = Vec2::new(-0.9, 0.0);
+        let mut alerts = Vec::new();
+        for _ in 0..500 {
+            let o = w.obs(None);
+            if let Some(a) = sup.step(&o).unwrap().new_alert {
+                alerts.push(a.kind);
+            }
+            w.advance();
+        }
+        alerts
+    };
+    assert!(run(Config::default()).is_empty());
+    let mut cfg = Config::default();
+    cfg.give_way.v_approach = 1.0e9;
+    assert_eq!(run(cfg), vec![TriggerKind::DGap]);
+}
+
+/// The team follows the person (0.8 m/s) 3.5 m behind; at 8 s a box lands
+/// across the path 1.45 m in front of the team, which stops. The gap
+/// passes D_max 0.6 s later, so D_gap's window fills before D_prog's.
+fn box_drops_in_front_of_a_lagging_team(cfg: Config) -> (f64, Alert) {
+    let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+    let mut w = World::new(Vec2::new(5.5, 6.0), Vec2::new(2.0, 6.0));
+    w.human_v = Vec2::new(0.8, 0.0);
+    w.center_v = w.human_v;
+    let drop_k = 400;
+    for k in 0..1500 {
+        if k == drop_k {
+            assert!((w.center.x - 8.4).abs() < 0.05, "{w:?}");
+            sup.set_extra_obstacles(&[Shape::Box {
+                center: Vec2::new(10.15, 6.0),
+                half_extents: Vec2::new(0.3, 3.0),
+                angle: 0.0,
+            }]);
+            w.center_v = Vec2::zeros();
+        }
+        let o = w.obs(None);
+        if let Some(a) = sup.step(&o).unwrap().new_alert {
+            return (w.t - drop_k as f64 * DT, a);
+        }
+        w.advance();
+    }
+    panic!("no alert");
+}
+
+#[test]
+fn a_team_blocked_by_a_box_raises_d_prog_not_d_gap() {
+    let (after, a) = box_drops_in_front_of_a_lagging_team(Config::default());
+    assert_eq!(a.kind, TriggerKind::DProg, "{a:?} {after} s after the drop");
+    assert_eq!(a.message, MSG_STAGNATION);
+    // D_prog's own timing: a 3 s window, progress under tau_p 2.6 s after
+    // the stop, then the 1.5 s hold.
+    assert!((3.8..4.6).contains(&after), "{after} s");
+    // Each rule alone keeps D_gap back: the box within blocked_look_m...
+    let mut cfg = Config::default();
+    cfg.d_gap.defer_to_d_prog = false;
+    assert_eq!(
+        box_drops_in_front_of_a_lagging_team(cfg).1.kind,
+        TriggerKind::DProg
+    );
+    // ...and D_prog's condition holding.
+    let mut cfg = Config::default();
+    cfg.d_gap.blocked_look_m = 0.0;
+    assert_eq!(
+        box_drops_in_front_of_a_lagging_team(cfg.clone()).1.kind,
+        TriggerKind::DProg
+    );
+    // Without both, the gap alert comes first (the soak's confusion).
+    cfg.d_gap.defer_to_d_prog = false;
+    let (after, a) = box_drops_in_front_of_a_lagging_team(cfg);
+    assert_eq!(a.kind, TriggerKind::DGap, "{a:?}");
+    assert!(after < 3.8, "{after} s");
 }

@@ -169,6 +169,8 @@ pub(crate) struct ProgressTrigger {
     latch: Latch,
     pub progress: Option<f64>,
     pub c_task: bool,
+    /// The raw condition of eq. (10) at the last update (the debounce runs).
+    raw: bool,
 }
 
 impl ProgressTrigger {
@@ -182,6 +184,7 @@ impl ProgressTrigger {
             latch: Latch::new(cfg.hold_s, cfg.release_s),
             progress: None,
             c_task: false,
+            raw: false,
         }
     }
 
@@ -190,15 +193,25 @@ impl ProgressTrigger {
         self.latch.reset();
         self.progress = None;
         self.c_task = false;
+        self.raw = false;
     }
 
     pub fn active(&self) -> bool {
         self.latch.active()
     }
 
+    /// True while the condition of eq. (10) holds and the debounce runs
+    /// (or the trigger is active on it).
+    pub fn pending(&self) -> bool {
+        self.raw
+    }
+
     /// `arc_length`: the formation centre's projection (None before the
     /// person has been seen). `human_ok` false (person coasting or lost)
-    /// gives no evidence. True when it fires.
+    /// gives no evidence. `no_task`: the person comes to the team or is
+    /// near it without walking away (`GiveWayConfig`), so the task needs no
+    /// motion whatever the person's speed or the tracking error. True when
+    /// it fires.
     pub fn update(
         &mut self,
         t: f64,
@@ -206,10 +219,12 @@ impl ProgressTrigger {
         person_speed: f64,
         tracking_error: f64,
         human_ok: bool,
+        no_task: bool,
     ) -> bool {
         // C_task: the person is moving or the formation is far off its reference.
-        self.c_task =
-            human_ok && (person_speed >= self.cfg.v_task || tracking_error >= self.cfg.e_task);
+        self.c_task = human_ok
+            && !no_task
+            && (person_speed >= self.cfg.v_task || tracking_error >= self.cfg.e_task);
         // Progress is judged over a window in which motion was needed
         // throughout: a team still standing (or backing off) while the
         // person stood at the start fired D_prog 2.5 s after they set off.
@@ -227,6 +242,7 @@ impl ProgressTrigger {
         let raw = self.c_task
             && self.window.covers(t)
             && self.progress.is_some_and(|d_prog| d_prog < self.cfg.tau_p);
+        self.raw = raw;
         self.latch.update(t, raw)
     }
 }
@@ -263,16 +279,30 @@ impl GapTrigger {
         self.latch.active()
     }
 
-    /// True when it fires. Without a valid person estimate the sample shows no gap.
-    pub fn update(&mut self, t: f64, separation: f64, v_towards: f64, human_ok: bool) -> bool {
+    /// True when it fires. Without a valid person estimate, and while the
+    /// person walks towards the team (`person_comes`: the separation is
+    /// theirs to close), the sample shows no gap. While `defer` (the team
+    /// is blocked, or `D_prog`'s condition holds) the trigger does not
+    /// fire; its debounce keeps running, so a gap that outlasts the
+    /// deferral fires at once.
+    pub fn update(
+        &mut self,
+        t: f64,
+        separation: f64,
+        v_towards: f64,
+        human_ok: bool,
+        person_comes: bool,
+        defer: bool,
+    ) -> bool {
         // eq. (11), per sample
-        let gap = human_ok && separation > self.cfg.d_max && v_towards < self.cfg.v_min;
+        let gap =
+            human_ok && !person_comes && separation > self.cfg.d_max && v_towards < self.cfg.v_min;
         self.window.push(t, gap);
         let n = self.window.len().max(1) as f64;
         let fraction = self.window.iter().filter(|&(_, g)| g).count() as f64 / n;
         self.fraction = Some(fraction);
         let raw = self.window.covers(t) && fraction >= self.cfg.fraction;
-        self.latch.update(t, raw)
+        self.latch.update_deferred(t, raw, defer)
     }
 }
 
@@ -435,7 +465,7 @@ mod tests {
             let s = path.arc_length_of(Vec2::new(x, 0.05));
             // Tracking error: distance to D_safe = 1.5 m behind the person.
             let e = ((person.x - 1.5) - x).abs();
-            if tr.update(t, s, person_speed, e, true) {
+            if tr.update(t, s, person_speed, e, true, false) {
                 fired.push(t);
             }
         }
@@ -499,7 +529,7 @@ mod tests {
                 path.observe_standing(Vec2::new(person, 0.0));
             }
             let s = path.arc_length_of(Vec2::new(x, 0.0));
-            if tr.update(t, s, v_p, 0.0, true) {
+            if tr.update(t, s, v_p, 0.0, true, false) {
                 fired.push(t);
             }
         }
@@ -526,7 +556,7 @@ mod tests {
         let mut fired = 0;
         for k in 0..500 {
             let s = path.arc_length_of(Vec2::new(0.0, 0.0));
-            if tr.update(k as f64 * DT, s, 0.0, 6.5, true) {
+            if tr.update(k as f64 * DT, s, 0.0, 6.5, true, false) {
                 fired += 1;
             }
         }
@@ -535,7 +565,7 @@ mod tests {
         let mut tr = ProgressTrigger::new(&cfg, 200.0);
         for k in 0..500 {
             let s = path.arc_length_of(Vec2::new(0.0, 0.0));
-            assert!(!tr.update(k as f64 * DT, s, 1.0, 6.5, false));
+            assert!(!tr.update(k as f64 * DT, s, 1.0, 6.5, false, false));
         }
     }
 
@@ -553,7 +583,7 @@ mod tests {
         let mut fired = Vec::new();
         for k in 0..(total_s / DT) as usize {
             let t = k as f64 * DT;
-            if tr.update(t, sep(t), v_towards(t), true) {
+            if tr.update(t, sep(t), v_towards(t), true, false, false) {
                 fired.push(t);
             }
         }
@@ -599,7 +629,7 @@ mod tests {
         // Far and not closing, but for a person estimate that is lost: no evidence.
         let mut tr = GapTrigger::new(&GapTriggerConfig::default(), 200.0);
         for k in 0..1000 {
-            assert!(!tr.update(k as f64 * DT, 8.0, 0.0, false));
+            assert!(!tr.update(k as f64 * DT, 8.0, 0.0, false, false, false));
         }
     }
 

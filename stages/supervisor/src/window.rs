@@ -138,10 +138,17 @@ impl Latch {
 
     /// Feeds the raw condition at `t`; true on the step the latch fires.
     pub fn update(&mut self, t: f64, raw: bool) -> bool {
+        self.update_deferred(t, raw, false)
+    }
+
+    /// As `update`, but while `defer` is true the latch does not fire: the
+    /// hold keeps running, so a condition that held for `hold_s` fires on
+    /// the first step without `defer`.
+    pub fn update_deferred(&mut self, t: f64, raw: bool, defer: bool) -> bool {
         if raw {
             self.clear_since = None;
             let since = *self.raw_since.get_or_insert(t);
-            if !self.active && t - since >= self.hold_s - T_EPS {
+            if !self.active && !defer && t - since >= self.hold_s - T_EPS {
                 self.active = true;
                 return true;
             }
@@ -208,6 +215,24 @@ mod tests {
         );
         assert_eq!(lower_median(std::iter::empty(), &mut s), None);
         assert_eq!(s.capacity(), 8);
+    }
+
+    #[test]
+    fn a_deferred_latch_fires_once_the_deferral_ends() {
+        let mut l = Latch::new(0.5, 0.3);
+        let mut fires = Vec::new();
+        // raw throughout; deferred for the first 1.0 s.
+        for k in 0..20 {
+            let t = k as f64 * 0.1;
+            if l.update_deferred(t, true, t < 1.0 - 1e-9) {
+                fires.push(k);
+            }
+        }
+        assert_eq!(fires, vec![10]);
+        // Without the deferral it fires after the hold.
+        let mut l = Latch::new(0.5, 0.3);
+        let first = (0..20).find(|&k| l.update(k as f64 * 0.1, true));
+        assert_eq!(first, Some(5));
     }
 
     #[test]

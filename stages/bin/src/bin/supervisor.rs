@@ -330,6 +330,11 @@ fn run(args: Args) -> Result<()> {
             .map(|r| Vec2::new(r.velocity[0], r.velocity[1]))
             .sum::<Vec2>()
             / n as f64;
+        // The bar's ends: the outer robots (the team's first and last).
+        let bar = [
+            Vec2::new(f.robots[0].position[0], f.robots[0].position[1]),
+            Vec2::new(f.robots[n - 1].position[0], f.robots[n - 1].position[1]),
+        ];
         let obs = Observation {
             t_sim: status.header.t_sim,
             human: Vec2::new(x.position[0], x.position[1]),
@@ -337,6 +342,7 @@ fn run(args: Args) -> Result<()> {
             human_status_ok: x.status == FIX_OK,
             formation_center: center,
             formation_velocity: center_v,
+            bar,
             planner_cost: status.cost_total,
             planner_cost_tracking: status.cost_tracking,
             planner_failed: status.failure != 0,
@@ -355,6 +361,16 @@ fn run(args: Args) -> Result<()> {
                 return;
             }
         };
+        if let Some(a) = &out.new_alert {
+            eprintln!(
+                "supervisor{}: alert {} ({}) at t = {:.2} s: {}",
+                if cycle.active() { "" } else { " (shadow)" },
+                a.episode,
+                a.kind.name(),
+                a.t_sim,
+                out.diagnostics
+            );
+        }
         let state = out.state.code();
         let d = *out.directive;
         let alert = out.new_alert;
