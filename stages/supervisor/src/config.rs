@@ -160,6 +160,9 @@ pub struct GiveWayConfig {
     /// this, m/s: they come to the team. Walking away from it at this speed
     /// ends "having come".
     pub v_approach: f64,
+    /// ...continuously for this long, seconds: a jump of the estimate (a
+    /// momentary velocity towards the team) does not make a person come.
+    pub approach_hold_s: f64,
     /// `D_prog`: within this separation (formation centre to person) a
     /// person who is not walking away needs no progress, metres.
     pub near_m: f64,
@@ -177,6 +180,7 @@ impl Default for GiveWayConfig {
     fn default() -> Self {
         Self {
             v_approach: 0.2,
+            approach_hold_s: 0.5,
             near_m: 2.0,
             r_total_m: 1.0,
             horizon_s: 2.0,
@@ -437,6 +441,12 @@ impl Config {
             w.v_approach,
             w.v_approach > 0.0,
             POSITIVE,
+        )?;
+        check(
+            "give_way.approach_hold_s",
+            w.approach_hold_s,
+            w.approach_hold_s >= 0.0,
+            NON_NEGATIVE,
         )?;
         check("give_way.near_m", w.near_m, w.near_m >= 0.0, NON_NEGATIVE)?;
         check(

@@ -222,6 +222,8 @@ pub struct Supervisor {
     passage_deficit_m: f64,
     /// The person walked towards the team and has not walked away since.
     person_came: bool,
+    /// Since when the person's velocity points at the team (`v_approach`).
+    approach_since: Option<f64>,
     /// Planner failures and fallbacks while giving way to the person (not
     /// `D_cost` evidence), counted.
     give_way_failures: u64,
@@ -264,6 +266,7 @@ impl Supervisor {
             ignored_choices: 0,
             passage_deficit_m: 0.0,
             person_came: false,
+            approach_since: None,
             give_way_failures: 0,
             cfg,
         })
@@ -479,7 +482,14 @@ impl Supervisor {
         } else {
             0.0
         };
-        let comes = o.human_status_ok && v_approach >= gw.v_approach;
+        let coming = o.human_status_ok && v_approach >= gw.v_approach;
+        let since = if coming {
+            *self.approach_since.get_or_insert(t)
+        } else {
+            self.approach_since = None;
+            f64::INFINITY
+        };
+        let comes = coming && t - since >= gw.approach_hold_s - 1e-9;
         let leaves = o.human_status_ok && -v_approach >= gw.v_approach;
         if comes {
             self.person_came = true;

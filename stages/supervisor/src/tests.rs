@@ -1584,3 +1584,32 @@ fn a_team_blocked_by_a_box_raises_d_prog_not_d_gap() {
     assert_eq!(a.kind, TriggerKind::DGap, "{a:?}");
     assert!(after < 3.8, "{after} s");
 }
+
+#[test]
+fn a_jumping_estimate_does_not_make_the_person_come() {
+    // The person walks on ahead; for 0.1 s in every second the estimate's
+    // velocity points back at the team (a jump of the estimate).
+    let run = |cfg: Config| {
+        let mut sup = Supervisor::new(cfg, open_room()).unwrap();
+        let mut w = World::new(Vec2::new(3.5, 6.0), Vec2::new(2.0, 6.0));
+        let mut came = false;
+        for k in 0..1000 {
+            let jump = k % 50 < 5;
+            w.human_v = if jump {
+                Vec2::new(-2.0, 0.0)
+            } else {
+                Vec2::new(0.7, 0.0)
+            };
+            w.center_v = Vec2::new(0.7, 0.0);
+            let o = w.obs(None);
+            came |= sup.step(&o).unwrap().diagnostics.person_came;
+            w.human_v = Vec2::new(0.7, 0.0);
+            w.advance();
+        }
+        came
+    };
+    assert!(!run(Config::default()));
+    let mut cfg = Config::default();
+    cfg.give_way.approach_hold_s = 0.0;
+    assert!(run(cfg));
+}
