@@ -80,6 +80,13 @@ enum Cmd {
         /// With --tracks: only walks at least this long, seconds.
         #[arg(long, default_value_t = 12.0, requires = "tracks")]
         min_s: f64,
+        /// With --tracks: UWB range noise σ, metres (the scenarios' 0.05 by
+        /// default; real ranging is nearer 0.10).
+        #[arg(long, requires = "tracks")]
+        uwb_sigma: Option<f64>,
+        /// With --tracks: probability of an NLOS range (bias +0.2-0.5 m).
+        #[arg(long, requires = "tracks")]
+        nlos: Option<f64>,
     },
     /// Randomised seeded scenarios back to back for a wall-clock duration:
     /// true/false positives and misses per trigger, and throughput.
@@ -170,8 +177,10 @@ fn main() {
             json,
             tracks: Some(file),
             min_s,
+            uwb_sigma,
+            nlos,
             ..
-        } => cmd_eval_tracks(&file, min_s, seeds, config, out, json),
+        } => cmd_eval_tracks(&file, min_s, (uwb_sigma, nlos), seeds, config, out, json),
         Cmd::Eval {
             seeds,
             scenarios,
@@ -489,6 +498,7 @@ fn cmd_eval(
 fn cmd_eval_tracks(
     file: &std::path::Path,
     min_s: f64,
+    (uwb_sigma, nlos): (Option<f64>, Option<f64>),
     seeds: u64,
     config: Option<PathBuf>,
     out: PathBuf,
@@ -499,7 +509,18 @@ fn cmd_eval_tracks(
     if seeds == 0 {
         bail!("--seeds must be at least 1");
     }
-    let (walks, skipped) = recorded::walks_of(file, min_s)?;
+    let (mut walks, skipped) = recorded::walks_of(file, min_s)?;
+    for (_, scenario) in &mut walks {
+        if let Some(sigma) = uwb_sigma {
+            scenario.uwb.sigma_m = sigma;
+        }
+        if let Some(p) = nlos {
+            scenario.uwb.nlos_prob = p;
+        }
+        scenario
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--uwb-sigma / --nlos: {e}"))?;
+    }
     for (name, why) in &skipped {
         eprintln!("skipped {name}: {why}");
     }
