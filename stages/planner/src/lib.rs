@@ -249,15 +249,7 @@ pub fn give_way_disc(
 /// The closest point `q = a + τ (b − a)` of the footprint's axis (end
 /// robots `a`, `b`) to `p`: `(τ, q, |p − q|)`.
 fn closest_on_axis(positions: &[Vec2], p: Vec2) -> (f64, Vec2, f64) {
-    let (a, b) = (positions[0], positions[positions.len() - 1]);
-    let e = b - a;
-    let l2 = e.norm_squared();
-    let tau = if l2 > 1e-18 {
-        ((p - a).dot(&e) / l2).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let q = a + e * tau;
+    let (tau, q) = smd::closest_on_segment(positions[0], positions[positions.len() - 1], p);
     (tau, q, (p - q).norm())
 }
 
@@ -542,20 +534,7 @@ impl Planner {
             // (or moved) linearises into an infeasible QP; the braking plan
             // is as close to feasible as the dynamics allow, so the SQP gets
             // one more try from there before the plan is rejected.
-            let first = status;
-            braking_plan(
-                &self.problem.u_prev,
-                self.problem.a_max,
-                dt,
-                h,
-                &mut self.output.u,
-            );
-            self.output_to_iterate();
-            status = self.sqp.solve(&self.problem, tube, &settings);
-            status.sqp_iterations += first.sqp_iterations;
-            status.qp_iterations += first.qp_iterations;
-            status.fallback_used |= first.fallback_used;
-            status.out_of_time |= first.out_of_time;
+            status = self.solve_from_braking(status, tube, &settings);
         }
         if matches!(
             status.failure,
@@ -564,25 +543,11 @@ impl Planner {
             && self.relax_person_discs(input)
         {
             // The person walks into the team faster than it can back off:
-            // no plan keeps the forecast keep-out. Hold both person discs
-            // where the person is now, no nearer than the footprint is
-            // (less braking), which the braking plan satisfies, and let the
-            // risk term and the reference (D_safe on the team's side) move
-            // the team away as far as its limits allow.
-            let first = status;
-            braking_plan(
-                &self.problem.u_prev,
-                self.problem.a_max,
-                dt,
-                h,
-                &mut self.output.u,
-            );
-            self.output_to_iterate();
-            status = self.sqp.solve(&self.problem, tube, &settings);
-            status.sqp_iterations += first.sqp_iterations;
-            status.qp_iterations += first.qp_iterations;
-            status.fallback_used |= first.fallback_used;
-            status.out_of_time |= first.out_of_time;
+            // no plan keeps the forecast keep-out. Keep what is keepable
+            // (`relax_person_discs`) and let the risk term and the
+            // reference (D_safe on the team's side) move the team away as
+            // far as its limits allow.
+            status = self.solve_from_braking(status, tube, &settings);
             status.person_relaxed = true;
         }
         self.finish(&mut status, tube);
@@ -659,6 +624,31 @@ impl Planner {
             }
         }
         true
+    }
+
+    /// Solves again from the braking plan (as close to feasible as the
+    /// dynamics allow); the counts and flags of the `first` attempt carry
+    /// over.
+    fn solve_from_braking(
+        &mut self,
+        first: SolveStatus,
+        tube: Tube<'_>,
+        settings: &SqpSettings,
+    ) -> SolveStatus {
+        braking_plan(
+            &self.problem.u_prev,
+            self.problem.a_max,
+            self.problem.dt,
+            self.horizon,
+            &mut self.output.u,
+        );
+        self.output_to_iterate();
+        let mut status = self.sqp.solve(&self.problem, tube, settings);
+        status.sqp_iterations += first.sqp_iterations;
+        status.qp_iterations += first.qp_iterations;
+        status.fallback_used |= first.fallback_used;
+        status.out_of_time |= first.out_of_time;
+        status
     }
 
     /// `output.u` (per step, per robot) into the SQP iterate's layout.

@@ -27,7 +27,8 @@ pub struct Smd {
 /// bounding discs, which is a lower bound no larger than the truth.
 const PREDICTION_M: f64 = 1e3;
 
-fn closest_on_segment(a: Vec2, b: Vec2, p: Vec2) -> (f64, Vec2) {
+/// Parameter `τ ∈ [0, 1]` and point of the segment `a`–`b` closest to `p`.
+pub fn closest_on_segment(a: Vec2, b: Vec2, p: Vec2) -> (f64, Vec2) {
     let e = b - a;
     let l2 = e.norm_squared();
     let tau = if l2 > 1e-18 {
