@@ -209,32 +209,12 @@ pub fn give_way_disc(
     person: Vec2,
     person_velocity: Vec2,
 ) -> Option<Obstacle> {
-    let n = positions.len();
-    if cfg.person_keepout_m <= 0.0 || n == 0 || u_prev.len() != n {
+    let near = PersonNearby::of(cfg, positions, u_prev, person)?;
+    if near.d_now - near.braking > cfg.r_total_m + GIVE_WAY_RANGE_M {
         return None;
     }
-    let (tau, q, d_now) = closest_on_axis(positions, person);
-    if d_now < 1e-9 {
-        return None;
-    }
-    let towards = (person - q) / d_now;
-    let v0 = (u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau)
-        .dot(&towards)
-        .max(0.0);
-    let sides = cfg.polygon_sides.max(3) as f64;
-    let dv = cfg.a_max_mps2 * cfg.dt_s * (std::f64::consts::PI / sides).cos();
-    let mut braking = 0.0;
-    let mut v = v0;
-    while v > 0.0 {
-        v -= dv;
-        braking += v.max(0.0) * cfg.dt_s;
-    }
-    if d_now - braking > cfg.r_total_m + GIVE_WAY_RANGE_M {
-        return None;
-    }
-    let axis = cfg.r_total_m.min(d_now - braking - GIVE_WAY_SLACK_M);
-    let radius = axis - cfg.robot_radius_m - cfg.obstacle_margin_m;
-    let velocity = if person_velocity.dot(&towards) > 0.0 {
+    let radius = near.hold_axis().min(cfg.r_total_m) - cfg.robot_radius_m - cfg.obstacle_margin_m;
+    let velocity = if person_velocity.dot(&near.towards) > 0.0 {
         person_velocity
     } else {
         Vec2::zeros()
@@ -246,11 +226,61 @@ pub fn give_way_disc(
     })
 }
 
-/// The closest point `q = a + τ (b − a)` of the footprint's axis (end
-/// robots `a`, `b`) to `p`: `(τ, q, |p − q|)`.
-fn closest_on_axis(positions: &[Vec2], p: Vec2) -> (f64, Vec2, f64) {
-    let (tau, q) = smd::closest_on_segment(positions[0], positions[positions.len() - 1], p);
-    (tau, q, (p - q).norm())
+/// The footprint's closest point to the person and how it moves, for the
+/// give-way disc and the relaxation of the person's discs.
+struct PersonNearby {
+    /// Unit vector from the footprint's axis to the person.
+    towards: Vec2,
+    /// Distance from the axis to the person now, m.
+    d_now: f64,
+    /// Velocity of the axis's closest point towards the person (last
+    /// applied command), m/s.
+    v_towards: f64,
+    /// Distance that point still covers towards the person while braking
+    /// at the polygon's acceleration limit, m.
+    braking: f64,
+    /// `cos(π/S)`: the polygon's inscribed fraction of the speed and
+    /// acceleration limits.
+    inscribed: f64,
+}
+
+impl PersonNearby {
+    /// `None` when the keep-out is off, the sizes disagree, or the person
+    /// stands on the axis (no direction).
+    fn of(cfg: &Config, positions: &[Vec2], u_prev: &[Vec2], person: Vec2) -> Option<Self> {
+        let n = positions.len();
+        if cfg.person_keepout_m <= 0.0 || n == 0 || u_prev.len() != n {
+            return None;
+        }
+        let (tau, q) = smd::closest_on_segment(positions[0], positions[n - 1], person);
+        let d_now = (person - q).norm();
+        if d_now < 1e-9 {
+            return None;
+        }
+        let towards = (person - q) / d_now;
+        let v_towards = (u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau).dot(&towards);
+        let inscribed = (std::f64::consts::PI / cfg.polygon_sides.max(3) as f64).cos();
+        let dv = cfg.a_max_mps2 * cfg.dt_s * inscribed;
+        let mut braking = 0.0;
+        let mut v = v_towards.max(0.0);
+        while v > 0.0 {
+            v -= dv;
+            braking += v.max(0.0) * cfg.dt_s;
+        }
+        Some(Self {
+            towards,
+            d_now,
+            v_towards,
+            braking,
+            inscribed,
+        })
+    }
+
+    /// The nearest the axis may come to the person: where it is now, less
+    /// braking, less the slack that keeps holding still strictly feasible.
+    fn hold_axis(&self) -> f64 {
+        self.d_now - self.braking - GIVE_WAY_SLACK_M
+    }
 }
 
 /// The give-way disc joins once the footprint, braked, is within this of
@@ -579,29 +609,24 @@ impl Planner {
         {
             return false;
         }
-        let mut cfg = self.cfg.clone();
-        cfg.r_total_m = f64::INFINITY;
-        let Some(Obstacle::Disc { radius: hold, .. }) = give_way_disc(
-            &cfg,
-            input.positions,
-            input.u_prev,
-            input.human_position,
-            Vec2::zeros(),
-        ) else {
+        let cfg = &self.cfg;
+        let Some(near) = PersonNearby::of(cfg, input.positions, input.u_prev, input.human_position)
+        else {
             return false;
         };
-        let (tau, q, d_now) = closest_on_axis(input.positions, input.human_position);
-        let n = input.positions.len();
-        let towards = (input.human_position - q) / d_now.max(1e-9);
-        let v_away = -(input.u_prev[0] * (1.0 - tau) + input.u_prev[n - 1] * tau).dot(&towards);
-        let inscribed = (std::f64::consts::PI / self.cfg.polygon_sides.max(3) as f64).cos();
-        let gap = d_now
-            - self.cfg.person_keepout_m
-            - self.cfg.robot_radius_m
-            - self.cfg.obstacle_margin_m
+        let hold = near.hold_axis() - cfg.robot_radius_m - cfg.obstacle_margin_m;
+        if hold <= 0.0 {
+            return false;
+        }
+        let towards = near.towards;
+        let gap = near.d_now
+            - cfg.person_keepout_m
+            - cfg.robot_radius_m
+            - cfg.obstacle_margin_m
             - GIVE_WAY_SLACK_M;
-        let reach = (v_away + (2.0 * self.cfg.a_max_mps2 * inscribed * gap.max(0.0)).sqrt())
-            .clamp(0.0, self.cfg.v_max_mps * inscribed);
+        let reach = (-near.v_towards
+            + (2.0 * cfg.a_max_mps2 * near.inscribed * gap.max(0.0)).sqrt())
+        .clamp(0.0, cfg.v_max_mps * near.inscribed);
         let closing = -input.human_velocity.dot(&towards);
         let velocity = if closing > 0.9 * reach {
             input.human_velocity + towards * (closing - 0.9 * reach)
