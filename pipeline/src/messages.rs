@@ -245,7 +245,8 @@ pub struct Forecast {
     /// Perception status of the fix this forecast started from.
     pub fix_status: u32,
     pub _pad: u32,
-    /// The person's filtered state at forecast time.
+    /// The person's filtered state at forecast time: perception's, while
+    /// it has the person (`fix_status` not lost), else the particle mean.
     pub human_position: [f64; 2],
     pub human_velocity: [f64; 2],
     /// Per-step mean, steps 1..=h at index 0..h.

@@ -266,14 +266,9 @@ fn a_person_standing_on_the_bar_extension_is_not_driven_into() {
 
 /// The person walks 3 m ahead, turns and walks back through the team's
 /// position at 1.0 m/s and 5 m beyond, then turns again to a goal ahead.
-/// The team (top speed 0.8 m/s) cannot get out of the way and is walked
-/// through; while the person's centre crosses the bar's axis the escape
-/// plan still backs off along the person's own direction, which the
-/// per-frame rule counts as at-fault for a few frames (seed 2: 3 of 240
-/// contact frames). Ignored until the give-way handles a person inside the
-/// footprint; run with `--ignored`.
+/// The team (top speed 0.8 m/s) cannot outrun them: it backs off and
+/// steps aside at its limits and never moves towards them.
 #[test]
-#[ignore = "fails: 3 at-fault frames in seed 2 as the person's centre crosses the bar's axis (issue 14 note)"]
 fn a_person_turning_back_through_the_team_is_given_way() {
     let mut pts = vec![(0.0, [9.5, 8.0])];
     stand(&mut pts, 2.0);

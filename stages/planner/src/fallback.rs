@@ -165,6 +165,37 @@ pub fn solve_with_clarabel(
     }
 }
 
+/// Back-off plan: every robot's velocity moves from its last one towards
+/// `target` by at most `a` m/s² (a person walking at the team: `target`
+/// backs the team off as fast as they approach). Fills `u[k*N + i]`.
+pub fn back_off_plan(
+    u_prev: &[Vec2],
+    target: Vec2,
+    a: f64,
+    dt: f64,
+    horizon: usize,
+    u: &mut [Vec2],
+) {
+    let n = u_prev.len();
+    let dv = a * dt;
+    for i in 0..n {
+        let mut v = if u_prev[i].iter().all(|c| c.is_finite()) {
+            u_prev[i]
+        } else {
+            Vec2::zeros()
+        };
+        for k in 0..horizon {
+            let d = target - v;
+            v = if d.norm() > dv {
+                v + d * (dv / d.norm())
+            } else {
+                target
+            };
+            u[k * n + i] = v;
+        }
+    }
+}
+
 /// Braking plan: every robot decelerates at `a_max` along its last
 /// velocity until it stands. Fills `u[k*N + i]` for the whole horizon.
 pub fn braking_plan(u_prev: &[Vec2], a_max: f64, dt: f64, horizon: usize, u: &mut [Vec2]) {
@@ -191,6 +222,23 @@ pub fn braking_plan(u_prev: &[Vec2], a_max: f64, dt: f64, horizon: usize, u: &mu
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn back_off_ramps_at_a_towards_the_target_and_holds_it() {
+        let up = [Vec2::new(0.6, 0.0), Vec2::new(0.6, 0.1)];
+        let target = Vec2::new(-0.5, 0.0);
+        let mut u = vec![Vec2::zeros(); 2 * 20];
+        back_off_plan(&up, target, 1.0, 0.1, 20, &mut u);
+        assert!((u[0] - Vec2::new(0.5, 0.0)).norm() < 1e-12);
+        for i in 0..2 {
+            let mut prev = up[i];
+            for k in 0..20 {
+                assert!((u[k * 2 + i] - prev).norm() <= 0.1 + 1e-12);
+                prev = u[k * 2 + i];
+            }
+            assert!((prev - target).norm() < 1e-12);
+        }
+    }
 
     #[test]
     fn braking_decelerates_at_a_max_to_zero() {

@@ -37,7 +37,7 @@ pub use problem::{Obstacle, Tube};
 pub use reference::Mode;
 pub use status::{CostTerms, Failure, QpBackend, SolveStatus};
 
-use fallback::braking_plan;
+use fallback::{back_off_plan, braking_plan};
 use linearisation::com_of;
 use problem::{integrate, var, wall_boxes, CostWeights, Problem};
 use reference::{fill_reference, ReferenceInput};
@@ -152,6 +152,11 @@ pub struct Planner {
     /// Indices in `problem.obstacles` of this cycle's person discs
     /// (keep-out, give-way).
     person_obstacles: Vec<usize>,
+    /// This cycle's give-way back-off velocity (`PersonNearby::back_off`)
+    /// when a person walks at the team within give-way range: the plan
+    /// the retry starts from and the failure path drives instead of
+    /// braking.
+    back_off: Option<Vec2>,
 }
 
 /// Obstacles closer than this to the footprint push the escape manoeuvre
@@ -190,18 +195,21 @@ const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
 const RECOVERY_RATIO: f64 = 0.5;
 
 /// DESIGN section 5, give way: within `R_total` of the person the team
-/// never moves towards them. A disc at the person's estimate keeps the
-/// footprint's axis (the segment between the end robots) at least
-/// `min(R_total, d_now − braking)` from them at every step: `d_now` is the
-/// axis's distance now, `braking` what the closest point still covers
-/// towards the person while braking from its current velocity at the
-/// polygon's acceleration limit (so the plan that brakes is feasible). A
-/// team approaching from afar stops at `R_total`; one already nearer (the
-/// person walked in) holds or backs off. The disc stands still unless the
-/// person walks away from the team, when it moves with them: the team may
-/// follow, not close in. `person_keepout_m` (moving with the person's
-/// velocity, also towards the team) bounds how close a person walking at
-/// the team comes.
+/// never moves towards them. A disc at the person's estimate, moving with
+/// them, keeps the footprint's axis (the segment between the end robots)
+/// at least `min(R_total, d_now − braking)` from them at every step:
+/// `d_now` is the axis's distance now, `braking` how much the gap still
+/// closes while the team brakes at the polygon's acceleration limit from
+/// its current velocity towards the person until it backs off as fast as
+/// the person approaches (so the plan that does that is feasible). A team
+/// approaching a standing person stops at `R_total`; one already nearer
+/// holds or backs off; a person walking at the team is given way to from
+/// the moment braking needs it, not once they are near. The disc's speed
+/// towards the team is capped at `APPROACH_CAP` of the team's own (a
+/// person faster than the team cannot be outrun; the hard keep-out then
+/// bounds how close they come, see `relax_person_discs`).
+/// `person_keepout_m` (moving with the person's uncapped velocity) bounds
+/// how close a person walking at the team comes.
 pub fn give_way_disc(
     cfg: &Config,
     positions: &[Vec2],
@@ -209,22 +217,22 @@ pub fn give_way_disc(
     person: Vec2,
     person_velocity: Vec2,
 ) -> Option<Obstacle> {
-    let near = PersonNearby::of(cfg, positions, u_prev, person)?;
+    let near = PersonNearby::of(cfg, positions, u_prev, person, person_velocity)?;
     if near.d_now - near.braking > cfg.r_total_m + GIVE_WAY_RANGE_M {
         return None;
     }
     let radius = near.hold_axis().min(cfg.r_total_m) - cfg.robot_radius_m - cfg.obstacle_margin_m;
-    let velocity = if person_velocity.dot(&near.towards) > 0.0 {
-        person_velocity
-    } else {
-        Vec2::zeros()
-    };
     (radius > 0.0).then_some(Obstacle::Disc {
         center: person,
         radius,
-        velocity,
+        velocity: near.disc_velocity,
     })
 }
+
+/// A person walking at the team moves the give-way disc towards it at most
+/// this fraction of the team's own top speed (`v_max · cos(π/S)`), so the
+/// plan that backs off keeps some margin over the disc.
+const APPROACH_CAP: f64 = 0.9;
 
 /// The footprint's closest point to the person and how it moves, for the
 /// give-way disc and the relaxation of the person's discs.
@@ -233,21 +241,25 @@ struct PersonNearby {
     towards: Vec2,
     /// Distance from the axis to the person now, m.
     d_now: f64,
-    /// Velocity of the axis's closest point towards the person (last
-    /// applied command), m/s.
-    v_towards: f64,
-    /// Distance that point still covers towards the person while braking
-    /// at the polygon's acceleration limit, m.
+    /// The person's velocity with its component towards the team capped at
+    /// `APPROACH_CAP` of the team's top speed, m/s.
+    disc_velocity: Vec2,
+    /// Distance by which the gap still closes while that point brakes at
+    /// the polygon's acceleration limit until it backs off at the person's
+    /// (capped) approach speed, m.
     braking: f64,
-    /// `cos(π/S)`: the polygon's inscribed fraction of the speed and
-    /// acceleration limits.
-    inscribed: f64,
 }
 
 impl PersonNearby {
     /// `None` when the keep-out is off, the sizes disagree, or the person
     /// stands on the axis (no direction).
-    fn of(cfg: &Config, positions: &[Vec2], u_prev: &[Vec2], person: Vec2) -> Option<Self> {
+    fn of(
+        cfg: &Config,
+        positions: &[Vec2],
+        u_prev: &[Vec2],
+        person: Vec2,
+        person_velocity: Vec2,
+    ) -> Option<Self> {
         let n = positions.len();
         if cfg.person_keepout_m <= 0.0 || n == 0 || u_prev.len() != n {
             return None;
@@ -260,24 +272,41 @@ impl PersonNearby {
         let towards = (person - q) / d_now;
         let v_towards = (u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau).dot(&towards);
         let inscribed = (std::f64::consts::PI / cfg.polygon_sides.max(3) as f64).cos();
+        let approach = (-person_velocity.dot(&towards)).max(0.0);
+        let approach_cap = APPROACH_CAP * cfg.v_max_mps * inscribed;
+        let disc_velocity = if approach > approach_cap {
+            person_velocity + towards * (approach - approach_cap)
+        } else {
+            person_velocity
+        };
+        // The gap closes at v_towards + approach; braking lowers v_towards
+        // by dv a step until it equals −approach.
         let dv = cfg.a_max_mps2 * cfg.dt_s * inscribed;
         let mut braking = 0.0;
-        let mut v = v_towards.max(0.0);
-        while v > 0.0 {
-            v -= dv;
-            braking += v.max(0.0) * cfg.dt_s;
+        let mut closing = v_towards.max(0.0) + approach.min(approach_cap);
+        while closing > 0.0 {
+            closing -= dv;
+            braking += closing.max(0.0) * cfg.dt_s;
         }
         Some(Self {
             towards,
             d_now,
-            v_towards,
+            disc_velocity,
             braking,
-            inscribed,
         })
     }
 
+    /// Within give-way range of a person walking at the team: the velocity
+    /// that backs the footprint off as fast as they approach (capped as
+    /// the disc is), for the plan that `braking` assumes.
+    fn back_off(&self, cfg: &Config) -> Option<Vec2> {
+        let approach = -self.disc_velocity.dot(&self.towards);
+        (approach > 0.0 && self.d_now - self.braking <= cfg.r_total_m + GIVE_WAY_RANGE_M)
+            .then_some(self.towards * -approach)
+    }
+
     /// The nearest the axis may come to the person: where it is now, less
-    /// braking, less the slack that keeps holding still strictly feasible.
+    /// braking, less the slack that keeps braking strictly feasible.
     fn hold_axis(&self) -> f64 {
         self.d_now - self.braking - GIVE_WAY_SLACK_M
     }
@@ -326,6 +355,7 @@ impl Planner {
             tail: vec![0.0; 2 * n_robots * horizon],
             have_tail: false,
             person_obstacles: Vec::with_capacity(2),
+            back_off: None,
             cfg,
             n_robots,
             horizon,
@@ -500,7 +530,16 @@ impl Planner {
         prob.obstacles.extend(wall_boxes(input.map));
         // Last, so that switching it on and off leaves every other
         // obstacle's index (and its rows' identity for the warm start) alone.
+        self.back_off = None;
         if !baseline {
+            self.back_off = PersonNearby::of(
+                &self.cfg,
+                input.positions,
+                input.u_prev,
+                input.human_position,
+                input.human_velocity,
+            )
+            .and_then(|near| near.back_off(&self.cfg));
             if let Some(give_way) = give_way_disc(
                 &self.cfg,
                 input.positions,
@@ -596,12 +635,13 @@ impl Planner {
     }
 
     /// Makes the person's discs keepable when the person walks into the
-    /// team faster than it can back off: the keep-out keeps moving with the
-    /// person, but towards the team no faster than the team can reach from
-    /// its current velocity within the gap left (`v_away + √(2 a g)`, with a
-    /// tenth to spare), and never larger than the footprint's current
-    /// distance less braking allows; the give-way disc shrinks likewise.
-    /// False when the problem has no person disc (baseline, keep-out off).
+    /// team faster than it can back off: both keep moving with the person
+    /// (their approach capped as the give-way disc's is) and shrink to the
+    /// footprint's current distance less what the gap still closes while
+    /// the team brakes and backs off (`PersonNearby::hold_axis`), so the
+    /// back-off plan keeps them and the team backs off at its limits rather
+    /// than holding still. False when the problem has no person disc
+    /// (baseline, keep-out off) or the person is already that close.
     fn relax_person_discs(&mut self, input: &PlanInput<'_>) -> bool {
         if self.cfg.controller == Controller::Baseline
             || self.cfg.person_keepout_m <= 0.0
@@ -610,30 +650,21 @@ impl Planner {
             return false;
         }
         let cfg = &self.cfg;
-        let Some(near) = PersonNearby::of(cfg, input.positions, input.u_prev, input.human_position)
-        else {
+        let Some(near) = PersonNearby::of(
+            cfg,
+            input.positions,
+            input.u_prev,
+            input.human_position,
+            input.human_velocity,
+        ) else {
             return false;
         };
         let hold = near.hold_axis() - cfg.robot_radius_m - cfg.obstacle_margin_m;
         if hold <= 0.0 {
             return false;
         }
-        let towards = near.towards;
-        let gap = near.d_now
-            - cfg.person_keepout_m
-            - cfg.robot_radius_m
-            - cfg.obstacle_margin_m
-            - GIVE_WAY_SLACK_M;
-        let reach = (-near.v_towards
-            + (2.0 * cfg.a_max_mps2 * near.inscribed * gap.max(0.0)).sqrt())
-        .clamp(0.0, cfg.v_max_mps * near.inscribed);
-        let closing = -input.human_velocity.dot(&towards);
-        let velocity = if closing > 0.9 * reach {
-            input.human_velocity + towards * (closing - 0.9 * reach)
-        } else {
-            input.human_velocity
-        };
-        for (j, &o) in self.person_obstacles.iter().enumerate() {
+        let velocity = near.disc_velocity;
+        for &o in &self.person_obstacles {
             if let Obstacle::Disc {
                 radius,
                 velocity: v,
@@ -641,11 +672,7 @@ impl Planner {
             } = &mut self.problem.obstacles[o]
             {
                 *radius = radius.min(hold);
-                if j == 0 {
-                    *v = velocity;
-                } else {
-                    *v = Vec2::zeros();
-                }
+                *v = velocity;
             }
         }
         true
@@ -660,13 +687,7 @@ impl Planner {
         tube: Tube<'_>,
         settings: &SqpSettings,
     ) -> SolveStatus {
-        braking_plan(
-            &self.problem.u_prev,
-            self.problem.a_max,
-            self.problem.dt,
-            self.horizon,
-            &mut self.output.u,
-        );
+        self.stopping_plan();
         self.output_to_iterate();
         let mut status = self.sqp.solve(&self.problem, tube, settings);
         status.sqp_iterations += first.sqp_iterations;
@@ -674,6 +695,27 @@ impl Planner {
         status.fallback_used |= first.fallback_used;
         status.out_of_time |= first.out_of_time;
         status
+    }
+
+    /// The plan that is as close to feasible as the dynamics allow, into
+    /// `output.u`: backing off from a person who walks at the team
+    /// (`back_off`, at the polygon's inscribed acceleration), else braking.
+    fn stopping_plan(&mut self) {
+        let p = &self.problem;
+        match self.back_off {
+            Some(target) => {
+                let inscribed = (std::f64::consts::PI / self.cfg.polygon_sides.max(3) as f64).cos();
+                back_off_plan(
+                    &p.u_prev,
+                    target,
+                    p.a_max * inscribed,
+                    p.dt,
+                    self.horizon,
+                    &mut self.output.u,
+                )
+            }
+            None => braking_plan(&p.u_prev, p.a_max, p.dt, self.horizon, &mut self.output.u),
+        }
     }
 
     /// `output.u` (per step, per robot) into the SQP iterate's layout.
@@ -705,13 +747,7 @@ impl Planner {
             if infeasible {
                 self.rejected.copy_from_slice(&self.sqp.u);
             }
-            braking_plan(
-                &self.problem.u_prev,
-                self.problem.a_max,
-                self.problem.dt,
-                h,
-                &mut self.output.u,
-            );
+            self.stopping_plan();
             self.output_to_iterate();
             let solver_failed = matches!(
                 status.failure,

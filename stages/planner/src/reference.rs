@@ -9,7 +9,8 @@ use tandem_map::{polyline_projection, Vec2};
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "mode", rename_all = "lowercase")]
 pub enum Mode {
-    /// Follow the person at `d_safe_m` behind the forecast mean (default).
+    /// Follow the person at `d_safe_m` behind the forecast mean (default),
+    /// or farther when a walker's speed needs it (`follow_distance`).
     #[default]
     Follow,
     /// The person stopped: a rendezvous term towards their last position
@@ -57,6 +58,33 @@ fn across(dir: Vec2, bar: Vec2, w: f64) -> Vec2 {
     }
 }
 
+/// Rate at which the desired bar turns over the horizon in follow mode,
+/// rad/s: at half the top speed, robots 0.6 m from the centre turn the
+/// bar at 0.67 rad/s (90° in 2.4 s). A person who turns a corner turns the
+/// desired bar at once; asking for all of it from the next step makes the
+/// formation term jump by ~100 for the seconds the team needs to turn, as
+/// a stuck team's would.
+fn bar_turn_rate(cfg: &Config) -> f64 {
+    0.5 * cfg.v_max_mps / (0.5 * cfg.bar_length_m).max(1e-3)
+}
+
+/// `desired` (a bar offset), turned back towards the current bar's
+/// direction so that it is at most `max_angle` from it.
+fn turn_at_most(desired: Vec2, bar_dir: Vec2, max_angle: f64) -> Vec2 {
+    let w = desired.norm();
+    let cross = bar_dir.x * desired.y - bar_dir.y * desired.x;
+    let angle = cross.atan2(bar_dir.dot(&desired));
+    if angle.abs() <= max_angle {
+        return desired;
+    }
+    let a = max_angle.copysign(angle);
+    let (sin, cos) = a.sin_cos();
+    Vec2::new(
+        bar_dir.x * cos - bar_dir.y * sin,
+        bar_dir.x * sin + bar_dir.y * cos,
+    ) * w
+}
+
 /// A predicted displacement (person → forecast mean) shorter than this
 /// gives no direction of travel, m: a standing person's forecast mean
 /// wanders by several centimetres, and a direction read from that noise
@@ -74,6 +102,36 @@ const STAND_SPEED_MPS: f64 = 0.1;
 /// walk", so `p_ref` never jumps as they start or stop.
 const WALK_SPEED_MPS: f64 = 0.35;
 
+/// How long the team takes to start backing off from a person who turned
+/// round, s: in the `perception` walk's hairpins perception's velocity
+/// estimate crosses zero 0.2–0.3 s after the person turns on the spot, and
+/// the plan starts braking in the next cycle.
+const TURN_REACTION_S: f64 = 0.3;
+
+/// The follow distance for a person walking at `speed`: `D_safe`, or more
+/// when that is too close to give way if they turn round. A person who
+/// turns on the spot and walks back at their speed closes on the team
+/// (still following at that speed) at twice it; the team needs the
+/// reaction time at that speed, then brakes at the polygon's acceleration
+/// limit until it backs off as fast (`(2v)² / 2a`), and must still keep
+/// the person's hard keep-out (`person_keepout_m` plus the robot radius and
+/// margin, from the footprint's axis). A person faster than the team can
+/// back off is counted at that speed: more distance does not help against
+/// them (the keep-out and the give-way disc bound how close they come).
+pub fn follow_distance(cfg: &Config, speed: f64) -> f64 {
+    let inscribed = (std::f64::consts::PI / cfg.polygon_sides.max(3) as f64).cos();
+    let v = speed.clamp(0.0, cfg.v_max_mps * inscribed);
+    let closing = 2.0 * v;
+    let keep = cfg.person_keepout_m + cfg.robot_radius_m + cfg.obstacle_margin_m;
+    let give_way =
+        keep + closing * TURN_REACTION_S + closing * closing / (2.0 * cfg.a_max_mps2 * inscribed);
+    if cfg.person_keepout_m > 0.0 {
+        cfg.d_safe_m.max(give_way)
+    } else {
+        cfg.d_safe_m
+    }
+}
+
 /// Fills `reference` and `offset` (H each) for `mode` and returns the
 /// tracking weight to use (`w_e`, or `w_rendezvous` in wait mode).
 pub fn fill_reference(
@@ -88,7 +146,8 @@ pub fn fill_reference(
     let bar_dir = unit_or(input.bar, Vec2::new(0.0, 1.0));
     match mode {
         Mode::Follow => {
-            // p_ref(k) = mean(k) − D_safe · (direction of travel at k). The
+            // p_ref(k) = mean(k) − D · (direction of travel at k), D the
+            // follow distance (`D_safe`, more for a fast walker). The
             // direction is the chord from the person's position to mean(k)
             // where that chord is long enough to mean something, else their
             // velocity; not the step mean(k) − mean(k−1), whose few cm of
@@ -113,6 +172,8 @@ pub fn fill_reference(
                 Vec2::new(-bar_dir.y, bar_dir.x),
             );
             let heading = unit_or(input.human_velocity, seen);
+            let d_follow = follow_distance(cfg, speed);
+            let turn_rate = bar_turn_rate(cfg);
             for k in 0..h {
                 let m = input.prediction[k];
                 let standing = unit_or(m - input.com, seen);
@@ -123,8 +184,12 @@ pub fn fill_reference(
                     heading
                 };
                 let dir = unit_or(travel * walking + standing * (1.0 - walking), standing);
-                reference[k] = m - dir * cfg.d_safe_m;
-                offset[k] = across(dir, input.bar, w);
+                reference[k] = m - dir * d_follow;
+                offset[k] = turn_at_most(
+                    across(dir, input.bar, w),
+                    bar_dir,
+                    turn_rate * cfg.dt_s * (k + 1) as f64,
+                );
             }
             cfg.weights.w_e
         }
@@ -275,9 +340,44 @@ mod tests {
         );
         assert_eq!(w, cfg.weights.w_e);
         for k in 0..20 {
-            assert!((r[k] - (pred[k] - Vec2::new(1.5, 0.0))).norm() < 1e-12);
+            let d = follow_distance(&cfg, 1.0);
+            assert!((r[k] - (pred[k] - Vec2::new(d, 0.0))).norm() < 1e-12);
             assert!((o[k] - Vec2::new(0.0, 1.2)).norm() < 1e-12);
         }
+    }
+
+    /// A team following at `follow_distance` behind a person who turns on
+    /// the spot and walks back at the same speed keeps the keep-out, when it
+    /// reacts within `TURN_REACTION_S` and then brakes and backs off at the
+    /// polygon's limits; slow walkers are followed at `D_safe`.
+    #[test]
+    fn follow_distance_leaves_room_to_give_way_to_a_person_who_turns_round() {
+        let cfg = Config::default();
+        assert_eq!(follow_distance(&cfg, 0.0), cfg.d_safe_m);
+        assert_eq!(follow_distance(&cfg, 0.4), cfg.d_safe_m);
+        let inscribed = (std::f64::consts::PI / cfg.polygon_sides as f64).cos();
+        let keep = cfg.person_keepout_m + cfg.robot_radius_m + cfg.obstacle_margin_m;
+        for speed in [0.5, 0.6, 0.7] {
+            let d0 = follow_distance(&cfg, speed);
+            assert!(d0 > cfg.d_safe_m, "{speed} m/s: {d0}");
+            // 1-D: the gap, the team's velocity towards the person.
+            let (mut gap, mut v_team, dt) = (d0, speed, 1e-3);
+            let mut t = 0.0;
+            let mut min_gap = gap;
+            while t < 10.0 {
+                if t >= TURN_REACTION_S {
+                    v_team = (v_team - cfg.a_max_mps2 * inscribed * dt).max(-speed);
+                }
+                gap -= (v_team + speed) * dt;
+                min_gap = min_gap.min(gap);
+                t += dt;
+            }
+            assert!(min_gap >= keep - 1e-2, "{speed} m/s: {min_gap} < {keep}");
+            assert!(min_gap <= keep + 0.05, "{speed} m/s: {min_gap} (too far)");
+        }
+        let mut off = cfg.clone();
+        off.person_keepout_m = 0.0;
+        assert_eq!(follow_distance(&off, 0.7), cfg.d_safe_m);
     }
 
     #[test]
@@ -322,9 +422,11 @@ mod tests {
             &mut o,
         );
         for k in 0..20 {
-            // D_safe short of the person on the team's side: never beyond them.
+            // The follow distance short of the person on the team's side:
+            // never beyond them.
+            let d = follow_distance(&cfg, 0.7);
             assert!(
-                (r[k] - (pred[k] - Vec2::new(1.5, 0.0))).norm() < 1e-12,
+                (r[k] - (pred[k] - Vec2::new(d, 0.0))).norm() < 1e-12,
                 "step {k}: {}",
                 r[k]
             );

@@ -362,16 +362,18 @@ fn formation_slows_and_passes_a_disc_obstacle_without_touching_it() {
 
 #[test]
 fn wider_particle_cloud_keeps_the_team_farther_from_the_person() {
-    // Emergent caution (paper 2.3.2): same mean, wider cloud.
+    // Emergent caution (paper 2.3.2): same mean, wider cloud. The person
+    // walks slowly enough (0.4 m/s) to be followed at `D_safe`, where the
+    // risk term, not the follow distance, sets how close the team comes.
     let mean_distance = |sigma0: f64, growth: f64| {
         let mut planner = Planner::new(Config::default(), 2, H).unwrap();
         let mut scene = Scene::new(
             Vec2::new(0.0, 0.0),
             Vec2::new(1.6, 0.0),
-            Vec2::new(0.8, 0.0),
+            Vec2::new(0.4, 0.0),
             5,
         );
-        scene.u_prev = vec![Vec2::new(0.6, 0.0); 2];
+        scene.u_prev = vec![Vec2::new(0.4, 0.0); 2];
         scene.sigma0 = sigma0;
         scene.sigma_growth = growth;
         scene.m = 256;
@@ -548,7 +550,7 @@ fn warm_start_hands_over_to_a_replacement_planner() {
     let mut scene = Scene::new(
         Vec2::new(0.0, 0.0),
         Vec2::new(1.6, 0.0),
-        Vec2::new(0.8, 0.0),
+        Vec2::new(0.4, 0.0),
         6,
     );
     for _ in 0..5 {
@@ -1070,9 +1072,12 @@ fn axis_distance(a: Vec2, b: Vec2, p: Vec2) -> (f64, f64) {
 /// the team at or through them), a converged plan keeps the whole
 /// footprint outside `person_keepout_m` of the person's forecast at every
 /// step of the horizon, and never brings the footprint's axis nearer to
-/// them than `R_total`, or than it is now when it is nearer already (less
-/// the distance braking from the current velocity needs; a person walking
-/// away may be followed, not closed in on).
+/// them (where they will be, walking on at their velocity, their approach
+/// capped at 0.9 of the team's top speed) than `R_total`, or than it is
+/// now when it is nearer already, less what the gap still closes while the
+/// team brakes and backs off as fast as they approach (a person walking
+/// away may be followed, not closed in on; one walking at the team is
+/// given way to).
 #[test]
 fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
     let cfg = Config::default();
@@ -1140,7 +1145,13 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
         let (d0, tau) = axis_distance(-bar, bar, person);
         let mut p = scene.positions.clone();
         let towards = (person - (-bar + bar * 2.0 * tau)) / d0;
-        let mut v = v0.dot(&towards).max(0.0);
+        // The give-way disc moves with the person, their approach capped at
+        // 0.9 of the team's inscribed top speed; the gap closes while the
+        // team brakes until it backs off as fast.
+        let cap = 0.9 * cfg.v_max_mps * (std::f64::consts::PI / 8.0).cos();
+        let approach = (-scene.human_vel.dot(&towards)).max(0.0);
+        let disc_vel = scene.human_vel + towards * (approach - cap).max(0.0);
+        let mut v = v0.dot(&towards).max(0.0) + approach.min(cap);
         let mut braking = 0.0;
         while v > 0.0 {
             v -= dv;
@@ -1163,8 +1174,7 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
                 "scene {s}, step {k}: footprint {:.3} m from the person's forecast (keep-out {keep})",
                 d - r
             );
-            let receding = scene.human_vel.dot(&towards) > 0.0 && !out.status.person_relaxed;
-            let hold = if receding { forecast } else { person };
+            let hold = person + disc_vel * (cfg.dt_s * (k + 1) as f64);
             let (d, _) = axis_distance(p[0], p[1], hold);
             // The give-way disc joins within 0.3 m (braked) of R_total.
             let floor = if d0 - braking <= cfg.r_total_m + 0.3 {

@@ -112,8 +112,20 @@ fn run(args: Args) -> Result<()> {
                     result = Err(e);
                 }
             }
-            let (p, v) =
-                estimate.unwrap_or((Vec2::new(fix.position[0], fix.position[1]), Vec2::zeros()));
+            // The person's state now, for the planner's hard discs and its
+            // reference: perception's filter while it has the person (it
+            // follows a person who turns on the spot within ~0.1 s; the
+            // particle mean lags by ~0.35 s, 0.5 m at the 1.4 m/s at which
+            // a turned person and the team close), else the particle mean.
+            let fix_p = Vec2::new(fix.position[0], fix.position[1]);
+            let fix_v = Vec2::new(fix.velocity[0], fix.velocity[1]);
+            let fix_usable = status != FixStatus::Lost
+                && fix_p.iter().chain(fix_v.iter()).all(|x| x.is_finite());
+            let (p, v) = if fix_usable {
+                (fix_p, fix_v)
+            } else {
+                estimate.unwrap_or((fix_p, Vec2::zeros()))
+            };
             s.human_position = [p.x, p.y];
             s.human_velocity = [v.x, v.y];
             let _ = m;
