@@ -195,8 +195,8 @@ const RECOVERY_MIN_VIOLATION: f64 = 1e-3;
 const RECOVERY_RATIO: f64 = 0.5;
 
 /// DESIGN section 5, give way: within `R_total` of the person the team
-/// never moves towards them. A disc at the person's estimate, moving with
-/// them, keeps the footprint's axis (the segment between the end robots)
+/// never moves towards them. A disc at the person's estimate, moving as
+/// they approach (or following them as they walk away), keeps the footprint's axis (the segment between the end robots)
 /// at least `min(R_total, d_now − braking)` from them at every step:
 /// `d_now` is the axis's distance now, `braking` how much the gap still
 /// closes while the team brakes at the polygon's acceleration limit from
@@ -241,8 +241,9 @@ struct PersonNearby {
     towards: Vec2,
     /// Distance from the axis to the person now, m.
     d_now: f64,
-    /// The person's velocity with its component towards the team capped at
-    /// `APPROACH_CAP` of the team's top speed, m/s.
+    /// The give-way disc's velocity: the person's approach towards the
+    /// footprint (capped at `APPROACH_CAP` of the team's top speed) when
+    /// they approach, their velocity when they walk away, m/s.
     disc_velocity: Vec2,
     /// Distance by which the gap still closes while that point brakes at
     /// the polygon's acceleration limit until it backs off at the person's
@@ -274,8 +275,12 @@ impl PersonNearby {
         let inscribed = (std::f64::consts::PI / cfg.polygon_sides.max(3) as f64).cos();
         let approach = (-person_velocity.dot(&towards)).max(0.0);
         let approach_cap = APPROACH_CAP * cfg.v_max_mps * inscribed;
-        let disc_velocity = if approach > approach_cap {
-            person_velocity + towards * (approach - approach_cap)
+        // Approaching: only the approach, so that backing off along
+        // `towards` keeps the disc exactly (the footprint's closest point
+        // stays the same point); the keep-out disc carries the person's
+        // full velocity. Receding: the disc follows them.
+        let disc_velocity = if approach > 0.0 {
+            towards * -approach.min(approach_cap)
         } else {
             person_velocity
         };

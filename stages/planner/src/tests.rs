@@ -1072,8 +1072,8 @@ fn axis_distance(a: Vec2, b: Vec2, p: Vec2) -> (f64, f64) {
 /// the team at or through them), a converged plan keeps the whole
 /// footprint outside `person_keepout_m` of the person's forecast at every
 /// step of the horizon, and never brings the footprint's axis nearer to
-/// them (where they will be, walking on at their velocity, their approach
-/// capped at 0.9 of the team's top speed) than `R_total`, or than it is
+/// them (where they will be, approaching at their approach speed capped
+/// at 0.9 of the team's top speed, or walking away) than `R_total`, or than it is
 /// now when it is nearer already, less what the gap still closes while the
 /// team brakes and backs off as fast as they approach (a person walking
 /// away may be followed, not closed in on; one walking at the team is
@@ -1145,12 +1145,16 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
         let (d0, tau) = axis_distance(-bar, bar, person);
         let mut p = scene.positions.clone();
         let towards = (person - (-bar + bar * 2.0 * tau)) / d0;
-        // The give-way disc moves with the person, their approach capped at
-        // 0.9 of the team's inscribed top speed; the gap closes while the
-        // team brakes until it backs off as fast.
+        // The give-way disc moves at the person's approach (capped at 0.9
+        // of the team's inscribed top speed) or with a receding person; the
+        // gap closes while the team brakes until it backs off as fast.
         let cap = 0.9 * cfg.v_max_mps * (std::f64::consts::PI / 8.0).cos();
         let approach = (-scene.human_vel.dot(&towards)).max(0.0);
-        let disc_vel = scene.human_vel + towards * (approach - cap).max(0.0);
+        let disc_vel = if approach > 0.0 {
+            towards * -approach.min(cap)
+        } else {
+            scene.human_vel
+        };
         let mut v = v0.dot(&towards).max(0.0) + approach.min(cap);
         let mut braking = 0.0;
         while v > 0.0 {
