@@ -40,7 +40,7 @@ pub use status::{CostTerms, Failure, QpBackend, SolveStatus};
 use fallback::{back_off_plan, braking_plan};
 use linearisation::com_of;
 use problem::{integrate, var, wall_boxes, CostWeights, Problem};
-use reference::{fill_reference, ReferenceInput};
+use reference::{fill_reference, unit_or, ReferenceInput};
 use serde::{Deserialize, Serialize};
 pub use sqp::Deadline;
 use sqp::{Sqp, SqpSettings};
@@ -157,6 +157,11 @@ pub struct Planner {
     /// the retry starts from and the failure path drives instead of
     /// braking.
     back_off: Option<Vec2>,
+    /// The person is walking through the team (`PersonNearby::walking_through`):
+    /// a failed solve steps aside along the bar (`back_off`) instead of
+    /// taking the recovery with the least violation, whose escape runs
+    /// along the person's path and so into them once they are across.
+    walk_through: bool,
 }
 
 /// Obstacles closer than this to the footprint push the escape manoeuvre
@@ -241,6 +246,14 @@ struct PersonNearby {
     towards: Vec2,
     /// Distance from the axis to the person now, m.
     d_now: f64,
+    /// Where the closest point lies on the axis (0 first robot, 1 last).
+    tau: f64,
+    /// Unit vector along the axis, first robot to last.
+    axis: Vec2,
+    /// The person's speed towards the axis (0 when receding), and the most
+    /// the team backs off at (`APPROACH_CAP` of its top speed), m/s.
+    approach: f64,
+    approach_cap: f64,
     /// The give-way disc's velocity: the person's approach towards the
     /// footprint (capped at `APPROACH_CAP` of the team's top speed) when
     /// they approach, their velocity when they walk away, m/s.
@@ -271,6 +284,10 @@ impl PersonNearby {
             return None;
         }
         let towards = (person - q) / d_now;
+        let axis = unit_or(
+            positions[n - 1] - positions[0],
+            Vec2::new(-towards.y, towards.x),
+        );
         let v_towards = (u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau).dot(&towards);
         let inscribed = (std::f64::consts::PI / cfg.polygon_sides.max(3) as f64).cos();
         let approach = (-person_velocity.dot(&towards)).max(0.0);
@@ -296,6 +313,10 @@ impl PersonNearby {
         Some(Self {
             towards,
             d_now,
+            tau,
+            axis,
+            approach,
+            approach_cap,
             disc_velocity,
             braking,
         })
@@ -306,8 +327,36 @@ impl PersonNearby {
     /// the disc is), for the plan that `braking` assumes.
     fn back_off(&self, cfg: &Config) -> Option<Vec2> {
         let approach = -self.disc_velocity.dot(&self.towards);
-        (approach > 0.0 && self.d_now - self.braking <= cfg.r_total_m + GIVE_WAY_RANGE_M)
-            .then_some(self.towards * -approach)
+        if !(approach > 0.0 && self.d_now - self.braking <= cfg.r_total_m + GIVE_WAY_RANGE_M) {
+            return None;
+        }
+        // The person's centre within a robot radius of the axis: they are
+        // walking through the team, which side of the axis they are on is
+        // within the estimate's error, and backing off along `towards`
+        // drives into them once they are across. Step along the axis
+        // instead, towards the end farther from them, so that they pass
+        // the nearer end: perpendicular to `towards` on either side.
+        if self.walking_through(cfg) {
+            let away = if self.tau >= 0.5 {
+                -self.axis
+            } else {
+                self.axis
+            };
+            return Some(away * approach);
+        }
+        Some(self.towards * -approach)
+    }
+
+    /// The person is walking through the team: between the end robots,
+    /// and either their centre within a robot radius of the axis, or
+    /// within the keep-out of the footprint and approaching faster than
+    /// the team can back off (it cannot outrun them, only let them pass).
+    fn walking_through(&self, cfg: &Config) -> bool {
+        let between = self.tau > 0.0 && self.tau < 1.0;
+        let deep = self.d_now < cfg.robot_radius_m;
+        let outrun = self.d_now < cfg.robot_radius_m + cfg.person_keepout_m
+            && self.approach > self.approach_cap;
+        between && (deep || outrun)
     }
 
     /// The nearest the axis may come to the person: where it is now, less
@@ -361,6 +410,7 @@ impl Planner {
             have_tail: false,
             person_obstacles: Vec::with_capacity(2),
             back_off: None,
+            walk_through: false,
             cfg,
             n_robots,
             horizon,
@@ -536,6 +586,7 @@ impl Planner {
         // Last, so that switching it on and off leaves every other
         // obstacle's index (and its rows' identity for the warm start) alone.
         self.back_off = None;
+        self.walk_through = false;
         if !baseline {
             self.back_off = PersonNearby::of(
                 &self.cfg,
@@ -544,7 +595,10 @@ impl Planner {
                 input.human_position,
                 input.human_velocity,
             )
-            .and_then(|near| near.back_off(&self.cfg));
+            .and_then(|near| {
+                self.walk_through = near.walking_through(&self.cfg);
+                near.back_off(&self.cfg)
+            });
             if let Some(give_way) = give_way_disc(
                 &self.cfg,
                 input.positions,
@@ -763,7 +817,12 @@ impl Planner {
                 let v_brake = self.sqp.total_violation(&self.problem);
                 let mut chosen = Recovery::Brake;
                 let mut v_best = v_brake;
-                for cand in [Recovery::Rejected, Recovery::Tail, Recovery::Escape] {
+                let candidates = if self.walk_through && self.back_off.is_some() {
+                    &[][..]
+                } else {
+                    &[Recovery::Rejected, Recovery::Tail, Recovery::Escape][..]
+                };
+                for &cand in candidates {
                     match cand {
                         Recovery::Rejected if infeasible => {
                             self.sqp.u.copy_from_slice(&self.rejected)
@@ -793,7 +852,8 @@ impl Planner {
                     Recovery::Escape => &self.escape,
                 };
                 self.sqp.u.copy_from_slice(plan);
-                if chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
+                let step_aside = self.walk_through && self.back_off.is_some();
+                if step_aside || chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
                     self.iterate_to_output();
                     status.recovery = true;
                 } else {

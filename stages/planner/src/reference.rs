@@ -38,7 +38,7 @@ pub struct ReferenceInput<'a> {
     pub prediction: &'a [Vec2],
 }
 
-fn unit_or(v: Vec2, fallback: Vec2) -> Vec2 {
+pub(crate) fn unit_or(v: Vec2, fallback: Vec2) -> Vec2 {
     let n = v.norm();
     if n > 1e-9 {
         v / n
@@ -146,8 +146,9 @@ pub fn fill_reference(
     let bar_dir = unit_or(input.bar, Vec2::new(0.0, 1.0));
     match mode {
         Mode::Follow => {
-            // p_ref(k) = mean(k) − D · (direction of travel at k), D the
-            // follow distance (`D_safe`, more for a fast walker). The
+            // p_ref(k) = mean(k) − D_safe · (direction of travel at k), set
+            // back further along the line from the team for a fast walker
+            // (`follow_distance`). The
             // direction is the chord from the person's position to mean(k)
             // where that chord is long enough to mean something, else their
             // velocity; not the step mean(k) − mean(k−1), whose few cm of
@@ -184,7 +185,11 @@ pub fn fill_reference(
                     heading
                 };
                 let dir = unit_or(travel * walking + standing * (1.0 - walking), standing);
-                reference[k] = m - dir * d_follow;
+                // `D_safe` along the direction of travel (paper 3.3); the
+                // extra room to give way along the line from the team, so
+                // that a person turning a corner does not pull the
+                // reference round it (behind a wall the team just passed).
+                reference[k] = m - dir * cfg.d_safe_m - standing * (d_follow - cfg.d_safe_m);
                 offset[k] = turn_at_most(
                     across(dir, input.bar, w),
                     bar_dir,

@@ -1244,3 +1244,31 @@ fn risk_is_eq_7_and_is_measured_from_the_footprint() {
         0.0
     );
 }
+
+/// A person walking at the team's middle faster than it can back off (or
+/// already with their centre within a robot radius of the axis) is let
+/// past: the back-off steps along the bar, away from the end nearer to
+/// them, perpendicular to the line to them; a slower one is backed away
+/// from along that line.
+#[test]
+fn a_person_walking_through_the_team_is_stepped_aside_from() {
+    let cfg = Config::default();
+    let robots = [Vec2::new(0.0, -0.6), Vec2::new(0.0, 0.6)];
+    let still = [Vec2::zeros(); 2];
+    let back_off = |person: Vec2, velocity: Vec2| {
+        PersonNearby::of(&cfg, &robots, &still, person, velocity)
+            .and_then(|near| near.back_off(&cfg))
+    };
+    // Fast, 0.5 m from the axis near the upper robot: step down.
+    let fast = back_off(Vec2::new(0.5, 0.35), Vec2::new(-1.0, 0.0)).unwrap();
+    assert!(fast.x.abs() < 1e-9 && fast.y < -0.5, "{fast:?}");
+    // Slow at the same place: back straight off.
+    let slow = back_off(Vec2::new(0.5, 0.35), Vec2::new(-0.3, 0.0)).unwrap();
+    assert!((slow - Vec2::new(-0.3, 0.0)).norm() < 1e-9, "{slow:?}");
+    // Slow but 0.2 m from the axis near the lower robot: step up.
+    let deep = back_off(Vec2::new(0.2, -0.3), Vec2::new(-0.3, 0.0)).unwrap();
+    assert!(deep.x.abs() < 1e-9 && deep.y > 0.25, "{deep:?}");
+    // Beyond a robot end the line to them is well defined: back off.
+    let end = back_off(Vec2::new(0.0, 1.2), Vec2::new(0.0, -1.0)).unwrap();
+    assert!(end.x.abs() < 1e-9 && end.y < -0.5, "{end:?}");
+}
