@@ -17,7 +17,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
 use tandem_planner::{
-    Config, Controller, Map, Mode, Obstacle, PlanOutput, Planner, PlanInput, QpBackend,
+    Config, Controller, Map, Mode, Obstacle, PlanInput, PlanOutput, Planner, QpBackend,
     SolveStatus, Vec2,
 };
 
@@ -195,7 +195,9 @@ fn main() {
         if seed % 8 == 7 {
             let inst = planner.export_instance(&tube, m);
             for backend in [QpBackend::Dense, QpBackend::Clarabel] {
-                let r = planner.solve_instance(&inst, backend).expect("valid instance");
+                let r = planner
+                    .solve_instance(&inst, backend)
+                    .expect("valid instance");
                 hash.status(&r.status);
                 hash.v(&planner.output().u);
                 solves += 1;

@@ -55,7 +55,7 @@ fn main() {
     let mut suffix = vec![0.0; h * q * q];
     let t = Instant::now();
     for _ in 0..reps {
-        tandem_planner::linearisation::scatter_suffix(&mut k, &blocks, &mut suffix, 2, h, 0.1);
+        tandem_planner::qp::scatter_suffix(&mut k, &blocks, &mut suffix, 2, h, 0.1);
     }
     println!(
         "scatter_suffix: {:.2} µs",

@@ -9,6 +9,7 @@
 //! integration matrix.
 
 use crate::problem::{integrate, var, Obstacle, Problem, Tube};
+pub use crate::qp::{scatter_suffix, RowId, URow};
 use crate::smd::{capsule_smd, corner_smd, end_disc_smd};
 use crate::status::CostTerms;
 use tandem_map::Vec2;
@@ -55,17 +56,6 @@ pub fn clip_psd(m: [f64; 3]) -> [f64; 3] {
     };
     let v = v / v.norm();
     [l1 * v.x * v.x, l1 * v.x * v.y, l1 * v.y * v.y]
-}
-
-/// Identifies a position-space constraint: obstacle `o` at step `k`, or the
-/// baseline's human-distance constraint at step `k` (`o == usize::MAX`).
-/// `part` 0 is the capsule; for boxes, 1 and 2 are the end robots' discs
-/// and 3 to 6 the box corners against the segment (`smd::corner_smd`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct RowId {
-    pub o: usize,
-    pub k: usize,
-    pub part: u8,
 }
 
 /// Constraint parts per (obstacle, step): capsule, end a, end b, four box
@@ -235,45 +225,6 @@ pub fn project_psd(m: &mut [f64], v: &mut [f64], q: usize) {
 pub const MAX_CURVATURE_ROBOTS: usize = 8;
 
 pub const HUMAN: usize = usize::MAX;
-
-/// A speed (`accel == false`: `a_f · u(k,i) ≤ v_max cos(π/S)`) or
-/// acceleration (`a_f · (u(k,i) − u(k−1,i)) ≤ a_max dt cos(π/S)`) facet row.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct URow {
-    pub k: u32,
-    pub i: u32,
-    pub f: u32,
-    pub accel: bool,
-    /// Precompiled for the QP's kernels: the row is `a · (u[j] + cm u[jm])`
-    /// with `cm = −1` for an acceleration row past step 0, else `cm = 0`
-    /// and `jm = j` (branch-free products).
-    pub j: u32,
-    pub jm: u32,
-    pub cm: f64,
-    pub a: Vec2,
-}
-
-impl URow {
-    /// `a` is the facet's (rotated) unit normal.
-    pub fn new(k: usize, i: usize, f: usize, accel: bool, n_robots: usize, a: Vec2) -> Self {
-        let j = var(n_robots, k, i);
-        let has_prev = accel && k > 0;
-        Self {
-            k: k as u32,
-            i: i as u32,
-            f: f as u32,
-            accel,
-            j: j as u32,
-            jm: if has_prev {
-                (j - 2 * n_robots) as u32
-            } else {
-                j as u32
-            },
-            cm: if has_prev { -1.0 } else { 0.0 },
-            a,
-        }
-    }
-}
 
 /// The inscribed regular polygon replacing the speed and acceleration
 /// discs: `a_f · v ≤ limit · cos(π/S)` for S facet normals keeps `|v| ≤
@@ -1242,81 +1193,6 @@ pub fn risk_derivatives(
     }
 }
 
-/// Adds `dt² Σ_{k ≥ max(j,l)} W_k[a,b]` to `m[j*q + a, l*q + b]`, where
-/// `blocks` holds H symmetric `q × q` position-space blocks (q = 2N).
-pub fn scatter_suffix(
-    m: &mut [f64],
-    blocks: &[f64],
-    suffix: &mut [f64],
-    n_robots: usize,
-    horizon: usize,
-    dt: f64,
-) {
-    scatter_suffix_impl(m, blocks, suffix, n_robots, horizon, dt, false);
-}
-
-/// As [`scatter_suffix`] but writes only the lower triangle (j ≥ l), all a
-/// Cholesky factorisation reads.
-pub fn scatter_suffix_lower(
-    m: &mut [f64],
-    blocks: &[f64],
-    suffix: &mut [f64],
-    n_robots: usize,
-    horizon: usize,
-    dt: f64,
-) {
-    scatter_suffix_impl(m, blocks, suffix, n_robots, horizon, dt, true);
-}
-
-fn scatter_suffix_impl(
-    m: &mut [f64],
-    blocks: &[f64],
-    suffix: &mut [f64],
-    n_robots: usize,
-    horizon: usize,
-    dt: f64,
-    lower_only: bool,
-) {
-    let q = 2 * n_robots;
-    let qq = q * q;
-    let nv = q * horizon;
-    let dt2 = dt * dt;
-    // Suffix sums, pre-scaled by dt².
-    let mut acc_from = horizon;
-    for k in (0..horizon).rev() {
-        let (head, tail) = suffix.split_at_mut((k + 1) * qq);
-        let dst = &mut head[k * qq..];
-        let src = &blocks[k * qq..(k + 1) * qq];
-        if acc_from == horizon {
-            for e in 0..qq {
-                dst[e] = dt2 * src[e];
-            }
-        } else {
-            let next = &tail[..qq];
-            for e in 0..qq {
-                dst[e] = dt2 * src[e] + next[e];
-            }
-        }
-        acc_from = k;
-    }
-    // Block (j, l) takes suffix[max(j, l)]; blocks are symmetric, so
-    // column b of the block is row b of the suffix block (contiguous).
-    for l in 0..horizon {
-        let j0 = if lower_only { l } else { 0 };
-        for j in j0..horizon {
-            let s = &suffix[j.max(l) * qq..j.max(l) * qq + qq];
-            for b in 0..q {
-                let start = (l * q + b) * nv + j * q;
-                let col = &mut m[start..start + q];
-                let src = &s[b * q..b * q + q];
-                for a in 0..q {
-                    col[a] += src[a];
-                }
-            }
-        }
-    }
-}
-
 /// Constant part of the condensed Hessian: effort, rate and formation.
 pub fn constant_hessian(prob: &Problem) -> Vec<f64> {
     let n = prob.n_robots;
@@ -1564,7 +1440,7 @@ mod tests {
             let lambda = vec![0.5; lin.n_rows()];
             lin.linearise(&prob, tube, &u, &hc, &poly, 2.0, 2.0, &lambda);
             assert!(lin.curved.iter().any(|&c| c), "curvature should be added");
-            let qp = crate::sqp::Sqp::qp_data(&lin, &prob, &poly);
+            let qp = crate::sqp::Sqp::qp_data(&lin, &prob);
             let (mut col, mut t1, mut t2) = (vec![0.0; nv], vec![0.0; nv], vec![0.0; nv]);
             for j in 0..nv {
                 let mut e = vec![0.0; nv];

@@ -141,16 +141,11 @@ impl Sqp {
     }
 
     /// The QP subproblem of the linearisation `lin` (Hessian as parts).
-    pub(crate) fn qp_data<'a>(
-        lin: &'a Linearisation,
-        prob: &Problem,
-        polygon: &'a Polygon,
-    ) -> QpData<'a> {
+    pub(crate) fn qp_data<'a>(lin: &'a Linearisation, prob: &Problem) -> QpData<'a> {
         QpData {
             n_robots: prob.n_robots,
             horizon: prob.horizon,
             dt: prob.dt,
-            polygon,
             hessian: Hessian::Parts(HessianParts {
                 w_u: prob.weights.w_u,
                 w_rate: prob.weights.w_rate,
@@ -169,7 +164,7 @@ impl Sqp {
     /// Relative KKT residual at the current linearisation with multipliers
     /// `lambda`: max of stationarity, complementarity and violation.
     fn kkt_residual(&mut self, prob: &Problem) -> (f64, f64) {
-        let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+        let qp = Self::qp_data(&self.lin, prob);
         at_mul(&qp, &self.lambda, &mut self.scratch, &mut self.scratch2);
         let g_inf = self.lin.grad.iter().fold(1.0f64, |a, &g| a.max(g.abs()));
         let mut stat = 0.0f64;
@@ -188,8 +183,8 @@ impl Sqp {
     /// plan (unless `failure` is set) and `self.lin.pos` its positions.
     pub fn solve(&mut self, prob: &Problem, tube: Tube<'_>, s: &SqpSettings) -> SolveStatus {
         let mut st = SolveStatus::default();
-        self.qp.max_iterations = s.qp_max_iterations;
-        self.qp.tolerance = s.qp_tol;
+        self.qp.ipm.max_iterations = s.qp_max_iterations;
+        self.qp.ipm.tolerance = s.qp_tol;
         // The first QP starts from the last solve's multipliers when this
         // solve continues it. A start holding one velocity per robot over
         // the horizon is a cold start (the planner's without a previous
@@ -432,7 +427,7 @@ impl Sqp {
 
     /// Model decrease `−(gᵀδ + ½ δᵀHδ)` predicted by the last QP.
     fn predicted_reduction(&mut self, prob: &Problem) -> f64 {
-        let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+        let qp = Self::qp_data(&self.lin, prob);
         hess_mul(
             &qp,
             &self.delta,
@@ -500,7 +495,7 @@ impl Sqp {
             return false;
         }
         if backend == QpBackend::Dense {
-            let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+            let qp = Self::qp_data(&self.lin, prob);
             // Multipliers of the last QP in this row layout (facet rows
             // added by screening sit at the end of the facet block).
             self.lambda_u.resize(self.lin.urows.len(), 0.0);
@@ -510,12 +505,12 @@ impl Sqp {
             match self.qp.solve_warm(&qp, &self.lambda) {
                 Ok(iters) => {
                     st.qp_iterations += iters;
-                    self.delta.copy_from_slice(&self.qp.x);
+                    self.delta.copy_from_slice(&self.qp.ipm.x);
                     Self::store_multipliers(
                         &mut self.lambda,
                         &mut self.lambda_u,
                         &mut self.lambda_p,
-                        &self.qp.z,
+                        &self.qp.ipm.z,
                         self.lin.urows.len(),
                     );
                     return true;
@@ -526,7 +521,7 @@ impl Sqp {
                 }
             }
         }
-        let qp = Self::qp_data(&self.lin, prob, &self.polygon);
+        let qp = Self::qp_data(&self.lin, prob);
         let time_left = Deadline::time_left_s(s.deadline);
         match solve_with_clarabel(
             prob,

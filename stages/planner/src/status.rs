@@ -19,7 +19,7 @@ pub struct CostTerms {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum QpBackend {
-    /// The project's dense primal-dual interior point on faer (`qp.rs`).
+    /// The project's dense primal-dual interior point on faer (`qp/`).
     Dense,
     /// Clarabel on the sparse, non-condensed subproblem (`fallback.rs`).
     Clarabel,
