@@ -1,5 +1,5 @@
-//! Fallbacks: the same QP subproblem handed to Clarabel in its sparse,
-//! non-condensed form, and the braking command when nothing else works.
+//! The fallback QP solver: the same QP subproblem handed to Clarabel in
+//! its sparse, non-condensed form when the interior point fails.
 //!
 //! Non-condensed: variables `[δu; δp]` (2n) with the dynamics as n equality
 //! rows `δp(k) − δp(k−1) − dt δu(k) = 0`. Clarabel is 2–5x faster on this
@@ -14,7 +14,6 @@ use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
     SupportedConeT, ZeroConeT,
 };
-use tandem_map::Vec2;
 
 /// Clarabel's answer: the step δu and row multipliers, iterations.
 pub struct ClarabelStep {
@@ -162,96 +161,5 @@ pub fn solve_with_clarabel(
             })
         }
         other => Err((ClarabelError(format!("{other:?}")), iterations)),
-    }
-}
-
-/// Back-off plan: every robot's velocity moves from its last one towards
-/// `target` by at most `a` m/s² (a person walking at the team: `target`
-/// backs the team off as fast as they approach). Fills `u[k*N + i]`.
-pub fn back_off_plan(
-    u_prev: &[Vec2],
-    target: Vec2,
-    a: f64,
-    dt: f64,
-    horizon: usize,
-    u: &mut [Vec2],
-) {
-    let n = u_prev.len();
-    let dv = a * dt;
-    for i in 0..n {
-        let mut v = if u_prev[i].iter().all(|c| c.is_finite()) {
-            u_prev[i]
-        } else {
-            Vec2::zeros()
-        };
-        for k in 0..horizon {
-            let d = target - v;
-            v = if d.norm() > dv {
-                v + d * (dv / d.norm())
-            } else {
-                target
-            };
-            u[k * n + i] = v;
-        }
-    }
-}
-
-/// Braking plan: every robot decelerates at `a_max` along its last
-/// velocity until it stands. Fills `u[k*N + i]` for the whole horizon.
-pub fn braking_plan(u_prev: &[Vec2], a_max: f64, dt: f64, horizon: usize, u: &mut [Vec2]) {
-    let n = u_prev.len();
-    let dv = a_max * dt;
-    for i in 0..n {
-        let mut v = if u_prev[i].iter().all(|c| c.is_finite()) {
-            u_prev[i]
-        } else {
-            Vec2::zeros()
-        };
-        for k in 0..horizon {
-            let speed = v.norm();
-            v = if speed > dv {
-                v * ((speed - dv) / speed)
-            } else {
-                Vec2::zeros()
-            };
-            u[k * n + i] = v;
-        }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn back_off_ramps_at_a_towards_the_target_and_holds_it() {
-        let up = [Vec2::new(0.6, 0.0), Vec2::new(0.6, 0.1)];
-        let target = Vec2::new(-0.5, 0.0);
-        let mut u = vec![Vec2::zeros(); 2 * 20];
-        back_off_plan(&up, target, 1.0, 0.1, 20, &mut u);
-        assert!((u[0] - Vec2::new(0.5, 0.0)).norm() < 1e-12);
-        for i in 0..2 {
-            let mut prev = up[i];
-            for k in 0..20 {
-                assert!((u[k * 2 + i] - prev).norm() <= 0.1 + 1e-12);
-                prev = u[k * 2 + i];
-            }
-            assert!((prev - target).norm() < 1e-12);
-        }
-    }
-
-    #[test]
-    fn braking_decelerates_at_a_max_to_zero() {
-        let up = [Vec2::new(0.8, 0.0), Vec2::new(0.0, -0.25)];
-        let mut u = vec![Vec2::zeros(); 2 * 10];
-        braking_plan(&up, 1.0, 0.1, 10, &mut u);
-        assert!((u[0].x - 0.7).abs() < 1e-12);
-        assert!((u[2].x - 0.6).abs() < 1e-12);
-        assert!((u[1].y + 0.15).abs() < 1e-12);
-        assert_eq!(u[2 * 3 + 1], Vec2::zeros());
-        assert_eq!(u[2 * 9], Vec2::zeros());
-        let mut u = vec![Vec2::zeros(); 2];
-        braking_plan(&[Vec2::new(f64::NAN, 0.0)], 1.0, 0.1, 2, &mut u);
-        assert!(u.iter().all(|v| v.x.is_finite() && v.y.is_finite()));
     }
 }

@@ -5,12 +5,14 @@
 //! - `config`: the [`Config`] (README table);
 //! - `problem`: OCP data, obstacles, the borrowed particle [`Tube`];
 //! - `smd`: signed minimum distance capsule–obstacle (eq. 8) with gradients;
-//! - `linearisation`: cost terms, gradient, Gauss–Newton Hessian with the
-//!   risk curvature clipped per 2×2 block, linearised constraints;
-//! - `qp`: the project's dense primal-dual interior-point QP solver;
+//! - `linearisation`: cost terms, gradient and Gauss–Newton Hessian,
+//!   constraint rows, constraint curvature, condensing (`linearisation/`);
+//! - `qp`: the project's primal-dual interior-point QP solver, its loop
+//!   over a KKT operator, band Cholesky and structured operators (`qp/`);
 //! - `line_search`: l1 merit backtracking;
 //! - `sqp`: the iteration loop, KKT test, budgets;
-//! - `fallback`: Clarabel on the sparse subproblem, braking;
+//! - `fallback`: Clarabel on the sparse subproblem;
+//! - `recovery`: braking, back-off and escape plans for a rejected plan;
 //! - `status`: what a solve reports;
 //! - `reference`: modes (follow, wait, track, lead) and `p_ref`;
 //! - `instance`: JSON instances.
@@ -26,6 +28,7 @@ pub mod line_search;
 pub mod linearisation;
 pub mod problem;
 pub mod qp;
+pub mod recovery;
 pub mod reference;
 pub mod smd;
 pub mod sqp;
@@ -37,9 +40,9 @@ pub use problem::{Obstacle, Tube};
 pub use reference::Mode;
 pub use status::{CostTerms, Failure, QpBackend, SolveStatus};
 
-use fallback::{back_off_plan, braking_plan};
 use linearisation::com_of;
 use problem::{integrate, var, wall_boxes, CostWeights, Problem};
+use recovery::{back_off_plan, braking_plan, escape_plan};
 use reference::{fill_reference, ReferenceInput};
 use serde::{Deserialize, Serialize};
 pub use sqp::Deadline;
@@ -160,7 +163,7 @@ pub struct Planner {
 }
 
 /// Obstacles closer than this to the footprint push the escape manoeuvre
-/// (`Linearisation::escape_plan`), metres: about the distance covered at
+/// (`recovery::escape_plan`), metres: about the distance covered at
 /// `v_max` in half the horizon, so a disc closing at 0.4 m/s is fled from
 /// before it arrives while obstacles across a corridor barely count.
 const ESCAPE_BAND_M: f64 = 0.5;
@@ -174,7 +177,7 @@ enum Recovery {
     /// The previous cycle's plan, shifted: it was feasible when made and
     /// already holds whatever braking it needed.
     Tail,
-    /// `Linearisation::escape_plan`.
+    /// `recovery::escape_plan`.
     Escape,
 }
 
@@ -770,10 +773,12 @@ impl Planner {
                         }
                         Recovery::Tail if self.have_tail => self.sqp.u.copy_from_slice(&self.tail),
                         Recovery::Escape => {
-                            self.sqp.lin.escape_plan(
+                            let inscribed = self.sqp.polygon().inscribed;
+                            escape_plan(
+                                &mut self.sqp.lin,
                                 &self.problem,
                                 ESCAPE_BAND_M,
-                                self.sqp.polygon().inscribed,
+                                inscribed,
                                 &mut self.escape,
                             );
                             self.sqp.u.copy_from_slice(&self.escape);

@@ -21,7 +21,7 @@ pub struct CostTerms {
 pub enum QpBackend {
     /// The project's dense primal-dual interior point on faer (`qp/`).
     Dense,
-    /// Clarabel on the sparse, non-condensed subproblem (`fallback.rs`).
+    /// Clarabel on the sparse, non-condensed subproblem (`fallback`).
     Clarabel,
 }
 
