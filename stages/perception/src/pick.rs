@@ -1,0 +1,90 @@
+//! Which candidate (README step 6): the two-phase filter (paper 2.1.2:
+//! eq. 1 at start, eq. 2 afterwards, the track's history after `Lost`),
+//! the baselines' rules, and the re-initialisation of a two-robot track
+//! left behind the robots' line (`behind_to_reinit_s`, off by default).
+
+use crate::candidates::CandidateSet;
+use crate::{ambiguity, Method, Perception, Pick, Vec2};
+
+impl Perception {
+    /// This step's candidate (`choose`) and whether the filter
+    /// keeps tracking: a two-robot track behind the robots' line while its
+    /// mirror image is in front for `behind_to_reinit_s` (off by default)
+    /// is re-initialised with eq. (1).
+    pub(crate) fn pick(
+        &mut self,
+        cands: &CandidateSet,
+        tracking: bool,
+        dt: f64,
+        v_front: Vec2,
+        p_mid: Vec2,
+    ) -> (Option<usize>, Pick, bool) {
+        let (mut chosen, mut pick) = self.choose(cands, tracking, v_front, p_mid);
+        let mut tracking = tracking;
+        if self.cfg.method == Method::RegionTwoPhase && cands.n == 2 && self.obs.len() == 2 {
+            // The person is on the `v_front` side of the team (the contract
+            // eq. 1 relies on too). A track that stays on the other side
+            // while its mirror image is on this one has locked onto the
+            // ghost (noise can flip it where the person crosses near the
+            // robots' line): re-initialise with eq. (1).
+            let front = ambiguity::front_vector_pick(&cands.pos[..2], p_mid, v_front);
+            let behind = chosen.is_some_and(|i| (cands.pos[i] - p_mid).dot(&v_front) < 0.0);
+            if behind && front.is_some() && front != chosen {
+                self.behind_s += dt;
+            } else {
+                self.behind_s = 0.0;
+            }
+            if self.cfg.behind_to_reinit_s > 0.0 && self.behind_s > self.cfg.behind_to_reinit_s {
+                chosen = front;
+                pick = Pick::FrontVector;
+                tracking = false;
+                self.behind_s = 0.0;
+            }
+        }
+        (chosen, pick, tracking)
+    }
+
+    /// The two-phase filter (paper 2.1.2) or a baseline's rule.
+    fn choose(
+        &self,
+        c: &CandidateSet,
+        tracking: bool,
+        v_front: Vec2,
+        p_mid: Vec2,
+    ) -> (Option<usize>, Pick) {
+        let pos = &c.pos[..c.n];
+        if c.n == 0 {
+            return (None, Pick::None);
+        }
+        if c.n == 1 {
+            return (Some(0), Pick::Single);
+        }
+        if !tracking && self.initialised && self.cfg.method == Method::RegionTwoPhase {
+            // Re-initialisation after `Lost` with a track behind it: the
+            // candidate nearest the held position. eq. (1) would pick the
+            // ghost whenever the person is behind `v_front` (after a
+            // hairpin the planner keeps the bar, see step 6 of the README).
+            if let Some(i) = ambiguity::min_displacement_pick(pos, self.kf.position()) {
+                return (Some(i), Pick::MinDisplacement);
+            }
+        }
+        let front = match self.cfg.method {
+            Method::RegionTwoPhase | Method::CircleIntersection => (!tracking).then_some(v_front),
+            Method::FrontVectorOnly => Some(v_front),
+            Method::VelocityOnly => Some(self.formation_dir.unwrap_or(v_front)),
+        };
+        if let Some(v) = front {
+            if let Some(i) = ambiguity::front_vector_pick(pos, p_mid, v) {
+                return (Some(i), Pick::FrontVector);
+            }
+        }
+        if tracking {
+            // eq. (2), with p̂(t−1) carried to t by the constant-velocity
+            // model (the same as eq. 2 for small dt).
+            if let Some(i) = ambiguity::min_displacement_pick(pos, self.kf.position()) {
+                return (Some(i), Pick::MinDisplacement);
+            }
+        }
+        (None, Pick::None)
+    }
+}
