@@ -192,7 +192,7 @@ pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
         Some(p) => p.clone(),
         None => tandem_pipeline::process::find_binary("tandem").context(
             "the e2e bench runs the `tandem` launcher; build it with \
-             `cargo build --release -p tandem-sim -p tandem-stages`",
+             `cargo build --release -p tandem-sim -p tandem-launcher -p tandem-stages`",
         )?,
     };
     std::fs::create_dir_all(&a.out)?;

@@ -12,11 +12,11 @@ use plotters::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tandem_launcher::plots::outline;
 use tandem_map::Map;
 use tandem_prediction::evaluate::{evaluate_walk, Schedule, Scores};
 use tandem_prediction::walks::{self, Walk, WalkKind};
 use tandem_prediction::{Config, ConstantVelocity, HumanPredictor, Predictor, Vec2};
-use tandem_sim::plots::outline;
 
 #[derive(clap::Args, Debug)]
 pub struct PredictionArgs {
@@ -211,7 +211,7 @@ fn time_forecasts(m: usize, reps: usize) -> Result<Timing> {
     }
     let mean_us = us.iter().sum::<f64>() / us.len() as f64;
     us.sort_by(f64::total_cmp);
-    let pct = |q: f64| us[((us.len() - 1) as f64 * q) as usize];
+    let pct = |q: f64| tandem_map::stats::percentile_sorted(&us, q);
     Ok(Timing {
         m,
         h,

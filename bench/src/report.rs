@@ -32,7 +32,7 @@ pub fn new_histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 60_000_000_000, 3).expect("static bounds are valid")
 }
 
-pub use tandem_sim::plots::percentile_png;
+pub use tandem_launcher::plots::percentile_png;
 
 /// The first three fields of `/proc/loadavg` (1, 5, 15 minutes).
 pub fn loadavg() -> String {
@@ -258,7 +258,7 @@ mod tests {
         for v in 1..=1000u64 {
             h.record(v * 1000).unwrap();
         }
-        let c = tandem_sim::plots::percentile_curve(&h);
+        let c = tandem_launcher::plots::percentile_curve(&h);
         assert!(c.windows(2).all(|w| w[0].0 < w[1].0 && w[0].1 <= w[1].1));
         assert!(c.last().unwrap().0 <= 1000.0);
         assert!((c.last().unwrap().1 - 1000.0).abs() < 2.0);

@@ -13,14 +13,14 @@
 //! more iterations than the warm closed loop.
 
 use anyhow::{bail, Context, Result};
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use tandem_planner::synthetic::{self, FieldSpec};
 use tandem_planner::{
-    Config, Instance, Map, Mode, Obstacle, PlanInput, Planner, QpBackend, SolveStatus, Vec2,
+    Config, Instance, Map, Mode, PlanInput, Planner, QpBackend, SolveStatus, Vec2,
 };
 
 #[derive(clap::Args, Debug)]
@@ -179,57 +179,26 @@ fn generate(setup: Setup, count: usize, seed: u64, stride: usize) -> Result<Gene
         let mut rng = ChaCha8Rng::seed_from_u64(seed * 1000 + s);
         let mut planner = Planner::new(Config::default(), n, h).context("planner")?;
         let map = Map::open([-5.0, -6.0], [80.0, 6.0]);
-        let mut obstacles: Vec<Obstacle> = (0..setup.obstacles)
-            .map(|j| {
-                let x = 3.0 + 1.2 * j as f64 + rng.random_range(-0.4..0.4);
-                let y: f64 = if j % 2 == 0 { 2.4 } else { -2.4 } + rng.random_range(-0.3..0.3);
-                let velocity = if j % 4 == 3 {
-                    Vec2::new(0.0, -y.signum() * 0.3)
-                } else {
-                    Vec2::zeros()
-                };
-                if j % 3 == 1 {
-                    Obstacle::Box {
-                        center: Vec2::new(x, y),
-                        half_extents: Vec2::new(0.5, 0.3),
-                        angle: rng.random_range(0.0..1.5),
-                        velocity,
-                    }
-                } else {
-                    Obstacle::Disc {
-                        center: Vec2::new(x, y),
-                        radius: 0.35,
-                        velocity,
-                    }
-                }
-            })
-            .collect();
-        let mut pos: Vec<Vec2> = (0..n)
-            .map(|i| Vec2::new(0.0, -0.6 + 1.2 * i as f64 / (n - 1).max(1) as f64))
-            .collect();
+        let field = FieldSpec {
+            first_x_m: 3.0,
+            spacing_m: 1.2,
+            jitter_x_m: 0.4,
+            row_y_m: 2.4,
+            jitter_y_m: 0.3,
+        };
+        let mut obstacles = synthetic::obstacle_field(&mut rng, setup.obstacles, &field);
+        let mut pos = synthetic::team_at_origin(n);
         let mut u_prev = vec![Vec2::zeros(); n];
         let mut human = Vec2::new(1.6, 0.0);
         let mut tube = vec![[0f32; 2]; h * m];
         let mut mean = vec![[0f32; 2]; h];
-        let normal = Normal::new(0.0, 1.0).expect("unit normal");
         let mode = Mode::Follow;
         let mut t = 0.0f64;
         let mut cycle = 0usize;
         let mut recorded = 0;
         while recorded < per_seed && instances.len() < count {
-            let hv = Vec2::new(0.9, 0.35 * (0.3 * t).sin());
-            for k in 0..h {
-                let c = human + hv * (0.1 * (k + 1) as f64);
-                let sd = 0.05 + 0.02 * (k + 1) as f64;
-                let mut sum = Vec2::zeros();
-                for i in 0..m {
-                    let p = c + Vec2::new(normal.sample(&mut rng), normal.sample(&mut rng)) * sd;
-                    sum += p;
-                    tube[k * m + i] = [p.x as f32, p.y as f32];
-                }
-                let s = sum / m as f64;
-                mean[k] = [s.x as f32, s.y as f32];
-            }
+            let hv = synthetic::person_velocity(t);
+            synthetic::fill_tube(&mut rng, human, hv, m, &mut tube, &mut mean);
             let input = PlanInput {
                 t_sim: t,
                 positions: &pos,
@@ -263,14 +232,7 @@ fn generate(setup: Setup, count: usize, seed: u64, stride: usize) -> Result<Gene
             }
             u_prev.copy_from_slice(&u0);
             human += hv * RATE_DT;
-            for o in &mut obstacles {
-                let v = o.velocity();
-                match o {
-                    Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => {
-                        *center += v * RATE_DT
-                    }
-                }
-            }
+            synthetic::advance(&mut obstacles, RATE_DT);
             t += RATE_DT;
             cycle += 1;
         }

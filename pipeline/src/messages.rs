@@ -281,6 +281,70 @@ pub const MODE_WAIT: u32 = 1;
 pub const MODE_TRACK: u32 = 2;
 pub const MODE_LEAD: u32 = 3;
 
+/// The supervisor's protocol state (`Directive::state`, and the
+/// supervisor's `Health::detail`): following → alerted → awaiting the
+/// person's choice → executing it → following (paper 3).
+pub const STATE_FOLLOWING: u32 = 0;
+pub const STATE_ALERTED: u32 = 1;
+pub const STATE_AWAITING_CHOICE: u32 = 2;
+pub const STATE_EXECUTING_WAIT: u32 = 3;
+pub const STATE_EXECUTING_REDIRECT: u32 = 4;
+pub const STATE_EXECUTING_ROLE_REVERSAL: u32 = 5;
+
+/// A `STATE_*` code as a type, for the launcher, its status reply and the
+/// tests (`Unknown` for a code no supervisor sends).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SupervisorState {
+    Following,
+    Alerted,
+    AwaitingChoice,
+    ExecutingWait,
+    ExecutingRedirect,
+    ExecutingRoleReversal,
+    Unknown,
+}
+
+impl SupervisorState {
+    pub fn from_code(code: u64) -> Self {
+        match u32::try_from(code).unwrap_or(u32::MAX) {
+            STATE_FOLLOWING => Self::Following,
+            STATE_ALERTED => Self::Alerted,
+            STATE_AWAITING_CHOICE => Self::AwaitingChoice,
+            STATE_EXECUTING_WAIT => Self::ExecutingWait,
+            STATE_EXECUTING_REDIRECT => Self::ExecutingRedirect,
+            STATE_EXECUTING_ROLE_REVERSAL => Self::ExecutingRoleReversal,
+            _ => Self::Unknown,
+        }
+    }
+
+    /// The wire code (`u32::MAX` for `Unknown`).
+    pub fn code(self) -> u32 {
+        match self {
+            Self::Following => STATE_FOLLOWING,
+            Self::Alerted => STATE_ALERTED,
+            Self::AwaitingChoice => STATE_AWAITING_CHOICE,
+            Self::ExecutingWait => STATE_EXECUTING_WAIT,
+            Self::ExecutingRedirect => STATE_EXECUTING_REDIRECT,
+            Self::ExecutingRoleReversal => STATE_EXECUTING_ROLE_REVERSAL,
+            Self::Unknown => u32::MAX,
+        }
+    }
+
+    /// As written in JSON and logs: `following`, `executing_wait`, ...
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Following => "following",
+            Self::Alerted => "alerted",
+            Self::AwaitingChoice => "awaiting_choice",
+            Self::ExecutingWait => "executing_wait",
+            Self::ExecutingRedirect => "executing_redirect",
+            Self::ExecutingRoleReversal => "executing_role_reversal",
+            Self::Unknown => "unknown",
+        }
+    }
+}
+
 /// planner → supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
@@ -495,6 +559,24 @@ pub fn payload_sizes() -> [(&'static str, usize); 12] {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn supervisor_state_codes_round_trip() {
+        for c in 0..=5u64 {
+            let s = SupervisorState::from_code(c);
+            assert_ne!(s, SupervisorState::Unknown);
+            assert_eq!(s.code() as u64, c);
+        }
+        assert_eq!(SupervisorState::from_code(6), SupervisorState::Unknown);
+        assert_eq!(
+            SupervisorState::from_code(u64::MAX),
+            SupervisorState::Unknown
+        );
+        assert_eq!(
+            serde_json::to_string(&SupervisorState::ExecutingWait).unwrap(),
+            "\"executing_wait\""
+        );
+    }
 
     #[test]
     fn forecast_holds_the_full_tube() {

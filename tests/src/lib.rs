@@ -18,6 +18,22 @@ pub fn bin(name: &str) -> PathBuf {
         .unwrap_or_else(|e| panic!("{e}; build with `cargo build --release --workspace`"))
 }
 
+/// Runs the `tandem` command to its end.
+pub fn tandem(args: &[&str]) -> std::process::Output {
+    Command::new(bin("tandem"))
+        .args(args)
+        .output()
+        .expect("running tandem")
+}
+
+/// A JSON file a run wrote (`summary.json`, `trace.json`, ...).
+pub fn json(path: &std::path::Path) -> serde_json::Value {
+    serde_json::from_slice(
+        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
+    )
+    .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+}
+
 /// A child process killed on drop.
 pub struct Proc(pub Child);
 
@@ -73,4 +89,91 @@ pub fn temp_dir(tag: &str) -> PathBuf {
 pub fn heavy() -> std::sync::MutexGuard<'static, ()> {
     static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The trace fields a "no behaviour change" comparison looks at: what the
+/// team was told to do, what perception estimated, where everyone was,
+/// the supervisor's state and the planner's outcome.
+pub const TRACE_FIELDS: [&str; 6] = [
+    "command",
+    "estimate",
+    "human",
+    "robots",
+    "state",
+    "planner_flags",
+];
+
+/// The summary fields compared alongside: the triggers and the choices.
+pub const SUMMARY_FIELDS: [&str; 2] = ["triggers", "choices"];
+
+/// Compares two runs (their `trace.json` and `summary.json`): `None` when
+/// they agree exactly on `TRACE_FIELDS` in every frame and on
+/// `SUMMARY_FIELDS`, else where they first differ. Numbers compare as
+/// written (shortest round-trip form), so equal means bit-identical.
+pub fn compare_runs(
+    trace_a: &serde_json::Value,
+    summary_a: &serde_json::Value,
+    trace_b: &serde_json::Value,
+    summary_b: &serde_json::Value,
+) -> Option<String> {
+    for f in SUMMARY_FIELDS {
+        if summary_a[f] != summary_b[f] {
+            return Some(format!("{f}: {} vs {}", summary_a[f], summary_b[f]));
+        }
+    }
+    let empty = Vec::new();
+    let fa = trace_a["frames"].as_array().unwrap_or(&empty);
+    let fb = trace_b["frames"].as_array().unwrap_or(&empty);
+    for (k, (a, b)) in fa.iter().zip(fb).enumerate() {
+        for f in TRACE_FIELDS {
+            if a[f] != b[f] {
+                return Some(format!(
+                    "frame {k} (t = {}): {f}: {} vs {}",
+                    a["t"], a[f], b[f]
+                ));
+            }
+        }
+    }
+    (fa.len() != fb.len()).then(|| format!("{} frames vs {}", fa.len(), fb.len()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    fn trace(cmd: f64, frames: usize) -> serde_json::Value {
+        let f: Vec<_> = (0..frames)
+            .map(|k| {
+                json!({"t": k as f64 * 0.02, "command": [[cmd, 0.0]], "estimate": [1.0, 2.0],
+                       "human": [1.0, 2.0], "robots": [[0.0, 0.0]], "state": 0, "planner_flags": 0,
+                       "solve_us": k})
+            })
+            .collect();
+        json!({ "frames": f })
+    }
+
+    #[test]
+    fn identical_runs_compare_equal_and_any_difference_is_named() {
+        let s = json!({"triggers": [{"kind": "D_cost", "t_s": 3.0}], "choices": []});
+        assert_eq!(compare_runs(&trace(0.5, 3), &s, &trace(0.5, 3), &s), None);
+        // One bit in one command.
+        let mut b = trace(0.5, 3);
+        b["frames"][2]["command"][0][0] = json!(f64::from_bits(0.5f64.to_bits() + 1));
+        let d = compare_runs(&trace(0.5, 3), &s, &b, &s).unwrap();
+        assert!(d.starts_with("frame 2 (t = 0.04): command"), "{d}");
+        // Timing fields are not behaviour.
+        let mut c = trace(0.5, 3);
+        c["frames"][1]["solve_us"] = json!(999);
+        assert_eq!(compare_runs(&trace(0.5, 3), &s, &c, &s), None);
+        // A trigger at another time; a shorter run.
+        let s2 = json!({"triggers": [{"kind": "D_cost", "t_s": 3.02}], "choices": []});
+        assert!(compare_runs(&trace(0.5, 3), &s, &trace(0.5, 3), &s2)
+            .unwrap()
+            .starts_with("triggers"));
+        assert_eq!(
+            compare_runs(&trace(0.5, 3), &s, &trace(0.5, 2), &s).as_deref(),
+            Some("3 frames vs 2")
+        );
+    }
 }

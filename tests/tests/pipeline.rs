@@ -1,24 +1,9 @@
 //! The whole pipeline through `tandem run`: reproducibility in lockstep,
 //! `tandem status` on a live run, and clear errors for bad files.
 
-use std::path::Path;
-use std::process::{Command, Output};
 use std::time::{Duration, Instant};
-use tandem_tests::{bin, heavy, run_id, temp_dir, Proc};
-
-fn tandem(args: &[&str]) -> Output {
-    Command::new(bin("tandem"))
-        .args(args)
-        .output()
-        .expect("running tandem")
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_slice(
-        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
-    )
-    .unwrap()
-}
+use tandem_launcher::contract::RunStatus;
+use tandem_tests::{heavy, json, run_id, tandem, temp_dir, Proc};
 
 /// Everything but wall-clock figures.
 fn without_timing(mut v: serde_json::Value) -> serde_json::Value {
@@ -109,11 +94,8 @@ fn status_lists_every_running_stage() {
         std::thread::sleep(Duration::from_millis(200));
         let out = tandem(&["status", "--run-id", &run, "--json"]);
         if out.status.success() {
-            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-            let all_cycling = v["stages"]
-                .as_array()
-                .is_some_and(|s| s.iter().all(|s| s["cycles"].as_u64() > Some(10)));
-            if all_cycling {
+            let v: RunStatus = serde_json::from_slice(&out.stdout).unwrap();
+            if v.stages.iter().all(|s| s.cycles > 10) {
                 break v;
             }
         }
@@ -122,16 +104,11 @@ fn status_lists_every_running_stage() {
             "status never showed all stages cycling"
         );
     };
-    let names: Vec<&str> = reply["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|s| s["stage"].as_str().unwrap())
-        .collect();
+    let names: Vec<&str> = reply.stages.iter().map(|s| s.stage.as_str()).collect();
     assert_eq!(names, ["perception", "prediction", "planner", "supervisor"]);
-    for s in reply["stages"].as_array().unwrap() {
-        assert!(s["pid"].as_u64().unwrap() > 0);
-        assert!(s["rate_hz"].as_f64().unwrap() > 0.0);
+    for s in &reply.stages {
+        assert!(s.pid.is_some_and(|p| p > 0));
+        assert!(s.rate_hz > 0.0);
     }
     // The table form works too.
     let out = tandem(&["status", "--run-id", &run]);

@@ -4,21 +4,9 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use tandem_tests::{bin, heavy, run_id, temp_dir, Proc};
-
-fn tandem(args: &[&str]) -> std::process::Output {
-    Command::new(bin("tandem"))
-        .args(args)
-        .output()
-        .expect("running tandem")
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_slice(
-        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
-    )
-    .unwrap()
-}
+use tandem_launcher::contract::{EventKind, LaunchEvent, RunStatus};
+use tandem_pipeline::{SupervisorState, STATE_EXECUTING_WAIT, STATE_FOLLOWING};
+use tandem_tests::{bin, heavy, json, run_id, tandem, temp_dir, Proc};
 
 /// Starts a realtime run and waits until every stage is cycling.
 fn start_run(tag: &str, scenario: &str, duration: &str) -> (Proc, String, PathBuf) {
@@ -47,11 +35,8 @@ fn start_run(tag: &str, scenario: &str, duration: &str) -> (Proc, String, PathBu
         std::thread::sleep(Duration::from_millis(200));
         let out = tandem(&["status", "--run-id", &run, "--json"]);
         if out.status.success() {
-            let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
-            if v["stages"]
-                .as_array()
-                .is_some_and(|s| s.iter().all(|s| s["cycles"].as_u64() > Some(25)))
-            {
+            let v: RunStatus = serde_json::from_slice(&out.stdout).unwrap();
+            if v.stages.iter().all(|s| s.cycles > 25) {
                 break;
             }
         }
@@ -63,26 +48,20 @@ fn start_run(tag: &str, scenario: &str, duration: &str) -> (Proc, String, PathBu
     (p, run, dir)
 }
 
-fn status(run: &str) -> serde_json::Value {
+fn status(run: &str) -> RunStatus {
     let out = tandem(&["status", "--run-id", run, "--json"]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    serde_json::from_slice(&out.stdout).unwrap()
+    serde_json::from_slice(&out.stdout).expect("a RunStatus")
 }
 
 fn stage_pid(run: &str, stage: &str) -> i32 {
-    let v = status(run);
-    v["stages"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|s| s["stage"] == stage)
-        .unwrap()["pid"]
-        .as_i64()
-        .unwrap() as i32
+    let st = status(run);
+    let s = st.stages.iter().find(|s| s.stage == stage).unwrap();
+    s.pid.unwrap_or_else(|| panic!("{stage} is down")) as i32
 }
 
 /// Stops a run early (like Ctrl-C) and waits for its summary.
@@ -103,17 +82,30 @@ fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>
     outputs(dir)
 }
 
-fn events<'a>(
-    summary: &'a serde_json::Value,
+/// The launcher's events about `stage` for which `kind` holds.
+fn events(
+    summary: &serde_json::Value,
     stage: &str,
-    contains: &str,
-) -> Vec<&'a serde_json::Value> {
-    summary["events"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|e| e["stage"] == stage && e["what"].as_str().unwrap().contains(contains))
+    kind: impl Fn(&EventKind) -> bool,
+) -> Vec<LaunchEvent> {
+    let all: Vec<LaunchEvent> =
+        serde_json::from_value(summary["events"].clone()).expect("typed launcher events");
+    all.into_iter()
+        .filter(|e| e.stage == stage && kind(&e.kind))
         .collect()
+}
+
+fn shadow_started(k: &EventKind) -> bool {
+    matches!(k, EventKind::ShadowStarted { .. })
+}
+fn swapped(k: &EventKind) -> bool {
+    matches!(k, EventKind::Swapped { .. })
+}
+fn died(k: &EventKind) -> bool {
+    matches!(k, EventKind::Died { .. })
+}
+fn restarted(k: &EventKind) -> bool {
+    matches!(k, EventKind::Restarted { .. })
 }
 
 #[test]
@@ -135,16 +127,12 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     // Each swap: from starting the replacement to the old one's exit.
     let mut windows = Vec::new();
     for stage in stages {
-        let starts = events(&summary, stage, "started in shadow mode");
-        let ends = events(&summary, stage, "swapped");
+        let starts = events(&summary, stage, shadow_started);
+        let ends = events(&summary, stage, swapped);
         assert_eq!(starts.len(), 20, "{stage}: {} swaps started", starts.len());
         assert_eq!(ends.len(), 20, "{stage}: {} swaps finished", ends.len());
         for (a, b) in starts.iter().zip(ends.iter()) {
-            windows.push((
-                stage,
-                a["t_sim"].as_f64().unwrap() - 0.1,
-                b["t_sim"].as_f64().unwrap() + 0.3,
-            ));
+            windows.push((stage, a.t_sim - 0.1, b.t_sim + 0.3));
         }
     }
     // The planner bounds |u0 - v| by a_max * dt_mpc (0.1 m/s) against the
@@ -162,17 +150,10 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
         |f: &serde_json::Value| f["planner_flags"].as_u64().is_some_and(|x| x & 3 != 0);
     let takeovers: Vec<f64> = stages
         .iter()
-        .flat_map(|s| events(&summary, s, "swapped"))
-        .filter_map(|e| {
-            let w = e["what"].as_str()?;
-            let n: f64 = w
-                .split("takeover at frame ")
-                .nth(1)?
-                .split(',')
-                .next()?
-                .parse()
-                .ok()?;
-            Some(n * 0.02)
+        .flat_map(|s| events(&summary, s, swapped))
+        .filter_map(|e| match e.kind {
+            EventKind::Swapped { takeover_frame, .. } => Some(takeover_frame as f64 * 0.02),
+            _ => None,
         })
         .collect();
     assert_eq!(takeovers.len(), 80);
@@ -225,18 +206,18 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     eprintln!("frame pairs left out of the jump check (planner failure): {failure_pairs}");
     let mut durations: Vec<f64> = stages
         .iter()
-        .flat_map(|s| events(&summary, s, "swapped"))
-        .filter_map(|e| {
-            let w = e["what"].as_str()?;
-            w.split("total ").nth(1)?.split(' ').next()?.parse().ok()
+        .flat_map(|s| events(&summary, s, swapped))
+        .filter_map(|e| match e.kind {
+            EventKind::Swapped { total_s, .. } => Some(total_s),
+            _ => None,
         })
         .collect();
     durations.sort_by(f64::total_cmp);
     eprintln!(
         "swap windows: {checked} frames, {late_in_windows} late, max sensor→command latency {max_latency_us:.0} µs; \
          swap duration p50 {:.3} s, max {:.3} s; whole run: {} late, {} stale of {} frames",
-        durations[durations.len() / 2],
-        durations[durations.len() - 1],
+        tandem_map::stats::percentile_sorted(&durations, 0.5),
+        tandem_map::stats::percentile_sorted(&durations, 1.0),
         summary["command_late"],
         summary["command_stale"],
         summary["cycles"]
@@ -271,8 +252,17 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     );
     if summary["machine_stalls"].is_null() {
         // Without SCHED_FIFO (no CAP_SYS_NICE) neither the stages nor the
-        // probe are realtime; lateness then measures the other load.
-        eprintln!("not realtime (SCHED_FIFO refused): late commands not judged");
+        // probe are realtime, and lateness measures the other load: the
+        // main check cannot be made. CI runs as root, where it can; a
+        // developer without the capability opts out explicitly.
+        assert!(
+            std::env::var_os("TANDEM_TEST_NO_RT").is_some(),
+            "SCHED_FIFO was refused, so late commands cannot be judged: run as root or with \
+             CAP_SYS_NICE, or set TANDEM_TEST_NO_RT=1 to accept a run without this check"
+        );
+        eprintln!(
+            "not realtime (SCHED_FIFO refused, TANDEM_TEST_NO_RT set): late commands not judged"
+        );
     } else {
         let ours: Vec<f64> = late
             .iter()
@@ -303,7 +293,7 @@ fn a_killed_stage_stops_the_robots_is_restarted_and_the_task_completes() {
     let mut kills = Vec::new();
     for stage in ["perception", "prediction", "planner", "supervisor"] {
         let pid = stage_pid(&run, stage);
-        let t = status(&run)["t_sim"].as_f64().unwrap();
+        let t = status(&run).t_sim;
         unsafe { libc::kill(pid, libc::SIGKILL) };
         kills.push((stage, t));
         std::thread::sleep(Duration::from_secs(3));
@@ -325,11 +315,11 @@ fn a_killed_stage_stops_the_robots_is_restarted_and_the_task_completes() {
         "task not completed after the kills"
     );
     for (stage, _) in &kills {
-        let died = events(&summary, stage, "died");
-        let back = events(&summary, stage, "restarted");
+        let died = events(&summary, stage, died);
+        let back = events(&summary, stage, restarted);
         assert_eq!(died.len(), 1, "{stage}: death not seen");
         assert_eq!(back.len(), 1, "{stage}: not restarted");
-        let t_died = died[0]["t_sim"].as_f64().unwrap();
+        let t_died = died[0].t_sim;
         // Valid commands again within 1 s of the death.
         let fresh_again = frames.iter().any(|f| {
             let t = f["t"].as_f64().unwrap();
@@ -367,15 +357,17 @@ fn a_stalled_planner_stops_the_robots_and_is_restarted() {
     unsafe { libc::kill(pid, libc::SIGCONT) };
     std::thread::sleep(Duration::from_secs(3));
     let (summary, frames) = finish(p, &dir);
-    let stalled = events(&summary, "planner", "stalled");
+    let stalled = events(&summary, "planner", |k| {
+        matches!(k, EventKind::Stalled { .. })
+    });
     assert_eq!(
         stalled.len(),
         1,
         "stall not reported: {:?}",
         summary["events"]
     );
-    assert_eq!(events(&summary, "planner", "restarted").len(), 1);
-    let t_stall = stalled[0]["t_sim"].as_f64().unwrap();
+    assert_eq!(events(&summary, "planner", restarted).len(), 1);
+    let t_stall = stalled[0].t_sim;
     // Frames during the stall: no command (braking) once the last one aged.
     let braked = frames.iter().filter(|f| {
         let t = f["t"].as_f64().unwrap();
@@ -514,14 +506,13 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     let t0 = Instant::now();
     let t_swap = loop {
         let v = status(&run);
-        let t = v["t_sim"].as_f64().unwrap();
-        let state = v["supervisor_state"].as_str().unwrap().to_string();
-        if state == "Executing(wait)" && t >= 20.0 {
+        let (t, state) = (v.t_sim, v.supervisor_state);
+        if state == SupervisorState::ExecutingWait && t >= 20.0 {
             break t;
         }
         assert!(
-            t < 27.0 || state != "Following",
-            "no wait to swap in: {state} at t = {t}"
+            t < 27.0 || state != SupervisorState::Following,
+            "no wait to swap in: {state:?} at t = {t}"
         );
         assert!(t0.elapsed() < Duration::from_secs(90), "run too slow");
         std::thread::sleep(Duration::from_millis(100));
@@ -551,31 +542,31 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     assert!(st.success(), "launcher exited with {st:?}");
     let (summary, frames) = outputs(&dir);
     let log = std::fs::read_to_string(dir.join("logs").join("supervisor.log")).unwrap();
-    let swapped = events(
+    let replaced = events(
         &summary,
         "supervisor",
         if how == Replace::Swap {
-            "swapped"
+            swapped
         } else {
-            "restarted"
+            restarted
         },
     );
-    assert_eq!(swapped.len(), 1, "{:?}", summary["events"]);
-    let t_swapped = swapped[0]["t_sim"].as_f64().unwrap();
+    assert_eq!(replaced.len(), 1, "{:?}", summary["events"]);
+    let t_swapped = replaced[0].t_sim;
 
     // The protocol state at the robots' side, frame by frame: the wait
-    // (state 3) runs without a break from its start, across the swap, to
+    // (`STATE_EXECUTING_WAIT`) runs without a break from its start, across the swap, to
     // its end, and the episode is not restarted (no Following, no alert).
-    let state_at = |f: &serde_json::Value| f["state"].as_u64().unwrap();
+    let state_at = |f: &serde_json::Value| f["state"].as_u64().unwrap() as u32;
     let t_of = |f: &serde_json::Value| f["t"].as_f64().unwrap();
     let start = frames
         .iter()
-        .position(|f| state_at(f) == 3)
+        .position(|f| state_at(f) == STATE_EXECUTING_WAIT)
         .expect("no wait in the trace");
     let end = start
         + frames[start..]
             .iter()
-            .position(|f| state_at(f) != 3)
+            .position(|f| state_at(f) != STATE_EXECUTING_WAIT)
             .expect("the wait never ended");
     let (t_wait, t_end) = (t_of(&frames[start]), t_of(&frames[end]));
     assert!(
@@ -584,7 +575,7 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     );
     assert_eq!(
         state_at(&frames[end]),
-        0,
+        STATE_FOLLOWING,
         "the wait ended in state {} at {t_end} s",
         state_at(&frames[end])
     );
@@ -667,8 +658,8 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     eprintln!(
         "{how:?} at {t_swap:.2} s (status after: {} at {:.2} s), replaced at {t_swapped:.2} s; \
          wait {t_wait:.2}..{t_end:.2} s; alerts {}; {}; completed at {} s",
-        after["supervisor_state"],
-        after["t_sim"].as_f64().unwrap_or(0.0),
+        after.supervisor_state.name(),
+        after.t_sim,
         alerts.len(),
         rejoined[0],
         summary["completion_time_s"]

@@ -3,21 +3,13 @@
 //! `summary.json`: completion, triggers and their order, the person's
 //! choice, collisions, separation.
 
-use std::path::Path;
 use std::process::Command;
-use tandem_tests::{bin, heavy, run_id, temp_dir};
+use tandem_tests::{bin, heavy, json, run_id, temp_dir};
 
 /// `R_total` (planner default, DESIGN section 5), metres.
 const R_TOTAL_M: f64 = 1.0;
 /// `D_max` (supervisor default), metres.
 const D_MAX_M: f64 = 4.0;
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_slice(
-        &std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display())),
-    )
-    .unwrap()
-}
 
 /// Runs `scenario` in lockstep and returns its summary.
 fn run(scenario: &str, seed: u64, extra: &[&str]) -> serde_json::Value {

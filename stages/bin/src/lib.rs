@@ -55,3 +55,49 @@ pub fn load_map(path: &Path) -> Result<Map, ConfigFileError> {
     })?;
     Ok(map)
 }
+
+#[cfg(test)]
+mod tests {
+    use tandem_pipeline::*;
+    use tandem_supervisor::{ChoiceKind, State, TriggerKind};
+
+    /// The algorithm crates cannot see the pipeline's wire codes; the stage
+    /// processes join both, so they check here that the two agree.
+    #[test]
+    fn the_supervisors_codes_are_the_pipelines_wire_codes() {
+        let states = [
+            (State::Following, STATE_FOLLOWING),
+            (State::Alerted, STATE_ALERTED),
+            (State::AwaitingChoice, STATE_AWAITING_CHOICE),
+            (State::Executing(ChoiceKind::Wait), STATE_EXECUTING_WAIT),
+            (
+                State::Executing(ChoiceKind::Redirect),
+                STATE_EXECUTING_REDIRECT,
+            ),
+            (
+                State::Executing(ChoiceKind::RoleReversal),
+                STATE_EXECUTING_ROLE_REVERSAL,
+            ),
+        ];
+        for (s, code) in states {
+            assert_eq!(s.code(), code, "{s:?}");
+            assert_eq!(SupervisorState::from_code(code as u64).name(), s.name());
+        }
+        let choices = [
+            (ChoiceKind::Wait, CHOICE_WAIT),
+            (ChoiceKind::Redirect, CHOICE_REDIRECT),
+            (ChoiceKind::RoleReversal, CHOICE_ROLE_REVERSAL),
+        ];
+        for (c, code) in choices {
+            assert_eq!(c.code(), code, "{c:?}");
+        }
+        let triggers = [
+            (TriggerKind::DCost, TRIGGER_D_COST),
+            (TriggerKind::DProg, TRIGGER_D_PROG),
+            (TriggerKind::DGap, TRIGGER_D_GAP),
+        ];
+        for (k, code) in triggers {
+            assert_eq!(k.code(), code, "{k:?}");
+        }
+    }
+}

@@ -28,7 +28,54 @@ pub struct OccupancyGrid {
     pub margin: Vec<f64>,
 }
 
-type Cell = (usize, usize);
+/// A grid cell, (column, row).
+pub type Cell = (usize, usize);
+
+/// One move of the 8-connected grid.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Step {
+    pub to: Cell,
+    pub diagonal: bool,
+    /// The two cells a diagonal move passes between (for corner cutting).
+    pub corners: [Cell; 2],
+    /// Length in cells: 1 or √2.
+    pub length: f64,
+}
+
+/// The 8-connected neighbours of `cell` inside a `width` × `height` grid:
+/// the four straight moves, then the four diagonals (A* breaks ties by
+/// this order, so every caller walks the same one).
+pub fn neighbours8(cell: Cell, width: usize, height: usize) -> impl Iterator<Item = Step> {
+    const MOVES: [(i64, i64); 8] = [
+        (-1, 0),
+        (1, 0),
+        (0, -1),
+        (0, 1),
+        (-1, -1),
+        (-1, 1),
+        (1, -1),
+        (1, 1),
+    ];
+    let (x, y) = cell;
+    MOVES.into_iter().filter_map(move |(dx, dy)| {
+        let (nx, ny) = (x as i64 + dx, y as i64 + dy);
+        if nx < 0 || ny < 0 || nx >= width as i64 || ny >= height as i64 {
+            return None;
+        }
+        let to = (nx as usize, ny as usize);
+        let diagonal = dx != 0 && dy != 0;
+        Some(Step {
+            to,
+            diagonal,
+            corners: [(to.0, y), (x, to.1)],
+            length: if diagonal {
+                std::f64::consts::SQRT_2
+            } else {
+                1.0
+            },
+        })
+    })
+}
 
 impl OccupancyGrid {
     /// Rasterises `map` with cells of `resolution` metres, inflating every
@@ -84,6 +131,15 @@ impl OccupancyGrid {
 
     pub fn is_free(&self, c: Cell) -> bool {
         self.margin_at(c) >= 0.0
+    }
+
+    /// The moves A* makes from `c`: to a free neighbour, diagonally only
+    /// between two free cells (no corner cutting).
+    pub fn free_moves(&self, c: Cell) -> impl Iterator<Item = Step> + '_ {
+        neighbours8(c, self.width, self.height).filter(move |s| {
+            self.is_free(s.to)
+                && (!s.diagonal || (self.is_free(s.corners[0]) && self.is_free(s.corners[1])))
+        })
     }
 
     /// Nearest free cell to `p` within `max_radius` metres (breadth by rings).
@@ -156,36 +212,9 @@ impl OccupancyGrid {
             &s,
             |&(x, y)| {
                 let mut out: Vec<(Cell, u64)> = Vec::with_capacity(8);
-                for (dx, dy) in [
-                    (-1i64, 0i64),
-                    (1, 0),
-                    (0, -1),
-                    (0, 1),
-                    (-1, -1),
-                    (-1, 1),
-                    (1, -1),
-                    (1, 1),
-                ] {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= self.width as i64 || ny >= self.height as i64 {
-                        continue;
-                    }
-                    let n = (nx as usize, ny as usize);
-                    if !self.is_free(n) {
-                        continue;
-                    }
-                    if dx != 0
-                        && dy != 0
-                        && (!self.is_free((nx as usize, y)) || !self.is_free((x, ny as usize)))
-                    {
-                        continue;
-                    }
-                    let len = if dx != 0 && dy != 0 {
-                        res * std::f64::consts::SQRT_2
-                    } else {
-                        res
-                    };
-                    out.push((n, ((len * (1.0 + penalty(n))) * scale) as u64));
+                for step in self.free_moves((x, y)) {
+                    let n = step.to;
+                    out.push((n, ((step.length * res * (1.0 + penalty(n))) * scale) as u64));
                 }
                 out
             },

@@ -5,12 +5,14 @@
 //! is a closed-form signed distance with its gradient, so the prediction
 //! stage can slide particles along boundaries and the planner can linearise
 //! clearance without a collision library. `grid` rasterises the map into an
-//! occupancy grid (inflated by a footprint) for A*.
+//! occupancy grid (inflated by a footprint) for A*. `stats` holds the one
+//! percentile rule every crate reports with.
 
 pub mod grid;
 pub mod shape;
+pub mod stats;
 
-pub use grid::{GridError, OccupancyGrid};
+pub use grid::{neighbours8, Cell, GridError, OccupancyGrid, Step};
 pub use shape::{Shape, ShapeError};
 
 use serde::{Deserialize, Serialize};

@@ -85,11 +85,11 @@ pub struct Config {
     /// Two ranges: factor on the variance of the measured squared distance
     /// from the robots' line (the sign-free across-line measurement of the
     /// Kalman update), on its part not shared with the along-line
-    /// measurement (their regression kept; README step 8). Tuned when it
-    /// scaled the whole variance: on 8 seeds × 3 walks at σ = 0.05 m:
-    /// 1 → 2 lock-ins onto the mirror path where the team's turn sweeps the
-    /// line over the person, 2 and 4 → none; 8 → ghost picks of a person
-    /// standing beside the team.
+    /// measurement (their regression kept; README step 8). Larger trusts
+    /// the across-line distance less: too small locks onto the mirror path
+    /// where the team's turn sweeps the line over the person, too large
+    /// lets a person standing beside the team drift to the ghost
+    /// (`TUNING.md`).
     pub across_noise_factor: f64,
     /// Two anchors closer than this give no usable pair geometry, metres.
     pub min_baseline_m: f64,
@@ -99,11 +99,8 @@ pub struct Config {
     pub merge_separation_sigmas: f64,
     /// Largest speed of the tracked person, m/s: a faster filter velocity
     /// is scaled down to it; 0 disables. The scenarios' walkers reach
-    /// 1.3 m/s. A static person 6.5 m from a team translating across its
-    /// bar, 4–10° off it (2 offsets × 12 seeds): off 4 lock-ins onto the
-    /// mirror, 1.5 → 2, 1.8 → 2, 2.0 → 3. Six pipeline runs' geometry
-    /// replayed (4 seeds each): off 4016 ghost picks, 1.5 → 224, 1.8 → 223,
-    /// 2.0 → 4584 (one lock-in).
+    /// 1.3 m/s; a cap just above that keeps a velocity picked up from the
+    /// mirror's apparent motion from carrying the track off (`TUNING.md`).
     pub max_speed_mps: f64,
 }
 

@@ -365,11 +365,10 @@ impl Score {
 
     /// 95th percentile of the estimate error, metres.
     pub fn p95(&self) -> f64 {
-        let mut e = self.errors.clone();
-        e.sort_by(f64::total_cmp);
-        e.get(((e.len() as f64 - 1.0) * 0.95).round() as usize)
-            .copied()
-            .unwrap_or(0.0)
+        if self.errors.is_empty() {
+            return 0.0;
+        }
+        tandem_map::stats::percentile(&mut self.errors.clone(), 0.95)
     }
 
     /// RMSE of the unsmoothed candidate over the RMS snapshot bound.

@@ -1,33 +1,11 @@
-//! After construction, `Perception::update` allocates nothing (counted with
-//! a global allocator wrapper, on the test's own thread only: the test
-//! harness allocates on its threads at any time).
+//! After construction, `Perception::update` allocates nothing (counted by
+//! `tandem_testkit`'s allocator, on the test's own thread only).
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use tandem_perception::{Config, Method, Perception, RangeMeasurement, Vec2};
-
-struct Counting;
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.try_with(|c| c.get()).unwrap_or(false) {
-            ALLOCS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        unsafe { System.dealloc(p, l) }
-    }
-}
+use tandem_testkit::alloc::{count, Counting};
 
 #[global_allocator]
-static A: Counting = Counting;
+static GLOBAL: Counting = Counting;
 
 #[test]
 fn update_does_not_allocate() {
@@ -49,8 +27,7 @@ fn update_does_not_allocate() {
                 anchor: Vec2::zeros(),
                 range_3d_m: 1.0,
             }; 5];
-            let before = ALLOCS.load(Ordering::Relaxed);
-            COUNTING.with(|c| c.set(true));
+            let before = count();
             for k in 0..2000u64 {
                 let t = k as f64 * 0.02;
                 let p = Vec2::new((0.5 * t).sin(), 1.5);
@@ -74,8 +51,7 @@ fn update_does_not_allocate() {
                 let e = per.update(t, k, &ranges[..m], Vec2::new(0.0, 1.0), Vec2::zeros());
                 assert!(e.position.iter().all(|v| v.is_finite()));
             }
-            COUNTING.with(|c| c.set(false));
-            let after = ALLOCS.load(Ordering::Relaxed);
+            let after = count();
             assert_eq!(
                 after - before,
                 0,

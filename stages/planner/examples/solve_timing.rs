@@ -5,10 +5,10 @@
 //!
 //! `cargo run --release -p tandem-planner --example solve_timing -- [M] [OBSTACLES] [CYCLES] [H] [ROBOTS]`
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use rand_distr::{Distribution, Normal};
-use tandem_planner::{Config, Map, Mode, Obstacle, PlanInput, Planner, Vec2};
+use tandem_planner::synthetic::{self, FieldSpec};
+use tandem_planner::{Config, Map, Mode, PlanInput, Planner, Vec2};
 
 /// Nanoseconds this thread has run on a CPU: unlike wall time it does not
 /// count time the shared machine gave to other processes.
@@ -57,56 +57,24 @@ fn main() {
         }
         let mut planner = Planner::new(cfg, n_robots, h).unwrap();
         let map = Map::open([-5.0, -6.0], [60.0, 6.0]);
-        let mut obstacles: Vec<Obstacle> = (0..n_obs)
-            .map(|j| {
-                let x = 4.0 + 3.0 * j as f64 + rng.random_range(-0.5..0.5);
-                let y: f64 = if j % 2 == 0 { 2.6 } else { -2.6 } + rng.random_range(-0.3..0.3);
-                let moving = j % 4 == 3;
-                let velocity = if moving {
-                    Vec2::new(0.0, -y.signum() * 0.3)
-                } else {
-                    Vec2::zeros()
-                };
-                if j % 3 == 1 {
-                    Obstacle::Box {
-                        center: Vec2::new(x, y),
-                        half_extents: Vec2::new(0.5, 0.3),
-                        angle: rng.random_range(0.0..1.5),
-                        velocity,
-                    }
-                } else {
-                    Obstacle::Disc {
-                        center: Vec2::new(x, y),
-                        radius: 0.35,
-                        velocity,
-                    }
-                }
-            })
-            .collect();
-        let mut pos: Vec<Vec2> = (0..n_robots)
-            .map(|i| Vec2::new(0.0, -0.6 + 1.2 * i as f64 / (n_robots - 1).max(1) as f64))
-            .collect();
+        let field = FieldSpec {
+            first_x_m: 4.0,
+            spacing_m: 3.0,
+            jitter_x_m: 0.5,
+            row_y_m: 2.6,
+            jitter_y_m: 0.3,
+        };
+        let mut obstacles = synthetic::obstacle_field(&mut rng, n_obs, &field);
+        let mut pos = synthetic::team_at_origin(n_robots);
         let mut u_prev = vec![Vec2::zeros(); n_robots];
         let mut human = Vec2::new(1.6, 0.0);
         let mut tube = vec![[0f32; 2]; h * m];
         let mut mean = vec![[0f32; 2]; h];
         let mode = Mode::Follow;
-        let normal = Normal::new(0.0, 1.0).unwrap();
         let mut t = 0.0f64;
         for c in 0..cycles / 5 {
-            let hv = Vec2::new(0.9, 0.35 * (0.3 * t).sin());
-            for k in 0..h {
-                let ck = human + hv * (0.1 * (k + 1) as f64);
-                let sd = 0.05 + 0.02 * (k + 1) as f64;
-                let mut s = Vec2::zeros();
-                for i in 0..m {
-                    let p = ck + Vec2::new(normal.sample(&mut rng), normal.sample(&mut rng)) * sd;
-                    s += p;
-                    tube[k * m + i] = [p.x as f32, p.y as f32];
-                }
-                let s = s / m as f64;
-                mean[k] = [s.x as f32, s.y as f32];
-            }
+            let hv = synthetic::person_velocity(t);
+            synthetic::fill_tube(&mut rng, human, hv, m, &mut tube, &mut mean);
             let input = PlanInput {
                 t_sim: t,
                 positions: &pos,
@@ -151,14 +119,7 @@ fn main() {
             }
             u_prev.copy_from_slice(&out.u0);
             human += hv * rate_dt;
-            for o in &mut obstacles {
-                let v = o.velocity();
-                match o {
-                    Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => {
-                        *center += v * rate_dt
-                    }
-                }
-            }
+            synthetic::advance(&mut obstacles, rate_dt);
             t += rate_dt;
         }
     }

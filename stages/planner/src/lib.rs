@@ -33,6 +33,7 @@ pub mod reference;
 pub mod smd;
 pub mod sqp;
 pub mod status;
+pub mod synthetic;
 
 pub use config::{Config, ConfigError, Controller, Tolerances, Weights};
 pub use instance::{Instance, InstanceError, InstanceSolution, InstanceWeights};

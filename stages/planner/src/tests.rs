@@ -434,7 +434,9 @@ fn gap_narrower_than_the_formation_is_not_driven_through() {
         "the team still followed up to the wall: {:?}",
         scene.com()
     );
-    assert!(failures < 150);
+    // Standing off a gap it cannot pass is a feasible plan, not a failure
+    // (0 of 150 on this build).
+    assert!(failures <= 3, "{failures} of 150 solves failed");
 }
 
 #[test]
@@ -767,42 +769,11 @@ fn baseline_keeps_the_hard_distance_from_the_constant_velocity_prediction() {
     }
 }
 
-/// Counts heap allocations made by the current thread (tests run in
+/// Counts the heap allocations of the calling thread (tests run in
 /// parallel threads, so a global count would see the others).
-mod alloc_count {
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    thread_local! {
-        pub static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    pub struct Counting;
-
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            // SAFETY: forwarded unchanged to the system allocator.
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            // SAFETY: forwarded unchanged to the system allocator.
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-            // SAFETY: forwarded unchanged to the system allocator.
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
-
-    #[global_allocator]
-    static GLOBAL: Counting = Counting;
-
-    pub fn count() -> u64 {
-        COUNT.with(|c| c.get())
-    }
-}
+#[global_allocator]
+static GLOBAL: tandem_testkit::alloc::Counting = tandem_testkit::alloc::Counting;
+use tandem_testkit::alloc as alloc_count;
 
 #[test]
 fn plan_allocates_nothing_once_warm() {

@@ -1,34 +1,10 @@
 //! `update` and `forecast_into` allocate nothing after construction: a
 //! counting global allocator watches a run of updates and forecasts.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
-use std::sync::atomic::{AtomicUsize, Ordering};
 use tandem_prediction::{
     Config, ConstantVelocity, Fix, FixStatus, HumanPredictor, Map, MovingDisc, Predictor, Vec2,
 };
-
-struct Counting;
-
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
-
-thread_local! {
-    // Only the test's own thread is counted: the test harness allocates on
-    // its threads at any time.
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-}
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use tandem_testkit::alloc::{count, Counting};
 
 #[global_allocator]
 static GLOBAL: Counting = Counting;
@@ -43,8 +19,7 @@ fn run<P: HumanPredictor>(pred: &mut P) -> usize {
         radius: 0.4,
         velocity: Vec2::new(0.0, -0.8),
     }];
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
+    let before = count();
     for i in 0..300 {
         let t = i as f64 * 0.02;
         let status = if (100..150).contains(&i) {
@@ -65,18 +40,15 @@ fn run<P: HumanPredictor>(pred: &mut P) -> usize {
                 .unwrap();
         }
     }
-    COUNTING.with(|c| c.set(false));
-    ALLOCATIONS.load(Ordering::Relaxed) - before
+    (count() - before) as usize
 }
 
 #[test]
 fn update_and_forecast_do_not_allocate() {
     // The counter sees an allocation on this thread.
-    let before = ALLOCATIONS.load(Ordering::Relaxed);
-    COUNTING.with(|c| c.set(true));
+    let before = count();
     let probe = std::hint::black_box(vec![1u8; 16]);
-    COUNTING.with(|c| c.set(false));
-    assert_eq!(ALLOCATIONS.load(Ordering::Relaxed) - before, 1);
+    assert_eq!(count() - before, 1);
     drop(probe);
 
     let mut map = Map::open([0.0, 0.0], [10.0, 6.0]);

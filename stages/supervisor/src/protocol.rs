@@ -98,7 +98,8 @@ pub enum State {
 
 impl State {
     /// Wire code: 0 following, 1 alerted, 2 awaiting choice, 3 executing
-    /// wait, 4 executing redirect, 5 executing role reversal.
+    /// wait, 4 executing redirect, 5 executing role reversal (the
+    /// pipeline's `STATE_*`; `tandem-stages` tests that they agree).
     pub fn code(self) -> u32 {
         match self {
             State::Following => 0,

@@ -282,30 +282,13 @@ fn reachable(grid: &OccupancyGrid, start: Vec2) -> Vec<bool> {
     let mut queue = std::collections::VecDeque::new();
     seen[s.1 * w + s.0] = true;
     queue.push_back(s);
-    while let Some((x, y)) = queue.pop_front() {
-        for (dx, dy) in [
-            (-1i64, 0i64),
-            (1, 0),
-            (0, -1),
-            (0, 1),
-            (-1, -1),
-            (-1, 1),
-            (1, -1),
-            (1, 1),
-        ] {
-            let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-            if nx < 0 || ny < 0 || nx >= w as i64 || ny >= h as i64 {
-                continue;
+    while let Some(c) = queue.pop_front() {
+        for step in grid.free_moves(c) {
+            let (nx, ny) = step.to;
+            if !seen[ny * w + nx] {
+                seen[ny * w + nx] = true;
+                queue.push_back(step.to);
             }
-            let (nx, ny) = (nx as usize, ny as usize);
-            if seen[ny * w + nx] || !grid.is_free((nx, ny)) {
-                continue;
-            }
-            if dx != 0 && dy != 0 && (!grid.is_free((nx, y)) || !grid.is_free((x, ny))) {
-                continue;
-            }
-            seen[ny * w + nx] = true;
-            queue.push_back((nx, ny));
         }
     }
     seen

@@ -895,42 +895,13 @@ fn a_stalled_execution_ends_the_episode_and_the_triggers_ask_again() {
     assert!(second.t_sim - ended >= cfg.protocol.cooldown_s);
 }
 
+/// Counts this thread's heap allocations, to show that `step` allocates
+/// nothing while following, alerting, waiting and resolving.
 mod allocations {
-    //! Counts heap allocations of the current thread, to show that `step`
-    //! allocates nothing while following, alerting, waiting and resolving.
-    use std::alloc::{GlobalAlloc, Layout, System};
-    use std::cell::Cell;
-
-    pub struct Counting;
-
-    thread_local! {
-        static COUNT: Cell<u64> = const { Cell::new(0) };
-    }
-
-    fn bump() {
-        let _ = COUNT.try_with(|c| c.set(c.get() + 1));
-    }
-
-    pub fn count() -> u64 {
-        COUNT.with(|c| c.get())
-    }
-
-    unsafe impl GlobalAlloc for Counting {
-        unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-            bump();
-            unsafe { System.alloc(layout) }
-        }
-        unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-            unsafe { System.dealloc(ptr, layout) }
-        }
-        unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-            bump();
-            unsafe { System.realloc(ptr, layout, new_size) }
-        }
-    }
+    pub use tandem_testkit::alloc::count;
 
     #[global_allocator]
-    static GLOBAL: Counting = Counting;
+    static GLOBAL: tandem_testkit::alloc::Counting = tandem_testkit::alloc::Counting;
 }
 
 #[test]

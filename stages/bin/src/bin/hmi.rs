@@ -164,7 +164,5 @@ fn run(args: Args) -> Result<()> {
 }
 
 fn state_name(code: u32) -> &'static str {
-    tandem_supervisor::State::from_code(code)
-        .map(|s| s.name())
-        .unwrap_or("unknown")
+    SupervisorState::from_code(code as u64).name()
 }

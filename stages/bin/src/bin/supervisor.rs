@@ -60,7 +60,7 @@ fn shape_of(o: &ObstacleMsg) -> Shape {
 }
 
 /// The active process's protocol state on disk (`DIR/state/supervisor.directive`,
-/// the raw bytes of its newest `Directive`, rewritten atomically whenever
+/// a versioned header and the bytes of its newest `Directive`, rewritten atomically whenever
 /// the protocol state in it changes, which is at transitions only), for a
 /// process restarted after a crash.
 struct StateStore {
@@ -68,6 +68,12 @@ struct StateStore {
     tmp: PathBuf,
     last: Option<Directive>,
 }
+
+/// The stored state file: this magic, the pipeline's `LAYOUT_VERSION`
+/// and the `Directive`'s size (u32 little-endian each), then its bytes. A
+/// file of another layout is refused by its header, not misread.
+const STATE_MAGIC: &[u8; 8] = b"TNDMSUP\0";
+const STATE_HEADER_LEN: usize = 16;
 
 impl StateStore {
     fn new(out: &Path) -> Self {
@@ -95,19 +101,24 @@ impl StateStore {
         }
         self.last = Some(*d);
         // SAFETY: `Directive` is `#[repr(C)]` plain numbers (`Message`);
-        // its bytes are read back only by a process of the same build
-        // (`load` checks the size).
+        // its bytes are read back only by a process of the same layout
+        // (`load` checks the header).
         let bytes = unsafe {
             std::slice::from_raw_parts(
                 (d as *const Directive).cast::<u8>(),
                 std::mem::size_of::<Directive>(),
             )
         };
+        let mut file = Vec::with_capacity(STATE_HEADER_LEN + bytes.len());
+        file.extend_from_slice(STATE_MAGIC);
+        file.extend_from_slice(&LAYOUT_VERSION.to_le_bytes());
+        file.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+        file.extend_from_slice(bytes);
         let written = self
             .path
             .parent()
             .map_or(Ok(()), std::fs::create_dir_all)
-            .and_then(|()| std::fs::write(&self.tmp, bytes))
+            .and_then(|()| std::fs::write(&self.tmp, &file))
             .and_then(|()| std::fs::rename(&self.tmp, &self.path));
         if let Err(e) = written {
             eprintln!(
@@ -118,15 +129,22 @@ impl StateStore {
     }
 
     fn load(&self) -> Option<Directive> {
-        let bytes = std::fs::read(&self.path).ok()?;
-        if bytes.len() != std::mem::size_of::<Directive>() {
+        let file = std::fs::read(&self.path).ok()?;
+        let size = std::mem::size_of::<Directive>();
+        let header_ok = file.len() == STATE_HEADER_LEN + size
+            && file.starts_with(STATE_MAGIC)
+            && file[8..12] == LAYOUT_VERSION.to_le_bytes()
+            && file[12..16] == (size as u32).to_le_bytes();
+        if !header_ok {
             eprintln!(
-                "supervisor: {} has {} bytes, not a Directive of this build: ignored",
+                "supervisor: {} is not a stored Directive of layout v{LAYOUT_VERSION} \
+                 ({} bytes): ignored",
                 self.path.display(),
-                bytes.len()
+                file.len()
             );
             return None;
         }
+        let bytes = &file[STATE_HEADER_LEN..];
         // SAFETY: the length matches and every bit pattern is a valid
         // `Directive` (`Message`); the read is unaligned-safe.
         Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<Directive>()) })

@@ -5,9 +5,10 @@ use clap::{Parser, Subcommand};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::Duration;
+use tandem_launcher::contract::{Reply, Request};
+use tandem_launcher::launch::{self, RunOptions, Summary};
 use tandem_pipeline::registry;
 use tandem_pipeline::ClockMode;
-use tandem_sim::launch::{self, RunOptions, Summary};
 use tandem_sim::scenario::Scenario;
 use tandem_stages::TandemConfig;
 
@@ -370,38 +371,41 @@ fn print_summary(s: &Summary, out: &std::path::Path) {
 
 fn cmd_status(run_id: Option<String>, json: bool) -> Result<()> {
     let rec = registry::find(run_id.as_deref())?;
-    let reply = launch::request(&rec.run_id, "status", Duration::from_secs(3))?;
+    let st = match launch::request(&rec.run_id, &Request::Status, Duration::from_secs(3))? {
+        Reply::Status(st) => st,
+        Reply::Error { message } => bail!("{message}"),
+        other => bail!("unexpected reply to status: {other:?}"),
+    };
     if json {
-        println!("{}", reply.trim());
+        println!("{}", serde_json::to_string(&st)?);
         return Ok(());
     }
-    let v: serde_json::Value = serde_json::from_str(&reply).context("status reply")?;
     println!(
         "run {} | scenario {} | sim {:.1} s | frame {} | supervisor {}",
         rec.run_id,
-        v["scenario"].as_str().unwrap_or("?"),
-        v["t_sim"].as_f64().unwrap_or(0.0),
-        v["frame"],
-        v["supervisor_state"].as_str().unwrap_or("?")
+        st.scenario,
+        st.t_sim,
+        st.frame,
+        st.supervisor_state.name()
     );
     println!("| stage | pid | epoch | rate Hz | cycles | deadline misses | overruns | rejected | restarts | compute p50 µs | p99 µs | p99.9 µs | max µs |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|---|");
-    for s in v["stages"].as_array().into_iter().flatten() {
+    for s in &st.stages {
+        let pid = s.pid.map_or_else(|| "down".to_string(), |p| p.to_string());
         println!(
-            "| {} | {} | {} | {:.1} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
-            s["stage"].as_str().unwrap_or("?"),
-            s["pid"],
-            s["epoch"],
-            s["rate_hz"].as_f64().unwrap_or(0.0),
-            s["cycles"],
-            s["deadline_misses"],
-            s["budget_overruns"],
-            s["rejected"],
-            s["restarts"],
-            s["compute_us"]["p50"].as_f64().unwrap_or(0.0),
-            s["compute_us"]["p99"].as_f64().unwrap_or(0.0),
-            s["compute_us"]["p999"].as_f64().unwrap_or(0.0),
-            s["compute_us"]["max"].as_f64().unwrap_or(0.0),
+            "| {} | {pid} | {} | {:.1} | {} | {} | {} | {} | {} | {:.1} | {:.1} | {:.1} | {:.1} |",
+            s.stage,
+            s.epoch,
+            s.rate_hz,
+            s.cycles,
+            s.deadline_misses,
+            s.budget_overruns,
+            s.rejected,
+            s.restarts,
+            s.compute_us.p50,
+            s.compute_us.p99,
+            s.compute_us.p999,
+            s.compute_us.max,
         );
     }
     Ok(())
@@ -409,22 +413,27 @@ fn cmd_status(run_id: Option<String>, json: bool) -> Result<()> {
 
 fn cmd_swap(stage: String, bin: Option<PathBuf>, run_id: Option<String>) -> Result<()> {
     let rec = registry::find(run_id.as_deref())?;
-    let line = match &bin {
-        Some(b) => {
-            let abs = std::fs::canonicalize(b)
-                .with_context(|| format!("replacement binary {}", b.display()))?;
-            format!("swap {stage} {}", abs.display())
-        }
-        None => format!("swap {stage}"),
+    let bin = match &bin {
+        Some(b) => Some(
+            std::fs::canonicalize(b)
+                .with_context(|| format!("replacement binary {}", b.display()))?,
+        ),
+        None => None,
     };
-    let reply = launch::request(&rec.run_id, &line, Duration::from_secs(30))?;
-    let v: serde_json::Value = serde_json::from_str(&reply).context("swap reply")?;
-    let msg = v["message"].as_str().unwrap_or("?");
-    if v["ok"].as_bool() == Some(true) {
-        println!("{msg}");
-        Ok(())
-    } else {
-        bail!("{msg}")
+    let req = Request::Swap {
+        stage: stage.clone(),
+        bin,
+    };
+    match launch::request(&rec.run_id, &req, Duration::from_secs(30))? {
+        Reply::Swapped { event } => {
+            println!(
+                "swapped {stage}: {}",
+                event.to_string().trim_start_matches("swapped: ")
+            );
+            Ok(())
+        }
+        Reply::Error { message } => bail!("{message}"),
+        other => bail!("unexpected reply to swap: {other:?}"),
     }
 }
 
@@ -452,7 +461,7 @@ fn cmd_eval(
     out: PathBuf,
     json: Option<PathBuf>,
 ) -> Result<()> {
-    use tandem_sim::eval;
+    use tandem_launcher::eval;
     let names: Vec<String> = if scenarios.is_empty() {
         Scenario::built_in_names()
             .into_iter()
@@ -504,7 +513,7 @@ fn cmd_eval_tracks(
     out: PathBuf,
     json: Option<PathBuf>,
 ) -> Result<()> {
-    use tandem_sim::recorded;
+    use tandem_launcher::recorded;
     recorded::check_min_s(min_s)?;
     if seeds == 0 {
         bail!("--seeds must be at least 1");
@@ -607,7 +616,7 @@ fn cmd_soak(
     out: PathBuf,
     json: Option<PathBuf>,
 ) -> Result<()> {
-    use tandem_sim::eval;
+    use tandem_launcher::eval;
     let limit = parse_duration(duration)?;
     let config = load_config(&config)?;
     let bases: Vec<Scenario> = Scenario::built_in_names()

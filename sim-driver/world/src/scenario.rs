@@ -12,26 +12,26 @@ use tandem_map::{Map, Shape};
 
 /// The scenarios shipped with tandem, by name.
 pub const BUILT_IN: &[(&str, &str)] = &[
-    ("nominal", include_str!("../../scenarios/nominal.toml")),
+    ("nominal", include_str!("../../../scenarios/nominal.toml")),
     (
         "narrow-gap",
-        include_str!("../../scenarios/narrow-gap.toml"),
+        include_str!("../../../scenarios/narrow-gap.toml"),
     ),
     (
         "dropped-obstacle",
-        include_str!("../../scenarios/dropped-obstacle.toml"),
+        include_str!("../../../scenarios/dropped-obstacle.toml"),
     ),
     (
         "fast-human",
-        include_str!("../../scenarios/fast-human.toml"),
+        include_str!("../../../scenarios/fast-human.toml"),
     ),
     (
         "integrated",
-        include_str!("../../scenarios/integrated.toml"),
+        include_str!("../../../scenarios/integrated.toml"),
     ),
     (
         "perception",
-        include_str!("../../scenarios/perception.toml"),
+        include_str!("../../../scenarios/perception.toml"),
     ),
 ];
 

@@ -27,14 +27,14 @@
 //!   default (wait).
 
 use crate::eval::{run_one, EvalRun};
-use crate::metrics::{FrameRecord, PersonContactFrames};
-use crate::scenario::{Person, Scenario, Team};
-use crate::Vec2;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use tandem_map::{Map, Shape};
 use tandem_prediction::walks::{self, Track};
+use tandem_sim::metrics::{FrameRecord, PersonContactFrames};
+use tandem_sim::scenario::{Person, Scenario, Team};
+use tandem_sim::Vec2;
 use tandem_stages::TandemConfig;
 
 /// The team's centre starts this far behind the walk's start, metres.
@@ -736,12 +736,12 @@ mod tests {
         // Long enough for the walk and the team's catch-up; waits by default.
         assert!(s.duration_s >= START_DELAY_S + 14.0 + FINISH_MARGIN_S);
         assert!(s.events.is_empty() && s.expect.is_empty());
-        assert_eq!(s.answers, crate::scenario::Answers::default());
+        assert_eq!(s.answers, tandem_sim::scenario::Answers::default());
         // Through the file the launcher writes and the sim-driver reads.
         let text = toml::to_string_pretty(s).unwrap();
         assert_eq!(&Scenario::parse(&text, "x", None).unwrap(), s);
         // The world replays it: the person stands, then walks the track.
-        let mut w = crate::world::World::new(s.clone(), 50.0, 1).unwrap();
+        let mut w = tandem_sim::world::World::new(s.clone(), 50.0, 1).unwrap();
         while w.t < START_DELAY_S + 3.0 - 1e-9 {
             w.advance();
         }

@@ -5,7 +5,7 @@
 //! velocity, covariance, candidates, status, pick, counts, bound) and the
 //! cumulative counters. A refactor that must not change behaviour prints
 //! the same hash before and after:
-//! `cargo run --release -p tandem-perception --example determinism_probe`.
+//! `cargo run --release -p tandem-perception --example perception_probe`.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;

@@ -4,7 +4,7 @@
 //! The robots never see this route.
 
 use crate::Vec2;
-use tandem_map::Map;
+use tandem_map::{neighbours8, Map};
 
 /// Grid-based generalised Voronoi roadmap of a map.
 pub struct Roadmap {
@@ -105,29 +105,12 @@ impl Roadmap {
             &s,
             |&(x, y)| {
                 let mut out = Vec::with_capacity(8);
-                for (dx, dy) in [
-                    (-1i64, 0i64),
-                    (1, 0),
-                    (0, -1),
-                    (0, 1),
-                    (-1, -1),
-                    (-1, 1),
-                    (1, -1),
-                    (1, 1),
-                ] {
-                    let (nx, ny) = (x as i64 + dx, y as i64 + dy);
-                    if nx < 0 || ny < 0 || nx >= self.w as i64 || ny >= self.h as i64 {
-                        continue;
-                    }
-                    let n = (nx as usize, ny as usize);
+                for step in neighbours8((x, y), self.w, self.h) {
+                    let n = step.to;
                     if !self.free(n) && n != g {
                         continue;
                     }
-                    let len = if dx != 0 && dy != 0 {
-                        std::f64::consts::SQRT_2
-                    } else {
-                        1.0
-                    } * self.res;
+                    let len = step.length * self.res;
                     let factor = if self.ridge[n.1 * self.w + n.0] {
                         1.0
                     } else {

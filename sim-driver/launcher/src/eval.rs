@@ -4,7 +4,6 @@
 //! against what each scenario's scripted difficulty should raise.
 
 use crate::launch::{self, RunOptions, Summary};
-use crate::scenario::{Event, Expectation, Scenario};
 use anyhow::Result;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -12,6 +11,7 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
 use tandem_pipeline::ClockMode;
+use tandem_sim::scenario::{Event, Expectation, Scenario};
 use tandem_stages::TandemConfig;
 
 /// Triggers of one run matched against the scenario's expectations.
@@ -334,7 +334,7 @@ pub fn soak_run(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::metrics::{TriggerRecord, WorldSummary};
+    use tandem_sim::metrics::{TriggerRecord, WorldSummary};
 
     fn summary(triggers: &[(&str, f64)]) -> Summary {
         Summary {

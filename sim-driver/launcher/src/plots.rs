@@ -3,12 +3,12 @@
 //! (Fig. 6), cost and triggers on one timeline, latency percentile curves.
 
 use crate::launch::Summary;
-use crate::metrics::FrameRecord;
 use anyhow::{Context, Result};
 use hdrhistogram::Histogram;
 use plotters::prelude::*;
 use std::path::{Path, PathBuf};
 use tandem_map::{Map, Shape};
+use tandem_sim::metrics::FrameRecord;
 
 #[derive(serde::Deserialize)]
 struct Trace {

@@ -1,5 +1,5 @@
-//! The `tandem` and `sim-driver` command lines (also makes `cargo test`
-//! build both binaries, which the multi-process tests in `tests/` start).
+//! The `tandem` command line (also makes `cargo test` build the binary,
+//! which the multi-process tests in `tests/` start).
 
 use std::process::Command;
 
@@ -43,14 +43,4 @@ fn tandem_prints_a_default_config_that_checks_out() {
         String::from_utf8_lossy(&check.stderr)
     );
     std::fs::remove_file(&path).unwrap();
-}
-
-#[test]
-fn sim_driver_refuses_an_unknown_scenario_with_the_known_ones() {
-    let out = Command::new(env!("CARGO_BIN_EXE_sim-driver"))
-        .args(["--scenario", "nope", "--run-id", "cli-test"])
-        .output()
-        .unwrap();
-    assert!(!out.status.success());
-    assert!(String::from_utf8_lossy(&out.stderr).contains("narrow-gap"));
 }

@@ -535,9 +535,7 @@ impl Recorder {
         if n > 0 {
             s.perception.rmse_m =
                 (self.errors.iter().map(|e| e * e).sum::<f64>() / n as f64).sqrt();
-            let mut sorted = self.errors.clone();
-            sorted.sort_by(f64::total_cmp);
-            s.perception.p95_m = sorted[((n as f64 * 0.95) as usize).min(n - 1)];
+            s.perception.p95_m = tandem_map::stats::percentile(&mut self.errors.clone(), 0.95);
         }
         s.e2e_latency_us = LatencySummary::from_ns(&self.e2e.table());
         s.planner.solve_us = LatencySummary::from_ns(&self.solve.table());

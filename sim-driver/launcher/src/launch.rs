@@ -4,8 +4,7 @@
 //! stage on request, shows progress, and merges the outputs into
 //! `summary.json`.
 
-use crate::metrics::{LatencySummary, WorldSummary};
-use crate::scenario::Scenario;
+use crate::contract::{ComputeUs, EventKind, LaunchEvent, Reply, Request, RunStatus, StageStatus};
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -22,6 +21,8 @@ use tandem_pipeline::process::{
 use tandem_pipeline::registry::{self, RunRecord};
 use tandem_pipeline::runtime::{stop_flag, StageReport};
 use tandem_pipeline::*;
+use tandem_sim::metrics::{LatencySummary, WorldSummary};
+use tandem_sim::scenario::Scenario;
 use tandem_stages::TandemConfig;
 
 /// Everything `tandem run` needs.
@@ -40,15 +41,6 @@ pub struct RunOptions {
     pub plots: bool,
     /// Overrides of stage binaries (for swaps and tests).
     pub binaries: BTreeMap<String, PathBuf>,
-}
-
-/// One thing the launcher did or saw, for the log and the summary.
-#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
-pub struct LaunchEvent {
-    pub wall_s: f64,
-    pub t_sim: f64,
-    pub stage: String,
-    pub what: String,
 }
 
 /// The complete `summary.json`.
@@ -103,13 +95,14 @@ pub struct Launcher {
 }
 
 impl Launcher {
-    fn log(&mut self, stage: &str, what: String) {
+    fn log(&mut self, stage: &str, kind: EventKind) {
         self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
         let e = LaunchEvent {
             wall_s: self.started.elapsed().as_secs_f64(),
             t_sim: self.t_sim,
             stage: stage.to_string(),
-            what,
+            what: kind.to_string(),
+            kind,
         };
         eprintln!(
             "[tandem {:>7.2}s sim {:>7.2}s] {}: {}",
@@ -367,7 +360,7 @@ impl Launcher {
         for i in 0..self.stages.len() {
             let pid = self.stages[i].proc.spawn(&[])?;
             let name = self.stages[i].stage.name().to_string();
-            self.log(&name, format!("started, pid {pid}"));
+            self.log(&name, EventKind::Started { pid });
         }
         // Start the clock only when every stage's node is up, so no stage
         // misses the first frames.
@@ -403,7 +396,7 @@ impl Launcher {
         // Wait a moment for every subscriber to connect before the first frame.
         std::thread::sleep(Duration::from_millis(100));
         let pid = self.sim.spawn(&[])?;
-        self.log("sim-driver", format!("started, pid {pid}"));
+        self.log("sim-driver", EventKind::Started { pid });
         for s in &mut self.stages {
             s.last_health = Instant::now();
         }
@@ -418,7 +411,7 @@ impl Launcher {
         let sim_status = loop {
             if stop.load(Ordering::Relaxed) && !interrupted {
                 interrupted = true;
-                self.log("launcher", "interrupted: stopping the run".into());
+                self.log("launcher", EventKind::Interrupted);
                 self.sim.signal(libc::SIGTERM);
             }
             if let Some(st) = self.sim.poll_exit() {
@@ -447,14 +440,21 @@ impl Launcher {
         if !sim_status.success() {
             self.log(
                 "sim-driver",
-                format!("exited: {}", describe_exit(&sim_status)),
+                EventKind::Exited {
+                    exit: describe_exit(&sim_status),
+                },
             );
         }
         for i in 0..self.stages.len() {
             let name = self.stages[i].stage.name().to_string();
             if let Some(st) = self.stages[i].proc.stop(Duration::from_secs(5)) {
                 if !st.success() {
-                    self.log(&name, format!("stopped: {}", describe_exit(&st)));
+                    self.log(
+                        &name,
+                        EventKind::Stopped {
+                            exit: describe_exit(&st),
+                        },
+                    );
                 }
             }
         }
@@ -486,7 +486,9 @@ impl Launcher {
         let state = if self.opts.baseline {
             "baseline (no supervisor)".to_string()
         } else {
-            tandem_supervisor_state_name(self.supervisor_state).to_string()
+            SupervisorState::from_code(self.supervisor_state)
+                .name()
+                .to_string()
         };
         let misses: u64 = self
             .stages
@@ -535,7 +537,7 @@ impl Launcher {
                             .iter()
                             .map(|c| format!("{} (pid {})", c.name, c.pid))
                             .collect();
-                        self.log(&name, format!("cleaned dead nodes: {}", names.join(", ")));
+                        self.log(&name, EventKind::CleanedDeadNodes { nodes: names });
                     }
                     // A higher epoch than every process of this stage so far,
                     // so consumers accept it after a swap raised theirs.
@@ -545,19 +547,34 @@ impl Launcher {
                         Ok(pid) => {
                             self.stages[i].last_health = Instant::now();
                             let n = self.stages[i].proc.restarts;
-                            self.log(&name, format!("restarted, pid {pid} (restart {n})"));
+                            self.log(&name, EventKind::Restarted { pid, restart: n });
                         }
-                        Err(e) => self.log(&name, format!("restart failed: {e}")),
+                        Err(e) => self.log(
+                            &name,
+                            EventKind::RestartFailed {
+                                error: format!("{e:#}"),
+                            },
+                        ),
                     }
                 }
                 continue;
             }
             if let Some(st) = self.stages[i].proc.poll_exit() {
-                self.log(&name, format!("died: {}", describe_exit(&st)));
+                self.log(
+                    &name,
+                    EventKind::Died {
+                        exit: describe_exit(&st),
+                    },
+                );
                 match self.stages[i].proc.schedule_restart(&self.policy) {
-                    Some(d) => self.log(&name, format!("restart in {} ms", d.as_millis())),
+                    Some(d) => self.log(
+                        &name,
+                        EventKind::RestartScheduled {
+                            in_ms: d.as_millis() as u64,
+                        },
+                    ),
                     None => {
-                        self.log(&name, "restart budget exhausted: stopping the run".into());
+                        self.log(&name, EventKind::RestartBudgetExhausted);
                         self.sim.signal(libc::SIGTERM);
                     }
                 }
@@ -565,7 +582,12 @@ impl Launcher {
             }
             if self.stages[i].proc.child.is_some() && self.stages[i].last_health.elapsed() > stall {
                 let ms = self.stages[i].last_health.elapsed().as_millis();
-                self.log(&name, format!("stalled: no Health for {ms} ms; killing it"));
+                self.log(
+                    &name,
+                    EventKind::Stalled {
+                        no_health_ms: ms as u64,
+                    },
+                );
                 self.stages[i].proc.signal(libc::SIGKILL);
                 self.stages[i].last_health = Instant::now();
             }
@@ -573,8 +595,8 @@ impl Launcher {
         Ok(())
     }
 
-    /// Handles one request on the run's control socket (one line in, lines
-    /// out): `status` or `swap STAGE [BIN]`.
+    /// Handles one request on the run's control socket: one JSON
+    /// `Request` line in, one JSON `Reply` line out.
     fn serve(
         &mut self,
         stream: UnixStream,
@@ -593,53 +615,62 @@ impl Launcher {
             return;
         }
         let mut w = stream;
-        let words: Vec<&str> = line.split_whitespace().collect();
-        let reply = match words.as_slice() {
-            ["status"] => self.status_json(),
-            ["swap", stage, rest @ ..] => match self.swap(stage, rest.first().map(PathBuf::from), control, health, frames) {
-                Ok(msg) => serde_json::json!({ "ok": true, "message": msg }).to_string(),
-                Err(e) => serde_json::json!({ "ok": false, "message": format!("{e:#}") }).to_string(),
+        let reply = match serde_json::from_str::<Request>(&line) {
+            Ok(Request::Status) => Reply::Status(self.status()),
+            Ok(Request::Swap { stage, bin }) => {
+                match self.swap(&stage, bin, control, health, frames) {
+                    Ok(event) => Reply::Swapped { event },
+                    Err(e) => Reply::Error {
+                        message: format!("{e:#}"),
+                    },
+                }
+            }
+            Err(e) => Reply::Error {
+                message: format!("bad request '{}': {e}", line.trim()),
             },
-            _ => serde_json::json!({ "ok": false, "message": format!("unknown request '{}'", line.trim()) }).to_string(),
         };
-        let _ = writeln!(w, "{reply}");
+        match serde_json::to_string(&reply) {
+            Ok(text) => {
+                let _ = writeln!(w, "{text}");
+            }
+            Err(e) => eprintln!("tandem: cannot encode a control reply: {e}"),
+        }
     }
 
-    fn status_json(&self) -> String {
-        let stages: Vec<serde_json::Value> = self
+    fn status(&self) -> RunStatus {
+        let stages = self
             .stages
             .iter()
             .map(|s| {
                 let h = s.health.unwrap_or_default();
-                serde_json::json!({
-                    "stage": s.stage.name(),
-                    "pid": s.proc.pid(),
-                    "epoch": h.epoch,
-                    "rate_hz": h.rate_hz,
-                    "cycles": h.cycles,
-                    "deadline_misses": h.deadline_misses,
-                    "budget_overruns": h.budget_overruns,
-                    "rejected": h.rejected,
-                    "restarts": s.proc.restarts,
-                    "compute_us": {
-                        "p50": h.compute.p50 as f64 / 1000.0,
-                        "p99": h.compute.p99 as f64 / 1000.0,
-                        "p999": h.compute.p999 as f64 / 1000.0,
-                        "max": h.compute.max as f64 / 1000.0,
+                StageStatus {
+                    stage: s.stage.name().to_string(),
+                    pid: s.proc.pid(),
+                    epoch: h.epoch,
+                    rate_hz: h.rate_hz,
+                    cycles: h.cycles,
+                    deadline_misses: h.deadline_misses,
+                    budget_overruns: h.budget_overruns,
+                    rejected: h.rejected,
+                    restarts: s.proc.restarts,
+                    compute_us: ComputeUs {
+                        p50: h.compute.p50 as f64 / 1000.0,
+                        p99: h.compute.p99 as f64 / 1000.0,
+                        p999: h.compute.p999 as f64 / 1000.0,
+                        max: h.compute.max as f64 / 1000.0,
                     },
-                    "health_age_ms": s.last_health.elapsed().as_millis() as u64,
-                })
+                    health_age_ms: s.last_health.elapsed().as_millis() as u64,
+                }
             })
             .collect();
-        serde_json::json!({
-            "run_id": self.opts.run_id,
-            "scenario": self.opts.scenario.name,
-            "t_sim": self.t_sim,
-            "frame": self.sim_k,
-            "supervisor_state": tandem_supervisor_state_name(self.supervisor_state),
-            "stages": stages,
-        })
-        .to_string()
+        RunStatus {
+            run_id: self.opts.run_id.clone(),
+            scenario: self.opts.scenario.name.clone(),
+            t_sim: self.t_sim,
+            frame: self.sim_k,
+            supervisor_state: SupervisorState::from_code(self.supervisor_state),
+            stages,
+        }
     }
 
     /// Starts a shadow replacement, lets it warm up on live input, hands
@@ -651,7 +682,7 @@ impl Launcher {
         control: &Out<Control>,
         health: &In<Health>,
         frames: &In<SensorFrame>,
-    ) -> Result<String> {
+    ) -> Result<EventKind> {
         let Some(i) = self.stages.iter().position(|s| s.stage.name() == stage) else {
             bail!(
                 "no stage '{stage}' in this run (stages: {})",
@@ -701,7 +732,10 @@ impl Launcher {
         }
         self.log(
             stage,
-            format!("swap: replacement pid {new_pid} started in shadow mode (epoch {epoch})"),
+            EventKind::ShadowStarted {
+                pid: new_pid,
+                epoch,
+            },
         );
         // Warm up: the shadow must report having processed live input.
         let warm_cycles = 25;
@@ -768,14 +802,17 @@ impl Launcher {
         };
         self.stages[i].last_health = Instant::now();
         self.stages[i].health = None;
-        let msg = format!(
-            "swapped {stage}: pid {old_pid} -> {new_pid}, epoch {epoch}, takeover at frame {from_seq}, warm-up {:.3} s, total {:.3} s, old exited with {}",
-            warm_s,
-            t_start.elapsed().as_secs_f64(),
-            status.as_ref().map(describe_exit).unwrap_or_else(|| "?".into())
-        );
-        self.log(stage, msg.clone());
-        Ok(msg)
+        let kind = EventKind::Swapped {
+            old_pid,
+            new_pid,
+            epoch,
+            takeover_frame: from_seq,
+            warm_up_s: warm_s,
+            total_s: t_start.elapsed().as_secs_f64(),
+            old_exit: status.as_ref().map(describe_exit),
+        };
+        self.log(stage, kind.clone());
+        Ok(kind)
     }
 
     fn merge(&self, world: WorldSummary, out: &Path) -> Result<Summary> {
@@ -860,29 +897,17 @@ fn set_idle_class(pid: u32, idle: bool) {
     unsafe { libc::sched_setscheduler(pid as libc::pid_t, policy, &param) };
 }
 
-/// Supervisor protocol state names by their number in `Health::detail`.
-pub fn tandem_supervisor_state_name(code: u64) -> &'static str {
-    match code {
-        0 => "Following",
-        1 => "Alerted",
-        2 => "AwaitingChoice",
-        3 => "Executing(wait)",
-        4 => "Executing(redirect)",
-        5 => "Executing(role reversal)",
-        _ => "?",
-    }
-}
-
-/// Sends one request to a run's launcher and returns its reply line.
-pub fn request(run_id: &str, line: &str, timeout: Duration) -> Result<String> {
+/// Sends one request to a run's launcher and returns its reply.
+pub fn request(run_id: &str, req: &Request, timeout: Duration) -> Result<Reply> {
     let path = registry::socket_path(run_id);
     let stream = UnixStream::connect(&path)
         .with_context(|| format!("connecting to run '{run_id}' at {}", path.display()))?;
     stream.set_read_timeout(Some(timeout))?;
     let mut w = stream.try_clone()?;
-    writeln!(w, "{line}")?;
+    writeln!(w, "{}", serde_json::to_string(req)?)?;
     let mut reader = BufReader::new(stream);
     let mut reply = String::new();
     reader.read_line(&mut reply)?;
-    Ok(reply)
+    serde_json::from_str(&reply)
+        .with_context(|| format!("run '{run_id}' replied '{}'", reply.trim()))
 }

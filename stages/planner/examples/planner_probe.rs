@@ -11,7 +11,7 @@
 //! episodes re-solve their final plan as an instance with Clarabel, so the
 //! fallback path is covered too.
 //!
-//! `cargo run --release -p tandem-planner --example determinism_probe -- [EPISODES]`
+//! `cargo run --release -p tandem-planner --example planner_probe -- [EPISODES]`
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
