@@ -21,6 +21,9 @@ use std::marker::PhantomData;
 
 pub type Svc = ipc::Service;
 
+/// The iceoryx2 node a stage process opens its services on.
+pub type StageNode = Node<Svc>;
+
 /// Errors of the IPC layer; each names the service or run concerned.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {

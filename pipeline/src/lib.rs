@@ -6,6 +6,7 @@
 //! - [`ipc`]: a run's isolated iceoryx2 namespace, publishers/subscribers
 //!   with wake-up events, opened with one set of settings.
 //! - [`runtime`]: the stage loop (wait, deadline, stamp, health, control).
+//! - [`stage`]: the `Stage` trait a stage process implements for it.
 //! - [`latency`]: hdrhistogram recording and HdrHistogram logs.
 //! - [`clock`]: monotonic stamps and the clock modes.
 //! - [`machine`]: the machine stall probe (is the CPU itself available?).
@@ -20,10 +21,12 @@ pub mod messages;
 pub mod process;
 pub mod registry;
 pub mod runtime;
+pub mod stage;
 
 pub use clock::{monotonic_ns, ClockMode};
 /// Re-exported for processes that run their own loop (the sim-driver).
 pub use iceoryx2;
-pub use ipc::{In, IpcError, Out, RunContext};
+pub use ipc::{In, IpcError, Out, RunContext, StageNode};
 pub use messages::*;
 pub use runtime::{Cycle, Event, Runtime, SeqGuard, StageArgs, WaitStrategy};
+pub use stage::Stage;

@@ -6,6 +6,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 use tandem_launcher::contract::{EventKind, LaunchEvent, RunStatus};
 use tandem_pipeline::{SupervisorState, STATE_EXECUTING_WAIT, STATE_FOLLOWING};
+use tandem_supervisor::ProtocolRecord;
 use tandem_tests::{bin, heavy, json, run_id, tandem, temp_dir, Proc};
 
 /// Starts a realtime run and waits until every stage is cycling.
@@ -541,7 +542,36 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     };
     assert!(st.success(), "launcher exited with {st:?}");
     let (summary, frames) = outputs(&dir);
-    let log = std::fs::read_to_string(dir.join("logs").join("supervisor.log")).unwrap();
+    // What every supervisor process of the run recorded of the protocol.
+    let records: Vec<ProtocolRecord> = std::fs::read_to_string(dir.join("protocol.jsonl"))
+        .expect("protocol.jsonl")
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect();
+    // (t_sim, shadow, episode, from, to, cause) of each transition.
+    let transitions: Vec<(f64, bool, u32, &str, &str, &str)> = records
+        .iter()
+        .filter_map(|r| match r {
+            ProtocolRecord::Transition {
+                t_sim,
+                shadow,
+                episode,
+                from,
+                to,
+                cause,
+                ..
+            } => Some((
+                *t_sim,
+                *shadow,
+                *episode,
+                from.as_str(),
+                to.as_str(),
+                cause.as_str(),
+            )),
+            ProtocolRecord::Resumed { .. } => None,
+        })
+        .collect();
+    let active: Vec<_> = transitions.iter().filter(|t| !t.1).collect();
     let replaced = events(
         &summary,
         "supervisor",
@@ -600,56 +630,49 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
         1,
         "choices: {choices:?}"
     );
-    let active: Vec<&str> = log
-        .lines()
-        .filter(|l| l.starts_with("supervisor: t = "))
-        .collect();
-    let raised = active.iter().filter(|l| l.contains("-> alerted")).count();
+    let raised = active.iter().filter(|t| t.4 == "alerted").count();
     assert_eq!(
         raised,
         alerts.len(),
-        "alerts logged vs delivered: {active:#?}"
+        "alerts recorded vs delivered: {active:#?}"
     );
     let mut ids: Vec<u64> = alerts.iter().map(|a| a["id"].as_u64().unwrap()).collect();
     ids.dedup();
     assert_eq!(ids.len(), alerts.len(), "repeated alert ids: {alerts:?}");
 
     // The replacement took the wait over and ended it.
-    let adoption = "episode 1: following -> executing_wait (adopted from the active process)";
+    let adoption = |t: &&(f64, bool, u32, &str, &str, &str)| {
+        (t.2, t.3, t.4, t.5) == (1, "following", "executing_wait", "adopted")
+    };
     match how {
         Replace::Swap => assert!(
-            log.lines()
-                .any(|l| l.starts_with("supervisor (shadow): ") && l.contains(adoption)),
-            "no adoption logged:\n{log}"
+            transitions.iter().any(|t| t.1 && adoption(&t)),
+            "no adoption recorded by the shadow: {records:#?}"
         ),
         Replace::Kill => assert!(
-            log.lines().any(|l| l.starts_with(
-                "supervisor: restarted: continuing episode 1 in state executing_wait"
-            )) && log.lines().any(|l| l.contains(adoption)),
-            "no resumption logged:\n{log}"
+            records.iter().any(|r| matches!(
+                r,
+                ProtocolRecord::Resumed { episode: 1, state, .. } if state == "executing_wait"
+            )) && transitions.iter().any(|t| adoption(&t)),
+            "no resumption recorded: {records:#?}"
         ),
     }
-    let rejoined: Vec<&&str> = active
+    let rejoined: Vec<_> = active
         .iter()
-        .filter(|l| l.contains("episode 1: executing_wait -> following (team rejoined the person)"))
+        .filter(|t| (t.2, t.3, t.4, t.5) == (1, "executing_wait", "following", "rejoined"))
         .collect();
     assert_eq!(rejoined.len(), 1, "{active:#?}");
     // ...and that is what ended the wait at the robots' side.
-    let t_rejoined: f64 = rejoined[0]
-        .trim_start_matches("supervisor: t = ")
-        .split(' ')
-        .next()
-        .and_then(|t| t.parse().ok())
-        .expect("time of the rejoin");
+    let t_rejoined = rejoined[0].0;
     assert!(
         t_rejoined > t_swapped && (t_end - t_rejoined).abs() < 0.2,
-        "the wait ended at {t_end} s, the replacement logged the rejoin at {t_rejoined} s"
+        "the wait ended at {t_end} s, the replacement recorded the rejoin at {t_rejoined} s"
     );
     // An active process adopts only when it was restarted.
     assert_eq!(
         active
             .iter()
-            .filter(|l| l.contains("episode 1:") && l.contains("adopted"))
+            .filter(|t| t.2 == 1 && t.5 == "adopted")
             .count(),
         usize::from(how == Replace::Kill),
         "{active:#?}"
@@ -657,11 +680,10 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     assert_eq!(summary["task_completed"], true, "task not completed");
     eprintln!(
         "{how:?} at {t_swap:.2} s (status after: {} at {:.2} s), replaced at {t_swapped:.2} s; \
-         wait {t_wait:.2}..{t_end:.2} s; alerts {}; {}; completed at {} s",
+         wait {t_wait:.2}..{t_end:.2} s; alerts {}; rejoined at {t_rejoined:.2} s; completed at {} s",
         after.supervisor_state.name(),
         after.t_sim,
         alerts.len(),
-        rejoined[0],
         summary["completion_time_s"]
     );
 }

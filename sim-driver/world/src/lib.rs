@@ -7,6 +7,7 @@
 //! fixed rate and applies the newest valid `Command`. Downstream stages do
 //! not know it is a simulator.
 
+pub mod driver;
 pub mod metrics;
 pub mod person;
 pub mod route;

@@ -3,6 +3,7 @@
 //! algorithm from its stage crate to the pipeline's stage loop.
 
 pub mod config;
+pub mod stage;
 
 pub use config::{ConfigFileError, PipelineConfig, TandemConfig};
 

@@ -6,8 +6,10 @@
 //! stage can slide particles along boundaries and the planner can linearise
 //! clearance without a collision library. `grid` rasterises the map into an
 //! occupancy grid (inflated by a footprint) for A*. `stats` holds the one
-//! percentile rule every crate reports with.
+//! percentile rule every crate reports with; `config` the one configuration
+//! error shape and check every stage validates with.
 
+pub mod config;
 pub mod grid;
 pub mod shape;
 pub mod stats;

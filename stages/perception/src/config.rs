@@ -130,21 +130,15 @@ impl Default for Config {
     }
 }
 
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ConfigError {
-    #[error("{key} = {value} is invalid: {why}")]
-    Invalid {
-        key: &'static str,
-        value: f64,
-        why: &'static str,
-    },
-    #[error("n_robots_max = {0} is outside 1..={MAX_ROBOTS}")]
-    RobotCount(usize),
-}
+pub use tandem_map::config::ConfigError;
+use tandem_map::config::{check, non_negative, positive};
+
+/// The rule `n_robots_max` breaks (it must be in 1..=`MAX_ROBOTS`).
+pub const ROBOT_COUNT_RULE: &str = "must be in 1..=32 (MAX_ROBOTS)";
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive: [(&'static str, f64); 11] = [
+        let positive_keys: [(&'static str, f64); 11] = [
             ("nlos_sigmas", self.nlos_sigmas),
             ("across_noise_factor", self.across_noise_factor),
             ("innovation_gate_chi2", self.innovation_gate_chi2),
@@ -157,16 +151,10 @@ impl Config {
             ("residual_threshold", self.residual_threshold),
             ("ghost_chi2_margin", self.ghost_chi2_margin),
         ];
-        for (key, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ConfigError::Invalid {
-                    key,
-                    value,
-                    why: "must be finite and > 0",
-                });
-            }
+        for (key, value) in positive_keys {
+            positive(key, value)?;
         }
-        let non_negative: [(&'static str, f64); 6] = [
+        let non_negative_keys: [(&'static str, f64); 6] = [
             ("max_speed_mps", self.max_speed_mps),
             ("front_side_sigmas", self.front_side_sigmas),
             ("behind_to_reinit_s", self.behind_to_reinit_s),
@@ -174,23 +162,15 @@ impl Config {
             ("min_baseline_m", self.min_baseline_m),
             ("merge_separation_sigmas", self.merge_separation_sigmas),
         ];
-        for (key, value) in non_negative {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(ConfigError::Invalid {
-                    key,
-                    value,
-                    why: "must be finite and >= 0",
-                });
-            }
+        for (key, value) in non_negative_keys {
+            non_negative(key, value)?;
         }
-        if self.max_range_m <= self.dz_m {
-            return Err(ConfigError::Invalid {
-                key: "max_range_m",
-                value: self.max_range_m,
-                why: "must exceed dz_m",
-            });
-        }
-        Ok(())
+        check(
+            "max_range_m",
+            self.max_range_m,
+            self.max_range_m > self.dz_m,
+            "must exceed dz_m",
+        )
     }
 
     /// Half-width of an annulus in 3D range, metres (`kσ`).
@@ -218,6 +198,11 @@ mod tests {
     }
 
     #[test]
+    fn the_robot_count_rule_names_max_robots() {
+        assert!(ROBOT_COUNT_RULE.contains(&format!("1..={MAX_ROBOTS} ")));
+    }
+
+    #[test]
     fn unknown_keys_and_bad_values_are_rejected() {
         assert!(toml::from_str::<Config>("sigma = 0.1").is_err());
         let bad = Config {
@@ -226,7 +211,7 @@ mod tests {
         };
         assert!(matches!(
             bad.validate(),
-            Err(ConfigError::Invalid { key: "sigma_m", .. })
+            Err(ConfigError { key: "sigma_m", .. })
         ));
         let bad = Config {
             dz_m: -0.1,
@@ -234,7 +219,7 @@ mod tests {
         };
         assert!(matches!(
             bad.validate(),
-            Err(ConfigError::Invalid { key: "dz_m", .. })
+            Err(ConfigError { key: "dz_m", .. })
         ));
         let bad = Config {
             max_range_m: 0.5,
@@ -242,7 +227,7 @@ mod tests {
         };
         assert!(matches!(
             bad.validate(),
-            Err(ConfigError::Invalid {
+            Err(ConfigError {
                 key: "max_range_m",
                 ..
             })

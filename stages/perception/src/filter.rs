@@ -69,7 +69,12 @@ impl Perception {
     pub fn new(cfg: Config, n_robots_max: usize) -> Result<Self, PerceptionError> {
         cfg.validate()?;
         if n_robots_max == 0 || n_robots_max > MAX_ROBOTS {
-            return Err(ConfigError::RobotCount(n_robots_max).into());
+            return Err(ConfigError {
+                key: "n_robots_max",
+                value: n_robots_max as f64,
+                rule: crate::config::ROBOT_COUNT_RULE,
+            }
+            .into());
         }
         Ok(Self {
             kf: ConstantVelocityKf::new(cfg.accel_psd),

@@ -164,23 +164,8 @@ impl Default for Config {
     }
 }
 
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ConfigError {
-    #[error("{key} = {value} is out of range ({why})")]
-    OutOfRange {
-        key: &'static str,
-        value: f64,
-        why: &'static str,
-    },
-}
-
-fn check(key: &'static str, value: f64, ok: bool, why: &'static str) -> Result<(), ConfigError> {
-    if value.is_finite() && ok {
-        Ok(())
-    } else {
-        Err(ConfigError::OutOfRange { key, value, why })
-    }
-}
+use tandem_map::config::check;
+pub use tandem_map::config::ConfigError;
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
@@ -320,7 +305,7 @@ mod tests {
         c.weights.w_u = 0.0;
         assert!(matches!(
             c.validate(),
-            Err(ConfigError::OutOfRange {
+            Err(ConfigError {
                 key: "weights.w_u",
                 ..
             })

@@ -77,29 +77,28 @@ impl Default for Config {
     }
 }
 
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ConfigError {
-    #[error("particles must be in 1..={MAX_PARTICLES}, got {0}")]
-    Particles(usize),
-    #[error("horizon must be in 1..={MAX_HORIZON}, got {0}")]
-    Horizon(usize),
-    #[error("{key} must be finite and {rule}, got {value}")]
-    Value {
-        key: &'static str,
-        rule: &'static str,
-        value: f64,
-    },
-}
+pub use tandem_map::config::ConfigError;
+use tandem_map::config::{check, non_negative, positive};
+
+/// The rules of the two counts (they name `MAX_PARTICLES`, `MAX_HORIZON`).
+pub const PARTICLES_RULE: &str = "must be in 1..=4096 (MAX_PARTICLES)";
+pub const HORIZON_RULE: &str = "must be in 1..=40 (MAX_HORIZON)";
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        if !(1..=MAX_PARTICLES).contains(&self.particles) {
-            return Err(ConfigError::Particles(self.particles));
-        }
-        if !(1..=MAX_HORIZON).contains(&self.horizon) {
-            return Err(ConfigError::Horizon(self.horizon));
-        }
-        let positive = [
+        check(
+            "particles",
+            self.particles as f64,
+            (1..=MAX_PARTICLES).contains(&self.particles),
+            PARTICLES_RULE,
+        )?;
+        check(
+            "horizon",
+            self.horizon as f64,
+            (1..=MAX_HORIZON).contains(&self.horizon),
+            HORIZON_RULE,
+        )?;
+        let positive_keys = [
             ("dt_s", self.dt_s),
             ("max_speed_mps", self.max_speed_mps),
             ("max_jump_speed_mps", self.max_jump_speed_mps),
@@ -109,16 +108,10 @@ impl Config {
             ("max_predict_s", self.max_predict_s),
             ("grid_resolution_m", self.grid_resolution_m),
         ];
-        for (key, value) in positive {
-            if !(value.is_finite() && value > 0.0) {
-                return Err(ConfigError::Value {
-                    key,
-                    rule: "positive",
-                    value,
-                });
-            }
+        for (key, value) in positive_keys {
+            positive(key, value)?;
         }
-        let non_negative = [
+        let non_negative_keys = [
             ("human_radius_m", self.human_radius_m),
             ("velocity_noise", self.velocity_noise),
             ("forecast_velocity_noise", self.forecast_velocity_noise),
@@ -126,14 +119,8 @@ impl Config {
             ("jump_sigmas", self.jump_sigmas),
             ("init_velocity_std_mps", self.init_velocity_std_mps),
         ];
-        for (key, value) in non_negative {
-            if !(value.is_finite() && value >= 0.0) {
-                return Err(ConfigError::Value {
-                    key,
-                    rule: "non-negative",
-                    value,
-                });
-            }
+        for (key, value) in non_negative_keys {
+            non_negative(key, value)?;
         }
         let bounded = [
             ("dt_s", self.dt_s, 1.0),
@@ -142,13 +129,12 @@ impl Config {
             ("human_radius_m", self.human_radius_m, 2.0),
         ];
         for (key, value, max) in bounded {
-            if value > max {
-                return Err(ConfigError::Value {
-                    key,
-                    rule: "within its documented range",
-                    value,
-                });
-            }
+            check(
+                key,
+                value,
+                value <= max,
+                "must be within its documented range",
+            )?;
         }
         Ok(())
     }
@@ -175,27 +161,32 @@ mod tests {
             particles: 5000,
             ..Config::default()
         };
-        assert_eq!(c.validate(), Err(ConfigError::Particles(5000)));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError { key: "particles", value, .. }) if value == 5000.0
+        ));
         let c = Config {
             horizon: 0,
             ..Config::default()
         };
-        assert_eq!(c.validate(), Err(ConfigError::Horizon(0)));
+        assert!(matches!(
+            c.validate(),
+            Err(ConfigError { key: "horizon", .. })
+        ));
+        assert!(PARTICLES_RULE.contains(&format!("1..={MAX_PARTICLES} ")));
+        assert!(HORIZON_RULE.contains(&format!("1..={MAX_HORIZON} ")));
         let c = Config {
             dt_s: f64::NAN,
             ..Config::default()
         };
-        assert!(matches!(
-            c.validate(),
-            Err(ConfigError::Value { key: "dt_s", .. })
-        ));
+        assert!(matches!(c.validate(), Err(ConfigError { key: "dt_s", .. })));
         let c = Config {
             velocity_noise: -0.1,
             ..Config::default()
         };
         assert!(matches!(
             c.validate(),
-            Err(ConfigError::Value {
+            Err(ConfigError {
                 key: "velocity_noise",
                 ..
             })

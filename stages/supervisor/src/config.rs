@@ -303,23 +303,8 @@ pub struct Config {
     pub max_rate_hz: f64,
 }
 
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum ConfigError {
-    #[error("{key} = {value}: {reason}")]
-    Invalid {
-        key: &'static str,
-        value: f64,
-        reason: &'static str,
-    },
-}
-
-fn check(key: &'static str, value: f64, ok: bool, reason: &'static str) -> Result<(), ConfigError> {
-    if value.is_finite() && ok {
-        Ok(())
-    } else {
-        Err(ConfigError::Invalid { key, value, reason })
-    }
-}
+use tandem_map::config::check;
+pub use tandem_map::config::ConfigError;
 
 const POSITIVE: &str = "must be positive and finite";
 const NON_NEGATIVE: &str = "must be non-negative and finite";

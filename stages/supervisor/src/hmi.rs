@@ -123,6 +123,49 @@ pub fn format_choice_sent(choice: &Choice) -> String {
     }
 }
 
+/// What one typed line did on the wearable's keypad.
+#[derive(Clone, Debug, PartialEq)]
+pub enum KeyOutcome {
+    /// A complete choice to send.
+    Choice(Choice),
+    /// Nothing to send yet; show this to the person.
+    Prompt(String),
+}
+
+/// The wearable's keys as a small state machine: `w` (wait), `l` (role
+/// reversal) choose at once; `r` (redirect) asks for the goal as `x y` on
+/// the next line.
+#[derive(Clone, Debug, Default)]
+pub struct Keypad {
+    awaiting_goal: bool,
+}
+
+impl Keypad {
+    pub fn line(&mut self, line: &str) -> KeyOutcome {
+        let line = line.trim();
+        if self.awaiting_goal {
+            return match parse_goal(line) {
+                Ok(goal) => {
+                    self.awaiting_goal = false;
+                    KeyOutcome::Choice(Choice::Redirect { goal })
+                }
+                Err(e) => KeyOutcome::Prompt(format!("{e}; type the goal as: x y")),
+            };
+        }
+        match line.chars().next().and_then(choice_for_key) {
+            Some(ChoiceKind::Wait) => KeyOutcome::Choice(Choice::Wait),
+            Some(ChoiceKind::RoleReversal) => {
+                KeyOutcome::Choice(Choice::RoleReversal { goal: None })
+            }
+            Some(ChoiceKind::Redirect) => {
+                self.awaiting_goal = true;
+                KeyOutcome::Prompt("redirect: type your goal as: x y".into())
+            }
+            None => KeyOutcome::Prompt("keys: w = wait, r = redirect, l = role reversal".into()),
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -175,5 +218,25 @@ mod tests {
             }),
             "Sent: redirect to (1.0, 2.0)."
         );
+    }
+
+    #[test]
+    fn the_keypad_chooses_at_once_or_asks_for_the_goal() {
+        let mut k = Keypad::default();
+        assert_eq!(k.line("w"), KeyOutcome::Choice(Choice::Wait));
+        assert_eq!(
+            k.line(" l "),
+            KeyOutcome::Choice(Choice::RoleReversal { goal: None })
+        );
+        assert!(matches!(k.line("x"), KeyOutcome::Prompt(p) if p.starts_with("keys:")));
+        assert!(matches!(k.line("r"), KeyOutcome::Prompt(_)));
+        assert!(matches!(k.line("w"), KeyOutcome::Prompt(p) if p.contains("x y")));
+        assert_eq!(
+            k.line("3 -4.5"),
+            KeyOutcome::Choice(Choice::Redirect {
+                goal: Vec2::new(3.0, -4.5)
+            })
+        );
+        assert_eq!(k.line("w"), KeyOutcome::Choice(Choice::Wait));
     }
 }

@@ -29,8 +29,8 @@ mod window;
 pub use config::{Config, ConfigError};
 pub use handover::ProtocolSnapshot;
 pub use protocol::{
-    message_for, Alert, Cause, Choice, ChoiceKind, Directive, DirectiveKind, Mode, State,
-    Transition, Waypoints, MAX_WAYPOINTS, MSG_HIGH_EFFORT, MSG_STAGNATION, OFFERED_CHOICES,
+    message_for, Alert, Cause, Choice, ChoiceKind, Directive, DirectiveKind, Mode, ProtocolRecord,
+    State, Transition, Waypoints, MAX_WAYPOINTS, MSG_HIGH_EFFORT, MSG_STAGNATION, OFFERED_CHOICES,
 };
 pub use route::{RouteError, Router};
 pub use triggers::{TriggerKind, TriggerSet};

@@ -5,6 +5,7 @@
 use crate::route::RouteError;
 use crate::triggers::{TriggerKind, TriggerSet};
 use crate::Vec2;
+use serde::{Deserialize, Serialize};
 use std::fmt;
 
 /// The alert for `D_cost` and `D_gap` (paper 3.2.1), verbatim.
@@ -312,6 +313,70 @@ impl fmt::Display for Cause {
             Cause::ExecutionStalled => write!(f, "execution stalled"),
             Cause::ExecutionTimeout => write!(f, "execution timed out"),
             Cause::Adopted => write!(f, "adopted from the active process"),
+        }
+    }
+}
+
+impl Cause {
+    /// A stable name for the kind of cause (`ProtocolRecord::Transition`).
+    pub fn kind(&self) -> &'static str {
+        match self {
+            Cause::Triggers(_) => "triggers",
+            Cause::AlertDelivered => "alert_delivered",
+            Cause::Choice(_) => "choice",
+            Cause::AnswerTimeout => "answer_timeout",
+            Cause::RouteFailed { .. } => "route_failed",
+            Cause::Rejoined => "rejoined",
+            Cause::GoalReached => "goal_reached",
+            Cause::ExecutionStalled => "execution_stalled",
+            Cause::ExecutionTimeout => "execution_timeout",
+            Cause::Adopted => "adopted",
+        }
+    }
+}
+
+/// What a supervisor process records of the protocol, one JSON object a
+/// line in the run's `protocol.jsonl` (every process of the run appends to
+/// it: the active one, a swap's shadow, a restarted one), so that tests and
+/// tools follow the protocol without parsing log text. States are
+/// `State::name`, causes `Cause::kind`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "record", rename_all = "snake_case")]
+pub enum ProtocolRecord {
+    /// A state transition.
+    Transition {
+        t_sim: f64,
+        pid: u32,
+        /// Recorded by a swap's replacement while in shadow mode.
+        shadow: bool,
+        episode: u32,
+        from: String,
+        to: String,
+        cause: String,
+        /// The cause in words (the log line's text).
+        detail: String,
+    },
+    /// A restarted active process continued the episode of the process
+    /// before it from the stored `Directive` of `frame`.
+    Resumed {
+        pid: u32,
+        episode: u32,
+        state: String,
+        frame: u64,
+    },
+}
+
+impl ProtocolRecord {
+    pub fn transition(t: &Transition, pid: u32, shadow: bool) -> Self {
+        ProtocolRecord::Transition {
+            t_sim: t.t_sim,
+            pid,
+            shadow,
+            episode: t.episode,
+            from: t.from.name().to_string(),
+            to: t.to.name().to_string(),
+            cause: t.cause.kind().to_string(),
+            detail: t.cause.to_string(),
         }
     }
 }

@@ -817,7 +817,7 @@ fn config_reads_from_toml_and_rejects_bad_values() {
     bad.d_cost.p_sus = 1.5;
     assert!(matches!(
         bad.validate(),
-        Err(ConfigError::Invalid {
+        Err(ConfigError {
             key: "d_cost.p_sus",
             ..
         })
@@ -829,7 +829,7 @@ fn config_reads_from_toml_and_rejects_bad_values() {
     bad.route.route_margin_m = 0.01;
     assert!(matches!(
         bad.validate(),
-        Err(ConfigError::Invalid {
+        Err(ConfigError {
             key: "route.route_margin_m",
             ..
         })
@@ -838,7 +838,7 @@ fn config_reads_from_toml_and_rejects_bad_values() {
     bad.route.lead_person_radius_m = -0.1;
     assert!(matches!(
         bad.validate(),
-        Err(ConfigError::Invalid {
+        Err(ConfigError {
             key: "route.lead_person_radius_m",
             ..
         })

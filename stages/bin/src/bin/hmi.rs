@@ -10,7 +10,7 @@ use std::sync::mpsc;
 use std::time::Duration;
 use tandem_pipeline::*;
 use tandem_supervisor::hmi;
-use tandem_supervisor::{Choice, ChoiceKind, TriggerKind, TriggerSet, Vec2};
+use tandem_supervisor::{Choice, TriggerKind, TriggerSet, Vec2};
 
 #[derive(Parser, Debug)]
 #[command(about = "tandem hmi: the person's wearable in a terminal")]
@@ -50,7 +50,7 @@ fn run(args: Args) -> Result<()> {
     let mut alert: Option<(tandem_supervisor::Alert, u64)> = None;
     let mut guide: Vec<Vec2> = Vec::new();
     let mut state = u32::MAX;
-    let mut awaiting_goal = false;
+    let mut keypad = hmi::Keypad::default();
     let mut seq = 0u64;
     let mut t_sim = 0.0;
     println!(
@@ -101,66 +101,52 @@ fn run(args: Args) -> Result<()> {
             std::io::stdout().flush()?;
         }
         while let Ok(line) = rx.try_recv() {
-            let line = line.trim();
             let Some((_, alert_id)) = alert.as_ref() else {
                 println!("(no alert to answer)");
                 continue;
             };
-            let choice = if awaiting_goal {
-                match hmi::parse_goal(line) {
-                    Ok(goal) => {
-                        awaiting_goal = false;
-                        Some(Choice::Redirect { goal })
-                    }
-                    Err(e) => {
-                        println!("{e}; type the goal as: x y");
-                        None
-                    }
+            match keypad.line(&line) {
+                hmi::KeyOutcome::Prompt(p) => println!("{p}"),
+                hmi::KeyOutcome::Choice(c) => {
+                    send_choice(&choice_out, &c, *alert_id, seq, t_sim)?;
+                    println!("{}", hmi::format_choice_sent(&c));
                 }
-            } else {
-                match line.chars().next().and_then(hmi::choice_for_key) {
-                    Some(ChoiceKind::Wait) => Some(Choice::Wait),
-                    Some(ChoiceKind::RoleReversal) => Some(Choice::RoleReversal { goal: None }),
-                    Some(ChoiceKind::Redirect) => {
-                        awaiting_goal = true;
-                        println!("redirect: type your goal as: x y");
-                        None
-                    }
-                    None => {
-                        println!("keys: w = wait, r = redirect, l = role reversal");
-                        None
-                    }
-                }
-            };
-            if let Some(c) = choice {
-                let (code, goal) = match c {
-                    Choice::Wait => (CHOICE_WAIT, [0.0, 0.0]),
-                    Choice::Redirect { goal } => (CHOICE_REDIRECT, [goal.x, goal.y]),
-                    Choice::RoleReversal { .. } => (CHOICE_ROLE_REVERSAL, [0.0, 0.0]),
-                };
-                let id = *alert_id;
-                choice_out.publish(|m| {
-                    *m = HumanChoice {
-                        header: Header {
-                            seq,
-                            t_sim,
-                            t_origin_ns: monotonic_ns(),
-                            publisher: StageId::Hmi as u32,
-                            ..Header::default()
-                        },
-                        alert_id: id,
-                        choice: code,
-                        _pad: 0,
-                        goal,
-                    };
-                })?;
-                println!("{}", hmi::format_choice_sent(&c));
             }
             std::io::stdout().flush()?;
         }
         std::thread::sleep(Duration::from_millis(20));
     }
     Ok(())
+}
+
+/// Sends the person's choice for the alert `alert_id`.
+fn send_choice(
+    out: &Out<HumanChoice>,
+    c: &Choice,
+    alert_id: u64,
+    seq: u64,
+    t_sim: f64,
+) -> Result<(), IpcError> {
+    let (code, goal) = match c {
+        Choice::Wait => (CHOICE_WAIT, [0.0, 0.0]),
+        Choice::Redirect { goal } => (CHOICE_REDIRECT, [goal.x, goal.y]),
+        Choice::RoleReversal { .. } => (CHOICE_ROLE_REVERSAL, [0.0, 0.0]),
+    };
+    out.publish(|m| {
+        *m = HumanChoice {
+            header: Header {
+                seq,
+                t_sim,
+                t_origin_ns: monotonic_ns(),
+                publisher: StageId::Hmi as u32,
+                ..Header::default()
+            },
+            alert_id,
+            choice: code,
+            _pad: 0,
+            goal,
+        };
+    })
 }
 
 fn state_name(code: u32) -> &'static str {

@@ -1,0 +1,78 @@
+//! The `Stage` trait: what a stage process is to the runtime. The runtime
+//! owns the loop (waiting, input deadlines, sequence and epoch checks,
+//! stamps, health, control, shadow mode and takeover); a stage only turns
+//! one input sample into its outputs. A stage binary is then a short main:
+//! build the stage from the config, hand it to [`Runtime::serve`].
+//!
+//! A cycle runs in two halves so that shadow mode stays warm: `process`
+//! runs on every input, active or shadow (a replacement has the same
+//! filter state, warm start or protocol state as the process it replaces
+//! when it takes over); `publish` runs only in the active process.
+
+use crate::ipc::{In, IpcError};
+use crate::messages::Message;
+use crate::runtime::{Cycle, Event, Runtime};
+
+/// One stage of the pipeline, driven by the runtime.
+pub trait Stage {
+    /// The sample whose arrival starts a cycle (other inputs a stage reads
+    /// are read newest-first inside `process`).
+    type Input: Message;
+    /// What one cycle produced, for `publish`. Small and owned (a large
+    /// output, the forecast tube, stays in the stage and is written into
+    /// the loaned sample by `publish`).
+    type Output;
+
+    /// The stage's name in logs.
+    const NAME: &'static str;
+
+    /// One cycle on `input`, in the active and in a shadow process alike.
+    /// `None`: nothing to publish this cycle (no output header is stamped).
+    fn process(&mut self, cycle: &mut Cycle<'_>, input: &Self::Input) -> Option<Self::Output>;
+
+    /// Writes `output` to the stage's services. Runs in the active process
+    /// only. The output header is `cycle.stamp_out(input.header())`, taken
+    /// once everything is computed (compute latency ends there): a stage
+    /// that computes while writing into the loaned sample (the forecast
+    /// tube) stamps after that.
+    fn publish(
+        &mut self,
+        cycle: &mut Cycle<'_>,
+        input: &Self::Input,
+        output: Self::Output,
+    ) -> Result<(), IpcError>;
+
+    /// Nothing arrived within the input deadline (the runtime has counted
+    /// it and reports it on `Health`). Default: nothing.
+    fn deadline_missed(&mut self, _cycle: &mut Cycle<'_>) {}
+}
+
+impl Runtime {
+    /// Runs `stage` on `input` until the process is told to stop: the
+    /// runtime's loop, with `process` on every input sample and `publish`
+    /// while this process is the active one. A failed publish is logged
+    /// and the loop goes on (the next cycle publishes afresh).
+    pub fn serve<S: Stage>(&mut self, input: &In<S::Input>, stage: &mut S) -> Result<(), IpcError> {
+        self.run(input, |cycle, event| {
+            let sample = match event {
+                Event::Input(sample) => sample,
+                Event::DeadlineMissed => {
+                    stage.deadline_missed(cycle);
+                    return;
+                }
+            };
+            let Some(output) = stage.process(cycle, sample) else {
+                return;
+            };
+            if !cycle.active() {
+                // Shadow: the stamp keeps the latency figures of the
+                // replacement comparable; nothing is published.
+                cycle.stamp_out(sample.header());
+                return;
+            }
+            if let Err(e) = stage.publish(cycle, sample, output) {
+                eprintln!("{}: {e}", S::NAME);
+            }
+        })
+    }
+}

@@ -1,0 +1,359 @@
+//! The planner stage: `Forecast` (+ the newest `SensorFrame` and
+//! `Directive`) → `Command` and `PlannerStatus` (DESIGN section 5). Swap: a
+//! replacement solves on live input during shadow mode, so its warm start
+//! is current at takeover; the rate term uses the robots' measured
+//! velocities as `u_{-1}`, so the commanded trajectory continues without a
+//! jump.
+
+use std::time::{Duration, Instant};
+use tandem_map::Map;
+use tandem_pipeline::*;
+use tandem_planner::{Deadline, Mode, Obstacle, PlanInput, PlanOutput, Planner, Vec2};
+
+fn obstacle_of(o: &ObstacleMsg) -> Obstacle {
+    let center = Vec2::new(o.center[0], o.center[1]);
+    let velocity = Vec2::new(o.velocity[0], o.velocity[1]);
+    if o.kind == OBSTACLE_BOX {
+        Obstacle::Box {
+            center,
+            half_extents: Vec2::new(o.size[0], o.size[1]),
+            angle: o.angle,
+            velocity,
+        }
+    } else {
+        Obstacle::Disc {
+            center,
+            radius: o.size[0],
+            velocity,
+        }
+    }
+}
+
+fn mode_of(d: &Directive) -> Mode {
+    let n = (d.n_path as usize).min(MAX_PATH);
+    let path = || {
+        d.path[..n]
+            .iter()
+            .map(|p| Vec2::new(p[0], p[1]))
+            .collect::<Vec<_>>()
+    };
+    match d.mode {
+        MODE_WAIT => Mode::Wait {
+            target: Vec2::new(d.target[0], d.target[1]),
+        },
+        MODE_TRACK if n >= 2 => Mode::Track { path: path() },
+        MODE_LEAD if n >= 2 => Mode::Lead { path: path() },
+        _ => Mode::Follow,
+    }
+}
+
+/// With `TANDEM_PLANNER_DUMP=DIR` in the environment, the first
+/// `DUMP_MAX` failed solves are written to `DIR/failed-<t_sim>.json` as
+/// planner instances (`tandem-bench solver --instances` and
+/// `Planner::solve_instance` replay them). Off by default; allocates only
+/// when it writes.
+struct FailureDump {
+    dir: Option<std::path::PathBuf>,
+    written: usize,
+}
+
+const DUMP_MAX: usize = 20;
+
+impl FailureDump {
+    fn from_env() -> Self {
+        Self {
+            dir: std::env::var_os("TANDEM_PLANNER_DUMP").map(Into::into),
+            written: 0,
+        }
+    }
+
+    fn failed(&mut self, planner: &Planner, tube: &[[f32; 2]], m: usize, t_sim: f64) {
+        let Some(dir) = &self.dir else { return };
+        if self.written >= DUMP_MAX {
+            return;
+        }
+        self.written += 1;
+        let path = dir.join(format!("failed-{t_sim:.2}.json"));
+        let inst = planner.export_instance(tube, m);
+        let st = planner.output().status;
+        eprintln!(
+            "planner: t = {t_sim:.2} s, failed solve {st:?} written to {}",
+            path.display()
+        );
+        if let Err(e) =
+            std::fs::create_dir_all(dir).and_then(|_| std::fs::write(&path, inst.to_json()))
+        {
+            eprintln!("planner: cannot write {}: {e}", path.display());
+        }
+    }
+}
+
+/// When the planner answers in realtime: its budget for iterating and the
+/// point after the frame's tick from which it starts no QP.
+#[derive(Clone, Copy, Debug)]
+pub struct Timing {
+    /// `None` in lockstep (runs are reproducible: iteration caps only).
+    pub realtime: Option<RealtimeTiming>,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct RealtimeTiming {
+    pub budget: Duration,
+    pub answer_after_tick_ns: u64,
+}
+
+impl Timing {
+    pub fn of(args: &StageArgs) -> Self {
+        // The command is due one period after the frame's tick. From 0.7
+        // period after the tick on, the planner starts no QP and gives
+        // Clarabel only the time left (then it keeps a feasible warm start
+        // or brakes: the failure path), so its own compute, including a late
+        // start behind slow stages, leaves the command about 5 ms of the
+        // period.
+        let realtime = (args.clock == ClockMode::Realtime).then(|| RealtimeTiming {
+            budget: args.period().mul_f64(args.budget_periods),
+            answer_after_tick_ns: (args.period().as_nanos() as f64 * 0.7) as u64,
+        });
+        Self { realtime }
+    }
+}
+
+pub struct PlannerStage {
+    cfg: tandem_planner::Config,
+    map: Map,
+    timing: Timing,
+    frames: In<SensorFrame>,
+    directives: In<Directive>,
+    cmd_out: Out<Command>,
+    status_out: Out<PlannerStatus>,
+    frame_guard: SeqGuard,
+    directive_guard: SeqGuard,
+    frame: Option<SensorFrame>,
+    mode: Mode,
+    mode_code: u32,
+    directive_id: u64,
+    planner: Option<(usize, Planner)>,
+    positions: [Vec2; MAX_ROBOTS],
+    velocities: [Vec2; MAX_ROBOTS],
+    obstacles: Vec<Obstacle>,
+    dump: FailureDump,
+}
+
+/// One cycle's result: the robots planned for, whether a plan came out
+/// (else brake), when the cycle started and whether the forecast had
+/// particles (no plan from a forecast with particles is a failure).
+pub struct Planned {
+    n: usize,
+    planned: bool,
+    t0: Instant,
+    had_particles: bool,
+}
+
+impl PlannerStage {
+    pub fn new(
+        cfg: tandem_planner::Config,
+        map: Map,
+        timing: Timing,
+        node: &StageNode,
+    ) -> anyhow::Result<Self> {
+        Ok(Self {
+            cfg,
+            map,
+            timing,
+            frames: In::<SensorFrame>::new(node)?,
+            directives: In::<Directive>::new(node)?,
+            cmd_out: Out::<Command>::new(node)?,
+            status_out: Out::<PlannerStatus>::new(node)?,
+            frame_guard: SeqGuard::default(),
+            directive_guard: SeqGuard::default(),
+            frame: None,
+            mode: Mode::Follow,
+            mode_code: MODE_FOLLOW,
+            directive_id: 0,
+            planner: None,
+            positions: [Vec2::zeros(); MAX_ROBOTS],
+            velocities: [Vec2::zeros(); MAX_ROBOTS],
+            obstacles: Vec::with_capacity(MAX_OBSTACLES),
+            dump: FailureDump::from_env(),
+        })
+    }
+
+    /// The newest frame and directive, if new ones came.
+    fn read_side_inputs(&mut self) {
+        if let Ok((Some(f), _)) = self.frames.newest(&mut self.frame_guard) {
+            self.frame = Some(*f.payload());
+        }
+        if let Ok((Some(d), _)) = self.directives.newest(&mut self.directive_guard) {
+            let d = d.payload();
+            if d.id != self.directive_id || d.mode != self.mode_code {
+                self.directive_id = d.id;
+                self.mode_code = d.mode;
+                self.mode = mode_of(d);
+            }
+        }
+    }
+
+    /// A planner sized for `n` robots (rebuilt when the team size changes).
+    fn ensure_planner(&mut self, n: usize) -> bool {
+        if self.planner.as_ref().is_none_or(|(pn, _)| *pn != n) {
+            match Planner::new(self.cfg.clone(), n, self.cfg.horizon) {
+                Ok(p) => self.planner = Some((n, p)),
+                Err(e) => {
+                    eprintln!("planner: cannot plan for {n} robots: {e}");
+                    return false;
+                }
+            }
+        }
+        self.planner.is_some()
+    }
+
+    fn output(&self) -> Option<&PlanOutput> {
+        self.planner.as_ref().map(|(_, p)| p.output())
+    }
+}
+
+impl Stage for PlannerStage {
+    type Input = Forecast;
+    type Output = Planned;
+    const NAME: &'static str = "planner";
+
+    fn process(&mut self, cycle: &mut Cycle<'_>, forecast: &Forecast) -> Option<Planned> {
+        self.read_side_inputs();
+        let f = self.frame.as_ref()?;
+        let n = (f.n_robots as usize).clamp(1, MAX_ROBOTS);
+        if !self.ensure_planner(n) {
+            return None;
+        }
+        let f = self.frame.as_ref()?;
+        for i in 0..n {
+            self.positions[i] = Vec2::new(f.robots[i].position[0], f.robots[i].position[1]);
+            self.velocities[i] = Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
+        }
+        self.obstacles.clear();
+        self.obstacles.extend(
+            f.obstacles
+                .iter()
+                .take((f.n_obstacles as usize).min(MAX_OBSTACLES))
+                .map(obstacle_of),
+        );
+        let (m, h) = (forecast.m as usize, forecast.h as usize);
+        let t0 = Instant::now();
+        let (_, planner) = self.planner.as_mut()?;
+        let planned = if m == 0 || h == 0 {
+            false // no forecast yet: stand still
+        } else {
+            let input = PlanInput {
+                t_sim: forecast.header.t_sim,
+                positions: &self.positions[..n],
+                velocities: &self.velocities[..n],
+                u_prev: &self.velocities[..n],
+                tube: &forecast.particles[..m * h],
+                m,
+                mean: &forecast.mean[..h],
+                human_position: Vec2::new(forecast.human_position[0], forecast.human_position[1]),
+                human_velocity: Vec2::new(forecast.human_velocity[0], forecast.human_velocity[1]),
+                obstacles: &self.obstacles,
+                map: &self.map,
+                mode: &self.mode,
+                deadline: self.timing.realtime.map(|rt| {
+                    let due_ns = forecast.header.t_origin_ns + rt.answer_after_tick_ns;
+                    let answer_by =
+                        t0 + Duration::from_nanos(due_ns.saturating_sub(monotonic_ns()));
+                    Deadline {
+                        iterate_until: (t0 + rt.budget).min(answer_by),
+                        answer_by,
+                    }
+                }),
+            };
+            match planner.plan(&input) {
+                Ok(out) => {
+                    if out.status.failed() {
+                        self.dump.failed(
+                            planner,
+                            &forecast.particles[..m * h],
+                            m,
+                            forecast.header.t_sim,
+                        );
+                    }
+                    true
+                }
+                Err(e) => {
+                    eprintln!(
+                        "planner: rejected input at t = {:.2}: {e}",
+                        forecast.header.t_sim
+                    );
+                    cycle.reject();
+                    false
+                }
+            }
+        };
+        Some(Planned {
+            n,
+            planned,
+            t0,
+            had_particles: m > 0,
+        })
+    }
+
+    fn publish(
+        &mut self,
+        cycle: &mut Cycle<'_>,
+        forecast: &Forecast,
+        p: Planned,
+    ) -> Result<(), IpcError> {
+        let header = cycle.stamp_out(&forecast.header);
+        let n = p.n;
+        let planned = if p.planned { self.output() } else { None };
+        let r1 = self.cmd_out.publish(|c| {
+            c.header = header;
+            c.n_robots = n as u32;
+            c.velocity = [[0.0; 2]; MAX_ROBOTS];
+            match planned {
+                Some(out) if out.status.drivable() => {
+                    c.kind = COMMAND_DRIVE;
+                    for (i, u) in out.u0.iter().enumerate().take(n) {
+                        c.velocity[i] = [u.x, u.y];
+                    }
+                }
+                _ => c.kind = COMMAND_BRAKE,
+            }
+        });
+        let (mode_code, directive_id) = (self.mode_code, self.directive_id);
+        let r2 = self.status_out.publish(|s| {
+            *s = PlannerStatus {
+                header,
+                mode: mode_code,
+                directive_id,
+                ..PlannerStatus::default()
+            };
+            match planned {
+                Some(out) => {
+                    let st = &out.status;
+                    s.cost_total = st.cost.total;
+                    s.cost_effort = st.cost.effort;
+                    s.cost_rate = st.cost.rate;
+                    s.cost_tracking = st.cost.tracking;
+                    s.cost_formation = st.cost.formation;
+                    s.cost_risk = st.cost.risk;
+                    s.sqp_iterations = st.sqp_iterations;
+                    s.qp_iterations = st.qp_iterations;
+                    s.fallback = st.fallback_used as u32;
+                    s.failure = if st.recovery { 2 } else { st.failed() as u32 };
+                    s.converged = st.converged as u32;
+                    s.solve_us = st.solve_us as f64;
+                    let com0 = out.com.first().copied().unwrap_or_else(Vec2::zeros);
+                    let ref0 = out.reference.first().copied().unwrap_or(com0);
+                    s.tracking_error = (com0 - ref0).norm();
+                }
+                None => {
+                    s.failure = p.had_particles as u32;
+                    s.solve_us = p.t0.elapsed().as_secs_f64() * 1e6;
+                }
+            }
+        });
+        if let Err(e) = &r1 {
+            eprintln!("planner: {e}");
+        }
+        r2
+    }
+}

@@ -1,0 +1,578 @@
+//! The supervisor stage: `PlannerStatus` (+ the newest `SensorFrame`,
+//! `HumanFix` and `HumanChoice`) → `Directive` every cycle, `Alert` and
+//! `GuidePath` when they change (DESIGN section 6). Every protocol
+//! transition is logged with its cause and sim time.
+//!
+//! Swap: an episode in progress is handed over. Each `Directive` carries
+//! the protocol state (state, episode, directive id and kind, the alert's
+//! triggers, since when the state holds, the rejoin hold); a replacement in
+//! shadow mode reads the active process's newest `Directive` from an
+//! earlier frame every cycle and adopts it (`Supervisor::adopt`) before its
+//! own step, so at takeover it continues the episode: a wait keeps waiting
+//! (same directive id), a route keeps its path, a role reversal its guide
+//! path, and the next alert gets the next episode number. The trigger
+//! windows and the person's path are rebuilt from live input during shadow
+//! mode (and reset at the end of each episode anyway); the stall window of
+//! an adopted execution restarts (a stall is seen at most `stall_window_s`
+//! later, never earlier). Adoptions are logged as "supervisor (shadow): ...
+//! (adopted from the active process)".
+
+use anyhow::Context;
+use std::path::{Path, PathBuf};
+use tandem_map::{Map, Shape};
+use tandem_pipeline::*;
+use tandem_supervisor::{
+    Alert as AlertOut, Choice, Directive as DirectiveOut, DirectiveKind, Observation,
+    ProtocolRecord, ProtocolSnapshot, State, Supervisor, TriggerSet, Vec2, Waypoints,
+};
+
+fn shape_of(o: &ObstacleMsg) -> Shape {
+    let center = Vec2::new(o.center[0], o.center[1]);
+    if o.kind == OBSTACLE_BOX {
+        Shape::Box {
+            center,
+            half_extents: Vec2::new(o.size[0], o.size[1]),
+            angle: o.angle,
+        }
+    } else {
+        Shape::Disc {
+            center,
+            radius: o.size[0],
+        }
+    }
+}
+
+/// The active process's protocol state on disk (`DIR/state/supervisor.directive`,
+/// a versioned header and the bytes of its newest `Directive`, rewritten atomically whenever
+/// the protocol state in it changes, which is at transitions only), for a
+/// process restarted after a crash.
+struct StateStore {
+    path: PathBuf,
+    tmp: PathBuf,
+    last: Option<Directive>,
+}
+
+/// The stored state file: this magic, the pipeline's `LAYOUT_VERSION`
+/// and the `Directive`'s size (u32 little-endian each), then its bytes. A
+/// file of another layout is refused by its header, not misread.
+const STATE_MAGIC: &[u8; 8] = b"TNDMSUP\0";
+const STATE_HEADER_LEN: usize = 16;
+
+impl StateStore {
+    fn new(out: &Path) -> Self {
+        let dir = out.join("state");
+        Self {
+            path: dir.join("supervisor.directive"),
+            tmp: dir.join("supervisor.directive.tmp"),
+            last: None,
+        }
+    }
+
+    /// The protocol fields of a Directive (everything but the header).
+    fn same_state(a: &Directive, b: &Directive) -> bool {
+        (a.id, a.state, a.episode, a.mode, a.alert_triggers, a.n_path)
+            == (b.id, b.state, b.episode, b.mode, b.alert_triggers, b.n_path)
+            && a.since.to_bits() == b.since.to_bits()
+            && a.hold_since.to_bits() == b.hold_since.to_bits()
+            && a.target == b.target
+            && a.path == b.path
+    }
+
+    fn keep(&mut self, d: &Directive) {
+        if self.last.is_some_and(|l| Self::same_state(&l, d)) {
+            return;
+        }
+        self.last = Some(*d);
+        // SAFETY: `Directive` is `#[repr(C)]` plain numbers (`Message`);
+        // its bytes are read back only by a process of the same layout
+        // (`load` checks the header).
+        let bytes = unsafe {
+            std::slice::from_raw_parts(
+                (d as *const Directive).cast::<u8>(),
+                std::mem::size_of::<Directive>(),
+            )
+        };
+        let mut file = Vec::with_capacity(STATE_HEADER_LEN + bytes.len());
+        file.extend_from_slice(STATE_MAGIC);
+        file.extend_from_slice(&LAYOUT_VERSION.to_le_bytes());
+        file.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
+        file.extend_from_slice(bytes);
+        let written = self
+            .path
+            .parent()
+            .map_or(Ok(()), std::fs::create_dir_all)
+            .and_then(|()| std::fs::write(&self.tmp, &file))
+            .and_then(|()| std::fs::rename(&self.tmp, &self.path));
+        if let Err(e) = written {
+            eprintln!(
+                "supervisor: storing the protocol state in {}: {e}",
+                self.path.display()
+            );
+        }
+    }
+
+    fn load(&self) -> Option<Directive> {
+        let file = std::fs::read(&self.path).ok()?;
+        let size = std::mem::size_of::<Directive>();
+        let header_ok = file.len() == STATE_HEADER_LEN + size
+            && file.starts_with(STATE_MAGIC)
+            && file[8..12] == LAYOUT_VERSION.to_le_bytes()
+            && file[12..16] == (size as u32).to_le_bytes();
+        if !header_ok {
+            eprintln!(
+                "supervisor: {} is not a stored Directive of layout v{LAYOUT_VERSION} \
+                 ({} bytes): ignored",
+                self.path.display(),
+                file.len()
+            );
+            return None;
+        }
+        let bytes = &file[STATE_HEADER_LEN..];
+        // SAFETY: the length matches and every bit pattern is a valid
+        // `Directive` (`Message`); the read is unaligned-safe.
+        Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<Directive>()) })
+    }
+}
+
+/// The protocol state the active process published on `m` (`None` for a
+/// sample that does not decode; `Supervisor::adopt` checks the rest).
+fn published_snapshot(m: &Directive) -> Option<ProtocolSnapshot> {
+    let state = State::from_code(m.state)?;
+    let n = (m.n_path as usize).min(MAX_PATH);
+    let mut pts = [Vec2::zeros(); MAX_PATH];
+    for (q, p) in pts.iter_mut().zip(&m.path[..n]) {
+        *q = Vec2::new(p[0], p[1]);
+    }
+    let path = Waypoints::from_route(&pts[..n]);
+    let kind = match m.mode {
+        MODE_FOLLOW => DirectiveKind::Follow,
+        MODE_WAIT => DirectiveKind::Wait {
+            target: Vec2::new(m.target[0], m.target[1]),
+        },
+        MODE_TRACK => DirectiveKind::Track { path },
+        MODE_LEAD => DirectiveKind::Lead { path },
+        _ => return None,
+    };
+    if m.alert_triggers > 7 {
+        return None;
+    }
+    Some(ProtocolSnapshot::from_published(
+        state,
+        m.episode,
+        u32::try_from(m.id).ok()?,
+        kind,
+        TriggerSet::from_bits(m.alert_triggers as u8),
+        m.since,
+        m.hold_since.is_finite().then_some(m.hold_since),
+    ))
+}
+
+/// While in shadow mode: the active process's newest `Directive` from a
+/// frame before the one being processed (that process has stepped on it;
+/// a sample of the current frame or later is kept for the next cycle).
+#[derive(Default)]
+struct ActiveOutput {
+    ready: Option<Directive>,
+    ahead: Option<Directive>,
+}
+
+impl ActiveOutput {
+    fn read(&mut self, input: &In<Directive>, my_epoch: u32, seq: u64) -> Option<&Directive> {
+        if self.ahead.is_some_and(|a| a.header.seq < seq) {
+            self.ready = self.ahead.take();
+        }
+        while let Ok(Some(s)) = input.receive() {
+            let m = *s.payload();
+            if m.header.epoch >= my_epoch {
+                continue;
+            }
+            let slot = if m.header.seq < seq {
+                &mut self.ready
+            } else {
+                &mut self.ahead
+            };
+            if slot.is_none_or(|o| o.header.seq <= m.header.seq) {
+                *slot = Some(m);
+            }
+        }
+        self.ready.as_ref()
+    }
+}
+
+/// The run's `protocol.jsonl` (`ProtocolRecord`s), appended at
+/// transitions only; without an output folder nothing is recorded.
+struct ProtocolLog {
+    file: Option<std::fs::File>,
+}
+
+impl ProtocolLog {
+    fn open(out: Option<&Path>) -> Self {
+        let file = out.and_then(|dir| {
+            let path = dir.join("protocol.jsonl");
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)
+                .map_err(|e| eprintln!("supervisor: cannot open {}: {e}", path.display()))
+                .ok()
+        });
+        Self { file }
+    }
+
+    /// One line, written with one `write` (O_APPEND keeps the lines of the
+    /// run's processes whole).
+    fn write(&mut self, record: &ProtocolRecord) {
+        use std::io::Write;
+        let Some(file) = self.file.as_mut() else {
+            return;
+        };
+        let mut line = serde_json::to_string(record).unwrap_or_default();
+        line.push('\n');
+        if let Err(e) = file.write_all(line.as_bytes()) {
+            eprintln!("supervisor: protocol.jsonl: {e}");
+        }
+    }
+}
+
+pub struct SupervisorStage {
+    sup: Supervisor,
+    frames: In<SensorFrame>,
+    fixes: In<HumanFix>,
+    choices: In<HumanChoice>,
+    directive_out: Out<Directive>,
+    alert_out: Out<Alert>,
+    guide_out: Out<GuidePath>,
+    /// A swap replacement mirrors the active process until it has published.
+    active_directives: Option<In<Directive>>,
+    active_out: ActiveOutput,
+    store: Option<StateStore>,
+    /// A restart (an active process with a raised epoch) continues the
+    /// episode of the process before it from its last stored Directive.
+    resume: Option<Directive>,
+    adopt_errors: u64,
+    records: ProtocolLog,
+    fg: SeqGuard,
+    xg: SeqGuard,
+    cg: SeqGuard,
+    frame: Option<SensorFrame>,
+    fix: Option<HumanFix>,
+    extra: Vec<Shape>,
+    extra_key: Vec<[f64; 2]>,
+}
+
+/// One step's protocol output, for `publish`.
+pub struct Step {
+    state: u32,
+    d: DirectiveOut,
+    alert: Option<AlertOut>,
+    guide: Option<([[f64; 2]; MAX_PATH], usize)>,
+    snap: ProtocolSnapshot,
+}
+
+impl SupervisorStage {
+    /// `rt` tells whether this process starts active or as a swap's shadow,
+    /// its epoch (a restart continues the stored episode) and the run's
+    /// output folder (the stored state).
+    pub fn new(cfg: tandem_supervisor::Config, map: Map, rt: &Runtime) -> anyhow::Result<Self> {
+        let node = &rt.node;
+        let store = rt.args.out.as_deref().map(StateStore::new);
+        let resume = match store.as_ref() {
+            Some(st) if rt.active() && rt.epoch() > 0 => st.load(),
+            _ => None,
+        };
+        Ok(Self {
+            sup: Supervisor::new(cfg, map).context("supervisor config")?,
+            frames: In::<SensorFrame>::new(node)?,
+            fixes: In::<HumanFix>::new(node)?,
+            choices: In::<HumanChoice>::new(node)?,
+            directive_out: Out::<Directive>::new(node)?,
+            alert_out: Out::<Alert>::new(node)?,
+            guide_out: Out::<GuidePath>::new(node)?,
+            active_directives: if rt.active() {
+                None
+            } else {
+                Some(In::<Directive>::new(node)?)
+            },
+            active_out: ActiveOutput::default(),
+            store,
+            resume,
+            adopt_errors: 0,
+            records: ProtocolLog::open(rt.args.out.as_deref()),
+            fg: SeqGuard::default(),
+            xg: SeqGuard::default(),
+            cg: SeqGuard::default(),
+            frame: None,
+            fix: None,
+            extra: Vec::with_capacity(MAX_OBSTACLES),
+            extra_key: Vec::with_capacity(MAX_OBSTACLES),
+        })
+    }
+}
+
+impl Stage for SupervisorStage {
+    type Input = PlannerStatus;
+    type Output = Step;
+    const NAME: &'static str = "supervisor";
+
+    fn process(&mut self, cycle: &mut Cycle<'_>, status: &PlannerStatus) -> Option<Step> {
+        if let Some(input) = &self.active_directives {
+            let (epoch, seq) = (cycle.epoch(), status.header.seq);
+            if let Some(m) = self.active_out.read(input, epoch, seq) {
+                let adopted = published_snapshot(m)
+                    .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
+                        "undecodable Directive sample",
+                    ))
+                    .and_then(|s| self.sup.adopt(&s));
+                if let Err(e) = adopted {
+                    self.adopt_errors += 1;
+                    if self.adopt_errors.is_power_of_two() {
+                        eprintln!(
+                            "supervisor (shadow): not adopting frame {}: {e} ({} so far)",
+                            m.header.seq, self.adopt_errors
+                        );
+                    }
+                }
+            }
+        }
+        if let Some(last) = self.resume.take() {
+            let adopted = published_snapshot(&last)
+                .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
+                    "undecodable stored Directive",
+                ))
+                .and_then(|s| self.sup.adopt(&s));
+            match adopted {
+                Ok(_) => {
+                    let state = State::from_code(last.state)
+                        .map_or_else(|| format!("code {}", last.state), |s| s.name().to_string());
+                    eprintln!(
+                        "supervisor: restarted: continuing episode {} in state {state} from the \
+                         process before's last Directive (frame {})",
+                        last.episode, last.header.seq
+                    );
+                    self.records.write(&ProtocolRecord::Resumed {
+                        pid: std::process::id(),
+                        episode: last.episode,
+                        state,
+                        frame: last.header.seq,
+                    });
+                }
+                Err(e) => eprintln!("supervisor: restarted: not continuing the stored state: {e}"),
+            }
+        }
+        if let Ok((Some(f), _)) = self.frames.newest(&mut self.fg) {
+            self.frame = Some(*f.payload());
+        }
+        if let Ok((Some(x), _)) = self.fixes.newest(&mut self.xg) {
+            self.fix = Some(*x.payload());
+        }
+        let (Some(f), Some(x)) = (self.frame.as_ref(), self.fix.as_ref()) else {
+            return None;
+        };
+        // Static obstacles that appeared at run time go into the routes.
+        let sensed = f
+            .obstacles
+            .iter()
+            .take((f.n_obstacles as usize).min(MAX_OBSTACLES));
+        let static_now = sensed.filter(|o| o.velocity == [0.0, 0.0]);
+        if static_now
+            .clone()
+            .map(|o| o.center)
+            .ne(self.extra_key.iter().copied())
+        {
+            self.extra.clear();
+            self.extra_key.clear();
+            for o in static_now {
+                self.extra.push(shape_of(o));
+                self.extra_key.push(o.center);
+            }
+            self.sup.set_extra_obstacles(&self.extra);
+        }
+        let mut choice = None;
+        let open_episode = self.sup.alert().map(|a| a.episode as u64);
+        while let Ok(Some(c)) = self.choices.receive() {
+            let c = *c.payload();
+            if self.cg.accept(&c.header).is_err() || Some(c.alert_id) != open_episode {
+                cycle.reject();
+                continue;
+            }
+            choice = match c.choice {
+                CHOICE_WAIT => Some(Choice::Wait),
+                CHOICE_REDIRECT => Some(Choice::Redirect {
+                    goal: Vec2::new(c.goal[0], c.goal[1]),
+                }),
+                CHOICE_ROLE_REVERSAL => Some(Choice::RoleReversal { goal: None }),
+                _ => None,
+            };
+        }
+        let n = (f.n_robots as usize).clamp(1, MAX_ROBOTS);
+        let center = f.robots[..n]
+            .iter()
+            .map(|r| Vec2::new(r.position[0], r.position[1]))
+            .sum::<Vec2>()
+            / n as f64;
+        let center_v = f.robots[..n]
+            .iter()
+            .map(|r| Vec2::new(r.velocity[0], r.velocity[1]))
+            .sum::<Vec2>()
+            / n as f64;
+        // The bar's ends: the outer robots (the team's first and last).
+        let bar = [
+            Vec2::new(f.robots[0].position[0], f.robots[0].position[1]),
+            Vec2::new(f.robots[n - 1].position[0], f.robots[n - 1].position[1]),
+        ];
+        let obs = Observation {
+            t_sim: status.header.t_sim,
+            human: Vec2::new(x.position[0], x.position[1]),
+            human_velocity: Vec2::new(x.velocity[0], x.velocity[1]),
+            human_status_ok: x.status == FIX_OK,
+            formation_center: center,
+            formation_velocity: center_v,
+            bar,
+            planner_cost: status.cost_total,
+            planner_cost_tracking: status.cost_tracking,
+            planner_failed: status.failure != 0,
+            planner_fallback: status.fallback != 0,
+            tracking_error: status.tracking_error,
+            choice,
+        };
+        let out = match self.sup.step(&obs) {
+            Ok(o) => o,
+            Err(e) => {
+                eprintln!(
+                    "supervisor: rejected observation at t = {:.2}: {e}",
+                    status.header.t_sim
+                );
+                cycle.reject();
+                return None;
+            }
+        };
+        if let Some(a) = &out.new_alert {
+            eprintln!(
+                "supervisor{}: alert {} ({}) at t = {:.2} s: {}",
+                if cycle.active() { "" } else { " (shadow)" },
+                a.episode,
+                a.kind.name(),
+                a.t_sim,
+                out.diagnostics
+            );
+        }
+        let state = out.state.code();
+        let d = *out.directive;
+        let alert = out.new_alert;
+        let guide: Option<([[f64; 2]; MAX_PATH], usize)> = if out.directive_changed {
+            out.guide_path.map(|g| {
+                let mut a = [[0.0; 2]; MAX_PATH];
+                for (i, p) in g.iter().take(MAX_PATH).enumerate() {
+                    a[i] = [p.x, p.y];
+                }
+                (a, g.len().min(MAX_PATH))
+            })
+        } else {
+            None
+        };
+        cycle.set_detail(state as u64, self.sup.episodes() as u64);
+        let role = if cycle.active() { "" } else { " (shadow)" };
+        let shadow = !cycle.active();
+        for t in self.sup.drain_log() {
+            eprintln!("supervisor{role}: {t}");
+            self.records
+                .write(&ProtocolRecord::transition(&t, std::process::id(), shadow));
+        }
+        let snap = self.sup.snapshot();
+        Some(Step {
+            state,
+            d,
+            alert,
+            guide,
+            snap,
+        })
+    }
+
+    fn publish(
+        &mut self,
+        cycle: &mut Cycle<'_>,
+        status: &PlannerStatus,
+        step: Step,
+    ) -> Result<(), IpcError> {
+        let header = cycle.stamp_out(&status.header);
+        let Step {
+            state,
+            d,
+            alert,
+            guide,
+            snap,
+        } = step;
+        // Active from here on: this process's own samples are the protocol.
+        self.active_directives = None;
+        if let Some(a) = alert {
+            let r = self.alert_out.publish(|m| {
+                m.header = header;
+                m.id = a.episode as u64;
+                m.trigger = a.kind.code();
+                m.choices = a.choices.iter().fold(0, |acc, c| acc | (1 << c.code()));
+                m._pad = 0;
+                m.text = [0; ALERT_TEXT];
+                m.set_text(a.message);
+            });
+            if let Err(e) = r {
+                eprintln!("supervisor: {e}");
+            }
+        }
+        if let Some((path, n)) = guide {
+            let r = self.guide_out.publish(|g| {
+                g.header = header;
+                g.id = d.id as u64;
+                g.n_path = n as u32;
+                g._pad = 0;
+                g.path = path;
+            });
+            if let Err(e) = r {
+                eprintln!("supervisor: {e}");
+            }
+        }
+        let mut published: Option<Directive> = None;
+        let r = self.directive_out.publish(|m| {
+            m.header = header;
+            m.id = d.id as u64;
+            m.state = state;
+            m.episode = snap.episode;
+            m.since = snap.since;
+            m.hold_since = snap.hold_since.unwrap_or(f64::NEG_INFINITY);
+            m.alert_triggers = snap.alert_triggers.bits() as u32;
+            m._pad = 0;
+            m.target = [0.0; 2];
+            m.n_path = 0;
+            let path: &[Vec2] = match &d.kind {
+                DirectiveKind::Follow => {
+                    m.mode = MODE_FOLLOW;
+                    &[]
+                }
+                DirectiveKind::Wait { target } => {
+                    m.mode = MODE_WAIT;
+                    m.target = [target.x, target.y];
+                    &[]
+                }
+                DirectiveKind::Track { path } => {
+                    m.mode = MODE_TRACK;
+                    path.as_slice()
+                }
+                DirectiveKind::Lead { path } => {
+                    m.mode = MODE_LEAD;
+                    path.as_slice()
+                }
+            };
+            for (i, p) in path.iter().take(MAX_PATH).enumerate() {
+                m.path[i] = [p.x, p.y];
+            }
+            m.n_path = path.len().min(MAX_PATH) as u32;
+            published = Some(*m);
+        });
+        if let Err(e) = r {
+            eprintln!("supervisor: {e}");
+        }
+        if let (Some(store), Some(d)) = (self.store.as_mut(), published.as_ref()) {
+            store.keep(d);
+        }
+        Ok(())
+    }
+}
