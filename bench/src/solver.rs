@@ -18,10 +18,8 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use tandem_planner::synthetic::{self, FieldSpec};
-use tandem_planner::{
-    Config, Instance, Map, Mode, PlanInput, Planner, QpBackend, SolveStatus, Vec2,
-};
+use tandem_planner::synthetic::{ClosedLoop, FieldSpec};
+use tandem_planner::{Config, Instance, Map, Planner, QpBackend, SolveStatus};
 
 #[derive(clap::Args, Debug)]
 pub struct SolverArgs {
@@ -176,9 +174,8 @@ fn generate(setup: Setup, count: usize, seed: u64, stride: usize) -> Result<Gene
     let mut statuses = Vec::new();
     let mut hard = Vec::new();
     for s in 0..SEEDS {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed * 1000 + s);
+        let rng = ChaCha8Rng::seed_from_u64(seed * 1000 + s);
         let mut planner = Planner::new(Config::default(), n, h).context("planner")?;
-        let map = Map::open([-5.0, -6.0], [80.0, 6.0]);
         let field = FieldSpec {
             first_x_m: 3.0,
             spacing_m: 1.2,
@@ -186,54 +183,33 @@ fn generate(setup: Setup, count: usize, seed: u64, stride: usize) -> Result<Gene
             row_y_m: 2.4,
             jitter_y_m: 0.3,
         };
-        let mut obstacles = synthetic::obstacle_field(&mut rng, setup.obstacles, &field);
-        let mut pos = synthetic::team_at_origin(n);
-        let mut u_prev = vec![Vec2::zeros(); n];
-        let mut human = Vec2::new(1.6, 0.0);
-        let mut tube = vec![[0f32; 2]; h * m];
-        let mut mean = vec![[0f32; 2]; h];
-        let mode = Mode::Follow;
-        let mut t = 0.0f64;
+        let mut lp = ClosedLoop::new(
+            rng,
+            Map::open([-5.0, -6.0], [80.0, 6.0]),
+            &field,
+            setup.obstacles,
+            n,
+            h,
+            m,
+            RATE_DT,
+        );
         let mut cycle = 0usize;
         let mut recorded = 0;
         while recorded < per_seed && instances.len() < count {
-            let hv = synthetic::person_velocity(t);
-            synthetic::fill_tube(&mut rng, human, hv, m, &mut tube, &mut mean);
-            let input = PlanInput {
-                t_sim: t,
-                positions: &pos,
-                velocities: &u_prev,
-                u_prev: &u_prev,
-                tube: &tube,
-                m,
-                mean: &mean,
-                human_position: human,
-                human_velocity: hv,
-                obstacles: &obstacles,
-                map: &map,
-                mode: &mode,
-                deadline: None,
-            };
-            let out = planner.plan(&input).context("plan")?;
+            let out = planner.plan(&lp.input()).context("plan")?;
             let u0 = out.u0.clone();
             // Skip the start-up transient from rest.
             if cycle >= 10 {
                 statuses.push(out.status);
                 if out.status.sqp_iterations >= HARD_ITERATIONS || out.status.fallback_used {
-                    hard.push(planner.export_instance(&tube, m));
+                    hard.push(planner.export_instance(&lp.tube, m));
                 }
                 if cycle.is_multiple_of(stride.max(1)) {
-                    instances.push(planner.export_instance(&tube, m));
+                    instances.push(planner.export_instance(&lp.tube, m));
                     recorded += 1;
                 }
             }
-            for (p, u) in pos.iter_mut().zip(&u0) {
-                *p += u * RATE_DT;
-            }
-            u_prev.copy_from_slice(&u0);
-            human += hv * RATE_DT;
-            synthetic::advance(&mut obstacles, RATE_DT);
-            t += RATE_DT;
+            lp.advance(&u0);
             cycle += 1;
         }
     }

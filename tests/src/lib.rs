@@ -91,6 +91,46 @@ pub fn heavy() -> std::sync::MutexGuard<'static, ()> {
     LOCK.lock().unwrap_or_else(|e| e.into_inner())
 }
 
+/// Runs `tandem run` on `scenario` (e.g. `["--scenario", "nominal"]` or
+/// `["--scenario-file", path]`) in lockstep with `seed` and the `extra`
+/// arguments, one pipeline at a time (`heavy`), into a fresh folder that
+/// is removed afterwards; returns its summary and its trace frames.
+pub fn run_lockstep(
+    tag: &str,
+    scenario: &[&str],
+    seed: u64,
+    extra: &[&str],
+) -> (serde_json::Value, Vec<serde_json::Value>) {
+    let _one_at_a_time = heavy();
+    let dir = temp_dir(tag);
+    let out_dir = dir.join("run");
+    let (seed, id) = (seed.to_string(), run_id("lk"));
+    let mut args = vec!["run"];
+    args.extend_from_slice(scenario);
+    args.extend_from_slice(&[
+        "--clock",
+        "lockstep",
+        "--seed",
+        &seed,
+        "--quiet",
+        "--no-plots",
+    ]);
+    args.extend_from_slice(&["--out", out_dir.to_str().expect("utf-8 temp dir")]);
+    args.extend_from_slice(extra);
+    args.extend_from_slice(&["--run-id", &id]);
+    let out = tandem(&args);
+    assert!(
+        out.status.success(),
+        "tandem {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary = json(&out_dir.join("summary.json"));
+    let trace = json(&out_dir.join("trace.json"));
+    let frames = trace["frames"].as_array().expect("trace frames").clone();
+    let _ = std::fs::remove_dir_all(&dir);
+    (summary, frames)
+}
+
 /// The trace fields a "no behaviour change" comparison looks at: what the
 /// team was told to do, what perception estimated, where everyone was,
 /// the supervisor's state and the planner's outcome.

@@ -10,9 +10,7 @@
 //! `R_total`, stays under `MAX_CLOSED_M` (the planner sees the estimate,
 //! not the truth, and follows its centimetres of noise).
 
-use std::path::Path;
-use std::process::Command;
-use tandem_tests::{bin, heavy, run_id, temp_dir};
+use tandem_tests::{run_lockstep, temp_dir};
 
 /// `R_total` (planner default), metres.
 const R_TOTAL_M: f64 = 1.0;
@@ -146,7 +144,6 @@ fn run_track(
     pts: &[(f64, [f64; 2])],
     seed: u64,
 ) -> Verdict {
-    let _one_at_a_time = heavy();
     let dir = temp_dir(tag);
     let track = dir.join("track.csv");
     let mut csv = String::from("t,x,y\n");
@@ -192,40 +189,9 @@ choice = "wait"
     );
     let file = dir.join("scenario.toml");
     std::fs::write(&file, scenario).unwrap();
-    let out_dir = dir.join("run");
-    let seed = seed.to_string();
-    let id = run_id(tag);
-    let args = [
-        "run",
-        "--scenario-file",
-        file.to_str().unwrap(),
-        "--clock",
-        "lockstep",
-        "--seed",
-        &seed,
-        "--quiet",
-        "--no-plots",
-        "--out",
-        out_dir.to_str().unwrap(),
-        "--run-id",
-        &id,
-    ];
-    let out = Command::new(bin("tandem"))
-        .args(args)
-        .output()
-        .expect("running tandem");
-    assert!(
-        out.status.success(),
-        "tandem {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let read = |p: &Path| -> serde_json::Value {
-        serde_json::from_slice(&std::fs::read(p).unwrap_or_else(|e| panic!("{}: {e}", p.display())))
-            .unwrap()
-    };
-    let summary = read(&out_dir.join("summary.json"));
-    let trace = read(&out_dir.join("trace.json"));
-    let v = verdict(&summary, trace["frames"].as_array().unwrap());
+    let (summary, frames) =
+        run_lockstep(tag, &["--scenario-file", file.to_str().unwrap()], seed, &[]);
+    let v = verdict(&summary, &frames);
     eprintln!("{tag} seed {seed}: {v:?}");
     let _ = std::fs::remove_dir_all(&dir);
     v

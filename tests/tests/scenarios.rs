@@ -3,8 +3,7 @@
 //! `summary.json`: completion, triggers and their order, the person's
 //! choice, collisions, separation.
 
-use std::process::Command;
-use tandem_tests::{bin, heavy, json, run_id, temp_dir};
+use tandem_tests::run_lockstep;
 
 /// `R_total` (planner default, DESIGN section 5), metres.
 const R_TOTAL_M: f64 = 1.0;
@@ -30,39 +29,12 @@ fn run_with_frames(
     seed: u64,
     extra: &[&str],
 ) -> (serde_json::Value, Vec<serde_json::Value>) {
-    let _one_at_a_time = heavy();
-    let dir = temp_dir(&format!("sc-{scenario}"));
-    let seed = seed.to_string();
-    let mut args = vec![
-        "run",
-        "--scenario",
-        scenario,
-        "--clock",
-        "lockstep",
-        "--seed",
-        &seed,
-        "--quiet",
-        "--no-plots",
-        "--out",
-        dir.to_str().unwrap(),
-    ];
-    args.extend_from_slice(extra);
-    let id = run_id("sc");
-    args.extend_from_slice(&["--run-id", &id]);
-    let out = Command::new(bin("tandem"))
-        .args(&args)
-        .output()
-        .expect("running tandem");
-    assert!(
-        out.status.success(),
-        "tandem {args:?} failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let s = json(&dir.join("summary.json"));
-    let trace = json(&dir.join("trace.json"));
-    let frames = trace["frames"].as_array().unwrap().clone();
-    let _ = std::fs::remove_dir_all(&dir);
-    (s, frames)
+    run_lockstep(
+        &format!("sc-{scenario}"),
+        &["--scenario", scenario],
+        seed,
+        extra,
+    )
 }
 
 /// Sim time at which the formation first comes to a complete stop after

@@ -149,17 +149,21 @@ pub(crate) fn run_one(
     Ok((run, s))
 }
 
+/// The folder of one evaluation run: `OUT/<scenario>-<smpc|baseline>-seed<k>`.
+pub(crate) fn run_dir(out: &std::path::Path, scenario: &str, baseline: bool, seed: u64) -> PathBuf {
+    out.join(format!(
+        "{scenario}-{}-seed{seed}",
+        if baseline { "baseline" } else { "smpc" }
+    ))
+}
+
 /// Runs every scenario × controller × seed in lockstep.
 pub fn eval(o: &EvalOptions, mut progress: impl FnMut(&EvalRun)) -> Result<Vec<EvalRun>> {
     let mut runs = Vec::new();
     for sc in &o.scenarios {
         for &baseline in &o.controllers {
             for &seed in &o.seeds {
-                let dir = o.out.join(format!(
-                    "{}-{}-seed{seed}",
-                    sc.name,
-                    if baseline { "baseline" } else { "smpc" }
-                ));
+                let dir = run_dir(&o.out, &sc.name, baseline, seed);
                 let (r, _) = run_one(sc, baseline, seed, &o.config, dir)?;
                 progress(&r);
                 runs.push(r);

@@ -467,11 +467,7 @@ pub fn eval_tracks(
     for (walk, sc) in &o.walks {
         for &baseline in &o.controllers {
             for &seed in &o.seeds {
-                let dir = o.out.join(format!(
-                    "{}-{}-seed{seed}",
-                    sc.name,
-                    if baseline { "baseline" } else { "smpc" }
-                ));
+                let dir = crate::eval::run_dir(&o.out, &sc.name, baseline, seed);
                 let (run, s) = run_one(sc, baseline, seed, &o.config, dir.clone())?;
                 let trace: Trace = serde_json::from_slice(
                     &std::fs::read(dir.join("trace.json"))

@@ -7,8 +7,8 @@
 
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tandem_planner::synthetic::{self, FieldSpec};
-use tandem_planner::{Config, Map, Mode, PlanInput, Planner, Vec2};
+use tandem_planner::synthetic::{ClosedLoop, FieldSpec};
+use tandem_planner::{Config, Map, Planner};
 
 /// Nanoseconds this thread has run on a CPU: unlike wall time it does not
 /// count time the shared machine gave to other processes.
@@ -38,7 +38,7 @@ fn main() {
     let mut qp_per_solve = Vec::new();
     let (mut conv, mut fb, mut fail, mut iters, mut qp_iters, mut n) = (0, 0, 0, 0u64, 0u64, 0);
     for seed in 0..5u64 {
-        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let rng = ChaCha8Rng::seed_from_u64(seed);
         let mut cfg = Config::default();
         if let Some(s) = std::env::var("SIDES").ok().and_then(|v| v.parse().ok()) {
             cfg.polygon_sides = s;
@@ -56,7 +56,6 @@ fn main() {
             cfg.tolerances.kkt = t;
         }
         let mut planner = Planner::new(cfg, n_robots, h).unwrap();
-        let map = Map::open([-5.0, -6.0], [60.0, 6.0]);
         let field = FieldSpec {
             first_x_m: 4.0,
             spacing_m: 3.0,
@@ -64,32 +63,18 @@ fn main() {
             row_y_m: 2.6,
             jitter_y_m: 0.3,
         };
-        let mut obstacles = synthetic::obstacle_field(&mut rng, n_obs, &field);
-        let mut pos = synthetic::team_at_origin(n_robots);
-        let mut u_prev = vec![Vec2::zeros(); n_robots];
-        let mut human = Vec2::new(1.6, 0.0);
-        let mut tube = vec![[0f32; 2]; h * m];
-        let mut mean = vec![[0f32; 2]; h];
-        let mode = Mode::Follow;
-        let mut t = 0.0f64;
+        let mut lp = ClosedLoop::new(
+            rng,
+            Map::open([-5.0, -6.0], [60.0, 6.0]),
+            &field,
+            n_obs,
+            n_robots,
+            h,
+            m,
+            rate_dt,
+        );
         for c in 0..cycles / 5 {
-            let hv = synthetic::person_velocity(t);
-            synthetic::fill_tube(&mut rng, human, hv, m, &mut tube, &mut mean);
-            let input = PlanInput {
-                t_sim: t,
-                positions: &pos,
-                velocities: &u_prev,
-                u_prev: &u_prev,
-                tube: &tube,
-                m,
-                mean: &mean,
-                human_position: human,
-                human_velocity: hv,
-                obstacles: &obstacles,
-                map: &map,
-                mode: &mode,
-                deadline: None,
-            };
+            let input = lp.input();
             let c0 = cpu_ns();
             let out = planner.plan(&input).unwrap();
             let c1 = cpu_ns();
@@ -114,13 +99,8 @@ fn main() {
                 qp_iters += st.qp_iterations as u64;
                 qp_per_solve.push(st.qp_iterations);
             }
-            for (p, u) in pos.iter_mut().zip(&out.u0) {
-                *p += u * rate_dt;
-            }
-            u_prev.copy_from_slice(&out.u0);
-            human += hv * rate_dt;
-            synthetic::advance(&mut obstacles, rate_dt);
-            t += rate_dt;
+            let u0 = out.u0.clone();
+            lp.advance(&u0);
         }
     }
     times.sort_unstable();

@@ -5,7 +5,7 @@
 //! is Gaussian around a constant-velocity track. One definition, so the
 //! bench's instances and the example's timings come from the same scenes.
 
-use crate::{Obstacle, Vec2};
+use crate::{Map, Mode, Obstacle, PlanInput, Vec2};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 
@@ -107,6 +107,98 @@ pub fn advance(obstacles: &mut [Obstacle], dt: f64) {
         match o {
             Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => *center += v * dt,
         }
+    }
+}
+
+/// The whole synthetic closed loop: the field, a team of `n` robots
+/// standing at the origin, the person 1.6 m ahead weaving at
+/// `person_velocity`, a fresh tube every cycle, everything moving by `dt`
+/// per cycle.
+pub struct ClosedLoop<R: Rng> {
+    pub rng: R,
+    pub map: Map,
+    pub obstacles: Vec<Obstacle>,
+    pub positions: Vec<Vec2>,
+    pub u_prev: Vec<Vec2>,
+    pub human: Vec2,
+    pub human_velocity: Vec2,
+    pub tube: Vec<[f32; 2]>,
+    pub mean: Vec<[f32; 2]>,
+    pub m: usize,
+    pub t: f64,
+    pub dt: f64,
+    mode: Mode,
+}
+
+impl<R: Rng> ClosedLoop<R> {
+    /// `h` steps of `m` particles; the field of `n_obstacles` is drawn from
+    /// `rng` first.
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        mut rng: R,
+        map: Map,
+        field: &FieldSpec,
+        n_obstacles: usize,
+        n_robots: usize,
+        h: usize,
+        m: usize,
+        dt: f64,
+    ) -> Self {
+        let obstacles = obstacle_field(&mut rng, n_obstacles, field);
+        Self {
+            rng,
+            map,
+            obstacles,
+            positions: team_at_origin(n_robots),
+            u_prev: vec![Vec2::zeros(); n_robots],
+            human: Vec2::new(1.6, 0.0),
+            human_velocity: Vec2::zeros(),
+            tube: vec![[0f32; 2]; h * m],
+            mean: vec![[0f32; 2]; h],
+            m,
+            t: 0.0,
+            dt,
+            mode: Mode::Follow,
+        }
+    }
+
+    /// This cycle's planner input, with a freshly drawn tube.
+    pub fn input(&mut self) -> PlanInput<'_> {
+        self.human_velocity = person_velocity(self.t);
+        fill_tube(
+            &mut self.rng,
+            self.human,
+            self.human_velocity,
+            self.m,
+            &mut self.tube,
+            &mut self.mean,
+        );
+        PlanInput {
+            t_sim: self.t,
+            positions: &self.positions,
+            velocities: &self.u_prev,
+            u_prev: &self.u_prev,
+            tube: &self.tube,
+            m: self.m,
+            mean: &self.mean,
+            human_position: self.human,
+            human_velocity: self.human_velocity,
+            obstacles: &self.obstacles,
+            map: &self.map,
+            mode: &self.mode,
+            deadline: None,
+        }
+    }
+
+    /// The team applies `u0` for `dt`; the person and the obstacles move.
+    pub fn advance(&mut self, u0: &[Vec2]) {
+        for (p, u) in self.positions.iter_mut().zip(u0) {
+            *p += u * self.dt;
+        }
+        self.u_prev.copy_from_slice(u0);
+        self.human += self.human_velocity * self.dt;
+        advance(&mut self.obstacles, self.dt);
+        self.t += self.dt;
     }
 }
 
