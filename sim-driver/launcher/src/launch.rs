@@ -11,6 +11,7 @@ use std::collections::BTreeMap;
 use std::io::{BufRead, BufReader, Write};
 use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::{Path, PathBuf};
+use std::process::ExitStatus;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 use tandem_pipeline::ipc::RunContext;
@@ -199,114 +200,18 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
             opts.run_id
         );
     }
-
-    let config_path = out.join("config.toml");
-    std::fs::write(&config_path, opts.config.to_toml())?;
-    let map_path = out.join("map.toml");
-    std::fs::write(&map_path, toml::to_string_pretty(&opts.scenario.map)?)?;
-    let scenario_path = out.join("scenario.toml");
-    std::fs::write(&scenario_path, toml::to_string_pretty(&opts.scenario)?)?;
-
-    let p = &opts.config.pipeline;
-    let rate = p.rate_hz;
-    let clock_name = match opts.clock {
-        ClockMode::Realtime => "realtime",
-        ClockMode::Lockstep => "lockstep",
-    };
-    let wait = match p.wait {
-        WaitStrategy::Block => "block",
-        WaitStrategy::SpinThenBlock => "spin-then-block",
-        WaitStrategy::BusyPoll => "busy-poll",
-    };
-    let common: Vec<String> = [
-        "--run-id",
-        &opts.run_id,
-        "--rate",
-        &rate.to_string(),
-        "--clock",
-        clock_name,
-        "--out",
-        &out.display().to_string(),
-        "--wait",
-        wait,
-        "--spin-us",
-        &p.spin_us.to_string(),
-        "--deadline-periods",
-        &p.deadline_periods.to_string(),
-        "--budget-periods",
-        &p.budget_periods.to_string(),
-        "--rt-priority",
-        &p.rt_priority.to_string(),
-    ]
-    .iter()
-    .map(|s| s.to_string())
-    .collect();
-    let files: Vec<String> = vec![
-        "--config".into(),
-        config_path.display().to_string(),
-        "--map".into(),
-        map_path.display().to_string(),
-        "--seed".into(),
-        opts.seed.to_string(),
-    ];
-    let logs = out.join("logs");
-    std::fs::create_dir_all(&logs)?;
-
-    let mut stages = Vec::new();
-    for s in STAGES {
-        if s == StageId::Supervisor && opts.baseline {
-            continue;
-        }
-        let name = binary_name(s);
-        let path = resolve(&opts, &name)?;
-        let mut args = common.clone();
-        args.extend(files.iter().cloned());
-        if s == StageId::Planner && opts.baseline {
-            args.push("--baseline".into());
-        }
-        stages.push(StageState {
-            stage: s,
-            proc: Supervised::new(
-                s.name(),
-                path,
-                args,
-                Some(logs.join(format!("{}.log", s.name()))),
-            ),
-            last_health: Instant::now(),
-            health: None,
-        });
-    }
-    let mut sim_args = common.clone();
-    sim_args.extend([
-        "--scenario-file".to_string(),
-        scenario_path.display().to_string(),
-        "--seed".into(),
-        opts.seed.to_string(),
-        "--command-timeout-periods".into(),
-        p.command_timeout_periods.to_string(),
-        "--machine-probe-ms".into(),
-        p.machine_probe_ms.to_string(),
-    ]);
-    if let Some(d) = opts.duration {
-        sim_args.extend(["--duration".to_string(), d.to_string()]);
-    }
-    if !opts.baseline {
-        sim_args.push("--supervisor".into());
-    }
-    let sim = Supervised::new(
-        "sim-driver",
-        resolve(&opts, "sim-driver")?,
-        sim_args,
-        Some(logs.join("sim-driver.log")),
-    );
+    let files = RunFiles::write(&opts, &out)?;
+    let common = common_args(&opts, &out);
+    let stages = stage_processes(&opts, &common, &files)?;
+    let sim = sim_process(&opts, &common, &files)?;
 
     registry::register(&RunRecord {
         run_id: opts.run_id.clone(),
         launcher_pid: std::process::id() as i32,
         out_dir: out.clone(),
         scenario: opts.scenario.name.clone(),
-        rate_hz: rate,
-        clock: clock_name.to_string(),
+        rate_hz: opts.config.pipeline.rate_hz,
+        clock: clock_name(opts.clock).to_string(),
     })?;
     let socket = registry::socket_path(&opts.run_id);
     let _ = std::fs::remove_file(&socket);
@@ -315,7 +220,7 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     listener.set_nonblocking(true)?;
 
     let policy = RestartPolicy {
-        max_restarts: p.max_restarts,
+        max_restarts: opts.config.pipeline.max_restarts,
         ..RestartPolicy::default()
     };
     let mut l = Launcher {
@@ -346,6 +251,143 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     Ok(summary)
 }
 
+/// The files a run's processes read, written into its folder.
+struct RunFiles {
+    config: PathBuf,
+    map: PathBuf,
+    scenario: PathBuf,
+    logs: PathBuf,
+}
+
+impl RunFiles {
+    fn write(opts: &RunOptions, out: &Path) -> Result<Self> {
+        let files = Self {
+            config: out.join("config.toml"),
+            map: out.join("map.toml"),
+            scenario: out.join("scenario.toml"),
+            logs: out.join("logs"),
+        };
+        std::fs::write(&files.config, opts.config.to_toml())?;
+        std::fs::write(&files.map, toml::to_string_pretty(&opts.scenario.map)?)?;
+        std::fs::write(&files.scenario, toml::to_string_pretty(&opts.scenario)?)?;
+        std::fs::create_dir_all(&files.logs)?;
+        Ok(files)
+    }
+
+    /// The arguments of a stage process that name the files and the seed.
+    fn stage_args(&self, seed: u64) -> Vec<String> {
+        vec![
+            "--config".into(),
+            self.config.display().to_string(),
+            "--map".into(),
+            self.map.display().to_string(),
+            "--seed".into(),
+            seed.to_string(),
+        ]
+    }
+}
+
+fn clock_name(clock: ClockMode) -> &'static str {
+    match clock {
+        ClockMode::Realtime => "realtime",
+        ClockMode::Lockstep => "lockstep",
+    }
+}
+
+/// The runtime arguments every process of the run gets (`StageArgs`).
+fn common_args(opts: &RunOptions, out: &Path) -> Vec<String> {
+    let p = &opts.config.pipeline;
+    let wait = match p.wait {
+        WaitStrategy::Block => "block",
+        WaitStrategy::SpinThenBlock => "spin-then-block",
+        WaitStrategy::BusyPoll => "busy-poll",
+    };
+    [
+        "--run-id",
+        &opts.run_id,
+        "--rate",
+        &p.rate_hz.to_string(),
+        "--clock",
+        clock_name(opts.clock),
+        "--out",
+        &out.display().to_string(),
+        "--wait",
+        wait,
+        "--spin-us",
+        &p.spin_us.to_string(),
+        "--deadline-periods",
+        &p.deadline_periods.to_string(),
+        "--budget-periods",
+        &p.budget_periods.to_string(),
+        "--rt-priority",
+        &p.rt_priority.to_string(),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// The stage processes of the run (no supervisor for the baseline), not
+/// started yet.
+fn stage_processes(
+    opts: &RunOptions,
+    common: &[String],
+    files: &RunFiles,
+) -> Result<Vec<StageState>> {
+    let mut stages = Vec::new();
+    for s in STAGES {
+        if s == StageId::Supervisor && opts.baseline {
+            continue;
+        }
+        let path = resolve(opts, &binary_name(s))?;
+        let mut args = common.to_vec();
+        args.extend(files.stage_args(opts.seed));
+        if s == StageId::Planner && opts.baseline {
+            args.push("--baseline".into());
+        }
+        stages.push(StageState {
+            stage: s,
+            proc: Supervised::new(
+                s.name(),
+                path,
+                args,
+                Some(files.logs.join(format!("{}.log", s.name()))),
+            ),
+            last_health: Instant::now(),
+            health: None,
+        });
+    }
+    Ok(stages)
+}
+
+/// The sim-driver process of the run, not started yet.
+fn sim_process(opts: &RunOptions, common: &[String], files: &RunFiles) -> Result<Supervised> {
+    let p = &opts.config.pipeline;
+    let mut sim_args = common.to_vec();
+    sim_args.extend([
+        "--scenario-file".to_string(),
+        files.scenario.display().to_string(),
+        "--seed".into(),
+        opts.seed.to_string(),
+        "--command-timeout-periods".into(),
+        p.command_timeout_periods.to_string(),
+        "--machine-probe-ms".into(),
+        p.machine_probe_ms.to_string(),
+    ]);
+    if let Some(d) = opts.duration {
+        sim_args.extend(["--duration".to_string(), d.to_string()]);
+    }
+    if !opts.baseline {
+        sim_args.push("--supervisor".into());
+    }
+    Ok(Supervised::new(
+        "sim-driver",
+        resolve(opts, "sim-driver")?,
+        sim_args,
+        Some(files.logs.join("sim-driver.log")),
+    ))
+}
+
 impl Launcher {
     fn supervise(&mut self, listener: &UnixListener, out: &Path) -> Result<Summary> {
         let node = self
@@ -357,42 +399,7 @@ impl Launcher {
         let frames_in = In::<SensorFrame>::new(&node)?;
         let stop = stop_flag();
 
-        for i in 0..self.stages.len() {
-            let pid = self.stages[i].proc.spawn(&[])?;
-            let name = self.stages[i].stage.name().to_string();
-            self.log(&name, EventKind::Started { pid });
-        }
-        // Start the clock only when every stage's node is up, so no stage
-        // misses the first frames.
-        let t0 = Instant::now();
-        loop {
-            let alive = alive_nodes(&self.ctx);
-            let missing: Vec<&str> = self
-                .stages
-                .iter()
-                .map(|s| s.stage.name())
-                .filter(|n| !alive.iter().any(|(a, _)| a == &format!("tandem/{n}")))
-                .collect();
-            if missing.is_empty() {
-                break;
-            }
-            for i in 0..self.stages.len() {
-                if let Some(st) = self.stages[i].proc.poll_exit() {
-                    let name = self.stages[i].stage.name();
-                    let log = out.join("logs").join(format!("{name}.log"));
-                    let tail = std::fs::read_to_string(&log).unwrap_or_default();
-                    bail!(
-                        "stage {name} exited during start-up ({}):\n{}",
-                        describe_exit(&st),
-                        tail.trim()
-                    );
-                }
-            }
-            if t0.elapsed() > Duration::from_secs(20) {
-                bail!("stages did not come up within 20 s: {}", missing.join(", "));
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
+        self.start_stages(out)?;
         // Wait a moment for every subscriber to connect before the first frame.
         std::thread::sleep(Duration::from_millis(100));
         let pid = self.sim.spawn(&[])?;
@@ -445,6 +452,54 @@ impl Launcher {
                 },
             );
         }
+        self.stop_stages();
+        self.write_summary(out, interrupted)
+    }
+
+    /// Starts every stage process and waits until each one's node is up
+    /// (at most 20 s; a stage that exits meanwhile fails the run with its
+    /// log's tail), so that no stage misses the first frames.
+    fn start_stages(&mut self, out: &Path) -> Result<()> {
+        for i in 0..self.stages.len() {
+            let pid = self.stages[i].proc.spawn(&[])?;
+            let name = self.stages[i].stage.name().to_string();
+            self.log(&name, EventKind::Started { pid });
+        }
+        let t0 = Instant::now();
+        loop {
+            let alive = alive_nodes(&self.ctx);
+            let missing: Vec<&str> = self
+                .stages
+                .iter()
+                .map(|s| s.stage.name())
+                .filter(|n| !alive.iter().any(|(a, _)| a == &format!("tandem/{n}")))
+                .collect();
+            if missing.is_empty() {
+                break;
+            }
+            for i in 0..self.stages.len() {
+                if let Some(st) = self.stages[i].proc.poll_exit() {
+                    let name = self.stages[i].stage.name();
+                    let log = out.join("logs").join(format!("{name}.log"));
+                    let tail = std::fs::read_to_string(&log).unwrap_or_default();
+                    bail!(
+                        "stage {name} exited during start-up ({}):\n{}",
+                        describe_exit(&st),
+                        tail.trim()
+                    );
+                }
+            }
+            if t0.elapsed() > Duration::from_secs(20) {
+                bail!("stages did not come up within 20 s: {}", missing.join(", "));
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        Ok(())
+    }
+
+    /// Stops every stage process at the end of the run; an unclean exit
+    /// is an event.
+    fn stop_stages(&mut self) {
         for i in 0..self.stages.len() {
             let name = self.stages[i].stage.name().to_string();
             if let Some(st) = self.stages[i].proc.stop(Duration::from_secs(5)) {
@@ -458,6 +513,11 @@ impl Launcher {
                 }
             }
         }
+    }
+
+    /// Merges the world's summary with the stages' reports into
+    /// `summary.json`, and draws the plots.
+    fn write_summary(&self, out: &Path, interrupted: bool) -> Result<Summary> {
         let world_path = out.join("world.json");
         let world: WorldSummary = serde_json::from_slice(
             &std::fs::read(&world_path)
@@ -699,25 +759,7 @@ impl Launcher {
             .proc
             .pid()
             .context("the stage is not running")?;
-        let old_epoch = self.stages[i]
-            .health
-            .map(|h| h.epoch)
-            .unwrap_or(self.stages[i].proc.epoch);
-        let epoch = old_epoch.max(self.stages[i].proc.epoch) + 1;
-        let path = match bin {
-            Some(p) => p,
-            None => self.stages[i].proc.path.clone(),
-        };
-        if !path.is_file() {
-            bail!("replacement binary {} does not exist", path.display());
-        }
-        let mut repl = Supervised::new(
-            stage,
-            path,
-            self.stages[i].proc.args.clone(),
-            self.stages[i].proc.log.clone(),
-        );
-        repl.epoch = epoch;
+        let (mut repl, epoch) = self.replacement(i, stage, bin)?;
         let new_pid = repl.spawn(&["--shadow".into(), "--epoch".into(), epoch.to_string()])?;
         // On two cores the shadow must not take CPU from the stages that
         // drive the robots now. Under SCHED_FIFO (the launcher's own policy
@@ -737,33 +779,7 @@ impl Launcher {
                 epoch,
             },
         );
-        // Warm up: the shadow must report having processed live input.
-        let warm_cycles = 25;
-        let warm_deadline = Instant::now() + Duration::from_secs(15);
-        loop {
-            if let Some(st) = repl.poll_exit() {
-                bail!("replacement exited during warm-up: {}", describe_exit(&st));
-            }
-            let mut warm = false;
-            while let Ok(Some(f)) = frames.receive() {
-                self.sim_k = self.sim_k.max(f.payload().header.seq);
-            }
-            while let Ok(Some(h)) = health.receive() {
-                let h = *h.payload();
-                if h.pid == new_pid && h.cycles >= warm_cycles {
-                    warm = true;
-                }
-                self.on_health(&h);
-            }
-            if warm {
-                break;
-            }
-            if Instant::now() > warm_deadline {
-                repl.stop(Duration::from_secs(1));
-                bail!("replacement did not warm up within 15 s");
-            }
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        self.await_warm(&mut repl, new_pid, health, frames)?;
         let warm_s = t_start.elapsed().as_secs_f64();
         // Hand over a few frames ahead, so both processes get the request
         // before that frame arrives.
@@ -785,21 +801,7 @@ impl Launcher {
         })?;
         // The old process retires by itself after the handover frame.
         let old = std::mem::replace(&mut self.stages[i].proc, repl);
-        let mut old = old;
-        let t_wait = Instant::now();
-        let status = loop {
-            if let Some(s) = old.poll_exit() {
-                break Some(s);
-            }
-            if t_wait.elapsed() > Duration::from_secs(5) {
-                break old.stop(Duration::from_secs(1));
-            }
-            while let Ok(Some(h)) = health.receive() {
-                let h = *h.payload();
-                self.on_health(&h);
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        };
+        let status = self.retire(old, health);
         self.stages[i].last_health = Instant::now();
         self.stages[i].health = None;
         let kind = EventKind::Swapped {
@@ -813,6 +815,82 @@ impl Launcher {
         };
         self.log(stage, kind.clone());
         Ok(kind)
+    }
+
+    /// The replacement process of stage `i` (not started) and its epoch:
+    /// the same arguments, the binary `bin` or the stage's own.
+    fn replacement(
+        &self,
+        i: usize,
+        stage: &str,
+        bin: Option<PathBuf>,
+    ) -> Result<(Supervised, u32)> {
+        let st = &self.stages[i];
+        let old_epoch = st.health.map(|h| h.epoch).unwrap_or(st.proc.epoch);
+        let epoch = old_epoch.max(st.proc.epoch) + 1;
+        let path = bin.unwrap_or_else(|| st.proc.path.clone());
+        if !path.is_file() {
+            bail!("replacement binary {} does not exist", path.display());
+        }
+        let mut repl = Supervised::new(stage, path, st.proc.args.clone(), st.proc.log.clone());
+        repl.epoch = epoch;
+        Ok((repl, epoch))
+    }
+
+    /// Waits until the shadow `new_pid` reports having processed live
+    /// input (25 cycles), at most 15 s.
+    fn await_warm(
+        &mut self,
+        repl: &mut Supervised,
+        new_pid: u32,
+        health: &In<Health>,
+        frames: &In<SensorFrame>,
+    ) -> Result<()> {
+        const WARM_CYCLES: u64 = 25;
+        let warm_deadline = Instant::now() + Duration::from_secs(15);
+        loop {
+            if let Some(st) = repl.poll_exit() {
+                bail!("replacement exited during warm-up: {}", describe_exit(&st));
+            }
+            let mut warm = false;
+            while let Ok(Some(f)) = frames.receive() {
+                self.sim_k = self.sim_k.max(f.payload().header.seq);
+            }
+            while let Ok(Some(h)) = health.receive() {
+                let h = *h.payload();
+                if h.pid == new_pid && h.cycles >= WARM_CYCLES {
+                    warm = true;
+                }
+                self.on_health(&h);
+            }
+            if warm {
+                return Ok(());
+            }
+            if Instant::now() > warm_deadline {
+                repl.stop(Duration::from_secs(1));
+                bail!("replacement did not warm up within 15 s");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    }
+
+    /// Waits up to 5 s for the replaced process to exit after the
+    /// handover (then stops it), following health meanwhile.
+    fn retire(&mut self, mut old: Supervised, health: &In<Health>) -> Option<ExitStatus> {
+        let t_wait = Instant::now();
+        loop {
+            if let Some(s) = old.poll_exit() {
+                return Some(s);
+            }
+            if t_wait.elapsed() > Duration::from_secs(5) {
+                return old.stop(Duration::from_secs(1));
+            }
+            while let Ok(Some(h)) = health.receive() {
+                let h = *h.payload();
+                self.on_health(&h);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
     }
 
     fn merge(&self, world: WorldSummary, out: &Path) -> Result<Summary> {

@@ -7,3 +7,4 @@ pub mod perception;
 pub mod planner;
 pub mod prediction;
 pub mod supervisor;
+pub mod wearable;
