@@ -336,6 +336,8 @@ impl Scenario {
     }
 
     /// Checks every value a run depends on; the message names the key.
+    /// One check after another, section by section: long on purpose (one
+    /// place to read every rule of a scenario file).
     pub fn validate(&self) -> Result<(), String> {
         let finite2 = |v: &Vec2| v.x.is_finite() && v.y.is_finite();
         if !(self.duration_s.is_finite() && self.duration_s > 0.0) {

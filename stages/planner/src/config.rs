@@ -168,6 +168,8 @@ use tandem_map::config::check;
 pub use tandem_map::config::ConfigError;
 
 impl Config {
+    /// Every key's rule, one `check` a line: a long list on purpose (one
+    /// place to read every rule), not a long computation.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let h = self.horizon as f64;
         check("horizon", h, (1..=200).contains(&self.horizon), "1..=200")?;

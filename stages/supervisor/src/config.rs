@@ -324,6 +324,9 @@ impl Default for Config {
 }
 
 impl Config {
+    /// Every key's rule, one `check` a line in the order of the file's
+    /// sections: a long list on purpose (one place to read every rule),
+    /// not a long computation.
     pub fn validate(&self) -> Result<(), ConfigError> {
         let c = &self.d_cost;
         check("d_cost.window_s", c.window_s, c.window_s > 0.0, POSITIVE)?;

@@ -307,86 +307,65 @@ impl SupervisorStage {
             extra_key: Vec::with_capacity(MAX_OBSTACLES),
         })
     }
-}
 
-impl Stage for SupervisorStage {
-    type Input = PlannerStatus;
-    type Output = Step;
-    const NAME: &'static str = "supervisor";
-
-    fn process(&mut self, cycle: &mut Cycle<'_>, status: &PlannerStatus) -> Option<Step> {
-        if let Some(input) = &self.active_directives {
-            let (epoch, seq) = (cycle.epoch(), status.header.seq);
-            if let Some(m) = self.active_out.read(input, epoch, seq) {
-                let adopted = published_snapshot(m)
-                    .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
-                        "undecodable Directive sample",
-                    ))
-                    .and_then(|s| self.sup.adopt(&s));
-                if let Err(e) = adopted {
-                    self.adopt_errors += 1;
-                    if self.adopt_errors.is_power_of_two() {
-                        eprintln!(
-                            "supervisor (shadow): not adopting frame {}: {e} ({} so far)",
-                            m.header.seq, self.adopt_errors
-                        );
-                    }
-                }
-            }
-        }
-        if let Some(last) = self.resume.take() {
-            let adopted = published_snapshot(&last)
-                .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
-                    "undecodable stored Directive",
-                ))
-                .and_then(|s| self.sup.adopt(&s));
-            match adopted {
-                Ok(_) => {
-                    let state = State::from_code(last.state)
-                        .map_or_else(|| format!("code {}", last.state), |s| s.name().to_string());
-                    eprintln!(
-                        "supervisor: restarted: continuing episode {} in state {state} from the \
-                         process before's last Directive (frame {})",
-                        last.episode, last.header.seq
-                    );
-                    self.records.write(&ProtocolRecord::Resumed {
-                        pid: std::process::id(),
-                        episode: last.episode,
-                        state,
-                        frame: last.header.seq,
-                    });
-                }
-                Err(e) => eprintln!("supervisor: restarted: not continuing the stored state: {e}"),
-            }
-        }
-        if let Ok((Some(f), _)) = self.frames.newest(&mut self.fg) {
-            self.frame = Some(*f.payload());
-        }
-        if let Ok((Some(x), _)) = self.fixes.newest(&mut self.xg) {
-            self.fix = Some(*x.payload());
-        }
-        let (Some(f), Some(x)) = (self.frame.as_ref(), self.fix.as_ref()) else {
-            return None;
+    /// While in shadow mode: adopt the active process's protocol state of
+    /// an earlier frame before this step.
+    fn mirror_active(&mut self, cycle: &Cycle<'_>, seq: u64) {
+        let Some(input) = &self.active_directives else {
+            return;
         };
-        // Static obstacles that appeared at run time go into the routes.
-        let sensed = f
-            .obstacles
-            .iter()
-            .take((f.n_obstacles as usize).min(MAX_OBSTACLES));
-        let static_now = sensed.filter(|o| o.velocity == [0.0, 0.0]);
-        if static_now
-            .clone()
-            .map(|o| o.center)
-            .ne(self.extra_key.iter().copied())
-        {
-            self.extra.clear();
-            self.extra_key.clear();
-            for o in static_now {
-                self.extra.push(shape_of(o));
-                self.extra_key.push(o.center);
+        let Some(m) = self.active_out.read(input, cycle.epoch(), seq) else {
+            return;
+        };
+        let adopted = published_snapshot(m)
+            .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
+                "undecodable Directive sample",
+            ))
+            .and_then(|s| self.sup.adopt(&s));
+        if let Err(e) = adopted {
+            self.adopt_errors += 1;
+            if self.adopt_errors.is_power_of_two() {
+                eprintln!(
+                    "supervisor (shadow): not adopting frame {}: {e} ({} so far)",
+                    m.header.seq, self.adopt_errors
+                );
             }
-            self.sup.set_extra_obstacles(&self.extra);
         }
+    }
+
+    /// After a restart: continue the episode of the stored Directive.
+    fn resume_stored(&mut self) {
+        let Some(last) = self.resume.take() else {
+            return;
+        };
+        let adopted = published_snapshot(&last)
+            .ok_or(tandem_supervisor::SupervisorError::BadSnapshot(
+                "undecodable stored Directive",
+            ))
+            .and_then(|s| self.sup.adopt(&s));
+        match adopted {
+            Ok(_) => {
+                let state = State::from_code(last.state)
+                    .map_or_else(|| format!("code {}", last.state), |s| s.name().to_string());
+                eprintln!(
+                    "supervisor: restarted: continuing episode {} in state {state} from the \
+                     process before's last Directive (frame {})",
+                    last.episode, last.header.seq
+                );
+                self.records.write(&ProtocolRecord::Resumed {
+                    pid: std::process::id(),
+                    episode: last.episode,
+                    state,
+                    frame: last.header.seq,
+                });
+            }
+            Err(e) => eprintln!("supervisor: restarted: not continuing the stored state: {e}"),
+        }
+    }
+
+    /// The person's answer to the open alert, if one came this cycle
+    /// (answers to another alert, or repeated, are rejected).
+    fn read_choice(&mut self, cycle: &mut Cycle<'_>) -> Option<Choice> {
         let mut choice = None;
         let open_episode = self.sup.alert().map(|a| a.episode as u64);
         while let Ok(Some(c)) = self.choices.receive() {
@@ -404,37 +383,37 @@ impl Stage for SupervisorStage {
                 _ => None,
             };
         }
-        let n = (f.n_robots as usize).clamp(1, MAX_ROBOTS);
-        let center = f.robots[..n]
-            .iter()
-            .map(|r| Vec2::new(r.position[0], r.position[1]))
-            .sum::<Vec2>()
-            / n as f64;
-        let center_v = f.robots[..n]
-            .iter()
-            .map(|r| Vec2::new(r.velocity[0], r.velocity[1]))
-            .sum::<Vec2>()
-            / n as f64;
-        // The bar's ends: the outer robots (the team's first and last).
-        let bar = [
-            Vec2::new(f.robots[0].position[0], f.robots[0].position[1]),
-            Vec2::new(f.robots[n - 1].position[0], f.robots[n - 1].position[1]),
-        ];
-        let obs = Observation {
-            t_sim: status.header.t_sim,
-            human: Vec2::new(x.position[0], x.position[1]),
-            human_velocity: Vec2::new(x.velocity[0], x.velocity[1]),
-            human_status_ok: x.status == FIX_OK,
-            formation_center: center,
-            formation_velocity: center_v,
-            bar,
-            planner_cost: status.cost_total,
-            planner_cost_tracking: status.cost_tracking,
-            planner_failed: status.failure != 0,
-            planner_fallback: status.fallback != 0,
-            tracking_error: status.tracking_error,
-            choice,
+        choice
+    }
+}
+
+impl Stage for SupervisorStage {
+    type Input = PlannerStatus;
+    type Output = Step;
+    const NAME: &'static str = "supervisor";
+
+    fn process(&mut self, cycle: &mut Cycle<'_>, status: &PlannerStatus) -> Option<Step> {
+        self.mirror_active(cycle, status.header.seq);
+        self.resume_stored();
+        if let Ok((Some(f), _)) = self.frames.newest(&mut self.fg) {
+            self.frame = Some(*f.payload());
+        }
+        if let Ok((Some(x), _)) = self.fixes.newest(&mut self.xg) {
+            self.fix = Some(*x.payload());
+        }
+        let (Some(f), Some(_)) = (self.frame.as_ref(), self.fix.as_ref()) else {
+            return None;
         };
+        // Static obstacles that appeared at run time go into the routes.
+        let changed = extra_obstacles_changed(f, &mut self.extra, &mut self.extra_key);
+        if changed {
+            self.sup.set_extra_obstacles(&self.extra);
+        }
+        let choice = self.read_choice(cycle);
+        let (Some(f), Some(x)) = (self.frame.as_ref(), self.fix.as_ref()) else {
+            return None;
+        };
+        let obs = observation(status, f, x, choice);
         let out = match self.sup.step(&obs) {
             Ok(o) => o,
             Err(e) => {
@@ -574,5 +553,74 @@ impl Stage for SupervisorStage {
             store.keep(d);
         }
         Ok(())
+    }
+}
+
+/// Whether the static obstacles sensed in `f` differ from those in
+/// `extra` (keyed by centre); if so `extra` holds them now.
+fn extra_obstacles_changed(
+    f: &SensorFrame,
+    extra: &mut Vec<Shape>,
+    extra_key: &mut Vec<[f64; 2]>,
+) -> bool {
+    let sensed = f
+        .obstacles
+        .iter()
+        .take((f.n_obstacles as usize).min(MAX_OBSTACLES));
+    let static_now = sensed.filter(|o| o.velocity == [0.0, 0.0]);
+    if static_now
+        .clone()
+        .map(|o| o.center)
+        .eq(extra_key.iter().copied())
+    {
+        return false;
+    }
+    extra.clear();
+    extra_key.clear();
+    for o in static_now {
+        extra.push(shape_of(o));
+        extra_key.push(o.center);
+    }
+    true
+}
+
+/// What the supervisor's step sees: the person's fix, the team from the
+/// frame, the planner's status and the person's choice.
+fn observation(
+    status: &PlannerStatus,
+    f: &SensorFrame,
+    x: &HumanFix,
+    choice: Option<Choice>,
+) -> Observation {
+    let n = (f.n_robots as usize).clamp(1, MAX_ROBOTS);
+    let center = f.robots[..n]
+        .iter()
+        .map(|r| Vec2::new(r.position[0], r.position[1]))
+        .sum::<Vec2>()
+        / n as f64;
+    let center_v = f.robots[..n]
+        .iter()
+        .map(|r| Vec2::new(r.velocity[0], r.velocity[1]))
+        .sum::<Vec2>()
+        / n as f64;
+    // The bar's ends: the outer robots (the team's first and last).
+    let bar = [
+        Vec2::new(f.robots[0].position[0], f.robots[0].position[1]),
+        Vec2::new(f.robots[n - 1].position[0], f.robots[n - 1].position[1]),
+    ];
+    Observation {
+        t_sim: status.header.t_sim,
+        human: Vec2::new(x.position[0], x.position[1]),
+        human_velocity: Vec2::new(x.velocity[0], x.velocity[1]),
+        human_status_ok: x.status == FIX_OK,
+        formation_center: center,
+        formation_velocity: center_v,
+        bar,
+        planner_cost: status.cost_total,
+        planner_cost_tracking: status.cost_tracking,
+        planner_failed: status.failure != 0,
+        planner_fallback: status.fallback != 0,
+        tracking_error: status.tracking_error,
+        choice,
     }
 }
