@@ -40,8 +40,8 @@ pub struct SqpSettings {
     pub deadline: Option<Deadline>,
 }
 
-/// A realtime solve's two instants.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// A realtime solve's two instants, and the clock they are read against.
+#[derive(Clone, Copy, Debug)]
 pub struct Deadline {
     /// Stop iterating (then one Clarabel subproblem may still run).
     pub iterate_until: Instant,
@@ -49,18 +49,31 @@ pub struct Deadline {
     /// the time left before it, and a solve that runs out of it fails into
     /// the documented failure path (braking or the recovery plan).
     pub answer_by: Instant,
+    /// The clock the solve reads: the process's monotonic clock in the
+    /// product (`Deadline::new`); a test injects its own to run out of time
+    /// where it wants, whatever the machine's speed.
+    pub now: fn() -> Instant,
 }
 
 impl Deadline {
+    /// The two instants on the process's monotonic clock.
+    pub fn new(iterate_until: Instant, answer_by: Instant) -> Self {
+        Self {
+            iterate_until,
+            answer_by,
+            now: Instant::now,
+        }
+    }
+
     fn iterations_over(d: Option<Deadline>) -> bool {
-        d.is_some_and(|d| Instant::now() >= d.iterate_until)
+        d.is_some_and(|d| (d.now)() >= d.iterate_until)
     }
 
     /// Seconds left before `answer_by` (`None` without a deadline).
     pub fn time_left_s(d: Option<Deadline>) -> Option<f64> {
         d.map(|d| {
             d.answer_by
-                .saturating_duration_since(Instant::now())
+                .saturating_duration_since((d.now)())
                 .as_secs_f64()
         })
     }

@@ -974,11 +974,15 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     }
     let moving = scene.u_prev.clone();
     assert!(moving.iter().all(|u| u.x > 0.2), "{moving:?}");
+    // Deadlines an hour ahead on the machine's clock, read against an
+    // injected clock two hours ahead: the solve is out of time from its
+    // start however fast the machine is.
     let due = || {
-        let now = Instant::now();
+        let in_an_hour = Instant::now() + std::time::Duration::from_secs(3600);
         Some(Deadline {
-            iterate_until: now,
-            answer_by: now,
+            iterate_until: in_an_hour,
+            answer_by: in_an_hour,
+            now: || Instant::now() + std::time::Duration::from_secs(7200),
         })
     };
     scene.forecast();
@@ -1019,10 +1023,7 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     // With time left the same scene is planned around the disc.
     let mut input = scene.input();
     let later = Instant::now() + std::time::Duration::from_secs(5);
-    input.deadline = Some(Deadline {
-        iterate_until: later,
-        answer_by: later,
-    });
+    input.deadline = Some(Deadline::new(later, later));
     let st = planner.plan(&input).unwrap().status;
     assert!(
         !st.out_of_time && st.failure.is_none() && st.qp_iterations > 0,

@@ -259,10 +259,7 @@ impl Stage for PlannerStage {
                     let due_ns = forecast.header.t_origin_ns + rt.answer_after_tick_ns;
                     let answer_by =
                         t0 + Duration::from_nanos(due_ns.saturating_sub(monotonic_ns()));
-                    Deadline {
-                        iterate_until: (t0 + rt.budget).min(answer_by),
-                        answer_by,
-                    }
+                    Deadline::new((t0 + rt.budget).min(answer_by), answer_by)
                 }),
             };
             match planner.plan(&input) {
