@@ -527,11 +527,34 @@ impl Planner {
     pub fn plan(&mut self, input: &PlanInput<'_>) -> Result<&PlanOutput, PlanError> {
         let start = Instant::now();
         self.check_input(input)?;
-        let (n, h) = (self.n_robots, self.horizon);
         let baseline = self.cfg.controller == Controller::Baseline;
-        let dt = self.cfg.dt_s;
+        self.fill_prediction(input, baseline);
+        self.fill_problem(input, baseline);
+        let shift = self.warm_start(input);
+        let tube = Tube {
+            data: if baseline { &[] } else { input.tube },
+            m: if baseline { 0 } else { input.m },
+        };
+        let mut status = self.solve_with_retries(input, tube, shift);
+        self.finish(&mut status, tube);
+        if status.drivable() {
+            self.warm.copy_from_slice(&self.output.u);
+            self.warm_t = Some(input.t_sim);
+        } else {
+            self.warm_t = None;
+        }
+        status.solve_us = start.elapsed().as_micros() as u64;
+        self.output.status = status;
+        self.output
+            .reference
+            .copy_from_slice(&self.problem.reference);
+        Ok(&self.output)
+    }
 
-        // Human prediction: forecast mean (S-MPC) or constant velocity (baseline).
+    /// The person's predicted position per step: the forecast mean
+    /// (S-MPC) or constant velocity (baseline).
+    fn fill_prediction(&mut self, input: &PlanInput<'_>, baseline: bool) {
+        let (h, dt) = (self.horizon, self.cfg.dt_s);
         for k in 0..h {
             self.prediction[k] = if baseline || (input.mean.is_empty() && input.m == 0) {
                 input.human_position + input.human_velocity * (dt * (k + 1) as f64)
@@ -545,6 +568,13 @@ impl Planner {
                 sum / input.m as f64
             };
         }
+    }
+
+    /// The problem of this cycle: the mode's reference and weights, the
+    /// team's state and limits, the obstacles (sensed, map, the person's
+    /// keep-out and give-way discs, the walls).
+    fn fill_problem(&mut self, input: &PlanInput<'_>, baseline: bool) {
+        let (n, dt) = (self.n_robots, self.cfg.dt_s);
         let com = com_of(input.positions);
         let bar = input.positions[n - 1] - input.positions[0];
         let follow = Mode::Follow;
@@ -616,7 +646,13 @@ impl Planner {
         }
         prob.hard_human_constraint = baseline;
         prob.human_cv.copy_from_slice(&self.prediction);
+    }
 
+    /// The SQP's starting plan: the previous plan shifted by the elapsed
+    /// sim time, or the measured velocities held. Returns the shift in
+    /// steps (`None` without a previous plan).
+    fn warm_start(&mut self, input: &PlanInput<'_>) -> Option<f64> {
+        let (n, h, dt) = (self.n_robots, self.horizon, self.cfg.dt_s);
         // Warm start: the previous plan shifted by the elapsed sim time
         // (interpolated, the pipeline runs faster than the model step).
         let shift = self.warm_t.map(|t0| (input.t_sim - t0) / dt);
@@ -650,10 +686,18 @@ impl Planner {
             }
         }
 
-        let tube = Tube {
-            data: if baseline { &[] } else { input.tube },
-            m: if baseline { 0 } else { input.m },
-        };
+        shift
+    }
+
+    /// The SQP from the warm start, retried from the stopping plan when it
+    /// fails, and once more with the person's discs relaxed when no plan
+    /// keeps them.
+    fn solve_with_retries(
+        &mut self,
+        input: &PlanInput<'_>,
+        tube: Tube<'_>,
+        shift: Option<f64>,
+    ) -> SolveStatus {
         let settings = self.settings(QpBackend::Dense, input.deadline);
         let mut status = self.sqp.solve(&self.problem, tube, &settings);
         if matches!(
@@ -682,19 +726,7 @@ impl Planner {
             status = self.solve_from_braking(status, tube, &settings);
             status.person_relaxed = true;
         }
-        self.finish(&mut status, tube);
-        if status.drivable() {
-            self.warm.copy_from_slice(&self.output.u);
-            self.warm_t = Some(input.t_sim);
-        } else {
-            self.warm_t = None;
-        }
-        status.solve_us = start.elapsed().as_micros() as u64;
-        self.output.status = status;
-        self.output
-            .reference
-            .copy_from_slice(&self.problem.reference);
-        Ok(&self.output)
+        status
     }
 
     /// Makes the person's discs keepable when the person walks into the

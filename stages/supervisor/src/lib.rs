@@ -192,6 +192,24 @@ pub struct Output<'a> {
 /// extends ahead of them, metres.
 const PASSAGE_HEADING_LOOKBACK_M: f64 = 2.0;
 
+/// The person relative to the team on one step (`Supervisor::relation`).
+struct Relation {
+    separation: f64,
+    /// The team's speed towards the person (closing speed with
+    /// `d_gap.closing_speed`), m/s.
+    v_towards: f64,
+    /// The person's speed towards the team, m/s.
+    v_approach: f64,
+    /// They come to the team (for `approach_hold_s`).
+    comes: bool,
+    /// Their distance from the footprint, m.
+    footprint: f64,
+    /// `D_prog` asks no progress this step.
+    no_task: bool,
+    /// The planner gives way: `D_cost` takes no evidence.
+    give_way: bool,
+}
+
 /// The supervisor: triggers, protocol state machine, routes.
 #[derive(Debug)]
 pub struct Supervisor {
@@ -431,6 +449,50 @@ impl Supervisor {
         self.validate(o)?;
         let t = o.t_sim;
         self.last_t = Some(t);
+        self.observe_person(o);
+        let (cost, failed) = self.judged_cost(o);
+        let r = self.relation(o, t);
+        let id_before = self.directive.id;
+        let (fired, blocked) = if self.state == State::Following {
+            self.update_triggers(o, &r, cost, failed)
+        } else {
+            (TriggerSet::EMPTY, false)
+        };
+        let diagnostics = Diagnostics {
+            cost_median: self.d_cost.median,
+            cost_fraction: self.d_cost.fraction,
+            progress_m: self.d_prog.progress,
+            c_task: self.d_prog.c_task,
+            separation_m: r.separation,
+            v_towards_m_s: r.v_towards,
+            passage_deficit_m: self.passage_deficit_m,
+            gap_fraction: self.d_gap.fraction,
+            person_approach_m_s: r.v_approach,
+            person_footprint_m: r.footprint,
+            person_came: self.person_came,
+            give_way: r.give_way,
+            blocked,
+        };
+        let active = self.active();
+        let new_alert = self.advance_protocol(o, active, cost, r.separation);
+        let guide_path = match &self.directive.kind {
+            DirectiveKind::Lead { path } => Some(path.as_slice()),
+            _ => None,
+        };
+        Ok(Output {
+            state: self.state,
+            directive: &self.directive,
+            directive_changed: self.directive.id != id_before,
+            new_alert,
+            guide_path,
+            fired,
+            active,
+            diagnostics,
+        })
+    }
+
+    /// The person's path (breadcrumbs) and last position.
+    fn observe_person(&mut self, o: &Observation) {
         if o.human_status_ok {
             // Breadcrumbs only while the person walks; standing at the start
             // refines the first one. A standing person's estimate jitters,
@@ -444,6 +506,11 @@ impl Supervisor {
             }
             self.last_human = Some(o.human);
         }
+    }
+
+    /// The planner's cost as `D_cost` judges it, and whether the planner
+    /// failed (a failure counts as `FAILURE_COST`).
+    fn judged_cost(&mut self, o: &Observation) -> (f64, bool) {
         let judged = if self.cfg.d_cost.exclude_tracking {
             o.planner_cost - o.planner_cost_tracking
         } else {
@@ -461,6 +528,13 @@ impl Supervisor {
             judged.max(0.0)
         };
 
+        (cost, failed)
+    }
+
+    /// Where the person is relative to the team, and whether they turned
+    /// back (`GiveWayConfig`): they come to the team, or came and have not
+    /// walked away since.
+    fn relation(&mut self, o: &Observation, t: f64) -> Relation {
         let to_h = o.human - o.formation_center;
         let separation = to_h.norm();
         let relative = if self.cfg.d_gap.closing_speed {
@@ -474,8 +548,6 @@ impl Supervisor {
             0.0
         };
 
-        // Whether the person turned back (GiveWayConfig): they come to the
-        // team, or came and have not walked away since.
         let gw = &self.cfg.give_way;
         let v_approach = if separation > 1e-9 {
             -o.human_velocity.dot(&(to_h / separation))
@@ -511,80 +583,94 @@ impl Supervisor {
         let give_way = o.human_status_ok
             && (footprint <= gw.r_total_m
                 || (comes && footprint <= gw.r_total_m + v_approach * gw.horizon_s));
-        let mut blocked = false;
-
-        let id_before = self.directive.id;
-        let mut fired = TriggerSet::EMPTY;
-        let mut new_alert = None;
-
-        if self.state == State::Following {
-            let arc = self.person.arc_length_of(o.formation_center);
-            if give_way && failed {
-                self.give_way_failures += 1;
-            }
-            // A give-way frame is a sample without effort: the window keeps
-            // its length, so the frames just after a give-way do not make
-            // a window of their own.
-            if self.d_cost.update(t, if give_way { 0.0 } else { cost }) {
-                fired.insert(TriggerKind::DCost);
-            }
-            // Progress along the person's path is asked for only while the
-            // team is behind the person on it: after leading (role
-            // reversal) it stands ahead of them, waiting, which is no
-            // stagnation (it fired D_prog seconds after a lead ended). The
-            // window starts afresh once the person has passed the team.
-            let ahead = match (arc, self.person.last()) {
-                (Some(a), Some((_, s_person))) => a > s_person,
-                _ => false,
-            };
-            if ahead {
-                self.d_prog.reset();
-            } else if self.d_prog.update(
-                t,
-                arc,
-                o.human_velocity.norm(),
-                o.tracking_error,
-                o.human_status_ok,
-                no_task,
-            ) {
-                fired.insert(TriggerKind::DProg);
-            }
-            // A blocked team, or one whose progress condition holds, is
-            // stagnating: its gap waits for D_prog.
-            blocked = o.human_status_ok
-                && passage::blocked(
-                    self.router.current_map(),
-                    &self.person,
-                    o.formation_center,
-                    o.human,
-                    self.cfg.d_gap.blocked_look_m,
-                    self.cfg.d_cost.passage_sample_m,
-                );
-            let defer = blocked || (self.cfg.d_gap.defer_to_d_prog && self.d_prog.pending());
-            if self
-                .d_gap
-                .update(t, separation, v_towards, o.human_status_ok, comes, defer)
-            {
-                fired.insert(TriggerKind::DGap);
-            }
-        }
-        let diagnostics = Diagnostics {
-            cost_median: self.d_cost.median,
-            cost_fraction: self.d_cost.fraction,
-            progress_m: self.d_prog.progress,
-            c_task: self.d_prog.c_task,
-            separation_m: separation,
-            v_towards_m_s: v_towards,
-            passage_deficit_m: self.passage_deficit_m,
-            gap_fraction: self.d_gap.fraction,
-            person_approach_m_s: v_approach,
-            person_footprint_m: footprint,
-            person_came: self.person_came,
+        Relation {
+            separation,
+            v_towards,
+            v_approach,
+            comes,
+            footprint,
+            no_task,
             give_way,
-            blocked,
-        };
-        let active = self.active();
+        }
+    }
 
+    /// The three triggers' windows on this step (while following); the
+    /// triggers that fired and whether the team is blocked.
+    fn update_triggers(
+        &mut self,
+        o: &Observation,
+        r: &Relation,
+        cost: f64,
+        failed: bool,
+    ) -> (TriggerSet, bool) {
+        let t = o.t_sim;
+        let mut fired = TriggerSet::EMPTY;
+        let (separation, v_towards, comes, no_task, give_way) =
+            (r.separation, r.v_towards, r.comes, r.no_task, r.give_way);
+        let arc = self.person.arc_length_of(o.formation_center);
+        if give_way && failed {
+            self.give_way_failures += 1;
+        }
+        // A give-way frame is a sample without effort: the window keeps
+        // its length, so the frames just after a give-way do not make
+        // a window of their own.
+        if self.d_cost.update(t, if give_way { 0.0 } else { cost }) {
+            fired.insert(TriggerKind::DCost);
+        }
+        // Progress along the person's path is asked for only while the
+        // team is behind the person on it: after leading (role
+        // reversal) it stands ahead of them, waiting, which is no
+        // stagnation (it fired D_prog seconds after a lead ended). The
+        // window starts afresh once the person has passed the team.
+        let ahead = match (arc, self.person.last()) {
+            (Some(a), Some((_, s_person))) => a > s_person,
+            _ => false,
+        };
+        if ahead {
+            self.d_prog.reset();
+        } else if self.d_prog.update(
+            t,
+            arc,
+            o.human_velocity.norm(),
+            o.tracking_error,
+            o.human_status_ok,
+            no_task,
+        ) {
+            fired.insert(TriggerKind::DProg);
+        }
+        // A blocked team, or one whose progress condition holds, is
+        // stagnating: its gap waits for D_prog.
+        let blocked = o.human_status_ok
+            && passage::blocked(
+                self.router.current_map(),
+                &self.person,
+                o.formation_center,
+                o.human,
+                self.cfg.d_gap.blocked_look_m,
+                self.cfg.d_cost.passage_sample_m,
+            );
+        let defer = blocked || (self.cfg.d_gap.defer_to_d_prog && self.d_prog.pending());
+        if self
+            .d_gap
+            .update(t, separation, v_towards, o.human_status_ok, comes, defer)
+        {
+            fired.insert(TriggerKind::DGap);
+        }
+        (fired, blocked)
+    }
+
+    /// The protocol's step: an alert from the active triggers, the
+    /// person's choice or its timeout, the execution's supervision.
+    /// Returns the new alert, if any.
+    fn advance_protocol(
+        &mut self,
+        o: &Observation,
+        active: TriggerSet,
+        cost: f64,
+        separation: f64,
+    ) -> Option<Alert> {
+        let t = o.t_sim;
+        let mut new_alert = None;
         match self.state {
             State::Following => {
                 if o.choice.is_some() {
@@ -621,20 +707,7 @@ impl Supervisor {
             }
         }
 
-        let guide_path = match &self.directive.kind {
-            DirectiveKind::Lead { path } => Some(path.as_slice()),
-            _ => None,
-        };
-        Ok(Output {
-            state: self.state,
-            directive: &self.directive,
-            directive_changed: self.directive.id != id_before,
-            new_alert,
-            guide_path,
-            fired,
-            active,
-            diagnostics,
-        })
+        new_alert
     }
 
     /// The person's last valid position (the formation's centre if the
