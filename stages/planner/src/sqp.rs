@@ -194,6 +194,9 @@ impl Sqp {
 
     /// Solves from the warm start in `self.u`. On return `self.u` holds the
     /// plan (unless `failure` is set) and `self.lin.pos` its positions.
+    /// The SQP iteration (linearise, KKT test, QP step, penalty, line
+    /// search, stall and convergence tests) stays one loop on purpose: its
+    /// exits are the algorithm, and reading them in one place is the check.
     pub fn solve(&mut self, prob: &Problem, tube: Tube<'_>, s: &SqpSettings) -> SolveStatus {
         let mut st = SolveStatus::default();
         self.qp.ipm.max_iterations = s.qp_max_iterations;
@@ -302,36 +305,59 @@ impl Sqp {
             }
         }
 
-        // Budget spent without convergence: one more subproblem through
-        // Clarabel (DESIGN section 5 fallback).
         if !converged
             && st.failure.is_none()
             && !st.fallback_used
             && s.backend == QpBackend::Dense
             && !Deadline::answer_due(s.deadline)
         {
-            self.lin.linearise(
-                prob,
-                tube,
-                &self.u,
-                &[],
-                &self.polygon,
-                s.activation,
-                s.facet_activation,
-                &self.lambda_p,
-            );
-            st.fallback_used = true;
-            if self.qp_step(prob, QpBackend::Clarabel, s, &mut st) {
-                st.sqp_iterations += 1;
-                let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
-                nu = update_penalty(nu, lambda_inf);
-                let _ = self.take_step(prob, tube, nu);
-            } else {
-                st.failure = Some(Failure::QpFailed);
-            }
+            self.clarabel_step(prob, tube, s, &mut st, nu);
         }
-        // Final evaluation of the returned iterate over every candidate pair.
         st.converged = converged;
+        self.evaluate_final(prob, tube, s, &mut st);
+        self.keep_multipliers(prob, st.converged);
+        st
+    }
+
+    /// Budget spent without convergence: one more subproblem through
+    /// Clarabel (DESIGN section 5 fallback), taken with the line search.
+    fn clarabel_step(
+        &mut self,
+        prob: &Problem,
+        tube: Tube<'_>,
+        s: &SqpSettings,
+        st: &mut SolveStatus,
+        nu: f64,
+    ) {
+        self.lin.linearise(
+            prob,
+            tube,
+            &self.u,
+            &[],
+            &self.polygon,
+            s.activation,
+            s.facet_activation,
+            &self.lambda_p,
+        );
+        st.fallback_used = true;
+        if self.qp_step(prob, QpBackend::Clarabel, s, st) {
+            st.sqp_iterations += 1;
+            let lambda_inf = self.lambda.iter().fold(0.0f64, |a, &l| a.max(l));
+            let _ = self.take_step(prob, tube, update_penalty(nu, lambda_inf));
+        } else {
+            st.failure = Some(Failure::QpFailed);
+        }
+    }
+
+    /// The returned iterate evaluated over every candidate pair: its cost,
+    /// violation and row count; a non-finite or infeasible one fails.
+    fn evaluate_final(
+        &mut self,
+        prob: &Problem,
+        tube: Tube<'_>,
+        s: &SqpSettings,
+        st: &mut SolveStatus,
+    ) {
         st.cost = Linearisation::cost(prob, tube, &self.u, &mut self.lin.pos);
         self.lin.constraint_values_u(prob, &self.u, &self.polygon);
         self.lin.update_rows(prob, s.activation, false);
@@ -347,8 +373,6 @@ impl Sqp {
         if st.failure.is_some() {
             st.converged = false;
         }
-        self.keep_multipliers(prob, st.converged);
-        st
     }
 
     /// Stores the final multipliers by row identity, and the plan, for the
