@@ -113,26 +113,9 @@ fn run(h: &mut Fnv, frames: &[Frame], cfg: Config, model: &RangeModel, seed: u64
     let mut per = Perception::new(cfg, n).expect("valid config");
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let noise = Normal::new(0.0, model.sigma_m).expect("sigma > 0");
-    let dz2 = model.dz_m * model.dz_m;
     let mut ranges = Vec::with_capacity(n);
     for (k, f) in frames.iter().enumerate() {
-        ranges.clear();
-        for (i, a) in f.anchors.iter().enumerate() {
-            let mut d = ((f.truth - a).norm_squared() + dz2).sqrt() + rng.sample(noise);
-            let hit = model.nlos_robot.is_none_or(|r| r == i);
-            if model.nlos_p > 0.0 && hit && rng.random::<f64>() < model.nlos_p {
-                d += if model.nlos_bias_max_m > model.nlos_bias_m {
-                    rng.random_range(model.nlos_bias_m..model.nlos_bias_max_m)
-                } else {
-                    model.nlos_bias_m
-                };
-            }
-            ranges.push(RangeMeasurement {
-                robot_id: i as u32,
-                anchor: *a,
-                range_3d_m: d,
-            });
-        }
+        model.draw(f, &mut rng, noise, &mut ranges);
         let e = per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
         h.estimate(&e);
     }

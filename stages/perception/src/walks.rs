@@ -291,6 +291,37 @@ pub struct RangeModel {
 }
 
 impl RangeModel {
+    /// This frame's ranges from every anchor to the truth under the model
+    /// (σ from `noise`, NLOS biases drawn from `rng`), into `ranges`.
+    pub fn draw(
+        &self,
+        f: &Frame,
+        rng: &mut impl Rng,
+        noise: Normal<f64>,
+        ranges: &mut Vec<RangeMeasurement>,
+    ) {
+        let dz2 = self.dz_m * self.dz_m;
+        ranges.clear();
+        for (i, a) in f.anchors.iter().enumerate() {
+            let mut d = ((f.truth - a).norm_squared() + dz2).sqrt() + rng.sample(noise);
+            let hit = self.nlos_robot.is_none_or(|r| r == i);
+            if self.nlos_p > 0.0 && hit && rng.random::<f64>() < self.nlos_p {
+                d += if self.nlos_bias_max_m > self.nlos_bias_m {
+                    rng.random_range(self.nlos_bias_m..self.nlos_bias_max_m)
+                } else {
+                    self.nlos_bias_m
+                };
+            }
+            ranges.push(RangeMeasurement {
+                robot_id: i as u32,
+                anchor: *a,
+                range_3d_m: d,
+            });
+        }
+    }
+}
+
+impl RangeModel {
     pub fn clean(sigma_m: f64) -> Self {
         Self {
             sigma_m,
@@ -411,29 +442,12 @@ pub fn evaluate(
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let noise = Normal::new(0.0, model.sigma_m).expect("sigma > 0");
     let mut ranges = Vec::with_capacity(n);
-    let dz2 = model.dz_m * model.dz_m;
     let mut s = Score {
         min_line_dist: f64::INFINITY,
         ..Score::default()
     };
     for (k, f) in frames.iter().enumerate() {
-        ranges.clear();
-        for (i, a) in f.anchors.iter().enumerate() {
-            let mut d = ((f.truth - a).norm_squared() + dz2).sqrt() + rng.sample(noise);
-            let hit = model.nlos_robot.is_none_or(|r| r == i);
-            if model.nlos_p > 0.0 && hit && rng.random::<f64>() < model.nlos_p {
-                d += if model.nlos_bias_max_m > model.nlos_bias_m {
-                    rng.random_range(model.nlos_bias_m..model.nlos_bias_max_m)
-                } else {
-                    model.nlos_bias_m
-                };
-            }
-            ranges.push(RangeMeasurement {
-                robot_id: i as u32,
-                anchor: *a,
-                range_3d_m: d,
-            });
-        }
+        model.draw(f, &mut rng, noise, &mut ranges);
         let e = per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
         s.min_line_dist = s.min_line_dist.min((f.truth - f.p_mid).dot(&f.v_front));
         s.steps += 1;
