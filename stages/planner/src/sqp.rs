@@ -225,16 +225,7 @@ impl Sqp {
 
         let mut it = 0;
         while it < s.max_iterations + 1 {
-            self.lin.linearise(
-                prob,
-                tube,
-                &self.u,
-                &[],
-                &self.polygon,
-                s.activation,
-                s.facet_activation,
-                &self.lambda_p,
-            );
+            self.linearise_here(prob, tube, s);
             // Multipliers in the current row layout (rows only grow; new
             // rows start at zero).
             self.lambda_u.resize(self.lin.urows.len(), 0.0);
@@ -319,16 +310,9 @@ impl Sqp {
         st
     }
 
-    /// Budget spent without convergence: one more subproblem through
-    /// Clarabel (DESIGN section 5 fallback), taken with the line search.
-    fn clarabel_step(
-        &mut self,
-        prob: &Problem,
-        tube: Tube<'_>,
-        s: &SqpSettings,
-        st: &mut SolveStatus,
-        nu: f64,
-    ) {
+    /// Linearises the problem at the current iterate with the settings'
+    /// activation distances and the current row multipliers.
+    fn linearise_here(&mut self, prob: &Problem, tube: Tube<'_>, s: &SqpSettings) {
         self.lin.linearise(
             prob,
             tube,
@@ -339,6 +323,19 @@ impl Sqp {
             s.facet_activation,
             &self.lambda_p,
         );
+    }
+
+    /// Budget spent without convergence: one more subproblem through
+    /// Clarabel (DESIGN section 5 fallback), taken with the line search.
+    fn clarabel_step(
+        &mut self,
+        prob: &Problem,
+        tube: Tube<'_>,
+        s: &SqpSettings,
+        st: &mut SolveStatus,
+        nu: f64,
+    ) {
+        self.linearise_here(prob, tube, s);
         st.fallback_used = true;
         if self.qp_step(prob, QpBackend::Clarabel, s, st) {
             st.sqp_iterations += 1;
