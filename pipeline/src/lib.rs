@@ -7,6 +7,7 @@
 //!   with wake-up events, opened with one set of settings.
 //! - [`runtime`]: the stage loop (wait, deadline, stamp, health, control).
 //! - [`stage`]: the `Stage` trait a stage process implements for it.
+//! - [`state`]: a stage's handover state on disk, for a restarted process.
 //! - [`latency`]: hdrhistogram recording and HdrHistogram logs.
 //! - [`clock`]: monotonic stamps and the clock modes.
 //! - [`machine`]: the machine stall probe (is the CPU itself available?).
@@ -22,6 +23,7 @@ pub mod process;
 pub mod registry;
 pub mod runtime;
 pub mod stage;
+pub mod state;
 
 pub use clock::{monotonic_ns, ClockMode};
 /// Re-exported for processes that run their own loop (the sim-driver).

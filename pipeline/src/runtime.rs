@@ -439,36 +439,9 @@ impl Runtime {
         let attachment = waitset
             .attach_deadline(input.listener(), deadline)
             .map_err(|e| IpcError::Port(format!("attach '{}': {e:?}", T::SERVICE)))?;
-        let spin = Duration::from_micros(self.args.spin_us);
         while !self.stopping() {
-            // Wait for input according to the strategy.
-            let mut got_event = false;
-            let mut missed = false;
-            match self.args.wait {
-                WaitStrategy::Block => {
-                    self.block(&waitset, &attachment, &mut got_event, &mut missed)?;
-                }
-                WaitStrategy::SpinThenBlock | WaitStrategy::BusyPoll => {
-                    let spin_until = Instant::now() + spin;
-                    loop {
-                        if input_pending(input)? {
-                            got_event = true;
-                            break;
-                        }
-                        if self.args.wait == WaitStrategy::SpinThenBlock
-                            && Instant::now() > spin_until
-                        {
-                            self.block(&waitset, &attachment, &mut got_event, &mut missed)?;
-                            break;
-                        }
-                        if last_input.elapsed() > deadline {
-                            missed = true;
-                            break;
-                        }
-                        std::hint::spin_loop();
-                    }
-                }
-            }
+            let (got_event, missed) =
+                self.wait_for_input(input, &waitset, &attachment, last_input)?;
             input.drain_events();
             self.poll_control();
 
@@ -509,6 +482,44 @@ impl Runtime {
         self.publish_health()?;
         self.write_report();
         Ok(())
+    }
+
+    /// Waits for input by the configured strategy: whether an input event
+    /// came, and whether the input deadline passed (`last_input` is when
+    /// the last input, or the last missed deadline, was handled).
+    fn wait_for_input<T: Message>(
+        &self,
+        input: &In<T>,
+        waitset: &WaitSet<Svc>,
+        attachment: &WaitSetGuard<Svc>,
+        last_input: Instant,
+    ) -> Result<(bool, bool), IpcError> {
+        let (mut got_event, mut missed) = (false, false);
+        match self.args.wait {
+            WaitStrategy::Block => {
+                self.block(waitset, attachment, &mut got_event, &mut missed)?;
+            }
+            WaitStrategy::SpinThenBlock | WaitStrategy::BusyPoll => {
+                let spin_until = Instant::now() + Duration::from_micros(self.args.spin_us);
+                loop {
+                    if input_pending(input)? {
+                        got_event = true;
+                        break;
+                    }
+                    if self.args.wait == WaitStrategy::SpinThenBlock && Instant::now() > spin_until
+                    {
+                        self.block(waitset, attachment, &mut got_event, &mut missed)?;
+                        break;
+                    }
+                    if last_input.elapsed() > self.args.input_deadline() {
+                        missed = true;
+                        break;
+                    }
+                    std::hint::spin_loop();
+                }
+            }
+        }
+        Ok((got_event, missed))
     }
 
     fn block(

@@ -8,10 +8,17 @@
 //! runs on every input, active or shadow (a replacement has the same
 //! filter state, warm start or protocol state as the process it replaces
 //! when it takes over); `publish` runs only in the active process.
+//!
+//! Handover hooks, all with defaults: `took_over` tells a shadow it has
+//! become the active process; `export_state`/`import_state` carry a
+//! stage's state across a crash (the runtime stores what the active
+//! process exports and hands it to the restarted process before its first
+//! cycle, see [`crate::state`]).
 
 use crate::ipc::{In, IpcError};
 use crate::messages::Message;
 use crate::runtime::{Cycle, Event, Runtime};
+use crate::state::StateStore;
 
 /// One stage of the pipeline, driven by the runtime.
 pub trait Stage {
@@ -45,6 +52,27 @@ pub trait Stage {
     /// Nothing arrived within the input deadline (the runtime has counted
     /// it and reports it on `Health`). Default: nothing.
     fn deadline_missed(&mut self, _cycle: &mut Cycle<'_>) {}
+
+    /// This process has just become the active one (a swap's shadow at
+    /// takeover), before its first `publish`. Default: nothing.
+    fn took_over(&mut self, _cycle: &mut Cycle<'_>) {}
+
+    /// After each `publish`: writes into `out` (cleared by the caller) the
+    /// state a process restarted after a crash needs to continue, and
+    /// returns whether it changed since the last call (only then is it
+    /// stored). Default: no state; the stage rebuilds what it needs from
+    /// live input.
+    fn export_state(&mut self, _out: &mut Vec<u8>) -> bool {
+        false
+    }
+
+    /// Before the first cycle of a restarted process (an active process
+    /// with a raised epoch): the state its predecessor last exported, from
+    /// a process of the same layout version. An error is logged and the
+    /// stage starts afresh. Default: ignores it.
+    fn import_state(&mut self, _state: &[u8]) -> Result<(), String> {
+        Ok(())
+    }
 }
 
 impl Runtime {
@@ -53,6 +81,16 @@ impl Runtime {
     /// while this process is the active one. A failed publish is logged
     /// and the loop goes on (the next cycle publishes afresh).
     pub fn serve<S: Stage>(&mut self, input: &In<S::Input>, stage: &mut S) -> Result<(), IpcError> {
+        let mut store = self
+            .args
+            .out
+            .as_deref()
+            .map(|d| StateStore::new(d, S::NAME));
+        if let (Some(st), true) = (store.as_ref(), self.active() && self.epoch() > 0) {
+            import_stored(st, stage);
+        }
+        let mut exported = Vec::new();
+        let mut was_active = self.active();
         self.run(input, |cycle, event| {
             let sample = match event {
                 Event::Input(sample) => sample,
@@ -70,9 +108,36 @@ impl Runtime {
                 cycle.stamp_out(sample.header());
                 return;
             }
+            if !was_active {
+                was_active = true;
+                stage.took_over(cycle);
+            }
             if let Err(e) = stage.publish(cycle, sample, output) {
                 eprintln!("{}: {e}", S::NAME);
             }
+            exported.clear();
+            if let (Some(st), true) = (store.as_mut(), stage.export_state(&mut exported)) {
+                if let Err(e) = st.write(&exported) {
+                    eprintln!("{}: storing the handover state: {e}", S::NAME);
+                }
+            }
         })
+    }
+}
+
+/// A restarted process continues from its predecessor's stored state.
+fn import_stored<S: Stage>(store: &StateStore, stage: &mut S) {
+    match store.read() {
+        Ok(Some(bytes)) => {
+            if let Err(e) = stage.import_state(&bytes) {
+                eprintln!(
+                    "{}: restarted: not continuing the stored state ({}): {e}",
+                    S::NAME,
+                    store.path().display()
+                );
+            }
+        }
+        Ok(None) => {}
+        Err(e) => eprintln!("{}: restarted: stored state ignored: {e}", S::NAME),
     }
 }

@@ -322,6 +322,29 @@ impl Recorder {
         s.min_footprint_clearance_m = s.min_footprint_clearance_m.min(clearance);
         s.max_separation_m = s.max_separation_m.max(sep);
         s.final_separation_m = sep;
+        let contact = self.count_contacts(w, clearance);
+        self.in_contact = contact;
+        let s = &mut self.summary;
+        // Motion is needed while the person walks or the team is far away.
+        let task = &w.scenario.task;
+        let needs_motion = w.person.velocity.norm() > 0.1 || sep > task.done_distance_m;
+        if needs_motion && progress < task.stuck_speed_mps {
+            s.time_stuck_s += w.dt;
+            self.stuck_run_s += w.dt;
+        } else {
+            self.stuck_run_s = 0.0;
+        }
+        if !s.task_completed && w.person.arrived() && sep <= task.done_distance_m {
+            s.task_completed = true;
+            s.completion_time_s = Some(w.t);
+        }
+    }
+
+    /// Counts this frame's contacts by kind (team-person ones split by who
+    /// approached) and a new collision when one starts, logged with the
+    /// robots' positions. Returns whether there is any contact.
+    fn count_contacts(&mut self, w: &World, clearance: f64) -> bool {
+        let s = &mut self.summary;
         let c = w.contact();
         let walked_into = c.team_person && w.team_approach_mps() <= AT_FAULT_APPROACH_MPS;
         if c.team_person {
@@ -372,20 +395,7 @@ impl Recorder {
                 );
             }
         }
-        self.in_contact = contact;
-        // Motion is needed while the person walks or the team is far away.
-        let task = &w.scenario.task;
-        let needs_motion = w.person.velocity.norm() > 0.1 || sep > task.done_distance_m;
-        if needs_motion && progress < task.stuck_speed_mps {
-            s.time_stuck_s += w.dt;
-            self.stuck_run_s += w.dt;
-        } else {
-            self.stuck_run_s = 0.0;
-        }
-        if !s.task_completed && w.person.arrived() && sep <= task.done_distance_m {
-            s.task_completed = true;
-            s.completion_time_s = Some(w.t);
-        }
+        contact
     }
 
     /// The command answering the newest frame arrived `ns` after its origin.

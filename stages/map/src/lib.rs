@@ -7,13 +7,16 @@
 //! clearance without a collision library. `grid` rasterises the map into an
 //! occupancy grid (inflated by a footprint) for A*. `stats` holds the one
 //! percentile rule every crate reports with; `config` the one configuration
-//! error shape and check every stage validates with.
+//! error shape and check every stage validates with; `clock` the clock an
+//! algorithm's time budget is read from (injected, never `Instant::now()`).
 
+pub mod clock;
 pub mod config;
 pub mod grid;
 pub mod shape;
 pub mod stats;
 
+pub use clock::Clock;
 pub use grid::{neighbours8, Cell, GridError, OccupancyGrid, Step};
 pub use shape::{Shape, ShapeError};
 

@@ -108,34 +108,10 @@ pub fn walk_legs(
         });
     let mut heading_h = first.y.atan2(first.x);
     let mut history: Vec<(Vec2, f64, f64)> = Vec::new();
-    let mut c = start - first * FOLLOW;
-    let mut v_c = Vec2::zeros();
-    let mut psi = heading_h;
-    let mut omega = 0.0f64;
-    let alpha_max = A_MAX / (W / 2.0);
+    let mut team = TeamModel::behind(start, first, heading_h);
     let mut frames = Vec::new();
     let mut t = 0.0;
-    // The person's steps: the position after each, and its direction
-    // (none while standing).
-    let mut steps: Vec<(Vec2, Option<Vec2>)> = Vec::new();
-    let mut q = start;
-    for leg in legs {
-        match *leg {
-            Leg::To(wp) => {
-                while (wp - q).norm() > speed * DT {
-                    let dir = (wp - q).normalize();
-                    q += dir * speed * DT;
-                    steps.push((q, Some(dir)));
-                }
-            }
-            Leg::Stand(secs) => {
-                for _ in 0..(secs / DT).round() as usize {
-                    steps.push((q, None));
-                }
-            }
-        }
-    }
-    for (p, dir) in steps {
+    for (p, dir) in person_steps(start, legs, speed) {
         let v_now = match dir {
             Some(dir) => {
                 heading_h += wrap(dir.y.atan2(dir.x) - heading_h) * (DT / 0.3);
@@ -145,49 +121,8 @@ pub fn walk_legs(
         };
         history.push((p, heading_h, v_now));
         let (p_then, h_then, s_then) = history[history.len().saturating_sub(lag + 1)];
-        let d_then = Vec2::new(h_then.cos(), h_then.sin());
-        let v_then = d_then * s_then;
-        let goal = p_then + v_then * LAG_S - d_then * FOLLOW;
-        // The planner holds the bar across the direction of travel on
-        // the side of the current bar, so it never turns by more than
-        // 90° (stages/planner reference.rs): after a reversal the bar
-        // stays and `v_front` (fixed to the robots' order) points away
-        // from the person.
-        let mut err = wrap(h_then - psi);
-        if err.abs() > std::f64::consts::FRAC_PI_2 {
-            err = wrap(err + std::f64::consts::PI);
-        }
-        let omega_want = (2.0 * err).clamp(-turn_rate, turn_rate);
-        omega += (omega_want - omega).clamp(-alpha_max * DT, alpha_max * DT);
-        let budget = (V_MAX - omega.abs() * W / 2.0).max(0.0);
-        let mut v_want = v_then + (goal - c);
-        if v_want.norm() > budget {
-            v_want = v_want.normalize() * budget;
-        }
-        let dv = v_want - v_c;
-        v_c += if dv.norm() > A_MAX * DT {
-            dv.normalize() * A_MAX * DT
-        } else {
-            dv
-        };
-        if v_c.norm() > budget {
-            v_c = v_c.normalize() * budget;
-        }
-        c += v_c * DT;
-        psi += omega * DT;
-        let front = Vec2::new(psi.cos(), psi.sin());
-        let left = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
-        // The risk term and the discs: the team gives way to the person.
-        let away = c - p;
-        if away.norm() < R_TOTAL {
-            c = p + away.try_normalize(1e-9).unwrap_or(-front) * R_TOTAL;
-        }
-        for end in [c - left, c + left] {
-            let gap = end - p;
-            if gap.norm() < CONTACT_M {
-                c += gap.try_normalize(1e-9).unwrap_or(-front) * (CONTACT_M - gap.norm());
-            }
-        }
+        let (front, left) = team.step(p, p_then, h_then, s_then, turn_rate);
+        let c = team.c;
         let anchors = match n_robots {
             2 => vec![c - left, c + left],
             3 => vec![c - left, c + left, c - front * 0.6],
@@ -210,6 +145,110 @@ pub fn walk_legs(
         });
     }
     frames
+}
+
+/// The person's steps along `legs`: the position after each, and its
+/// direction (none while standing).
+fn person_steps(start: Vec2, legs: &[Leg], speed: f64) -> Vec<(Vec2, Option<Vec2>)> {
+    let mut steps = Vec::new();
+    let mut q = start;
+    for leg in legs {
+        match *leg {
+            Leg::To(wp) => {
+                while (wp - q).norm() > speed * DT {
+                    let dir = (wp - q).normalize();
+                    q += dir * speed * DT;
+                    steps.push((q, Some(dir)));
+                }
+            }
+            Leg::Stand(secs) => {
+                for _ in 0..(secs / DT).round() as usize {
+                    steps.push((q, None));
+                }
+            }
+        }
+    }
+    steps
+}
+
+/// The following team of the scripted walks: its centre `c` and velocity,
+/// the bar's heading `psi` and turn rate `omega`.
+struct TeamModel {
+    c: Vec2,
+    v_c: Vec2,
+    psi: f64,
+    omega: f64,
+}
+
+impl TeamModel {
+    /// At `FOLLOW` behind `start` along `first`, bar heading `psi`.
+    fn behind(start: Vec2, first: Vec2, psi: f64) -> Self {
+        Self {
+            c: start - first * FOLLOW,
+            v_c: Vec2::zeros(),
+            psi,
+            omega: 0.0,
+        }
+    }
+
+    /// One step towards `FOLLOW` behind where the person was `LAG_S` ago
+    /// (at `p_then`, heading `h_then`, speed `s_then`), giving way to the
+    /// person now at `p`. Returns the bar's front direction and half-bar
+    /// vector to the left.
+    fn step(
+        &mut self,
+        p: Vec2,
+        p_then: Vec2,
+        h_then: f64,
+        s_then: f64,
+        turn_rate: f64,
+    ) -> (Vec2, Vec2) {
+        let alpha_max = A_MAX / (W / 2.0);
+        let d_then = Vec2::new(h_then.cos(), h_then.sin());
+        let v_then = d_then * s_then;
+        let goal = p_then + v_then * LAG_S - d_then * FOLLOW;
+        // The planner holds the bar across the direction of travel on
+        // the side of the current bar, so it never turns by more than
+        // 90° (stages/planner reference.rs): after a reversal the bar
+        // stays and `v_front` (fixed to the robots' order) points away
+        // from the person.
+        let mut err = wrap(h_then - self.psi);
+        if err.abs() > std::f64::consts::FRAC_PI_2 {
+            err = wrap(err + std::f64::consts::PI);
+        }
+        let omega_want = (2.0 * err).clamp(-turn_rate, turn_rate);
+        self.omega += (omega_want - self.omega).clamp(-alpha_max * DT, alpha_max * DT);
+        let budget = (V_MAX - self.omega.abs() * W / 2.0).max(0.0);
+        let mut v_want = v_then + (goal - self.c);
+        if v_want.norm() > budget {
+            v_want = v_want.normalize() * budget;
+        }
+        let dv = v_want - self.v_c;
+        self.v_c += if dv.norm() > A_MAX * DT {
+            dv.normalize() * A_MAX * DT
+        } else {
+            dv
+        };
+        if self.v_c.norm() > budget {
+            self.v_c = self.v_c.normalize() * budget;
+        }
+        self.c += self.v_c * DT;
+        self.psi += self.omega * DT;
+        let front = Vec2::new(self.psi.cos(), self.psi.sin());
+        let left = rot(front, std::f64::consts::FRAC_PI_2) * (W / 2.0);
+        // The risk term and the discs: the team gives way to the person.
+        let away = self.c - p;
+        if away.norm() < R_TOTAL {
+            self.c = p + away.try_normalize(1e-9).unwrap_or(-front) * R_TOTAL;
+        }
+        for end in [self.c - left, self.c + left] {
+            let gap = end - p;
+            if gap.norm() < CONTACT_M {
+                self.c += gap.try_normalize(1e-9).unwrap_or(-front) * (CONTACT_M - gap.norm());
+            }
+        }
+        (front, left)
+    }
 }
 
 /// The `perception` scenario's route (scenarios/perception.toml).

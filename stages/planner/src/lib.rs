@@ -48,8 +48,7 @@ use reference::{fill_reference, unit_or, ReferenceInput};
 use serde::{Deserialize, Serialize};
 pub use sqp::Deadline;
 use sqp::{Sqp, SqpSettings};
-use std::time::Instant;
-pub use tandem_map::{Map, Vec2};
+pub use tandem_map::{Clock, Map, Vec2};
 
 /// Obstacles (input + map shapes + 4 walls) the planner holds without
 /// reallocating; more are accepted but grow the buffers once.
@@ -166,6 +165,10 @@ pub struct Planner {
     /// taking the recovery with the least violation, whose escape runs
     /// along the person's path and so into them once they are across.
     walk_through: bool,
+    /// The clock the solve time (`status.solve_us`) is read on: the
+    /// process's monotonic clock unless a caller injects another
+    /// (`with_clock`). A deadline carries its own.
+    clock: Clock,
 }
 
 /// Obstacles closer than this to the footprint push the escape manoeuvre
@@ -415,10 +418,23 @@ impl Planner {
             person_obstacles: Vec::with_capacity(2),
             back_off: None,
             walk_through: false,
+            clock: Clock::MONOTONIC,
             cfg,
             n_robots,
             horizon,
         })
+    }
+
+    /// The planner with its solve time read on `clock`.
+    pub fn with_clock(mut self, clock: Clock) -> Self {
+        self.clock = clock;
+        self
+    }
+
+    /// The clock the solve time is read on (the one a caller builds its
+    /// `Deadline` on).
+    pub fn clock(&self) -> Clock {
+        self.clock
     }
 
     pub fn config(&self) -> &Config {
@@ -525,7 +541,7 @@ impl Planner {
     /// a plan the solvers cannot make feasible returns a braking plan with
     /// `status.failure` set. Never returns NaN.
     pub fn plan(&mut self, input: &PlanInput<'_>) -> Result<&PlanOutput, PlanError> {
-        let start = Instant::now();
+        let start = self.clock.now();
         self.check_input(input)?;
         let baseline = self.cfg.controller == Controller::Baseline;
         self.fill_prediction(input, baseline);
@@ -543,7 +559,7 @@ impl Planner {
         } else {
             self.warm_t = None;
         }
-        status.solve_us = start.elapsed().as_micros() as u64;
+        status.solve_us = self.clock.since(start).as_micros() as u64;
         self.output.status = status;
         self.output
             .reference
@@ -849,54 +865,7 @@ impl Planner {
                 Some(Failure::Infeasible | Failure::QpFailed)
             );
             if solver_failed {
-                self.braking.copy_from_slice(&self.sqp.u);
-                let v_brake = self.sqp.total_violation(&self.problem);
-                let mut chosen = Recovery::Brake;
-                let mut v_best = v_brake;
-                let candidates = if self.walk_through && self.back_off.is_some() {
-                    &[][..]
-                } else {
-                    &[Recovery::Rejected, Recovery::Tail, Recovery::Escape][..]
-                };
-                for &cand in candidates {
-                    match cand {
-                        Recovery::Rejected if infeasible => {
-                            self.sqp.u.copy_from_slice(&self.rejected)
-                        }
-                        Recovery::Tail if self.have_tail => self.sqp.u.copy_from_slice(&self.tail),
-                        Recovery::Escape => {
-                            let inscribed = self.sqp.polygon().inscribed;
-                            escape_plan(
-                                &mut self.sqp.lin,
-                                &self.problem,
-                                ESCAPE_BAND_M,
-                                inscribed,
-                                &mut self.escape,
-                            );
-                            self.sqp.u.copy_from_slice(&self.escape);
-                        }
-                        _ => continue,
-                    }
-                    let v = self.sqp.total_violation(&self.problem);
-                    if better_recovery(v, v_best) {
-                        chosen = cand;
-                        v_best = v;
-                    }
-                }
-                let plan = match chosen {
-                    Recovery::Brake => &self.braking,
-                    Recovery::Rejected => &self.rejected,
-                    Recovery::Tail => &self.tail,
-                    Recovery::Escape => &self.escape,
-                };
-                self.sqp.u.copy_from_slice(plan);
-                let step_aside = self.walk_through && self.back_off.is_some();
-                if step_aside || chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
-                    self.iterate_to_output();
-                    status.recovery = true;
-                } else {
-                    self.sqp.u.copy_from_slice(&self.braking);
-                }
+                self.recover(infeasible, status);
             }
             status.cost = linearisation::Linearisation::cost(
                 &self.problem,
@@ -913,6 +882,60 @@ impl Planner {
             self.output.com[k] = com_of(&self.sqp.lin.pos[k * n..(k + 1) * n]);
         }
         self.output.u0.copy_from_slice(&self.output.u[..n]);
+    }
+
+    /// The solvers failed: weighs braking against the recovery plans (the
+    /// rejected iterate when infeasible, last cycle's plan, the escape
+    /// manoeuvre) by total violation and leaves the chosen one in the
+    /// iterate (and output when it is not braking). A person walking
+    /// through the team is stepped aside from instead (`walk_through`).
+    fn recover(&mut self, infeasible: bool, status: &mut SolveStatus) {
+        self.braking.copy_from_slice(&self.sqp.u);
+        let v_brake = self.sqp.total_violation(&self.problem);
+        let mut chosen = Recovery::Brake;
+        let mut v_best = v_brake;
+        let candidates = if self.walk_through && self.back_off.is_some() {
+            &[][..]
+        } else {
+            &[Recovery::Rejected, Recovery::Tail, Recovery::Escape][..]
+        };
+        for &cand in candidates {
+            match cand {
+                Recovery::Rejected if infeasible => self.sqp.u.copy_from_slice(&self.rejected),
+                Recovery::Tail if self.have_tail => self.sqp.u.copy_from_slice(&self.tail),
+                Recovery::Escape => {
+                    let inscribed = self.sqp.polygon().inscribed;
+                    escape_plan(
+                        &mut self.sqp.lin,
+                        &self.problem,
+                        ESCAPE_BAND_M,
+                        inscribed,
+                        &mut self.escape,
+                    );
+                    self.sqp.u.copy_from_slice(&self.escape);
+                }
+                _ => continue,
+            }
+            let v = self.sqp.total_violation(&self.problem);
+            if better_recovery(v, v_best) {
+                chosen = cand;
+                v_best = v;
+            }
+        }
+        let plan = match chosen {
+            Recovery::Brake => &self.braking,
+            Recovery::Rejected => &self.rejected,
+            Recovery::Tail => &self.tail,
+            Recovery::Escape => &self.escape,
+        };
+        self.sqp.u.copy_from_slice(plan);
+        let step_aside = self.walk_through && self.back_off.is_some();
+        if step_aside || chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
+            self.iterate_to_output();
+            status.recovery = true;
+        } else {
+            self.sqp.u.copy_from_slice(&self.braking);
+        }
     }
 
     /// The current warm start, for a replacement process.
@@ -1004,7 +1027,7 @@ impl Planner {
         inst: &Instance,
         backend: QpBackend,
     ) -> Result<InstanceResult, PlanError> {
-        let start = Instant::now();
+        let start = self.clock.now();
         inst.validate()?;
         let (n, h) = (self.n_robots, self.horizon);
         if inst.n_robots() != n || inst.horizon != h {
@@ -1021,6 +1044,48 @@ impl Planner {
             self.instance_tube
                 .extend(step.iter().map(|p| [p[0] as f32, p[1] as f32]));
         }
+        self.load_instance(inst, baseline);
+        let prob = &self.problem;
+        for k in 0..h {
+            for i in 0..n {
+                let x = var(n, k, i);
+                self.sqp.u[x] = prob.u_prev[i].x;
+                self.sqp.u[x + 1] = prob.u_prev[i].y;
+            }
+        }
+        // A cold start: no previous plan to fall back on.
+        self.have_tail = false;
+        let tube_data = std::mem::take(&mut self.instance_tube);
+        let tube = Tube {
+            data: if baseline { &[] } else { &tube_data },
+            m: if baseline { 0 } else { m },
+        };
+        let settings = self.settings(backend, None);
+        let mut status = self.sqp.solve(&self.problem, tube, &settings);
+        self.finish(&mut status, tube);
+        self.instance_tube = tube_data;
+        status.solve_us = self.clock.since(start).as_micros() as u64;
+        self.output.status = status;
+        let solution = InstanceSolution {
+            u: (0..h)
+                .map(|k| {
+                    (0..n)
+                        .map(|i| [self.output.u[k * n + i].x, self.output.u[k * n + i].y])
+                        .collect()
+                })
+                .collect(),
+            cost: status.cost.total,
+            iterations: status.sqp_iterations,
+            solve_us: status.solve_us,
+            converged: status.converged,
+        };
+        Ok(InstanceResult { solution, status })
+    }
+
+    /// The problem of a recorded instance: its weights, limits, start,
+    /// references, the person's per-step particle mean and obstacles.
+    fn load_instance(&mut self, inst: &Instance, baseline: bool) {
+        let (n, h, m) = (self.n_robots, self.horizon, inst.m());
         let v = |p: &[f64; 2]| Vec2::new(p[0], p[1]);
         let w = &inst.weights;
         let mut weights = self.base_weights(w.w_e);
@@ -1056,40 +1121,6 @@ impl Planner {
         prob.hard_human_constraint = baseline && m > 0;
         prob.obstacles.clear();
         prob.obstacles.extend_from_slice(&inst.obstacles);
-        for k in 0..h {
-            for i in 0..n {
-                let x = var(n, k, i);
-                self.sqp.u[x] = prob.u_prev[i].x;
-                self.sqp.u[x + 1] = prob.u_prev[i].y;
-            }
-        }
-        // A cold start: no previous plan to fall back on.
-        self.have_tail = false;
-        let tube_data = std::mem::take(&mut self.instance_tube);
-        let tube = Tube {
-            data: if baseline { &[] } else { &tube_data },
-            m: if baseline { 0 } else { m },
-        };
-        let settings = self.settings(backend, None);
-        let mut status = self.sqp.solve(&self.problem, tube, &settings);
-        self.finish(&mut status, tube);
-        self.instance_tube = tube_data;
-        status.solve_us = start.elapsed().as_micros() as u64;
-        self.output.status = status;
-        let solution = InstanceSolution {
-            u: (0..h)
-                .map(|k| {
-                    (0..n)
-                        .map(|i| [self.output.u[k * n + i].x, self.output.u[k * n + i].y])
-                        .collect()
-                })
-                .collect(),
-            cost: status.cost.total,
-            iterations: status.sqp_iterations,
-            solve_us: status.solve_us,
-            converged: status.converged,
-        };
-        Ok(InstanceResult { solution, status })
     }
 }
 

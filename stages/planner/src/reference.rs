@@ -146,56 +146,7 @@ pub fn fill_reference(
     let bar_dir = unit_or(input.bar, Vec2::new(0.0, 1.0));
     match mode {
         Mode::Follow => {
-            // p_ref(k) = mean(k) − D_safe · (direction of travel at k), set
-            // back further along the line from the team for a fast walker
-            // (`follow_distance`). The
-            // direction is the chord from the person's position to mean(k)
-            // where that chord is long enough to mean something, else their
-            // velocity; not the step mean(k) − mean(k−1), whose few cm of
-            // jitter on a 9 cm step would swing the bar by tens of degrees
-            // every cycle. For a standing person it is the direction from
-            // the team to them: the team keeps `D_safe` on its own side.
-            let speed = input.human_velocity.norm();
-            // A person walking back towards the team (a hairpin): the
-            // set-back point along their travel lies beyond them, and
-            // tracking it drives the team through them. Treat them as
-            // standing: the team keeps `D_safe` on its own side and gives way.
-            let to_team = input.com - input.human_position;
-            let towards_team =
-                input.human_velocity.dot(&to_team) > APPROACH_COS * speed * to_team.norm();
-            let walking = if towards_team {
-                0.0
-            } else {
-                ((speed - STAND_SPEED_MPS) / (WALK_SPEED_MPS - STAND_SPEED_MPS)).clamp(0.0, 1.0)
-            };
-            let seen = unit_or(
-                input.human_position - input.com,
-                Vec2::new(-bar_dir.y, bar_dir.x),
-            );
-            let heading = unit_or(input.human_velocity, seen);
-            let d_follow = follow_distance(cfg, speed);
-            let turn_rate = bar_turn_rate(cfg);
-            for k in 0..h {
-                let m = input.prediction[k];
-                let standing = unit_or(m - input.com, seen);
-                let chord = m - input.human_position;
-                let travel = if chord.norm() > MIN_CHORD_M {
-                    chord / chord.norm()
-                } else {
-                    heading
-                };
-                let dir = unit_or(travel * walking + standing * (1.0 - walking), standing);
-                // `D_safe` along the direction of travel (paper 3.3); the
-                // extra room to give way along the line from the team, so
-                // that a person turning a corner does not pull the
-                // reference round it (behind a wall the team just passed).
-                reference[k] = m - dir * cfg.d_safe_m - standing * (d_follow - cfg.d_safe_m);
-                offset[k] = turn_at_most(
-                    across(dir, input.bar, w),
-                    bar_dir,
-                    turn_rate * cfg.dt_s * (k + 1) as f64,
-                );
-            }
+            fill_follow(cfg, input, reference, offset);
             cfg.weights.w_e
         }
         Mode::Wait { target } => {
@@ -243,6 +194,70 @@ pub fn fill_reference(
             );
             cfg.weights.w_e
         }
+    }
+}
+
+/// Follow mode's reference: the person's forecast mean set back along
+/// their direction of travel (a standing person: along the line from the
+/// team), with the bar across that direction, turned at most at the
+/// polygon's rate.
+fn fill_follow(
+    cfg: &Config,
+    input: &ReferenceInput<'_>,
+    reference: &mut [Vec2],
+    offset: &mut [Vec2],
+) {
+    let h = reference.len();
+    let w = cfg.bar_length_m;
+    let bar_dir = unit_or(input.bar, Vec2::new(0.0, 1.0));
+    // p_ref(k) = mean(k) − D_safe · (direction of travel at k), set
+    // back further along the line from the team for a fast walker
+    // (`follow_distance`). The
+    // direction is the chord from the person's position to mean(k)
+    // where that chord is long enough to mean something, else their
+    // velocity; not the step mean(k) − mean(k−1), whose few cm of
+    // jitter on a 9 cm step would swing the bar by tens of degrees
+    // every cycle. For a standing person it is the direction from
+    // the team to them: the team keeps `D_safe` on its own side.
+    let speed = input.human_velocity.norm();
+    // A person walking back towards the team (a hairpin): the
+    // set-back point along their travel lies beyond them, and
+    // tracking it drives the team through them. Treat them as
+    // standing: the team keeps `D_safe` on its own side and gives way.
+    let to_team = input.com - input.human_position;
+    let towards_team = input.human_velocity.dot(&to_team) > APPROACH_COS * speed * to_team.norm();
+    let walking = if towards_team {
+        0.0
+    } else {
+        ((speed - STAND_SPEED_MPS) / (WALK_SPEED_MPS - STAND_SPEED_MPS)).clamp(0.0, 1.0)
+    };
+    let seen = unit_or(
+        input.human_position - input.com,
+        Vec2::new(-bar_dir.y, bar_dir.x),
+    );
+    let heading = unit_or(input.human_velocity, seen);
+    let d_follow = follow_distance(cfg, speed);
+    let turn_rate = bar_turn_rate(cfg);
+    for k in 0..h {
+        let m = input.prediction[k];
+        let standing = unit_or(m - input.com, seen);
+        let chord = m - input.human_position;
+        let travel = if chord.norm() > MIN_CHORD_M {
+            chord / chord.norm()
+        } else {
+            heading
+        };
+        let dir = unit_or(travel * walking + standing * (1.0 - walking), standing);
+        // `D_safe` along the direction of travel (paper 3.3); the
+        // extra room to give way along the line from the team, so
+        // that a person turning a corner does not pull the
+        // reference round it (behind a wall the team just passed).
+        reference[k] = m - dir * cfg.d_safe_m - standing * (d_follow - cfg.d_safe_m);
+        offset[k] = turn_at_most(
+            across(dir, input.bar, w),
+            bar_dir,
+            turn_rate * cfg.dt_s * (k + 1) as f64,
+        );
     }
 }
 

@@ -9,7 +9,7 @@ use crate::problem::{integrate, Problem, Tube};
 use crate::qp::{at_mul, hess_mul, inf_norm, DenseQp, Hessian, HessianParts, QpData};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
-use tandem_map::Vec2;
+use tandem_map::{Clock, Vec2};
 
 /// Relative merit decrease counted as no progress, and how many such
 /// iterations in a row end the SQP.
@@ -49,31 +49,30 @@ pub struct Deadline {
     /// the time left before it, and a solve that runs out of it fails into
     /// the documented failure path (braking or the recovery plan).
     pub answer_by: Instant,
-    /// The clock the solve reads: the process's monotonic clock in the
-    /// product (`Deadline::new`); a test injects its own to run out of time
-    /// where it wants, whatever the machine's speed.
-    pub now: fn() -> Instant,
+    /// The clock both instants are on and the solve reads: the process's
+    /// monotonic clock in the product; a test injects its own to run out
+    /// of time where it wants, whatever the machine's speed.
+    pub clock: Clock,
 }
 
 impl Deadline {
-    /// The two instants on the process's monotonic clock.
-    pub fn new(iterate_until: Instant, answer_by: Instant) -> Self {
+    pub fn new(iterate_until: Instant, answer_by: Instant, clock: Clock) -> Self {
         Self {
             iterate_until,
             answer_by,
-            now: Instant::now,
+            clock,
         }
     }
 
     fn iterations_over(d: Option<Deadline>) -> bool {
-        d.is_some_and(|d| (d.now)() >= d.iterate_until)
+        d.is_some_and(|d| d.clock.now() >= d.iterate_until)
     }
 
     /// Seconds left before `answer_by` (`None` without a deadline).
     pub fn time_left_s(d: Option<Deadline>) -> Option<f64> {
         d.map(|d| {
             d.answer_by
-                .saturating_duration_since((d.now)())
+                .saturating_duration_since(d.clock.now())
                 .as_secs_f64()
         })
     }

@@ -6,6 +6,7 @@ use super::*;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use rand_distr::{Distribution, Normal};
+use std::time::Instant;
 
 const H: usize = 20;
 
@@ -979,11 +980,11 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     // start however fast the machine is.
     let due = || {
         let in_an_hour = Instant::now() + std::time::Duration::from_secs(3600);
-        Some(Deadline {
-            iterate_until: in_an_hour,
-            answer_by: in_an_hour,
-            now: || Instant::now() + std::time::Duration::from_secs(7200),
-        })
+        Some(Deadline::new(
+            in_an_hour,
+            in_an_hour,
+            Clock::from_fn(|| Instant::now() + std::time::Duration::from_secs(7200)),
+        ))
     };
     scene.forecast();
     let mut input = scene.input();
@@ -1023,7 +1024,7 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     // With time left the same scene is planned around the disc.
     let mut input = scene.input();
     let later = Instant::now() + std::time::Duration::from_secs(5);
-    input.deadline = Some(Deadline::new(later, later));
+    input.deadline = Some(Deadline::new(later, later, Clock::MONOTONIC));
     let st = planner.plan(&input).unwrap().status;
     assert!(
         !st.out_of_time && st.failure.is_none() && st.qp_iterations > 0,

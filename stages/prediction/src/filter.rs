@@ -457,6 +457,80 @@ impl Predictor {
             resampled,
         }
     }
+
+    /// The forecast's particle set: an equally weighted copy of the
+    /// posterior (systematic selection), since the planner averages the
+    /// tube with weight 1/M (eq. 7). The first `m - pairs` slots get
+    /// distinct draws; the last `pairs` slots repeat the first ones and
+    /// take the opposite noise (antithetic). Returns `(pairs, distinct)`.
+    fn draw_forecast_set(&mut self) -> (usize, usize) {
+        let m = self.cfg.particles;
+        let pairs = m / 2;
+        let distinct = m - pairs;
+        let step = 1.0 / distinct as f64;
+        let mut u = self.forecast_rng.random::<f64>() * step;
+        let mut j = 0;
+        let mut cum = self.particles[0].weight;
+        for k in 0..distinct {
+            while u > cum && j + 1 < m {
+                j += 1;
+                cum += self.particles[j].weight;
+            }
+            self.fp[k] = self.particles[j].position;
+            self.fv[k] = self.particles[j].velocity;
+            u += step;
+        }
+        for k in 0..pairs {
+            self.fp[distinct + k] = self.fp[k];
+            self.fv[distinct + k] = self.fv[k];
+        }
+        (pairs, distinct)
+    }
+
+    /// Which particles steer (`gate`): those whose course, as they start,
+    /// runs into the map within `look` seconds. A particle heading past an
+    /// obstacle does not steer away from it when the noise later turns it
+    /// towards it (it still slides and wraps). Without this gate the
+    /// tube's mean was pushed off the line of walkers passing obstacles
+    /// closely (slalom ADE +3 % vs +1 %). Antithetic twins share the gate.
+    fn gate_steering(&mut self, pairs: usize, distinct: usize, look: f64) {
+        let steers = self.cfg.avoid_time_s > 0.0;
+        for i in 0..distinct {
+            let reach = self.fv[i].norm() * look;
+            self.gate[i] = steers
+                && self
+                    .motion
+                    .heads_into(self.fp[i], self.fv[i], reach, INTENT_MARGIN_M);
+        }
+        let (lo, hi) = self.gate.split_at_mut(distinct);
+        hi[..pairs].copy_from_slice(&lo[..pairs]);
+    }
+
+    /// Writes the forecast set's positions into one step's `row` of the
+    /// tube and returns that step's mean and covariance (xx, xy, yy),
+    /// accumulated about `origin` against cancellation.
+    fn write_step(&self, row: &mut [[f32; 2]], origin: Vec2) -> ([f32; 2], [f32; 3]) {
+        let m = row.len();
+        let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
+        for (out, p) in row.iter_mut().zip(&self.fp) {
+            *out = [p.x as f32, p.y as f32];
+            let (dx, dy) = (p.x - origin.x, p.y - origin.y);
+            sx += dx;
+            sy += dy;
+            sxx += dx * dx;
+            sxy += dx * dy;
+            syy += dy * dy;
+        }
+        let n = m as f64;
+        let (mx, my) = (sx / n, sy / n);
+        let mean = [(origin.x + mx) as f32, (origin.y + my) as f32];
+        let cov = [
+            (sxx / n - mx * mx).max(0.0) as f32,
+            (sxy / n - mx * my) as f32,
+            (syy / n - my * my).max(0.0) as f32,
+        ];
+        (mean, cov)
+    }
 }
 
 /// `[px, py, vx, vy]` of a particle.
@@ -551,52 +625,17 @@ impl HumanPredictor for Predictor {
             return Err(ForecastError::BadTime);
         }
         let t0 = self.t.ok_or(ForecastError::NotInitialised)?;
-        // An equally weighted copy of the posterior (systematic selection),
-        // since the planner averages the tube with weight 1/M (eq. 7). The
-        // first `m - pairs` slots get distinct draws; the last `pairs` slots
-        // repeat the first ones and take the opposite noise (antithetic).
-        let pairs = m / 2;
-        let distinct = m - pairs;
-        let step = 1.0 / distinct as f64;
-        let mut u = self.forecast_rng.random::<f64>() * step;
-        let mut j = 0;
-        let mut cum = self.particles[0].weight;
-        for k in 0..distinct {
-            while u > cum && j + 1 < m {
-                j += 1;
-                cum += self.particles[j].weight;
-            }
-            self.fp[k] = self.particles[j].position;
-            self.fv[k] = self.particles[j].velocity;
-            u += step;
-        }
-        for k in 0..pairs {
-            self.fp[distinct + k] = self.fp[k];
-            self.fv[distinct + k] = self.fv[k];
-        }
+        let (pairs, distinct) = self.draw_forecast_set();
         let mut counts = StepCounts::default();
         let noise = self.cfg.forecast_velocity_noise;
         // Bring the set from the filter's time to t_sim (a forecast asked
         // for a little after the last fix). Moving discs are given at t_sim,
         // so they are not applied to this lead-in.
         let lead = (t_sim - t0).clamp(0.0, self.cfg.max_predict_s);
-        // Steering is for particles whose course, as they start, runs
-        // into the map within the horizon plus the look-ahead: a particle
-        // heading past an obstacle does not steer away from it when the
-        // noise later turns it towards it (it still slides and wraps).
-        // Without this gate the tube's mean was pushed off the line of
-        // walkers passing obstacles closely (slalom ADE +3 % vs +1 %).
+        // Steering is for particles whose course runs into the map within
+        // the lead-in, the horizon and the look-ahead.
         let look = lead + h as f64 * dt + self.cfg.avoid_time_s;
-        let steers = self.cfg.avoid_time_s > 0.0;
-        for i in 0..distinct {
-            let reach = self.fv[i].norm() * look;
-            self.gate[i] = steers
-                && self
-                    .motion
-                    .heads_into(self.fp[i], self.fv[i], reach, INTENT_MARGIN_M);
-        }
-        let (lo, hi) = self.gate.split_at_mut(distinct);
-        hi[..pairs].copy_from_slice(&lo[..pairs]);
+        self.gate_steering(pairs, distinct, look);
         self.cells.fill(NO_CELL);
         if lead > 1e-9 {
             let sub = self.motion.substeps(lead);
@@ -618,25 +657,9 @@ impl HumanPredictor for Predictor {
                 k + 1,
                 &mut counts,
             );
-            let row = &mut tube[k * m..(k + 1) * m];
-            let (mut sx, mut sy, mut sxx, mut sxy, mut syy) = (0.0, 0.0, 0.0, 0.0, 0.0);
-            for (out, p) in row.iter_mut().zip(&self.fp) {
-                *out = [p.x as f32, p.y as f32];
-                let (dx, dy) = (p.x - origin.x, p.y - origin.y);
-                sx += dx;
-                sy += dy;
-                sxx += dx * dx;
-                sxy += dx * dy;
-                syy += dy * dy;
-            }
-            let n = m as f64;
-            let (mx, my) = (sx / n, sy / n);
-            mean[k] = [(origin.x + mx) as f32, (origin.y + my) as f32];
-            cov[k] = [
-                (sxx / n - mx * mx).max(0.0) as f32,
-                (sxy / n - mx * my) as f32,
-                (syy / n - my * my).max(0.0) as f32,
-            ];
+            let (mean_k, cov_k) = self.write_step(&mut tube[k * m..(k + 1) * m], origin);
+            mean[k] = mean_k;
+            cov[k] = cov_k;
         }
         Ok(ForecastInfo {
             m,

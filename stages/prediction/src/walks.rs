@@ -317,68 +317,9 @@ fn layout(kind: WalkKind, rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
             let a = uniform(rng, -0.15, 0.15);
             (map, vec![start, start + Vec2::new(a.cos(), a.sin()) * 24.0])
         }
-        WalkKind::Pillar => {
-            let mut map = Map::open([0.0, 0.0], [16.0, 10.0]);
-            let c = Vec2::new(8.0, 5.0 + uniform(rng, -0.5, 0.5));
-            let r = uniform(rng, 0.8, 1.3);
-            map.obstacles.push(disc(c, r));
-            let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
-            let path_r = r + HUMAN_RADIUS_M + uniform(rng, 0.35, 0.6);
-            let mut pts = vec![Vec2::new(1.5, c.y + uniform(rng, -1.0, 1.0))];
-            for deg in [160.0f64, 140.0, 120.0, 100.0, 80.0, 60.0, 40.0, 20.0] {
-                let th = deg.to_radians();
-                pts.push(c + Vec2::new(th.cos(), side * th.sin()) * path_r);
-            }
-            pts.push(Vec2::new(14.5, c.y + uniform(rng, -1.5, 1.5)));
-            (map, pts)
-        }
-        WalkKind::Doorway => {
-            let mut map = Map::open([0.0, 0.0], [16.0, 10.0]);
-            let yd = uniform(rng, 2.5, 7.5);
-            let half_w = uniform(rng, 0.6, 0.8);
-            map.obstacles
-                .push(rect(Vec2::new(7.9, 0.0), Vec2::new(8.1, yd - half_w)));
-            map.obstacles
-                .push(rect(Vec2::new(7.9, yd + half_w), Vec2::new(8.1, 10.0)));
-            // Start and goal 1.5–3 m off the door's line, so the walker
-            // always turns towards the door and again after it.
-            let off_line = |rng: &mut ChaCha8Rng| {
-                let d = uniform(rng, 1.5, 3.0);
-                let up = if yd + d > 8.8 {
-                    false
-                } else if yd - d < 1.2 {
-                    true
-                } else {
-                    rng.random::<bool>()
-                };
-                if up {
-                    yd + d
-                } else {
-                    yd - d
-                }
-            };
-            let pts = vec![
-                Vec2::new(1.5, off_line(rng)),
-                Vec2::new(uniform(rng, 6.6, 7.0), yd),
-                Vec2::new(uniform(rng, 9.0, 9.4), yd),
-                Vec2::new(14.5, off_line(rng)),
-            ];
-            (map, pts)
-        }
-        WalkKind::Slalom => {
-            let mut map = Map::open([0.0, 0.0], [20.0, 10.0]);
-            let mut pts = vec![Vec2::new(1.5, 5.0 + uniform(rng, -0.5, 0.5))];
-            let mut side = if rng.random::<bool>() { 1.0 } else { -1.0 };
-            for x in [5.0, 10.0, 15.0] {
-                let c = Vec2::new(x, 5.0 + uniform(rng, -0.3, 0.3));
-                let r = uniform(rng, 0.6, 0.9);
-                map.obstacles.push(disc(c, r));
-                pts.push(c + Vec2::new(0.0, side * (r + HUMAN_RADIUS_M + uniform(rng, 0.4, 0.6))));
-                side = -side;
-            }
-            pts.push(Vec2::new(18.5, 5.0 + uniform(rng, -0.5, 0.5)));
-            (map, pts)
-        }
+        WalkKind::Pillar => pillar(rng),
+        WalkKind::Doorway => doorway(rng),
+        WalkKind::Slalom => slalom(rng),
         WalkKind::Recorded => (Map::open([0.0, 0.0], [1.0, 1.0]), Vec::new()),
         WalkKind::Corner => {
             let mut map = Map::open([0.0, 0.0], [11.0, 12.0]);
@@ -394,6 +335,74 @@ fn layout(kind: WalkKind, rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
             (map, pts)
         }
     }
+}
+
+/// Round a pillar of random radius, on a random side.
+fn pillar(rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
+    let mut map = Map::open([0.0, 0.0], [16.0, 10.0]);
+    let c = Vec2::new(8.0, 5.0 + uniform(rng, -0.5, 0.5));
+    let r = uniform(rng, 0.8, 1.3);
+    map.obstacles.push(disc(c, r));
+    let side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+    let path_r = r + HUMAN_RADIUS_M + uniform(rng, 0.35, 0.6);
+    let mut pts = vec![Vec2::new(1.5, c.y + uniform(rng, -1.0, 1.0))];
+    for deg in [160.0f64, 140.0, 120.0, 100.0, 80.0, 60.0, 40.0, 20.0] {
+        let th = deg.to_radians();
+        pts.push(c + Vec2::new(th.cos(), side * th.sin()) * path_r);
+    }
+    pts.push(Vec2::new(14.5, c.y + uniform(rng, -1.5, 1.5)));
+    (map, pts)
+}
+
+/// Through a door in a wall across the room.
+fn doorway(rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
+    let mut map = Map::open([0.0, 0.0], [16.0, 10.0]);
+    let yd = uniform(rng, 2.5, 7.5);
+    let half_w = uniform(rng, 0.6, 0.8);
+    map.obstacles
+        .push(rect(Vec2::new(7.9, 0.0), Vec2::new(8.1, yd - half_w)));
+    map.obstacles
+        .push(rect(Vec2::new(7.9, yd + half_w), Vec2::new(8.1, 10.0)));
+    // Start and goal 1.5–3 m off the door's line, so the walker
+    // always turns towards the door and again after it.
+    let off_line = |rng: &mut ChaCha8Rng| {
+        let d = uniform(rng, 1.5, 3.0);
+        let up = if yd + d > 8.8 {
+            false
+        } else if yd - d < 1.2 {
+            true
+        } else {
+            rng.random::<bool>()
+        };
+        if up {
+            yd + d
+        } else {
+            yd - d
+        }
+    };
+    let pts = vec![
+        Vec2::new(1.5, off_line(rng)),
+        Vec2::new(uniform(rng, 6.6, 7.0), yd),
+        Vec2::new(uniform(rng, 9.0, 9.4), yd),
+        Vec2::new(14.5, off_line(rng)),
+    ];
+    (map, pts)
+}
+
+/// Round three discs, alternating sides.
+fn slalom(rng: &mut ChaCha8Rng) -> (Map, Vec<Vec2>) {
+    let mut map = Map::open([0.0, 0.0], [20.0, 10.0]);
+    let mut pts = vec![Vec2::new(1.5, 5.0 + uniform(rng, -0.5, 0.5))];
+    let mut side = if rng.random::<bool>() { 1.0 } else { -1.0 };
+    for x in [5.0, 10.0, 15.0] {
+        let c = Vec2::new(x, 5.0 + uniform(rng, -0.3, 0.3));
+        let r = uniform(rng, 0.6, 0.9);
+        map.obstacles.push(disc(c, r));
+        pts.push(c + Vec2::new(0.0, side * (r + HUMAN_RADIUS_M + uniform(rng, 0.4, 0.6))));
+        side = -side;
+    }
+    pts.push(Vec2::new(18.5, 5.0 + uniform(rng, -0.5, 0.5)));
+    (map, pts)
 }
 
 /// Point at arc length `s` along the polyline.

@@ -237,8 +237,9 @@ impl Stage for PlannerStage {
                 .map(obstacle_of),
         );
         let (m, h) = (forecast.m as usize, forecast.h as usize);
-        let t0 = Instant::now();
         let (_, planner) = self.planner.as_mut()?;
+        let clock = planner.clock();
+        let t0 = clock.now();
         let planned = if m == 0 || h == 0 {
             false // no forecast yet: stand still
         } else {
@@ -259,7 +260,7 @@ impl Stage for PlannerStage {
                     let due_ns = forecast.header.t_origin_ns + rt.answer_after_tick_ns;
                     let answer_by =
                         t0 + Duration::from_nanos(due_ns.saturating_sub(monotonic_ns()));
-                    Deadline::new((t0 + rt.budget).min(answer_by), answer_by)
+                    Deadline::new((t0 + rt.budget).min(answer_by), answer_by, clock)
                 }),
             };
             match planner.plan(&input) {

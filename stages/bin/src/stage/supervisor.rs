@@ -18,7 +18,7 @@
 //! (adopted from the active process)".
 
 use anyhow::Context;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use tandem_map::{Map, Shape};
 use tandem_pipeline::*;
 use tandem_supervisor::{
@@ -42,96 +42,16 @@ fn shape_of(o: &ObstacleMsg) -> Shape {
     }
 }
 
-/// The active process's protocol state on disk (`DIR/state/supervisor.directive`,
-/// a versioned header and the bytes of its newest `Directive`, rewritten atomically whenever
-/// the protocol state in it changes, which is at transitions only), for a
-/// process restarted after a crash.
-struct StateStore {
-    path: PathBuf,
-    tmp: PathBuf,
-    last: Option<Directive>,
-}
-
-/// The stored state file: this magic, the pipeline's `LAYOUT_VERSION`
-/// and the `Directive`'s size (u32 little-endian each), then its bytes. A
-/// file of another layout is refused by its header, not misread.
-const STATE_MAGIC: &[u8; 8] = b"TNDMSUP\0";
-const STATE_HEADER_LEN: usize = 16;
-
-impl StateStore {
-    fn new(out: &Path) -> Self {
-        let dir = out.join("state");
-        Self {
-            path: dir.join("supervisor.directive"),
-            tmp: dir.join("supervisor.directive.tmp"),
-            last: None,
-        }
-    }
-
-    /// The protocol fields of a Directive (everything but the header).
-    fn same_state(a: &Directive, b: &Directive) -> bool {
-        (a.id, a.state, a.episode, a.mode, a.alert_triggers, a.n_path)
-            == (b.id, b.state, b.episode, b.mode, b.alert_triggers, b.n_path)
-            && a.since.to_bits() == b.since.to_bits()
-            && a.hold_since.to_bits() == b.hold_since.to_bits()
-            && a.target == b.target
-            && a.path == b.path
-    }
-
-    fn keep(&mut self, d: &Directive) {
-        if self.last.is_some_and(|l| Self::same_state(&l, d)) {
-            return;
-        }
-        self.last = Some(*d);
-        // SAFETY: `Directive` is `#[repr(C)]` plain numbers (`Message`);
-        // its bytes are read back only by a process of the same layout
-        // (`load` checks the header).
-        let bytes = unsafe {
-            std::slice::from_raw_parts(
-                (d as *const Directive).cast::<u8>(),
-                std::mem::size_of::<Directive>(),
-            )
-        };
-        let mut file = Vec::with_capacity(STATE_HEADER_LEN + bytes.len());
-        file.extend_from_slice(STATE_MAGIC);
-        file.extend_from_slice(&LAYOUT_VERSION.to_le_bytes());
-        file.extend_from_slice(&(bytes.len() as u32).to_le_bytes());
-        file.extend_from_slice(bytes);
-        let written = self
-            .path
-            .parent()
-            .map_or(Ok(()), std::fs::create_dir_all)
-            .and_then(|()| std::fs::write(&self.tmp, &file))
-            .and_then(|()| std::fs::rename(&self.tmp, &self.path));
-        if let Err(e) = written {
-            eprintln!(
-                "supervisor: storing the protocol state in {}: {e}",
-                self.path.display()
-            );
-        }
-    }
-
-    fn load(&self) -> Option<Directive> {
-        let file = std::fs::read(&self.path).ok()?;
-        let size = std::mem::size_of::<Directive>();
-        let header_ok = file.len() == STATE_HEADER_LEN + size
-            && file.starts_with(STATE_MAGIC)
-            && file[8..12] == LAYOUT_VERSION.to_le_bytes()
-            && file[12..16] == (size as u32).to_le_bytes();
-        if !header_ok {
-            eprintln!(
-                "supervisor: {} is not a stored Directive of layout v{LAYOUT_VERSION} \
-                 ({} bytes): ignored",
-                self.path.display(),
-                file.len()
-            );
-            return None;
-        }
-        let bytes = &file[STATE_HEADER_LEN..];
-        // SAFETY: the length matches and every bit pattern is a valid
-        // `Directive` (`Message`); the read is unaligned-safe.
-        Some(unsafe { std::ptr::read_unaligned(bytes.as_ptr().cast::<Directive>()) })
-    }
+/// The protocol fields of a Directive (everything but the header): the
+/// handover state is stored again only when one of them changed, which is
+/// at transitions only.
+fn same_state(a: &Directive, b: &Directive) -> bool {
+    (a.id, a.state, a.episode, a.mode, a.alert_triggers, a.n_path)
+        == (b.id, b.state, b.episode, b.mode, b.alert_triggers, b.n_path)
+        && a.since.to_bits() == b.since.to_bits()
+        && a.hold_since.to_bits() == b.hold_since.to_bits()
+        && a.target == b.target
+        && a.path == b.path
 }
 
 /// The protocol state the active process published on `m` (`None` for a
@@ -245,9 +165,13 @@ pub struct SupervisorStage {
     /// A swap replacement mirrors the active process until it has published.
     active_directives: Option<In<Directive>>,
     active_out: ActiveOutput,
-    store: Option<StateStore>,
+    /// The newest Directive published, and the one last exported as the
+    /// handover state (`export_state`: its bytes).
+    published: Option<Directive>,
+    exported: Option<Directive>,
     /// A restart (an active process with a raised epoch) continues the
-    /// episode of the process before it from its last stored Directive.
+    /// episode of the process before it from its last stored Directive
+    /// (`import_state`), at its first step.
     resume: Option<Directive>,
     adopt_errors: u64,
     records: ProtocolLog,
@@ -270,16 +194,10 @@ pub struct Step {
 }
 
 impl SupervisorStage {
-    /// `rt` tells whether this process starts active or as a swap's shadow,
-    /// its epoch (a restart continues the stored episode) and the run's
-    /// output folder (the stored state).
+    /// `rt` tells whether this process starts active or as a swap's shadow
+    /// and the run's output folder (the protocol log).
     pub fn new(cfg: tandem_supervisor::Config, map: Map, rt: &Runtime) -> anyhow::Result<Self> {
         let node = &rt.node;
-        let store = rt.args.out.as_deref().map(StateStore::new);
-        let resume = match store.as_ref() {
-            Some(st) if rt.active() && rt.epoch() > 0 => st.load(),
-            _ => None,
-        };
         Ok(Self {
             sup: Supervisor::new(cfg, map).context("supervisor config")?,
             frames: In::<SensorFrame>::new(node)?,
@@ -294,8 +212,9 @@ impl SupervisorStage {
                 Some(In::<Directive>::new(node)?)
             },
             active_out: ActiveOutput::default(),
-            store,
-            resume,
+            published: None,
+            exported: None,
+            resume: None,
             adopt_errors: 0,
             records: ProtocolLog::open(rt.args.out.as_deref()),
             fg: SeqGuard::default(),
@@ -384,6 +303,88 @@ impl SupervisorStage {
             };
         }
         choice
+    }
+
+    fn publish_alert(&mut self, header: Header, a: &AlertOut) {
+        let r = self.alert_out.publish(|m| {
+            m.header = header;
+            m.id = a.episode as u64;
+            m.trigger = a.kind.code();
+            m.choices = a.choices.iter().fold(0, |acc, c| acc | (1 << c.code()));
+            m._pad = 0;
+            m.text = [0; ALERT_TEXT];
+            m.set_text(a.message);
+        });
+        if let Err(e) = r {
+            eprintln!("supervisor: {e}");
+        }
+    }
+
+    fn publish_guide(&mut self, header: Header, id: u32, path: &[[f64; 2]; MAX_PATH], n: usize) {
+        let r = self.guide_out.publish(|g| {
+            g.header = header;
+            g.id = id as u64;
+            g.n_path = n as u32;
+            g._pad = 0;
+            g.path = *path;
+        });
+        if let Err(e) = r {
+            eprintln!("supervisor: {e}");
+        }
+    }
+
+    /// The directive with the protocol state a shadow or a restarted
+    /// process adopts; kept as `published` for `export_state`.
+    fn publish_directive(
+        &mut self,
+        header: Header,
+        state: u32,
+        d: &DirectiveOut,
+        snap: &ProtocolSnapshot,
+    ) {
+        let mut published: Option<Directive> = None;
+        let r = self.directive_out.publish(|m| {
+            m.header = header;
+            m.id = d.id as u64;
+            m.state = state;
+            m.episode = snap.episode;
+            m.since = snap.since;
+            m.hold_since = snap.hold_since.unwrap_or(f64::NEG_INFINITY);
+            m.alert_triggers = snap.alert_triggers.bits() as u32;
+            m._pad = 0;
+            m.target = [0.0; 2];
+            m.n_path = 0;
+            let path: &[Vec2] = match &d.kind {
+                DirectiveKind::Follow => {
+                    m.mode = MODE_FOLLOW;
+                    &[]
+                }
+                DirectiveKind::Wait { target } => {
+                    m.mode = MODE_WAIT;
+                    m.target = [target.x, target.y];
+                    &[]
+                }
+                DirectiveKind::Track { path } => {
+                    m.mode = MODE_TRACK;
+                    path.as_slice()
+                }
+                DirectiveKind::Lead { path } => {
+                    m.mode = MODE_LEAD;
+                    path.as_slice()
+                }
+            };
+            for (i, p) in path.iter().take(MAX_PATH).enumerate() {
+                m.path[i] = [p.x, p.y];
+            }
+            m.n_path = path.len().min(MAX_PATH) as u32;
+            published = Some(*m);
+        });
+        if let Err(e) = r {
+            eprintln!("supervisor: {e}");
+        }
+        if published.is_some() {
+            self.published = published;
+        }
     }
 }
 
@@ -481,77 +482,55 @@ impl Stage for SupervisorStage {
             guide,
             snap,
         } = step;
-        // Active from here on: this process's own samples are the protocol.
-        self.active_directives = None;
         if let Some(a) = alert {
-            let r = self.alert_out.publish(|m| {
-                m.header = header;
-                m.id = a.episode as u64;
-                m.trigger = a.kind.code();
-                m.choices = a.choices.iter().fold(0, |acc, c| acc | (1 << c.code()));
-                m._pad = 0;
-                m.text = [0; ALERT_TEXT];
-                m.set_text(a.message);
-            });
-            if let Err(e) = r {
-                eprintln!("supervisor: {e}");
-            }
+            self.publish_alert(header, &a);
         }
         if let Some((path, n)) = guide {
-            let r = self.guide_out.publish(|g| {
-                g.header = header;
-                g.id = d.id as u64;
-                g.n_path = n as u32;
-                g._pad = 0;
-                g.path = path;
-            });
-            if let Err(e) = r {
-                eprintln!("supervisor: {e}");
-            }
+            self.publish_guide(header, d.id, &path, n);
         }
-        let mut published: Option<Directive> = None;
-        let r = self.directive_out.publish(|m| {
-            m.header = header;
-            m.id = d.id as u64;
-            m.state = state;
-            m.episode = snap.episode;
-            m.since = snap.since;
-            m.hold_since = snap.hold_since.unwrap_or(f64::NEG_INFINITY);
-            m.alert_triggers = snap.alert_triggers.bits() as u32;
-            m._pad = 0;
-            m.target = [0.0; 2];
-            m.n_path = 0;
-            let path: &[Vec2] = match &d.kind {
-                DirectiveKind::Follow => {
-                    m.mode = MODE_FOLLOW;
-                    &[]
-                }
-                DirectiveKind::Wait { target } => {
-                    m.mode = MODE_WAIT;
-                    m.target = [target.x, target.y];
-                    &[]
-                }
-                DirectiveKind::Track { path } => {
-                    m.mode = MODE_TRACK;
-                    path.as_slice()
-                }
-                DirectiveKind::Lead { path } => {
-                    m.mode = MODE_LEAD;
-                    path.as_slice()
-                }
-            };
-            for (i, p) in path.iter().take(MAX_PATH).enumerate() {
-                m.path[i] = [p.x, p.y];
-            }
-            m.n_path = path.len().min(MAX_PATH) as u32;
-            published = Some(*m);
-        });
-        if let Err(e) = r {
-            eprintln!("supervisor: {e}");
+        self.publish_directive(header, state, &d, &snap);
+        Ok(())
+    }
+
+    fn took_over(&mut self, _cycle: &mut Cycle<'_>) {
+        // This process's own samples are the protocol from here on.
+        self.active_directives = None;
+    }
+
+    /// The newest Directive's bytes, when its protocol state changed.
+    fn export_state(&mut self, out: &mut Vec<u8>) -> bool {
+        let Some(d) = self.published else {
+            return false;
+        };
+        if self.exported.is_some_and(|e| same_state(&e, &d)) {
+            return false;
         }
-        if let (Some(store), Some(d)) = (self.store.as_mut(), published.as_ref()) {
-            store.keep(d);
+        self.exported = Some(d);
+        // SAFETY: `Directive` is `#[repr(C)]` plain numbers (`Message`);
+        // its bytes are read back only by a process of the same layout
+        // version (the state file's header).
+        let bytes = unsafe {
+            std::slice::from_raw_parts(
+                (&d as *const Directive).cast::<u8>(),
+                std::mem::size_of::<Directive>(),
+            )
+        };
+        out.extend_from_slice(bytes);
+        true
+    }
+
+    /// A stored Directive, continued at the first step (`resume_stored`).
+    fn import_state(&mut self, state: &[u8]) -> Result<(), String> {
+        if state.len() != std::mem::size_of::<Directive>() {
+            return Err(format!(
+                "{} bytes, a Directive has {}",
+                state.len(),
+                std::mem::size_of::<Directive>()
+            ));
         }
+        // SAFETY: the length matches and every bit pattern is a valid
+        // `Directive` (`Message`); the read is unaligned-safe.
+        self.resume = Some(unsafe { std::ptr::read_unaligned(state.as_ptr().cast::<Directive>()) });
         Ok(())
     }
 }

@@ -85,33 +85,8 @@ impl InteriorPoint {
         z_warm: &[f64],
     ) -> Result<u32, (QpError, u32)> {
         assert_eq!(kkt.n(), self.n, "QP size differs from the workspace");
-        let n = self.n;
         let m = kkt.m();
-        for v in [
-            &mut self.z,
-            &mut self.s,
-            &mut self.ds,
-            &mut self.dz,
-            &mut self.rp,
-            &mut self.rc,
-            &mut self.tm,
-            &mut self.a_dx,
-            &mut self.b,
-            &mut self.inv_s,
-            &mut self.d,
-        ] {
-            v.clear();
-            v.resize(m, 0.0);
-        }
-        self.x.iter_mut().for_each(|v| *v = 0.0);
-        let mut rhs_inf = 0.0f64;
-        for r in 0..m {
-            let b = kkt.rhs(r);
-            self.b[r] = b;
-            rhs_inf = rhs_inf.max(b.abs());
-            self.s[r] = b.max(S_FLOOR);
-            self.z[r] = z_warm.get(r).map_or(1.0, |&z| z.max(Z_FLOOR));
-        }
+        let rhs_inf = self.start(kkt, z_warm);
         let g_inf = kkt.gradient().iter().fold(0.0f64, |a, &g| a.max(g.abs()));
         let tol = self.tolerance;
         let mut it = 0u32;
@@ -149,47 +124,89 @@ impl InteriorPoint {
                 return Err((QpError::Diverged, it));
             }
             it += 1;
-
-            for r in 0..m {
-                self.inv_s[r] = 1.0 / self.s[r];
-                self.d[r] = (self.z[r] * self.inv_s[r]).min(MAX_SCALING);
-            }
-            kkt.factor(&self.d).map_err(|e| (e, it))?;
-
-            // Predictor (affine scaling): target s∘z = 0.
-            for r in 0..m {
-                self.rc[r] = -self.s[r] * self.z[r];
-            }
-            self.direction(kkt);
-            let alpha_aff = self.max_step();
-            let gap_aff = affine_gap(&self.s, &self.ds, &self.z, &self.dz, alpha_aff);
-            let mu_aff = if m > 0 { gap_aff / m as f64 } else { 0.0 };
-            let sigma = if mu > 0.0 {
-                (mu_aff / mu).clamp(0.0, 1.0).powi(3)
-            } else {
-                0.0
-            };
-            // Corrector: centring plus the second-order term.
-            for r in 0..m {
-                self.rc[r] = -self.s[r] * self.z[r] - self.ds[r] * self.dz[r] + sigma * mu;
-            }
-            self.direction(kkt);
-            let alpha = (0.99 * self.max_step()).min(1.0);
-            for j in 0..n {
-                self.x[j] += alpha * self.dx[j];
-            }
-            for r in 0..m {
-                self.s[r] = (self.s[r] + alpha * self.ds[r]).max(1e-300);
-                self.z[r] = (self.z[r] + alpha * self.dz[r]).max(1e-300);
-            }
-            // The first two KKT blocks are linear, so a Newton step of
-            // length α scales their residuals by (1 − α) exactly (up to
-            // rounding); re-evaluating them is only needed to confirm.
-            let keep = 1.0 - alpha;
-            self.rd.iter_mut().for_each(|v| *v *= keep);
-            self.rp.iter_mut().for_each(|v| *v *= keep);
+            self.predictor_corrector(kkt, mu).map_err(|e| (e, it))?;
             fresh = false;
         }
+    }
+
+    /// Sizes the row vectors for `kkt`'s m rows and sets the starting
+    /// point: x = 0, slacks at the rows' right-hand sides (floored),
+    /// multipliers from `z_warm`. Returns ‖b‖∞.
+    fn start<K: KktOperator>(&mut self, kkt: &K, z_warm: &[f64]) -> f64 {
+        let m = kkt.m();
+        for v in [
+            &mut self.z,
+            &mut self.s,
+            &mut self.ds,
+            &mut self.dz,
+            &mut self.rp,
+            &mut self.rc,
+            &mut self.tm,
+            &mut self.a_dx,
+            &mut self.b,
+            &mut self.inv_s,
+            &mut self.d,
+        ] {
+            v.clear();
+            v.resize(m, 0.0);
+        }
+        self.x.iter_mut().for_each(|v| *v = 0.0);
+        let mut rhs_inf = 0.0f64;
+        for r in 0..m {
+            let b = kkt.rhs(r);
+            self.b[r] = b;
+            rhs_inf = rhs_inf.max(b.abs());
+            self.s[r] = b.max(S_FLOOR);
+            self.z[r] = z_warm.get(r).map_or(1.0, |&z| z.max(Z_FLOOR));
+        }
+        rhs_inf
+    }
+
+    /// One Mehrotra iteration at complementarity `mu`: factor K once,
+    /// solve for the affine predictor and the centring corrector, step to
+    /// 0.99 of the boundary; the linear residuals are scaled, not
+    /// re-evaluated.
+    fn predictor_corrector<K: KktOperator>(&mut self, kkt: &mut K, mu: f64) -> Result<(), QpError> {
+        let (n, m) = (self.n, kkt.m());
+        for r in 0..m {
+            self.inv_s[r] = 1.0 / self.s[r];
+            self.d[r] = (self.z[r] * self.inv_s[r]).min(MAX_SCALING);
+        }
+        kkt.factor(&self.d)?;
+
+        // Predictor (affine scaling): target s∘z = 0.
+        for r in 0..m {
+            self.rc[r] = -self.s[r] * self.z[r];
+        }
+        self.direction(kkt);
+        let alpha_aff = self.max_step();
+        let gap_aff = affine_gap(&self.s, &self.ds, &self.z, &self.dz, alpha_aff);
+        let mu_aff = if m > 0 { gap_aff / m as f64 } else { 0.0 };
+        let sigma = if mu > 0.0 {
+            (mu_aff / mu).clamp(0.0, 1.0).powi(3)
+        } else {
+            0.0
+        };
+        // Corrector: centring plus the second-order term.
+        for r in 0..m {
+            self.rc[r] = -self.s[r] * self.z[r] - self.ds[r] * self.dz[r] + sigma * mu;
+        }
+        self.direction(kkt);
+        let alpha = (0.99 * self.max_step()).min(1.0);
+        for j in 0..n {
+            self.x[j] += alpha * self.dx[j];
+        }
+        for r in 0..m {
+            self.s[r] = (self.s[r] + alpha * self.ds[r]).max(1e-300);
+            self.z[r] = (self.z[r] + alpha * self.dz[r]).max(1e-300);
+        }
+        // The first two KKT blocks are linear, so a Newton step of
+        // length α scales their residuals by (1 − α) exactly (up to
+        // rounding); re-evaluating them is only needed to confirm.
+        let keep = 1.0 - alpha;
+        self.rd.iter_mut().for_each(|v| *v *= keep);
+        self.rp.iter_mut().for_each(|v| *v *= keep);
+        Ok(())
     }
 
     /// r_d = Hx + g + Aᵀz, r_p = Ax + s − b.
