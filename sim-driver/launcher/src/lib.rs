@@ -3,8 +3,10 @@
 //! control socket, and merges the world's record with the stages' reports
 //! into `summary.json` and the plots (`launch`, `plots`); `eval` and `soak`
 //! run many scenarios back to back (`eval`), and `eval --tracks` replays
-//! recorded pedestrians (`recorded`).
+//! recorded pedestrians (`recorded`). Each subcommand of the `tandem`
+//! binary is a module of `cli`.
 
+pub mod cli;
 pub mod contract;
 pub mod eval;
 pub mod launch;

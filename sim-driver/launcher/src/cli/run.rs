@@ -1,0 +1,227 @@
+//! `tandem run`: one scenario with every stage as its own process, then the
+//! summary as a Markdown table (or JSON with `--json`).
+
+use crate::launch::{self, RunOptions, Summary};
+use anyhow::Result;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use tandem_pipeline::registry;
+use tandem_pipeline::ClockMode;
+use tandem_sim::scenario::Scenario;
+use tandem_stages::TandemConfig;
+
+#[derive(clap::Args, Debug, Clone)]
+pub struct RunArgs {
+    /// Built-in scenario.
+    #[arg(long, default_value = "integrated")]
+    scenario: String,
+    /// A scenario file of your own (overrides --scenario).
+    #[arg(long)]
+    scenario_file: Option<PathBuf>,
+    /// Run the deterministic baseline MPC without supervisor.
+    #[arg(long)]
+    baseline: bool,
+    #[arg(long, value_enum, default_value_t = ClockMode::Realtime)]
+    clock: ClockMode,
+    /// Pipeline rate in Hz (overrides the config's pipeline.rate_hz).
+    #[arg(long)]
+    rate: Option<f64>,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Sim seconds to run (default: the scenario's duration).
+    #[arg(long)]
+    duration: Option<f64>,
+    /// Configuration file (TOML); see `tandem config print-default`.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Output folder (default: a fresh folder under runs/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+    /// Run id (default: generated).
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Skip the PNG plots.
+    #[arg(long)]
+    no_plots: bool,
+    /// No live progress line.
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn run(a: RunArgs) -> Result<()> {
+    let opts = options_from(&a)?;
+    let out = opts.out.clone();
+    let summary = launch::run(opts)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&summary)?);
+    } else {
+        print_summary(&summary, &out);
+    }
+    Ok(())
+}
+
+fn options_from(a: &RunArgs) -> Result<RunOptions> {
+    let scenario = match &a.scenario_file {
+        Some(p) => Scenario::from_file(p)?,
+        None => Scenario::built_in(&a.scenario)?,
+    };
+    let mut config = match &a.config {
+        Some(p) => TandemConfig::from_file(p)?,
+        None => TandemConfig::default(),
+    };
+    if let Some(r) = a.rate {
+        config.pipeline.rate_hz = r;
+        config
+            .validate()
+            .map_err(|e| anyhow::anyhow!("--rate: {e}"))?;
+    }
+    let run_id = a.run_id.clone().unwrap_or_else(registry::new_run_id);
+    let out = match &a.out {
+        Some(o) => o.clone(),
+        None => {
+            let stamp = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.as_secs())
+                .unwrap_or(0);
+            PathBuf::from("runs").join(format!(
+                "{}-{}-{stamp}",
+                scenario.name,
+                if a.baseline { "baseline" } else { "smpc" }
+            ))
+        }
+    };
+    Ok(RunOptions {
+        scenario,
+        baseline: a.baseline,
+        clock: a.clock,
+        seed: a.seed,
+        duration: a.duration,
+        config,
+        out,
+        run_id,
+        progress: !a.quiet && !a.json,
+        plots: !a.no_plots,
+        binaries: BTreeMap::new(),
+    })
+}
+
+/// The summary table, then the output files that exist.
+fn print_summary(s: &Summary, out: &Path) {
+    let w = &s.world;
+    println!(
+        "\n## tandem run: {} ({}, {} clock, {} Hz, seed {})\n",
+        w.scenario, s.controller, s.clock, s.rate_hz, w.seed
+    );
+    println!("| metric | value |\n|---|---|");
+    print_task_rows(s);
+    print_person_rows(s);
+    print_timing_rows(s);
+    print_outputs(out);
+}
+
+/// Rows of the task itself: completion, time, motion and safety.
+fn print_task_rows(s: &Summary) {
+    let w = &s.world;
+    println!("| task completed | {} |", w.task_completed);
+    if let Some(t) = w.completion_time_s {
+        println!("| time to completion | {t:.1} s |");
+    }
+    println!(
+        "| sim time / wall time | {:.1} s / {:.1} s ({:.1}x) |",
+        w.sim_time_s, s.wall_time_s, s.realtime_factor
+    );
+    println!("| cycles | {} |", w.cycles);
+    println!("| collisions | {} |", w.collisions);
+    println!(
+        "| min person distance (centre) | {:.2} m |",
+        w.min_human_distance_m
+    );
+    println!("| max separation | {:.2} m |", w.max_separation_m);
+    println!(
+        "| time stuck | {:.1} s{} |",
+        w.time_stuck_s,
+        if w.stuck { " (stuck at the end)" } else { "" }
+    );
+}
+
+/// Rows about the person: perception, the supervisor's triggers and the
+/// person's choices.
+fn print_person_rows(s: &Summary) {
+    let w = &s.world;
+    println!(
+        "| perception RMSE / p95 / failures / ghost picks | {:.3} m / {:.3} m / {} / {} |",
+        w.perception.rmse_m, w.perception.p95_m, w.perception.failures, w.perception.ghost_picks
+    );
+    let triggers: Vec<String> = w
+        .triggers
+        .iter()
+        .map(|t| format!("{} at {:.1} s", t.kind, t.t_s))
+        .collect();
+    println!("| triggers | {} |", joined_or_none(triggers));
+    let choices: Vec<String> = w
+        .choices
+        .iter()
+        .map(|c| format!("{} at {:.1} s", c.choice, c.t_s))
+        .collect();
+    println!("| choices | {} |", joined_or_none(choices));
+}
+
+fn joined_or_none(items: Vec<String>) -> String {
+    if items.is_empty() {
+        "none".into()
+    } else {
+        items.join(", ")
+    }
+}
+
+/// Rows of the pipeline's timing: solves, latencies, misses, stalls.
+fn print_timing_rows(s: &Summary) {
+    let w = &s.world;
+    println!(
+        "| planner solves / fallbacks / failures | {} / {} / {} |",
+        w.planner.solves, w.planner.fallbacks, w.planner.failures
+    );
+    println!(
+        "| planner solve p50 / p99 / max | {:.0} / {:.0} / {:.0} µs |",
+        w.planner.solve_us.p50, w.planner.solve_us.p99, w.planner.solve_us.max
+    );
+    println!(
+        "| e2e sensor→command p50 / p99 / p99.9 / max | {:.0} / {:.0} / {:.0} / {:.0} µs |",
+        w.e2e_latency_us.p50, w.e2e_latency_us.p99, w.e2e_latency_us.p999, w.e2e_latency_us.max
+    );
+    let misses: Vec<String> = s
+        .deadline_misses
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    println!("| deadline misses | {} |", misses.join(", "));
+    println!(
+        "| command late / stale (robots braked) | {} / {} |",
+        w.command_late, w.command_stale
+    );
+    if let Some(m) = &w.machine_stalls {
+        println!(
+            "| machine stalls ≥ 2 ms (probe) / late commands in them | {} (max {:.1} ms) / {} |",
+            m.count, m.max_ms, w.command_late_in_machine_stall
+        );
+    }
+}
+
+fn print_outputs(out: &Path) {
+    println!("\nOutputs in {}:", out.display());
+    for f in [
+        "summary.json",
+        "map.png",
+        "estimation_error.png",
+        "timeline.png",
+        "latency.png",
+    ] {
+        let p = out.join(f);
+        if p.exists() {
+            println!("  {}", p.display());
+        }
+    }
+}
