@@ -130,6 +130,17 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
             track.points.len()
         )));
     }
+    let (walk, team, mut map) = frame_and_map(track);
+    map.obstacles = obstacles(&map, &walk, &team)?;
+    let scenario = replay(track, name, walk, team, map);
+    scenario.validate().map_err(Unusable::Invalid)?;
+    Ok(scenario)
+}
+
+/// The walk in the map's frame (heading along +x, shifted so the map's
+/// lower corner is the origin), the team behind its start, and the open
+/// map around both.
+fn frame_and_map(track: &Track) -> (Vec<Vec2>, Team, Map) {
     let h = heading(track);
     let p0 = track.points[0];
     // Rotate by -heading about the start: the walk heads along +x.
@@ -154,39 +165,42 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
     let offset = Vec2::new(MAP_MARGIN_M, MAP_MARGIN_M) - lo;
     let walk: Vec<Vec2> = walk.iter().map(|p| p + offset).collect();
     let size = hi - lo + Vec2::new(2.0 * MAP_MARGIN_M, 2.0 * MAP_MARGIN_M);
-    let mut map = Map::open([0.0, 0.0], [size.x, size.y]);
+    let map = Map::open([0.0, 0.0], [size.x, size.y]);
     let team = Team {
         center: team.center + offset,
         ..team
     };
+    (walk, team, map)
+}
+
+/// The disc near a third and the box near two thirds of the walk, clear of
+/// the walk and of the team's start footprint.
+fn obstacles(map: &Map, walk: &[Vec2], team: &Team) -> Result<Vec<Shape>, Unusable> {
+    let half_bar = team.bar_length_m / 2.0;
+    let rr = team.robot_radius_m;
     // The team's start footprint, sampled along the bar.
     let bar: Vec<Vec2> = (0..=12)
         .map(|i| team.center + Vec2::new(0.0, -half_bar + 2.0 * half_bar * i as f64 / 12.0))
         .collect();
-    let third = |f: f64| {
-        let total = length(&walk);
-        let mut acc = 0.0;
-        for w in walk.windows(2) {
-            acc += (w[1] - w[0]).norm();
-            if acc >= f * total {
-                return w[1];
-            }
-        }
-        walk[walk.len() - 1]
-    };
-    let disc = place(&map, &walk, &bar, rr, third(1.0 / 3.0), &[], |c| {
-        Shape::Disc {
-            center: c,
-            radius: DISC_RADIUS_M,
-        }
-    })
-    .ok_or(Unusable::NoRoomForObstacles)?;
-    let boxed = place(
-        &map,
-        &walk,
+    let disc = place(
+        map,
+        walk,
         &bar,
         rr,
-        third(2.0 / 3.0),
+        point_along(walk, 1.0 / 3.0),
+        &[],
+        |c| Shape::Disc {
+            center: c,
+            radius: DISC_RADIUS_M,
+        },
+    )
+    .ok_or(Unusable::NoRoomForObstacles)?;
+    let boxed = place(
+        map,
+        walk,
+        &bar,
+        rr,
+        point_along(walk, 2.0 / 3.0),
         std::slice::from_ref(&disc),
         |c| Shape::Box {
             center: c,
@@ -195,11 +209,29 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
         },
     )
     .ok_or(Unusable::NoRoomForObstacles)?;
-    map.obstacles = vec![disc, boxed];
+    Ok(vec![disc, boxed])
+}
 
+/// The first walk point at least the fraction `f` of the walk's length
+/// along it (the last point if none).
+fn point_along(walk: &[Vec2], f: f64) -> Vec2 {
+    let total = length(walk);
+    let mut acc = 0.0;
+    for w in walk.windows(2) {
+        acc += (w[1] - w[0]).norm();
+        if acc >= f * total {
+            return w[1];
+        }
+    }
+    walk[walk.len() - 1]
+}
+
+/// The scenario in which the person replays `walk` (map frame) after the
+/// start delay and `team` follows.
+fn replay(track: &Track, name: &str, walk: Vec<Vec2>, team: Team, map: Map) -> Scenario {
     let duration = (walk.len() - 1) as f64 * track.dt_s;
     let catch_up = length(&walk) / (0.75 * team.v_max_mps);
-    let scenario = Scenario {
+    Scenario {
         name: name.to_string(),
         description: format!(
             "recorded walk of pedestrian {} from frame {} ({duration:.1} s, {:.1} m), \
@@ -228,9 +260,7 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
         answers: Default::default(),
         task: Default::default(),
         expect: Vec::new(),
-    };
-    scenario.validate().map_err(Unusable::Invalid)?;
-    Ok(scenario)
+    }
 }
 
 /// The free grid point nearest `target` where `shape(point)` keeps
@@ -344,32 +374,74 @@ const STANDING_MPS: f64 = 0.15;
 /// Describes the situation at `t_s` from a run's trace frames and its
 /// obstacles.
 pub fn situation_at(frames: &[FrameRecord], obstacles: &[Shape], t_s: f64) -> Option<TriggerCause> {
-    let at = |t: f64| -> Option<&FrameRecord> {
-        let i = frames.partition_point(|f| f.t < t - 1e-9);
-        frames.get(i.min(frames.len().checked_sub(1)?))
-    };
-    let v2 = |a: [f64; 2]| Vec2::new(a[0], a[1]);
-    let velocity = |pick: fn(&FrameRecord) -> [f64; 2], from: f64, to: f64| -> Option<Vec2> {
-        let (a, b) = (at(from)?, at(to)?);
-        let dt = b.t - a.t;
-        Some(if dt > 1e-9 {
-            (v2(pick(b)) - v2(pick(a))) / dt
-        } else {
-            Vec2::zeros()
-        })
-    };
-    let f = at(t_s)?;
+    let f = frame_at(frames, t_s)?;
     let (h, c) = (v2(f.human), v2(f.center));
-    let vh = velocity(|f| f.human, t_s - 0.5, t_s)?;
-    let vh_before = velocity(|f| f.human, t_s - 3.0, t_s - 2.0)?;
-    let vc = velocity(|f| f.center, t_s - 0.5, t_s)?;
+    let vh = velocity(frames, |f| f.human, t_s - 0.5, t_s)?;
+    let vh_before = velocity(frames, |f| f.human, t_s - 3.0, t_s - 2.0)?;
+    let vc = velocity(frames, |f| f.center, t_s - 0.5, t_s)?;
     let sep = (h - c).norm();
     let away = if sep > 1e-9 {
         vh.dot(&((h - c) / sep))
     } else {
         0.0
     };
-    let clearance = match (f.robots.first(), f.robots.last()) {
+    let turned_back = vh.norm() > STANDING_MPS
+        && vh_before.norm() > STANDING_MPS
+        && vh.dot(&vh_before) < -0.5 * vh.norm() * vh_before.norm();
+    let steps = ((sep / 0.05).ceil() as usize).max(1);
+    let obstacle_between = (0..=steps).any(|i| {
+        let p = c + (h - c) * (i as f64 / steps as f64);
+        obstacles.iter().any(|s| s.distance(p) < 0.0)
+    });
+    let mut cause = TriggerCause {
+        kind: String::new(),
+        t_s,
+        alert: String::new(),
+        separation_m: sep,
+        footprint_clearance_m: footprint_clearance(f, h, sep),
+        person_speed_mps: vh.norm(),
+        person_away_mps: away,
+        person_turned_back: turned_back,
+        team_speed_mps: vc.norm(),
+        obstacle_between,
+        situation: String::new(),
+    };
+    cause.situation = in_words(&cause);
+    Some(cause)
+}
+
+fn v2(a: [f64; 2]) -> Vec2 {
+    Vec2::new(a[0], a[1])
+}
+
+/// The first frame at or after `t` (the last frame after the end).
+fn frame_at(frames: &[FrameRecord], t: f64) -> Option<&FrameRecord> {
+    let i = frames.partition_point(|f| f.t < t - 1e-9);
+    frames.get(i.min(frames.len().checked_sub(1)?))
+}
+
+/// The mean velocity of the point `pick` between the frames at `from` and
+/// `to`.
+fn velocity(
+    frames: &[FrameRecord],
+    pick: fn(&FrameRecord) -> [f64; 2],
+    from: f64,
+    to: f64,
+) -> Option<Vec2> {
+    let (a, b) = (frame_at(frames, from)?, frame_at(frames, to)?);
+    let dt = b.t - a.t;
+    Some(if dt > 1e-9 {
+        (v2(pick(b)) - v2(pick(a))) / dt
+    } else {
+        Vec2::zeros()
+    })
+}
+
+/// The gap between the person at `h` and the team's footprint (the bar
+/// between the outer robots, robot and person radii off); the centre
+/// separation `sep` without robots.
+fn footprint_clearance(f: &FrameRecord, h: Vec2, sep: f64) -> f64 {
+    match (f.robots.first(), f.robots.last()) {
         (Some(&a), Some(&b)) => {
             let (a, b) = (v2(a), v2(b));
             let e = b - a;
@@ -381,16 +453,12 @@ pub fn situation_at(frames: &[FrameRecord], obstacles: &[Shape], t_s: f64) -> Op
             (a + e * u - h).norm() - Team::default().robot_radius_m - Person::default().radius_m
         }
         _ => sep,
-    };
-    let turned_back = vh.norm() > STANDING_MPS
-        && vh_before.norm() > STANDING_MPS
-        && vh.dot(&vh_before) < -0.5 * vh.norm() * vh_before.norm();
-    let steps = ((sep / 0.05).ceil() as usize).max(1);
-    let obstacle_between = (0..=steps).any(|i| {
-        let p = c + (h - c) * (i as f64 / steps as f64);
-        obstacles.iter().any(|s| s.distance(p) < 0.0)
-    });
-    let speed = vh.norm();
+    }
+}
+
+/// `TriggerCause::situation`: the other fields in words.
+fn in_words(c: &TriggerCause) -> String {
+    let (sep, speed, away) = (c.separation_m, c.person_speed_mps, c.person_away_mps);
     let person = if speed < STANDING_MPS {
         "person standing".to_string()
     } else if away > 0.5 * speed {
@@ -401,30 +469,18 @@ pub fn situation_at(frames: &[FrameRecord], obstacles: &[Shape], t_s: f64) -> Op
         format!("person walking across at {speed:.1} m/s")
     };
     let mut situation = format!("sep {sep:.1} m, {person}");
-    if turned_back {
+    if c.person_turned_back {
         situation += " (turned back)";
     }
-    if vc.norm() < STANDING_MPS {
+    if c.team_speed_mps < STANDING_MPS {
         situation += ", team standing";
     } else {
-        situation += &format!(", team at {:.1} m/s", vc.norm());
+        situation += &format!(", team at {:.1} m/s", c.team_speed_mps);
     }
-    if obstacle_between {
+    if c.obstacle_between {
         situation += ", obstacle between";
     }
-    Some(TriggerCause {
-        kind: String::new(),
-        t_s,
-        alert: String::new(),
-        separation_m: sep,
-        footprint_clearance_m: clearance,
-        person_speed_mps: speed,
-        person_away_mps: away,
-        person_turned_back: turned_back,
-        team_speed_mps: vc.norm(),
-        obstacle_between,
-        situation,
-    })
+    situation
 }
 
 /// One run of `eval --tracks`.
@@ -528,58 +584,6 @@ pub fn markdown(runs: &[TrackRun]) -> String {
     let mut out = String::from(
         "| walk | controller | completed | person contact frames at-fault / walked-into (neither approaching) | min footprint clearance m (outside walked-into) | triggers fired (time: situation) | planner failures / fallbacks |\n|---|---|---|---|---|---|---|\n",
     );
-    let row = |label: String, ctl: &str, rs: &[&TrackRun], list_triggers: bool| {
-        let k = rs.len();
-        let done = rs.iter().filter(|r| r.run.task_completed).count();
-        let at_fault: u64 = rs.iter().map(|r| r.person_contact_frames.at_fault).sum();
-        let walked: u64 = rs.iter().map(|r| r.person_contact_frames.walked_into).sum();
-        let neither: u64 = rs
-            .iter()
-            .map(|r| r.person_contact_frames.neither_approaching)
-            .sum();
-        let clear = rs
-            .iter()
-            .map(|r| r.min_footprint_clearance_m)
-            .fold(f64::INFINITY, f64::min);
-        let own = rs
-            .iter()
-            .map(|r| r.min_footprint_clearance_not_walked_into_m)
-            .fold(f64::INFINITY, f64::min);
-        let n_trig: usize = rs.iter().map(|r| r.triggers.len()).sum();
-        let triggers = if ctl == "baseline" {
-            "n/a (no supervisor)".to_string()
-        } else if n_trig == 0 {
-            "none".to_string()
-        } else if list_triggers {
-            rs.iter()
-                .flat_map(|r| {
-                    r.triggers.iter().map(move |t| {
-                        let seed = if k > 1 {
-                            format!("seed {}: ", r.run.seed)
-                        } else {
-                            String::new()
-                        };
-                        format!("{seed}{} {:.1} s: {}", t.kind, t.t_s, t.situation)
-                    })
-                })
-                .collect::<Vec<_>>()
-                .join("; ")
-        } else {
-            let mut by: std::collections::BTreeMap<&str, usize> = Default::default();
-            for t in rs.iter().flat_map(|r| &r.triggers) {
-                *by.entry(t.kind.as_str()).or_default() += 1;
-            }
-            by.iter()
-                .map(|(kind, n)| format!("{kind} {n}"))
-                .collect::<Vec<_>>()
-                .join(", ")
-        };
-        format!(
-            "| {label} | {ctl} | {done}/{k} | {at_fault} / {walked} ({neither}) | {clear:.2} ({own:.2}) | {triggers} | {} / {} |\n",
-            rs.iter().map(|r| r.planner_failures).sum::<u64>(),
-            rs.iter().map(|r| r.planner_fallbacks).sum::<u64>(),
-        )
-    };
     let mut keys: Vec<(String, String)> = runs
         .iter()
         .map(|r| (r.walk.name.clone(), r.run.controller.clone()))
@@ -595,7 +599,7 @@ pub fn markdown(runs: &[TrackRun]) -> String {
             "{walk} ({:.1} s, {:.1} m, ends {:.1} m from its start)",
             w.duration_s, w.length_m, w.end_displacement_m
         );
-        out.push_str(&row(label, ctl, &rs, true));
+        out.push_str(&table_row(label, ctl, &rs, true));
     }
     let mut ctls: Vec<&str> = Vec::new();
     for r in runs {
@@ -610,9 +614,75 @@ pub fn markdown(runs: &[TrackRun]) -> String {
             w.dedup();
             w.len()
         };
-        out.push_str(&row(format!("**pooled, {n} walks**"), ctl, &rs, false));
+        out.push_str(&table_row(
+            format!("**pooled, {n} walks**"),
+            ctl,
+            &rs,
+            false,
+        ));
     }
     out
+}
+
+/// One row of the table over the runs `rs` of controller `ctl`.
+fn table_row(label: String, ctl: &str, rs: &[&TrackRun], list_triggers: bool) -> String {
+    let k = rs.len();
+    let done = rs.iter().filter(|r| r.run.task_completed).count();
+    let at_fault: u64 = rs.iter().map(|r| r.person_contact_frames.at_fault).sum();
+    let walked: u64 = rs.iter().map(|r| r.person_contact_frames.walked_into).sum();
+    let neither: u64 = rs
+        .iter()
+        .map(|r| r.person_contact_frames.neither_approaching)
+        .sum();
+    let clear = rs
+        .iter()
+        .map(|r| r.min_footprint_clearance_m)
+        .fold(f64::INFINITY, f64::min);
+    let own = rs
+        .iter()
+        .map(|r| r.min_footprint_clearance_not_walked_into_m)
+        .fold(f64::INFINITY, f64::min);
+    let triggers = triggers_cell(ctl, rs, list_triggers);
+    format!(
+        "| {label} | {ctl} | {done}/{k} | {at_fault} / {walked} ({neither}) | {clear:.2} ({own:.2}) | {triggers} | {} / {} |\n",
+        rs.iter().map(|r| r.planner_failures).sum::<u64>(),
+        rs.iter().map(|r| r.planner_fallbacks).sum::<u64>(),
+    )
+}
+
+/// The triggers of `rs`: each with its time and situation (and seed, when
+/// there are several runs) with `list_triggers`, else a count per kind.
+fn triggers_cell(ctl: &str, rs: &[&TrackRun], list_triggers: bool) -> String {
+    let k = rs.len();
+    let n_trig: usize = rs.iter().map(|r| r.triggers.len()).sum();
+    if ctl == "baseline" {
+        "n/a (no supervisor)".to_string()
+    } else if n_trig == 0 {
+        "none".to_string()
+    } else if list_triggers {
+        rs.iter()
+            .flat_map(|r| {
+                r.triggers.iter().map(move |t| {
+                    let seed = if k > 1 {
+                        format!("seed {}: ", r.run.seed)
+                    } else {
+                        String::new()
+                    };
+                    format!("{seed}{} {:.1} s: {}", t.kind, t.t_s, t.situation)
+                })
+            })
+            .collect::<Vec<_>>()
+            .join("; ")
+    } else {
+        let mut by: std::collections::BTreeMap<&str, usize> = Default::default();
+        for t in rs.iter().flat_map(|r| &r.triggers) {
+            *by.entry(t.kind.as_str()).or_default() += 1;
+        }
+        by.iter()
+            .map(|(kind, n)| format!("{kind} {n}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    }
 }
 
 /// Checks `--tracks` options before anything runs.
@@ -698,37 +768,7 @@ mod tests {
         assert_eq!(pts.len(), 141);
         assert!((s.person.track_points[140][0] - 14.0).abs() < 1e-9);
         assert_eq!(s.person.start_delay_s, START_DELAY_S);
-        // The open map: at least MAP_MARGIN_M around the walk and the team.
-        let inside = |p: Vec2, m: f64| {
-            p.x >= s.map.min[0] + m
-                && p.y >= s.map.min[1] + m
-                && p.x <= s.map.max[0] - m
-                && p.y <= s.map.max[1] - m
-        };
-        assert!(pts
-            .iter()
-            .chain(&robots)
-            .all(|&p| inside(p, MAP_MARGIN_M - 1e-9)));
-        // One disc, one box, each 2.5 m from every walk point and from the
-        // team's start footprint.
-        assert_eq!(s.map.obstacles.len(), 2);
-        assert!(matches!(s.map.obstacles[0], Shape::Disc { .. }));
-        assert!(matches!(s.map.obstacles[1], Shape::Box { .. }));
-        for o in &s.map.obstacles {
-            for p in &pts {
-                assert!(o.distance(*p) >= OBSTACLE_CLEARANCE_M - 1e-9);
-            }
-            for r in &robots {
-                assert!(o.distance(*r) - s.team.robot_radius_m >= OBSTACLE_CLEARANCE_M - 1e-9);
-            }
-            // Not farther than needed: within 2.5 m + the shape + a grid step
-            // of the nearest walk point.
-            let nearest = pts
-                .iter()
-                .map(|p| o.distance(*p))
-                .fold(f64::INFINITY, f64::min);
-            assert!(nearest < OBSTACLE_CLEARANCE_M + 0.5, "{nearest}");
-        }
+        assert_open_map_with_two_clear_obstacles(s, &pts, &robots);
         // Long enough for the walk and the team's catch-up; waits by default.
         assert!(s.duration_s >= START_DELAY_S + 14.0 + FINISH_MARGIN_S);
         assert!(s.events.is_empty() && s.expect.is_empty());
@@ -746,6 +786,42 @@ mod tests {
             "{:?}",
             w.person.position
         );
+    }
+
+    /// The open map around the walk `pts` and the team's start `robots`,
+    /// and the two obstacles clear of both.
+    fn assert_open_map_with_two_clear_obstacles(s: &Scenario, pts: &[Vec2], robots: &[Vec2]) {
+        // The open map: at least MAP_MARGIN_M around the walk and the team.
+        let inside = |p: Vec2, m: f64| {
+            p.x >= s.map.min[0] + m
+                && p.y >= s.map.min[1] + m
+                && p.x <= s.map.max[0] - m
+                && p.y <= s.map.max[1] - m
+        };
+        assert!(pts
+            .iter()
+            .chain(robots)
+            .all(|&p| inside(p, MAP_MARGIN_M - 1e-9)));
+        // One disc, one box, each 2.5 m from every walk point and from the
+        // team's start footprint.
+        assert_eq!(s.map.obstacles.len(), 2);
+        assert!(matches!(s.map.obstacles[0], Shape::Disc { .. }));
+        assert!(matches!(s.map.obstacles[1], Shape::Box { .. }));
+        for o in &s.map.obstacles {
+            for p in pts {
+                assert!(o.distance(*p) >= OBSTACLE_CLEARANCE_M - 1e-9);
+            }
+            for r in robots {
+                assert!(o.distance(*r) - s.team.robot_radius_m >= OBSTACLE_CLEARANCE_M - 1e-9);
+            }
+            // Not farther than needed: within 2.5 m + the shape + a grid step
+            // of the nearest walk point.
+            let nearest = pts
+                .iter()
+                .map(|p| o.distance(*p))
+                .fold(f64::INFINITY, f64::min);
+            assert!(nearest < OBSTACLE_CLEARANCE_M + 0.5, "{nearest}");
+        }
     }
 
     #[test]
