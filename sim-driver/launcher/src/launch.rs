@@ -743,16 +743,7 @@ impl Launcher {
         health: &In<Health>,
         frames: &In<SensorFrame>,
     ) -> Result<EventKind> {
-        let Some(i) = self.stages.iter().position(|s| s.stage.name() == stage) else {
-            bail!(
-                "no stage '{stage}' in this run (stages: {})",
-                self.stages
-                    .iter()
-                    .map(|s| s.stage.name())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            );
-        };
+        let i = self.stage_index(stage)?;
         let t_start = Instant::now();
         let sid = self.stages[i].stage;
         let old_pid = self.stages[i]
@@ -781,13 +772,7 @@ impl Launcher {
         );
         self.await_warm(&mut repl, new_pid, health, frames)?;
         let warm_s = t_start.elapsed().as_secs_f64();
-        // Hand over a few frames ahead, so both processes get the request
-        // before that frame arrives.
-        while let Ok(Some(f)) = frames.receive() {
-            self.sim_k = self.sim_k.max(f.payload().header.seq);
-        }
-        let margin = (self.opts.config.pipeline.rate_hz * 0.1).ceil().max(3.0) as u64;
-        let from_seq = self.sim_k + margin;
+        let from_seq = self.takeover_frame(frames);
         if idle_warm_up {
             set_idle_class(new_pid, false);
         }
@@ -815,6 +800,31 @@ impl Launcher {
         };
         self.log(stage, kind.clone());
         Ok(kind)
+    }
+
+    /// The index of the stage named `stage` in this run.
+    fn stage_index(&self, stage: &str) -> Result<usize> {
+        let Some(i) = self.stages.iter().position(|s| s.stage.name() == stage) else {
+            bail!(
+                "no stage '{stage}' in this run (stages: {})",
+                self.stages
+                    .iter()
+                    .map(|s| s.stage.name())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        };
+        Ok(i)
+    }
+
+    /// The frame a swap hands over at: a few frames ahead of the newest
+    /// one, so both processes get the request before that frame arrives.
+    fn takeover_frame(&mut self, frames: &In<SensorFrame>) -> u64 {
+        while let Ok(Some(f)) = frames.receive() {
+            self.sim_k = self.sim_k.max(f.payload().header.seq);
+        }
+        let margin = (self.opts.config.pipeline.rate_hz * 0.1).ceil().max(3.0) as u64;
+        self.sim_k + margin
     }
 
     /// The replacement process of stage `i` (not started) and its epoch:

@@ -114,6 +114,27 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
     for o in &t.appeared {
         draw_shape(&mut chart, o, RGBColor(240, 150, 40))?;
     }
+    draw_paths(&mut chart, t)?;
+    draw_bar(&mut chart, t)?;
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .position(SeriesLabelPosition::UpperLeft)
+        .draw()?;
+    root.present()?;
+    Ok(())
+}
+
+type MapChart<'a, 'b> = ChartContext<
+    'a,
+    BitMapBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The ghost candidates, the person's planned route, and the person's true
+/// and estimated paths and the team centre's (frames thinned to about 3000).
+fn draw_paths(chart: &mut MapChart, t: &Trace) -> Result<()> {
     let every = (t.frames.len() / 3000).max(1);
     chart
         .draw_series(
@@ -162,7 +183,11 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
         ))?
         .label("team centre")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
-    // The bar every 2 s.
+    Ok(())
+}
+
+/// The bar between the outer robots, about 60 times over the run.
+fn draw_bar(chart: &mut MapChart, t: &Trace) -> Result<()> {
     let stride = (t.frames.len() / 60).max(1);
     for f in t.frames.iter().step_by(stride) {
         if f.robots.len() >= 2 {
@@ -173,13 +198,6 @@ fn map_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
             )))?;
         }
     }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.85))
-        .border_style(BLACK)
-        .position(SeriesLabelPosition::UpperLeft)
-        .draw()?;
-    root.present()?;
     Ok(())
 }
 
