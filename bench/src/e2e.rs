@@ -176,18 +176,7 @@ const STAGE_ORDER: [&str; 4] = ["perception", "prediction", "planner", "supervis
 
 /// `tandem-bench e2e`.
 pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
-    if !(a.duration.is_finite() && a.duration > 0.0) {
-        bail!("--duration must be positive, got {}", a.duration);
-    }
-    if let Some(r) = a.rates.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
-        bail!("--rates: {r} is not a positive rate");
-    }
-    let load = LoadSpec {
-        procs: a.load_procs,
-        duty: a.load_duty,
-        period_ms: a.load_period_ms,
-    };
-    load.validate()?;
+    let load = checked_load(a)?;
     let tandem = match &a.tandem {
         Some(p) => p.clone(),
         None => tandem_pipeline::process::find_binary("tandem").context(
@@ -200,42 +189,7 @@ pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
     let snapshot = out.join("bin");
     let tandem = snapshot_binaries(&tandem, &snapshot)?;
     let loadavg_before = report::loadavg();
-    let mut runs = Vec::new();
-    let mut failures = Vec::new();
-    let mut index = 0;
-    for &controller in &a.controllers {
-        for &case in &a.loads {
-            for &rate in &a.rates {
-                index += 1;
-                let r = match one_run(a, cmd, &tandem, &out, &load, controller, case, rate, index) {
-                    Ok(r) => r,
-                    Err(e) => {
-                        eprintln!(
-                            "e2e: {} {} {rate} Hz failed: {e:#}",
-                            controller.name(),
-                            case.name()
-                        );
-                        failures.push(E2eFailure {
-                            controller,
-                            load: case,
-                            rate_hz: rate,
-                            error: format!("{e:#}"),
-                        });
-                        continue;
-                    }
-                };
-                eprintln!(
-                    "e2e: {} {} {rate} Hz: e2e p50 {} µs, p99.9 {} µs, misses {:?}",
-                    controller.name(),
-                    case.name(),
-                    report::us(r.e2e_ns.p50),
-                    report::us(r.e2e_ns.p999),
-                    r.deadline_misses
-                );
-                runs.push(r);
-            }
-        }
-    }
+    let (runs, failures) = run_every_case(a, cmd, &tandem, &out, &load);
     let rep = E2eReport {
         settings: E2eSettings {
             scenario: a.scenario.clone(),
@@ -255,6 +209,71 @@ pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
             .with_context(|| format!("writing {}", j.display()))?;
     }
     Ok(rep)
+}
+
+/// Checks the duration and rates; the background load they ask for.
+fn checked_load(a: &E2eArgs) -> Result<LoadSpec> {
+    if !(a.duration.is_finite() && a.duration > 0.0) {
+        bail!("--duration must be positive, got {}", a.duration);
+    }
+    if let Some(r) = a.rates.iter().find(|r| !(r.is_finite() && **r > 0.0)) {
+        bail!("--rates: {r} is not a positive rate");
+    }
+    let load = LoadSpec {
+        procs: a.load_procs,
+        duty: a.load_duty,
+        period_ms: a.load_period_ms,
+    };
+    load.validate()?;
+    Ok(load)
+}
+
+/// Every controller × load × rate, one run each; a failed run is reported
+/// and the others still run.
+fn run_every_case(
+    a: &E2eArgs,
+    cmd: &SelfCommand,
+    tandem: &Path,
+    out: &Path,
+    load: &LoadSpec,
+) -> (Vec<E2eRun>, Vec<E2eFailure>) {
+    let mut runs = Vec::new();
+    let mut failures = Vec::new();
+    let mut index = 0;
+    for &controller in &a.controllers {
+        for &case in &a.loads {
+            for &rate in &a.rates {
+                index += 1;
+                match one_run(a, cmd, tandem, out, load, controller, case, rate, index) {
+                    Ok(r) => {
+                        eprintln!(
+                            "e2e: {} {} {rate} Hz: e2e p50 {} µs, p99.9 {} µs, misses {:?}",
+                            controller.name(),
+                            case.name(),
+                            report::us(r.e2e_ns.p50),
+                            report::us(r.e2e_ns.p999),
+                            r.deadline_misses
+                        );
+                        runs.push(r);
+                    }
+                    Err(e) => {
+                        eprintln!(
+                            "e2e: {} {} {rate} Hz failed: {e:#}",
+                            controller.name(),
+                            case.name()
+                        );
+                        failures.push(E2eFailure {
+                            controller,
+                            load: case,
+                            rate_hz: rate,
+                            error: format!("{e:#}"),
+                        });
+                    }
+                }
+            }
+        }
+    }
+    (runs, failures)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -289,6 +308,52 @@ fn one_run(
             Some(l)
         }
     };
+    let args = tandem_run_args(a, controller, rate, &run_dir, &run_id);
+    let t0 = Instant::now();
+    let mut child = std::process::Command::new(tandem)
+        .args(&args)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log)
+        .spawn()
+        .with_context(|| format!("starting {}", tandem.display()))?;
+    let mut cpu = CpuTracker::new(child.id());
+    let limit = Duration::from_secs_f64(a.duration + 120.0);
+    let (status, stopped) = wait_within(&mut child, &mut cpu, t0, limit)?;
+    let wall_time_s = t0.elapsed().as_secs_f64();
+    let load_report = load.map(Load::stop).unwrap_or_default();
+    let left = kill_leftovers(&cpu.pids(), &run_id);
+    tandem_pipeline::process::remove_run_leftovers(&run_id);
+    if !left.is_empty() {
+        eprintln!(
+            "e2e: the launcher left {} process(es) of run {run_id} running; stopped pids {left:?}",
+            left.len()
+        );
+    }
+    if !status.success() || stopped {
+        return Err(run_failed(status, stopped, &log_path));
+    }
+    collect(
+        a,
+        &run_dir,
+        &name,
+        controller,
+        case,
+        rate,
+        cpu.summary(),
+        load_report,
+        wall_time_s,
+    )
+}
+
+/// The `tandem run` command line of one case: realtime, quiet, no plots.
+fn tandem_run_args(
+    a: &E2eArgs,
+    controller: Controller,
+    rate: f64,
+    run_dir: &Path,
+    run_id: &str,
+) -> Vec<String> {
     let mut args: Vec<String> = vec![
         "run".into(),
         "--scenario".into(),
@@ -304,23 +369,25 @@ fn one_run(
         "--out".into(),
         run_dir.display().to_string(),
         "--run-id".into(),
-        run_id.clone(),
+        run_id.to_string(),
         "--quiet".into(),
         "--no-plots".into(),
     ];
     if controller == Controller::Baseline {
         args.push("--baseline".into());
     }
-    let t0 = Instant::now();
-    let mut child = std::process::Command::new(tandem)
-        .args(&args)
-        .stdin(Stdio::null())
-        .stdout(log.try_clone()?)
-        .stderr(log)
-        .spawn()
-        .with_context(|| format!("starting {}", tandem.display()))?;
-    let mut cpu = CpuTracker::new(child.id());
-    let limit = Duration::from_secs_f64(a.duration + 120.0);
+    args
+}
+
+/// Waits for the launcher while sampling its CPU; past `limit` it gets
+/// SIGTERM, and 15 s later SIGKILL. The exit status, and whether it had to
+/// be stopped.
+fn wait_within(
+    child: &mut std::process::Child,
+    cpu: &mut CpuTracker,
+    t0: Instant,
+    limit: Duration,
+) -> Result<(std::process::ExitStatus, bool)> {
     let mut terminated_at: Option<Instant> = None;
     let status = loop {
         cpu.poll();
@@ -337,40 +404,22 @@ fn one_run(
         }
         std::thread::sleep(Duration::from_millis(100));
     };
-    let wall_time_s = t0.elapsed().as_secs_f64();
-    let load_report = load.map(Load::stop).unwrap_or_default();
-    let left = kill_leftovers(&cpu.pids(), &run_id);
-    tandem_pipeline::process::remove_run_leftovers(&run_id);
-    if !left.is_empty() {
-        eprintln!(
-            "e2e: the launcher left {} process(es) of run {run_id} running; stopped pids {left:?}",
-            left.len()
-        );
-    }
-    if !status.success() || terminated_at.is_some() {
-        let tail = std::fs::read_to_string(&log_path).unwrap_or_default();
-        let tail: Vec<&str> = tail.lines().rev().take(20).collect();
-        bail!(
-            "tandem run failed ({status}{}); last lines of {}:\n{}",
-            if terminated_at.is_some() {
-                ", stopped after the time limit"
-            } else {
-                ""
-            },
-            log_path.display(),
-            tail.into_iter().rev().collect::<Vec<_>>().join("\n")
-        );
-    }
-    collect(
-        a,
-        &run_dir,
-        &name,
-        controller,
-        case,
-        rate,
-        cpu.summary(),
-        load_report,
-        wall_time_s,
+    Ok((status, terminated_at.is_some()))
+}
+
+/// The error of a failed run, with the last lines of its log.
+fn run_failed(status: std::process::ExitStatus, stopped: bool, log_path: &Path) -> anyhow::Error {
+    let tail = std::fs::read_to_string(log_path).unwrap_or_default();
+    let tail: Vec<&str> = tail.lines().rev().take(20).collect();
+    anyhow::anyhow!(
+        "tandem run failed ({status}{}); last lines of {}:\n{}",
+        if stopped {
+            ", stopped after the time limit"
+        } else {
+            ""
+        },
+        log_path.display(),
+        tail.into_iter().rev().collect::<Vec<_>>().join("\n")
     )
 }
 
@@ -465,118 +514,33 @@ fn collect(
         &std::fs::read(run_dir.join("summary.json")).context("reading summary.json")?,
     )
     .context("parsing summary.json")?;
-    let field = |path: &[&str]| {
-        path.iter()
-            .try_fold(&summary, |v, k| v.get(k))
-            .with_context(|| format!("summary.json has no {}", path.join(".")))
-    };
-    let number = |path: &[&str]| -> Result<u64> {
-        field(path)?
-            .as_u64()
-            .with_context(|| format!("summary.json: {} is not a count", path.join(".")))
-    };
+    let number = |path: &[&str]| summary_count(&summary, path);
     let deadline_misses: BTreeMap<String, u64> =
-        serde_json::from_value(field(&["deadline_misses"])?.clone())?;
-    let restarts: BTreeMap<String, u32> = serde_json::from_value(field(&["restarts"])?.clone())?;
-    let stages_dir = run_dir.join("stages");
-    let mut reports: Vec<StageReport> = Vec::new();
-    let mut hlogs: Vec<(String, Histogram<u64>)> = Vec::new();
-    let mut files: Vec<PathBuf> = std::fs::read_dir(&stages_dir)
-        .with_context(|| format!("reading {}", stages_dir.display()))?
-        .flatten()
-        .map(|e| e.path())
-        .collect();
-    files.sort();
-    for f in &files {
-        match f.extension().and_then(|x| x.to_str()) {
-            Some("json") => reports.push(
-                serde_json::from_slice(&std::fs::read(f)?)
-                    .with_context(|| format!("parsing {}", f.display()))?,
-            ),
-            Some("hlog") => hlogs.extend(
-                tandem_pipeline::latency::read_hlog(&std::fs::read(f)?)
-                    .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?,
-            ),
-            _ => {}
-        }
-    }
-    let table = |r: &StageReport, n: &str| {
-        r.latency_ns
-            .iter()
-            .find(|(k, _)| k == n)
-            .map(|(_, t)| t.clone())
-    };
+        serde_json::from_value(summary_field(&summary, &["deadline_misses"])?.clone())?;
+    let restarts: BTreeMap<String, u32> =
+        serde_json::from_value(summary_field(&summary, &["restarts"])?.clone())?;
+    let (reports, hlogs) = read_stage_outputs(&run_dir.join("stages"))?;
     let e2e_ns = reports
         .iter()
         .filter(|r| r.stage == "sim-driver")
         .filter_map(|r| table(r, "e2e"))
         .max_by_key(|t| t.count)
         .context("no sim-driver report with an e2e histogram")?;
-    let mut stages = Vec::new();
-    for stage in STAGE_ORDER {
-        // A restarted or swapped stage leaves several reports: keep the
-        // one that ran longest, as the launcher's summary does.
-        let Some(r) = reports
-            .iter()
-            .filter(|r| r.stage == stage)
-            .max_by_key(|r| r.stats.cycles)
-        else {
-            continue;
-        };
-        stages.push(StageLatency {
-            stage: stage.to_string(),
-            hop_ns: table(r, &format!("{stage}.hop")).unwrap_or_default(),
-            compute_ns: table(r, &format!("{stage}.compute")).unwrap_or_default(),
-            from_origin_ns: table(r, &format!("{stage}.from_origin")).unwrap_or_default(),
-            deadline_misses: deadline_misses.get(stage).copied().unwrap_or(0),
-            budget_overruns: r.stats.budget_overruns,
-            skipped: r.stats.skipped,
-        });
-    }
-    // Merged log: the largest histogram of each name (the longest-running
-    // process of a stage).
-    let mut merged: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
-    for (n, h) in hlogs {
-        let keep = n == "e2e" || n.ends_with(".hop") || n.ends_with(".compute");
-        if keep && merged.get(&n).is_none_or(|m| m.len() < h.len()) {
-            merged.insert(n, h);
-        }
-    }
-    let mut set = LatencySet::new(&[]);
-    let mut ordered: Vec<String> = vec!["e2e".into()];
-    for s in STAGE_ORDER {
-        ordered.push(format!("{s}.hop"));
-        ordered.push(format!("{s}.compute"));
-    }
-    for n in &ordered {
-        if let Some(h) = merged.get(n) {
-            set.items.push(Latency {
-                name: n.clone(),
-                hist: h.clone(),
-            });
-        }
-    }
+    let stages = stage_latencies(&reports, &deadline_misses);
+    let set = merged_latencies(hlogs);
     let hlog = a.out.join(format!("e2e-{name}.hlog"));
     set.write_hlog(&hlog)?;
     let png = if a.no_plots {
         None
     } else {
         let p = a.out.join(format!("e2e-{name}.png"));
-        let curves: Vec<(String, &Histogram<u64>)> = set
-            .items
-            .iter()
-            .map(|l| (l.name.clone(), &l.hist))
-            .collect();
-        report::percentile_png(
-            &p,
-            &format!(
-                "{} {} {rate} Hz, {} s, from the scheduled tick",
-                controller.name(),
-                case.name(),
-                a.duration
-            ),
-            &curves,
-        )?;
+        let title = format!(
+            "{} {} {rate} Hz, {} s, from the scheduled tick",
+            controller.name(),
+            case.name(),
+            a.duration
+        );
+        plot_latencies(&p, &title, &set)?;
         Some(p)
     };
     let period_us = 1e6 / rate;
@@ -604,10 +568,141 @@ fn collect(
     })
 }
 
-/// Markdown tables of `tandem-bench e2e`.
+/// The value at `path` (object keys) in `summary.json`.
+fn summary_field<'a>(
+    summary: &'a serde_json::Value,
+    path: &[&str],
+) -> Result<&'a serde_json::Value> {
+    path.iter()
+        .try_fold(summary, |v, k| v.get(k))
+        .with_context(|| format!("summary.json has no {}", path.join(".")))
+}
+
+/// The count at `path` in `summary.json`.
+fn summary_count(summary: &serde_json::Value, path: &[&str]) -> Result<u64> {
+    summary_field(summary, path)?
+        .as_u64()
+        .with_context(|| format!("summary.json: {} is not a count", path.join(".")))
+}
+
+/// Histograms with their names, as an HdrHistogram log holds them.
+type NamedHistograms = Vec<(String, Histogram<u64>)>;
+
+/// Every process's report (`*.json`) and histograms (`*.hlog`) in a run's
+/// `stages/` folder, in file-name order.
+fn read_stage_outputs(stages_dir: &Path) -> Result<(Vec<StageReport>, NamedHistograms)> {
+    let mut reports: Vec<StageReport> = Vec::new();
+    let mut hlogs: NamedHistograms = Vec::new();
+    let mut files: Vec<PathBuf> = std::fs::read_dir(stages_dir)
+        .with_context(|| format!("reading {}", stages_dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    files.sort();
+    for f in &files {
+        match f.extension().and_then(|x| x.to_str()) {
+            Some("json") => reports.push(
+                serde_json::from_slice(&std::fs::read(f)?)
+                    .with_context(|| format!("parsing {}", f.display()))?,
+            ),
+            Some("hlog") => hlogs.extend(
+                tandem_pipeline::latency::read_hlog(&std::fs::read(f)?)
+                    .map_err(|e| anyhow::anyhow!("{}: {e}", f.display()))?,
+            ),
+            _ => {}
+        }
+    }
+    Ok((reports, hlogs))
+}
+
+/// The percentile table named `n` of one report.
+fn table(r: &StageReport, n: &str) -> Option<PercentileTable> {
+    r.latency_ns
+        .iter()
+        .find(|(k, _)| k == n)
+        .map(|(_, t)| t.clone())
+}
+
+/// Hop, compute and since-tick tables of each stage that reported, in
+/// pipeline order.
+fn stage_latencies(
+    reports: &[StageReport],
+    deadline_misses: &BTreeMap<String, u64>,
+) -> Vec<StageLatency> {
+    let mut stages = Vec::new();
+    for stage in STAGE_ORDER {
+        // A restarted or swapped stage leaves several reports: keep the
+        // one that ran longest, as the launcher's summary does.
+        let Some(r) = reports
+            .iter()
+            .filter(|r| r.stage == stage)
+            .max_by_key(|r| r.stats.cycles)
+        else {
+            continue;
+        };
+        stages.push(StageLatency {
+            stage: stage.to_string(),
+            hop_ns: table(r, &format!("{stage}.hop")).unwrap_or_default(),
+            compute_ns: table(r, &format!("{stage}.compute")).unwrap_or_default(),
+            from_origin_ns: table(r, &format!("{stage}.from_origin")).unwrap_or_default(),
+            deadline_misses: deadline_misses.get(stage).copied().unwrap_or(0),
+            budget_overruns: r.stats.budget_overruns,
+            skipped: r.stats.skipped,
+        });
+    }
+    stages
+}
+
+/// The run's merged log: e2e, then each stage's hop and compute; of each
+/// name the largest histogram (the longest-running process of a stage).
+fn merged_latencies(hlogs: NamedHistograms) -> LatencySet {
+    let mut merged: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
+    for (n, h) in hlogs {
+        let keep = n == "e2e" || n.ends_with(".hop") || n.ends_with(".compute");
+        if keep && merged.get(&n).is_none_or(|m| m.len() < h.len()) {
+            merged.insert(n, h);
+        }
+    }
+    let mut set = LatencySet::new(&[]);
+    let mut ordered: Vec<String> = vec!["e2e".into()];
+    for s in STAGE_ORDER {
+        ordered.push(format!("{s}.hop"));
+        ordered.push(format!("{s}.compute"));
+    }
+    for n in &ordered {
+        if let Some(h) = merged.get(n) {
+            set.items.push(Latency {
+                name: n.clone(),
+                hist: h.clone(),
+            });
+        }
+    }
+    set
+}
+
+fn plot_latencies(path: &Path, title: &str, set: &LatencySet) -> Result<()> {
+    let curves: Vec<(String, &Histogram<u64>)> = set
+        .items
+        .iter()
+        .map(|l| (l.name.clone(), &l.hist))
+        .collect();
+    report::percentile_png(path, title, &curves)?;
+    Ok(())
+}
+
+/// Markdown tables of `tandem-bench e2e`: the settings, then one table per
+/// section (end to end, per stage, CPU) and the failed runs.
 pub fn markdown(r: &E2eReport) -> String {
-    let s = &r.settings;
     let mut o = String::new();
+    push_settings(&mut o, &r.settings);
+    push_e2e_table(&mut o, &r.runs);
+    push_stage_table(&mut o, &r.runs);
+    push_cpu_table(&mut o, &r.runs);
+    push_failures(&mut o, &r.failures);
+    o
+}
+
+fn push_settings(o: &mut String, s: &E2eSettings) {
     o.push_str(&format!(
         "### End to end, sensor frame → command (scenario `{}`, realtime clock, {} s per run, {} cores)\n\n\
          Latencies are measured from the frame's scheduled tick (`t_origin_ns`), not from \
@@ -625,11 +720,14 @@ pub fn markdown(r: &E2eReport) -> String {
         s.loadavg_before,
         s.loadavg_after
     ));
+}
+
+fn push_e2e_table(o: &mut String, runs: &[E2eRun]) {
     o.push_str(
         "| controller | load | rate Hz | cycles | e2e p50 µs | p99 µs | p99.9 µs | p99.99 µs | max µs | budget left µs | deadline misses | commands late / stale |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    for run in &r.runs {
+    for run in runs {
         let misses: Vec<String> = run
             .deadline_misses
             .iter()
@@ -648,6 +746,9 @@ pub fn markdown(r: &E2eReport) -> String {
             run.command_stale
         ));
     }
+}
+
+fn push_stage_table(o: &mut String, runs: &[E2eRun]) {
     o.push_str(
         "\n### Per stage: hop (upstream publish → receive) and compute (receive → publish)\n\n\
          `since tick`: scheduled tick → this stage's publish; for perception, minus its hop \
@@ -655,7 +756,7 @@ pub fn markdown(r: &E2eReport) -> String {
          | controller | load | rate Hz | stage | hop p50 µs | p99 | p99.9 | p99.99 | max | compute p50 µs | p99 | p99.9 | p99.99 | max | since tick p50 µs | p99.9 µs | misses | budget overruns |\n\
          |---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
-    for run in &r.runs {
+    for run in runs {
         for st in &run.stages {
             o.push_str(&format!(
                 "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
@@ -672,12 +773,15 @@ pub fn markdown(r: &E2eReport) -> String {
             ));
         }
     }
+}
+
+fn push_cpu_table(o: &mut String, runs: &[E2eRun]) {
     o.push_str(
         "\n### CPU per process (percent of one core over the run; /proc/<pid>/stat)\n\n\
          | controller | load | rate Hz | sim-driver | perception | prediction | planner | supervisor | launcher | load (each) |\n\
          |---|---|---|---|---|---|---|---|---|---|\n",
     );
-    for run in &r.runs {
+    for run in runs {
         let of = |n: &str| {
             run.cpu
                 .iter()
@@ -708,9 +812,12 @@ pub fn markdown(r: &E2eReport) -> String {
             }
         ));
     }
-    if !r.failures.is_empty() {
+}
+
+fn push_failures(o: &mut String, failures: &[E2eFailure]) {
+    if !failures.is_empty() {
         o.push_str("\n### Failed runs\n\n");
-        for f in &r.failures {
+        for f in failures {
             let first = f.error.lines().next().unwrap_or("");
             o.push_str(&format!(
                 "- {} {} {} Hz: {first}\n",
@@ -720,7 +827,6 @@ pub fn markdown(r: &E2eReport) -> String {
             ));
         }
     }
-    o
 }
 
 #[cfg(test)]
@@ -758,73 +864,83 @@ mod tests {
             assert!(out.join("bin").join(name).is_file(), "{name}");
         }
         for run in &rep.runs {
-            // 3 s at 50 Hz: about 150 frames, each with a command.
-            assert!(run.cycles >= 100, "{}", run.cycles);
-            assert!(run.e2e_ns.count >= 50, "{:?}", run.e2e_ns);
-            assert!(report::monotonic(&run.e2e_ns));
-            let want: &[&str] = match run.controller {
-                Controller::Smpc => &STAGE_ORDER,
-                Controller::Baseline => &["perception", "prediction", "planner"],
-            };
-            let got: Vec<&str> = run.stages.iter().map(|s| s.stage.as_str()).collect();
-            assert_eq!(got, want);
-            for st in &run.stages {
-                assert!(st.compute_ns.count > 0, "{st:?}");
-                assert!(report::monotonic(&st.compute_ns) && report::monotonic(&st.hop_ns));
-            }
-            for exe in [
-                "sim-driver",
-                "tandem-perception",
-                "tandem-planner",
-                "tandem",
-            ] {
-                let p = run.cpu.iter().find(|p| p.name == exe);
-                assert!(p.is_some_and(|p| p.cpu_s >= 0.0), "{exe}: {:?}", run.cpu);
-            }
-            assert!(run.cpu.iter().any(|p| p.cpu_s > 0.0));
-            assert_eq!(run.load_cpu_percent.len(), 2);
-            assert!(run.load_cpu_percent.iter().all(|&c| c > 0.0));
-            let back =
-                tandem_pipeline::latency::read_hlog(&std::fs::read(&run.hlog).unwrap()).unwrap();
-            assert_eq!(back[0].0, "e2e");
-            assert_eq!(back[0].1.len(), run.e2e_ns.count);
-            assert!(std::fs::metadata(run.png.as_ref().unwrap()).unwrap().len() > 1000);
+            assert_run_read_every_stage(run);
         }
         let table = markdown(&rep);
         assert!(table.contains("| smpc | loaded | 50 |"), "{table}");
         assert!(table.contains("| baseline | loaded | 50 |"), "{table}");
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
         for run in v["runs"].as_array().unwrap() {
-            for key in [
-                "rate_hz",
-                "period_us",
-                "cycles",
-                "budget_left_us",
-                "command_late",
-                "command_stale",
-            ] {
-                assert!(run[key].is_number(), "{key}");
-            }
-            assert!(run["controller"].is_string() && run["load"].is_string());
-            for key in ["count", "p50", "p99", "p999", "p9999", "max"] {
-                assert!(run["e2e_ns"][key].is_u64(), "{key}");
-            }
-            assert!(run["deadline_misses"]["sim-driver"].is_u64());
-            for st in run["stages"].as_array().unwrap() {
-                assert!(st["stage"].is_string());
-                for t in ["hop_ns", "compute_ns", "from_origin_ns"] {
-                    for key in ["p50", "p99", "p999", "p9999", "max"] {
-                        assert!(st[t][key].is_u64(), "{t}.{key}");
-                    }
-                }
-                assert!(st["deadline_misses"].is_u64() && st["budget_overruns"].is_u64());
-            }
-            for p in run["cpu"].as_array().unwrap() {
-                assert!(p["name"].is_string() && p["cpu_percent"].is_number());
-            }
+            assert_json_run_has_every_table_field(run);
         }
         let parsed: E2eReport = serde_json::from_value(v).unwrap();
         assert_eq!(parsed.runs.len(), 2);
         std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    /// One run of the short bench: enough frames, every stage's tables,
+    /// the CPU of every process, the load, the merged log and the plot.
+    fn assert_run_read_every_stage(run: &E2eRun) {
+        // 3 s at 50 Hz: about 150 frames, each with a command.
+        assert!(run.cycles >= 100, "{}", run.cycles);
+        assert!(run.e2e_ns.count >= 50, "{:?}", run.e2e_ns);
+        assert!(report::monotonic(&run.e2e_ns));
+        let want: &[&str] = match run.controller {
+            Controller::Smpc => &STAGE_ORDER,
+            Controller::Baseline => &["perception", "prediction", "planner"],
+        };
+        let got: Vec<&str> = run.stages.iter().map(|s| s.stage.as_str()).collect();
+        assert_eq!(got, want);
+        for st in &run.stages {
+            assert!(st.compute_ns.count > 0, "{st:?}");
+            assert!(report::monotonic(&st.compute_ns) && report::monotonic(&st.hop_ns));
+        }
+        for exe in [
+            "sim-driver",
+            "tandem-perception",
+            "tandem-planner",
+            "tandem",
+        ] {
+            let p = run.cpu.iter().find(|p| p.name == exe);
+            assert!(p.is_some_and(|p| p.cpu_s >= 0.0), "{exe}: {:?}", run.cpu);
+        }
+        assert!(run.cpu.iter().any(|p| p.cpu_s > 0.0));
+        assert_eq!(run.load_cpu_percent.len(), 2);
+        assert!(run.load_cpu_percent.iter().all(|&c| c > 0.0));
+        let back = tandem_pipeline::latency::read_hlog(&std::fs::read(&run.hlog).unwrap()).unwrap();
+        assert_eq!(back[0].0, "e2e");
+        assert_eq!(back[0].1.len(), run.e2e_ns.count);
+        assert!(std::fs::metadata(run.png.as_ref().unwrap()).unwrap().len() > 1000);
+    }
+
+    /// The JSON of one run has every field the tables print.
+    fn assert_json_run_has_every_table_field(run: &serde_json::Value) {
+        for key in [
+            "rate_hz",
+            "period_us",
+            "cycles",
+            "budget_left_us",
+            "command_late",
+            "command_stale",
+        ] {
+            assert!(run[key].is_number(), "{key}");
+        }
+        assert!(run["controller"].is_string() && run["load"].is_string());
+        for key in ["count", "p50", "p99", "p999", "p9999", "max"] {
+            assert!(run["e2e_ns"][key].is_u64(), "{key}");
+        }
+        assert!(run["deadline_misses"]["sim-driver"].is_u64());
+        for st in run["stages"].as_array().unwrap() {
+            assert!(st["stage"].is_string());
+            for t in ["hop_ns", "compute_ns", "from_origin_ns"] {
+                for key in ["p50", "p99", "p999", "p9999", "max"] {
+                    assert!(st[t][key].is_u64(), "{t}.{key}");
+                }
+            }
+            assert!(st["deadline_misses"].is_u64() && st["budget_overruns"].is_u64());
+        }
+        for p in run["cpu"].as_array().unwrap() {
+            assert!(p["name"].is_string() && p["cpu_percent"].is_number());
+        }
     }
 }
