@@ -6,7 +6,7 @@
 
 use anyhow::{anyhow, Result};
 use std::time::Duration;
-use tandem_pipeline::machine::StallProbe;
+use tandem_pipeline::machine::{Stall, StallProbe, StallStats};
 
 #[derive(clap::Args, Debug)]
 pub struct MachineArgs {
@@ -40,13 +40,45 @@ pub fn run(args: &MachineArgs) -> Result<()> {
     let stats = probe.log.stats();
     let stalls = probe.log.all();
     drop(probe);
-    let at_least = |ms: f64| {
-        stalls
+    let w = Watched {
+        secs: (t1 - t0) as f64 / 1e9,
+        whole: whole_machine(&stalls),
+        stalls,
+        stats,
+    };
+    if args.json {
+        print_json(args, &w)
+    } else {
+        print_markdown(args, &w);
+        Ok(())
+    }
+}
+
+/// What one watch saw.
+struct Watched {
+    secs: f64,
+    stalls: Vec<Stall>,
+    stats: StallStats,
+    whole: WholeMachine,
+}
+
+impl Watched {
+    fn at_least(&self, ms: f64) -> usize {
+        self.stalls
             .iter()
             .filter(|s| s.len_ns() as f64 >= ms * 1e6)
             .count()
-    };
-    // Stalls that overlap on every CPU: the whole machine stopped.
+    }
+}
+
+/// Stalls that overlap on every CPU: the whole machine stopped.
+struct WholeMachine {
+    cpus: u32,
+    count: usize,
+    max_ms: f64,
+}
+
+fn whole_machine(stalls: &[Stall]) -> WholeMachine {
     let cpus = stalls.iter().map(|s| s.cpu).max().map_or(0, |c| c + 1);
     let mut whole = 0;
     let mut whole_max_ms = 0.0f64;
@@ -72,37 +104,45 @@ pub fn run(args: &MachineArgs) -> Result<()> {
             whole_max_ms = whole_max_ms.max((hi - lo) as f64 / 1e6);
         }
     }
-    let secs = (t1 - t0) as f64 / 1e9;
-    let per_min = |n: usize| n as f64 * 60.0 / secs;
-    if args.json {
-        let v = serde_json::json!({
-            "seconds": secs,
-            "period_ms": args.period_ms,
-            "cpus": cpus,
-            "stalls_2ms": at_least(2.0),
-            "stalls_5ms": at_least(5.0),
-            "stalls_10ms": at_least(10.0),
-            "stalls_20ms": at_least(20.0),
-            "max_ms": stats.max_ms,
-            "total_ms": stats.total_ms,
-            "all_cpus_at_once": whole,
-            "all_cpus_at_once_max_ms": whole_max_ms,
-        });
-        println!("{}", serde_json::to_string_pretty(&v)?);
-    } else {
-        println!(
-            "Machine stalls over {secs:.0} s (probe every {} ms at SCHED_FIFO {} on each of {cpus} CPUs)\n",
-            args.period_ms, args.priority
-        );
-        println!("| stall at least | count | per minute |\n|---|---|---|");
-        for ms in [2.0, 5.0, 10.0, 20.0] {
-            let n = at_least(ms);
-            println!("| {ms} ms | {n} | {:.1} |", per_min(n));
-        }
-        println!(
-            "\nlongest {:.1} ms, total {:.1} ms; on every CPU at once: {whole} (longest common part {whole_max_ms:.1} ms)",
-            stats.max_ms, stats.total_ms
-        );
+    WholeMachine {
+        cpus,
+        count: whole,
+        max_ms: whole_max_ms,
     }
+}
+
+fn print_json(args: &MachineArgs, w: &Watched) -> Result<()> {
+    let v = serde_json::json!({
+        "seconds": w.secs,
+        "period_ms": args.period_ms,
+        "cpus": w.whole.cpus,
+        "stalls_2ms": w.at_least(2.0),
+        "stalls_5ms": w.at_least(5.0),
+        "stalls_10ms": w.at_least(10.0),
+        "stalls_20ms": w.at_least(20.0),
+        "max_ms": w.stats.max_ms,
+        "total_ms": w.stats.total_ms,
+        "all_cpus_at_once": w.whole.count,
+        "all_cpus_at_once_max_ms": w.whole.max_ms,
+    });
+    println!("{}", serde_json::to_string_pretty(&v)?);
     Ok(())
+}
+
+fn print_markdown(args: &MachineArgs, w: &Watched) {
+    let (secs, cpus) = (w.secs, w.whole.cpus);
+    let (whole, whole_max_ms) = (w.whole.count, w.whole.max_ms);
+    println!(
+        "Machine stalls over {secs:.0} s (probe every {} ms at SCHED_FIFO {} on each of {cpus} CPUs)\n",
+        args.period_ms, args.priority
+    );
+    println!("| stall at least | count | per minute |\n|---|---|---|");
+    for ms in [2.0, 5.0, 10.0, 20.0] {
+        let n = w.at_least(ms);
+        println!("| {ms} ms | {n} | {:.1} |", n as f64 * 60.0 / secs);
+    }
+    println!(
+        "\nlongest {:.1} ms, total {:.1} ms; on every CPU at once: {whole} (longest common part {whole_max_ms:.1} ms)",
+        w.stats.max_ms, w.stats.total_ms
+    );
 }

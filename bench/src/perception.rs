@@ -6,6 +6,7 @@
 //! the paper's Fig. 6 and Fig. 7 equivalents as PNGs.
 
 use anyhow::{Context, Result};
+use plotters::coord::Shift;
 use plotters::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
@@ -92,98 +93,14 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
     } else {
         &[0.02, 0.05, 0.10, 0.20]
     };
-    let walks_by_team: Vec<(usize, Vec<Vec<Frame>>)> = [2usize, 3, 4]
-        .iter()
-        .map(|&n| {
-            let frames = walks::routes()
-                .iter()
-                .map(|(_, start, wps)| walks::walk(*start, wps, walks::SPEED, n, 0.6))
-                .collect();
-            (n, frames)
-        })
-        .collect();
+    let walks_by_team = walks_by_team();
     let routes: Vec<(&'static str, f64)> = walks::routes()
         .iter()
         .zip(&walks_by_team[0].1)
         .map(|((name, ..), f)| (*name, f.len() as f64 * walks::DT))
         .collect();
-
-    let mut rows = Vec::new();
-    for &sigma in sigmas {
-        for nlos_p in [0.0, 0.1] {
-            for (n, route_frames) in &walks_by_team {
-                for method in METHODS {
-                    let cfg = Config {
-                        method,
-                        sigma_m: sigma,
-                        ..Config::default()
-                    };
-                    let model = RangeModel {
-                        nlos_p,
-                        nlos_bias_m: NLOS_BIAS_M,
-                        ..RangeModel::clean(sigma)
-                    };
-                    let mut total = Score {
-                        min_line_dist: f64::INFINITY,
-                        ..Score::default()
-                    };
-                    for (k, frames) in route_frames.iter().enumerate() {
-                        let s = walks::evaluate(
-                            frames,
-                            cfg.clone(),
-                            &model,
-                            args.seed * 100 + k as u64,
-                            None,
-                        );
-                        total.absorb(&s);
-                    }
-                    rows.push(Row {
-                        method,
-                        robots: *n,
-                        sigma_m: sigma,
-                        nlos_p,
-                        steps: total.steps,
-                        rmse_m: total.rmse(),
-                        p95_m: total.p95(),
-                        max_m: total.max_err,
-                        failures: total.failures,
-                        ghost_picks: total.ghost_picks,
-                        raw_rmse_over_crb: total.raw_over_crb(),
-                    });
-                }
-            }
-        }
-    }
-
-    let mut per_route = Vec::new();
-    for (k, ((name, ..), frames)) in walks::routes().iter().zip(&walks_by_team[0].1).enumerate() {
-        let near = walks::near_line_steps(frames, 20.0);
-        for method in METHODS {
-            let cfg = Config {
-                method,
-                ..Config::default()
-            };
-            let s = walks::evaluate(
-                frames,
-                cfg,
-                &RangeModel::clean(0.05),
-                args.seed * 100 + k as u64,
-                None,
-            );
-            per_route.push(RouteRow {
-                route: name,
-                method,
-                steps: s.steps,
-                near_line_steps: near,
-                rmse_m: s.rmse(),
-                p95_m: s.p95(),
-                max_m: s.max_err,
-                failures: s.failures,
-                ghost_picks: s.ghost_picks,
-            });
-        }
-    }
-
+    let rows = sweep(sigmas, &walks_by_team, args.seed);
+    let per_route = per_route(&walks_by_team[0].1, args.seed);
     let timing = [2usize, 4]
         .iter()
         .map(|&n| {
@@ -215,6 +132,112 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
         print_markdown(&report);
     }
     Ok(())
+}
+
+/// The frames of every route walked by a team of 2, 3 and 4 robots.
+fn walks_by_team() -> Vec<(usize, Vec<Vec<Frame>>)> {
+    [2usize, 3, 4]
+        .iter()
+        .map(|&n| {
+            let frames = walks::routes()
+                .iter()
+                .map(|(_, start, wps)| walks::walk(*start, wps, walks::SPEED, n, 0.6))
+                .collect();
+            (n, frames)
+        })
+        .collect()
+}
+
+/// One row per σ, NLOS probability, team size and method, each over every
+/// route.
+fn sweep(sigmas: &[f64], walks_by_team: &[(usize, Vec<Vec<Frame>>)], seed: u64) -> Vec<Row> {
+    let mut rows = Vec::new();
+    for &sigma in sigmas {
+        for nlos_p in [0.0, 0.1] {
+            for (n, route_frames) in walks_by_team {
+                for method in METHODS {
+                    rows.push(sweep_row(method, *n, sigma, nlos_p, route_frames, seed));
+                }
+            }
+        }
+    }
+    rows
+}
+
+/// One method with `robots` robots, range noise σ and NLOS probability
+/// `nlos_p`, scored over every route together.
+fn sweep_row(
+    method: Method,
+    robots: usize,
+    sigma: f64,
+    nlos_p: f64,
+    route_frames: &[Vec<Frame>],
+    seed: u64,
+) -> Row {
+    let cfg = Config {
+        method,
+        sigma_m: sigma,
+        ..Config::default()
+    };
+    let model = RangeModel {
+        nlos_p,
+        nlos_bias_m: NLOS_BIAS_M,
+        ..RangeModel::clean(sigma)
+    };
+    let mut total = Score {
+        min_line_dist: f64::INFINITY,
+        ..Score::default()
+    };
+    for (k, frames) in route_frames.iter().enumerate() {
+        let s = walks::evaluate(frames, cfg.clone(), &model, seed * 100 + k as u64, None);
+        total.absorb(&s);
+    }
+    Row {
+        method,
+        robots,
+        sigma_m: sigma,
+        nlos_p,
+        steps: total.steps,
+        rmse_m: total.rmse(),
+        p95_m: total.p95(),
+        max_m: total.max_err,
+        failures: total.failures,
+        ghost_picks: total.ghost_picks,
+        raw_rmse_over_crb: total.raw_over_crb(),
+    }
+}
+
+/// Every method on each route walked by two robots, σ = 0.05 m, no NLOS.
+fn per_route(two_robot_frames: &[Vec<Frame>], seed: u64) -> Vec<RouteRow> {
+    let mut per_route = Vec::new();
+    for (k, ((name, ..), frames)) in walks::routes().iter().zip(two_robot_frames).enumerate() {
+        let near = walks::near_line_steps(frames, 20.0);
+        for method in METHODS {
+            let cfg = Config {
+                method,
+                ..Config::default()
+            };
+            let s = walks::evaluate(
+                frames,
+                cfg,
+                &RangeModel::clean(0.05),
+                seed * 100 + k as u64,
+                None,
+            );
+            per_route.push(RouteRow {
+                route: name,
+                method,
+                steps: s.steps,
+                near_line_steps: near,
+                rmse_m: s.rmse(),
+                p95_m: s.p95(),
+                max_m: s.max_err,
+                failures: s.failures,
+                ghost_picks: s.ghost_picks,
+            });
+        }
+    }
+    per_route
 }
 
 /// ns per `update` on the `perception` route (ranges precomputed, so only
@@ -368,18 +391,30 @@ fn write_plots(
     Ok(vec![fig6, fig7])
 }
 
+/// Fig. 6: (a) our estimation error, (b) the chosen and the rejected
+/// candidate's distance to the truth, (c) cumulative failures, ours
+/// against circle intersection; one panel each over time.
 fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()> {
     let root = BitMapBackend::new(path, (1200, 1000)).into_drawing_area();
     root.fill(&WHITE)?;
     let panels = root.split_evenly((3, 1));
     let t_max = ours.last().map_or(1.0, |r| r.t);
+    fig6a_error(&panels[0], ours, t_max)?;
+    fig6b_candidates(&panels[1], ours, t_max)?;
+    fig6c_failures(&panels[2], ours, base, t_max)?;
+    root.present()?;
+    Ok(())
+}
 
+type Panel<'a> = DrawingArea<BitMapBackend<'a>, Shift>;
+
+fn fig6a_error(panel: &Panel, ours: &[StepRecord], t_max: f64) -> Result<()> {
     let err: Vec<(f64, f64)> = ours
         .iter()
         .map(|r| (r.t, (r.estimate - r.truth).norm()))
         .collect();
     let e_max = err.iter().map(|p| p.1).fold(0.05, f64::max);
-    let mut c = ChartBuilder::on(&panels[0])
+    let mut c = ChartBuilder::on(panel)
         .caption(
             "(a) estimation error, ours (perception walk, 2 robots, σ = 0.05 m)",
             ("sans-serif", 20),
@@ -393,7 +428,10 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
         .y_desc("error (m)")
         .draw()?;
     c.draw_series(LineSeries::new(err, &BLUE))?;
+    Ok(())
+}
 
+fn fig6b_candidates(panel: &Panel, ours: &[StepRecord], t_max: f64) -> Result<()> {
     let chosen: Vec<(f64, f64)> = ours
         .iter()
         .filter(|r| r.rejected.is_some())
@@ -408,7 +446,7 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
         .chain(&chosen)
         .map(|p| p.1)
         .fold(0.1, f64::max);
-    let mut c = ChartBuilder::on(&panels[1])
+    let mut c = ChartBuilder::on(panel)
         .caption(
             "(b) distance to truth: chosen vs rejected candidate",
             ("sans-serif", 20),
@@ -436,7 +474,15 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
         .background_style(WHITE)
         .border_style(BLACK)
         .draw()?;
+    Ok(())
+}
 
+fn fig6c_failures(
+    panel: &Panel,
+    ours: &[StepRecord],
+    base: &[StepRecord],
+    t_max: f64,
+) -> Result<()> {
     let cumulative = |rs: &[StepRecord]| -> Vec<(f64, f64)> {
         let mut n = 0.0;
         rs.iter()
@@ -454,7 +500,7 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
         .map_or(1.0, |p| p.1)
         .max(co.last().map_or(1.0, |p| p.1))
         .max(1.0);
-    let mut c = ChartBuilder::on(&panels[2])
+    let mut c = ChartBuilder::on(panel)
         .caption("(c) cumulative localisation failures", ("sans-serif", 20))
         .margin(10)
         .x_label_area_size(30)
@@ -475,7 +521,6 @@ fn fig6_plot(path: &Path, ours: &[StepRecord], base: &[StepRecord]) -> Result<()
         .background_style(WHITE)
         .border_style(BLACK)
         .draw()?;
-    root.present()?;
     Ok(())
 }
 
