@@ -33,6 +33,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use hdrhistogram::Histogram;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -497,38 +498,8 @@ fn bare_peer<I: Payload, O: Payload>(a: &PeerArgs) -> Result<()> {
         .map_err(|e| anyhow!("attach: {e:?}"))?;
     write_ready(&a.ready)?;
     let mut rec = Recorder::new(a.round);
-    let spin = Duration::from_micros(a.spin_us);
-    let block = || {
-        waitset
-            .wait_and_process_once_with_timeout(
-                |_| CallbackProgression::Continue,
-                Duration::from_millis(100),
-            )
-            .map(|_| ())
-            .map_err(|e| anyhow!("wait: {e:?}"))
-    };
-    let has_samples = || {
-        subscriber
-            .has_samples()
-            .map_err(|e| anyhow!("has_samples: {e:?}"))
-    };
     loop {
-        match a.wait {
-            WaitStrategy::Block => block()?,
-            WaitStrategy::SpinThenBlock | WaitStrategy::BusyPoll => {
-                let spin_until = Instant::now() + spin;
-                loop {
-                    if has_samples()? {
-                        break;
-                    }
-                    if a.wait == WaitStrategy::SpinThenBlock && Instant::now() > spin_until {
-                        block()?;
-                        break;
-                    }
-                    std::hint::spin_loop();
-                }
-            }
-        }
+        bare_wait(a, &waitset, &subscriber)?;
         let _ = listener.try_wait(|_| {});
         let mut newest = None;
         while let Some(s) = subscriber
@@ -559,6 +530,47 @@ fn bare_peer<I: Payload, O: Payload>(a: &PeerArgs) -> Result<()> {
         }
     }
     rec.write(&a.result)
+}
+
+/// Returns once a sample may be there, waiting as `a.wait` says: on the
+/// waitset, spinning on `has_samples` (then the waitset after
+/// `a.spin_us`), or spinning only.
+fn bare_wait<I: Payload>(
+    a: &PeerArgs,
+    waitset: &WaitSet<Svc>,
+    subscriber: &Subscriber<Svc, I, ()>,
+) -> Result<()> {
+    let block = || {
+        waitset
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(100),
+            )
+            .map(|_| ())
+            .map_err(|e| anyhow!("wait: {e:?}"))
+    };
+    let has_samples = || {
+        subscriber
+            .has_samples()
+            .map_err(|e| anyhow!("has_samples: {e:?}"))
+    };
+    match a.wait {
+        WaitStrategy::Block => block()?,
+        WaitStrategy::SpinThenBlock | WaitStrategy::BusyPoll => {
+            let spin_until = Instant::now() + Duration::from_micros(a.spin_us);
+            loop {
+                if has_samples()? {
+                    break;
+                }
+                if a.wait == WaitStrategy::SpinThenBlock && Instant::now() > spin_until {
+                    block()?;
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+        }
+    }
+    Ok(())
 }
 
 // --------------------------------------------------------------- source --
@@ -802,9 +814,7 @@ fn measure<M: Payload>(
     let node = ctx.node(StageId::Aux, "bench-source")?;
     let ours = OursSource(Out::<M>::new(&node)?);
     let bare = BareSource(BareOut::<M>::new(&node)?);
-    let mut hist = [new_histogram(), new_histogram()];
-    let mut corrupt = [0u64; 2];
-    let mut cpu = [Vec::new(), Vec::new()];
+    let mut tally = Tally::new();
     let per_round = a.samples.div_ceil(a.rounds as u64);
     let mut seq = 0u64;
     for round in 0..a.rounds {
@@ -827,24 +837,12 @@ fn measure<M: Payload>(
                 wait,
             };
             let r = one_round(a, cmd, scratch, &spec, source, per_round, &mut seq)?;
-            let i = imp as usize;
-            hist[i]
-                .add(&r.hist)
-                .map_err(|e| anyhow!("merging: {e:?}"))?;
-            corrupt[i] += r.corrupt;
-            cpu[i].push(r.cpu_percent);
+            tally.record(imp, r)?;
         }
     }
     let stem = format!("ipc-{hops}hop-{}-{}", payload.name(), wait_name(wait));
     let hlog = a.out.join(format!("{stem}.hlog"));
-    let mut set = LatencySet::new(&[]);
-    for (i, imp) in [Impl::Ours, Impl::Bare].into_iter().enumerate() {
-        set.items.push(Latency {
-            name: imp.name().to_string(),
-            hist: hist[i].clone(),
-        });
-    }
-    set.write_hlog(&hlog)?;
+    tally.write_hlog(&hlog)?;
     let png = if a.no_plots {
         None
     } else {
@@ -855,23 +853,11 @@ fn measure<M: Payload>(
             wait_name(wait),
             a.interval_us
         );
-        report::percentile_png(
-            &p,
-            &title,
-            &[
-                ("ours (stage runtime)".to_string(), &hist[0]),
-                ("bare iceoryx2".to_string(), &hist[1]),
-            ],
-        )?;
+        tally.plot(&p, &title)?;
         Some(p)
     };
-    let side = |i: usize| Side {
-        latency_ns: PercentileTable::of(&hist[i]),
-        sent: per_round * a.rounds as u64,
-        corrupt: corrupt[i],
-        receiver_cpu_percent: cpu[i].iter().sum::<f64>() / cpu[i].len().max(1) as f64,
-    };
-    let (o, b) = (side(0), side(1));
+    let sent = per_round * a.rounds as u64;
+    let (o, b) = (tally.side(Impl::Ours, sent), tally.side(Impl::Bare, sent));
     let ratio = |x: u64, y: u64| (y > 0).then(|| x as f64 / y as f64);
     Ok(IpcConfig {
         hops,
@@ -885,6 +871,69 @@ fn measure<M: Payload>(
         hlog,
         png,
     })
+}
+
+/// One configuration's rounds so far, per implementation (indexed by
+/// `Impl as usize`): the merged latency histogram, corrupt samples and
+/// each round's receiver CPU.
+struct Tally {
+    hist: [Histogram<u64>; 2],
+    corrupt: [u64; 2],
+    cpu: [Vec<f64>; 2],
+}
+
+impl Tally {
+    fn new() -> Self {
+        Self {
+            hist: [new_histogram(), new_histogram()],
+            corrupt: [0; 2],
+            cpu: [Vec::new(), Vec::new()],
+        }
+    }
+
+    fn record(&mut self, imp: Impl, r: RoundResult) -> Result<()> {
+        let i = imp as usize;
+        self.hist[i]
+            .add(&r.hist)
+            .map_err(|e| anyhow!("merging: {e:?}"))?;
+        self.corrupt[i] += r.corrupt;
+        self.cpu[i].push(r.cpu_percent);
+        Ok(())
+    }
+
+    /// Both histograms as one HdrHistogram log, ours first.
+    fn write_hlog(&self, path: &Path) -> Result<()> {
+        let mut set = LatencySet::new(&[]);
+        for (i, imp) in [Impl::Ours, Impl::Bare].into_iter().enumerate() {
+            set.items.push(Latency {
+                name: imp.name().to_string(),
+                hist: self.hist[i].clone(),
+            });
+        }
+        set.write_hlog(path)?;
+        Ok(())
+    }
+
+    fn plot(&self, path: &Path, title: &str) -> Result<()> {
+        report::percentile_png(
+            path,
+            title,
+            &[
+                ("ours (stage runtime)".to_string(), &self.hist[0]),
+                ("bare iceoryx2".to_string(), &self.hist[1]),
+            ],
+        )
+    }
+
+    fn side(&self, imp: Impl, sent: u64) -> Side {
+        let i = imp as usize;
+        Side {
+            latency_ns: PercentileTable::of(&self.hist[i]),
+            sent,
+            corrupt: self.corrupt[i],
+            receiver_cpu_percent: self.cpu[i].iter().sum::<f64>() / self.cpu[i].len().max(1) as f64,
+        }
+    }
 }
 
 struct RoundSpec<'a> {
@@ -907,50 +956,7 @@ fn one_round(
 ) -> Result<RoundResult> {
     let mut peers = Vec::new();
     for hop in 0..s.hops {
-        let tag = format!("{}-{}-{}", s.imp.name(), s.round, hop);
-        let ready = scratch.join(format!("ready-{tag}"));
-        let result = scratch.join(format!("peer-{tag}"));
-        let _ = std::fs::remove_file(&ready);
-        let mut args: Vec<String> = [
-            "ipc-peer",
-            "--run-id",
-            s.run_id,
-            "--imp",
-            s.imp.name(),
-            "--payload",
-            s.payload.name(),
-            "--hop",
-            &hop.to_string(),
-            "--round",
-            &s.round.to_string(),
-            "--wait",
-            wait_name(s.wait),
-            "--spin-us",
-            &a.spin_us.to_string(),
-        ]
-        .iter()
-        .map(|x| x.to_string())
-        .collect();
-        args.extend([
-            "--ready".to_string(),
-            ready.display().to_string(),
-            "--result".to_string(),
-            result.display().to_string(),
-        ]);
-        if hop + 1 == s.hops {
-            args.push("--last".into());
-        }
-        let child = cmd
-            .command(&args)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .spawn()
-            .context("starting an ipc peer")?;
-        peers.push(Peer {
-            child,
-            ready,
-            result,
-        });
+        peers.push(start_peer(a, cmd, scratch, s, hop)?);
     }
     let outcome = drive(a, s, source, samples, seq, &mut peers);
     // Whatever happened, no peer outlives its round.
@@ -961,9 +967,69 @@ fn one_round(
         }
     }
     outcome?;
+    round_result(&peers)
+}
+
+/// Starts the peer process of hop `hop` (the last one forwards nothing).
+fn start_peer(
+    a: &IpcArgs,
+    cmd: &SelfCommand,
+    scratch: &Path,
+    s: &RoundSpec,
+    hop: usize,
+) -> Result<Peer> {
+    let tag = format!("{}-{}-{}", s.imp.name(), s.round, hop);
+    let ready = scratch.join(format!("ready-{tag}"));
+    let result = scratch.join(format!("peer-{tag}"));
+    let _ = std::fs::remove_file(&ready);
+    let mut args: Vec<String> = [
+        "ipc-peer",
+        "--run-id",
+        s.run_id,
+        "--imp",
+        s.imp.name(),
+        "--payload",
+        s.payload.name(),
+        "--hop",
+        &hop.to_string(),
+        "--round",
+        &s.round.to_string(),
+        "--wait",
+        wait_name(s.wait),
+        "--spin-us",
+        &a.spin_us.to_string(),
+    ]
+    .iter()
+    .map(|x| x.to_string())
+    .collect();
+    args.extend([
+        "--ready".to_string(),
+        ready.display().to_string(),
+        "--result".to_string(),
+        result.display().to_string(),
+    ]);
+    if hop + 1 == s.hops {
+        args.push("--last".into());
+    }
+    let child = cmd
+        .command(&args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .spawn()
+        .context("starting an ipc peer")?;
+    Ok(Peer {
+        child,
+        ready,
+        result,
+    })
+}
+
+/// The round's numbers from the peers' result files: the summed receiver
+/// CPU and corrupt samples of every hop, and the last hop's histogram.
+fn round_result(peers: &[Peer]) -> Result<RoundResult> {
     let mut cpu_percent = 0.0;
     let mut corrupt = 0;
-    for p in &peers {
+    for p in peers {
         let r: PeerResult = serde_json::from_slice(
             &std::fs::read(p.result.with_extension("json")).context("peer result")?,
         )?;
@@ -1172,21 +1238,7 @@ mod tests {
         let rep = run(&a, &SelfCommand::for_tests()).unwrap();
         assert_eq!(rep.configs.len(), 2 * 3 * 3);
         for c in &rep.configs {
-            for side in [&c.ours, &c.bare] {
-                let t = &side.latency_ns;
-                // Filled: samples can be overwritten when a receiver is
-                // late (newest wins), never all of them.
-                assert!(t.count > 0 && t.count <= 200, "{c:?}");
-                assert!(report::monotonic(t), "{c:?}");
-                assert_eq!(side.corrupt, 0, "{c:?}");
-                assert!(side.receiver_cpu_percent.is_finite() && side.receiver_cpu_percent >= 0.0);
-            }
-            let back =
-                tandem_pipeline::latency::read_hlog(&std::fs::read(&c.hlog).unwrap()).unwrap();
-            let names: Vec<&str> = back.iter().map(|(n, _)| n.as_str()).collect();
-            assert_eq!(names, ["ours", "bare"]);
-            assert_eq!(back[0].1.len(), c.ours.latency_ns.count);
-            assert!(std::fs::metadata(c.png.as_ref().unwrap()).unwrap().len() > 1000);
+            assert_config_filled(c);
         }
         // The CPU column shows the cost of spinning: a busy-polling
         // receiver uses more CPU than a blocked one.
@@ -1208,6 +1260,34 @@ mod tests {
         let table = markdown(&rep);
         assert_eq!(table.matches("| ours |").count(), rep.configs.len());
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+        assert_json_has_every_table_field(&v, rep.configs.len());
+        let parsed: IpcReport = serde_json::from_value(v).unwrap();
+        assert_eq!(parsed.configs.len(), rep.configs.len());
+        std::fs::remove_dir_all(&out).unwrap();
+    }
+
+    /// One configuration of the short bench: both histograms filled and
+    /// monotonic, nothing corrupt, the log and the plot written.
+    fn assert_config_filled(c: &IpcConfig) {
+        for side in [&c.ours, &c.bare] {
+            let t = &side.latency_ns;
+            // Filled: samples can be overwritten when a receiver is
+            // late (newest wins), never all of them.
+            assert!(t.count > 0 && t.count <= 200, "{c:?}");
+            assert!(report::monotonic(t), "{c:?}");
+            assert_eq!(side.corrupt, 0, "{c:?}");
+            assert!(side.receiver_cpu_percent.is_finite() && side.receiver_cpu_percent >= 0.0);
+        }
+        let back = tandem_pipeline::latency::read_hlog(&std::fs::read(&c.hlog).unwrap()).unwrap();
+        let names: Vec<&str> = back.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(names, ["ours", "bare"]);
+        assert_eq!(back[0].1.len(), c.ours.latency_ns.count);
+        assert!(std::fs::metadata(c.png.as_ref().unwrap()).unwrap().len() > 1000);
+    }
+
+    /// The JSON has the settings and, for each of `n` configurations, every
+    /// field the table prints.
+    fn assert_json_has_every_table_field(v: &serde_json::Value, n: usize) {
         for key in [
             "samples",
             "rounds",
@@ -1219,7 +1299,7 @@ mod tests {
             assert!(v["settings"][key].is_number(), "{key}");
         }
         let configs = v["configs"].as_array().unwrap();
-        assert_eq!(configs.len(), rep.configs.len());
+        assert_eq!(configs.len(), n);
         for c in configs {
             for key in ["hops", "payload_bytes", "ratio_p50", "ratio_p99"] {
                 assert!(c[key].is_number(), "{key}: {c}");
@@ -1232,8 +1312,5 @@ mod tests {
                 assert!(c[side]["receiver_cpu_percent"].is_number());
             }
         }
-        let parsed: IpcReport = serde_json::from_value(v).unwrap();
-        assert_eq!(parsed.configs.len(), rep.configs.len());
-        std::fs::remove_dir_all(&out).unwrap();
     }
 }
