@@ -52,6 +52,11 @@ pub enum EventKind {
     Stalled {
         no_health_ms: u64,
     },
+    /// The recorder exited before the end: the run goes on without it
+    /// (it is never restarted into the run).
+    RecorderLost {
+        exit: ExitText,
+    },
     /// A swap's replacement runs in shadow mode.
     ShadowStarted {
         pid: u32,
@@ -91,6 +96,10 @@ impl fmt::Display for EventKind {
             EventKind::Stalled { no_health_ms } => {
                 write!(f, "stalled: no Health for {no_health_ms} ms; killing it")
             }
+            EventKind::RecorderLost { exit } => write!(
+                f,
+                "recorder exited ({exit}); the run goes on without recording"
+            ),
             EventKind::ShadowStarted { pid, epoch } => write!(
                 f,
                 "swap: replacement pid {pid} started in shadow mode (epoch {epoch})"

@@ -122,6 +122,9 @@ pub(crate) fn run_one(
         run_id: tandem_pipeline::registry::new_run_id(),
         progress: false,
         plots: false,
+        // Many runs back to back: no MCAP per run.
+        record: false,
+        live: None,
         binaries: BTreeMap::new(),
     };
     let s = launch::run(opts)?;

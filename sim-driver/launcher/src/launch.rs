@@ -40,6 +40,10 @@ pub struct RunOptions {
     /// Show a live progress line.
     pub progress: bool,
     pub plots: bool,
+    /// Record every service into `recording.mcap` (the recorder process).
+    pub record: bool,
+    /// Serve the live Foxglove view on 127.0.0.1:PORT (the recorder process).
+    pub live: Option<u16>,
     /// Overrides of stage binaries (for swaps and tests).
     pub binaries: BTreeMap<String, PathBuf>,
 }
@@ -87,6 +91,9 @@ pub struct Launcher {
     ctx: RunContext,
     stages: Vec<StageState>,
     sim: Supervised,
+    /// The recorder, while it runs; never restarted (it is off the command
+    /// path, and a restarted one would miss what happened meanwhile).
+    recorder: Option<Supervised>,
     events: Vec<LaunchEvent>,
     started: Instant,
     t_sim: f64,
@@ -185,6 +192,9 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     // A missing or full /dev/shm: one clear error before any stage starts.
     check_shm(std::path::Path::new("/dev/shm"), RUN_SHM_BYTES)
         .context("shared memory for the run's iceoryx2 services")?;
+    if let Some(port) = opts.live {
+        check_live_port(port)?;
+    }
     // The launcher itself (swap handshakes, crash and stall detection)
     // runs just below the stages' priority in a realtime run, so a loaded
     // machine delays neither; back to normal when the run ends (plots).
@@ -204,6 +214,7 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     let common = common_args(&opts, &out);
     let stages = stage_processes(&opts, &common, &files)?;
     let sim = sim_process(&opts, &common, &files)?;
+    let recorder = recorder_process(&opts, &common, &files, &out)?;
 
     registry::register(&RunRecord {
         run_id: opts.run_id.clone(),
@@ -227,6 +238,7 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         ctx,
         stages,
         sim,
+        recorder,
         events: Vec::new(),
         started: Instant::now(),
         t_sim: 0.0,
@@ -242,6 +254,9 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         for s in &mut l.stages {
             s.proc.stop(Duration::from_secs(2));
         }
+        if let Some(r) = &mut l.recorder {
+            r.stop(Duration::from_secs(5));
+        }
     }
     registry::unregister(&l.opts.run_id);
     // Every process of the run has exited: whatever a killed stage left in
@@ -249,6 +264,17 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     remove_run_leftovers(&l.opts.run_id);
     let summary = result?;
     Ok(summary)
+}
+
+/// A busy `--live` port fails the run before anything starts (the
+/// recorder would otherwise only log it). Port 0 asks for any free port.
+fn check_live_port(port: u16) -> Result<()> {
+    if port == 0 {
+        return Ok(());
+    }
+    std::net::TcpListener::bind(("127.0.0.1", port))
+        .map(drop)
+        .with_context(|| format!("--live {port}: 127.0.0.1:{port} is not free; pick another port"))
 }
 
 /// The files a run's processes read, written into its folder.
@@ -296,7 +322,18 @@ fn clock_name(clock: ClockMode) -> &'static str {
 
 /// The runtime arguments every process of the run gets (`StageArgs`).
 fn common_args(opts: &RunOptions, out: &Path) -> Vec<String> {
-    let p = &opts.config.pipeline;
+    runtime_args(&opts.config, &opts.run_id, opts.clock, out)
+}
+
+/// The `StageArgs` command line of a process of run `run_id` (also used by
+/// `tandem replay` for its fresh pipeline).
+pub fn runtime_args(
+    config: &TandemConfig,
+    run_id: &str,
+    clock: ClockMode,
+    out: &Path,
+) -> Vec<String> {
+    let p = &config.pipeline;
     let wait = match p.wait {
         WaitStrategy::Block => "block",
         WaitStrategy::SpinThenBlock => "spin-then-block",
@@ -304,11 +341,11 @@ fn common_args(opts: &RunOptions, out: &Path) -> Vec<String> {
     };
     [
         "--run-id",
-        &opts.run_id,
+        run_id,
         "--rate",
         &p.rate_hz.to_string(),
         "--clock",
-        clock_name(opts.clock),
+        clock_name(clock),
         "--out",
         &out.display().to_string(),
         "--wait",
@@ -360,6 +397,45 @@ fn stage_processes(
     Ok(stages)
 }
 
+/// The recorder process of the run (not started yet), unless neither a
+/// recording nor a live view was asked for. It gets the run's files as
+/// attachments, so a recording alone is enough to replay the run.
+fn recorder_process(
+    opts: &RunOptions,
+    common: &[String],
+    files: &RunFiles,
+    out: &Path,
+) -> Result<Option<Supervised>> {
+    if !opts.record && opts.live.is_none() {
+        return Ok(None);
+    }
+    // Only --run-id, --rate, --clock and --out of the common arguments.
+    let mut args: Vec<String> = common[..8].to_vec();
+    if !opts.record {
+        args.push("--no-file".into());
+    }
+    if let Some(port) = opts.live {
+        args.extend(["--live".to_string(), port.to_string()]);
+    }
+    for f in [&files.config, &files.map, &files.scenario] {
+        args.extend(["--attach".to_string(), f.display().to_string()]);
+    }
+    for (k, v) in [
+        ("scenario", opts.scenario.name.clone()),
+        ("seed", opts.seed.to_string()),
+        ("baseline", opts.baseline.to_string()),
+    ] {
+        args.extend(["--meta".to_string(), format!("{k}={v}")]);
+    }
+    let _ = out;
+    Ok(Some(Supervised::new(
+        "recorder",
+        resolve(opts, "tandem-recorder")?,
+        args,
+        Some(files.logs.join("recorder.log")),
+    )))
+}
+
 /// The sim-driver process of the run, not started yet.
 fn sim_process(opts: &RunOptions, common: &[String], files: &RunFiles) -> Result<Supervised> {
     let p = &opts.config.pipeline;
@@ -399,6 +475,7 @@ impl Launcher {
         let frames_in = In::<SensorFrame>::new(&node)?;
         let stop = stop_flag();
 
+        self.start_recorder();
         self.start_stages(out)?;
         // Wait a moment for every subscriber to connect before the first frame.
         std::thread::sleep(Duration::from_millis(100));
@@ -433,6 +510,7 @@ impl Launcher {
             }
             self.t_sim = self.sim_k as f64 / self.opts.config.pipeline.rate_hz;
             self.watch_stages(stall, out)?;
+            self.watch_recorder();
             while let Ok((stream, _)) = listener.accept() {
                 self.serve(stream, &control_out, &health_in, &frames_in);
             }
@@ -453,6 +531,7 @@ impl Launcher {
             );
         }
         self.stop_stages();
+        self.stop_recorder();
         self.write_summary(out, interrupted)
     }
 
@@ -495,6 +574,88 @@ impl Launcher {
             std::thread::sleep(Duration::from_millis(10));
         }
         Ok(())
+    }
+
+    /// Starts the recorder and waits (at most 5 s) until it subscribed, so
+    /// it sees the first frame; a recorder that fails is logged and the
+    /// run goes on without it.
+    fn start_recorder(&mut self) {
+        let Some(r) = &mut self.recorder else { return };
+        match r.spawn(&[]) {
+            Ok(pid) => self.log("recorder", EventKind::Started { pid }),
+            Err(e) => {
+                self.recorder = None;
+                self.log(
+                    "recorder",
+                    EventKind::RecorderLost {
+                        exit: format!("could not start: {e}").into(),
+                    },
+                );
+                return;
+            }
+        }
+        let t0 = Instant::now();
+        while t0.elapsed() < Duration::from_secs(5) {
+            let up = alive_nodes(&self.ctx)
+                .iter()
+                .any(|(n, _)| n == "tandem/aux/recorder");
+            if up {
+                // Its node exists before its subscribers: a moment more.
+                std::thread::sleep(Duration::from_millis(20));
+                return;
+            }
+            if self.recorder.as_mut().and_then(|r| r.poll_exit()).is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.watch_recorder();
+    }
+
+    /// A recorder that exited is logged (with its log's last line) and
+    /// dropped; the run goes on.
+    fn watch_recorder(&mut self) {
+        let Some(r) = &mut self.recorder else { return };
+        let exit = match r.poll_exit() {
+            Some(st) => describe_exit(&st),
+            None if r.child.is_none() => "not running".into(),
+            None => return,
+        };
+        let log = r.log.clone();
+        self.recorder = None;
+        let last = log
+            .and_then(|p| std::fs::read_to_string(p).ok())
+            .and_then(|t| {
+                t.lines()
+                    .rev()
+                    .find(|l| !l.trim().is_empty())
+                    .map(str::to_string)
+            })
+            .unwrap_or_default();
+        let exit = if last.is_empty() {
+            exit
+        } else {
+            format!("{exit}: {last}").into()
+        };
+        self.log("recorder", EventKind::RecorderLost { exit });
+    }
+
+    /// Stops the recorder after the stages, so it has their last samples;
+    /// it closes the MCAP file on SIGTERM (up to 10 s for a long run).
+    fn stop_recorder(&mut self) {
+        self.watch_recorder();
+        if let Some(mut r) = self.recorder.take() {
+            if let Some(st) = r.stop(Duration::from_secs(10)) {
+                if !st.success() {
+                    self.log(
+                        "recorder",
+                        EventKind::Stopped {
+                            exit: describe_exit(&st),
+                        },
+                    );
+                }
+            }
+        }
     }
 
     /// Stops every stage process at the end of the run; an unclean exit

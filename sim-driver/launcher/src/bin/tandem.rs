@@ -54,6 +54,9 @@ enum Cmd {
     /// Every scenario, ours against the baseline MPC, over K seeds
     /// (lockstep): a Markdown table, and JSON with --json.
     Eval(cli::eval::EvalArgs),
+    /// Play a recording's inputs into a fresh pipeline (or one stage) in
+    /// lockstep and compare its outputs with the recording.
+    Replay(cli::replay::ReplayArgs),
     /// Randomised seeded scenarios back to back for a wall-clock duration:
     /// true/false positives and misses per trigger, and throughput.
     Soak(cli::soak::SoakArgs),
@@ -80,6 +83,7 @@ fn main() {
         Cmd::Scenarios => cli::scenarios::run(),
         Cmd::Eval(a) => cli::eval::run(a),
         Cmd::Soak(a) => cli::soak::run(a),
+        Cmd::Replay(a) => cli::replay::run(a),
     };
     if let Err(e) = result {
         eprintln!("tandem: {e:#}");

@@ -4,6 +4,7 @@
 pub mod config;
 pub mod eval;
 pub mod hmi;
+pub mod replay;
 pub mod run;
 pub mod scenarios;
 pub mod soak;

@@ -49,6 +49,14 @@ pub struct RunArgs {
     /// No live progress line.
     #[arg(long)]
     quiet: bool,
+    /// Do not write recording.mcap (the recorder process is not started
+    /// unless --live asks for it).
+    #[arg(long)]
+    no_record: bool,
+    /// Serve the live Foxglove view on ws://127.0.0.1:PORT (default 8765)
+    /// from the recorder process.
+    #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
+    live: Option<u16>,
 }
 
 pub fn run(a: RunArgs) -> Result<()> {
@@ -104,6 +112,8 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
         run_id,
         progress: !a.quiet && !a.json,
         plots: !a.no_plots,
+        record: !a.no_record,
+        live: a.live,
         binaries: BTreeMap::new(),
     })
 }
@@ -218,6 +228,7 @@ fn print_outputs(out: &Path) {
         "estimation_error.png",
         "timeline.png",
         "latency.png",
+        "recording.mcap",
     ] {
         let p = out.join(f);
         if p.exists() {

@@ -1,0 +1,413 @@
+//! The recorder process's loop: one subscriber per service, woken by the
+//! services' events through one WaitSet; each sample is logged on its raw
+//! channel (and the scene channel at [`SCENE_HZ`]) to the MCAP file and, with
+//! `--live`, the Foxglove WebSocket server.
+//!
+//! Off the command path by construction: nobody waits for the recorder, and
+//! every service has safe overflow on, so when the recorder falls behind
+//! iceoryx2 overwrites the oldest sample in the recorder's own buffer (its
+//! `Forecast` buffer holds one). Those losses show as seq gaps per channel;
+//! a frame logged later than the stages' input deadline after its origin
+//! stamp is a deadline miss of the recorder. Both are in `recorder.json`
+//! and in the recorder's `Health` (`deadline_misses`, `detail` = gaps,
+//! `detail2` = messages written).
+
+use crate::channels::{self, Recorded, SCENE_TOPIC};
+use crate::scene::SceneState;
+use anyhow::{Context as _, Result};
+use foxglove::{Context, McapCompression, McapWriteOptions, PartialMetadata, RawChannel};
+use serde::Serialize;
+use std::cell::RefCell;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::PathBuf;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use tandem_pipeline::iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
+use tandem_pipeline::ipc::Svc;
+use tandem_pipeline::runtime::stop_flag;
+use tandem_pipeline::*;
+
+/// Scene updates per second of sim time (the raw channels get every sample).
+pub const SCENE_HZ: f64 = 10.0;
+
+/// What the recorder does.
+#[derive(Clone, Debug)]
+pub struct RecorderOptions {
+    pub run_id: String,
+    /// Run folder: `recording.mcap` and `recorder.json` go here.
+    pub out: PathBuf,
+    pub rate_hz: f64,
+    pub clock: ClockMode,
+    /// Write `recording.mcap` (off: live view only).
+    pub record: bool,
+    /// Serve the Foxglove WebSocket on 127.0.0.1:PORT.
+    pub live: Option<u16>,
+    /// Files stored as MCAP attachments (the run's config, map, scenario).
+    pub attach: Vec<PathBuf>,
+    /// Extra entries of the `tandem` metadata record.
+    pub metadata: BTreeMap<String, String>,
+}
+
+/// Per channel: messages and bytes written, seq gaps seen.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct ChannelStats {
+    pub messages: u64,
+    pub bytes: u64,
+    /// Frames missing between two samples of a per-frame service: lost by
+    /// the recorder (overflow) or never published by the stage.
+    pub seq_gaps: u64,
+}
+
+/// `recorder.json`.
+#[derive(Debug, Default, Serialize)]
+pub struct RecorderReport {
+    pub channels: BTreeMap<String, ChannelStats>,
+    pub scene_messages: u64,
+    /// Frames logged later than the input deadline after their origin stamp.
+    pub deadline_misses: u64,
+    pub file_bytes: u64,
+    pub wall_s: f64,
+    pub live_port: Option<u16>,
+    pub live_error: Option<String>,
+}
+
+/// One service's subscriber and raw channel.
+/// Shared, not mutable: the WaitSet borrows the subscribers' listeners for
+/// the whole run, so the counters sit in a `RefCell`.
+struct Tap<T: Recorded> {
+    input: In<T>,
+    channel: Arc<RawChannel>,
+    counts: RefCell<Counts>,
+    per_frame: bool,
+}
+
+#[derive(Default)]
+struct Counts {
+    stats: ChannelStats,
+    /// Highest seq seen (per-frame services only).
+    max_seq: Option<u64>,
+}
+
+impl<T: Recorded> Tap<T> {
+    fn new(node: &StageNode, ctx: &Arc<Context>, per_frame: bool) -> Result<Self> {
+        let info = channels::services()
+            .into_iter()
+            .find(|s| s.service == T::SERVICE)
+            .context("service missing from the channel table")?;
+        let channel = ctx
+            .channel_builder(channels::raw_topic(T::SERVICE))
+            .message_encoding(channels::RAW_ENCODING)
+            .metadata(channels::channel_metadata(&info))
+            .build_raw()
+            .with_context(|| format!("channel for {}", T::SERVICE))?;
+        Ok(Self {
+            input: In::new(node)?,
+            channel,
+            counts: RefCell::default(),
+            per_frame,
+        })
+    }
+
+    /// Logs every waiting sample; `seen` lets the scene and the deadline
+    /// count look at each one.
+    fn drain(&self, newest_sim_ns: u64, mut seen: impl FnMut(&T)) -> Result<()> {
+        self.input.drain_events();
+        let mut c = self.counts.borrow_mut();
+        while let Some(s) = self.input.receive()? {
+            let msg = s.payload();
+            let bytes = channels::encode(msg);
+            self.channel.log_with_meta(
+                bytes,
+                PartialMetadata::with_log_time(msg.log_time_ns(newest_sim_ns)),
+            );
+            c.stats.messages += 1;
+            c.stats.bytes += bytes.len() as u64;
+            if self.per_frame {
+                let seq = msg.header().seq;
+                if let Some(m) = c.max_seq {
+                    c.stats.seq_gaps += seq.saturating_sub(m + 1);
+                }
+                c.max_seq = Some(c.max_seq.map_or(seq, |m| m.max(seq)));
+            }
+            seen(msg);
+        }
+        Ok(())
+    }
+
+    fn stats(&self) -> ChannelStats {
+        self.counts.borrow().stats.clone()
+    }
+}
+
+struct Taps {
+    frame: Tap<SensorFrame>,
+    fix: Tap<HumanFix>,
+    forecast: Tap<Forecast>,
+    command: Tap<Command>,
+    status: Tap<PlannerStatus>,
+    directive: Tap<Directive>,
+    alert: Tap<Alert>,
+    guide: Tap<GuidePath>,
+    choice: Tap<HumanChoice>,
+    health: Tap<Health>,
+}
+
+impl Taps {
+    fn open(node: &StageNode, ctx: &Arc<Context>) -> Result<Self> {
+        Ok(Self {
+            frame: Tap::new(node, ctx, true)?,
+            fix: Tap::new(node, ctx, true)?,
+            forecast: Tap::new(node, ctx, true)?,
+            command: Tap::new(node, ctx, true)?,
+            status: Tap::new(node, ctx, true)?,
+            directive: Tap::new(node, ctx, true)?,
+            alert: Tap::new(node, ctx, false)?,
+            guide: Tap::new(node, ctx, false)?,
+            choice: Tap::new(node, ctx, false)?,
+            health: Tap::new(node, ctx, false)?,
+        })
+    }
+
+    fn stats(&self) -> BTreeMap<String, ChannelStats> {
+        [
+            (SensorFrame::SERVICE, self.frame.stats()),
+            (HumanFix::SERVICE, self.fix.stats()),
+            (Forecast::SERVICE, self.forecast.stats()),
+            (Command::SERVICE, self.command.stats()),
+            (PlannerStatus::SERVICE, self.status.stats()),
+            (Directive::SERVICE, self.directive.stats()),
+            (Alert::SERVICE, self.alert.stats()),
+            (GuidePath::SERVICE, self.guide.stats()),
+            (HumanChoice::SERVICE, self.choice.stats()),
+            (Health::SERVICE, self.health.stats()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect()
+    }
+}
+
+/// The recorder's state between wake-ups.
+struct Recorder {
+    scene: SceneState,
+    scene_channel: foxglove::Channel<foxglove::messages::SceneUpdate>,
+    next_scene_ns: u64,
+    deadline_ns: u64,
+    report: RecorderReport,
+}
+
+impl Recorder {
+    /// Logs everything that is waiting, frames first so the scene and the
+    /// Health log time follow the newest frame.
+    fn drain(&mut self, taps: &Taps) -> Result<()> {
+        let (scene, deadline_ns, misses) = (
+            &mut self.scene,
+            self.deadline_ns,
+            &mut self.report.deadline_misses,
+        );
+        let mut new_frame = false;
+        taps.frame.drain(0, |f| {
+            scene.frame(f);
+            new_frame = true;
+            if monotonic_ns().saturating_sub(f.header.t_origin_ns) > deadline_ns {
+                *misses += 1;
+            }
+        })?;
+        let newest = channels::sim_ns(scene.t_sim);
+        taps.fix.drain(newest, |f| scene.fix(f))?;
+        taps.forecast.drain(newest, |f| scene.forecast(f))?;
+        taps.command.drain(newest, |_| {})?;
+        taps.status.drain(newest, |_| {})?;
+        taps.directive.drain(newest, |_| {})?;
+        taps.alert.drain(newest, |_| {})?;
+        taps.guide.drain(newest, |_| {})?;
+        taps.choice.drain(newest, |_| {})?;
+        taps.health.drain(newest, |_| {})?;
+        if new_frame && newest >= self.next_scene_ns {
+            self.scene_channel
+                .log_with_meta(&scene.update(), PartialMetadata::with_log_time(newest));
+            self.report.scene_messages += 1;
+            self.next_scene_ns = newest + (1e9 / SCENE_HZ) as u64;
+        }
+        Ok(())
+    }
+}
+
+/// Runs until SIGINT/SIGTERM; then drains, closes the file and writes
+/// `recorder.json`.
+pub fn run(opts: RecorderOptions) -> Result<()> {
+    let t0 = Instant::now();
+    let ctx = Context::new();
+    let mut report = RecorderReport {
+        live_port: opts.live,
+        ..RecorderReport::default()
+    };
+    // The file and the server come first: once our node is visible the
+    // launcher starts the frames, and we must be ready by then.
+    let path = opts.out.join("recording.mcap");
+    let mcap = if opts.record {
+        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        let options = McapWriteOptions::new().compression(Some(McapCompression::Zstd));
+        let h = ctx
+            .mcap_writer_with_options(options)
+            .create(BufWriter::new(file))
+            .with_context(|| format!("starting the MCAP writer on {}", path.display()))?;
+        let mut meta = opts.metadata.clone();
+        meta.insert("layout_version".into(), LAYOUT_VERSION.to_string());
+        meta.insert("run_id".into(), opts.run_id.clone());
+        meta.insert("rate_hz".into(), opts.rate_hz.to_string());
+        meta.insert(
+            "clock".into(),
+            match opts.clock {
+                ClockMode::Realtime => "realtime",
+                ClockMode::Lockstep => "lockstep",
+            }
+            .into(),
+        );
+        meta.insert("log_time".into(), "sim time (header.t_sim), ns".into());
+        meta.insert("encoding".into(), channels::RAW_ENCODING.into());
+        h.write_metadata(channels::METADATA_NAME, meta)?;
+        for a in &opts.attach {
+            let data = std::fs::read(a).with_context(|| format!("reading {}", a.display()))?;
+            let name = a
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            h.attach(&foxglove::McapAttachment {
+                log_time: 0,
+                create_time: 0,
+                name,
+                media_type: "application/toml".into(),
+                data: std::borrow::Cow::Owned(data),
+            })?;
+        }
+        Some(h)
+    } else {
+        None
+    };
+    let server = match opts.live {
+        Some(port) => match ctx
+            .websocket_server()
+            .name("tandem")
+            .bind("127.0.0.1", port)
+            .start_blocking()
+        {
+            Ok(s) => {
+                eprintln!(
+                    "recorder: live Foxglove view on ws://127.0.0.1:{}",
+                    s.port()
+                );
+                Some(s)
+            }
+            Err(e) => {
+                // The run and its recording go on without the live view.
+                let msg = format!("cannot serve the live view on 127.0.0.1:{port}: {e}");
+                eprintln!("recorder: {msg}");
+                report.live_error = Some(msg);
+                None
+            }
+        },
+        None => None,
+    };
+
+    let run = RunContext::new(&opts.run_id)?;
+    let node = run.node(StageId::Aux, "recorder")?;
+    let health = Out::<Health>::new(&node)?;
+    let taps = Taps::open(&node, &ctx)?;
+    let scene_channel = ctx
+        .channel_builder(SCENE_TOPIC)
+        .build::<foxglove::messages::SceneUpdate>();
+    let period = 1.0 / opts.rate_hz.clamp(0.1, 10_000.0);
+    let deadline_ns = match opts.clock {
+        // The stages' input deadline (1.5 periods, DESIGN section 1).
+        ClockMode::Realtime => (1.5 * period * 1e9) as u64,
+        // Lockstep runs as fast as it can; only a real stall counts.
+        ClockMode::Lockstep => 1_000_000_000,
+    };
+    let mut rec = Recorder {
+        scene: SceneState::default(),
+        scene_channel,
+        next_scene_ns: 0,
+        deadline_ns,
+        report,
+    };
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Svc>()
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let t = &taps;
+    let listeners = [
+        t.frame.input.listener(),
+        t.fix.input.listener(),
+        t.forecast.input.listener(),
+        t.command.input.listener(),
+        t.status.input.listener(),
+        t.directive.input.listener(),
+        t.alert.input.listener(),
+        t.guide.input.listener(),
+        t.choice.input.listener(),
+        t.health.input.listener(),
+    ];
+    let mut guards = Vec::with_capacity(listeners.len());
+    for l in listeners {
+        guards.push(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?,
+        );
+    }
+    let stop = stop_flag();
+    let mut last_health = Instant::now();
+    while !stop.load(Ordering::Relaxed) {
+        // The timeout bounds how late a stop request is seen.
+        let _ = waitset.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Continue,
+            Duration::from_millis(50),
+        );
+        rec.drain(&taps)?;
+        if last_health.elapsed() >= Duration::from_millis(250) {
+            last_health = Instant::now();
+            publish_health(&health, &taps, &rec)?;
+        }
+    }
+    // What the stages sent just before the end.
+    rec.drain(&taps)?;
+    publish_health(&health, &taps, &rec)?;
+    drop(guards);
+    if let Some(s) = server {
+        s.stop().wait_blocking();
+    }
+    if let Some(h) = mcap {
+        h.close().context("closing recording.mcap")?;
+        rec.report.file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
+    }
+    rec.report.channels = taps.stats();
+    rec.report.wall_s = t0.elapsed().as_secs_f64();
+    let report_path = opts.out.join("recorder.json");
+    std::fs::write(&report_path, serde_json::to_vec_pretty(&rec.report)?)
+        .with_context(|| format!("writing {}", report_path.display()))?;
+    Ok(())
+}
+
+fn publish_health(out: &Out<Health>, taps: &Taps, rec: &Recorder) -> Result<()> {
+    let all = taps.stats();
+    let written = all.values().map(|s| s.messages).sum();
+    let gaps = all.values().map(|s| s.seq_gaps).sum();
+    let misses = rec.report.deadline_misses;
+    let cycles = taps.frame.stats().messages;
+    out.publish(|h| {
+        *h = Health::default();
+        h.header.t_origin_ns = monotonic_ns();
+        h.header.publisher = StageId::Aux as u32;
+        h.stage = StageId::Aux as u32;
+        h.pid = std::process::id();
+        h.cycles = cycles;
+        h.deadline_misses = misses;
+        h.detail = gaps;
+        h.detail2 = written;
+    })?;
+    Ok(())
+}

@@ -1,0 +1,337 @@
+//! Recording, replay and the live Foxglove view (issue 20, items 1-3): a
+//! lockstep run's `recording.mcap` read back with the mcap reader, every
+//! channel with the count its summary implies; `tandem replay` of it
+//! reproducing the run bit for bit; bad recordings and a busy --live port
+//! refused with clear errors; a real WebSocket client receiving the scene.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use tandem_pipeline::*;
+use tandem_recorder::Recording;
+use tandem_tests::*;
+
+/// A lockstep nominal run recorded into `dir/run`; returns the run folder.
+fn recorded_run(dir: &Path, seconds: &str) -> PathBuf {
+    let out_dir = dir.join("run");
+    let id = run_id("rec");
+    let args = [
+        "run",
+        "--scenario",
+        "nominal",
+        "--clock",
+        "lockstep",
+        "--seed",
+        "1",
+        "--duration",
+        seconds,
+        "--quiet",
+        "--no-plots",
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--run-id",
+        &id,
+    ];
+    let out = tandem(&args);
+    assert!(
+        out.status.success(),
+        "tandem {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out_dir
+}
+
+fn replay(args: &[&str]) -> std::process::Output {
+    let mut a = vec!["replay"];
+    a.extend_from_slice(args);
+    tandem(&a)
+}
+
+fn no_panic(o: &std::process::Output) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn a_lockstep_recording_has_every_channel_and_replays_bit_for_bit() {
+    let _one = heavy();
+    let dir = temp_dir("record");
+    let run = recorded_run(&dir, "6");
+    let summary = json(&run.join("summary.json"));
+    let cycles = summary["cycles"].as_u64().expect("cycles") as usize;
+    assert!(cycles > 100, "{cycles}");
+    let rec = Recording::open(&run.join("recording.mcap")).expect("a readable recording");
+    assert_eq!(rec.metadata["layout_version"], LAYOUT_VERSION.to_string());
+    assert_eq!(rec.metadata["clock"], "lockstep");
+    for a in ["config.toml", "map.toml", "scenario.toml"] {
+        assert!(rec.attachments.contains_key(a), "{a}");
+    }
+    let count = |svc: &str| rec.raw(svc).len();
+    // In lockstep every frame is answered by every stage.
+    for svc in [
+        SensorFrame::SERVICE,
+        HumanFix::SERVICE,
+        Forecast::SERVICE,
+        Command::SERVICE,
+        PlannerStatus::SERVICE,
+        Directive::SERVICE,
+    ] {
+        assert_eq!(count(svc), cycles, "{svc}: {} of {cycles}", count(svc));
+    }
+    let n_triggers = summary["triggers"].as_array().map_or(0, Vec::len);
+    let n_choices = summary["choices"].as_array().map_or(0, Vec::len);
+    assert_eq!(count(Alert::SERVICE), n_triggers);
+    assert_eq!(count(HumanChoice::SERVICE), n_choices);
+    assert!(count(Health::SERVICE) > 0);
+    // Every channel exists in the file, even those without messages here.
+    let report = json(&run.join("recorder.json"));
+    for s in tandem_recorder::channels::services() {
+        assert!(report["channels"][s.service].is_object(), "{}", s.service);
+        assert_eq!(
+            report["channels"][s.service]["seq_gaps"], 0,
+            "{}",
+            s.service
+        );
+    }
+    assert!(rec
+        .topics
+        .contains_key(tandem_recorder::channels::SCENE_TOPIC));
+    // Samples decode to what the summary says: the last frame's seq.
+    let frames = rec.samples::<SensorFrame>().unwrap();
+    assert_eq!(frames.last().unwrap().header.seq as usize, cycles - 1);
+
+    let file = run.join("recording.mcap");
+    let o = replay(&[file.to_str().unwrap()]);
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        o.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(stdout.contains("identical"), "{stdout}");
+    let r = json(&run.join("replay-pipeline/replay.json"));
+    assert_eq!(r["identical"], true);
+    let cmd = r["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["channel"] == "command")
+        .unwrap()
+        .clone();
+    assert_eq!(cmd["replayed"].as_u64().unwrap() as usize, cycles);
+
+    // One stage alone: the recorded forecasts and frames into a planner.
+    let o = replay(&[file.to_str().unwrap(), "--stage", "planner"]);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_recordings_are_refused_with_a_clear_error() {
+    let _one = heavy();
+    let dir = temp_dir("badrec");
+    let run = recorded_run(&dir, "1");
+    let good = std::fs::read(run.join("recording.mcap")).unwrap();
+
+    let truncated = dir.join("truncated.mcap");
+    std::fs::write(&truncated, &good[..good.len() / 2]).unwrap();
+    let o = replay(&[truncated.to_str().unwrap()]);
+    assert!(!o.status.success());
+    no_panic(&o);
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("not a complete MCAP file"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    let foreign = dir.join("foreign.mcap");
+    {
+        let mut w = mcap::Writer::new(std::io::BufWriter::new(
+            std::fs::File::create(&foreign).unwrap(),
+        ))
+        .unwrap();
+        let ch = w
+            .add_channel(0, "/chatter", "json", &Default::default())
+            .unwrap();
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: 0,
+                log_time: 0,
+                publish_time: 0,
+            },
+            br#"{"hello": 1}"#,
+        )
+        .unwrap();
+        w.finish().unwrap();
+    }
+    let o = replay(&[foreign.to_str().unwrap()]);
+    assert!(!o.status.success());
+    no_panic(&o);
+    assert!(
+        String::from_utf8_lossy(&o.stderr).contains("not a tandem recording"),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+
+    // The same recording with its metadata saying another layout version:
+    // the metadata record (outside the chunks, no CRC) patched in a copy.
+    let needle = [
+        b"layout_version".as_slice(),
+        &[1, 0, 0, 0],
+        LAYOUT_VERSION.to_string().as_bytes(),
+    ]
+    .concat();
+    let at = good
+        .windows(needle.len())
+        .position(|w| w == needle.as_slice())
+        .expect("layout_version in the metadata");
+    let mut other = good.clone();
+    *other.get_mut(at + needle.len() - 1).unwrap() = b'9';
+    let patched = dir.join("other-layout.mcap");
+    std::fs::File::create(&patched)
+        .unwrap()
+        .write_all(&other)
+        .unwrap();
+    let o = replay(&[patched.to_str().unwrap()]);
+    assert!(!o.status.success());
+    no_panic(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("layout version 9"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_busy_live_port_fails_the_run_before_it_starts() {
+    let _one = heavy();
+    let dir = temp_dir("busyport");
+    let busy = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = busy.local_addr().unwrap().port().to_string();
+    let out_dir = dir.join("run");
+    let o = tandem(&[
+        "run",
+        "--scenario",
+        "nominal",
+        "--clock",
+        "lockstep",
+        "--duration",
+        "1",
+        "--quiet",
+        "--no-plots",
+        "--live",
+        &port,
+        "--out",
+        out_dir.to_str().unwrap(),
+        "--run-id",
+        &run_id("busy"),
+    ]);
+    assert!(!o.status.success());
+    no_panic(&o);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("is not free"), "{err}");
+    assert!(!out_dir.join("summary.json").exists());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_websocket_client_receives_the_live_scene() {
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::Message as Ws;
+    let _one = heavy();
+    let dir = temp_dir("live");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let out_dir = dir.join("run");
+    let id = run_id("live");
+    let port_s = port.to_string();
+    let mut run = Proc::spawn(
+        "tandem",
+        &[
+            "run",
+            "--scenario",
+            "nominal",
+            "--clock",
+            "realtime",
+            "--duration",
+            "30",
+            "--quiet",
+            "--no-plots",
+            "--live",
+            &port_s,
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--run-id",
+            &id,
+        ],
+    );
+    let url = format!("ws://127.0.0.1:{port}");
+    let t0 = std::time::Instant::now();
+    let mut ws = loop {
+        let mut req = url.as_str().into_client_request().unwrap();
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            "foxglove.websocket.v1".parse().unwrap(),
+        );
+        match tungstenite::connect(req) {
+            Ok((ws, resp)) => {
+                assert_eq!(
+                    resp.headers()["Sec-WebSocket-Protocol"],
+                    "foxglove.websocket.v1"
+                );
+                break ws;
+            }
+            Err(_) if t0.elapsed().as_secs() < 20 => {
+                std::thread::sleep(std::time::Duration::from_millis(100))
+            }
+            Err(e) => panic!("no live view on {url}: {e}"),
+        }
+    };
+    let mut scene_channel = None;
+    let mut got_scene = false;
+    while t0.elapsed().as_secs() < 40 && !got_scene {
+        match ws.read().expect("websocket read") {
+            Ws::Text(t) => {
+                let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                if v["op"] == "advertise" && scene_channel.is_none() {
+                    if let Some(c) = v["channels"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .find(|c| c["topic"] == "/scene")
+                    {
+                        let id = c["id"].as_u64().unwrap();
+                        assert_eq!(c["schemaName"], "foxglove.SceneUpdate");
+                        scene_channel = Some(id);
+                        let sub = serde_json::json!({"op": "subscribe",
+                            "subscriptions": [{"id": 7, "channelId": id}]});
+                        ws.send(Ws::Text(sub.to_string().into())).unwrap();
+                    }
+                }
+            }
+            // Message data: opcode 1, subscription id (u32 LE), log time,
+            // payload.
+            Ws::Binary(b) => {
+                if b.first() == Some(&1) && b.len() > 13 && b[1..5] == 7u32.to_le_bytes() {
+                    got_scene = true;
+                }
+            }
+            _ => {}
+        }
+    }
+    assert!(scene_channel.is_some(), "no /scene channel advertised");
+    assert!(got_scene, "no scene message within 40 s");
+    let _ = ws.close(None);
+    run.signal(libc::SIGINT);
+    assert!(
+        run.wait_secs(30.0).is_some(),
+        "the run did not stop on SIGINT"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
