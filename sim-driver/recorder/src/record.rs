@@ -59,6 +59,73 @@ pub struct ChannelStats {
     /// Frames missing between two samples of a per-frame service: lost by
     /// the recorder (overflow) or never published by the stage.
     pub seq_gaps: u64,
+    /// Received but dropped because the writer thread was this far behind.
+    pub writer_drops: u64,
+}
+
+/// What the receiving thread hands the writer thread.
+enum Write {
+    Raw {
+        channel: usize,
+        log_time: u64,
+        bytes: Vec<u8>,
+    },
+    Scene {
+        log_time: u64,
+        scene: Box<foxglove::messages::SceneUpdate>,
+    },
+}
+
+/// Messages the writer may lag behind by before samples are dropped.
+const WRITER_QUEUE: usize = 4096;
+
+/// The receiving side of the writer thread: samples are copied into
+/// recycled buffers and queued, so receiving never waits on compression
+/// or file I/O (the writer thread does both).
+struct WriterLink {
+    tx: std::sync::mpsc::SyncSender<Write>,
+    pool: std::sync::mpsc::Receiver<Vec<u8>>,
+}
+
+impl WriterLink {
+    /// Queues a raw message; false when the queue is full (dropped).
+    fn raw(&self, channel: usize, log_time: u64, bytes: &[u8]) -> bool {
+        let mut buf = self.pool.try_recv().unwrap_or_default();
+        buf.clear();
+        buf.extend_from_slice(bytes);
+        self.tx
+            .try_send(Write::Raw {
+                channel,
+                log_time,
+                bytes: buf,
+            })
+            .is_ok()
+    }
+}
+
+/// The writer thread: logs every queued message to the sinks (MCAP file,
+/// WebSocket server) and returns the buffers for reuse.
+fn writer_thread(
+    rx: std::sync::mpsc::Receiver<Write>,
+    pool: std::sync::mpsc::Sender<Vec<u8>>,
+    raw: Vec<Arc<RawChannel>>,
+    scene: foxglove::Channel<foxglove::messages::SceneUpdate>,
+) {
+    while let Ok(w) = rx.recv() {
+        match w {
+            Write::Raw {
+                channel,
+                log_time,
+                bytes,
+            } => {
+                raw[channel].log_with_meta(&bytes, PartialMetadata::with_log_time(log_time));
+                let _ = pool.send(bytes);
+            }
+            Write::Scene { log_time, scene: s } => {
+                scene.log_with_meta(&*s, PartialMetadata::with_log_time(log_time));
+            }
+        }
+    }
 }
 
 /// `recorder.json`.
@@ -79,7 +146,8 @@ pub struct RecorderReport {
 /// the whole run, so the counters sit in a `RefCell`.
 struct Tap<T: Recorded> {
     input: In<T>,
-    channel: Arc<RawChannel>,
+    /// Index of its raw channel in the writer's table.
+    channel: usize,
     counts: RefCell<Counts>,
     per_frame: bool,
 }
@@ -92,7 +160,12 @@ struct Counts {
 }
 
 impl<T: Recorded> Tap<T> {
-    fn new(node: &StageNode, ctx: &Arc<Context>, per_frame: bool) -> Result<Self> {
+    fn new(
+        node: &StageNode,
+        ctx: &Arc<Context>,
+        raw: &mut Vec<Arc<RawChannel>>,
+        per_frame: bool,
+    ) -> Result<Self> {
         let info = channels::services()
             .into_iter()
             .find(|s| s.service == T::SERVICE)
@@ -103,9 +176,10 @@ impl<T: Recorded> Tap<T> {
             .metadata(channels::channel_metadata(&info))
             .build_raw()
             .with_context(|| format!("channel for {}", T::SERVICE))?;
+        raw.push(channel);
         Ok(Self {
             input: In::new(node)?,
-            channel,
+            channel: raw.len() - 1,
             counts: RefCell::default(),
             per_frame,
         })
@@ -113,16 +187,15 @@ impl<T: Recorded> Tap<T> {
 
     /// Logs every waiting sample; `seen` lets the scene and the deadline
     /// count look at each one.
-    fn drain(&self, newest_sim_ns: u64, mut seen: impl FnMut(&T)) -> Result<()> {
+    fn drain(&self, newest_sim_ns: u64, w: &WriterLink, mut seen: impl FnMut(&T)) -> Result<()> {
         self.input.drain_events();
         let mut c = self.counts.borrow_mut();
         while let Some(s) = self.input.receive()? {
             let msg = s.payload();
             let bytes = channels::encode(msg);
-            self.channel.log_with_meta(
-                bytes,
-                PartialMetadata::with_log_time(msg.log_time_ns(newest_sim_ns)),
-            );
+            if !w.raw(self.channel, msg.log_time_ns(newest_sim_ns), bytes) {
+                c.stats.writer_drops += 1;
+            }
             c.stats.messages += 1;
             c.stats.bytes += bytes.len() as u64;
             if self.per_frame {
@@ -156,18 +229,18 @@ struct Taps {
 }
 
 impl Taps {
-    fn open(node: &StageNode, ctx: &Arc<Context>) -> Result<Self> {
+    fn open(node: &StageNode, ctx: &Arc<Context>, raw: &mut Vec<Arc<RawChannel>>) -> Result<Self> {
         Ok(Self {
-            frame: Tap::new(node, ctx, true)?,
-            fix: Tap::new(node, ctx, true)?,
-            forecast: Tap::new(node, ctx, true)?,
-            command: Tap::new(node, ctx, true)?,
-            status: Tap::new(node, ctx, true)?,
-            directive: Tap::new(node, ctx, true)?,
-            alert: Tap::new(node, ctx, false)?,
-            guide: Tap::new(node, ctx, false)?,
-            choice: Tap::new(node, ctx, false)?,
-            health: Tap::new(node, ctx, false)?,
+            frame: Tap::new(node, ctx, raw, true)?,
+            fix: Tap::new(node, ctx, raw, true)?,
+            forecast: Tap::new(node, ctx, raw, true)?,
+            command: Tap::new(node, ctx, raw, true)?,
+            status: Tap::new(node, ctx, raw, true)?,
+            directive: Tap::new(node, ctx, raw, true)?,
+            alert: Tap::new(node, ctx, raw, false)?,
+            guide: Tap::new(node, ctx, raw, false)?,
+            choice: Tap::new(node, ctx, raw, false)?,
+            health: Tap::new(node, ctx, raw, false)?,
         })
     }
 
@@ -193,7 +266,7 @@ impl Taps {
 /// The recorder's state between wake-ups.
 struct Recorder {
     scene: SceneState,
-    scene_channel: foxglove::Channel<foxglove::messages::SceneUpdate>,
+    writer: WriterLink,
     next_scene_ns: u64,
     deadline_ns: u64,
     report: RecorderReport,
@@ -209,7 +282,8 @@ impl Recorder {
             &mut self.report.deadline_misses,
         );
         let mut new_frame = false;
-        taps.frame.drain(0, |f| {
+        let w = &self.writer;
+        taps.frame.drain(0, w, |f| {
             scene.frame(f);
             new_frame = true;
             if monotonic_ns().saturating_sub(f.header.t_origin_ns) > deadline_ns {
@@ -217,19 +291,23 @@ impl Recorder {
             }
         })?;
         let newest = channels::sim_ns(scene.t_sim);
-        taps.fix.drain(newest, |f| scene.fix(f))?;
-        taps.forecast.drain(newest, |f| scene.forecast(f))?;
-        taps.command.drain(newest, |_| {})?;
-        taps.status.drain(newest, |_| {})?;
-        taps.directive.drain(newest, |_| {})?;
-        taps.alert.drain(newest, |_| {})?;
-        taps.guide.drain(newest, |_| {})?;
-        taps.choice.drain(newest, |_| {})?;
-        taps.health.drain(newest, |_| {})?;
+        taps.fix.drain(newest, w, |f| scene.fix(f))?;
+        taps.forecast.drain(newest, w, |f| scene.forecast(f))?;
+        taps.command.drain(newest, w, |_| {})?;
+        taps.status.drain(newest, w, |_| {})?;
+        taps.directive.drain(newest, w, |_| {})?;
+        taps.alert.drain(newest, w, |_| {})?;
+        taps.guide.drain(newest, w, |_| {})?;
+        taps.choice.drain(newest, w, |_| {})?;
+        taps.health.drain(newest, w, |_| {})?;
         if new_frame && newest >= self.next_scene_ns {
-            self.scene_channel
-                .log_with_meta(&scene.update(), PartialMetadata::with_log_time(newest));
-            self.report.scene_messages += 1;
+            let queued = w.tx.try_send(Write::Scene {
+                log_time: newest,
+                scene: Box::new(scene.update()),
+            });
+            if queued.is_ok() {
+                self.report.scene_messages += 1;
+            }
             self.next_scene_ns = newest + (1e9 / SCENE_HZ) as u64;
         }
         Ok(())
@@ -316,10 +394,17 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     let run = RunContext::new(&opts.run_id)?;
     let node = run.node(StageId::Aux, "recorder")?;
     let health = Out::<Health>::new(&node)?;
-    let taps = Taps::open(&node, &ctx)?;
+    let mut raw = Vec::new();
+    let taps = Taps::open(&node, &ctx, &mut raw)?;
     let scene_channel = ctx
         .channel_builder(SCENE_TOPIC)
         .build::<foxglove::messages::SceneUpdate>();
+    let (tx, rx) = std::sync::mpsc::sync_channel(WRITER_QUEUE);
+    let (pool_tx, pool_rx) = std::sync::mpsc::channel();
+    let writer = std::thread::Builder::new()
+        .name("mcap-writer".into())
+        .spawn(move || writer_thread(rx, pool_tx, raw, scene_channel))
+        .context("starting the writer thread")?;
     let period = 1.0 / opts.rate_hz.clamp(0.1, 10_000.0);
     let deadline_ns = match opts.clock {
         // The stages' input deadline (1.5 periods, DESIGN section 1).
@@ -329,7 +414,7 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     };
     let mut rec = Recorder {
         scene: SceneState::default(),
-        scene_channel,
+        writer: WriterLink { tx, pool: pool_rx },
         next_scene_ns: 0,
         deadline_ns,
         report,
@@ -377,6 +462,11 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     rec.drain(&taps)?;
     publish_health(&health, &taps, &rec)?;
     drop(guards);
+    // The writer empties its queue, then ends.
+    drop(rec.writer);
+    writer
+        .join()
+        .map_err(|_| anyhow::anyhow!("the MCAP writer thread panicked"))?;
     if let Some(s) = server {
         s.stop().wait_blocking();
     }

@@ -66,11 +66,15 @@ pub struct ChannelDiff {
     /// offset of the first difference.
     pub first_frame: Option<u64>,
     pub first_byte: Option<usize>,
+    /// Replayed messages of frames the recording lacks on this channel
+    /// (the recorder lost them: its `recorder.json` counts them as seq
+    /// gaps); not compared, not a difference.
+    pub unrecorded: usize,
 }
 
 impl ChannelDiff {
     pub fn identical(&self) -> bool {
-        self.differing == 0 && self.recorded == self.replayed
+        self.differing == 0 && self.recorded + self.unrecorded == self.replayed
     }
 }
 
@@ -118,8 +122,8 @@ fn print_report(r: &ReplayReport) {
         r.stage,
         r.frames
     );
-    println!("| channel | recorded | replayed | differing | first differing frame |");
-    println!("|---|---|---|---|---|");
+    println!("| channel | recorded | replayed | differing | not in the recording | first differing frame |");
+    println!("|---|---|---|---|---|---|");
     for c in &r.channels {
         let first = match (c.first_frame, c.first_byte) {
             (Some(f), Some(b)) => format!("{f} (byte {b})"),
@@ -127,8 +131,8 @@ fn print_report(r: &ReplayReport) {
             _ => "-".into(),
         };
         println!(
-            "| {} | {} | {} | {} | {first} |",
-            c.channel, c.recorded, c.replayed, c.differing
+            "| {} | {} | {} | {} | {} | {first} |",
+            c.channel, c.recorded, c.replayed, c.differing, c.unrecorded
         );
     }
     if r.timeouts > 0 {
@@ -371,8 +375,22 @@ fn await_nodes(ctx: &RunContext, plan: &Plan, procs: &mut [Supervised]) -> Resul
     }
 }
 
-/// Compares one channel message by message.
+/// Compares one channel: the n-th recorded message of frame k with the
+/// n-th replayed message of frame k; a message without a partner on the
+/// other side differs (missing or extra).
 fn diff(service: &str, recorded: &[RecordedMessage], replayed: &[Vec<u8>]) -> ChannelDiff {
+    let seq = |b: &[u8]| {
+        b.get(..8)
+            .map(|x| u64::from_le_bytes(x.try_into().unwrap_or([0; 8])))
+            .unwrap_or(0)
+    };
+    let mut by_frame: BTreeMap<u64, (Vec<&[u8]>, Vec<&[u8]>)> = BTreeMap::new();
+    for r in recorded {
+        by_frame.entry(seq_of(r)).or_default().0.push(&r.data);
+    }
+    for b in replayed {
+        by_frame.entry(seq(b)).or_default().1.push(b);
+    }
     let mut d = ChannelDiff {
         channel: service.to_string(),
         recorded: recorded.len(),
@@ -380,25 +398,31 @@ fn diff(service: &str, recorded: &[RecordedMessage], replayed: &[Vec<u8>]) -> Ch
         differing: 0,
         first_frame: None,
         first_byte: None,
+        unrecorded: 0,
     };
-    for (i, r) in recorded.iter().enumerate() {
-        let a = comparable(service, &r.data);
-        let differs_at = match replayed.get(i) {
-            Some(b) => {
-                let b = comparable(service, b);
-                a.iter()
-                    .zip(&b)
-                    .position(|(x, y)| x != y)
-                    .or((a.len() != b.len()).then_some(a.len().min(b.len())))
-                    .map(Some)
-            }
-            None => Some(None),
-        };
-        if let Some(at) = differs_at {
-            d.differing += 1;
-            if d.first_frame.is_none() {
-                d.first_frame = Some(seq_of(r));
-                d.first_byte = at;
+    for (k, (rec, rep)) in &by_frame {
+        if rec.is_empty() {
+            d.unrecorded += rep.len();
+            continue;
+        }
+        for i in 0..rec.len().max(rep.len()) {
+            let at = match (rec.get(i), rep.get(i)) {
+                (Some(a), Some(b)) => {
+                    let (a, b) = (comparable(service, a), comparable(service, b));
+                    match a.iter().zip(&b).position(|(x, y)| x != y) {
+                        Some(p) => Some(Some(p)),
+                        None if a.len() != b.len() => Some(Some(a.len().min(b.len()))),
+                        None => None,
+                    }
+                }
+                _ => Some(None),
+            };
+            if let Some(at) = at {
+                d.differing += 1;
+                if d.first_frame.is_none() {
+                    d.first_frame = Some(*k);
+                    d.first_byte = at;
+                }
             }
         }
     }
