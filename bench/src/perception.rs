@@ -362,6 +362,7 @@ fn write_plots(
     fig7_frames: &[Frame],
     seed: u64,
 ) -> Result<Vec<PathBuf>> {
+    tandem_launcher::plots::register_font();
     let model = RangeModel::clean(0.05);
     let base_cfg = Config {
         method: Method::CircleIntersection,

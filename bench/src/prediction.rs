@@ -272,6 +272,7 @@ fn print_markdown(r: &Report) {
 /// the most over the next 2 s, with the map, the past path, the true future
 /// path and the forecast mean.
 fn tube_plot(path: &Path, seed: u64) -> Result<()> {
+    tandem_launcher::plots::register_font();
     let walk = walks::generate(WalkKind::Corner, seed)?;
     let cfg = Config::default();
     let (m, h) = (cfg.particles, cfg.horizon);

@@ -20,6 +20,31 @@ pub enum ProcessError {
     },
 }
 
+/// Makes the child `cmd` starts die with the process that starts it: the
+/// kernel sends it SIGTERM when the spawning thread ends, however that
+/// ends (`kill -9` of the launcher included), so no stage keeps running
+/// under `SCHED_FIFO` without its launcher. A stage stops on SIGTERM as on
+/// Ctrl-C; the sim-driver brakes the robots to rest first. A parent that
+/// died between fork and `prctl` is caught by comparing the parent pid.
+/// The launcher spawns from its one thread, so "thread" is "process" here.
+pub fn die_with_parent(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: getpid before the fork; in the child only async-signal-safe
+    // syscalls (prctl, getppid, kill) run before exec.
+    let parent = unsafe { libc::getpid() };
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                libc::kill(libc::getpid(), libc::SIGTERM);
+            }
+            Ok(())
+        });
+    }
+}
+
 /// Finds a sibling binary of the running executable, then on `PATH`.
 pub fn find_binary(name: &str) -> Result<PathBuf, ProcessError> {
     let mut looked = Vec::new();
@@ -100,6 +125,7 @@ impl Supervised {
     pub fn spawn(&mut self, extra: &[String]) -> Result<u32, ProcessError> {
         let mut cmd = Command::new(&self.path);
         cmd.args(&self.args).args(extra).stdin(Stdio::null());
+        die_with_parent(&mut cmd);
         if let Some(log) = &self.log {
             if let Ok(f) = std::fs::OpenOptions::new()
                 .create(true)

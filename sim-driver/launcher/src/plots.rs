@@ -18,8 +18,26 @@ struct Trace {
     frames: Vec<FrameRecord>,
 }
 
+/// The plots' one font, bundled (DejaVu Sans, `assets/`, Bitstream Vera
+/// licence beside it) and drawn by plotters' pure-Rust `ab_glyph` path, so
+/// drawing text needs no system font library.
+const FONT: &[u8] = include_bytes!("../assets/DejaVuSans.ttf");
+
+/// Registers the bundled font as "sans-serif", once per process; every
+/// function here that draws calls it, and so must any other caller of
+/// plotters (the benches).
+pub fn register_font() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        if plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_err() {
+            eprintln!("plots: the bundled font does not parse: plots will have no text");
+        }
+    });
+}
+
 /// Writes every plot into `dir` and returns their paths.
 pub fn write_all(dir: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
+    register_font();
     let trace: Trace = serde_json::from_slice(
         &std::fs::read(dir.join("trace.json")).context("reading trace.json")?,
     )?;
@@ -344,6 +362,7 @@ pub fn percentile_png(
     title: &str,
     curves: &[(String, &Histogram<u64>)],
 ) -> Result<()> {
+    register_font();
     let curves: Vec<(String, Vec<(f64, f64)>)> = curves
         .iter()
         .filter(|(_, h)| !h.is_empty())

@@ -153,7 +153,29 @@ impl Driver {
             .attach_notification(ports.directive_in.listener())
             .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
         while self.tick(ports, &waitset)? {}
+        if self.rt.stopping() {
+            self.brake_to_rest();
+        }
         self.finish()
+    }
+
+    /// Stopped from outside (Ctrl-C, SIGTERM, the launcher gone): nobody
+    /// commands the robots any more, so they ramp to a stop at the
+    /// acceleration limit, stepped in sim time (at most `v_max / a_max`
+    /// of it, without waiting for the wall clock), and the trace ends with
+    /// them at rest, braking.
+    fn brake_to_rest(&mut self) {
+        let team = &self.world.scenario.team;
+        let steps = (team.v_max_mps / team.a_max_mps2 / self.world.dt).ceil() as usize + 1;
+        for _ in 0..steps {
+            if self.world.robots.iter().all(|r| r.velocity.norm() < 1e-9) {
+                break;
+            }
+            self.world.drive(Drive::Brake);
+            self.world.advance();
+            self.world.measure();
+            self.rec.frame(&self.world, self.seen.supervisor_state, true);
+        }
     }
 
     /// One tick; false when the run is over.
