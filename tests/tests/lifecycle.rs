@@ -105,7 +105,10 @@ fn no_process_outlives_a_killed_launcher_and_the_robots_are_braked_to_rest() {
     launcher.signal(libc::SIGKILL);
     std::thread::sleep(Duration::from_secs(1));
     let left: Vec<_> = pids.iter().filter(|p| alive(**p)).collect();
-    assert!(left.is_empty(), "still running 1 s after the launcher died: {left:?}");
+    assert!(
+        left.is_empty(),
+        "still running 1 s after the launcher died: {left:?}"
+    );
     drop(launcher);
 
     // The sim-driver braked the team to rest before it left.

@@ -174,7 +174,8 @@ impl Driver {
             self.world.drive(Drive::Brake);
             self.world.advance();
             self.world.measure();
-            self.rec.frame(&self.world, self.seen.supervisor_state, true);
+            self.rec
+                .frame(&self.world, self.seen.supervisor_state, true);
         }
     }
 
