@@ -155,9 +155,9 @@ fn garbage(h: &mut Fnv, seed: u64) -> u64 {
     steps
 }
 
-fn main() {
-    let mut h = Fnv::new();
-    let mut updates = 0u64;
+/// The walks hashed: every route with 2 and 4 robots, the turn-back, a
+/// person standing, and the translating bar at three offsets.
+fn walk_sets() -> Vec<(String, Vec<Frame>)> {
     let mut sets: Vec<(String, Vec<Frame>)> = Vec::new();
     for n in [2usize, 4] {
         for (name, start, wps) in walks::routes() {
@@ -183,6 +183,13 @@ fn main() {
             walks::translating_bar_frames(off),
         ));
     }
+    sets
+}
+
+/// One walk under every range model and method, then ours with the
+/// fixed σ and with the rules that are off by default, into `hs`.
+/// Returns the number of updates.
+fn hash_walk(hs: &mut Fnv, frames: &[Frame]) -> u64 {
     let models = [
         ("clean 0.05", RangeModel::clean(0.05)),
         ("nlos 0.05 10%", RangeModel::nlos(0.05, 0.1)),
@@ -194,41 +201,48 @@ fn main() {
         Method::FrontVectorOnly,
         Method::VelocityOnly,
     ];
-    for (name, frames) in &sets {
-        let mut hs = Fnv::new();
-        let mut n_set = 0;
-        for (_, model) in &models {
-            for method in methods {
-                // The baselines once per model, ours on three seeds.
-                let seeds: &[u64] = if method == Method::RegionTwoPhase {
-                    &[1, 2, 3]
-                } else {
-                    &[1]
+    let mut n_set = 0;
+    for (_, model) in &models {
+        for method in methods {
+            // The baselines once per model, ours on three seeds.
+            let seeds: &[u64] = if method == Method::RegionTwoPhase {
+                &[1, 2, 3]
+            } else {
+                &[1]
+            };
+            for &seed in seeds {
+                let cfg = Config {
+                    method,
+                    ..Config::default()
                 };
-                for &seed in seeds {
-                    let cfg = Config {
-                        method,
-                        ..Config::default()
-                    };
-                    n_set += run(&mut hs, frames, cfg, model, seed);
-                }
+                n_set += run(hs, frames, cfg, model, seed);
             }
         }
-        // Ours with the fixed σ and with the rules that are off by default.
-        let extra = [
-            Config {
-                sigma_from_ranges: false,
-                ..Config::default()
-            },
-            Config {
-                front_side_sigmas: 1.0,
-                behind_to_reinit_s: 1.0,
-                ..Config::default()
-            },
-        ];
-        for cfg in extra {
-            n_set += run(&mut hs, frames, cfg, &models[2].1, 4);
-        }
+    }
+    // Ours with the fixed σ and with the rules that are off by default.
+    let extra = [
+        Config {
+            sigma_from_ranges: false,
+            ..Config::default()
+        },
+        Config {
+            front_side_sigmas: 1.0,
+            behind_to_reinit_s: 1.0,
+            ..Config::default()
+        },
+    ];
+    for cfg in extra {
+        n_set += run(hs, frames, cfg, &models[2].1, 4);
+    }
+    n_set
+}
+
+fn main() {
+    let mut h = Fnv::new();
+    let mut updates = 0u64;
+    for (name, frames) in &walk_sets() {
+        let mut hs = Fnv::new();
+        let n_set = hash_walk(&mut hs, frames);
         println!("{name:>24}: {n_set:>8} updates, {:016x}", hs.0);
         h.u64(hs.0);
         updates += n_set;

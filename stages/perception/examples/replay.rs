@@ -14,10 +14,11 @@
 //! every step in `[t0, t1]` (side of the line, spreads, velocity along and
 //! across the line, status, pick) instead of the table.
 
-use tandem_perception::walks::{evaluate, frames_from_text, RangeModel};
+use tandem_perception::walks::{evaluate, frames_from_text, Frame, RangeModel, StepRecord};
 use tandem_perception::{Config, Perception, RangeMeasurement, Vec2};
 
-fn main() {
+/// The command line: `FILE... [--seeds N]`.
+fn parse_args() -> (Vec<String>, u64) {
     let mut files = Vec::new();
     let mut seeds = 4u64;
     let mut args = std::env::args().skip(1);
@@ -28,27 +29,37 @@ fn main() {
             files.push(a);
         }
     }
-    if let Ok(spec) = std::env::var("REPLAY_TRACE") {
-        let v: Vec<f64> = spec.split(',').filter_map(|s| s.parse().ok()).collect();
-        if v.len() == 3 {
-            for f in &files {
-                trace(f, v[0] as u64, v[1], v[2]);
-            }
-            return;
+    (files, seeds)
+}
+
+/// `REPLAY_TRACE=seed,t0,t1`, when it holds three numbers.
+fn trace_spec() -> Option<(u64, f64, f64)> {
+    let spec = std::env::var("REPLAY_TRACE").ok()?;
+    let v: Vec<f64> = spec.split(',').filter_map(|s| s.parse().ok()).collect();
+    (v.len() == 3).then(|| (v[0] as u64, v[1], v[2]))
+}
+
+fn env_f64(k: &str, d: f64) -> f64 {
+    std::env::var(k)
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(d)
+}
+
+fn main() {
+    let (files, seeds) = parse_args();
+    if let Some((seed, t0, t1)) = trace_spec() {
+        for f in &files {
+            trace(f, seed, t0, t1);
         }
+        return;
     }
     let dump = std::env::var("REPLAY_DUMP").ok();
     let dump_seed: u64 = std::env::var("REPLAY_SEED")
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(1);
-    let env = |k: &str, d: f64| {
-        std::env::var(k)
-            .ok()
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(d)
-    };
-    let model = RangeModel::nlos(env("REPLAY_SIGMA", 0.05), env("REPLAY_NLOS", 0.0));
+    let model = RangeModel::nlos(env_f64("REPLAY_SIGMA", 0.05), env_f64("REPLAY_NLOS", 0.0));
     println!("| trace | seed | steps | failures | ghost picks | RMSE (m) | p95 (m) | max (m) |");
     println!("| --- | --- | --- | --- | --- | --- | --- | --- |");
     for (fi, path) in files.iter().enumerate() {
@@ -76,30 +87,36 @@ fn main() {
                 s.max_err
             );
             if let (0, Some(out), true) = (fi, dump.as_ref(), seed == dump_seed) {
-                let mut text = String::new();
-                for (r, f) in recs.iter().zip(&frames) {
-                    let g = r.rejected.unwrap_or(Vec2::new(f64::NAN, f64::NAN));
-                    let e = (f.anchors[1] - f.anchors[0]).normalize();
-                    let side = e.perp(&(f.truth - f.p_mid));
-                    text += &format!(
-                        "{:.2} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {} {:.3} {:.3}\n",
-                        r.t,
-                        r.truth.x,
-                        r.truth.y,
-                        r.estimate.x,
-                        r.estimate.y,
-                        g.x,
-                        g.y,
-                        r.ghost_pick as u8,
-                        side,
-                        (r.estimate - r.truth).norm()
-                    );
-                }
-                if let Err(e) = std::fs::write(out, text) {
-                    eprintln!("cannot write {out}: {e}");
-                }
+                write_dump(out, &recs, &frames);
             }
         }
+    }
+}
+
+/// Every step of one replay, a line each, into `out` (the columns of
+/// `REPLAY_DUMP` in the header).
+fn write_dump(out: &str, recs: &[StepRecord], frames: &[Frame]) {
+    let mut text = String::new();
+    for (r, f) in recs.iter().zip(frames) {
+        let g = r.rejected.unwrap_or(Vec2::new(f64::NAN, f64::NAN));
+        let e = (f.anchors[1] - f.anchors[0]).normalize();
+        let side = e.perp(&(f.truth - f.p_mid));
+        text += &format!(
+            "{:.2} {:.3} {:.3} {:.3} {:.3} {:.3} {:.3} {} {:.3} {:.3}\n",
+            r.t,
+            r.truth.x,
+            r.truth.y,
+            r.estimate.x,
+            r.estimate.y,
+            g.x,
+            g.y,
+            r.ghost_pick as u8,
+            side,
+            (r.estimate - r.truth).norm()
+        );
+    }
+    if let Err(e) = std::fs::write(out, text) {
+        eprintln!("cannot write {out}: {e}");
     }
 }
 

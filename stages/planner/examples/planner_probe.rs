@@ -98,36 +98,49 @@ fn obstacle(rng: &mut ChaCha8Rng, com: Vec2) -> Obstacle {
     }
 }
 
-fn main() {
-    let episodes: u64 = std::env::args()
-        .nth(1)
-        .and_then(|a| a.parse().ok())
-        .unwrap_or(48);
-    let mut hash = Fnv(0xcbf2_9ce4_8422_2325);
-    let (mut solves, mut failed, mut fallback, mut unconverged) = (0, 0, 0, 0);
-    let map = Map::open([-30.0, -30.0], [30.0, 30.0]);
-    for seed in 0..episodes {
-        let mut rng = ChaCha8Rng::seed_from_u64(0x7a4d_e000 + seed);
-        let n_robots = if seed % 4 == 3 { 3 } else { 2 };
-        let mut cfg = Config::default();
-        if seed % 6 == 5 {
-            cfg.controller = Controller::Baseline;
-        }
-        let mut planner = Planner::new(cfg, n_robots, H).expect("valid config");
+/// Solve counts over all episodes, printed with the hash.
+#[derive(Default)]
+struct Counts {
+    solves: usize,
+    failed: usize,
+    fallback: usize,
+    unconverged: usize,
+}
+
+/// One episode's world as it stands at the current cycle.
+struct Episode {
+    pos: Vec<Vec2>,
+    u_prev: Vec<Vec2>,
+    human: Vec2,
+    hv: Vec2,
+    obstacles: Vec<Obstacle>,
+    mode: Mode,
+    /// Particles per step of the tube.
+    m: usize,
+    /// Particle spread: σ(k) = sd0 + growth · (k+1).
+    sd0: f64,
+    growth: f64,
+    t: f64,
+}
+
+impl Episode {
+    /// The world of episode `seed`, drawn from `rng` (the draw order is
+    /// part of the hash).
+    fn draw(seed: u64, rng: &mut ChaCha8Rng, n_robots: usize) -> Self {
         let com = Vec2::new(rng.random_range(-3.0..3.0), rng.random_range(-3.0..3.0));
         let heading = rng.random_range(0.0..std::f64::consts::TAU);
         let fwd = Vec2::new(heading.cos(), heading.sin());
         let side = Vec2::new(-fwd.y, fwd.x);
-        let mut pos: Vec<Vec2> = (0..n_robots)
+        let pos: Vec<Vec2> = (0..n_robots)
             .map(|i| com + side * (-0.6 + 1.2 * i as f64 / (n_robots - 1) as f64))
             .collect();
-        let mut u_prev: Vec<Vec2> = (0..n_robots)
+        let u_prev: Vec<Vec2> = (0..n_robots)
             .map(|_| fwd * rng.random_range(0.0..0.6))
             .collect();
-        let mut human = com + fwd * rng.random_range(0.9..2.5) + side * rng.random_range(-0.8..0.8);
+        let human = com + fwd * rng.random_range(0.9..2.5) + side * rng.random_range(-0.8..0.8);
         let hv = Vec2::new(rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0));
-        let mut obstacles: Vec<Obstacle> = (0..rng.random_range(0..7))
-            .map(|_| obstacle(&mut rng, com))
+        let obstacles: Vec<Obstacle> = (0..rng.random_range(0..7))
+            .map(|_| obstacle(rng, com))
             .collect();
         let path: Vec<Vec2> = (0..6).map(|j| com + fwd * (1.5 * j as f64)).collect();
         let mode = match seed % 5 {
@@ -140,70 +153,136 @@ fn main() {
         };
         let m = [32, 64, 128][seed as usize % 3];
         let (sd0, growth) = (rng.random_range(0.02..0.1), rng.random_range(0.0..0.03));
-        let mut tube = vec![[0f32; 2]; H * m];
-        let mut mean = vec![[0f32; 2]; H];
-        let mut t = rng.random_range(0.0..10.0);
-        for _ in 0..STEPS {
-            for k in 0..H {
-                let c = human + hv * (DT * (k + 1) as f64);
-                let nrm = Normal::new(0.0, sd0 + growth * (k + 1) as f64).unwrap();
-                let mut s = Vec2::zeros();
-                for i in 0..m {
-                    let p = c + Vec2::new(nrm.sample(&mut rng), nrm.sample(&mut rng));
-                    s += p;
-                    tube[k * m + i] = [p.x as f32, p.y as f32];
-                }
-                let s = s / m as f64;
-                mean[k] = [s.x as f32, s.y as f32];
-            }
-            let input = PlanInput {
-                t_sim: t,
-                positions: &pos,
-                velocities: &u_prev,
-                u_prev: &u_prev,
-                tube: &tube,
-                m,
-                mean: &mean,
-                human_position: human,
-                human_velocity: hv,
-                obstacles: &obstacles,
-                map: &map,
-                mode: &mode,
-                deadline: None,
-            };
-            let out = planner.plan(&input).expect("valid input");
-            hash.output(out);
-            solves += 1;
-            failed += out.status.failed() as usize;
-            fallback += out.status.fallback_used as usize;
-            unconverged += !out.status.converged as usize;
-            for (p, u) in pos.iter_mut().zip(&out.u0) {
-                *p += u * DT;
-            }
-            u_prev.copy_from_slice(&out.u0);
-            human += hv * DT;
-            for o in &mut obstacles {
-                let v = o.velocity();
-                match o {
-                    Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => {
-                        *center += v * DT
-                    }
-                }
-            }
-            t += DT;
-        }
-        if seed % 8 == 7 {
-            let inst = planner.export_instance(&tube, m);
-            for backend in [QpBackend::Dense, QpBackend::Clarabel] {
-                let r = planner
-                    .solve_instance(&inst, backend)
-                    .expect("valid instance");
-                hash.status(&r.status);
-                hash.v(&planner.output().u);
-                solves += 1;
-            }
+        let t = rng.random_range(0.0..10.0);
+        Self {
+            pos,
+            u_prev,
+            human,
+            hv,
+            obstacles,
+            mode,
+            m,
+            sd0,
+            growth,
+            t,
         }
     }
+
+    /// Samples the person's constant-velocity forecast into `tube` and
+    /// its per-step `mean`.
+    fn forecast(&self, rng: &mut ChaCha8Rng, tube: &mut [[f32; 2]], mean: &mut [[f32; 2]]) {
+        let m = self.m;
+        for k in 0..H {
+            let c = self.human + self.hv * (DT * (k + 1) as f64);
+            let nrm = Normal::new(0.0, self.sd0 + self.growth * (k + 1) as f64).unwrap();
+            let mut s = Vec2::zeros();
+            for i in 0..m {
+                let p = c + Vec2::new(nrm.sample(rng), nrm.sample(rng));
+                s += p;
+                tube[k * m + i] = [p.x as f32, p.y as f32];
+            }
+            let s = s / m as f64;
+            mean[k] = [s.x as f32, s.y as f32];
+        }
+    }
+
+    fn input<'a>(
+        &'a self,
+        tube: &'a [[f32; 2]],
+        mean: &'a [[f32; 2]],
+        map: &'a Map,
+    ) -> PlanInput<'a> {
+        PlanInput {
+            t_sim: self.t,
+            positions: &self.pos,
+            velocities: &self.u_prev,
+            u_prev: &self.u_prev,
+            tube,
+            m: self.m,
+            mean,
+            human_position: self.human,
+            human_velocity: self.hv,
+            obstacles: &self.obstacles,
+            map,
+            mode: &self.mode,
+            deadline: None,
+        }
+    }
+
+    /// One cycle on: the team applies `u0`, the person and the obstacles
+    /// move at their velocities.
+    fn advance(&mut self, u0: &[Vec2]) {
+        for (p, u) in self.pos.iter_mut().zip(u0) {
+            *p += u * DT;
+        }
+        self.u_prev.copy_from_slice(u0);
+        self.human += self.hv * DT;
+        for o in &mut self.obstacles {
+            let v = o.velocity();
+            match o {
+                Obstacle::Disc { center, .. } | Obstacle::Box { center, .. } => *center += v * DT,
+            }
+        }
+        self.t += DT;
+    }
+}
+
+/// Episode `seed`: `STEPS` closed-loop cycles, each output hashed; every
+/// eighth episode also re-solves its last plan with both QP backends.
+fn run_episode(seed: u64, map: &Map, hash: &mut Fnv, counts: &mut Counts) {
+    let mut rng = ChaCha8Rng::seed_from_u64(0x7a4d_e000 + seed);
+    let n_robots = if seed % 4 == 3 { 3 } else { 2 };
+    let mut cfg = Config::default();
+    if seed % 6 == 5 {
+        cfg.controller = Controller::Baseline;
+    }
+    let mut planner = Planner::new(cfg, n_robots, H).expect("valid config");
+    let mut episode = Episode::draw(seed, &mut rng, n_robots);
+    let m = episode.m;
+    let mut tube = vec![[0f32; 2]; H * m];
+    let mut mean = vec![[0f32; 2]; H];
+    for _ in 0..STEPS {
+        episode.forecast(&mut rng, &mut tube, &mut mean);
+        let out = planner
+            .plan(&episode.input(&tube, &mean, map))
+            .expect("valid input");
+        hash.output(out);
+        counts.solves += 1;
+        counts.failed += out.status.failed() as usize;
+        counts.fallback += out.status.fallback_used as usize;
+        counts.unconverged += !out.status.converged as usize;
+        episode.advance(&out.u0);
+    }
+    if seed % 8 == 7 {
+        let inst = planner.export_instance(&tube, m);
+        for backend in [QpBackend::Dense, QpBackend::Clarabel] {
+            let r = planner
+                .solve_instance(&inst, backend)
+                .expect("valid instance");
+            hash.status(&r.status);
+            hash.v(&planner.output().u);
+            counts.solves += 1;
+        }
+    }
+}
+
+fn main() {
+    let episodes: u64 = std::env::args()
+        .nth(1)
+        .and_then(|a| a.parse().ok())
+        .unwrap_or(48);
+    let mut hash = Fnv(0xcbf2_9ce4_8422_2325);
+    let mut counts = Counts::default();
+    let map = Map::open([-30.0, -30.0], [30.0, 30.0]);
+    for seed in 0..episodes {
+        run_episode(seed, &map, &mut hash, &mut counts);
+    }
+    let Counts {
+        solves,
+        failed,
+        fallback,
+        unconverged,
+    } = counts;
     println!(
         "solves {solves} (failed {failed}, fallback {fallback}, unconverged {unconverged}) hash {:016x}",
         hash.0

@@ -1054,118 +1054,28 @@ fn axis_distance(a: Vec2, b: Vec2, p: Vec2) -> (f64, f64) {
 #[test]
 fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
     let cfg = Config::default();
-    let (r, margin, keep) = (
-        cfg.robot_radius_m,
-        cfg.obstacle_margin_m,
-        cfg.person_keepout_m,
-    );
-    let dv = cfg.a_max_mps2 * cfg.dt_s * (std::f64::consts::PI / cfg.polygon_sides as f64).cos();
     let mut rng = ChaCha8Rng::seed_from_u64(14);
-    let uni =
-        |rng: &mut ChaCha8Rng, lo: f64, hi: f64| lo + (hi - lo) * rand::Rng::random::<f64>(rng);
     let (mut converged, mut near, mut scenes, mut relaxed) = (0, 0, 0, 0);
     let mut s = 0u64;
     while scenes < 300 {
         s += 1;
         let mut planner = Planner::new(cfg.clone(), 2, H).unwrap();
-        let theta = uni(&mut rng, 0.0, std::f64::consts::TAU);
-        let bar = Vec2::new(theta.cos(), theta.sin()) * 0.6;
-        let mut scene = Scene::new(Vec2::zeros(), Vec2::zeros(), Vec2::zeros(), s);
-        scene.positions = vec![-bar, bar];
-        let v0 = Vec2::new(uni(&mut rng, -0.6, 0.6), uni(&mut rng, -0.6, 0.6));
-        scene.u_prev = vec![v0; 2];
-        // The person somewhere around the footprint, 0.05-1.4 m outside the
-        // keep-out, often on the bar's extension.
-        let along = uni(&mut rng, -1.0, 1.0);
-        let phi = uni(&mut rng, 0.0, std::f64::consts::TAU);
-        let far = if s % 4 < 2 { 0.3 } else { 1.4 };
-        let dist = keep + r + margin + uni(&mut rng, 0.03, far);
-        let base = if along.abs() > 0.6 {
-            bar * along.signum()
-        } else {
-            bar * along
-        };
-        let person = base + Vec2::new(phi.cos(), phi.sin()) * dist;
-        if axis_distance(-bar, bar, person).0 < keep + r + margin + 0.02 {
+        let Some(mut team) = PersonByTeam::draw(&cfg, &mut rng, s) else {
             continue;
-        }
-        scene.human = person;
-        scene.human_vel = if s.is_multiple_of(2) {
-            Vec2::zeros()
-        } else {
-            let psi = uni(&mut rng, 0.0, std::f64::consts::TAU);
-            Vec2::new(psi.cos(), psi.sin()) * uni(&mut rng, 0.2, 1.2)
-        };
-        // References that pull the team at the person, through them, or
-        // the normal follow.
-        scene.mode = match s % 3 {
-            0 => Mode::Follow,
-            1 => Mode::Track {
-                path: vec![Vec2::zeros(), person * 2.0],
-            },
-            _ => Mode::Wait {
-                target: person * 1.8,
-            },
         };
         scenes += 1;
-        scene.forecast();
-        let out = planner.plan(&scene.input()).unwrap().clone();
+        team.scene.forecast();
+        let out = planner.plan(&team.scene.input()).unwrap().clone();
         if !out.status.converged {
             continue;
         }
         converged += 1;
         relaxed += out.status.person_relaxed as usize;
-        let (d0, tau) = axis_distance(-bar, bar, person);
-        let mut p = scene.positions.clone();
-        let towards = (person - (-bar + bar * 2.0 * tau)) / d0;
-        // The give-way disc moves at the person's approach (capped at 0.9
-        // of the team's inscribed top speed) or with a receding person; the
-        // gap closes while the team brakes until it backs off as fast.
-        let cap = 0.9 * cfg.v_max_mps * (std::f64::consts::PI / 8.0).cos();
-        let approach = (-scene.human_vel.dot(&towards)).max(0.0);
-        let disc_vel = if approach > 0.0 {
-            towards * -approach.min(cap)
-        } else {
-            scene.human_vel
-        };
-        let mut v = v0.dot(&towards).max(0.0) + approach.min(cap);
-        let mut braking = 0.0;
-        while v > 0.0 {
-            v -= dv;
-            braking += v.max(0.0) * cfg.dt_s;
-        }
-        if d0 < cfg.r_total_m {
+        let give_way = GiveWay::of(&cfg, &team);
+        if give_way.d0 < cfg.r_total_m {
             near += 1;
         }
-        for k in 0..H {
-            for i in 0..2 {
-                p[i] += out.u[k * 2 + i] * cfg.dt_s;
-            }
-            let forecast = person + scene.human_vel * (cfg.dt_s * (k + 1) as f64);
-            let (d, _) = axis_distance(p[0], p[1], forecast);
-            // A relaxed plan (the person walks in faster than the team can
-            // back off) keeps the person where they are now, no nearer than
-            // the footprint is: checked by the give-way floor below.
-            assert!(
-                out.status.person_relaxed || d - r >= keep + margin - 2e-3,
-                "scene {s}, step {k}: footprint {:.3} m from the person's forecast (keep-out {keep})",
-                d - r
-            );
-            let hold = person + disc_vel * (cfg.dt_s * (k + 1) as f64);
-            let (d, _) = axis_distance(p[0], p[1], hold);
-            // The give-way disc joins within 0.3 m (braked) of R_total.
-            let floor = if d0 - braking <= cfg.r_total_m + 0.3 {
-                cfg.r_total_m.min(d0 - braking - 0.005)
-            } else {
-                0.0
-            };
-            assert!(
-                d >= floor - 2e-3,
-                "scene {s}, step {k}: moved towards the person: {d:.3} m after {d0:.3} m (floor {floor:.3} m); {:?} {:?}",
-                    out.status,
-                    planner.problem.obstacles.last()
-                );
-        }
+        assert_keeps_out_and_gives_way_at_every_step(&cfg, s, &team, &give_way, &out, &planner);
     }
     assert!(
         converged * 10 >= scenes * 8,
@@ -1179,6 +1089,168 @@ fn a_converged_plan_keeps_the_person_keep_out_and_gives_way_at_every_step() {
         near >= 60,
         "only {near} scenes had the person within R_total"
     );
+}
+
+/// Uniform in `[lo, hi)`.
+fn uniform(rng: &mut ChaCha8Rng, lo: f64, hi: f64) -> f64 {
+    lo + (hi - lo) * rand::Rng::random::<f64>(rng)
+}
+
+/// A scene of the keep-out test: the team's axis from `-bar` to `bar`,
+/// both robots moving at `v0`, and the person at `person`.
+struct PersonByTeam {
+    scene: Scene,
+    bar: Vec2,
+    v0: Vec2,
+    person: Vec2,
+}
+
+impl PersonByTeam {
+    /// Scene `s` drawn from `rng`; `None` when the person would start
+    /// within the keep-out of the axis (the velocity and mode are then not
+    /// drawn).
+    fn draw(cfg: &Config, rng: &mut ChaCha8Rng, s: u64) -> Option<Self> {
+        let (r, margin, keep) = (
+            cfg.robot_radius_m,
+            cfg.obstacle_margin_m,
+            cfg.person_keepout_m,
+        );
+        let theta = uniform(rng, 0.0, std::f64::consts::TAU);
+        let bar = Vec2::new(theta.cos(), theta.sin()) * 0.6;
+        let mut scene = Scene::new(Vec2::zeros(), Vec2::zeros(), Vec2::zeros(), s);
+        scene.positions = vec![-bar, bar];
+        let v0 = Vec2::new(uniform(rng, -0.6, 0.6), uniform(rng, -0.6, 0.6));
+        scene.u_prev = vec![v0; 2];
+        // The person somewhere around the footprint, 0.05-1.4 m outside the
+        // keep-out, often on the bar's extension.
+        let along = uniform(rng, -1.0, 1.0);
+        let phi = uniform(rng, 0.0, std::f64::consts::TAU);
+        let far = if s % 4 < 2 { 0.3 } else { 1.4 };
+        let dist = keep + r + margin + uniform(rng, 0.03, far);
+        let base = if along.abs() > 0.6 {
+            bar * along.signum()
+        } else {
+            bar * along
+        };
+        let person = base + Vec2::new(phi.cos(), phi.sin()) * dist;
+        if axis_distance(-bar, bar, person).0 < keep + r + margin + 0.02 {
+            return None;
+        }
+        scene.human = person;
+        scene.human_vel = if s.is_multiple_of(2) {
+            Vec2::zeros()
+        } else {
+            let psi = uniform(rng, 0.0, std::f64::consts::TAU);
+            Vec2::new(psi.cos(), psi.sin()) * uniform(rng, 0.2, 1.2)
+        };
+        // References that pull the team at the person, through them, or
+        // the normal follow.
+        scene.mode = match s % 3 {
+            0 => Mode::Follow,
+            1 => Mode::Track {
+                path: vec![Vec2::zeros(), person * 2.0],
+            },
+            _ => Mode::Wait {
+                target: person * 1.8,
+            },
+        };
+        Some(Self {
+            scene,
+            bar,
+            v0,
+            person,
+        })
+    }
+}
+
+/// What a plan must give way to: the axis's distance to the person now
+/// (`d0`), the velocity of the give-way disc and the distance the gap
+/// still closes while the team brakes.
+struct GiveWay {
+    d0: f64,
+    disc_vel: Vec2,
+    braking: f64,
+}
+
+impl GiveWay {
+    fn of(cfg: &Config, team: &PersonByTeam) -> Self {
+        let dv =
+            cfg.a_max_mps2 * cfg.dt_s * (std::f64::consts::PI / cfg.polygon_sides as f64).cos();
+        let (bar, person, human_vel) = (team.bar, team.person, team.scene.human_vel);
+        let (d0, tau) = axis_distance(-bar, bar, person);
+        let towards = (person - (-bar + bar * 2.0 * tau)) / d0;
+        // The give-way disc moves at the person's approach (capped at 0.9
+        // of the team's inscribed top speed) or with a receding person; the
+        // gap closes while the team brakes until it backs off as fast.
+        let cap = 0.9 * cfg.v_max_mps * (std::f64::consts::PI / 8.0).cos();
+        let approach = (-human_vel.dot(&towards)).max(0.0);
+        let disc_vel = if approach > 0.0 {
+            towards * -approach.min(cap)
+        } else {
+            human_vel
+        };
+        let mut v = team.v0.dot(&towards).max(0.0) + approach.min(cap);
+        let mut braking = 0.0;
+        while v > 0.0 {
+            v -= dv;
+            braking += v.max(0.0) * cfg.dt_s;
+        }
+        Self {
+            d0,
+            disc_vel,
+            braking,
+        }
+    }
+}
+
+/// Steps the plan `out` of scene `s` through the horizon: the footprint
+/// stays outside the keep-out of the person's forecast (unless the plan
+/// relaxed the person's discs) and no nearer to the give-way disc than its
+/// floor.
+fn assert_keeps_out_and_gives_way_at_every_step(
+    cfg: &Config,
+    s: u64,
+    team: &PersonByTeam,
+    give_way: &GiveWay,
+    out: &PlanOutput,
+    planner: &Planner,
+) {
+    let (r, margin, keep) = (
+        cfg.robot_radius_m,
+        cfg.obstacle_margin_m,
+        cfg.person_keepout_m,
+    );
+    let (person, d0, braking) = (team.person, give_way.d0, give_way.braking);
+    let mut p = team.scene.positions.clone();
+    for k in 0..H {
+        for i in 0..2 {
+            p[i] += out.u[k * 2 + i] * cfg.dt_s;
+        }
+        let forecast = person + team.scene.human_vel * (cfg.dt_s * (k + 1) as f64);
+        let (d, _) = axis_distance(p[0], p[1], forecast);
+        // A relaxed plan (the person walks in faster than the team can
+        // back off) keeps the person where they are now, no nearer than
+        // the footprint is: checked by the give-way floor below.
+        assert!(
+            out.status.person_relaxed || d - r >= keep + margin - 2e-3,
+            "scene {s}, step {k}: footprint {:.3} m from the person's forecast (keep-out {keep})",
+            d - r
+        );
+        let hold = person + give_way.disc_vel * (cfg.dt_s * (k + 1) as f64);
+        let (d, _) = axis_distance(p[0], p[1], hold);
+        // The give-way disc joins within 0.3 m (braked) of R_total.
+        let floor = if d0 - braking <= cfg.r_total_m + 0.3 {
+            cfg.r_total_m.min(d0 - braking - 0.005)
+        } else {
+            0.0
+        };
+        assert!(
+            d >= floor - 2e-3,
+            "scene {s}, step {k}: moved towards the person: {d:.3} m after {d0:.3} m (floor {floor:.3} m); {:?} {:?}",
+                out.status,
+                planner.problem.obstacles.last()
+            );
+    }
 }
 
 /// eq. (7) literally, `Q_risk/M · Σ φ(R² − d²)`, on a small particle set,

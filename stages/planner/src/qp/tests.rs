@@ -356,11 +356,19 @@ impl Dd {
 fn reference_residual(state: &State, qp: &QpData<'_>, st: &Structured, dx: &[f64]) -> Vec<f64> {
     let (nr, h, dt) = (qp.n_robots, qp.horizon, qp.dt);
     let (n, q) = (2 * nr * h, 2 * nr);
-    let m = qp.m();
-    let mu = qp.urows.len();
     let mut out = vec![Dd::default(); n];
     // Position rows' and blocks' contributions through positions.
-    let mut pos = vec![Dd::default(); n];
+    let pos = positions_of(dx, q, h, dt);
+    let mut adj = block_adjoint(st, &pos, q, h);
+    add_row_terms(state, qp, dx, &pos, &mut out, &mut adj);
+    add_adjoint_through_positions(&mut out, &adj, q, h, dt);
+    effort_and_rate_residual(state, st, &out, dx, q, h)
+}
+
+/// The positions' displacements `dt · Σ_{k' ≤ k} dx_k'`, per step and
+/// coordinate.
+fn positions_of(dx: &[f64], q: usize, h: usize, dt: f64) -> Vec<Dd> {
+    let mut pos = vec![Dd::default(); q * h];
     for e in 0..q {
         let mut acc = Dd::default();
         for k in 0..h {
@@ -368,7 +376,13 @@ fn reference_residual(state: &State, qp: &QpData<'_>, st: &Structured, dx: &[f64
             pos[k * q + e] = acc;
         }
     }
-    let mut adj = vec![Dd::default(); n];
+    pos
+}
+
+/// `−(formation + block_k) · pos_k` per step: the position-space
+/// gradient the positions' blocks contribute.
+fn block_adjoint(st: &Structured, pos: &[Dd], q: usize, h: usize) -> Vec<Dd> {
+    let mut adj = vec![Dd::default(); q * h];
     for k in 0..h {
         for a in 0..q {
             let mut v = Dd::default();
@@ -381,7 +395,22 @@ fn reference_residual(state: &State, qp: &QpData<'_>, st: &Structured, dx: &[f64
             adj[k * q + a] = Dd(-v.0, -v.1);
         }
     }
-    for r in 0..m {
+    adj
+}
+
+/// Each row's `−Aᵀ(d · A dx + t)`: the input rows' straight into `out`,
+/// the position rows' into the position-space `adj`.
+fn add_row_terms(
+    state: &State,
+    qp: &QpData<'_>,
+    dx: &[f64],
+    pos: &[Dd],
+    out: &mut [Dd],
+    adj: &mut [Dd],
+) {
+    let q = 2 * qp.n_robots;
+    let mu = qp.urows.len();
+    for r in 0..qp.m() {
         let d = (state.z[r] * state.inv_s[r]).min(MAX_SCALING);
         let t = (state.rc[r] + state.z[r] * state.rp[r]) * state.inv_s[r];
         if r < mu {
@@ -418,6 +447,11 @@ fn reference_residual(state: &State, qp: &QpData<'_>, st: &Structured, dx: &[f64
             }
         }
     }
+}
+
+/// The position-space terms back onto the inputs: step `k`'s input moves
+/// every position from `k` on, so it collects `dt ·` the suffix sum.
+fn add_adjoint_through_positions(out: &mut [Dd], adj: &[Dd], q: usize, h: usize, dt: f64) {
     for e in 0..q {
         let mut acc = Dd::default();
         for k in (0..h).rev() {
@@ -425,8 +459,20 @@ fn reference_residual(state: &State, qp: &QpData<'_>, st: &Structured, dx: &[f64
             out[k * q + e] = out[k * q + e].add_prod(dt, acc.0).add_prod(dt, acc.1);
         }
     }
+}
+
+/// `out − r_d − (effort + rate) dx`, the rate's band coupling each step to
+/// its neighbours, rounded to f64.
+fn effort_and_rate_residual(
+    state: &State,
+    st: &Structured,
+    out: &[Dd],
+    dx: &[f64],
+    q: usize,
+    h: usize,
+) -> Vec<f64> {
     let rate = 2.0 * st.w_rate;
-    (0..n)
+    (0..out.len())
         .map(|j| {
             let k = j / q;
             let e = 2.0 * st.w_u + rate + if k + 1 < h { rate } else { 0.0 };
