@@ -79,27 +79,57 @@ fn an_alert_shows_on_the_wearable_and_a_key_press_reaches_the_supervisor() {
         std::thread::sleep(Duration::from_millis(10));
     }
     let node = ctx.node(StageId::Aux, "test").unwrap();
-    let frames = Out::<SensorFrame>::new(&node).unwrap();
-    let fixes = Out::<HumanFix>::new(&node).unwrap();
-    let status = Out::<PlannerStatus>::new(&node).unwrap();
-    let directives = In::<Directive>::new(&node).unwrap();
-    let choices = In::<HumanChoice>::new(&node).unwrap();
+    let ports = SupervisorPorts::open(&node);
     std::thread::sleep(Duration::from_millis(300));
+    let seen = drive_until_the_redirect_is_tracked(&ports, &tmux);
+    assert!(
+        seen.saw_alert_on_screen,
+        "the wearable never showed the alert:\n{}",
+        tmux.screen()
+    );
+    let c = seen
+        .choice_seen
+        .expect("no HumanChoice was sent after the key press");
+    assert_eq!(c.choice, CHOICE_REDIRECT);
+    assert_eq!(c.goal, [6.0, 0.0]);
+    assert_eq!(c.alert_id, 1, "the choice answers the first episode");
+    assert!(
+        seen.waited,
+        "the supervisor did not track the redirect goal after the choice"
+    );
+}
 
-    let mut k = 0u64;
-    let mut sent_key = false;
-    let mut saw_alert_on_screen = false;
-    let mut choice_seen = None;
-    let mut waited = false;
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_secs(40) && !waited {
+/// The test's side of the supervisor: what the sim, perception and the
+/// planner would publish to it, and what it publishes.
+struct SupervisorPorts {
+    frames: Out<SensorFrame>,
+    fixes: Out<HumanFix>,
+    status: Out<PlannerStatus>,
+    directives: In<Directive>,
+    choices: In<HumanChoice>,
+}
+
+impl SupervisorPorts {
+    fn open(node: &StageNode) -> Self {
+        Self {
+            frames: Out::<SensorFrame>::new(node).unwrap(),
+            fixes: Out::<HumanFix>::new(node).unwrap(),
+            status: Out::<PlannerStatus>::new(node).unwrap(),
+            directives: In::<Directive>::new(node).unwrap(),
+            choices: In::<HumanChoice>::new(node).unwrap(),
+        }
+    }
+
+    /// Cycle `k`'s inputs: the team standing still, the person 2.5 m in
+    /// front of it, and a planner that keeps failing.
+    fn publish_cycle(&self, k: u64) {
         let header = Header {
             seq: k,
             t_sim: k as f64 * 0.02,
             t_origin_ns: monotonic_ns(),
             ..Header::default()
         };
-        frames
+        self.frames
             .publish(|f| {
                 f.header = header;
                 f.n_robots = 2;
@@ -116,7 +146,7 @@ fn an_alert_shows_on_the_wearable_and_a_key_press_reaches_the_supervisor() {
                 f.front = [1.0, 0.0];
             })
             .unwrap();
-        fixes
+        self.fixes
             .publish(|x| {
                 x.header = header;
                 x.status = FIX_OK;
@@ -126,7 +156,7 @@ fn an_alert_shows_on_the_wearable_and_a_key_press_reaches_the_supervisor() {
             })
             .unwrap();
         // The planner keeps failing: evidence for D_cost.
-        status
+        self.status
             .publish(|s| {
                 *s = PlannerStatus {
                     header,
@@ -136,6 +166,30 @@ fn an_alert_shows_on_the_wearable_and_a_key_press_reaches_the_supervisor() {
                 };
             })
             .unwrap();
+    }
+}
+
+/// What the test saw of the episode.
+struct Seen {
+    saw_alert_on_screen: bool,
+    /// The last choice the wearable sent.
+    choice_seen: Option<HumanChoice>,
+    /// The supervisor sent a Track directive to the redirect goal.
+    waited: bool,
+}
+
+/// Feeds the supervisor at 50 Hz for at most 40 s: once the wearable
+/// shows the alert, answers it with a redirect to (6, 0) by key presses,
+/// and stops when the supervisor tracks that goal.
+fn drive_until_the_redirect_is_tracked(ports: &SupervisorPorts, tmux: &Tmux) -> Seen {
+    let mut k = 0u64;
+    let mut sent_key = false;
+    let mut saw_alert_on_screen = false;
+    let mut choice_seen = None;
+    let mut waited = false;
+    let t0 = Instant::now();
+    while t0.elapsed() < Duration::from_secs(40) && !waited {
+        ports.publish_cycle(k);
         k += 1;
         std::thread::sleep(Duration::from_millis(20));
         if !saw_alert_on_screen && k.is_multiple_of(10) {
@@ -150,30 +204,25 @@ fn an_alert_shows_on_the_wearable_and_a_key_press_reaches_the_supervisor() {
             tmux.keys(&["6 0", "Enter"]);
             sent_key = true;
         }
-        while let Some(c) = choices.receive().unwrap() {
+        while let Some(c) = ports.choices.receive().unwrap() {
             choice_seen = Some(*c.payload());
         }
-        while let Some(d) = directives.receive().unwrap() {
-            let d = d.payload();
-            let end = d.path[(d.n_path as usize).clamp(1, MAX_PATH) - 1];
-            // Only the person's redirect makes a Track directive (a timeout
-            // would give Wait).
-            if d.mode == MODE_TRACK && (end[0] - 6.0).abs() < 1e-6 && end[1].abs() < 1e-6 {
+        while let Some(d) = ports.directives.receive().unwrap() {
+            if tracks_the_redirect_goal(d.payload()) {
                 waited = true;
             }
         }
     }
-    assert!(
+    Seen {
         saw_alert_on_screen,
-        "the wearable never showed the alert:\n{}",
-        tmux.screen()
-    );
-    let c = choice_seen.expect("no HumanChoice was sent after the key press");
-    assert_eq!(c.choice, CHOICE_REDIRECT);
-    assert_eq!(c.goal, [6.0, 0.0]);
-    assert_eq!(c.alert_id, 1, "the choice answers the first episode");
-    assert!(
+        choice_seen,
         waited,
-        "the supervisor did not track the redirect goal after the choice"
-    );
+    }
+}
+
+/// Only the person's redirect makes a Track directive (a timeout would
+/// give Wait); its path ends at the goal (6, 0).
+fn tracks_the_redirect_goal(d: &Directive) -> bool {
+    let end = d.path[(d.n_path as usize).clamp(1, MAX_PATH) - 1];
+    d.mode == MODE_TRACK && (end[0] - 6.0).abs() < 1e-6 && end[1].abs() < 1e-6
 }

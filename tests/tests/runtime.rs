@@ -42,21 +42,7 @@ fn every_sample_arrives_in_order_with_monotonic_stamps_at_the_fixed_rate() {
     let node = ctx.node(StageId::Aux, "test").unwrap();
     let fixes = In::<HumanFix>::new(&node).unwrap();
     let cmds = In::<Command>::new(&node).unwrap();
-    let mut sim = Proc::spawn(
-        "sim-driver",
-        &[
-            "--run-id",
-            &run,
-            "--rate",
-            "50",
-            "--clock",
-            "realtime",
-            "--scenario",
-            "nominal",
-            "--duration",
-            "3",
-        ],
-    );
+    let mut sim = sim_driver(&run, "3");
     let mut got_fix: Vec<Header> = Vec::new();
     let mut got_cmd: Vec<Header> = Vec::new();
     let t0 = Instant::now();
@@ -122,11 +108,25 @@ fn a_stopped_stage_makes_downstream_miss_deadlines_and_the_robots_brake_then_res
     let node = ctx.node(StageId::Aux, "test").unwrap();
     let frames = In::<SensorFrame>::new(&node).unwrap();
     let health = In::<Health>::new(&node).unwrap();
-    let mut sim = Proc::spawn(
+    let mut sim = sim_driver(&run, "7");
+    let seen = stop_and_continue_perception(&p, &mut sim, &frames, &health);
+    let (t_stop, t_cont) = (seen.t_stop.unwrap(), seen.t_cont.unwrap());
+    let planner_misses = seen.planner_misses;
+    assert!(
+        planner_misses >= 10,
+        "planner relay reported {planner_misses} deadline misses"
+    );
+    assert_brakes_while_stopped_and_resumes(&seen.speeds, t_stop, t_cont);
+}
+
+/// A realtime sim-driver at 50 Hz on the nominal scenario for `duration`
+/// seconds.
+fn sim_driver(run: &str, duration: &str) -> Proc {
+    Proc::spawn(
         "sim-driver",
         &[
             "--run-id",
-            &run,
+            run,
             "--rate",
             "50",
             "--clock",
@@ -134,10 +134,31 @@ fn a_stopped_stage_makes_downstream_miss_deadlines_and_the_robots_brake_then_res
             "--scenario",
             "nominal",
             "--duration",
-            "7",
+            duration,
         ],
-    );
-    // (t_sim, speed of robot 0)
+    )
+}
+
+/// What the test saw while the perception relay was stopped and continued.
+struct StopAndContinue {
+    /// (t_sim, speed of robot 0)
+    speeds: Vec<(f64, f64)>,
+    /// The planner relay's largest reported deadline-miss count.
+    planner_misses: u64,
+    /// Sim times of the frames at which SIGSTOP and SIGCONT were sent.
+    t_stop: Option<f64>,
+    t_cont: Option<f64>,
+}
+
+/// Until the sim ends: records robot 0's speed per frame, stops `p` at
+/// the first frame from 2 s and continues it at the first from 4 s, and
+/// keeps the planner's deadline misses.
+fn stop_and_continue_perception(
+    p: &Proc,
+    sim: &mut Proc,
+    frames: &In<SensorFrame>,
+    health: &In<Health>,
+) -> StopAndContinue {
     let mut speeds: Vec<(f64, f64)> = Vec::new();
     let mut planner_misses = 0u64;
     let mut t_stop = None;
@@ -166,11 +187,18 @@ fn a_stopped_stage_makes_downstream_miss_deadlines_and_the_robots_brake_then_res
         assert!(t0.elapsed() < Duration::from_secs(40));
         std::thread::sleep(Duration::from_micros(500));
     }
-    let (t_stop, t_cont) = (t_stop.unwrap(), t_cont.unwrap());
-    assert!(
-        planner_misses >= 10,
-        "planner relay reported {planner_misses} deadline misses"
-    );
+    StopAndContinue {
+        speeds,
+        planner_misses,
+        t_stop,
+        t_cont,
+    }
+}
+
+/// Driving at 0.5 m/s before the stop, standing still from the command
+/// timeout and ramp after it until the continue, and at 0.5 m/s again
+/// 1.5 s after.
+fn assert_brakes_while_stopped_and_resumes(speeds: &[(f64, f64)], t_stop: f64, t_cont: f64) {
     let speed_at = |t: f64| speeds.iter().find(|(ts, _)| *ts >= t).map(|s| s.1).unwrap();
     assert!(
         (speed_at(t_stop - 0.1) - 0.5).abs() < 1e-6,
