@@ -114,9 +114,60 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     let _serial = heavy();
     let (p, run, dir) = start_run("swap", "perception", "300");
     let stages = ["perception", "prediction", "planner", "supervisor"];
+    swap_twenty_times_each(&run, &stages);
+    let (summary, frames) = finish(p, &dir);
+    let windows = swap_windows(&summary, &stages);
+    let takeovers: Vec<f64> = stages
+        .iter()
+        .flat_map(|s| events(&summary, s, swapped))
+        .filter_map(|e| match e.kind {
+            EventKind::Swapped { takeover_frame, .. } => Some(takeover_frame as f64 * 0.02),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(takeovers.len(), 80);
+    let handover = assert_no_command_jump_in_swap_windows(&windows, &frames);
+    let SwapWindowStats {
+        checked,
+        failure_pairs,
+        late_in_windows,
+        max_latency_us,
+    } = handover;
+    assert!(
+        checked > 80 * 20,
+        "only {checked} frame pairs inside swap windows"
+    );
+    eprintln!("frame pairs left out of the jump check (planner failure): {failure_pairs}");
+    let mut durations: Vec<f64> = stages
+        .iter()
+        .flat_map(|s| events(&summary, s, swapped))
+        .filter_map(|e| match e.kind {
+            EventKind::Swapped { total_s, .. } => Some(total_s),
+            _ => None,
+        })
+        .collect();
+    durations.sort_by(f64::total_cmp);
+    eprintln!(
+        "swap windows: {checked} frames, {late_in_windows} late, max sensor→command latency {max_latency_us:.0} µs; \
+         swap duration p50 {:.3} s, max {:.3} s; whole run: {} late, {} stale of {} frames",
+        tandem_map::stats::percentile_sorted(&durations, 0.5),
+        tandem_map::stats::percentile_sorted(&durations, 1.0),
+        summary["command_late"],
+        summary["command_stale"],
+        summary["cycles"]
+    );
+    assert!(
+        max_latency_us > 0.0,
+        "the trace carries no command latencies"
+    );
+    assert_no_late_command_outside_machine_stalls(&summary, &frames);
+}
+
+/// `tandem swap` of each stage twenty times, one stage after the other.
+fn swap_twenty_times_each(run: &str, stages: &[&str]) {
     for stage in stages {
         for i in 0..20 {
-            let out = tandem(&["swap", stage, "--run-id", &run]);
+            let out = tandem(&["swap", stage, "--run-id", run]);
             assert!(
                 out.status.success(),
                 "swap {i} of {stage} failed: {}",
@@ -124,18 +175,42 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
             );
         }
     }
-    let (summary, frames) = finish(p, &dir);
-    // Each swap: from starting the replacement to the old one's exit.
+}
+
+/// Each swap's window, `(stage, t0, t1)`: from starting the replacement to
+/// the old one's exit, widened by 0.1 s before and 0.3 s after.
+fn swap_windows<'a>(summary: &serde_json::Value, stages: &[&'a str]) -> Vec<(&'a str, f64, f64)> {
     let mut windows = Vec::new();
-    for stage in stages {
-        let starts = events(&summary, stage, shadow_started);
-        let ends = events(&summary, stage, swapped);
+    for &stage in stages {
+        let starts = events(summary, stage, shadow_started);
+        let ends = events(summary, stage, swapped);
         assert_eq!(starts.len(), 20, "{stage}: {} swaps started", starts.len());
         assert_eq!(ends.len(), 20, "{stage}: {} swaps finished", ends.len());
         for (a, b) in starts.iter().zip(ends.iter()) {
             windows.push((stage, a.t_sim - 0.1, b.t_sim + 0.3));
         }
     }
+    windows
+}
+
+/// What the swap windows' frames showed besides the jump check.
+struct SwapWindowStats {
+    /// Consecutive frame pairs checked for a jump.
+    checked: usize,
+    /// Pairs left out because the planner had failed in one of them.
+    failure_pairs: usize,
+    /// Frames whose command was not fresh.
+    late_in_windows: usize,
+    max_latency_us: f64,
+}
+
+/// Inside every swap window, consecutive commands differ by no more than
+/// the planner's bound allows (pairs with a planner failure left out and
+/// counted).
+fn assert_no_command_jump_in_swap_windows(
+    windows: &[(&str, f64, f64)],
+    frames: &[serde_json::Value],
+) -> SwapWindowStats {
     // The planner bounds |u0 - v| by a_max * dt_mpc (0.1 m/s) against the
     // measured velocity v, which itself moves at most a_max * dt_frame
     // (0.02 m/s) per frame: consecutive commands differ by at most
@@ -149,20 +224,11 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
     // out of the jump check and counted.
     let planner_failed =
         |f: &serde_json::Value| f["planner_flags"].as_u64().is_some_and(|x| x & 3 != 0);
-    let takeovers: Vec<f64> = stages
-        .iter()
-        .flat_map(|s| events(&summary, s, swapped))
-        .filter_map(|e| match e.kind {
-            EventKind::Swapped { takeover_frame, .. } => Some(takeover_frame as f64 * 0.02),
-            _ => None,
-        })
-        .collect();
-    assert_eq!(takeovers.len(), 80);
     let mut failure_pairs = 0;
     let mut checked = 0;
     let mut late_in_windows = 0;
     let mut max_latency_us = 0.0f64;
-    for (stage, t0, t1) in &windows {
+    for (stage, t0, t1) in windows {
         let in_window: Vec<&serde_json::Value> = frames
             .iter()
             .filter(|f| {
@@ -200,40 +266,25 @@ fn every_stage_swapped_twenty_times_hands_over_without_a_jump() {
             checked += 1;
         }
     }
-    assert!(
-        checked > 80 * 20,
-        "only {checked} frame pairs inside swap windows"
-    );
-    eprintln!("frame pairs left out of the jump check (planner failure): {failure_pairs}");
-    let mut durations: Vec<f64> = stages
-        .iter()
-        .flat_map(|s| events(&summary, s, swapped))
-        .filter_map(|e| match e.kind {
-            EventKind::Swapped { total_s, .. } => Some(total_s),
-            _ => None,
-        })
-        .collect();
-    durations.sort_by(f64::total_cmp);
-    eprintln!(
-        "swap windows: {checked} frames, {late_in_windows} late, max sensor→command latency {max_latency_us:.0} µs; \
-         swap duration p50 {:.3} s, max {:.3} s; whole run: {} late, {} stale of {} frames",
-        tandem_map::stats::percentile_sorted(&durations, 0.5),
-        tandem_map::stats::percentile_sorted(&durations, 1.0),
-        summary["command_late"],
-        summary["command_stale"],
-        summary["cycles"]
-    );
-    assert!(
-        max_latency_us > 0.0,
-        "the trace carries no command latencies"
-    );
-    // Zero missed command deadlines, except where the machine itself
-    // stopped: this VM halts both vCPUs for 10-26 ms now and then, even
-    // idle, which no process inside meets a 20 ms deadline through. The
-    // sim-driver's stall probe (SCHED_FIFO threads above every stage, one
-    // per CPU) marks a late frame whose period overlapped such a stall of
-    // at least a quarter period; every other late frame is the pipeline's
-    // and fails the test.
+    SwapWindowStats {
+        checked,
+        failure_pairs,
+        late_in_windows,
+        max_latency_us,
+    }
+}
+
+/// Zero missed command deadlines, except where the machine itself
+/// stopped: this VM halts both vCPUs for 10-26 ms now and then, even
+/// idle, which no process inside meets a 20 ms deadline through. The
+/// sim-driver's stall probe (SCHED_FIFO threads above every stage, one
+/// per CPU) marks a late frame whose period overlapped such a stall of
+/// at least a quarter period; every other late frame is the pipeline's
+/// and fails the test.
+fn assert_no_late_command_outside_machine_stalls(
+    summary: &serde_json::Value,
+    frames: &[serde_json::Value],
+) {
     // From the first command on, every frame's command is counted.
     let started = frames
         .iter()
@@ -386,31 +437,10 @@ fn a_stalled_planner_stops_the_robots_and_is_restarted() {
 
 #[test]
 fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
-    use std::os::unix::process::CommandExt;
     let _serial = heavy();
     let crashed = run_id("crashed");
     let dir = temp_dir("crashed");
-    // The whole run in its own process group, so it can die at once.
-    let mut child = Command::new(bin("tandem"))
-        .args([
-            "run",
-            "--scenario",
-            "nominal",
-            "--clock",
-            "realtime",
-            "--duration",
-            "60",
-            "--quiet",
-            "--no-plots",
-            "--out",
-            dir.to_str().unwrap(),
-            "--run-id",
-            &crashed,
-        ])
-        .process_group(0)
-        .stderr(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
+    let mut child = spawn_in_own_process_group(&crashed, &dir);
     let t0 = Instant::now();
     while !tandem(&["status", "--run-id", &crashed, "--json"])
         .status
@@ -426,19 +456,64 @@ fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
     unsafe { libc::kill(-(child.id() as i32), libc::SIGKILL) };
     let _ = child.wait();
     let prefix = format!("tandem_{crashed}_");
-    let leftovers = || {
-        std::fs::read_dir("/dev/shm")
-            .unwrap()
-            .flatten()
-            .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
-            .count()
-    };
     assert!(
-        leftovers() > 0,
+        shm_files_with_prefix(&prefix) > 0,
         "kill -9 of the whole run left nothing behind to clean"
     );
-    let dir2 = temp_dir("after-crash");
-    let out = tandem(&[
+    let out = short_lockstep_run(&temp_dir("after-crash"));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{err}");
+    assert!(
+        err.contains(&format!(
+            "cleaned stale resources of crashed run '{crashed}'"
+        )),
+        "no message about the cleanup: {err}"
+    );
+    assert_eq!(
+        shm_files_with_prefix(&prefix),
+        0,
+        "shared-memory files of the crashed run remain"
+    );
+}
+
+/// A 60 s realtime run `run` in its own process group, so it can die at
+/// once.
+fn spawn_in_own_process_group(run: &str, dir: &Path) -> std::process::Child {
+    use std::os::unix::process::CommandExt;
+    Command::new(bin("tandem"))
+        .args([
+            "run",
+            "--scenario",
+            "nominal",
+            "--clock",
+            "realtime",
+            "--duration",
+            "60",
+            "--quiet",
+            "--no-plots",
+            "--out",
+            dir.to_str().unwrap(),
+            "--run-id",
+            run,
+        ])
+        .process_group(0)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap()
+}
+
+/// How many files in `/dev/shm` start with `prefix`.
+fn shm_files_with_prefix(prefix: &str) -> usize {
+    std::fs::read_dir("/dev/shm")
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(prefix))
+        .count()
+}
+
+/// A 3 s lockstep run of the nominal scenario into `dir`, to its end.
+fn short_lockstep_run(dir: &Path) -> std::process::Output {
+    tandem(&[
         "run",
         "--scenario",
         "nominal",
@@ -449,23 +524,10 @@ fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
         "--quiet",
         "--no-plots",
         "--out",
-        dir2.to_str().unwrap(),
+        dir.to_str().unwrap(),
         "--run-id",
         &run_id("after"),
-    ]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
-    assert!(
-        err.contains(&format!(
-            "cleaned stale resources of crashed run '{crashed}'"
-        )),
-        "no message about the cleanup: {err}"
-    );
-    assert_eq!(
-        leftovers(),
-        0,
-        "shared-memory files of the crashed run remain"
-    );
+    ])
 }
 
 /// How the supervisor is replaced in the middle of an episode.
@@ -503,10 +565,53 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
         "kill-wait"
     };
     let (p, run, dir) = start_run(tag, "fast-human", "150");
-    // Wait until the team has been waiting for a while.
+    let t_swap = wait_until_the_team_waits(&run);
+    replace_supervisor(how, &run);
+    let after = status(&run);
+    let st = wait_for_the_end(p);
+    assert!(st.success(), "launcher exited with {st:?}");
+    let (summary, frames) = outputs(&dir);
+    let records = protocol_records(&dir);
+    let transitions = transitions(&records);
+    let active: Vec<_> = transitions.iter().filter(|t| !t.1).collect();
+    let replaced = events(
+        &summary,
+        "supervisor",
+        if how == Replace::Swap {
+            swapped
+        } else {
+            restarted
+        },
+    );
+    assert_eq!(replaced.len(), 1, "{:?}", summary["events"]);
+    let t_swapped = replaced[0].t_sim;
+    let (t_wait, t_end) = assert_the_wait_spans_the_replacement(&frames, t_swap, t_swapped);
+    let alerts = assert_one_alert_and_one_choice_in_the_episode(&summary, &active, t_end);
+    let t_rejoined = assert_the_replacement_took_the_wait_over_and_ended_it(
+        how,
+        &records,
+        &transitions,
+        &active,
+        t_swapped,
+        t_end,
+    );
+    assert_eq!(summary["task_completed"], true, "task not completed");
+    eprintln!(
+        "{how:?} at {t_swap:.2} s (status after: {} at {:.2} s), replaced at {t_swapped:.2} s; \
+         wait {t_wait:.2}..{t_end:.2} s; alerts {}; rejoined at {t_rejoined:.2} s; completed at {} s",
+        after.supervisor_state.name(),
+        after.t_sim,
+        alerts,
+        summary["completion_time_s"]
+    );
+}
+
+/// Polls the run until the team has been waiting for a while (executing a
+/// wait at 20 s or later); returns that time.
+fn wait_until_the_team_waits(run: &str) -> f64 {
     let t0 = Instant::now();
-    let t_swap = loop {
-        let v = status(&run);
+    loop {
+        let v = status(run);
         let (t, state) = (v.t_sim, v.supervisor_state);
         if state == SupervisorState::ExecutingWait && t >= 20.0 {
             break t;
@@ -517,10 +622,13 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
         );
         assert!(t0.elapsed() < Duration::from_secs(90), "run too slow");
         std::thread::sleep(Duration::from_millis(100));
-    };
+    }
+}
+
+fn replace_supervisor(how: Replace, run: &str) {
     match how {
         Replace::Swap => {
-            let out = tandem(&["swap", "supervisor", "--run-id", &run]);
+            let out = tandem(&["swap", "supervisor", "--run-id", run]);
             assert!(
                 out.status.success(),
                 "swap failed: {}",
@@ -528,28 +636,33 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
             );
         }
         Replace::Kill => {
-            let pid = stage_pid(&run, "supervisor");
+            let pid = stage_pid(run, "supervisor");
             unsafe { libc::kill(pid, libc::SIGKILL) };
             std::thread::sleep(Duration::from_secs(1));
         }
     }
-    let after = status(&run);
-    let st = {
-        let mut p = p;
-        let s = p.wait_secs(200.0).expect("run did not end");
-        drop(p);
-        s
-    };
-    assert!(st.success(), "launcher exited with {st:?}");
-    let (summary, frames) = outputs(&dir);
-    // What every supervisor process of the run recorded of the protocol.
-    let records: Vec<ProtocolRecord> = std::fs::read_to_string(dir.join("protocol.jsonl"))
+}
+
+/// Waits (at most 200 s) for a run to end by itself.
+fn wait_for_the_end(mut p: Proc) -> std::process::ExitStatus {
+    p.wait_secs(200.0).expect("run did not end")
+}
+
+/// What every supervisor process of the run recorded of the protocol.
+fn protocol_records(dir: &Path) -> Vec<ProtocolRecord> {
+    std::fs::read_to_string(dir.join("protocol.jsonl"))
         .expect("protocol.jsonl")
         .lines()
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
-        .collect();
-    // (t_sim, shadow, episode, from, to, cause) of each transition.
-    let transitions: Vec<(f64, bool, u32, &str, &str, &str)> = records
+        .collect()
+}
+
+/// A protocol transition: `(t_sim, shadow, episode, from, to, cause)`.
+type Transition<'a> = (f64, bool, u32, &'a str, &'a str, &'a str);
+
+/// The transitions among `records`, in their order.
+fn transitions(records: &[ProtocolRecord]) -> Vec<Transition<'_>> {
+    records
         .iter()
         .filter_map(|r| match r {
             ProtocolRecord::Transition {
@@ -570,23 +683,18 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
             )),
             ProtocolRecord::Resumed { .. } => None,
         })
-        .collect();
-    let active: Vec<_> = transitions.iter().filter(|t| !t.1).collect();
-    let replaced = events(
-        &summary,
-        "supervisor",
-        if how == Replace::Swap {
-            swapped
-        } else {
-            restarted
-        },
-    );
-    assert_eq!(replaced.len(), 1, "{:?}", summary["events"]);
-    let t_swapped = replaced[0].t_sim;
+        .collect()
+}
 
-    // The protocol state at the robots' side, frame by frame: the wait
-    // (`STATE_EXECUTING_WAIT`) runs without a break from its start, across the swap, to
-    // its end, and the episode is not restarted (no Following, no alert).
+/// The protocol state at the robots' side, frame by frame: the wait
+/// (`STATE_EXECUTING_WAIT`) runs without a break from its start, across the swap, to
+/// its end, and the episode is not restarted (no Following, no alert).
+/// Returns the wait's start and end times.
+fn assert_the_wait_spans_the_replacement(
+    frames: &[serde_json::Value],
+    t_swap: f64,
+    t_swapped: f64,
+) -> (f64, f64) {
     let state_at = |f: &serde_json::Value| f["state"].as_u64().unwrap() as u32;
     let t_of = |f: &serde_json::Value| f["t"].as_f64().unwrap();
     let start = frames
@@ -609,10 +717,18 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
         "the wait ended in state {} at {t_end} s",
         state_at(&frames[end])
     );
+    (t_wait, t_end)
+}
 
-    // One alert (episode 1, D_gap) and one choice before the wait ended,
-    // and every alert the supervisors logged reached the person under a
-    // new id (the sim drops repeated ids, so compare with the logs).
+/// One alert (episode 1, D_gap) and one choice before the wait ended,
+/// and every alert the supervisors logged reached the person under a
+/// new id (the sim drops repeated ids, so compare with the logs).
+/// Returns the number of alerts of the whole run.
+fn assert_one_alert_and_one_choice_in_the_episode(
+    summary: &serde_json::Value,
+    active: &[&Transition<'_>],
+    t_end: f64,
+) -> usize {
     let alerts = summary["alerts"].as_array().unwrap();
     let in_episode: Vec<&serde_json::Value> = alerts
         .iter()
@@ -639,8 +755,20 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
     let mut ids: Vec<u64> = alerts.iter().map(|a| a["id"].as_u64().unwrap()).collect();
     ids.dedup();
     assert_eq!(ids.len(), alerts.len(), "repeated alert ids: {alerts:?}");
+    alerts.len()
+}
 
-    // The replacement took the wait over and ended it.
+/// The replacement took the wait over (the shadow adopted it, or the
+/// restarted process resumed it) and its rejoin ended the wait; only a
+/// restarted active process adopts. Returns the rejoin's time.
+fn assert_the_replacement_took_the_wait_over_and_ended_it(
+    how: Replace,
+    records: &[ProtocolRecord],
+    transitions: &[Transition<'_>],
+    active: &[&Transition<'_>],
+    t_swapped: f64,
+    t_end: f64,
+) -> f64 {
     let adoption = |t: &&(f64, bool, u32, &str, &str, &str)| {
         (t.2, t.3, t.4, t.5) == (1, "following", "executing_wait", "adopted")
     };
@@ -677,13 +805,5 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
         usize::from(how == Replace::Kill),
         "{active:#?}"
     );
-    assert_eq!(summary["task_completed"], true, "task not completed");
-    eprintln!(
-        "{how:?} at {t_swap:.2} s (status after: {} at {:.2} s), replaced at {t_swapped:.2} s; \
-         wait {t_wait:.2}..{t_end:.2} s; alerts {}; rejoined at {t_rejoined:.2} s; completed at {} s",
-        after.supervisor_state.name(),
-        after.t_sim,
-        alerts.len(),
-        summary["completion_time_s"]
-    );
+    t_rejoined
 }
