@@ -64,8 +64,11 @@ impl RunContext {
         }
         // iceoryx2 warns on stderr about resources another process already
         // cleaned (normal after a crash and restart); tandem reports what
-        // matters itself.
-        iceoryx2::prelude::set_log_level(LogLevel::Error);
+        // matters itself. A process whose log is routed into tracing sets
+        // the level from its filter instead (`logging::init`).
+        if !crate::logging::iceoryx2_routed() {
+            iceoryx2::prelude::set_log_level(LogLevel::Error);
+        }
         let mut config = iceoryx2::config::Config::default();
         config.global.prefix = FileName::new(Self::prefix_of(run_id).as_bytes())
             .map_err(|_| IpcError::BadRunId(run_id.to_string()))?;

@@ -8,6 +8,7 @@
 //! - [`runtime`]: the stage loop (wait, deadline, stamp, health, control).
 //! - [`stage`]: the `Stage` trait a stage process implements for it.
 //! - [`state`]: a stage's handover state on disk, for a restarted process.
+//! - [`logging`]: leveled logs (`tracing`, `RUST_LOG`) for every process.
 //! - [`latency`]: hdrhistogram recording and HdrHistogram logs.
 //! - [`clock`]: monotonic stamps and the clock modes.
 //! - [`machine`]: the machine stall probe (is the CPU itself available?).
@@ -17,6 +18,7 @@
 pub mod clock;
 pub mod ipc;
 pub mod latency;
+pub mod logging;
 pub mod machine;
 pub mod messages;
 pub mod process;
@@ -32,3 +34,5 @@ pub use ipc::{In, IpcError, Out, RunContext, StageNode};
 pub use messages::*;
 pub use runtime::{Cycle, Event, Runtime, SeqGuard, StageArgs, WaitStrategy};
 pub use stage::Stage;
+/// Re-exported so binaries log through the same `tracing` as the pipeline.
+pub use tracing;

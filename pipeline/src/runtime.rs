@@ -56,9 +56,9 @@ fn rt_level(args: &StageArgs, stage: StageId, active: bool) -> RtLevel {
         return RtLevel::Normal;
     }
     if args.wait == WaitStrategy::BusyPoll {
-        eprintln!(
-            "{}: busy-poll: keeping the normal scheduler (rt_priority ignored)",
-            stage.name()
+        tracing::info!(
+            stage = stage.name(),
+            "busy-poll: keeping the normal scheduler (rt_priority ignored)"
         );
         return RtLevel::Normal;
     }
@@ -70,9 +70,9 @@ fn rt_level(args: &StageArgs, stage: StageId, active: bool) -> RtLevel {
     match realtime_priority(priority) {
         Ok(()) => level,
         Err(e) => {
-            eprintln!(
-                "{}: SCHED_FIFO priority {priority} refused ({e}); running under the normal scheduler",
-                stage.name()
+            tracing::warn!(
+                stage = stage.name(),
+                "SCHED_FIFO priority {priority} refused ({e}); running under the normal scheduler"
             );
             RtLevel::Normal
         }
@@ -658,7 +658,7 @@ impl Runtime {
 }
 
 /// Writes a process's stats and histograms under `dir/stages/`; failures
-/// are reported on stderr (a report must never crash a stopping stage).
+/// are logged as errors (a report must never crash a stopping stage).
 pub fn write_stage_report(
     dir: &std::path::Path,
     stem: &str,
@@ -670,7 +670,7 @@ pub fn write_stage_report(
 ) {
     let dir = dir.join("stages");
     if let Err(e) = std::fs::create_dir_all(&dir) {
-        eprintln!("{}: cannot create {}: {e}", stage.name(), dir.display());
+        tracing::error!(stage = stage.name(), "cannot create {}: {e}", dir.display());
         return;
     }
     let report = StageReport {
@@ -684,13 +684,13 @@ pub fn write_stage_report(
     match serde_json::to_vec_pretty(&report) {
         Ok(bytes) => {
             if let Err(e) = std::fs::write(&json, bytes) {
-                eprintln!("{}: writing {}: {e}", stage.name(), json.display());
+                tracing::error!(stage = stage.name(), "writing {}: {e}", json.display());
             }
         }
-        Err(e) => eprintln!("{}: encoding report: {e}", stage.name()),
+        Err(e) => tracing::error!(stage = stage.name(), "encoding report: {e}"),
     }
     if let Err(e) = latency.write_hlog(&dir.join(format!("{stem}.hlog"))) {
-        eprintln!("{}: {e}", stage.name());
+        tracing::error!(stage = stage.name(), "{e}");
     }
 }
 

@@ -113,12 +113,12 @@ impl Runtime {
                 stage.took_over(cycle);
             }
             if let Err(e) = stage.publish(cycle, sample, output) {
-                eprintln!("{}: {e}", S::NAME);
+                tracing::warn!(stage = S::NAME, "publishing: {e}");
             }
             exported.clear();
             if let (Some(st), true) = (store.as_mut(), stage.export_state(&mut exported)) {
                 if let Err(e) = st.write(&exported) {
-                    eprintln!("{}: storing the handover state: {e}", S::NAME);
+                    tracing::error!(stage = S::NAME, "storing the handover state: {e}");
                 }
             }
         })
@@ -130,14 +130,14 @@ fn import_stored<S: Stage>(store: &StateStore, stage: &mut S) {
     match store.read() {
         Ok(Some(bytes)) => {
             if let Err(e) = stage.import_state(&bytes) {
-                eprintln!(
-                    "{}: restarted: not continuing the stored state ({}): {e}",
-                    S::NAME,
+                tracing::warn!(
+                    stage = S::NAME,
+                    "restarted: not continuing the stored state ({}): {e}",
                     store.path().display()
                 );
             }
         }
         Ok(None) => {}
-        Err(e) => eprintln!("{}: restarted: stored state ignored: {e}", S::NAME),
+        Err(e) => tracing::warn!(stage = S::NAME, "restarted: stored state ignored: {e}"),
     }
 }

@@ -174,8 +174,8 @@ impl Driver {
         let dbg0 = monotonic_ns();
         self.world.measure();
         publish_frame(&ports.frame_out, &self.world, k, t_origin)?;
-        if std::env::var_os("TANDEM_DEBUG_TICK").is_some() && k.is_multiple_of(50) {
-            eprintln!(
+        if k.is_multiple_of(50) && tracing::enabled!(tracing::Level::DEBUG) {
+            tracing::debug!(
                 "tick {k}: woke {} us after tick, published {} us after",
                 dbg0.saturating_sub(tick_ns) / 1000,
                 monotonic_ns().saturating_sub(tick_ns) / 1000
@@ -340,8 +340,8 @@ impl Driver {
                 .iter()
                 .map(|p| format!("({:.2}, {:.2})", p[0], p[1]))
                 .collect();
-            eprintln!(
-                "sim-driver: t = {:.2} s, guide path of {n} points: {}",
+            tracing::info!(
+                "t = {:.2} s, guide path of {n} points: {}",
                 self.world.t,
                 pts.join(" ")
             );
@@ -375,13 +375,15 @@ impl Driver {
             let now = monotonic_ns();
             let latency = now.saturating_sub(c.header.t_origin_ns);
             if clock == ClockMode::Realtime && latency > self.period_ns / 2 {
-                // Slow (over half a period) or late: say where the time went.
-                eprintln!(
-                    "sim-driver: t = {:.2} s: command of frame {} came {}",
-                    c.header.t_sim,
-                    c.header.seq,
-                    late_breakdown(&c.header, now)
-                );
+                // Slow (over half a period) or late: say where the time
+                // went; a late one (over a period) is a warning.
+                let came = late_breakdown(&c.header, now);
+                let (t, frame) = (c.header.t_sim, c.header.seq);
+                if latency > self.period_ns {
+                    tracing::warn!(frame, "t = {t:.2} s: command of frame {frame} came {came}");
+                } else {
+                    tracing::info!(frame, "t = {t:.2} s: command of frame {frame} came {came}");
+                }
             }
             if c.header.seq == k {
                 self.rec.command_latency(latency);
@@ -430,10 +432,12 @@ impl Driver {
                 if stall.len_ns() >= self.period_ns / 4 {
                     let ms = stall.len_ns() as f64 / 1e6;
                     self.rec.late_in_machine_stall(ms);
-                    eprintln!(
-                        "sim-driver: t = {:.2} s: frame {k}'s command missed its period during a \
+                    tracing::info!(
+                        frame = k,
+                        "t = {:.2} s: frame {k}'s command missed its period during a \
                          machine stall of {ms:.1} ms (CPU {})",
-                        self.world.t, stall.cpu
+                        self.world.t,
+                        stall.cpu
                     );
                 }
             }
@@ -516,7 +520,7 @@ fn start_machine_probe(opts: &DriverOptions) -> Option<StallProbe> {
     match StallProbe::start(priority, period_ns, 2_000_000) {
         Ok(p) => Some(p),
         Err(e) => {
-            eprintln!("sim-driver: machine stall probe not started: {e}");
+            tracing::warn!("machine stall probe not started: {e}");
             None
         }
     }

@@ -383,8 +383,9 @@ impl Recorder {
                     .iter()
                     .map(|r| format!("({:.2}, {:.2})", r.position.x, r.position.y))
                     .collect();
-                eprintln!(
-                    "sim-driver: t = {:.2} s, contact {} (robot-obstacle {}, bar-obstacle {}, team-person {}, robot-robot {}); robots at {}",
+                tracing::warn!(
+                    t_sim = w.t,
+                    "t = {:.2} s, contact {} (robot-obstacle {}, bar-obstacle {}, team-person {}, robot-robot {}); robots at {}",
                     w.t,
                     s.collisions,
                     c.robot_obstacle,

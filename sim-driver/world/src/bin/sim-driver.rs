@@ -12,7 +12,10 @@ use tandem_sim::driver::{self, DriverOptions};
 use tandem_sim::scenario::Scenario;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem's sim-driver: world, clock and scripted person")]
+#[command(
+    version,
+    about = "tandem's sim-driver: world, clock and scripted person"
+)]
 struct Args {
     #[command(flatten)]
     stage: StageArgs,
@@ -50,8 +53,9 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
+    tandem_pipeline::logging::init("sim-driver", None);
     if let Err(e) = run(args) {
-        eprintln!("sim-driver: {e:#}");
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

@@ -13,7 +13,7 @@ use tandem_pipeline::*;
 use tandem_stages::stage::wearable::Wearable;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem hmi: the person's wearable in a terminal")]
+#[command(version, about = "tandem hmi: the person's wearable in a terminal")]
 struct Args {
     /// Run to join.
     #[arg(long, default_value = "default")]
@@ -21,8 +21,10 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("hmi: {e:#}");
+    let args = Args::parse();
+    tandem_pipeline::logging::init("hmi", None);
+    if let Err(e) = run(args) {
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

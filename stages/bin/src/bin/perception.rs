@@ -8,7 +8,10 @@ use tandem_stages::stage::perception::PerceptionStage;
 use tandem_stages::StageFiles;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem perception stage: UWB ranges to one person position")]
+#[command(
+    version,
+    about = "tandem perception stage: UWB ranges to one person position"
+)]
 struct Args {
     #[command(flatten)]
     stage: StageArgs,
@@ -17,8 +20,10 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("perception: {e:#}");
+    let args = Args::parse();
+    tandem_pipeline::logging::init("perception", None);
+    if let Err(e) = run(args) {
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

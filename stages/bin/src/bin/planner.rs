@@ -10,7 +10,10 @@ use tandem_stages::stage::planner::{PlannerStage, Timing};
 use tandem_stages::StageFiles;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem planner stage: stochastic MPC (or the baseline MPC)")]
+#[command(
+    version,
+    about = "tandem planner stage: stochastic MPC (or the baseline MPC)"
+)]
 struct Args {
     #[command(flatten)]
     stage: StageArgs,
@@ -22,8 +25,10 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("planner: {e:#}");
+    let args = Args::parse();
+    tandem_pipeline::logging::init("planner", None);
+    if let Err(e) = run(args) {
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

@@ -8,7 +8,10 @@ use tandem_stages::stage::prediction::PredictionStage;
 use tandem_stages::StageFiles;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem prediction stage: particle forecast tube of the person")]
+#[command(
+    version,
+    about = "tandem prediction stage: particle forecast tube of the person"
+)]
 struct Args {
     #[command(flatten)]
     stage: StageArgs,
@@ -17,8 +20,10 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("prediction: {e:#}");
+    let args = Args::parse();
+    tandem_pipeline::logging::init("prediction", None);
+    if let Err(e) = run(args) {
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

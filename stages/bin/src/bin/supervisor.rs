@@ -10,7 +10,10 @@ use tandem_stages::stage::supervisor::SupervisorStage;
 use tandem_stages::StageFiles;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem supervisor stage: dual-trigger failsafe and shared-autonomy protocol")]
+#[command(
+    version,
+    about = "tandem supervisor stage: dual-trigger failsafe and shared-autonomy protocol"
+)]
 struct Args {
     #[command(flatten)]
     stage: StageArgs,
@@ -19,8 +22,10 @@ struct Args {
 }
 
 fn main() {
-    if let Err(e) = run(Args::parse()) {
-        eprintln!("supervisor: {e:#}");
+    let args = Args::parse();
+    tandem_pipeline::logging::init("supervisor", None);
+    if let Err(e) = run(args) {
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

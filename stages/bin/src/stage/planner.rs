@@ -76,14 +76,15 @@ impl FailureDump {
         let path = dir.join(format!("failed-{t_sim:.2}.json"));
         let inst = planner.export_instance(tube, m);
         let st = planner.output().status;
-        eprintln!(
-            "planner: t = {t_sim:.2} s, failed solve {st:?} written to {}",
+        tracing::warn!(
+            t_sim,
+            "t = {t_sim:.2} s, failed solve {st:?} written to {}",
             path.display()
         );
         if let Err(e) =
             std::fs::create_dir_all(dir).and_then(|_| std::fs::write(&path, inst.to_json()))
         {
-            eprintln!("planner: cannot write {}: {e}", path.display());
+            tracing::error!("cannot write {}: {e}", path.display());
         }
     }
 }
@@ -199,7 +200,7 @@ impl PlannerStage {
             match Planner::new(self.cfg.clone(), n, self.cfg.horizon) {
                 Ok(p) => self.planner = Some((n, p)),
                 Err(e) => {
-                    eprintln!("planner: cannot plan for {n} robots: {e}");
+                    tracing::error!(robots = n, "cannot plan for {n} robots: {e}");
                     return false;
                 }
             }
@@ -276,8 +277,9 @@ impl Stage for PlannerStage {
                     true
                 }
                 Err(e) => {
-                    eprintln!(
-                        "planner: rejected input at t = {:.2}: {e}",
+                    tracing::warn!(
+                        t_sim = forecast.header.t_sim,
+                        "rejected input at t = {:.2}: {e}",
                         forecast.header.t_sim
                     );
                     cycle.reject();
@@ -350,7 +352,7 @@ impl Stage for PlannerStage {
             }
         });
         if let Err(e) = &r1 {
-            eprintln!("planner: {e}");
+            tracing::warn!("publishing the status: {e}");
         }
         r2
     }

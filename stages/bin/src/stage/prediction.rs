@@ -146,7 +146,7 @@ impl Stage for PredictionStage {
         });
         if let Err(e) = result {
             if e != ForecastError::NotInitialised {
-                eprintln!("prediction: forecast at t = {t:.2}: {e}");
+                tracing::warn!(t_sim = t, "forecast at t = {t:.2}: {e}");
             }
         }
         published

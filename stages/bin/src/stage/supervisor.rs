@@ -133,7 +133,7 @@ impl ProtocolLog {
                 .create(true)
                 .append(true)
                 .open(&path)
-                .map_err(|e| eprintln!("supervisor: cannot open {}: {e}", path.display()))
+                .map_err(|e| tracing::error!("cannot open {}: {e}", path.display()))
                 .ok()
         });
         Self { file }
@@ -149,7 +149,7 @@ impl ProtocolLog {
         let mut line = serde_json::to_string(record).unwrap_or_default();
         line.push('\n');
         if let Err(e) = file.write_all(line.as_bytes()) {
-            eprintln!("supervisor: protocol.jsonl: {e}");
+            tracing::error!("protocol.jsonl: {e}");
         }
     }
 }
@@ -244,9 +244,12 @@ impl SupervisorStage {
         if let Err(e) = adopted {
             self.adopt_errors += 1;
             if self.adopt_errors.is_power_of_two() {
-                eprintln!(
-                    "supervisor (shadow): not adopting frame {}: {e} ({} so far)",
-                    m.header.seq, self.adopt_errors
+                tracing::warn!(
+                    shadow = true,
+                    frame = m.header.seq,
+                    "not adopting frame {}: {e} ({} so far)",
+                    m.header.seq,
+                    self.adopt_errors
                 );
             }
         }
@@ -266,10 +269,12 @@ impl SupervisorStage {
             Ok(_) => {
                 let state = State::from_code(last.state)
                     .map_or_else(|| format!("code {}", last.state), |s| s.name().to_string());
-                eprintln!(
-                    "supervisor: restarted: continuing episode {} in state {state} from the \
+                tracing::info!(
+                    episode = last.episode,
+                    "restarted: continuing episode {} in state {state} from the \
                      process before's last Directive (frame {})",
-                    last.episode, last.header.seq
+                    last.episode,
+                    last.header.seq
                 );
                 self.records.write(&ProtocolRecord::Resumed {
                     pid: std::process::id(),
@@ -278,7 +283,7 @@ impl SupervisorStage {
                     frame: last.header.seq,
                 });
             }
-            Err(e) => eprintln!("supervisor: restarted: not continuing the stored state: {e}"),
+            Err(e) => tracing::warn!("restarted: not continuing the stored state: {e}"),
         }
     }
 
@@ -316,7 +321,7 @@ impl SupervisorStage {
             m.set_text(a.message);
         });
         if let Err(e) = r {
-            eprintln!("supervisor: {e}");
+            tracing::warn!("publishing: {e}");
         }
     }
 
@@ -329,7 +334,7 @@ impl SupervisorStage {
             g.path = *path;
         });
         if let Err(e) = r {
-            eprintln!("supervisor: {e}");
+            tracing::warn!("publishing: {e}");
         }
     }
 
@@ -380,7 +385,7 @@ impl SupervisorStage {
             published = Some(*m);
         });
         if let Err(e) = r {
-            eprintln!("supervisor: {e}");
+            tracing::warn!("publishing: {e}");
         }
         if published.is_some() {
             self.published = published;
@@ -418,8 +423,9 @@ impl Stage for SupervisorStage {
         let out = match self.sup.step(&obs) {
             Ok(o) => o,
             Err(e) => {
-                eprintln!(
-                    "supervisor: rejected observation at t = {:.2}: {e}",
+                tracing::warn!(
+                    t_sim = status.header.t_sim,
+                    "rejected observation at t = {:.2}: {e}",
                     status.header.t_sim
                 );
                 cycle.reject();
@@ -427,9 +433,11 @@ impl Stage for SupervisorStage {
             }
         };
         if let Some(a) = &out.new_alert {
-            eprintln!(
-                "supervisor{}: alert {} ({}) at t = {:.2} s: {}",
-                if cycle.active() { "" } else { " (shadow)" },
+            tracing::info!(
+                shadow = !cycle.active(),
+                episode = a.episode,
+                kind = a.kind.name(),
+                "alert {} ({}) at t = {:.2} s: {}",
                 a.episode,
                 a.kind.name(),
                 a.t_sim,
@@ -451,10 +459,9 @@ impl Stage for SupervisorStage {
             None
         };
         cycle.set_detail(state as u64, self.sup.episodes() as u64);
-        let role = if cycle.active() { "" } else { " (shadow)" };
         let shadow = !cycle.active();
         for t in self.sup.drain_log() {
-            eprintln!("supervisor{role}: {t}");
+            tracing::info!(shadow, "{t}");
             self.records
                 .write(&ProtocolRecord::transition(&t, std::process::id(), shadow));
         }
