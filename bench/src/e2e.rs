@@ -21,6 +21,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 use std::time::{Duration, Instant};
+use tandem_launcher::output::JsonArgs;
+use tandem_launcher::progress::Progress;
 use tandem_pipeline::latency::{Latency, LatencySet, PercentileTable};
 use tandem_pipeline::runtime::StageReport;
 
@@ -87,9 +89,8 @@ pub struct E2eArgs {
     /// The `tandem` launcher (default: beside this binary, then PATH).
     #[arg(long)]
     pub tandem: Option<PathBuf>,
-    /// Write the numbers as JSON here.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: JsonArgs,
     /// Folder for the runs, merged HdrHistogram logs and plots.
     #[arg(long, default_value = "bench-out/e2e")]
     pub out: PathBuf,
@@ -174,6 +175,18 @@ pub struct E2eFailure {
 
 const STAGE_ORDER: [&str; 4] = ["perception", "prediction", "planner", "supervisor"];
 
+/// A `tandem run` that ended by itself, whatever became of the task.
+fn ran_to_end(status: &std::process::ExitStatus) -> bool {
+    use tandem_launcher::exit::ExitCode;
+    [
+        ExitCode::Success,
+        ExitCode::NotCompleted,
+        ExitCode::Collision,
+    ]
+    .iter()
+    .any(|c| status.code() == Some(c.code()))
+}
+
 /// `tandem-bench e2e`.
 pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
     let load = checked_load(a)?;
@@ -204,10 +217,7 @@ pub fn run(a: &E2eArgs, cmd: &SelfCommand) -> Result<E2eReport> {
         runs,
         failures,
     };
-    if let Some(j) = &a.json {
-        std::fs::write(j, serde_json::to_vec_pretty(&rep)?)
-            .with_context(|| format!("writing {}", j.display()))?;
-    }
+    a.json.write_file(&rep)?;
     Ok(rep)
 }
 
@@ -240,13 +250,22 @@ fn run_every_case(
     let mut runs = Vec::new();
     let mut failures = Vec::new();
     let mut index = 0;
+    let bar = Progress::bar((a.controllers.len() * a.loads.len() * a.rates.len()) as u64);
     for &controller in &a.controllers {
         for &case in &a.loads {
             for &rate in &a.rates {
                 index += 1;
-                match one_run(a, cmd, tandem, out, load, controller, case, rate, index) {
+                bar.set_message(format!(
+                    "{} {} {rate} Hz, {} s",
+                    controller.name(),
+                    case.name(),
+                    a.duration
+                ));
+                let result = one_run(a, cmd, tandem, out, load, controller, case, rate, index);
+                bar.inc(1);
+                match result {
                     Ok(r) => {
-                        eprintln!(
+                        tracing::info!(
                             "e2e: {} {} {rate} Hz: e2e p50 {} µs, p99.9 {} µs, misses {:?}",
                             controller.name(),
                             case.name(),
@@ -257,7 +276,7 @@ fn run_every_case(
                         runs.push(r);
                     }
                     Err(e) => {
-                        eprintln!(
+                        tracing::error!(
                             "e2e: {} {} {rate} Hz failed: {e:#}",
                             controller.name(),
                             case.name()
@@ -325,12 +344,14 @@ fn one_run(
     let left = kill_leftovers(&cpu.pids(), &run_id);
     tandem_pipeline::process::remove_run_leftovers(&run_id);
     if !left.is_empty() {
-        eprintln!(
+        tracing::warn!(
             "e2e: the launcher left {} process(es) of run {run_id} running; stopped pids {left:?}",
             left.len()
         );
     }
-    if !status.success() || stopped {
+    // `tandem run` says how the task went in its exit code; a run that
+    // ended on its --duration without completing it is still a whole run.
+    if !ran_to_end(&status) || stopped {
         return Err(run_failed(status, stopped, &log_path));
     }
     collect(
@@ -461,7 +482,7 @@ fn snapshot_binaries(tandem: &Path, dir: &Path) -> Result<PathBuf> {
 /// (exit 1) after the tables when a configuration failed.
 pub fn cli(a: &E2eArgs) -> Result<()> {
     let r = run(a, &SelfCommand::current()?)?;
-    println!("{}", markdown(&r));
+    a.json.print(&r, || println!("{}", markdown(&r)))?;
     if !r.failures.is_empty() {
         bail!("{} of the e2e runs failed (listed above)", r.failures.len());
     }
@@ -852,7 +873,10 @@ mod tests {
             load_duty: 0.3,
             load_period_ms: 10.0,
             tandem: None,
-            json: Some(json.clone()),
+            json: JsonArgs {
+                json: false,
+                json_out: Some(json.clone()),
+            },
             out: out.clone(),
             no_plots: false,
         };

@@ -39,6 +39,8 @@ use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
+use tandem_launcher::output::JsonArgs;
+use tandem_launcher::progress::Progress;
 use tandem_pipeline::clock::sleep_until_ns;
 use tandem_pipeline::ipc::Svc;
 use tandem_pipeline::latency::{Latency, LatencySet, PercentileTable};
@@ -644,9 +646,8 @@ pub struct IpcArgs {
     /// Chain lengths (1 to 4 hops).
     #[arg(long, value_delimiter = ',', default_values = ["1", "4"])]
     pub hops: Vec<usize>,
-    /// Write the numbers as JSON here.
-    #[arg(long)]
-    pub json: Option<PathBuf>,
+    #[command(flatten)]
+    pub json: JsonArgs,
     /// Folder for HdrHistogram logs and percentile plots.
     #[arg(long, default_value = "bench-out/ipc")]
     pub out: PathBuf,
@@ -745,10 +746,16 @@ pub fn run(a: &IpcArgs, cmd: &SelfCommand) -> Result<IpcReport> {
     let loadavg_before = report::loadavg();
     let mut configs = Vec::new();
     let mut index = 0;
+    let bar = Progress::bar((a.hops.len() * a.payloads.len() * a.waits.len()) as u64);
     for &hops in &a.hops {
         for &payload in &a.payloads {
             for &wait in &a.waits {
                 index += 1;
+                bar.set_message(format!(
+                    "{hops} hop(s), {}, {}",
+                    payload.name(),
+                    wait_name(wait)
+                ));
                 // One iceoryx2 namespace per configuration: nothing of an
                 // earlier one is seen (RunContext prefixes every file).
                 let run_id = format!("bi{}-{index}", std::process::id());
@@ -767,7 +774,8 @@ pub fn run(a: &IpcArgs, cmd: &SelfCommand) -> Result<IpcReport> {
                 let c = r.with_context(|| {
                     format!("{hops} hop(s), {}, {}", payload.name(), wait_name(wait))
                 })?;
-                eprintln!(
+                bar.inc(1);
+                tracing::info!(
                     "ipc: {} hop(s) {} {}: ours p50 {} µs, bare p50 {} µs",
                     hops,
                     payload.name(),
@@ -793,10 +801,7 @@ pub fn run(a: &IpcArgs, cmd: &SelfCommand) -> Result<IpcReport> {
         },
         configs,
     };
-    if let Some(j) = &a.json {
-        std::fs::write(j, serde_json::to_vec_pretty(&rep)?)
-            .with_context(|| format!("writing {}", j.display()))?;
-    }
+    a.json.write_file(&rep)?;
     Ok(rep)
 }
 
@@ -1231,7 +1236,10 @@ mod tests {
                 WaitStrategy::BusyPoll,
             ],
             hops: vec![1, 4],
-            json: Some(json.clone()),
+            json: JsonArgs {
+                json: false,
+                json_out: Some(json.clone()),
+            },
             out: out.clone(),
             no_plots: false,
         };

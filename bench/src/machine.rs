@@ -6,6 +6,7 @@
 
 use anyhow::{anyhow, Result};
 use std::time::Duration;
+use tandem_launcher::output::JsonArgs;
 use tandem_pipeline::machine::{Stall, StallProbe, StallStats};
 
 #[derive(clap::Args, Debug)]
@@ -19,9 +20,8 @@ pub struct MachineArgs {
     /// `SCHED_FIFO` priority of the probe threads.
     #[arg(long, default_value_t = 50)]
     pub priority: u8,
-    /// Print JSON instead of the Markdown table.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArgs,
 }
 
 pub fn run(args: &MachineArgs) -> Result<()> {
@@ -46,12 +46,8 @@ pub fn run(args: &MachineArgs) -> Result<()> {
         stalls,
         stats,
     };
-    if args.json {
-        print_json(args, &w)
-    } else {
-        print_markdown(args, &w);
-        Ok(())
-    }
+    args.json
+        .emit(&json_of(args, &w), || print_markdown(args, &w))
 }
 
 /// What one watch saw.
@@ -111,8 +107,8 @@ fn whole_machine(stalls: &[Stall]) -> WholeMachine {
     }
 }
 
-fn print_json(args: &MachineArgs, w: &Watched) -> Result<()> {
-    let v = serde_json::json!({
+fn json_of(args: &MachineArgs, w: &Watched) -> serde_json::Value {
+    serde_json::json!({
         "seconds": w.secs,
         "period_ms": args.period_ms,
         "cpus": w.whole.cpus,
@@ -124,9 +120,7 @@ fn print_json(args: &MachineArgs, w: &Watched) -> Result<()> {
         "total_ms": w.stats.total_ms,
         "all_cpus_at_once": w.whole.count,
         "all_cpus_at_once_max_ms": w.whole.max_ms,
-    });
-    println!("{}", serde_json::to_string_pretty(&v)?);
-    Ok(())
+    })
 }
 
 fn print_markdown(args: &MachineArgs, w: &Watched) {

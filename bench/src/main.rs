@@ -17,9 +17,13 @@ mod solver;
 #[derive(Parser, Debug)]
 #[command(
     name = "tandem-bench",
+    version,
     about = "tandem benchmarks: Markdown tables and JSON"
 )]
 struct Cli {
+    /// Log level or filter (`info`, `debug`, ...); overrides RUST_LOG.
+    #[arg(long, global = true, value_name = "FILTER")]
+    log_level: Option<String>,
     #[command(subcommand)]
     command: Command,
 }
@@ -54,6 +58,11 @@ enum Command {
 
 fn main() {
     let cli = Cli::parse();
+    if let Some(level) = &cli.log_level {
+        // The runs and peers it starts read RUST_LOG; no thread runs yet.
+        std::env::set_var("RUST_LOG", level);
+    }
+    tandem_pipeline::logging::init("tandem-bench", cli.log_level.as_deref());
     let result: anyhow::Result<()> = match cli.command {
         Command::Layouts => {
             println!("| service | bytes |\n|---|---|");
@@ -65,7 +74,7 @@ fn main() {
         Command::Perception(args) => perception::run(&args),
         Command::Ipc(args) => child::SelfCommand::current()
             .and_then(|cmd| ipc::run(&args, &cmd))
-            .map(|r| println!("{}", ipc::markdown(&r))),
+            .and_then(|r| args.json.print(&r, || println!("{}", ipc::markdown(&r)))),
         Command::E2e(args) => e2e::cli(&args),
         Command::Child(args) => child::run(args),
         Command::Prediction(args) => prediction::run(&args),
@@ -73,7 +82,7 @@ fn main() {
         Command::Machine(args) => machine::run(&args),
     };
     if let Err(e) = result {
-        eprintln!("tandem-bench: {e:#}");
-        std::process::exit(1);
+        tracing::error!("{e:#}");
+        std::process::exit(tandem_launcher::exit::ExitCode::of_error(&e).code());
     }
 }

@@ -11,14 +11,14 @@ use plotters::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tandem_launcher::output::JsonArgs;
 use tandem_perception::walks::{self, Frame, RangeModel, Score, StepRecord};
 use tandem_perception::{Config, Method, Perception, RangeMeasurement};
 
 #[derive(clap::Args, Debug)]
 pub struct PerceptionArgs {
-    /// Print the same numbers as JSON instead of the Markdown tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArgs,
     /// Directory for the PNG plots.
     #[arg(long, default_value = "target/bench/perception")]
     pub out: PathBuf,
@@ -126,11 +126,7 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
         timing,
         plots,
     };
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print_markdown(&report);
-    }
+    args.json.emit(&report, || print_markdown(&report))?;
     Ok(())
 }
 

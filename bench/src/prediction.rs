@@ -12,6 +12,7 @@ use plotters::prelude::*;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
+use tandem_launcher::output::JsonArgs;
 use tandem_launcher::plots::outline;
 use tandem_map::Map;
 use tandem_prediction::evaluate::{evaluate_walk, Schedule, Scores};
@@ -20,9 +21,8 @@ use tandem_prediction::{Config, ConstantVelocity, HumanPredictor, Predictor, Vec
 
 #[derive(clap::Args, Debug)]
 pub struct PredictionArgs {
-    /// Print the same numbers as JSON instead of the Markdown tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArgs,
     /// Directory for the PNG and `prediction.json`.
     #[arg(long, default_value = "target/bench/prediction")]
     pub out: PathBuf,
@@ -173,11 +173,7 @@ pub fn run(args: &PredictionArgs) -> Result<()> {
     };
     let json = serde_json::to_string_pretty(&report)?;
     std::fs::write(args.out.join("prediction.json"), &json)?;
-    if args.json {
-        println!("{json}");
-    } else {
-        print_markdown(&report);
-    }
+    args.json.emit(&report, || print_markdown(&report))?;
     Ok(())
 }
 
@@ -391,7 +387,10 @@ mod tests {
             std::process::id()
         ));
         let args = PredictionArgs {
-            json: true,
+            json: JsonArgs {
+                json: true,
+                json_out: None,
+            },
             out: out.clone(),
             seed: 500,
             walks: 20,

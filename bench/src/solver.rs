@@ -18,14 +18,14 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use tandem_launcher::output::JsonArgs;
 use tandem_planner::synthetic::{ClosedLoop, FieldSpec};
 use tandem_planner::{Config, Instance, Map, Planner, QpBackend, SolveStatus};
 
 #[derive(clap::Args, Debug)]
 pub struct SolverArgs {
-    /// Print the same numbers as JSON instead of the Markdown tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArgs,
     /// Solve the JSON instances in this directory (DESIGN section 5 schema)
     /// instead of generating them.
     #[arg(long)]
@@ -359,11 +359,8 @@ pub fn run(args: &SolverArgs) -> Result<()> {
         target:
             "M=256, H=20, 2 robots, 8 obstacles: p99 < 1 ms, >= 98 % converged, <= 2 % fallback",
     };
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!("{}", markdown(&report));
-    }
+    args.json
+        .emit(&report, || println!("{}", markdown(&report)))?;
     Ok(())
 }
 

@@ -18,6 +18,26 @@ pub fn bin(name: &str) -> PathBuf {
         .unwrap_or_else(|e| panic!("{e}; build with `cargo build --release --workspace`"))
 }
 
+/// A `tandem run` (or `eval`) that ran to its end, whatever the task's
+/// outcome: exit code 0 (completed), not completed (a `--duration` shorter
+/// than the task, say) or collision; not bad input, an internal error or
+/// an interruption.
+pub fn ran_to_end(st: &std::process::ExitStatus) -> bool {
+    use tandem_launcher::exit::ExitCode;
+    [
+        ExitCode::Success,
+        ExitCode::NotCompleted,
+        ExitCode::Collision,
+    ]
+    .iter()
+    .any(|c| st.code() == Some(c.code()))
+}
+
+/// The exit code of a command stopped by SIGINT or SIGTERM.
+pub fn interrupted(st: &std::process::ExitStatus) -> bool {
+    st.code() == Some(tandem_launcher::exit::ExitCode::Interrupted.code())
+}
+
 /// Runs the `tandem` command to its end.
 pub fn tandem(args: &[&str]) -> std::process::Output {
     Command::new(bin("tandem"))
@@ -120,7 +140,7 @@ pub fn run_lockstep(
     args.extend_from_slice(&["--run-id", &id]);
     let out = tandem(&args);
     assert!(
-        out.status.success(),
+        ran_to_end(&out.status),
         "tandem {args:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );

@@ -3,7 +3,7 @@
 
 use std::time::{Duration, Instant};
 use tandem_launcher::contract::RunStatus;
-use tandem_tests::{heavy, json, run_id, tandem, temp_dir, Proc};
+use tandem_tests::{heavy, json, ran_to_end, run_id, tandem, temp_dir, Proc};
 
 /// Everything but wall-clock figures.
 fn without_timing(mut v: serde_json::Value) -> serde_json::Value {
@@ -41,7 +41,7 @@ fn two_lockstep_runs_of_one_seed_are_identical() {
             &run_id("det"),
         ]);
         assert!(
-            out.status.success(),
+            ran_to_end(&out.status),
             "run {i} failed: {}",
             String::from_utf8_lossy(&out.stderr)
         );
@@ -113,7 +113,7 @@ fn status_lists_every_running_stage() {
     // The table form works too.
     let out = tandem(&["status", "--run-id", &run]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("| planner |"));
-    assert!(child.wait_secs(60.0).is_some_and(|s| s.success()));
+    assert!(child.wait_secs(60.0).is_some_and(|s| ran_to_end(&s)));
 }
 
 #[test]

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use tandem_launcher::contract::{EventKind, LaunchEvent, RunStatus};
 use tandem_pipeline::{SupervisorState, STATE_EXECUTING_WAIT, STATE_FOLLOWING};
 use tandem_supervisor::ProtocolRecord;
-use tandem_tests::{bin, heavy, json, run_id, tandem, temp_dir, Proc};
+use tandem_tests::{bin, heavy, interrupted, json, ran_to_end, run_id, tandem, temp_dir, Proc};
 
 /// Starts a realtime run and waits until every stage is cycling.
 fn start_run(tag: &str, scenario: &str, duration: &str) -> (Proc, String, PathBuf) {
@@ -79,7 +79,7 @@ fn outputs(dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
 fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
     p.signal(libc::SIGINT);
     let st = p.wait_secs(60.0).expect("launcher did not stop");
-    assert!(st.success(), "launcher exited with {st:?}");
+    assert!(interrupted(&st), "launcher exited with {st:?}");
     outputs(dir)
 }
 
@@ -305,7 +305,7 @@ fn a_killed_stage_stops_the_robots_is_restarted_and_the_task_completes() {
         drop(p);
         s
     };
-    assert!(st.success());
+    assert!(ran_to_end(&st), "launcher exited with {st:?}");
     let summary = json(&dir.join("summary.json"));
     let frames = json(&dir.join("trace.json"))["frames"]
         .as_array()
@@ -454,7 +454,7 @@ fn a_run_after_a_crashed_run_cleans_its_leftovers_and_says_so() {
         &run_id("after"),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{err}");
+    assert!(ran_to_end(&out.status), "{err}");
     assert!(
         err.contains(&format!(
             "cleaned stale resources of crashed run '{crashed}'"
@@ -540,7 +540,7 @@ fn supervisor_replaced_during_a_wait(how: Replace) {
         drop(p);
         s
     };
-    assert!(st.success(), "launcher exited with {st:?}");
+    assert!(ran_to_end(&st), "launcher exited with {st:?}");
     let (summary, frames) = outputs(&dir);
     // What every supervisor process of the run recorded of the protocol.
     let records: Vec<ProtocolRecord> = std::fs::read_to_string(dir.join("protocol.jsonl"))

@@ -3,7 +3,7 @@
 //! one too short; both controllers in lockstep, the contact split reported.
 
 use std::process::Command;
-use tandem_tests::{bin, heavy, temp_dir};
+use tandem_tests::{bin, heavy, ran_to_end, temp_dir};
 
 /// Pedestrian 5 walks 3 s ahead at 1 m/s, then turns back and walks 12 m
 /// back at 1.2 m/s, through where the team started; pedestrian 6 is seen
@@ -34,13 +34,13 @@ fn eval_tracks_runs_a_recorded_walk_and_splits_person_contacts() {
         .arg(&file)
         .arg("--out")
         .arg(dir.join("runs"))
-        .arg("--json")
+        .arg("--json-out")
         .arg(&json)
         .output()
         .expect("running tandem");
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success(), "{stdout}\n{stderr}");
+    assert!(ran_to_end(&out.status), "{stdout}\n{stderr}");
     assert!(
         stderr.contains("skipped synthetic_obsmat-p6-f1: 2.0 s long, shorter than --min-s 12 s"),
         "{stderr}"

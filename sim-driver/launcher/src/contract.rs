@@ -69,6 +69,23 @@ pub enum EventKind {
     },
 }
 
+impl EventKind {
+    /// A process died, stalled, or could not be restarted: a warning, not
+    /// just news.
+    pub fn is_trouble(&self) -> bool {
+        matches!(
+            self,
+            EventKind::Exited { .. }
+                | EventKind::Stopped { .. }
+                | EventKind::Interrupted
+                | EventKind::Died { .. }
+                | EventKind::RestartFailed { .. }
+                | EventKind::RestartBudgetExhausted
+                | EventKind::Stalled { .. }
+        )
+    }
+}
+
 impl fmt::Display for EventKind {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {

@@ -125,6 +125,10 @@ pub(crate) fn run_one(
         binaries: BTreeMap::new(),
     };
     let s = launch::run(opts)?;
+    // Ctrl-C stops the whole evaluation, not just this run.
+    if s.interrupted {
+        return Err(crate::exit::Interrupted.into());
+    }
     // The baseline has no supervisor: nothing to score.
     let score = if baseline {
         Score::default()
@@ -362,6 +366,7 @@ mod tests {
             events: Vec::new(),
             wall_time_s: 1.0,
             realtime_factor: 1.0,
+            interrupted: false,
         }
     }
 

@@ -4,7 +4,9 @@
 //! stage on request, shows progress, and merges the outputs into
 //! `summary.json`.
 
+use crate::child_logs::ChildLogs;
 use crate::contract::{ComputeUs, EventKind, LaunchEvent, Reply, Request, RunStatus, StageStatus};
+use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -59,6 +61,9 @@ pub struct Summary {
     pub events: Vec<LaunchEvent>,
     pub wall_time_s: f64,
     pub realtime_factor: f64,
+    /// SIGINT or SIGTERM stopped the run before its end.
+    #[serde(default)]
+    pub interrupted: bool,
 }
 
 const STAGES: [StageId; 4] = [
@@ -105,10 +110,11 @@ impl Launcher {
             what: kind.to_string(),
             kind,
         };
-        eprintln!(
-            "[tandem {:>7.2}s sim {:>7.2}s] {}: {}",
-            e.wall_s, e.t_sim, e.stage, e.what
-        );
+        if e.kind.is_trouble() {
+            tracing::warn!("{}: {} (sim {:.2} s)", e.stage, e.what, e.t_sim);
+        } else {
+            tracing::info!("{}: {} (sim {:.2} s)", e.stage, e.what, e.t_sim);
+        }
         self.events.push(e);
     }
 }
@@ -157,8 +163,8 @@ impl LauncherPriority {
         match tandem_pipeline::runtime::realtime_priority(prio) {
             Ok(()) => Self(true),
             Err(e) => {
-                eprintln!(
-                    "tandem: SCHED_FIFO priority {prio} refused ({e}); stages and launcher run under the normal scheduler"
+                tracing::warn!(
+                    "SCHED_FIFO priority {prio} refused ({e}); stages and launcher run under the normal scheduler"
                 );
                 Self(false)
             }
@@ -180,7 +186,7 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
         .with_context(|| format!("creating output folder {}", out.display()))?;
     let out = std::fs::canonicalize(out)?;
     for msg in clean_stale_runs() {
-        eprintln!("tandem: {msg}");
+        tracing::info!("{msg}");
     }
     // A missing or full /dev/shm: one clear error before any stage starts.
     check_shm(std::path::Path::new("/dev/shm"), RUN_SHM_BYTES)
@@ -194,8 +200,8 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     // same id was killed.
     let stale = remove_run_leftovers(&opts.run_id);
     if !stale.is_empty() {
-        eprintln!(
-            "tandem: removed {} stale files of an earlier run '{}'",
+        tracing::info!(
+            "removed {} stale files of an earlier run '{}'",
             stale.len(),
             opts.run_id
         );
@@ -408,11 +414,9 @@ impl Launcher {
             s.last_health = Instant::now();
         }
 
-        let progress = self.opts.progress.then(|| {
-            let pb = indicatif::ProgressBar::new_spinner();
-            pb.enable_steady_tick(Duration::from_millis(200));
-            pb
-        });
+        let progress = self.opts.progress.then(Progress::spinner);
+        let mut child_logs = ChildLogs::new(&out.join("logs"));
+        let mut logs_read = Instant::now();
         let stall = Duration::from_secs_f64(self.opts.config.pipeline.stall_timeout_s);
         let mut interrupted = false;
         let sim_status = loop {
@@ -439,11 +443,13 @@ impl Launcher {
             if let Some(pb) = &progress {
                 pb.set_message(self.progress_line());
             }
+            if logs_read.elapsed() > Duration::from_millis(200) {
+                child_logs.forward();
+                logs_read = Instant::now();
+            }
             std::thread::sleep(Duration::from_millis(5));
         };
-        if let Some(pb) = progress {
-            pb.finish_and_clear();
-        }
+        drop(progress);
         if !sim_status.success() {
             self.log(
                 "sim-driver",
@@ -453,6 +459,8 @@ impl Launcher {
             );
         }
         self.stop_stages();
+        // What the children logged up to their exit.
+        child_logs.forward();
         self.write_summary(out, interrupted)
     }
 
@@ -523,21 +531,19 @@ impl Launcher {
             &std::fs::read(&world_path)
                 .with_context(|| format!("the sim-driver wrote no {}", world_path.display()))?,
         )?;
-        let summary = self.merge(world, out)?;
+        let mut summary = self.merge(world, out)?;
+        summary.interrupted = interrupted;
         std::fs::write(
             out.join("summary.json"),
             serde_json::to_vec_pretty(&summary)?,
         )?;
         if self.opts.plots {
             if let Err(e) = crate::plots::write_all(out, &summary) {
-                eprintln!("tandem: plots: {e:#}");
+                tracing::warn!("plots: {e:#}");
             }
         }
         if interrupted {
-            eprintln!(
-                "tandem: run interrupted; partial results in {}",
-                out.display()
-            );
+            tracing::warn!("run interrupted; partial results in {}", out.display());
         }
         Ok(summary)
     }
@@ -693,7 +699,7 @@ impl Launcher {
             Ok(text) => {
                 let _ = writeln!(w, "{text}");
             }
-            Err(e) => eprintln!("tandem: cannot encode a control reply: {e}"),
+            Err(e) => tracing::error!("cannot encode a control reply: {e}"),
         }
     }
 
@@ -959,6 +965,7 @@ impl Launcher {
                 .collect(),
             events: self.events.clone(),
             wall_time_s: wall,
+            interrupted: false,
         })
     }
 }

@@ -4,13 +4,19 @@
 //! into `summary.json` and the plots (`launch`, `plots`); `eval` and `soak`
 //! run many scenarios back to back (`eval`), and `eval --tracks` replays
 //! recorded pedestrians (`recorded`). Each subcommand of the `tandem`
-//! binary is a module of `cli`.
+//! binary is a module of `cli`. `exit` holds the exit codes, `output` what
+//! `--json` means, `progress` the progress display and `child_logs` the
+//! children's warnings repeated on the launcher's terminal.
 
+pub mod child_logs;
 pub mod cli;
 pub mod contract;
 pub mod eval;
+pub mod exit;
 pub mod launch;
+pub mod output;
 pub mod plots;
+pub mod progress;
 pub mod recorded;
 
 pub use tandem_map::Vec2;

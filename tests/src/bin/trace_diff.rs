@@ -16,7 +16,10 @@ use std::process::Command;
 use tandem_tests::compare_runs;
 
 #[derive(Parser)]
-#[command(about = "Record lockstep runs of the shipped scenarios and compare two recordings")]
+#[command(
+    version,
+    about = "Record lockstep runs of the shipped scenarios and compare two recordings"
+)]
 struct Cli {
     #[command(subcommand)]
     cmd: Cmd,
@@ -79,7 +82,8 @@ fn record(dir: &Path, seeds: u64, scenarios: Option<&str>) -> Result<()> {
                 .arg(&out)
                 .status()
                 .context("running tandem")?;
-            if !status.success() {
+            // A recording is valid whatever the task's outcome.
+            if !tandem_tests::ran_to_end(&status) {
                 bail!("tandem run --scenario {name} --seed {seed}: {status}");
             }
             eprintln!("recorded {}", out.display());

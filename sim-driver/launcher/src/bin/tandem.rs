@@ -1,10 +1,13 @@
 //! `tandem`: run the pipeline, watch it, swap a stage, talk to it. The
 //! command line is parsed here; each subcommand's body is in
-//! `tandem_launcher::cli`.
+//! `tandem_launcher::cli`. The exit code says how it went
+//! (`tandem_launcher::exit::ExitCode`, the README's table).
 
 use clap::{Parser, Subcommand};
 use std::path::PathBuf;
 use tandem_launcher::cli;
+use tandem_launcher::exit::{bad_input, ExitCode};
+use tandem_launcher::output::JsonArgs;
 
 #[derive(Parser, Debug)]
 #[command(
@@ -13,6 +16,10 @@ use tandem_launcher::cli;
     about = "A robot team carrying an object behind a walking person: the real-time pipeline"
 )]
 struct Cli {
+    /// Log level or filter (`info`, `debug`, `warn,tandem_stages=debug`);
+    /// overrides RUST_LOG, and the run's processes get it too.
+    #[arg(long, global = true, value_name = "FILTER")]
+    log_level: Option<String>,
     #[command(subcommand)]
     command: Cmd,
 }
@@ -25,9 +32,8 @@ enum Cmd {
     Status {
         #[arg(long)]
         run_id: Option<String>,
-        /// Print JSON instead of a table.
-        #[arg(long)]
-        json: bool,
+        #[command(flatten)]
+        json: JsonArgs,
     },
     /// Replace a running stage process without stopping the others.
     Swap {
@@ -52,7 +58,7 @@ enum Cmd {
     /// List the built-in scenarios.
     Scenarios,
     /// Every scenario, ours against the baseline MPC, over K seeds
-    /// (lockstep): a Markdown table, and JSON with --json.
+    /// (lockstep): a Markdown table, or JSON with --json / --json-out.
     Eval(cli::eval::EvalArgs),
     /// Randomised seeded scenarios back to back for a wall-clock duration:
     /// true/false positives and misses per trigger, and throughput.
@@ -68,21 +74,29 @@ enum ConfigCmd {
 }
 
 fn main() {
-    let result = match Cli::parse().command {
+    let cli = Cli::parse();
+    if let Some(level) = &cli.log_level {
+        // The run's processes read RUST_LOG; set before any thread starts.
+        std::env::set_var("RUST_LOG", level);
+    }
+    tandem_pipeline::logging::init("tandem", cli.log_level.as_deref());
+    let done = |r: anyhow::Result<()>| r.map(|()| ExitCode::Success);
+    let result = match cli.command {
         Cmd::Run(a) => cli::run::run(a),
-        Cmd::Status { run_id, json } => cli::status::run(run_id, json),
-        Cmd::Swap { stage, bin, run_id } => cli::swap::run(stage, bin, run_id),
-        Cmd::Hmi { run_id } => cli::hmi::run(run_id),
-        Cmd::Config { what } => match what {
+        Cmd::Status { run_id, json } => done(cli::status::run(run_id, &json)),
+        Cmd::Swap { stage, bin, run_id } => done(cli::swap::run(stage, bin, run_id)),
+        Cmd::Hmi { run_id } => done(cli::hmi::run(run_id)),
+        Cmd::Config { what } => done(match what {
             ConfigCmd::PrintDefault => cli::config::print_default(),
-            ConfigCmd::Check { file } => cli::config::check(&file),
-        },
-        Cmd::Scenarios => cli::scenarios::run(),
+            ConfigCmd::Check { file } => cli::config::check(&file).map_err(bad_input),
+        }),
+        Cmd::Scenarios => done(cli::scenarios::run()),
         Cmd::Eval(a) => cli::eval::run(a),
         Cmd::Soak(a) => cli::soak::run(a),
     };
-    if let Err(e) = result {
-        eprintln!("tandem: {e:#}");
-        std::process::exit(1);
-    }
+    let code = result.unwrap_or_else(|e| {
+        tracing::error!("{e:#}");
+        ExitCode::of_error(&e)
+    });
+    std::process::exit(code.code());
 }

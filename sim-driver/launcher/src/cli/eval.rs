@@ -1,11 +1,16 @@
 //! `tandem eval`: every scenario (or, with `--tracks`, every recorded walk
 //! of an EWAP `obsmat` file), ours against the baseline MPC, over seeds in
-//! lockstep; a Markdown table, and the runs as JSON with `--json`.
+//! lockstep; a Markdown table, or the runs as JSON with `--json` (and
+//! `--json-out FILE`). The exit code is the worst outcome of our runs
+//! (the baseline's are the comparison and never fail the command).
 
 use super::load_config;
 use crate::eval::{self, EvalRun};
+use crate::exit::{bad_input, ExitCode};
+use crate::output::JsonArgs;
+use crate::progress::Progress;
 use crate::recorded::{self, TrackRun};
-use anyhow::{bail, Result};
+use anyhow::Result;
 use std::path::{Path, PathBuf};
 use tandem_sim::scenario::Scenario;
 
@@ -21,9 +26,8 @@ pub struct EvalArgs {
     config: Option<PathBuf>,
     #[arg(long, default_value = "runs/eval")]
     out: PathBuf,
-    /// Write the runs as JSON to this file.
-    #[arg(long)]
-    json: Option<PathBuf>,
+    #[command(flatten)]
+    json: JsonArgs,
     /// Instead of the scenarios: every walk of an EWAP `obsmat` file
     /// (recorded pedestrians) replayed as the person, the team 1.5 m
     /// behind its start in an open map with a disc and a box.
@@ -41,14 +45,14 @@ pub struct EvalArgs {
     nlos: Option<f64>,
 }
 
-pub fn run(a: EvalArgs) -> Result<()> {
+pub fn run(a: EvalArgs) -> Result<ExitCode> {
     match &a.tracks {
         Some(file) => tracks(file, &a),
         None => scenarios(a),
     }
 }
 
-fn scenarios(a: EvalArgs) -> Result<()> {
+fn scenarios(a: EvalArgs) -> Result<ExitCode> {
     let names: Vec<String> = if a.scenarios.is_empty() {
         Scenario::built_in_names()
             .into_iter()
@@ -60,8 +64,15 @@ fn scenarios(a: EvalArgs) -> Result<()> {
     let scenarios = names
         .iter()
         .map(|n| Scenario::built_in(n))
-        .collect::<Result<Vec<_>, _>>()?;
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(bad_input)?;
+    if a.seeds == 0 {
+        return Err(bad_input("--seeds must be at least 1"));
+    }
     let total = scenarios.len() as u64 * 2 * a.seeds;
+    let nth = |n: u64| nth_run(&names, a.seeds, n);
+    let bar = Progress::bar(total);
+    bar.set_message(nth(0));
     let opts = eval::EvalOptions {
         scenarios,
         seeds: (1..=a.seeds).collect(),
@@ -73,13 +84,39 @@ fn scenarios(a: EvalArgs) -> Result<()> {
     let runs = eval::eval(&opts, |r| {
         n += 1;
         print_scenario_progress(n, total, r);
+        bar.inc(1);
+        bar.set_message(nth(n));
     })?;
-    println!("{}", eval::markdown(&runs));
-    write_json(a.json.as_deref(), &runs)
+    drop(bar);
+    a.json
+        .emit(&runs, || println!("{}", eval::markdown(&runs)))?;
+    Ok(outcome(runs.iter()))
+}
+
+/// What run `n` (from 0) of an evaluation is: `eval::eval` and
+/// `recorded::eval_tracks` run scenario (walk) by scenario, ours then the
+/// baseline, seed by seed from 1.
+fn nth_run(names: &[String], seeds: u64, n: u64) -> String {
+    let name = names
+        .get((n / (2 * seeds)) as usize)
+        .map_or("", |s| s.as_str());
+    let controller = if (n / seeds).is_multiple_of(2) {
+        "smpc"
+    } else {
+        "baseline"
+    };
+    format!("{name} {controller} seed {}", n % seeds + 1)
+}
+
+/// The worst outcome of our runs: a collision, else a task not completed.
+fn outcome<'a>(runs: impl Iterator<Item = &'a EvalRun>) -> ExitCode {
+    runs.filter(|r| r.controller == "smpc")
+        .map(|r| ExitCode::of_run(r.collisions, false, r.task_completed))
+        .fold(ExitCode::Success, ExitCode::worst)
 }
 
 fn print_scenario_progress(n: u64, total: u64, r: &EvalRun) {
-    eprintln!(
+    tracing::info!(
         "[{n}/{total}] {} {} seed {}: completed {}, triggers {:?}, {:.1} sim s in {:.1} s",
         r.scenario,
         r.controller,
@@ -91,14 +128,14 @@ fn print_scenario_progress(n: u64, total: u64, r: &EvalRun) {
     );
 }
 
-fn tracks(file: &Path, a: &EvalArgs) -> Result<()> {
-    recorded::check_min_s(a.min_s)?;
+fn tracks(file: &Path, a: &EvalArgs) -> Result<ExitCode> {
+    recorded::check_min_s(a.min_s).map_err(bad_input)?;
     if a.seeds == 0 {
-        bail!("--seeds must be at least 1");
+        return Err(bad_input("--seeds must be at least 1"));
     }
     let (walks, skipped) = usable_walks(file, a)?;
     let total = walks.len() as u64 * 2 * a.seeds;
-    eprintln!(
+    tracing::info!(
         "{}: {} walks of at least {} s to run ({} skipped), {total} runs",
         file.display(),
         walks.len(),
@@ -106,6 +143,10 @@ fn tracks(file: &Path, a: &EvalArgs) -> Result<()> {
         skipped.len()
     );
     let n_walks = walks.len();
+    let names: Vec<String> = walks.iter().map(|(w, _)| w.name.clone()).collect();
+    let nth = |n: u64| nth_run(&names, a.seeds, n);
+    let bar = Progress::bar(total);
+    bar.set_message(nth(0));
     let opts = recorded::TrackEvalOptions {
         walks,
         seeds: (1..=a.seeds).collect(),
@@ -118,23 +159,28 @@ fn tracks(file: &Path, a: &EvalArgs) -> Result<()> {
     let runs = recorded::eval_tracks(&opts, |r| {
         n += 1;
         print_track_progress(n, total, r);
+        bar.inc(1);
+        bar.set_message(nth(n));
     })?;
-    println!("{}", recorded::markdown(&runs));
-    println!(
-        "Ran {n_walks} walks of {} ({} skipped), {} runs in {:.0} s wall.",
-        file.display(),
-        skipped.len(),
-        runs.len(),
-        t0.elapsed().as_secs_f64()
-    );
-    write_json(a.json.as_deref(), &runs)
+    drop(bar);
+    a.json.emit(&runs, || {
+        println!("{}", recorded::markdown(&runs));
+        println!(
+            "Ran {n_walks} walks of {} ({} skipped), {} runs in {:.0} s wall.",
+            file.display(),
+            skipped.len(),
+            runs.len(),
+            t0.elapsed().as_secs_f64()
+        );
+    })?;
+    Ok(outcome(runs.iter().map(|r| &r.run)))
 }
 
 /// The file's walks of at least `--min-s` with `--uwb-sigma` and `--nlos`
 /// applied, and the skipped ones (each reported on stderr); an error when
 /// none is left.
 fn usable_walks(file: &Path, a: &EvalArgs) -> Result<recorded::Walks> {
-    let (mut walks, skipped) = recorded::walks_of(file, a.min_s)?;
+    let (mut walks, skipped) = recorded::walks_of(file, a.min_s).map_err(bad_input)?;
     for (_, scenario) in &mut walks {
         if let Some(sigma) = a.uwb_sigma {
             scenario.uwb.sigma_m = sigma;
@@ -144,24 +190,24 @@ fn usable_walks(file: &Path, a: &EvalArgs) -> Result<recorded::Walks> {
         }
         scenario
             .validate()
-            .map_err(|e| anyhow::anyhow!("--uwb-sigma / --nlos: {e}"))?;
+            .map_err(|e| bad_input(format!("--uwb-sigma / --nlos: {e}")))?;
     }
     for (name, why) in &skipped {
-        eprintln!("skipped {name}: {why}");
+        tracing::info!("skipped {name}: {why}");
     }
     if walks.is_empty() {
-        bail!(
+        return Err(bad_input(format!(
             "{}: no usable walk of at least {} s ({} skipped)",
             file.display(),
             a.min_s,
             skipped.len()
-        );
+        )));
     }
     Ok((walks, skipped))
 }
 
 fn print_track_progress(n: u64, total: u64, r: &TrackRun) {
-    eprintln!(
+    tracing::info!(
         "[{n}/{total}] {} {} seed {}: completed {}, person contact at-fault {} / walked-into {}, min clearance {:.2} m, {} triggers, {:.1} sim s in {:.1} s",
         r.walk.name,
         r.run.controller,
@@ -174,12 +220,4 @@ fn print_track_progress(n: u64, total: u64, r: &TrackRun) {
         r.run.sim_time_s,
         r.run.wall_time_s
     );
-}
-
-fn write_json<T: serde::Serialize>(path: Option<&Path>, runs: &[T]) -> Result<()> {
-    if let Some(p) = path {
-        std::fs::write(p, serde_json::to_vec_pretty(runs)?)?;
-        println!("runs written to {}", p.display());
-    }
-    Ok(())
 }

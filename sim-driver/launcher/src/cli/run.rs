@@ -1,7 +1,10 @@
 //! `tandem run`: one scenario with every stage as its own process, then the
-//! summary as a Markdown table (or JSON with `--json`).
+//! summary as a Markdown table (or JSON with `--json`); the exit code says
+//! whether the task completed, the team collided or the run was stopped.
 
+use crate::exit::{bad_input, ExitCode};
 use crate::launch::{self, RunOptions, Summary};
+use crate::output::JsonArgs;
 use anyhow::Result;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -37,9 +40,8 @@ pub struct RunArgs {
     /// Output folder (default: a fresh folder under runs/).
     #[arg(long)]
     out: Option<PathBuf>,
-    /// Print the summary as JSON.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: JsonArgs,
     /// Run id (default: generated).
     #[arg(long)]
     run_id: Option<String>,
@@ -51,34 +53,36 @@ pub struct RunArgs {
     quiet: bool,
 }
 
-pub fn run(a: RunArgs) -> Result<()> {
+pub fn run(a: RunArgs) -> Result<ExitCode> {
     let opts = options_from(&a)?;
     let out = opts.out.clone();
     let summary = launch::run(opts)?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&summary)?);
-    } else {
-        print_summary(&summary, &out);
-    }
-    Ok(())
+    a.json.emit(&summary, || print_summary(&summary, &out))?;
+    Ok(ExitCode::of_summary(&summary))
 }
 
 fn options_from(a: &RunArgs) -> Result<RunOptions> {
     let scenario = match &a.scenario_file {
-        Some(p) => Scenario::from_file(p)?,
-        None => Scenario::built_in(&a.scenario)?,
+        Some(p) => Scenario::from_file(p).map_err(bad_input)?,
+        None => Scenario::built_in(&a.scenario).map_err(bad_input)?,
     };
     let mut config = match &a.config {
-        Some(p) => TandemConfig::from_file(p)?,
+        Some(p) => TandemConfig::from_file(p).map_err(bad_input)?,
         None => TandemConfig::default(),
     };
     if let Some(r) = a.rate {
         config.pipeline.rate_hz = r;
         config
             .validate()
-            .map_err(|e| anyhow::anyhow!("--rate: {e}"))?;
+            .map_err(|e| bad_input(format!("--rate: {e}")))?;
+    }
+    if let Some(d) = a.duration {
+        if !(d.is_finite() && d > 0.0) {
+            return Err(bad_input(format!("--duration {d}: must be positive")));
+        }
     }
     let run_id = a.run_id.clone().unwrap_or_else(registry::new_run_id);
+    tandem_pipeline::RunContext::new(&run_id).map_err(bad_input)?;
     let out = match &a.out {
         Some(o) => o.clone(),
         None => {
@@ -102,7 +106,7 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
         config,
         out,
         run_id,
-        progress: !a.quiet && !a.json,
+        progress: !a.quiet && !a.json.to_stdout(),
         plots: !a.no_plots,
         binaries: BTreeMap::new(),
     })

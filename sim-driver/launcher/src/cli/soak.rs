@@ -1,8 +1,13 @@
 //! `tandem soak`: randomised seeded scenarios back to back for a wall-clock
 //! duration; the triggers' true/false positives and misses, and throughput.
+//! Its exit code is 0 when it ran to its end whatever the runs did (they
+//! are statistics, known limits included); see the README's exit codes.
 
 use super::load_config;
 use crate::eval::{self, EvalRun};
+use crate::exit::{bad_input, ExitCode};
+use crate::output::JsonArgs;
+use crate::progress::Progress;
 use anyhow::{bail, Context, Result};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -19,12 +24,12 @@ pub struct SoakArgs {
     config: Option<PathBuf>,
     #[arg(long, default_value = "runs/soak")]
     out: PathBuf,
-    #[arg(long)]
-    json: Option<PathBuf>,
+    #[command(flatten)]
+    json: JsonArgs,
 }
 
-pub fn run(a: SoakArgs) -> Result<()> {
-    let limit = parse_duration(&a.duration)?;
+pub fn run(a: SoakArgs) -> Result<ExitCode> {
+    let limit = parse_duration(&a.duration).map_err(bad_input)?;
     let config = load_config(&a.config)?;
     let bases: Vec<Scenario> = Scenario::built_in_names()
         .into_iter()
@@ -35,9 +40,11 @@ pub fn run(a: SoakArgs) -> Result<()> {
     let mut totals = eval::SoakTotals::default();
     let mut runs = Vec::new();
     let mut i = 0u64;
+    let bar = Progress::timed(limit);
     while t0.elapsed() < limit {
         let base = &bases[(i as usize) % bases.len()];
         let run_seed = a.seed.wrapping_mul(1_000_003).wrapping_add(i);
+        bar.set_message(format!("run {i}: {} seed {run_seed}", base.name));
         let r = eval::soak_run(
             base,
             run_seed,
@@ -48,20 +55,18 @@ pub fn run(a: SoakArgs) -> Result<()> {
         print_progress(t0.elapsed().as_secs_f64(), i, run_seed, &r);
         runs.push(r);
         i += 1;
+        bar.set_position(t0.elapsed().as_secs());
     }
-    println!("{}", totals.markdown());
-    if let Some(p) = a.json {
-        std::fs::write(
-            &p,
-            serde_json::to_vec_pretty(&serde_json::json!({ "totals": totals, "runs": runs }))?,
-        )?;
-        println!("written to {}", p.display());
-    }
-    Ok(())
+    drop(bar);
+    a.json.emit(
+        &serde_json::json!({ "totals": totals, "runs": runs }),
+        || println!("{}", totals.markdown()),
+    )?;
+    Ok(ExitCode::Success)
 }
 
 fn print_progress(elapsed_s: f64, i: u64, run_seed: u64, r: &EvalRun) {
-    eprintln!(
+    tracing::info!(
         "[soak {elapsed_s:>6.0} s] run {i}: {} seed {run_seed}: completed {}, detections {:?}, repeats {:?}, false alarms {:?}",
         r.scenario,
         r.task_completed,

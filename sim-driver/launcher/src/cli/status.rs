@@ -1,25 +1,27 @@
 //! `tandem status`: asks a running run's control socket for its stages.
 
+use crate::contract::RunStatus;
 use crate::contract::{Reply, Request};
 use crate::launch;
+use crate::output::JsonArgs;
 use anyhow::{bail, Result};
 use std::time::Duration;
 use tandem_pipeline::registry;
 
-pub fn run(run_id: Option<String>, json: bool) -> Result<()> {
+pub fn run(run_id: Option<String>, json: &JsonArgs) -> Result<()> {
     let rec = registry::find(run_id.as_deref())?;
     let st = match launch::request(&rec.run_id, &Request::Status, Duration::from_secs(3))? {
         Reply::Status(st) => st,
         Reply::Error { message } => bail!("{message}"),
         other => bail!("unexpected reply to status: {other:?}"),
     };
-    if json {
-        println!("{}", serde_json::to_string(&st)?);
-        return Ok(());
-    }
+    json.emit(&st, || print_table(&rec.run_id, &st))
+}
+
+fn print_table(run_id: &str, st: &RunStatus) {
     println!(
         "run {} | scenario {} | sim {:.1} s | frame {} | supervisor {}",
-        rec.run_id,
+        run_id,
         st.scenario,
         st.t_sim,
         st.frame,
@@ -45,5 +47,4 @@ pub fn run(run_id: Option<String>, json: bool) -> Result<()> {
             s.compute_us.max,
         );
     }
-    Ok(())
 }
