@@ -43,6 +43,7 @@ impl Progress {
     /// A spinner with a message and no total (`tandem run`).
     pub fn spinner() -> Self {
         let bar = ProgressBar::with_draw_target(None, draw_target());
+        bar.set_style(ProgressStyle::default_spinner());
         Self::shown(bar)
     }
 

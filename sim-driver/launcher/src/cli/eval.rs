@@ -97,9 +97,9 @@ fn scenarios(a: EvalArgs) -> Result<ExitCode> {
 /// `recorded::eval_tracks` run scenario (walk) by scenario, ours then the
 /// baseline, seed by seed from 1.
 fn nth_run(names: &[String], seeds: u64, n: u64) -> String {
-    let name = names
-        .get((n / (2 * seeds)) as usize)
-        .map_or("", |s| s.as_str());
+    let Some(name) = names.get((n / (2 * seeds)) as usize) else {
+        return "writing the table".to_string();
+    };
     let controller = if (n / seeds).is_multiple_of(2) {
         "smpc"
     } else {
@@ -220,4 +220,29 @@ fn print_track_progress(n: u64, total: u64, r: &TrackRun) {
         r.run.sim_time_s,
         r.run.wall_time_s
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_bar_names_the_run_eval_runs_next() {
+        let names = vec!["nominal".to_string(), "narrow-gap".to_string()];
+        let order: Vec<String> = (0..8).map(|n| nth_run(&names, 2, n)).collect();
+        assert_eq!(
+            order,
+            [
+                "nominal smpc seed 1",
+                "nominal smpc seed 2",
+                "nominal baseline seed 1",
+                "nominal baseline seed 2",
+                "narrow-gap smpc seed 1",
+                "narrow-gap smpc seed 2",
+                "narrow-gap baseline seed 1",
+                "narrow-gap baseline seed 2",
+            ]
+        );
+        assert_eq!(nth_run(&names, 2, 8), "writing the table");
+    }
 }
