@@ -19,6 +19,7 @@ use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use tandem_launcher::output::JsonArgs;
+use tandem_launcher::progress::Progress;
 use tandem_planner::synthetic::{ClosedLoop, FieldSpec};
 use tandem_planner::{Config, Instance, Map, Planner, QpBackend, SolveStatus};
 
@@ -330,7 +331,10 @@ pub fn run(args: &SolverArgs) -> Result<()> {
             max_rel_cost_diff: solved.max_rel,
         });
     } else {
-        for setup in setups(!args.no_scaling) {
+        let setups = setups(!args.no_scaling);
+        let bar = Progress::bar(setups.len() as u64);
+        for setup in setups {
+            bar.set_message(setup.name());
             // Large problems: fewer instances (a dense n = 480 QP costs ms).
             let vars = 2 * setup.robots * setup.horizon;
             let count = if vars > 160 { count.min(40) } else { count };
@@ -352,6 +356,7 @@ pub fn run(args: &SolverArgs) -> Result<()> {
                 clarabel: stats("Clarabel", &solved.clarabel),
                 max_rel_cost_diff: solved.max_rel,
             });
+            bar.inc(1);
         }
     }
     let report = Report {
