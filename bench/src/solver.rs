@@ -18,14 +18,15 @@ use rand_chacha::ChaCha8Rng;
 use serde::Serialize;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use tandem_launcher::output::JsonArgs;
+use tandem_launcher::progress::Progress;
 use tandem_planner::synthetic::{ClosedLoop, FieldSpec};
 use tandem_planner::{Config, Instance, Map, Planner, QpBackend, SolveStatus};
 
 #[derive(clap::Args, Debug)]
 pub struct SolverArgs {
-    /// Print the same numbers as JSON instead of the Markdown tables.
-    #[arg(long)]
-    pub json: bool,
+    #[command(flatten)]
+    pub json: JsonArgs,
     /// Solve the JSON instances in this directory (DESIGN section 5 schema)
     /// instead of generating them.
     #[arg(long)]
@@ -330,7 +331,10 @@ pub fn run(args: &SolverArgs) -> Result<()> {
             max_rel_cost_diff: solved.max_rel,
         });
     } else {
-        for setup in setups(!args.no_scaling) {
+        let setups = setups(!args.no_scaling);
+        let bar = Progress::bar(setups.len() as u64);
+        for setup in setups {
+            bar.set_message(setup.name());
             // Large problems: fewer instances (a dense n = 480 QP costs ms).
             let vars = 2 * setup.robots * setup.horizon;
             let count = if vars > 160 { count.min(40) } else { count };
@@ -352,6 +356,7 @@ pub fn run(args: &SolverArgs) -> Result<()> {
                 clarabel: stats("Clarabel", &solved.clarabel),
                 max_rel_cost_diff: solved.max_rel,
             });
+            bar.inc(1);
         }
     }
     let report = Report {
@@ -359,11 +364,8 @@ pub fn run(args: &SolverArgs) -> Result<()> {
         target:
             "M=256, H=20, 2 robots, 8 obstacles: p99 < 1 ms, >= 98 % converged, <= 2 % fallback",
     };
-    if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        println!("{}", markdown(&report));
-    }
+    args.json
+        .emit(&report, || println!("{}", markdown(&report)))?;
     Ok(())
 }
 

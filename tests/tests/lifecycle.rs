@@ -114,18 +114,20 @@ fn no_process_outlives_a_killed_launcher_and_the_robots_are_braked_to_rest() {
     // The sim-driver braked the team to rest before it left.
     let trace = json(&dir.join("trace.json"));
     let frames = trace["frames"].as_array().expect("trace frames");
-    let last = &frames[frames.len() - 1];
+    assert!(frames.len() > 50, "{} frames", frames.len());
+    let braked = &trace["brake_to_rest"];
+    let f = |k: &str| {
+        braked[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{k}: {braked}"))
+    };
     assert!(
-        frames.len() > 100 && last["t"].as_f64().unwrap() > status.t_sim,
-        "{} frames, the last at {} s",
-        frames.len(),
-        last["t"]
+        f("speed_before_mps") > 0.1 && f("speed_after_mps") < 1e-9,
+        "not braked to rest: {braked}"
     );
-    assert_eq!(last["braking"], true, "last frame: {last}");
-    let before = &frames[frames.len() - 2];
-    assert_eq!(
-        before["robots"], last["robots"],
-        "the robots still moved in the last frame"
+    assert!(
+        f("rest_t") >= f("from_t") && braked["contact"] == false,
+        "{braked}"
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

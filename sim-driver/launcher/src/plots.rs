@@ -30,7 +30,7 @@ pub fn register_font() {
     static ONCE: std::sync::Once = std::sync::Once::new();
     ONCE.call_once(|| {
         if plotters::style::register_font("sans-serif", FontStyle::Normal, FONT).is_err() {
-            eprintln!("plots: the bundled font does not parse: plots will have no text");
+            tracing::warn!("plots: the bundled font does not parse: plots will have no text");
         }
     });
 }

@@ -102,6 +102,22 @@ pub struct Driver {
     start_ns: u64,
     duration: f64,
     completed_at: Option<f64>,
+    braked: Option<BrakeToRest>,
+}
+
+/// The robots braked to rest after the run was stopped from outside.
+#[derive(serde::Serialize)]
+struct BrakeToRest {
+    /// Sim time of the stop and of rest, seconds.
+    from_t: f64,
+    rest_t: f64,
+    /// The fastest robot's speed at the stop and at the end, m/s.
+    speed_before_mps: f64,
+    speed_after_mps: f64,
+    /// Where the robots came to rest.
+    robots: Vec<[f64; 2]>,
+    /// Whether the team touched anything while braking.
+    contact: bool,
 }
 
 /// Runs `scenario` to its end and writes the outputs.
@@ -134,6 +150,7 @@ impl Driver {
             start_ns: monotonic_ns() + 200_000_000, // let subscribers settle
             duration,
             completed_at: None,
+            braked: None,
             opts,
         };
         Ok((driver, ports))
@@ -162,21 +179,41 @@ impl Driver {
     /// Stopped from outside (Ctrl-C, SIGTERM, the launcher gone): nobody
     /// commands the robots any more, so they ramp to a stop at the
     /// acceleration limit, stepped in sim time (at most `v_max / a_max`
-    /// of it, without waiting for the wall clock), and the trace ends with
-    /// them at rest, braking.
+    /// of it, without waiting for the wall clock). Recorded apart from the
+    /// run's frames (`trace.json`'s `brake_to_rest`): the pipeline is gone,
+    /// so these steps are not the pipeline's frames.
     fn brake_to_rest(&mut self) {
+        let speed = |w: &World| {
+            w.robots
+                .iter()
+                .map(|r| r.velocity.norm())
+                .fold(0.0, f64::max)
+        };
         let team = &self.world.scenario.team;
         let steps = (team.v_max_mps / team.a_max_mps2 / self.world.dt).ceil() as usize + 1;
+        let (from_t, speed_before_mps) = (self.world.t, speed(&self.world));
+        let mut contact = false;
         for _ in 0..steps {
-            if self.world.robots.iter().all(|r| r.velocity.norm() < 1e-9) {
+            if speed(&self.world) < 1e-9 {
                 break;
             }
             self.world.drive(Drive::Brake);
             self.world.advance();
-            self.world.measure();
-            self.rec
-                .frame(&self.world, self.seen.supervisor_state, true);
+            contact |= self.world.contact().any();
         }
+        self.braked = Some(BrakeToRest {
+            from_t,
+            rest_t: self.world.t,
+            speed_before_mps,
+            speed_after_mps: speed(&self.world),
+            robots: self
+                .world
+                .robots
+                .iter()
+                .map(|r| [r.position.x, r.position.y])
+                .collect(),
+            contact,
+        });
     }
 
     /// One tick; false when the run is over.
@@ -197,8 +234,8 @@ impl Driver {
         let dbg0 = monotonic_ns();
         self.world.measure();
         publish_frame(&ports.frame_out, &self.world, k, t_origin)?;
-        if std::env::var_os("TANDEM_DEBUG_TICK").is_some() && k.is_multiple_of(50) {
-            eprintln!(
+        if k.is_multiple_of(50) && tracing::enabled!(tracing::Level::DEBUG) {
+            tracing::debug!(
                 "tick {k}: woke {} us after tick, published {} us after",
                 dbg0.saturating_sub(tick_ns) / 1000,
                 monotonic_ns().saturating_sub(tick_ns) / 1000
@@ -363,8 +400,8 @@ impl Driver {
                 .iter()
                 .map(|p| format!("({:.2}, {:.2})", p[0], p[1]))
                 .collect();
-            eprintln!(
-                "sim-driver: t = {:.2} s, guide path of {n} points: {}",
+            tracing::info!(
+                "t = {:.2} s, guide path of {n} points: {}",
                 self.world.t,
                 pts.join(" ")
             );
@@ -398,13 +435,15 @@ impl Driver {
             let now = monotonic_ns();
             let latency = now.saturating_sub(c.header.t_origin_ns);
             if clock == ClockMode::Realtime && latency > self.period_ns / 2 {
-                // Slow (over half a period) or late: say where the time went.
-                eprintln!(
-                    "sim-driver: t = {:.2} s: command of frame {} came {}",
-                    c.header.t_sim,
-                    c.header.seq,
-                    late_breakdown(&c.header, now)
-                );
+                // Slow (over half a period) or late: say where the time
+                // went; a late one (over a period) is a warning.
+                let came = late_breakdown(&c.header, now);
+                let (t, frame) = (c.header.t_sim, c.header.seq);
+                if latency > self.period_ns {
+                    tracing::warn!(frame, "t = {t:.2} s: command of frame {frame} came {came}");
+                } else {
+                    tracing::info!(frame, "t = {t:.2} s: command of frame {frame} came {came}");
+                }
             }
             if c.header.seq == k {
                 self.rec.command_latency(latency);
@@ -453,10 +492,12 @@ impl Driver {
                 if stall.len_ns() >= self.period_ns / 4 {
                     let ms = stall.len_ns() as f64 / 1e6;
                     self.rec.late_in_machine_stall(ms);
-                    eprintln!(
-                        "sim-driver: t = {:.2} s: frame {k}'s command missed its period during a \
+                    tracing::info!(
+                        frame = k,
+                        "t = {:.2} s: frame {k}'s command missed its period during a \
                          machine stall of {ms:.1} ms (CPU {})",
-                        self.world.t, stall.cpu
+                        self.world.t,
+                        stall.cpu
                     );
                 }
             }
@@ -502,6 +543,7 @@ impl Driver {
             "appeared": self.world.appeared,
             "route": self.world.person.route(),
             "frames": rec.frames,
+            "brake_to_rest": self.braked,
         });
         std::fs::write(dir.join("trace.json"), serde_json::to_vec(&trace)?)
             .context("writing trace.json")?;
@@ -539,7 +581,7 @@ fn start_machine_probe(opts: &DriverOptions) -> Option<StallProbe> {
     match StallProbe::start(priority, period_ns, 2_000_000) {
         Ok(p) => Some(p),
         Err(e) => {
-            eprintln!("sim-driver: machine stall probe not started: {e}");
+            tracing::warn!("machine stall probe not started: {e}");
             None
         }
     }
