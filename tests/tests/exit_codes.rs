@@ -205,7 +205,6 @@ fn an_internal_failure_exits_internal() {
 fn every_binary_has_version() {
     for name in [
         "tandem",
-        "tandem-bench",
         "tandem-hmi",
         "tandem-perception",
         "tandem-prediction",
