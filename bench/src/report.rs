@@ -41,15 +41,7 @@ pub fn loadavg() -> String {
         .unwrap_or_else(|_| "?".into())
 }
 
-/// This process's user+system CPU time, nanoseconds.
-pub fn self_cpu_ns() -> u64 {
-    // SAFETY: rusage is plain data that getrusage fills.
-    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: RUSAGE_SELF with a struct we own.
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
-    let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1000;
-    ns(ru.ru_utime) + ns(ru.ru_stime)
-}
+pub use tandem_pipeline::process::self_cpu_ns;
 
 /// One line of `/proc/<pid>/stat`: parent pid and user+system clock ticks.
 #[derive(Clone, Debug, PartialEq)]

@@ -64,8 +64,11 @@ impl RunContext {
         }
         // iceoryx2 warns on stderr about resources another process already
         // cleaned (normal after a crash and restart); tandem reports what
-        // matters itself.
-        iceoryx2::prelude::set_log_level(LogLevel::Error);
+        // matters itself. A process whose log is routed into tracing sets
+        // the level from its filter instead (`logging::init`).
+        if !crate::logging::iceoryx2_routed() {
+            iceoryx2::prelude::set_log_level(LogLevel::Error);
+        }
         let mut config = iceoryx2::config::Config::default();
         config.global.prefix = FileName::new(Self::prefix_of(run_id).as_bytes())
             .map_err(|_| IpcError::BadRunId(run_id.to_string()))?;
@@ -111,7 +114,11 @@ impl RunContext {
 struct Settings {
     max_publishers: usize,
     max_subscribers: usize,
+    /// A stage's subscriber buffer (stages take the newest sample).
     buffer: usize,
+    /// The deepest buffer a subscriber may ask for: a tap that records
+    /// every sample ([`In::tap`]) gets this many.
+    tap_buffer: usize,
     history: usize,
     borrowed: usize,
 }
@@ -124,6 +131,10 @@ fn settings_of<T: Message>() -> Settings {
             max_publishers: 3,
             max_subscribers: 3,
             buffer: 1,
+            // The recorder rides out a few ms of not being scheduled while
+            // lockstep frames come every 3 ms; each slot costs 1.3 MB per
+            // subscriber and publisher.
+            tap_buffer: 3,
             history: 0,
             borrowed: 1,
         }
@@ -133,6 +144,7 @@ fn settings_of<T: Message>() -> Settings {
             max_publishers: 24,
             max_subscribers: 8,
             buffer: 32,
+            tap_buffer: 32,
             history: 0,
             borrowed: 2,
         }
@@ -142,6 +154,7 @@ fn settings_of<T: Message>() -> Settings {
             max_publishers: 4,
             max_subscribers: 16,
             buffer: 4,
+            tap_buffer: 4,
             history: 1,
             borrowed: 2,
         }
@@ -165,7 +178,7 @@ fn open_pubsub<T: Message>(
         .publish_subscribe::<T>()
         .max_publishers(s.max_publishers)
         .max_subscribers(s.max_subscribers)
-        .subscriber_max_buffer_size(s.buffer)
+        .subscriber_max_buffer_size(s.tap_buffer)
         .history_size(s.history)
         .subscriber_max_borrowed_samples(s.borrowed)
         .enable_safe_overflow(true)
@@ -264,10 +277,23 @@ pub struct In<T: Message> {
 pub type Received<T> = Sample<Svc, T, ()>;
 
 impl<T: Message> In<T> {
+    /// A stage's subscriber: the service's stage buffer.
     pub fn new(node: &Node<Svc>) -> Result<Self, IpcError> {
+        Self::with_buffer(node, settings_of::<T>().buffer)
+    }
+
+    /// A subscriber that records every sample (the recorder): the deepest
+    /// buffer the service allows, so it loses samples only when it falls
+    /// that many behind.
+    pub fn tap(node: &Node<Svc>) -> Result<Self, IpcError> {
+        Self::with_buffer(node, settings_of::<T>().tap_buffer)
+    }
+
+    fn with_buffer(node: &Node<Svc>, buffer: usize) -> Result<Self, IpcError> {
         let pubsub = open_pubsub::<T>(node)?;
         let subscriber = pubsub
             .subscriber_builder()
+            .buffer_size(buffer)
             .create()
             .map_err(|e| IpcError::Port(format!("subscriber on '{}': {e:?}", T::SERVICE)))?;
         let listener = open_event(node, T::SERVICE)?

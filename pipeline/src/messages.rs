@@ -480,6 +480,19 @@ pub struct HumanChoice {
 }
 message!(HumanChoice, "human_choice");
 
+/// recorder → sim-driver, lockstep only: every sample of frames up to
+/// `header.seq` is in the recorder's hands (it has that frame's
+/// `Command`). A lockstep sim-driver started with `--await-recorder`
+/// publishes frame k+1 only after the mark of frame k, so a lockstep
+/// recording loses nothing; realtime never waits for it.
+#[repr(C)]
+#[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
+#[type_name("tandem::RecorderMark::v2")]
+pub struct RecorderMark {
+    pub header: Header,
+}
+message!(RecorderMark, "recorder_mark");
+
 /// Percentiles of one latency histogram, nanoseconds.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq, ZeroCopySend)]

@@ -20,6 +20,31 @@ pub enum ProcessError {
     },
 }
 
+/// Makes the child `cmd` starts die with the process that starts it: the
+/// kernel sends it SIGTERM when the spawning thread ends, however that
+/// ends (`kill -9` of the launcher included), so no stage keeps running
+/// under `SCHED_FIFO` without its launcher. A stage stops on SIGTERM as on
+/// Ctrl-C; the sim-driver brakes the robots to rest first. A parent that
+/// died between fork and `prctl` is caught by comparing the parent pid.
+/// The launcher spawns from its one thread, so "thread" is "process" here.
+pub fn die_with_parent(cmd: &mut Command) {
+    use std::os::unix::process::CommandExt;
+    // SAFETY: getpid before the fork; in the child only async-signal-safe
+    // syscalls (prctl, getppid, kill) run before exec.
+    let parent = unsafe { libc::getpid() };
+    unsafe {
+        cmd.pre_exec(move || {
+            if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                return Err(std::io::Error::last_os_error());
+            }
+            if libc::getppid() != parent {
+                libc::kill(libc::getpid(), libc::SIGTERM);
+            }
+            Ok(())
+        });
+    }
+}
+
 /// Finds a sibling binary of the running executable, then on `PATH`.
 pub fn find_binary(name: &str) -> Result<PathBuf, ProcessError> {
     let mut looked = Vec::new();
@@ -100,6 +125,7 @@ impl Supervised {
     pub fn spawn(&mut self, extra: &[String]) -> Result<u32, ProcessError> {
         let mut cmd = Command::new(&self.path);
         cmd.args(&self.args).args(extra).stdin(Stdio::null());
+        die_with_parent(&mut cmd);
         if let Some(log) = &self.log {
             if let Ok(f) = std::fs::OpenOptions::new()
                 .create(true)
@@ -229,6 +255,16 @@ pub fn alive_nodes(ctx: &RunContext) -> Vec<(String, i32)> {
     out
 }
 
+/// This process's user+system CPU time (all its threads), nanoseconds.
+pub fn self_cpu_ns() -> u64 {
+    // SAFETY: rusage is plain data that getrusage fills.
+    let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
+    // SAFETY: RUSAGE_SELF with a struct we own.
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1000;
+    ns(ru.ru_utime) + ns(ru.ru_stime)
+}
+
 /// True when a process with this pid exists.
 pub fn pid_alive(pid: i32) -> bool {
     // SAFETY: signal 0 only checks for existence.
@@ -236,9 +272,10 @@ pub fn pid_alive(pid: i32) -> bool {
 }
 
 /// Shared memory one run needs, bytes: the services of a run measured at
-/// 11.7 MB (apparent size of its `/dev/shm` files, dominated by the 1.31 MB
-/// `Forecast` slots), doubled for a swap's second publisher and rounded up.
-pub const RUN_SHM_BYTES: u64 = 32 << 20;
+/// 18.8 MiB (apparent size of its `/dev/shm` files, realtime nominal with
+/// the recorder; the `Forecast` segment of 14 slots of 1.31 MB is 18.4 of
+/// it), doubled for a swap's second publisher and rounded up.
+pub const RUN_SHM_BYTES: u64 = 40 << 20;
 
 /// Why shared memory cannot host a run.
 #[derive(Debug, thiserror::Error, PartialEq)]

@@ -10,14 +10,15 @@ use tandem_pipeline::*;
 use tandem_recorder::Recording;
 use tandem_tests::*;
 
-/// A lockstep nominal run recorded into `dir/run`; returns the run folder.
-fn recorded_run(dir: &Path, seconds: &str) -> PathBuf {
+/// A lockstep run of `scenario` recorded into `dir/run`; returns the run
+/// folder.
+fn recorded_run(dir: &Path, scenario: &str, seconds: &str) -> PathBuf {
     let out_dir = dir.join("run");
     let id = run_id("rec");
     let args = [
         "run",
         "--scenario",
-        "nominal",
+        scenario,
         "--clock",
         "lockstep",
         "--seed",
@@ -33,7 +34,7 @@ fn recorded_run(dir: &Path, seconds: &str) -> PathBuf {
     ];
     let out = tandem(&args);
     assert!(
-        out.status.success(),
+        ran_to_end(&out.status),
         "tandem {args:?} failed: {}",
         String::from_utf8_lossy(&out.stderr)
     );
@@ -55,7 +56,7 @@ fn no_panic(o: &std::process::Output) {
 fn a_lockstep_recording_has_every_channel_and_replays_bit_for_bit() {
     let _one = heavy();
     let dir = temp_dir("record");
-    let run = recorded_run(&dir, "6");
+    let run = recorded_run(&dir, "nominal", "6");
     let summary = json(&run.join("summary.json"));
     let cycles = summary["cycles"].as_u64().expect("cycles") as usize;
     assert!(cycles > 100, "{cycles}");
@@ -66,16 +67,12 @@ fn a_lockstep_recording_has_every_channel_and_replays_bit_for_bit() {
         assert!(rec.attachments.contains_key(a), "{a}");
     }
     let count = |svc: &str| rec.raw(svc).len();
-    // In lockstep every frame is answered by every stage.
-    // The recorder's Forecast buffer holds one 1.3 MB sample: on a loaded
-    // machine it may lose a few, which it counts; the rest must add up.
-    let report = json(&run.join("recorder.json"));
-    let lost = report["channels"]["forecast"]["seq_gaps"].as_u64().unwrap() as usize;
-    assert_eq!(count(Forecast::SERVICE) + lost, cycles);
-    assert!(lost * 20 <= cycles, "lost {lost} of {cycles} forecasts");
+    // In lockstep every frame is answered by every stage, and the
+    // sim-driver waits for the recorder's mark: nothing is lost.
     for svc in [
         SensorFrame::SERVICE,
         HumanFix::SERVICE,
+        Forecast::SERVICE,
         Command::SERVICE,
         PlannerStatus::SERVICE,
         Directive::SERVICE,
@@ -127,23 +124,34 @@ fn a_lockstep_recording_has_every_channel_and_replays_bit_for_bit() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// `--stage planner` does not match yet: frames whose Forecast the
-/// recorder lost get no answer, and the planner's first outputs differ
-/// (not yet understood; see the branch's report).
+/// Each stage replayed alone reproduces its recorded outputs, over a
+/// stretch of `integrated` with an alert, the person's answer and a role
+/// reversal's guide path (the supervisor's and planner's inputs change
+/// mode there).
 #[test]
-#[ignore = "replay --stage planner does not reproduce the recording yet"]
 fn one_stage_alone_replays_bit_for_bit() {
     let _one = heavy();
     let dir = temp_dir("stage");
-    let run = recorded_run(&dir, "4");
+    let run = recorded_run(&dir, "integrated", "50");
     let file = run.join("recording.mcap");
-    let o = replay(&[file.to_str().unwrap(), "--stage", "planner"]);
-    assert!(
-        o.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    );
+    let rec = Recording::open(&file).unwrap();
+    assert!(!rec.raw(Alert::SERVICE).is_empty(), "no alert in 50 s");
+    assert!(!rec.raw(HumanChoice::SERVICE).is_empty(), "no choice in 50 s");
+    for stage in ["perception", "prediction", "planner", "supervisor"] {
+        let o = replay(&[file.to_str().unwrap(), "--stage", stage]);
+        assert!(
+            o.status.success(),
+            "{stage}: {}\n{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let r = json(&run.join(format!("replay-{stage}/replay.json")));
+        assert_eq!(r["identical"], true, "{stage}");
+        assert_eq!(r["timeouts"], 0, "{stage}");
+        for c in r["channels"].as_array().unwrap() {
+            assert_eq!(c["recorded"], c["replayed"], "{stage}: {c}");
+        }
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -151,7 +159,7 @@ fn one_stage_alone_replays_bit_for_bit() {
 fn bad_recordings_are_refused_with_a_clear_error() {
     let _one = heavy();
     let dir = temp_dir("badrec");
-    let run = recorded_run(&dir, "1");
+    let run = recorded_run(&dir, "nominal", "1");
     let good = std::fs::read(run.join("recording.mcap")).unwrap();
 
     let truncated = dir.join("truncated.mcap");
@@ -294,13 +302,13 @@ fn a_websocket_client_receives_the_live_scene() {
         let mut req = url.as_str().into_client_request().unwrap();
         req.headers_mut().insert(
             "Sec-WebSocket-Protocol",
-            "foxglove.websocket.v1".parse().unwrap(),
+            "foxglove.sdk.v1".parse().unwrap(),
         );
         match tungstenite::connect(req) {
             Ok((ws, resp)) => {
                 assert_eq!(
                     resp.headers()["Sec-WebSocket-Protocol"],
-                    "foxglove.websocket.v1"
+                    "foxglove.sdk.v1"
                 );
                 break ws;
             }

@@ -6,7 +6,7 @@
 //! Off the command path by construction: nobody waits for the recorder, and
 //! every service has safe overflow on, so when the recorder falls behind
 //! iceoryx2 overwrites the oldest sample in the recorder's own buffer (its
-//! `Forecast` buffer holds one). Those losses show as seq gaps per channel;
+//! `Forecast` buffer holds three). Those losses show as seq gaps per channel;
 //! a frame logged later than the stages' input deadline after its origin
 //! stamp is a deadline miss of the recorder. Both are in `recorder.json`
 //! and in the recorder's `Health` (`deadline_misses`, `detail` = gaps,
@@ -52,7 +52,7 @@ pub struct RecorderOptions {
 }
 
 /// Per channel: messages and bytes written, seq gaps seen.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, serde::Deserialize)]
 pub struct ChannelStats {
     pub messages: u64,
     pub bytes: u64,
@@ -129,7 +129,7 @@ fn writer_thread(
 }
 
 /// `recorder.json`.
-#[derive(Debug, Default, Serialize)]
+#[derive(Debug, Default, Serialize, serde::Deserialize)]
 pub struct RecorderReport {
     pub channels: BTreeMap<String, ChannelStats>,
     pub scene_messages: u64,
@@ -137,6 +137,10 @@ pub struct RecorderReport {
     pub deadline_misses: u64,
     pub file_bytes: u64,
     pub wall_s: f64,
+    /// The recorder's own CPU time (both threads), seconds, and as a share
+    /// of one core over `wall_s`.
+    pub cpu_s: f64,
+    pub cpu_share_of_core: f64,
     pub live_port: Option<u16>,
     pub live_error: Option<String>,
 }
@@ -178,7 +182,7 @@ impl<T: Recorded> Tap<T> {
             .with_context(|| format!("channel for {}", T::SERVICE))?;
         raw.push(channel);
         Ok(Self {
-            input: In::new(node)?,
+            input: In::tap(node)?,
             channel: raw.len() - 1,
             counts: RefCell::default(),
             per_frame,
@@ -374,16 +378,13 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
             .start_blocking()
         {
             Ok(s) => {
-                eprintln!(
-                    "recorder: live Foxglove view on ws://127.0.0.1:{}",
-                    s.port()
-                );
+                tracing::info!("live Foxglove view on ws://127.0.0.1:{}", s.port());
                 Some(s)
             }
             Err(e) => {
                 // The run and its recording go on without the live view.
                 let msg = format!("cannot serve the live view on 127.0.0.1:{port}: {e}");
-                eprintln!("recorder: {msg}");
+                tracing::warn!("{msg}");
                 report.live_error = Some(msg);
                 None
             }
@@ -394,6 +395,12 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     let run = RunContext::new(&opts.run_id)?;
     let node = run.node(StageId::Aux, "recorder")?;
     let health = Out::<Health>::new(&node)?;
+    // Lockstep: the sim-driver waits for this mark before the next frame.
+    let mark = match opts.clock {
+        ClockMode::Lockstep => Some(Out::<RecorderMark>::new(&node)?),
+        ClockMode::Realtime => None,
+    };
+    let mut marked: Option<u64> = None;
     let mut raw = Vec::new();
     let taps = Taps::open(&node, &ctx, &mut raw)?;
     let scene_channel = ctx
@@ -453,6 +460,9 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
             Duration::from_millis(50),
         );
         rec.drain(&taps)?;
+        if let Some(out) = &mark {
+            publish_mark(out, &taps, &mut marked)?;
+        }
         if last_health.elapsed() >= Duration::from_millis(250) {
             last_health = Instant::now();
             publish_health(&health, &taps, &rec)?;
@@ -476,9 +486,27 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     }
     rec.report.channels = taps.stats();
     rec.report.wall_s = t0.elapsed().as_secs_f64();
+    rec.report.cpu_s = tandem_pipeline::process::self_cpu_ns() as f64 * 1e-9;
+    rec.report.cpu_share_of_core = rec.report.cpu_s / rec.report.wall_s.max(1e-9);
     let report_path = opts.out.join("recorder.json");
     std::fs::write(&report_path, serde_json::to_vec_pretty(&rec.report)?)
         .with_context(|| format!("writing {}", report_path.display()))?;
+    Ok(())
+}
+
+/// Publishes the newest frame whose command the recorder holds, when it
+/// moved on since the last mark.
+fn publish_mark(out: &Out<RecorderMark>, taps: &Taps, marked: &mut Option<u64>) -> Result<()> {
+    let newest = taps.command.counts.borrow().max_seq;
+    if let Some(seq) = newest.filter(|&s| marked.is_none_or(|m| s > m)) {
+        out.publish(|m| {
+            *m = RecorderMark::default();
+            m.header.seq = seq;
+            m.header.t_origin_ns = monotonic_ns();
+            m.header.publisher = StageId::Aux as u32;
+        })?;
+        *marked = Some(seq);
+    }
     Ok(())
 }
 
@@ -500,4 +528,19 @@ fn publish_health(out: &Out<Health>, taps: &Taps, rec: &Recorder) -> Result<()> 
         h.detail2 = written;
     })?;
     Ok(())
+}
+
+impl RecorderReport {
+    /// Messages written, over all raw channels.
+    pub fn messages(&self) -> u64 {
+        self.channels.values().map(|c| c.messages).sum()
+    }
+
+    /// Samples lost: seq gaps of per-frame services and writer drops.
+    pub fn lost(&self) -> u64 {
+        self.channels
+            .values()
+            .map(|c| c.seq_gaps + c.writer_drops)
+            .sum()
+    }
 }

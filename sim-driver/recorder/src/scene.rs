@@ -259,6 +259,6 @@ mod tests {
         assert_eq!(u.entities[1].spheres.len(), 1);
         assert_eq!(u.entities[2].spheres.len(), 5 * TUBE_PARTICLES);
         assert_eq!(u.entities[3].cylinders.len(), 1);
-        assert_eq!(u.entities[0].timestamp.unwrap().sec, 1);
+        assert_eq!(u.entities[0].timestamp.unwrap().sec(), 1);
     }
 }

@@ -31,6 +31,10 @@ pub struct DriverOptions {
     /// A supervisor is part of the run: in lockstep, also wait for its
     /// `Directive` of each frame.
     pub supervisor: bool,
+    /// Lockstep with a recorder: publish frame k+1 only after the
+    /// recorder's `RecorderMark` of frame k (a recorder silent for
+    /// `lockstep_timeout_ms` is given up on for the rest of the run).
+    pub await_recorder: bool,
     /// Never apply a command older than this many periods.
     pub command_timeout_periods: u64,
     /// Lockstep: give up waiting for a frame's command after this long.
@@ -59,6 +63,7 @@ struct Ports {
     alert_in: In<Alert>,
     guide_in: In<GuidePath>,
     directive_in: In<Directive>,
+    mark_in: In<RecorderMark>,
 }
 
 impl Ports {
@@ -72,6 +77,7 @@ impl Ports {
             alert_in: In::new(node)?,
             guide_in: In::new(node)?,
             directive_in: In::new(node)?,
+            mark_in: In::new(node)?,
         })
     }
 }
@@ -83,6 +89,9 @@ struct Seen {
     newest_cmd: Option<Command>,
     first_command: bool,
     directive_seq: Option<u64>,
+    /// The recorder's newest mark, and whether it is still waited for.
+    recorder_mark: Option<u64>,
+    recorder_awaited: bool,
     directive_mode: u32,
     supervisor_state: u32,
     answered: Vec<u64>,
@@ -102,6 +111,22 @@ pub struct Driver {
     start_ns: u64,
     duration: f64,
     completed_at: Option<f64>,
+    braked: Option<BrakeToRest>,
+}
+
+/// The robots braked to rest after the run was stopped from outside.
+#[derive(serde::Serialize)]
+struct BrakeToRest {
+    /// Sim time of the stop and of rest, seconds.
+    from_t: f64,
+    rest_t: f64,
+    /// The fastest robot's speed at the stop and at the end, m/s.
+    speed_before_mps: f64,
+    speed_after_mps: f64,
+    /// Where the robots came to rest.
+    robots: Vec<[f64; 2]>,
+    /// Whether the team touched anything while braking.
+    contact: bool,
 }
 
 /// Runs `scenario` to its end and writes the outputs.
@@ -127,6 +152,7 @@ impl Driver {
             probe,
             seen: Seen {
                 directive_mode: MODE_FOLLOW,
+                recorder_awaited: opts.await_recorder && opts.stage.clock == ClockMode::Lockstep,
                 ..Seen::default()
             },
             velocities: vec![Vec2::zeros(); n],
@@ -134,6 +160,7 @@ impl Driver {
             start_ns: monotonic_ns() + 200_000_000, // let subscribers settle
             duration,
             completed_at: None,
+            braked: None,
             opts,
         };
         Ok((driver, ports))
@@ -152,8 +179,54 @@ impl Driver {
         let _dir_guard = waitset
             .attach_notification(ports.directive_in.listener())
             .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+        let _mark_guard = waitset
+            .attach_notification(ports.mark_in.listener())
+            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
         while self.tick(ports, &waitset)? {}
+        if self.rt.stopping() {
+            self.brake_to_rest();
+        }
         self.finish()
+    }
+
+    /// Stopped from outside (Ctrl-C, SIGTERM, the launcher gone): nobody
+    /// commands the robots any more, so they ramp to a stop at the
+    /// acceleration limit, stepped in sim time (at most `v_max / a_max`
+    /// of it, without waiting for the wall clock). Recorded apart from the
+    /// run's frames (`trace.json`'s `brake_to_rest`): the pipeline is gone,
+    /// so these steps are not the pipeline's frames.
+    fn brake_to_rest(&mut self) {
+        let speed = |w: &World| {
+            w.robots
+                .iter()
+                .map(|r| r.velocity.norm())
+                .fold(0.0, f64::max)
+        };
+        let team = &self.world.scenario.team;
+        let steps = (team.v_max_mps / team.a_max_mps2 / self.world.dt).ceil() as usize + 1;
+        let (from_t, speed_before_mps) = (self.world.t, speed(&self.world));
+        let mut contact = false;
+        for _ in 0..steps {
+            if speed(&self.world) < 1e-9 {
+                break;
+            }
+            self.world.drive(Drive::Brake);
+            self.world.advance();
+            contact |= self.world.contact().any();
+        }
+        self.braked = Some(BrakeToRest {
+            from_t,
+            rest_t: self.world.t,
+            speed_before_mps,
+            speed_after_mps: speed(&self.world),
+            robots: self
+                .world
+                .robots
+                .iter()
+                .map(|r| [r.position.x, r.position.y])
+                .collect(),
+            contact,
+        });
     }
 
     /// One tick; false when the run is over.
@@ -174,8 +247,8 @@ impl Driver {
         let dbg0 = monotonic_ns();
         self.world.measure();
         publish_frame(&ports.frame_out, &self.world, k, t_origin)?;
-        if std::env::var_os("TANDEM_DEBUG_TICK").is_some() && k.is_multiple_of(50) {
-            eprintln!(
+        if k.is_multiple_of(50) && tracing::enabled!(tracing::Level::DEBUG) {
+            tracing::debug!(
                 "tick {k}: woke {} us after tick, published {} us after",
                 dbg0.saturating_sub(tick_ns) / 1000,
                 monotonic_ns().saturating_sub(tick_ns) / 1000
@@ -289,11 +362,25 @@ impl Driver {
                     let cmd_ok = self.seen.cmd_guard.last_seq().is_some_and(|s| s >= k);
                     let dir_ok =
                         !self.opts.supervisor || self.seen.directive_seq.is_some_and(|s| s >= k);
-                    if (cmd_ok && dir_ok) || self.rt.stopping() {
+                    let rec_ok =
+                        !self.seen.recorder_awaited || self.seen.recorder_mark.is_some_and(|s| s >= k);
+                    if (cmd_ok && dir_ok && rec_ok) || self.rt.stopping() {
                         return Ok(());
                     }
                     if now >= lockstep_deadline {
-                        self.seen.lockstep_misses += 1;
+                        if cmd_ok && dir_ok {
+                            // Only the recorder is missing: the run goes on
+                            // without waiting for it (its losses show as
+                            // seq gaps in recorder.json).
+                            tracing::warn!(
+                                "the recorder sent no mark of frame {k} in {} ms; \
+                                 not waiting for it any more",
+                                self.opts.lockstep_timeout_ms
+                            );
+                            self.seen.recorder_awaited = false;
+                        } else {
+                            self.seen.lockstep_misses += 1;
+                        }
                         return Ok(());
                     }
                     1
@@ -305,12 +392,17 @@ impl Driver {
             );
             ports.cmd_in.drain_events();
             ports.directive_in.drain_events();
+            ports.mark_in.drain_events();
         }
     }
 
     /// Everything the stages have sent since the last look.
     fn collect(&mut self, ports: &Ports, k: u64) -> Result<()> {
         self.collect_commands(ports, k)?;
+        while let Some(s) = ports.mark_in.receive()? {
+            let seq = s.payload().header.seq;
+            self.seen.recorder_mark = Some(self.seen.recorder_mark.map_or(seq, |m| m.max(seq)));
+        }
         while let Some(s) = ports.status_in.receive()? {
             self.rec.planner(s.payload());
         }
@@ -340,8 +432,8 @@ impl Driver {
                 .iter()
                 .map(|p| format!("({:.2}, {:.2})", p[0], p[1]))
                 .collect();
-            eprintln!(
-                "sim-driver: t = {:.2} s, guide path of {n} points: {}",
+            tracing::info!(
+                "t = {:.2} s, guide path of {n} points: {}",
                 self.world.t,
                 pts.join(" ")
             );
@@ -375,13 +467,15 @@ impl Driver {
             let now = monotonic_ns();
             let latency = now.saturating_sub(c.header.t_origin_ns);
             if clock == ClockMode::Realtime && latency > self.period_ns / 2 {
-                // Slow (over half a period) or late: say where the time went.
-                eprintln!(
-                    "sim-driver: t = {:.2} s: command of frame {} came {}",
-                    c.header.t_sim,
-                    c.header.seq,
-                    late_breakdown(&c.header, now)
-                );
+                // Slow (over half a period) or late: say where the time
+                // went; a late one (over a period) is a warning.
+                let came = late_breakdown(&c.header, now);
+                let (t, frame) = (c.header.t_sim, c.header.seq);
+                if latency > self.period_ns {
+                    tracing::warn!(frame, "t = {t:.2} s: command of frame {frame} came {came}");
+                } else {
+                    tracing::info!(frame, "t = {t:.2} s: command of frame {frame} came {came}");
+                }
             }
             if c.header.seq == k {
                 self.rec.command_latency(latency);
@@ -430,10 +524,12 @@ impl Driver {
                 if stall.len_ns() >= self.period_ns / 4 {
                     let ms = stall.len_ns() as f64 / 1e6;
                     self.rec.late_in_machine_stall(ms);
-                    eprintln!(
-                        "sim-driver: t = {:.2} s: frame {k}'s command missed its period during a \
+                    tracing::info!(
+                        frame = k,
+                        "t = {:.2} s: frame {k}'s command missed its period during a \
                          machine stall of {ms:.1} ms (CPU {})",
-                        self.world.t, stall.cpu
+                        self.world.t,
+                        stall.cpu
                     );
                 }
             }
@@ -479,6 +575,7 @@ impl Driver {
             "appeared": self.world.appeared,
             "route": self.world.person.route(),
             "frames": rec.frames,
+            "brake_to_rest": self.braked,
         });
         std::fs::write(dir.join("trace.json"), serde_json::to_vec(&trace)?)
             .context("writing trace.json")?;
@@ -516,7 +613,7 @@ fn start_machine_probe(opts: &DriverOptions) -> Option<StallProbe> {
     match StallProbe::start(priority, period_ns, 2_000_000) {
         Ok(p) => Some(p),
         Err(e) => {
-            eprintln!("sim-driver: machine stall probe not started: {e}");
+            tracing::warn!("machine stall probe not started: {e}");
             None
         }
     }

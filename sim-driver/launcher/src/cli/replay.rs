@@ -20,9 +20,12 @@
 //! Compared: every output channel of the replayed stages, message by
 //! message in order, on the bytes of `tandem_recorder::channels::comparable`
 //! (everything but `t_origin_ns`, the stage stamps and the planner's
-//! measured `solve_us`). Exit status 1 when anything differs.
+//! measured `solve_us`). Exit status 5 when anything differs, 2 for a file
+//! that is not a readable tandem recording.
 
+use crate::exit::{bad_input, ExitCode};
 use crate::launch::{binary_name, runtime_args};
+use crate::output::JsonArgs;
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use std::collections::BTreeMap;
@@ -49,9 +52,8 @@ pub struct ReplayArgs {
     /// Give up on a frame whose answer takes longer than this.
     #[arg(long, default_value_t = 5000)]
     frame_timeout_ms: u64,
-    /// Print the comparison as JSON.
-    #[arg(long)]
-    json: bool,
+    #[command(flatten)]
+    json: JsonArgs,
 }
 
 /// The comparison of one channel.
@@ -90,8 +92,8 @@ pub struct ReplayReport {
     pub identical: bool,
 }
 
-pub fn run(a: ReplayArgs) -> Result<()> {
-    let rec = Recording::open(&a.file)?;
+pub fn run(a: ReplayArgs) -> Result<ExitCode> {
+    let rec = Recording::open(&a.file).map_err(bad_input)?;
     let out = match &a.out {
         Some(o) => o.clone(),
         None => a.file.parent().unwrap_or(Path::new(".")).join(format!(
@@ -101,18 +103,15 @@ pub fn run(a: ReplayArgs) -> Result<()> {
     };
     let report = replay(&rec, &a.file, a.stage.as_deref(), &out, a.frame_timeout_ms)?;
     std::fs::write(out.join("replay.json"), serde_json::to_vec_pretty(&report)?)?;
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
-    } else {
-        print_report(&report);
-    }
+    a.json.emit(&report, || print_report(&report))?;
     if !report.identical {
-        bail!(
+        tracing::error!(
             "the replay differs from the recording (details in {})",
             out.join("replay.json").display()
         );
+        return Ok(ExitCode::Differs);
     }
-    Ok(())
+    Ok(ExitCode::Success)
 }
 
 fn print_report(r: &ReplayReport) {
@@ -254,10 +253,10 @@ pub fn replay(
 ) -> Result<ReplayReport> {
     let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
     let baseline = meta("baseline") == "true";
-    let plan = plan(stage, baseline)?;
+    let plan = plan(stage, baseline).map_err(bad_input)?;
     if meta("clock") != "lockstep" {
-        eprintln!(
-            "tandem replay: {} was recorded with the {} clock; only a lockstep recording \
+        tracing::warn!(
+            "{} was recorded with the {} clock; only a lockstep recording \
              replays bit for bit",
             file.display(),
             meta("clock")
@@ -520,7 +519,9 @@ impl<T: Recorded> Collect for Tap<T> {
 fn tap(node: &StageNode, service: &str) -> Result<Box<dyn Collect>> {
     fn t<T: Recorded>(node: &StageNode) -> Result<Box<dyn Collect>> {
         Ok(Box::new(Tap::<T> {
-            input: In::new(node)?,
+            // Every answer is compared: the deepest buffer, like the
+            // recorder's.
+            input: In::tap(node)?,
             got: Vec::new(),
             newest: None,
         }))
@@ -629,5 +630,70 @@ impl Driver {
             .map(|t| (t.service(), t.take()))
             .collect();
         Ok((frames.len(), timeouts, got))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use tandem_recorder::channels::encode;
+
+    fn command(seq: u64, vx: f64) -> Command {
+        // SAFETY: all zeros is a valid Command (plain numbers).
+        let mut c: Command = unsafe { std::mem::zeroed() };
+        c.header.seq = seq;
+        c.n_robots = 2;
+        c.velocity[0] = [vx, 0.0];
+        c
+    }
+
+    fn recorded(cmds: &[Command]) -> Vec<RecordedMessage> {
+        cmds.iter()
+            .map(|c| RecordedMessage {
+                log_time: 0,
+                publish_time: 0,
+                data: encode(c).to_vec(),
+            })
+            .collect()
+    }
+
+    fn replayed(cmds: &[Command]) -> Vec<Vec<u8>> {
+        cmds.iter().map(|c| encode(c).to_vec()).collect()
+    }
+
+    #[test]
+    fn the_same_commands_with_other_wall_clock_stamps_are_identical() {
+        let rec = [command(0, 0.5), command(1, 0.6)];
+        let mut rep = rec;
+        rep[1].header.t_origin_ns = 99;
+        rep[1].header.stamps[3].out_ns = 7;
+        let d = diff(Command::SERVICE, &recorded(&rec), &replayed(&rep));
+        assert!(d.identical(), "{d:?}");
+    }
+
+    #[test]
+    fn a_changed_velocity_is_found_at_its_frame_and_byte() {
+        let rec = [command(0, 0.5), command(1, 0.6), command(2, 0.7)];
+        let mut rep = rec;
+        rep[1].velocity[0][0] = 0.6000000001;
+        let d = diff(Command::SERVICE, &recorded(&rec), &replayed(&rep));
+        assert!(!d.identical());
+        assert_eq!(d.differing, 1);
+        assert_eq!(d.first_frame, Some(1));
+        let at = std::mem::offset_of!(Command, velocity);
+        assert!((at..at + 8).contains(&d.first_byte.unwrap()), "{d:?}");
+    }
+
+    #[test]
+    fn a_missing_answer_differs_and_an_unrecorded_frame_does_not() {
+        let rec = [command(0, 0.5), command(1, 0.6)];
+        let d = diff(Command::SERVICE, &recorded(&rec), &replayed(&rec[..1]));
+        assert!(!d.identical());
+        assert_eq!((d.differing, d.first_frame, d.first_byte), (1, Some(1), None));
+        // Frame 2 came in the replay but the recorder lost it: not compared.
+        let rep = [rec[0], rec[1], command(2, 0.1)];
+        let d = diff(Command::SERVICE, &recorded(&rec), &replayed(&rep));
+        assert_eq!((d.differing, d.unrecorded), (0, 1));
+        assert!(d.identical());
     }
 }

@@ -38,6 +38,7 @@ struct Args {
 
 fn main() {
     let a = Args::parse();
+    tandem_pipeline::logging::init("recorder", None);
     let metadata = a
         .meta
         .iter()
@@ -55,7 +56,7 @@ fn main() {
         metadata,
     };
     if let Err(e) = record::run(opts) {
-        eprintln!("recorder: {e:#}");
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }

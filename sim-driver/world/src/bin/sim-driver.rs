@@ -12,7 +12,10 @@ use tandem_sim::driver::{self, DriverOptions};
 use tandem_sim::scenario::Scenario;
 
 #[derive(Parser, Debug)]
-#[command(about = "tandem's sim-driver: world, clock and scripted person")]
+#[command(
+    version,
+    about = "tandem's sim-driver: world, clock and scripted person"
+)]
 struct Args {
     #[command(flatten)]
     stage: StageArgs,
@@ -31,6 +34,10 @@ struct Args {
     /// `Directive` of each frame.
     #[arg(long)]
     supervisor: bool,
+    /// Lockstep with a recorder: publish frame k+1 only after the
+    /// recorder's mark of frame k, so the recording loses nothing.
+    #[arg(long)]
+    await_recorder: bool,
     /// Never apply a command older than this many periods.
     #[arg(long, default_value_t = 2)]
     command_timeout_periods: u64,
@@ -50,8 +57,9 @@ struct Args {
 
 fn main() {
     let args = Args::parse();
+    tandem_pipeline::logging::init("sim-driver", None);
     if let Err(e) = run(args) {
-        eprintln!("sim-driver: {e:#}");
+        tracing::error!("{e:#}");
         std::process::exit(1);
     }
 }
@@ -66,6 +74,7 @@ fn run(args: Args) -> Result<()> {
         seed: args.seed,
         duration: args.duration,
         supervisor: args.supervisor,
+        await_recorder: args.await_recorder,
         command_timeout_periods: args.command_timeout_periods,
         lockstep_timeout_ms: args.lockstep_timeout_ms,
         machine_probe_ms: args.machine_probe_ms,
