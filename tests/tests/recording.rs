@@ -136,7 +136,10 @@ fn one_stage_alone_replays_bit_for_bit() {
     let file = run.join("recording.mcap");
     let rec = Recording::open(&file).unwrap();
     assert!(!rec.raw(Alert::SERVICE).is_empty(), "no alert in 50 s");
-    assert!(!rec.raw(HumanChoice::SERVICE).is_empty(), "no choice in 50 s");
+    assert!(
+        !rec.raw(HumanChoice::SERVICE).is_empty(),
+        "no choice in 50 s"
+    );
     for stage in ["perception", "prediction", "planner", "supervisor"] {
         let o = replay(&[file.to_str().unwrap(), "--stage", stage]);
         assert!(
@@ -300,16 +303,11 @@ fn a_websocket_client_receives_the_live_scene() {
     let t0 = std::time::Instant::now();
     let mut ws = loop {
         let mut req = url.as_str().into_client_request().unwrap();
-        req.headers_mut().insert(
-            "Sec-WebSocket-Protocol",
-            "foxglove.sdk.v1".parse().unwrap(),
-        );
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
         match tungstenite::connect(req) {
             Ok((ws, resp)) => {
-                assert_eq!(
-                    resp.headers()["Sec-WebSocket-Protocol"],
-                    "foxglove.sdk.v1"
-                );
+                assert_eq!(resp.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
                 break ws;
             }
             Err(_) if t0.elapsed().as_secs() < 20 => {
@@ -358,5 +356,87 @@ fn a_websocket_client_receives_the_live_scene() {
         run.wait_secs(30.0).is_some(),
         "the run did not stop on SIGINT"
     );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The pid of the run's recorder: the launcher's child named
+/// `tandem-recorder`.
+fn recorder_of(launcher: i32) -> Option<i32> {
+    let tasks = std::fs::read_dir(format!("/proc/{launcher}/task")).ok()?;
+    tasks
+        .filter_map(|t| t.ok())
+        .filter_map(|t| std::fs::read_to_string(t.path().join("children")).ok())
+        .flat_map(|c| {
+            c.split_whitespace()
+                .filter_map(|p| p.parse::<i32>().ok())
+                .collect::<Vec<_>>()
+        })
+        .find(|p| {
+            std::fs::read_to_string(format!("/proc/{p}/comm"))
+                .is_ok_and(|c| c.trim() == "tandem-recorder")
+        })
+}
+
+/// The recorder is off the command path: killed during a lockstep run, the
+/// run goes on to its end (the sim-driver stops waiting for its marks) and
+/// says the recorder was lost; the stages see nothing of it.
+#[test]
+fn a_killed_recorder_does_not_disturb_the_run() {
+    let _one = heavy();
+    let dir = temp_dir("killrec");
+    let out_dir = dir.join("run");
+    let id = run_id("killrec");
+    let mut run = Proc::spawn(
+        "tandem",
+        &[
+            "run",
+            "--scenario",
+            "integrated",
+            "--clock",
+            "lockstep",
+            "--seed",
+            "1",
+            "--duration",
+            "60",
+            "--quiet",
+            "--no-plots",
+            "--out",
+            out_dir.to_str().unwrap(),
+            "--run-id",
+            &id,
+        ],
+    );
+    let t0 = std::time::Instant::now();
+    let pid = loop {
+        if let Some(p) = recorder_of(run.pid()) {
+            break p;
+        }
+        assert!(t0.elapsed().as_secs() < 30, "no recorder started");
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    };
+    // Let frames flow, then kill it mid-run.
+    std::thread::sleep(std::time::Duration::from_millis(1500));
+    unsafe { libc::kill(pid, libc::SIGKILL) };
+    let st = run.wait_secs(120.0).expect("the run did not end");
+    assert!(ran_to_end(&st), "{st:?}");
+    let s = json(&out_dir.join("summary.json"));
+    assert!(
+        s["sim_time_s"].as_f64().unwrap() >= 59.0,
+        "the run ended early: {}",
+        s["sim_time_s"]
+    );
+    let lost = s["events"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|e| e.to_string().contains("recorder_lost"));
+    assert!(lost, "no recorder_lost event: {}", s["events"]);
+    assert_eq!(s["collisions"], 0);
+    // No stage missed a deadline, no command was late or stale.
+    for (stage, misses) in s["deadline_misses"].as_object().unwrap() {
+        assert_eq!(misses, 0, "{stage}");
+    }
+    assert_eq!(s["command_stale"], 0);
+    assert!(s.get("recording").is_none());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -32,8 +32,10 @@ pub struct DriverOptions {
     /// `Directive` of each frame.
     pub supervisor: bool,
     /// Lockstep with a recorder: publish frame k+1 only after the
-    /// recorder's `RecorderMark` of frame k (a recorder silent for
-    /// `lockstep_timeout_ms` is given up on for the rest of the run).
+    /// recorder's `RecorderMark` of frame k. A recorder silent for
+    /// [`RECORDER_WAIT_MS`] is not waited for until its next mark, so a dead
+    /// one costs the run one such pause (less than the stages' 1 s
+    /// lockstep input deadline).
     pub await_recorder: bool,
     /// Never apply a command older than this many periods.
     pub command_timeout_periods: u64,
@@ -45,6 +47,11 @@ pub struct DriverOptions {
     /// Keep running this long after the task completed, seconds.
     pub linger_s: f64,
 }
+
+/// Lockstep: how long a frame waits for the recorder's mark once the
+/// stages have answered, ms (the mark normally follows the command within
+/// a millisecond).
+pub const RECORDER_WAIT_MS: u64 = 250;
 
 /// An answer of the scripted person, due at `due_s`.
 struct PendingAnswer {
@@ -89,9 +96,11 @@ struct Seen {
     newest_cmd: Option<Command>,
     first_command: bool,
     directive_seq: Option<u64>,
-    /// The recorder's newest mark, and whether it is still waited for.
+    /// The recorder's newest mark; whether the run waits for it; whether
+    /// it went silent (not waited for until its next mark).
     recorder_mark: Option<u64>,
     recorder_awaited: bool,
+    recorder_silent: bool,
     directive_mode: u32,
     supervisor_state: u32,
     answered: Vec<u64>,
@@ -337,6 +346,8 @@ impl Driver {
         next_tick: u64,
     ) -> Result<()> {
         let lockstep_deadline = monotonic_ns() + self.opts.lockstep_timeout_ms * 1_000_000;
+        // Lockstep: when the stages had answered frame k.
+        let mut answered_ns: Option<u64> = None;
         loop {
             self.collect(ports, k)?;
             let now = monotonic_ns();
@@ -362,25 +373,29 @@ impl Driver {
                     let cmd_ok = self.seen.cmd_guard.last_seq().is_some_and(|s| s >= k);
                     let dir_ok =
                         !self.opts.supervisor || self.seen.directive_seq.is_some_and(|s| s >= k);
-                    let rec_ok =
-                        !self.seen.recorder_awaited || self.seen.recorder_mark.is_some_and(|s| s >= k);
+                    let rec_ok = !self.seen.recorder_awaited
+                        || self.seen.recorder_silent
+                        || self.seen.recorder_mark.is_some_and(|s| s >= k);
                     if (cmd_ok && dir_ok && rec_ok) || self.rt.stopping() {
                         return Ok(());
                     }
-                    if now >= lockstep_deadline {
-                        if cmd_ok && dir_ok {
-                            // Only the recorder is missing: the run goes on
-                            // without waiting for it (its losses show as
-                            // seq gaps in recorder.json).
+                    if cmd_ok && dir_ok {
+                        let answered = *answered_ns.get_or_insert(now);
+                        if now >= answered + RECORDER_WAIT_MS * 1_000_000 {
+                            // Only the recorder is missing (stalled or
+                            // gone): the run goes on, and waits for it
+                            // again once a mark comes; its losses meanwhile
+                            // show as seq gaps in recorder.json.
                             tracing::warn!(
-                                "the recorder sent no mark of frame {k} in {} ms; \
-                                 not waiting for it any more",
-                                self.opts.lockstep_timeout_ms
+                                "the recorder sent no mark of frame {k} in \
+                                 {RECORDER_WAIT_MS} ms; not waiting for it until it does"
                             );
-                            self.seen.recorder_awaited = false;
-                        } else {
-                            self.seen.lockstep_misses += 1;
+                            self.seen.recorder_silent = true;
+                            return Ok(());
                         }
+                    }
+                    if now >= lockstep_deadline {
+                        self.seen.lockstep_misses += 1;
                         return Ok(());
                     }
                     1
@@ -402,6 +417,7 @@ impl Driver {
         while let Some(s) = ports.mark_in.receive()? {
             let seq = s.payload().header.seq;
             self.seen.recorder_mark = Some(self.seen.recorder_mark.map_or(seq, |m| m.max(seq)));
+            self.seen.recorder_silent = false;
         }
         while let Some(s) = ports.status_in.receive()? {
             self.rec.planner(s.payload());

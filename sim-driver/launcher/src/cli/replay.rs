@@ -689,7 +689,10 @@ mod tests {
         let rec = [command(0, 0.5), command(1, 0.6)];
         let d = diff(Command::SERVICE, &recorded(&rec), &replayed(&rec[..1]));
         assert!(!d.identical());
-        assert_eq!((d.differing, d.first_frame, d.first_byte), (1, Some(1), None));
+        assert_eq!(
+            (d.differing, d.first_frame, d.first_byte),
+            (1, Some(1), None)
+        );
         // Frame 2 came in the replay but the recorder lost it: not compared.
         let rep = [rec[0], rec[1], command(2, 0.1)];
         let d = diff(Command::SERVICE, &recorded(&rec), &replayed(&rep));
