@@ -133,6 +133,22 @@ pub unsafe trait Message: ZeroCopySend + Copy + core::fmt::Debug + 'static {
     fn header_mut(&mut self) -> &mut Header;
 }
 
+/// An all-zero `T` on the heap (a `Forecast` is 1.3 MB, too big for the
+/// stack).
+pub fn zeroed_box<T: Message>() -> Box<T> {
+    let layout = std::alloc::Layout::new::<T>();
+    // SAFETY: every `Message` has a non-zero size (it holds a `Header`);
+    // all zeros is a valid `T` (the trait's contract); the pointer comes
+    // from the global allocator with `T`'s layout, as `Box` requires.
+    unsafe {
+        let p = std::alloc::alloc_zeroed(layout).cast::<T>();
+        if p.is_null() {
+            std::alloc::handle_alloc_error(layout);
+        }
+        Box::from_raw(p)
+    }
+}
+
 macro_rules! message {
     ($ty:ident, $service:literal) => {
         unsafe impl Message for $ty {

@@ -92,13 +92,13 @@ fn no_process_outlives_a_killed_launcher_and_the_robots_are_braked_to_rest() {
     );
     let status = wait_until_cycling(&run);
     let pids = children_of(launcher.pid() as u32);
-    // The four stages `status` lists, and the sim-driver.
+    // The four stages `status` lists, the sim-driver and the recorder.
     assert!(
         status
             .stages
             .iter()
             .all(|s| s.pid.is_some_and(|p| pids.contains(&p)))
-            && pids.len() == status.stages.len() + 1,
+            && pids.len() == status.stages.len() + 2,
         "children {pids:?}, stages {:?}",
         status.stages
     );

@@ -265,10 +265,69 @@ fn a_busy_live_port_fails_the_run_before_it_starts() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+type LiveSocket = tungstenite::WebSocket<tungstenite::stream::MaybeTlsStream<std::net::TcpStream>>;
+
+/// Connects to the live view as a Foxglove client would (subprotocol
+/// `foxglove.sdk.v1`), retrying for 20 s while the run starts.
+fn connect_live(port: u16) -> LiveSocket {
+    use tungstenite::client::IntoClientRequest;
+    let url = format!("ws://127.0.0.1:{port}");
+    let t0 = std::time::Instant::now();
+    loop {
+        let mut req = url.as_str().into_client_request().unwrap();
+        req.headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        match tungstenite::connect(req) {
+            Ok((ws, resp)) => {
+                assert_eq!(resp.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
+                return ws;
+            }
+            Err(_) if t0.elapsed().as_secs() < 20 => {
+                std::thread::sleep(std::time::Duration::from_millis(100))
+            }
+            Err(e) => panic!("no live view on {url}: {e}"),
+        }
+    }
+}
+
+/// Subscribes to `/scene` once it is advertised and waits (40 s at most)
+/// for one of its messages; returns whether the channel was advertised and
+/// whether a message came.
+fn receive_scene(ws: &mut LiveSocket) -> (bool, bool) {
+    use tungstenite::Message as Ws;
+    let t0 = std::time::Instant::now();
+    let mut advertised = false;
+    while t0.elapsed().as_secs() < 40 {
+        match ws.read().expect("websocket read") {
+            Ws::Text(t) => {
+                let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                if v["op"] != "advertise" || advertised {
+                    continue;
+                }
+                let channels = v["channels"].as_array().unwrap();
+                if let Some(c) = channels.iter().find(|c| c["topic"] == "/scene") {
+                    assert_eq!(c["schemaName"], "foxglove.SceneUpdate");
+                    advertised = true;
+                    let sub = serde_json::json!({"op": "subscribe",
+                        "subscriptions": [{"id": 7, "channelId": c["id"]}]});
+                    ws.send(Ws::Text(sub.to_string().into())).unwrap();
+                }
+            }
+            // Message data: opcode 1, subscription id (u32 LE), log time,
+            // payload.
+            Ws::Binary(b)
+                if b.first() == Some(&1) && b.len() > 13 && b[1..5] == 7u32.to_le_bytes() =>
+            {
+                return (advertised, true);
+            }
+            _ => {}
+        }
+    }
+    (advertised, false)
+}
+
 #[test]
 fn a_websocket_client_receives_the_live_scene() {
-    use tungstenite::client::IntoClientRequest;
-    use tungstenite::Message as Ws;
     let _one = heavy();
     let dir = temp_dir("live");
     let port = std::net::TcpListener::bind("127.0.0.1:0")
@@ -299,56 +358,9 @@ fn a_websocket_client_receives_the_live_scene() {
             &id,
         ],
     );
-    let url = format!("ws://127.0.0.1:{port}");
-    let t0 = std::time::Instant::now();
-    let mut ws = loop {
-        let mut req = url.as_str().into_client_request().unwrap();
-        req.headers_mut()
-            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
-        match tungstenite::connect(req) {
-            Ok((ws, resp)) => {
-                assert_eq!(resp.headers()["Sec-WebSocket-Protocol"], "foxglove.sdk.v1");
-                break ws;
-            }
-            Err(_) if t0.elapsed().as_secs() < 20 => {
-                std::thread::sleep(std::time::Duration::from_millis(100))
-            }
-            Err(e) => panic!("no live view on {url}: {e}"),
-        }
-    };
-    let mut scene_channel = None;
-    let mut got_scene = false;
-    while t0.elapsed().as_secs() < 40 && !got_scene {
-        match ws.read().expect("websocket read") {
-            Ws::Text(t) => {
-                let v: serde_json::Value = serde_json::from_str(&t).unwrap();
-                if v["op"] == "advertise" && scene_channel.is_none() {
-                    if let Some(c) = v["channels"]
-                        .as_array()
-                        .unwrap()
-                        .iter()
-                        .find(|c| c["topic"] == "/scene")
-                    {
-                        let id = c["id"].as_u64().unwrap();
-                        assert_eq!(c["schemaName"], "foxglove.SceneUpdate");
-                        scene_channel = Some(id);
-                        let sub = serde_json::json!({"op": "subscribe",
-                            "subscriptions": [{"id": 7, "channelId": id}]});
-                        ws.send(Ws::Text(sub.to_string().into())).unwrap();
-                    }
-                }
-            }
-            // Message data: opcode 1, subscription id (u32 LE), log time,
-            // payload.
-            Ws::Binary(b) => {
-                if b.first() == Some(&1) && b.len() > 13 && b[1..5] == 7u32.to_le_bytes() {
-                    got_scene = true;
-                }
-            }
-            _ => {}
-        }
-    }
-    assert!(scene_channel.is_some(), "no /scene channel advertised");
+    let mut ws = connect_live(port);
+    let (advertised, got_scene) = receive_scene(&mut ws);
+    assert!(advertised, "no /scene channel advertised");
     assert!(got_scene, "no scene message within 40 s");
     let _ = ws.close(None);
     run.signal(libc::SIGINT);

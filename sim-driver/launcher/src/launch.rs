@@ -224,30 +224,12 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output folder {}", out.display()))?;
     let out = std::fs::canonicalize(out)?;
-    for msg in clean_stale_runs() {
-        tracing::info!("{msg}");
-    }
-    // A missing or full /dev/shm: one clear error before any stage starts.
-    check_shm(std::path::Path::new("/dev/shm"), RUN_SHM_BYTES)
-        .context("shared memory for the run's iceoryx2 services")?;
-    if let Some(port) = opts.live {
-        check_live_port(port)?;
-    }
+    prepare_machine(&opts)?;
     // The launcher itself (swap handshakes, crash and stall detection)
     // runs just below the stages' priority in a realtime run, so a loaded
     // machine delays neither; back to normal when the run ends (plots).
     let _launcher_priority = LauncherPriority::raise(&opts);
     let ctx = RunContext::new(&opts.run_id)?;
-    // Our own run id may have leftovers when an earlier launcher with the
-    // same id was killed.
-    let stale = remove_run_leftovers(&opts.run_id);
-    if !stale.is_empty() {
-        tracing::info!(
-            "removed {} stale files of an earlier run '{}'",
-            stale.len(),
-            opts.run_id
-        );
-    }
     let files = RunFiles::write(&opts, &out)?;
     let common = common_args(&opts, &out);
     let stages = stage_processes(&opts, &common, &files)?;
@@ -302,6 +284,29 @@ pub fn run(opts: RunOptions) -> Result<Summary> {
     remove_run_leftovers(&l.opts.run_id);
     let summary = result?;
     Ok(summary)
+}
+
+/// Before a run: stale runs cleaned, shared memory checked, the live port
+/// free, and our own run id's leftovers (of a killed launcher) removed.
+fn prepare_machine(opts: &RunOptions) -> Result<()> {
+    for msg in clean_stale_runs() {
+        tracing::info!("{msg}");
+    }
+    // A missing or full /dev/shm: one clear error before any stage starts.
+    check_shm(std::path::Path::new("/dev/shm"), RUN_SHM_BYTES)
+        .context("shared memory for the run's iceoryx2 services")?;
+    if let Some(port) = opts.live {
+        check_live_port(port)?;
+    }
+    let stale = remove_run_leftovers(&opts.run_id);
+    if !stale.is_empty() {
+        tracing::info!(
+            "removed {} stale files of an earlier run '{}'",
+            stale.len(),
+            opts.run_id
+        );
+    }
+    Ok(())
 }
 
 /// A busy `--live` port fails the run before anything starts (the
@@ -631,7 +636,7 @@ impl Launcher {
                 self.log(
                     "recorder",
                     EventKind::RecorderLost {
-                        exit: format!("could not start: {e}").into(),
+                        exit: format!("could not start: {e}"),
                     },
                 );
                 return;
@@ -678,7 +683,7 @@ impl Launcher {
         let exit = if last.is_empty() {
             exit
         } else {
-            format!("{exit}: {last}").into()
+            format!("{exit}: {last}")
         };
         self.log("recorder", EventKind::RecorderLost { exit });
     }

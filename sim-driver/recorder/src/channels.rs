@@ -110,8 +110,9 @@ pub fn decode<T: Recorded>(bytes: &[u8]) -> Result<Box<T>, BadSample> {
     } else if bytes.len() != full {
         return Err(bad(full.to_string()));
     }
-    // SAFETY: all zeros is a valid `T` (see `Message`), and `bytes` fits.
-    let mut b: Box<T> = unsafe { Box::<T>::new_zeroed().assume_init() };
+    let mut b: Box<T> = zeroed_box();
+    // SAFETY: `bytes` fits in `T` (checked above) and any bytes are a
+    // valid `T` (see `Message`).
     unsafe {
         core::ptr::copy_nonoverlapping(
             bytes.as_ptr(),
@@ -201,7 +202,7 @@ mod tests {
 
     #[test]
     fn a_forecast_round_trips_through_its_particle_prefix() {
-        let mut f: Box<Forecast> = unsafe { Box::<Forecast>::new_zeroed().assume_init() };
+        let mut f: Box<Forecast> = zeroed_box();
         f.header.seq = 9;
         f.m = 3;
         f.h = 2;

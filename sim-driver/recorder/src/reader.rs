@@ -35,6 +35,53 @@ pub enum RecordingError {
     Layout { path: PathBuf, found: String },
 }
 
+/// The recording's layout version, and every raw channel's type and size,
+/// must be this build's.
+fn check_layout(
+    path: &Path,
+    rec: &Recording,
+    channels: &BTreeMap<u16, mcap::records::Channel>,
+) -> Result<(), RecordingError> {
+    let version = rec
+        .metadata
+        .get("layout_version")
+        .cloned()
+        .unwrap_or_default();
+    if version != LAYOUT_VERSION.to_string() {
+        return Err(RecordingError::Layout {
+            path: path.to_path_buf(),
+            found: version,
+        });
+    }
+    for c in channels.values() {
+        if c.message_encoding != RAW_ENCODING {
+            continue;
+        }
+        let want = channels::services()
+            .into_iter()
+            .find(|s| channels::raw_topic(s.service) == c.topic);
+        let ok = want.is_some_and(|s| {
+            c.metadata.get("type_name").map(String::as_str) == Some(s.type_name)
+                && c.metadata.get("size_bytes") == Some(&s.size.to_string())
+        });
+        if !ok {
+            return Err(RecordingError::Layout {
+                path: path.to_path_buf(),
+                found: format!(
+                    "{} (channel {}: {:?})",
+                    c.metadata
+                        .get("layout_version")
+                        .cloned()
+                        .unwrap_or_default(),
+                    c.topic,
+                    c.metadata.get("type_name")
+                ),
+            });
+        }
+    }
+    Ok(())
+}
+
 /// One recorded message.
 #[derive(Clone, Debug)]
 pub struct RecordedMessage {
@@ -115,44 +162,7 @@ impl Recording {
         if !found_meta {
             return Err(RecordingError::Foreign { path: p() });
         }
-        let version = rec
-            .metadata
-            .get("layout_version")
-            .cloned()
-            .unwrap_or_default();
-        if version != LAYOUT_VERSION.to_string() {
-            return Err(RecordingError::Layout {
-                path: p(),
-                found: version,
-            });
-        }
-        // Every raw channel must describe the layout this build has.
-        for c in channels.values() {
-            if c.message_encoding != RAW_ENCODING {
-                continue;
-            }
-            let want = channels::services()
-                .into_iter()
-                .find(|s| channels::raw_topic(s.service) == c.topic);
-            let ok = want.is_some_and(|s| {
-                c.metadata.get("type_name").map(String::as_str) == Some(s.type_name)
-                    && c.metadata.get("size_bytes") == Some(&s.size.to_string())
-            });
-            if !ok {
-                return Err(RecordingError::Layout {
-                    path: p(),
-                    found: format!(
-                        "{} (channel {}: {:?})",
-                        c.metadata
-                            .get("layout_version")
-                            .cloned()
-                            .unwrap_or_default(),
-                        c.topic,
-                        c.metadata.get("type_name")
-                    ),
-                });
-            }
-        }
+        check_layout(path, &rec, &channels)?;
         Ok(rec)
     }
 

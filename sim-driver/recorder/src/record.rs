@@ -318,6 +318,124 @@ impl Recorder {
     }
 }
 
+type McapFile = foxglove::McapWriterHandle<BufWriter<File>>;
+
+/// Opens `recording.mcap` with the tandem metadata record and the run's
+/// files attached.
+fn open_mcap(
+    ctx: &Arc<Context>,
+    opts: &RecorderOptions,
+    path: &std::path::Path,
+) -> Result<McapFile> {
+    let file = File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    let options = McapWriteOptions::new().compression(Some(McapCompression::Zstd));
+    let h = ctx
+        .mcap_writer_with_options(options)
+        .create(BufWriter::new(file))
+        .with_context(|| format!("starting the MCAP writer on {}", path.display()))?;
+    let mut meta = opts.metadata.clone();
+    meta.insert("layout_version".into(), LAYOUT_VERSION.to_string());
+    meta.insert("run_id".into(), opts.run_id.clone());
+    meta.insert("rate_hz".into(), opts.rate_hz.to_string());
+    let clock = match opts.clock {
+        ClockMode::Realtime => "realtime",
+        ClockMode::Lockstep => "lockstep",
+    };
+    meta.insert("clock".into(), clock.into());
+    meta.insert("log_time".into(), "sim time (header.t_sim), ns".into());
+    meta.insert("encoding".into(), channels::RAW_ENCODING.into());
+    h.write_metadata(channels::METADATA_NAME, meta)?;
+    for a in &opts.attach {
+        let data = std::fs::read(a).with_context(|| format!("reading {}", a.display()))?;
+        let name = a
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        h.attach(&foxglove::McapAttachment {
+            log_time: 0,
+            create_time: 0,
+            name,
+            media_type: "application/toml".into(),
+            data: std::borrow::Cow::Owned(data),
+        })?;
+    }
+    Ok(h)
+}
+
+/// Serves the live view on 127.0.0.1:`port`; a failure is reported and the
+/// recording goes on without it.
+fn start_live(
+    ctx: &Arc<Context>,
+    port: u16,
+    report: &mut RecorderReport,
+) -> Option<foxglove::WebSocketServerHandle> {
+    match ctx
+        .websocket_server()
+        .name("tandem")
+        .bind("127.0.0.1", port)
+        .start_blocking()
+    {
+        Ok(s) => {
+            tracing::info!("live Foxglove view on ws://127.0.0.1:{}", s.port());
+            Some(s)
+        }
+        Err(e) => {
+            let msg = format!("cannot serve the live view on 127.0.0.1:{port}: {e}");
+            tracing::warn!("{msg}");
+            report.live_error = Some(msg);
+            None
+        }
+    }
+}
+
+/// The recorder's iceoryx2 side: its node, taps, marks and Health.
+struct Ports {
+    _node: StageNode,
+    taps: Taps,
+    health: Out<Health>,
+    /// Lockstep: the sim-driver waits for this mark before the next frame.
+    mark: Option<Out<RecorderMark>>,
+}
+
+impl Ports {
+    fn open(
+        opts: &RecorderOptions,
+        ctx: &Arc<Context>,
+        raw: &mut Vec<Arc<RawChannel>>,
+    ) -> Result<Self> {
+        let run = RunContext::new(&opts.run_id)?;
+        let node = run.node(StageId::Aux, "recorder")?;
+        let health = Out::<Health>::new(&node)?;
+        let mark = match opts.clock {
+            ClockMode::Lockstep => Some(Out::<RecorderMark>::new(&node)?),
+            ClockMode::Realtime => None,
+        };
+        let taps = Taps::open(&node, ctx, raw)?;
+        Ok(Self {
+            _node: node,
+            taps,
+            health,
+            mark,
+        })
+    }
+
+    fn listeners(&self) -> [&tandem_pipeline::iceoryx2::port::listener::Listener<Svc>; 10] {
+        let t = &self.taps;
+        [
+            t.frame.input.listener(),
+            t.fix.input.listener(),
+            t.forecast.input.listener(),
+            t.command.input.listener(),
+            t.status.input.listener(),
+            t.directive.input.listener(),
+            t.alert.input.listener(),
+            t.guide.input.listener(),
+            t.choice.input.listener(),
+            t.health.input.listener(),
+        ]
+    }
+}
+
 /// Runs until SIGINT/SIGTERM; then drains, closes the file and writes
 /// `recorder.json`.
 pub fn run(opts: RecorderOptions) -> Result<()> {
@@ -330,79 +448,15 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     // The file and the server come first: once our node is visible the
     // launcher starts the frames, and we must be ready by then.
     let path = opts.out.join("recording.mcap");
-    let mcap = if opts.record {
-        let file = File::create(&path).with_context(|| format!("creating {}", path.display()))?;
-        let options = McapWriteOptions::new().compression(Some(McapCompression::Zstd));
-        let h = ctx
-            .mcap_writer_with_options(options)
-            .create(BufWriter::new(file))
-            .with_context(|| format!("starting the MCAP writer on {}", path.display()))?;
-        let mut meta = opts.metadata.clone();
-        meta.insert("layout_version".into(), LAYOUT_VERSION.to_string());
-        meta.insert("run_id".into(), opts.run_id.clone());
-        meta.insert("rate_hz".into(), opts.rate_hz.to_string());
-        meta.insert(
-            "clock".into(),
-            match opts.clock {
-                ClockMode::Realtime => "realtime",
-                ClockMode::Lockstep => "lockstep",
-            }
-            .into(),
-        );
-        meta.insert("log_time".into(), "sim time (header.t_sim), ns".into());
-        meta.insert("encoding".into(), channels::RAW_ENCODING.into());
-        h.write_metadata(channels::METADATA_NAME, meta)?;
-        for a in &opts.attach {
-            let data = std::fs::read(a).with_context(|| format!("reading {}", a.display()))?;
-            let name = a
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            h.attach(&foxglove::McapAttachment {
-                log_time: 0,
-                create_time: 0,
-                name,
-                media_type: "application/toml".into(),
-                data: std::borrow::Cow::Owned(data),
-            })?;
-        }
-        Some(h)
-    } else {
-        None
+    let mcap = match opts.record {
+        true => Some(open_mcap(&ctx, &opts, &path)?),
+        false => None,
     };
-    let server = match opts.live {
-        Some(port) => match ctx
-            .websocket_server()
-            .name("tandem")
-            .bind("127.0.0.1", port)
-            .start_blocking()
-        {
-            Ok(s) => {
-                tracing::info!("live Foxglove view on ws://127.0.0.1:{}", s.port());
-                Some(s)
-            }
-            Err(e) => {
-                // The run and its recording go on without the live view.
-                let msg = format!("cannot serve the live view on 127.0.0.1:{port}: {e}");
-                tracing::warn!("{msg}");
-                report.live_error = Some(msg);
-                None
-            }
-        },
-        None => None,
-    };
-
-    let run = RunContext::new(&opts.run_id)?;
-    let node = run.node(StageId::Aux, "recorder")?;
-    let health = Out::<Health>::new(&node)?;
-    // Lockstep: the sim-driver waits for this mark before the next frame.
-    let mark = match opts.clock {
-        ClockMode::Lockstep => Some(Out::<RecorderMark>::new(&node)?),
-        ClockMode::Realtime => None,
-    };
-    let mut marked: Option<u64> = None;
+    let server = opts
+        .live
+        .and_then(|port| start_live(&ctx, port, &mut report));
     let mut raw = Vec::new();
-    let taps = Taps::open(&node, &ctx, &mut raw)?;
+    let ports = Ports::open(&opts, &ctx, &mut raw)?;
     let scene_channel = ctx
         .channel_builder(SCENE_TOPIC)
         .build::<foxglove::messages::SceneUpdate>();
@@ -426,52 +480,7 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
         deadline_ns,
         report,
     };
-    let waitset = WaitSetBuilder::new()
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<Svc>()
-        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
-    let t = &taps;
-    let listeners = [
-        t.frame.input.listener(),
-        t.fix.input.listener(),
-        t.forecast.input.listener(),
-        t.command.input.listener(),
-        t.status.input.listener(),
-        t.directive.input.listener(),
-        t.alert.input.listener(),
-        t.guide.input.listener(),
-        t.choice.input.listener(),
-        t.health.input.listener(),
-    ];
-    let mut guards = Vec::with_capacity(listeners.len());
-    for l in listeners {
-        guards.push(
-            waitset
-                .attach_notification(l)
-                .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?,
-        );
-    }
-    let stop = stop_flag();
-    let mut last_health = Instant::now();
-    while !stop.load(Ordering::Relaxed) {
-        // The timeout bounds how late a stop request is seen.
-        let _ = waitset.wait_and_process_once_with_timeout(
-            |_| CallbackProgression::Continue,
-            Duration::from_millis(50),
-        );
-        rec.drain(&taps)?;
-        if let Some(out) = &mark {
-            publish_mark(out, &taps, &mut marked)?;
-        }
-        if last_health.elapsed() >= Duration::from_millis(250) {
-            last_health = Instant::now();
-            publish_health(&health, &taps, &rec)?;
-        }
-    }
-    // What the stages sent just before the end.
-    rec.drain(&taps)?;
-    publish_health(&health, &taps, &rec)?;
-    drop(guards);
+    record_until_stopped(&ports, &mut rec)?;
     // The writer empties its queue, then ends.
     drop(rec.writer);
     writer
@@ -484,7 +493,7 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
         h.close().context("closing recording.mcap")?;
         rec.report.file_bytes = std::fs::metadata(&path).map(|m| m.len()).unwrap_or(0);
     }
-    rec.report.channels = taps.stats();
+    rec.report.channels = ports.taps.stats();
     rec.report.wall_s = t0.elapsed().as_secs_f64();
     rec.report.cpu_s = tandem_pipeline::process::self_cpu_ns() as f64 * 1e-9;
     rec.report.cpu_share_of_core = rec.report.cpu_s / rec.report.wall_s.max(1e-9);
@@ -492,6 +501,44 @@ pub fn run(opts: RecorderOptions) -> Result<()> {
     std::fs::write(&report_path, serde_json::to_vec_pretty(&rec.report)?)
         .with_context(|| format!("writing {}", report_path.display()))?;
     Ok(())
+}
+
+/// Receives until SIGINT/SIGTERM: every wake-up drains every tap, marks
+/// the newest frame (lockstep) and, every 250 ms, publishes Health.
+fn record_until_stopped(ports: &Ports, rec: &mut Recorder) -> Result<()> {
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<Svc>()
+        .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+    let mut guards = Vec::with_capacity(10);
+    for l in ports.listeners() {
+        guards.push(
+            waitset
+                .attach_notification(l)
+                .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?,
+        );
+    }
+    let stop = stop_flag();
+    let mut last_health = Instant::now();
+    let mut marked: Option<u64> = None;
+    while !stop.load(Ordering::Relaxed) {
+        // The timeout bounds how late a stop request is seen.
+        let _ = waitset.wait_and_process_once_with_timeout(
+            |_| CallbackProgression::Continue,
+            Duration::from_millis(50),
+        );
+        rec.drain(&ports.taps)?;
+        if let Some(out) = &ports.mark {
+            publish_mark(out, &ports.taps, &mut marked)?;
+        }
+        if last_health.elapsed() >= Duration::from_millis(250) {
+            last_health = Instant::now();
+            publish_health(&ports.health, &ports.taps, rec)?;
+        }
+    }
+    // What the stages sent just before the end.
+    rec.drain(&ports.taps)?;
+    publish_health(&ports.health, &ports.taps, rec)
 }
 
 /// Publishes the newest frame whose command the recorder holds, when it

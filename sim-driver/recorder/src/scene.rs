@@ -85,7 +85,8 @@ impl SceneState {
         self.mean[..h].copy_from_slice(&f.mean[..h]);
     }
 
-    /// The scene now.
+    /// The scene now: the team, the person estimate, the forecast tube and
+    /// the sensed obstacles, one entity each.
     pub fn update(&self) -> SceneUpdate {
         let ts = timestamp(self.t_sim);
         let entity = |id: &str| SceneEntity {
@@ -95,8 +96,32 @@ impl SceneState {
             frame_locked: false,
             ..Default::default()
         };
-        let robots = &self.robots[..self.n_robots];
         let mut team = entity("team");
+        self.draw_team(&mut team);
+        let mut person = entity("person_estimate");
+        if let Some((p, status)) = self.fix {
+            let color = match status {
+                FIX_OK => rgba(0.1, 0.8, 0.2, 0.9),
+                FIX_COASTING => rgba(1.0, 0.7, 0.0, 0.9),
+                _ => rgba(0.9, 0.1, 0.1, 0.9),
+            };
+            person
+                .spheres
+                .push(sphere(p[0], p[1], 0.9, 2.0 * PERSON_RADIUS_M, color));
+        }
+        let mut tube = entity("forecast");
+        self.draw_tube(&mut tube);
+        let mut obstacles = entity("obstacles");
+        self.draw_obstacles(&mut obstacles);
+        SceneUpdate {
+            deletions: Vec::new(),
+            entities: vec![team, person, tube, obstacles],
+        }
+    }
+
+    /// Robots as discs, the carried object as a line through them.
+    fn draw_team(&self, team: &mut SceneEntity) {
+        let robots = &self.robots[..self.n_robots];
         team.cylinders = robots
             .iter()
             .map(|p| CylinderPrimitive {
@@ -115,18 +140,10 @@ impl SceneState {
                 matches!(robots.len(), 3..),
             ));
         }
-        let mut person = entity("person_estimate");
-        if let Some((p, status)) = self.fix {
-            let color = match status {
-                FIX_OK => rgba(0.1, 0.8, 0.2, 0.9),
-                FIX_COASTING => rgba(1.0, 0.7, 0.0, 0.9),
-                _ => rgba(0.9, 0.1, 0.1, 0.9),
-            };
-            person
-                .spheres
-                .push(sphere(p[0], p[1], 0.9, 2.0 * PERSON_RADIUS_M, color));
-        }
-        let mut tube = entity("forecast");
+    }
+
+    /// The tube's particles as small spheres, its mean as a line.
+    fn draw_tube(&self, tube: &mut SceneEntity) {
         tube.spheres = self.tube[..self.n_tube]
             .iter()
             .map(|q| {
@@ -149,7 +166,10 @@ impl SceneState {
                 false,
             ));
         }
-        let mut obstacles = entity("obstacles");
+    }
+
+    /// Boxes as cubes, discs as cylinders.
+    fn draw_obstacles(&self, obstacles: &mut SceneEntity) {
         for o in &self.obstacles[..self.n_obstacles] {
             let color = rgba(0.5, 0.5, 0.5, 0.9);
             if o.kind == OBSTACLE_BOX {
@@ -167,10 +187,6 @@ impl SceneState {
                     color: Some(color),
                 });
             }
-        }
-        SceneUpdate {
-            deletions: Vec::new(),
-            entities: vec![team, person, tube, obstacles],
         }
     }
 }
@@ -249,7 +265,7 @@ mod tests {
         let mut fix: HumanFix = unsafe { core::mem::zeroed() };
         fix.position = [3.0, 0.0];
         s.fix(&fix);
-        let mut fc: Box<Forecast> = unsafe { Box::<Forecast>::new_zeroed().assume_init() };
+        let mut fc: Box<Forecast> = zeroed_box();
         fc.m = 256;
         fc.h = 20;
         s.forecast(&fc);

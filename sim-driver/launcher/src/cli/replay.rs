@@ -265,47 +265,27 @@ pub fn replay(
     std::fs::create_dir_all(out.join("logs"))
         .with_context(|| format!("creating {}", out.display()))?;
     let out = std::fs::canonicalize(out)?;
-    let mut files = BTreeMap::new();
-    for name in ["config.toml", "map.toml"] {
-        let text = rec.attachment_text(name).with_context(|| {
-            format!("{}: the recording has no {name} attachment", file.display())
-        })?;
-        let p = out.join(name);
-        std::fs::write(&p, text)?;
-        files.insert(name, p);
-    }
-    let config = tandem_stages::TandemConfig::from_file(&files["config.toml"])?;
-    let seed = meta("seed");
-    let seed = if seed.is_empty() {
-        "1".to_string()
-    } else {
-        seed
-    };
+    let files = write_run_files(rec, file, &out)?;
+    let config = tandem_stages::TandemConfig::from_file(&files["config.toml"])
+        .map_err(|e| bad_input(format!("{}: its config.toml: {e:#}", file.display())))?;
+    let seed = Some(meta("seed"))
+        .filter(|s| !s.is_empty())
+        .unwrap_or_else(|| "1".to_string());
     let run_id = registry::new_run_id();
     let ctx = RunContext::new(&run_id)?;
     let node = ctx.node(StageId::Aux, "replay")?;
     let mut driver = Driver::open(&node, &plan)?;
-
+    let stages = StageLaunch {
+        config: &config,
+        run_id: &run_id,
+        out: &out,
+        files: &files,
+        seed: &seed,
+        baseline,
+    };
     let mut procs = Vec::new();
     for s in &plan.stages {
-        let mut args = runtime_args(&config, &run_id, ClockMode::Lockstep, &out);
-        args.extend([
-            "--config".to_string(),
-            files["config.toml"].display().to_string(),
-            "--map".into(),
-            files["map.toml"].display().to_string(),
-            "--seed".into(),
-            seed.clone(),
-        ]);
-        if *s == StageId::Planner && baseline {
-            args.push("--baseline".into());
-        }
-        let mut p = Supervised::new(
-            s.name(),
-            find_binary(&binary_name(*s))?,
-            args,
-            Some(out.join("logs").join(format!("{}.log", s.name()))),
-        );
+        let mut p = stages.process(*s)?;
         p.spawn(&[])?;
         procs.push(p);
     }
@@ -341,6 +321,61 @@ pub fn replay(
         identical: timeouts == 0 && channels.iter().all(ChannelDiff::identical),
         channels,
     })
+}
+
+/// Writes the recording's `config.toml` and `map.toml` into `out`.
+fn write_run_files(
+    rec: &Recording,
+    file: &Path,
+    out: &Path,
+) -> Result<BTreeMap<&'static str, PathBuf>> {
+    let mut files = BTreeMap::new();
+    for name in ["config.toml", "map.toml"] {
+        let text = rec.attachment_text(name).ok_or_else(|| {
+            bad_input(format!(
+                "{}: the recording has no {name} attachment",
+                file.display()
+            ))
+        })?;
+        let p = out.join(name);
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+        files.insert(name, p);
+    }
+    Ok(files)
+}
+
+/// How a replayed stage process is started: as the launcher would, in
+/// lockstep, on the recording's config, map and seed.
+struct StageLaunch<'a> {
+    config: &'a tandem_stages::TandemConfig,
+    run_id: &'a str,
+    out: &'a Path,
+    files: &'a BTreeMap<&'static str, PathBuf>,
+    seed: &'a str,
+    baseline: bool,
+}
+
+impl StageLaunch<'_> {
+    fn process(&self, s: StageId) -> Result<Supervised> {
+        let mut args = runtime_args(self.config, self.run_id, ClockMode::Lockstep, self.out);
+        args.extend([
+            "--config".to_string(),
+            self.files["config.toml"].display().to_string(),
+            "--map".into(),
+            self.files["map.toml"].display().to_string(),
+            "--seed".into(),
+            self.seed.to_string(),
+        ]);
+        if s == StageId::Planner && self.baseline {
+            args.push("--baseline".into());
+        }
+        Ok(Supervised::new(
+            s.name(),
+            find_binary(&binary_name(s))?,
+            args,
+            Some(self.out.join("logs").join(format!("{}.log", s.name()))),
+        ))
+    }
 }
 
 /// Waits (at most 20 s) until every replayed stage's node is up.
@@ -383,7 +418,9 @@ fn diff(service: &str, recorded: &[RecordedMessage], replayed: &[Vec<u8>]) -> Ch
             .map(|x| u64::from_le_bytes(x.try_into().unwrap_or([0; 8])))
             .unwrap_or(0)
     };
-    let mut by_frame: BTreeMap<u64, (Vec<&[u8]>, Vec<&[u8]>)> = BTreeMap::new();
+    // Per frame: the recorded and the replayed messages.
+    type Pair<'a> = (Vec<&'a [u8]>, Vec<&'a [u8]>);
+    let mut by_frame: BTreeMap<u64, Pair> = BTreeMap::new();
     for r in recorded {
         by_frame.entry(seq_of(r)).or_default().0.push(&r.data);
     }
