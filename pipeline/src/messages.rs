@@ -421,7 +421,9 @@ pub struct Directive {
     pub hold_since: f64,
     /// Bit set of the triggers of the episode's alert (`1 << TRIGGER_*`).
     pub alert_triggers: u32,
-    pub _pad: u32,
+    /// 1 once the person answered the episode's alert (the first answer
+    /// wins; later ones are ignored), 0 before and after a timeout default.
+    pub answered: u32,
 }
 message!(Directive, "directive");
 

@@ -226,3 +226,149 @@ fn tracks_the_redirect_goal(d: &Directive) -> bool {
     let end = d.path[(d.n_path as usize).clamp(1, MAX_PATH) - 1];
     d.mode == MODE_TRACK && (end[0] - 6.0).abs() < 1e-6 && end[1].abs() < 1e-6
 }
+
+/// `fast-human` with the scripted person's answers off: the answers are
+/// left to whoever holds the wearable.
+fn wearable_scenario(dir: &std::path::Path) -> std::path::PathBuf {
+    let src = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../scenarios/fast-human.toml");
+    let text = std::fs::read_to_string(&src).expect("scenarios/fast-human.toml");
+    assert!(
+        text.contains("\n[answers]\n"),
+        "fast-human has an [answers] table"
+    );
+    let text = text.replace("\n[answers]\n", "\n[answers]\nrespond = false\n");
+    let path = dir.join("fast-human-wearable.toml");
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// The product as a person would use it: a realtime `fast-human` run
+/// whose scripted person does not answer, the wearable in a terminal
+/// (tmux). The person answers the `D_gap` alert with `w`: the simulated
+/// person stops where they are, the team rejoins them, the task completes,
+/// and `summary.json` has the choice with source `wearable`.
+#[test]
+fn answering_wait_on_the_wearable_stops_the_person_until_the_team_rejoins() {
+    let _one = tandem_tests::heavy();
+    let dir = tandem_tests::temp_dir("wearable-wait");
+    let scenario = wearable_scenario(&dir);
+    let run = run_id("wwait");
+    let out = dir.join("run");
+    let mut launcher = Proc::spawn(
+        "tandem",
+        &[
+            "run",
+            "--scenario-file",
+            scenario.to_str().unwrap(),
+            "--seed",
+            "1",
+            "--quiet",
+            "--no-plots",
+            "--no-record",
+            "--out",
+            out.to_str().unwrap(),
+            "--run-id",
+            &run,
+        ],
+    );
+    let hmi_cmd = format!("{} --run-id {run}", bin("tandem-hmi").display());
+    let tmux = Tmux::start(&format!("tandem-{run}"), &hmi_cmd);
+    // Answer the first alert as soon as the wearable shows it.
+    let t0 = Instant::now();
+    let mut answered = false;
+    while !answered && t0.elapsed() < Duration::from_secs(150) {
+        std::thread::sleep(Duration::from_millis(200));
+        if tmux
+            .screen()
+            .contains("Warning: High-Effort Maneuver Ahead")
+        {
+            tmux.keys(&["w", "Enter"]);
+            answered = true;
+        }
+    }
+    assert!(answered, "no alert on the wearable:\n{}", tmux.screen());
+    let st = launcher.wait_secs(240.0).expect("the run did not end");
+    assert!(tandem_tests::ran_to_end(&st), "{st:?}");
+
+    let s = tandem_tests::json(&out.join("summary.json"));
+    let choices = s["choices"].as_array().unwrap();
+    assert_eq!(choices.len(), 1, "{choices:?}");
+    let c = &choices[0];
+    assert_eq!(c["choice"], "wait");
+    assert_eq!(c["source"], "wearable");
+    let response = c["response_s"].as_f64().unwrap();
+    assert!(response > 0.0 && response < 10.0, "{response}");
+    assert_eq!(s["task_completed"], true, "{s}");
+    assert_eq!(s["collisions"], 0);
+    let trace = tandem_tests::json(&out.join("trace.json"));
+    let frames = trace["frames"].as_array().unwrap();
+    person_stood_until_the_team_rejoined(frames, c["t_s"].as_f64().unwrap());
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// From the wearable's answer until the supervisor is back to following,
+/// the simulated person stands (moves less than the supervisor's
+/// `wait_retarget_m`, 1 m), and the team ends the wait within 2.5 m
+/// (`rejoin_distance_m`) of them, plus a margin for the hold.
+fn person_stood_until_the_team_rejoined(frames: &[serde_json::Value], t_choice: f64) {
+    let xy = |f: &serde_json::Value, k: &str| {
+        let p = f[k].as_array().unwrap();
+        (p[0].as_f64().unwrap(), p[1].as_f64().unwrap())
+    };
+    let after: Vec<&serde_json::Value> = frames
+        .iter()
+        .filter(|f| f["t"].as_f64().unwrap() >= t_choice + 0.1)
+        .collect();
+    let resumed = after
+        .iter()
+        .position(|f| f["state"] == 0)
+        .expect("the supervisor never returned to following after the wait");
+    assert!(resumed > 50, "the wait ended after {resumed} frames");
+    let (x0, y0) = xy(after[0], "human");
+    for f in &after[..resumed] {
+        let (x, y) = xy(f, "human");
+        let moved = ((x - x0).powi(2) + (y - y0).powi(2)).sqrt();
+        assert!(
+            moved < 1.0,
+            "the person walked {moved:.2} m during the wait at t = {}",
+            f["t"]
+        );
+    }
+    let (hx, hy) = xy(after[resumed], "human");
+    let (cx, cy) = xy(after[resumed], "center");
+    let gap = ((hx - cx).powi(2) + (hy - cy).powi(2)).sqrt();
+    assert!(
+        gap < 3.5,
+        "the team ended the wait {gap:.2} m from the person"
+    );
+}
+
+/// Nobody answers (no wearable, no scripted person): after the answer
+/// timeout the supervisor executes its default, wait; the simulated person,
+/// told so by the wearable, stands until the team rejoins, and the choice
+/// is recorded with source `timeout`.
+#[test]
+fn with_no_answer_the_timeout_default_is_followed_and_recorded() {
+    let dir = tandem_tests::temp_dir("wearable-timeout");
+    let scenario = wearable_scenario(&dir);
+    let (s, frames) = tandem_tests::run_lockstep(
+        "timeout",
+        &["--scenario-file", scenario.to_str().unwrap()],
+        1,
+        &["--no-record"],
+    );
+    let choices = s["choices"].as_array().unwrap();
+    assert_eq!(choices.len(), 1, "{choices:?}");
+    let c = &choices[0];
+    assert_eq!(
+        (c["choice"].as_str(), c["source"].as_str()),
+        (Some("wait"), Some("timeout"))
+    );
+    // The supervisor's answer_timeout_s (10 s), to the frame.
+    let response = c["response_s"].as_f64().unwrap();
+    assert!((response - 10.0).abs() < 0.1, "{response}");
+    assert_eq!(s["task_completed"], true, "{s}");
+    assert_eq!(s["collisions"], 0);
+    person_stood_until_the_team_rejoined(&frames, c["t_s"].as_f64().unwrap());
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -303,6 +303,21 @@ fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
             .label(format!("{} at {:.1} s", tr.kind, tr.t_s))
             .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color));
     }
+    for c in &s.world.choices {
+        let x = c.t_s;
+        chart
+            .draw_series(DashedLineSeries::new(
+                vec![(x, 1e-3), (x, c_max)],
+                6,
+                4,
+                BLACK.stroke_width(1),
+            ))?
+            .label(format!(
+                "{} ({}) at {:.1} s, {:.1} s after the alert",
+                c.choice, c.source, c.t_s, c.response_s
+            ))
+            .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLACK));
+    }
     chart
         .configure_series_labels()
         .background_style(WHITE.mix(0.85))

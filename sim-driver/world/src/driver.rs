@@ -48,6 +48,18 @@ pub struct DriverOptions {
     pub linger_s: f64,
 }
 
+/// The simulated person does what an answer asks of them: stand for a
+/// wait, walk on to their own goal after a redirect (`goal` is the
+/// team's), follow the guide path behind the team in a role reversal.
+fn act_on_choice(person: &mut crate::person::Person, choice: u32, goal: Vec2, t: f64) {
+    match choice {
+        CHOICE_WAIT => person.wait(t),
+        CHOICE_REDIRECT => person.redirect(goal),
+        CHOICE_ROLE_REVERSAL => person.follow_guide(),
+        _ => {}
+    }
+}
+
 /// Lockstep: how long a frame waits for the recorder's mark once the
 /// stages have answered, ms (the mark normally follows the command within
 /// a millisecond).
@@ -70,6 +82,8 @@ struct Ports {
     alert_in: In<Alert>,
     guide_in: In<GuidePath>,
     directive_in: In<Directive>,
+    /// Answers from a wearable (and our own scripted ones, skipped).
+    choice_in: In<HumanChoice>,
     mark_in: In<RecorderMark>,
 }
 
@@ -84,6 +98,7 @@ impl Ports {
             alert_in: In::new(node)?,
             guide_in: In::new(node)?,
             directive_in: In::new(node)?,
+            choice_in: In::new(node)?,
             mark_in: In::new(node)?,
         })
     }
@@ -104,6 +119,13 @@ struct Seen {
     directive_mode: u32,
     supervisor_state: u32,
     answered: Vec<u64>,
+    /// Alerts the person has answered (scripted or on a wearable): the
+    /// first answer wins, as in the supervisor.
+    replied: Vec<u64>,
+    /// Alerts whose answer timeout's default the person is following.
+    timed_out: Vec<u64>,
+    /// The supervisor (by its newest directive) takes an answer now.
+    accepting_answers: bool,
     pending: Vec<PendingAnswer>,
     lockstep_misses: u64,
 }
@@ -299,22 +321,19 @@ impl Driver {
                 continue;
             }
             let a = self.seen.pending.remove(i);
+            if self.seen.replied.contains(&a.alert_id) {
+                // A wearable answered first.
+                continue;
+            }
+            self.seen.replied.push(a.alert_id);
             let world = &mut self.world;
             let goal = world.scenario.answers.goal.unwrap_or(world.person.goal());
             let code = match a.choice {
-                ChoiceName::Wait => {
-                    world.person.wait(t);
-                    CHOICE_WAIT
-                }
-                ChoiceName::Redirect => {
-                    world.person.redirect(goal);
-                    CHOICE_REDIRECT
-                }
-                ChoiceName::RoleReversal => {
-                    world.person.follow_guide();
-                    CHOICE_ROLE_REVERSAL
-                }
+                ChoiceName::Wait => CHOICE_WAIT,
+                ChoiceName::Redirect => CHOICE_REDIRECT,
+                ChoiceName::RoleReversal => CHOICE_ROLE_REVERSAL,
             };
+            act_on_choice(&mut world.person, code, goal, t);
             let mut sent = HumanChoice::default();
             ports.choice_out.publish(|c| {
                 c.header = Header {
@@ -330,7 +349,7 @@ impl Driver {
                 c.goal = [goal.x, goal.y];
                 sent = *c;
             })?;
-            self.rec.choice(&sent);
+            self.rec.choice(&sent, t, "scripted");
         }
         Ok(())
     }
@@ -441,6 +460,7 @@ impl Driver {
                 });
             }
         }
+        self.collect_wearable_choices(ports)?;
         while let Some(s) = ports.guide_in.receive()? {
             let g = s.payload();
             let n = (g.n_path as usize).min(MAX_PATH);
@@ -465,8 +485,79 @@ impl Driver {
                 self.world.person.resume();
             }
             self.seen.directive_mode = d.mode;
+            self.follow_timeout_default(d);
         }
         Ok(())
+    }
+
+    /// A wearable's answers: the simulated person does what they chose
+    /// (only an answer to the open alert counts, and only the first, as in
+    /// the supervisor; our own scripted answers come back here and are
+    /// skipped).
+    fn collect_wearable_choices(&mut self, ports: &Ports) -> Result<()> {
+        while let Some(s) = ports.choice_in.receive()? {
+            let c = *s.payload();
+            if c.header.publisher == StageId::SimDriver as u32 {
+                continue;
+            }
+            let open = self.seen.answered.last() == Some(&c.alert_id)
+                && !self.seen.replied.contains(&c.alert_id)
+                && self.seen.accepting_answers;
+            if !open {
+                tracing::info!(
+                    "t = {:.2} s: a wearable's answer to alert {} ignored (not the open alert, \
+                     or already answered)",
+                    self.world.t,
+                    c.alert_id
+                );
+                continue;
+            }
+            self.seen.replied.push(c.alert_id);
+            let t = self.world.t;
+            act_on_choice(
+                &mut self.world.person,
+                c.choice,
+                Vec2::new(c.goal[0], c.goal[1]),
+                t,
+            );
+            self.rec.choice(&c, t, "wearable");
+        }
+        Ok(())
+    }
+
+    /// Nobody answered and the supervisor executes its timeout default:
+    /// the person, told so by the wearable, does what it asks (wait).
+    fn follow_timeout_default(&mut self, d: &Directive) {
+        let executing = matches!(
+            d.state,
+            STATE_EXECUTING_WAIT | STATE_EXECUTING_REDIRECT | STATE_EXECUTING_ROLE_REVERSAL
+        );
+        self.seen.accepting_answers = matches!(d.state, STATE_ALERTED | STATE_AWAITING_CHOICE)
+            || (executing && d.answered == 0);
+        let episode = d.episode as u64;
+        if !executing
+            || d.answered != 0
+            || !self.seen.answered.contains(&episode)
+            || self.seen.replied.contains(&episode)
+            || self.seen.timed_out.contains(&episode)
+        {
+            return;
+        }
+        self.seen.timed_out.push(episode);
+        let code = match d.mode {
+            MODE_TRACK => CHOICE_REDIRECT,
+            MODE_LEAD => CHOICE_ROLE_REVERSAL,
+            _ => CHOICE_WAIT,
+        };
+        let t = self.world.t;
+        let goal = self.world.person.goal();
+        act_on_choice(&mut self.world.person, code, goal, t);
+        let c = HumanChoice {
+            alert_id: episode,
+            choice: code,
+            ..HumanChoice::default()
+        };
+        self.rec.choice(&c, t, "timeout");
     }
 
     fn collect_commands(&mut self, ports: &Ports, k: u64) -> Result<()> {

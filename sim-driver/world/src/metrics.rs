@@ -64,11 +64,22 @@ pub struct AlertRecord {
     pub t_s: f64,
 }
 
+/// One answer to an alert, as the supervisor took it.
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
 pub struct ChoiceRecord {
     pub alert_id: u64,
+    /// `wait`, `redirect` or `role_reversal`.
     pub choice: String,
+    /// Sim time of the answer, seconds.
     pub t_s: f64,
+    /// Who answered: `scripted` (the scenario's scripted person),
+    /// `wearable` (a person on `tandem hmi`) or `timeout` (nobody, within
+    /// the supervisor's answer timeout: its default).
+    #[serde(default)]
+    pub source: String,
+    /// From the alert to the answer, seconds.
+    #[serde(default)]
+    pub response_s: f64,
 }
 
 #[derive(Clone, Debug, Default, Serialize, Deserialize, PartialEq)]
@@ -521,11 +532,20 @@ impl Recorder {
         });
     }
 
-    pub fn choice(&mut self, c: &HumanChoice) {
+    /// An answer (`c.choice`, at `t_s`) from `source`.
+    pub fn choice(&mut self, c: &HumanChoice, t_s: f64, source: &str) {
+        let alert_t = self
+            .summary
+            .alerts
+            .iter()
+            .find(|a| a.id == c.alert_id)
+            .map_or(t_s, |a| a.t_s);
         self.summary.choices.push(ChoiceRecord {
             alert_id: c.alert_id,
             choice: choice_name(c.choice).to_string(),
-            t_s: c.header.t_sim,
+            t_s,
+            source: source.to_string(),
+            response_s: t_s - alert_t,
         });
     }
 

@@ -45,6 +45,9 @@ pub struct ProtocolSnapshot {
     /// `Executing(Wait)`: sim time the rejoin hold (`resolve_hold_s`) began,
     /// `None` while the team is not rejoined.
     pub hold_since: Option<f64>,
+    /// The person answered the episode's alert: a later answer is ignored
+    /// (the first answer wins, whichever wearable sent it).
+    pub answered: bool,
 }
 
 impl ProtocolSnapshot {
@@ -59,6 +62,7 @@ impl ProtocolSnapshot {
         alert_triggers: TriggerSet,
         since: f64,
         hold_since: Option<f64>,
+        answered: bool,
     ) -> Self {
         Self {
             state,
@@ -71,6 +75,7 @@ impl ProtocolSnapshot {
             alert_triggers,
             since,
             hold_since,
+            answered,
         }
     }
 
@@ -159,6 +164,7 @@ impl Supervisor {
                 .map_or(TriggerSet::EMPTY, |a| a.triggers),
             since,
             hold_since,
+            answered: self.answered,
         }
     }
 
@@ -215,6 +221,7 @@ impl Supervisor {
             State::Executing(_) => self.exec_since = s.since,
         }
         self.resolve_since = s.hold_since;
+        self.answered = s.answered;
         Ok(true)
     }
 }

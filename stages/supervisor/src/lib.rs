@@ -228,6 +228,9 @@ pub struct Supervisor {
     /// distance to the rendezvous), for the stall rule.
     exec_progress: TimeWindow<f64>,
     resolve_since: Option<f64>,
+    /// The person answered the open episode's alert (a timeout's default
+    /// does not count): later answers to it are ignored.
+    answered: bool,
     /// Sim time the last episode ended (`-inf` before the first); the
     /// cooldown runs from here.
     episode_ended: f64,
@@ -276,6 +279,7 @@ impl Supervisor {
                 TimeWindow::<f64>::capacity_for(cfg.protocol.stall_window_s, rate),
             ),
             resolve_since: None,
+            answered: false,
             episode_ended: f64::NEG_INFINITY,
             last_t: None,
             last_human: None,
@@ -681,6 +685,7 @@ impl Supervisor {
                         self.episode += 1;
                         let alert = Alert::new(self.episode, t, kind, active);
                         self.alert = Some(alert);
+                        self.answered = false;
                         new_alert = Some(alert);
                         self.transition(t, State::Alerted, Cause::Triggers(active));
                     }
@@ -698,8 +703,13 @@ impl Supervisor {
                 }
             }
             State::Executing(mode) => {
-                if let Some(choice) = o.choice {
-                    // The person changed their mind: the new choice replaces the mode.
+                if o.choice.is_some() && self.answered {
+                    // One answer per alert: the first wins (two wearables
+                    // may both answer; each shows the one that counted).
+                    self.ignored_choices += 1;
+                    self.supervise_execution(o, mode, cost, separation);
+                } else if let Some(choice) = o.choice {
+                    // A late answer after the timeout's default replaces it.
                     self.execute(o, choice, Cause::Choice(choice.kind()));
                 } else {
                     self.supervise_execution(o, mode, cost, separation);
@@ -718,6 +728,9 @@ impl Supervisor {
 
     fn execute(&mut self, o: &Observation, choice: Choice, cause: Cause) {
         let t = o.t_sim;
+        if matches!(cause, Cause::Choice(_)) {
+            self.answered = true;
+        }
         let from = o.formation_center;
         let routed = match choice {
             Choice::Wait => Ok((

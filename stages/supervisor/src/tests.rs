@@ -578,19 +578,47 @@ fn a_choice_without_a_route_falls_back_to_wait() {
             error: RouteError::NoRoute
         }
     );
-    // Changing the mind to role reversal: still no route, still wait.
+    // A second answer to the same alert (another wearable, say) is
+    // ignored: the first answer wins, the wait goes on.
     w.advance();
     let o = w.obs(Some(Choice::RoleReversal { goal: None }));
+    let ignored = sup.ignored_choices();
     let out = sup.step(&o).unwrap();
     assert_eq!(out.state, State::Executing(ChoiceKind::Wait));
     assert!(out.guide_path.is_none());
-    assert!(matches!(
+    assert_eq!(sup.ignored_choices(), ignored + 1);
+    assert_eq!(sup.drain_log().count(), 0);
+    assert!(sup.snapshot().answered);
+}
+
+#[test]
+fn a_late_answer_replaces_the_timeout_default_and_is_the_only_one() {
+    let (mut sup, mut w, _) = narrow_gap_alert(None);
+    // No answer within the timeout: the default (wait) is executed.
+    let timeout = gap_cfg().protocol.answer_timeout_s;
+    let t0 = w.t;
+    let mut out = sup.step(&w.obs(None)).unwrap();
+    while w.t - t0 < timeout + 0.5 {
+        w.advance();
+        out = sup.step(&w.obs(None)).unwrap();
+    }
+    assert_eq!(out.state, State::Executing(ChoiceKind::Wait));
+    assert!(!sup.snapshot().answered);
+    assert!(sup.drain_log().any(|l| l.cause == Cause::AnswerTimeout));
+    // The person answers late: their choice replaces the default...
+    w.advance();
+    let out = sup.step(&w.obs(Some(Choice::Wait))).unwrap();
+    assert_eq!(out.state, State::Executing(ChoiceKind::Wait));
+    assert!(sup.snapshot().answered);
+    assert_eq!(
         sup.drain_log().last().unwrap().cause,
-        Cause::RouteFailed {
-            choice: ChoiceKind::RoleReversal,
-            ..
-        }
-    ));
+        Cause::Choice(ChoiceKind::Wait)
+    );
+    // ...and is the last one counted.
+    w.advance();
+    let ignored = sup.ignored_choices();
+    sup.step(&w.obs(Some(Choice::Wait))).unwrap();
+    assert_eq!(sup.ignored_choices(), ignored + 1);
 }
 
 #[test]

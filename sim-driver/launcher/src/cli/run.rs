@@ -178,7 +178,12 @@ fn print_person_rows(s: &Summary) {
     let choices: Vec<String> = w
         .choices
         .iter()
-        .map(|c| format!("{} at {:.1} s", c.choice, c.t_s))
+        .map(|c| {
+            format!(
+                "{} at {:.1} s ({}, {:.1} s after the alert)",
+                c.choice, c.t_s, c.source, c.response_s
+            )
+        })
         .collect();
     println!("| choices | {} |", joined_or_none(choices));
 }

@@ -46,9 +46,23 @@ fn shape_of(o: &ObstacleMsg) -> Shape {
 /// handover state is stored again only when one of them changed, which is
 /// at transitions only.
 fn same_state(a: &Directive, b: &Directive) -> bool {
-    (a.id, a.state, a.episode, a.mode, a.alert_triggers, a.n_path)
-        == (b.id, b.state, b.episode, b.mode, b.alert_triggers, b.n_path)
-        && a.since.to_bits() == b.since.to_bits()
+    (
+        a.id,
+        a.state,
+        a.episode,
+        a.mode,
+        a.alert_triggers,
+        a.answered,
+        a.n_path,
+    ) == (
+        b.id,
+        b.state,
+        b.episode,
+        b.mode,
+        b.alert_triggers,
+        b.answered,
+        b.n_path,
+    ) && a.since.to_bits() == b.since.to_bits()
         && a.hold_since.to_bits() == b.hold_since.to_bits()
         && a.target == b.target
         && a.path == b.path
@@ -84,6 +98,7 @@ fn published_snapshot(m: &Directive) -> Option<ProtocolSnapshot> {
         TriggerSet::from_bits(m.alert_triggers as u8),
         m.since,
         m.hold_since.is_finite().then_some(m.hold_since),
+        m.answered != 0,
     ))
 }
 
@@ -287,14 +302,18 @@ impl SupervisorStage {
         }
     }
 
-    /// The person's answer to the open alert, if one came this cycle
-    /// (answers to another alert, or repeated, are rejected).
+    /// The person's answer to the open alert, if one came this cycle:
+    /// the first valid one (answers to another alert, repeated or later
+    /// ones are rejected; two wearables may answer in the same cycle).
     fn read_choice(&mut self, cycle: &mut Cycle<'_>) -> Option<Choice> {
         let mut choice = None;
         let open_episode = self.sup.alert().map(|a| a.episode as u64);
         while let Ok(Some(c)) = self.choices.receive() {
             let c = *c.payload();
-            if self.cg.accept(&c.header).is_err() || Some(c.alert_id) != open_episode {
+            if self.cg.accept(&c.header).is_err()
+                || Some(c.alert_id) != open_episode
+                || choice.is_some()
+            {
                 cycle.reject();
                 continue;
             }
@@ -356,7 +375,7 @@ impl SupervisorStage {
             m.since = snap.since;
             m.hold_since = snap.hold_since.unwrap_or(f64::NEG_INFINITY);
             m.alert_triggers = snap.alert_triggers.bits() as u32;
-            m._pad = 0;
+            m.answered = snap.answered as u32;
             m.target = [0.0; 2];
             m.n_path = 0;
             let path: &[Vec2] = match &d.kind {
