@@ -445,13 +445,14 @@ fn run_failed(status: std::process::ExitStatus, stopped: bool, log_path: &Path) 
 }
 
 /// Executables one run starts: the launcher finds the others beside itself.
-const BINARIES: [&str; 6] = [
+const BINARIES: [&str; 7] = [
     "tandem",
     "sim-driver",
     "tandem-perception",
     "tandem-prediction",
     "tandem-planner",
     "tandem-supervisor",
+    "tandem-recorder",
 ];
 
 /// Freezes the launcher and the stage binaries beside it into `dir`
