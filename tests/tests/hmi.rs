@@ -291,11 +291,16 @@ fn answering_wait_on_the_wearable_stops_the_person_until_the_team_rejoins() {
     assert!(tandem_tests::ran_to_end(&st), "{st:?}");
 
     let s = tandem_tests::json(&out.join("summary.json"));
+    // The first alert was answered on the wearable; a later one (the
+    // person speeds up twice) nobody answered, so its timeout default.
     let choices = s["choices"].as_array().unwrap();
-    assert_eq!(choices.len(), 1, "{choices:?}");
+    assert!(!choices.is_empty());
     let c = &choices[0];
     assert_eq!(c["choice"], "wait");
     assert_eq!(c["source"], "wearable");
+    for later in &choices[1..] {
+        assert_eq!(later["source"], "timeout", "{later}");
+    }
     let response = c["response_s"].as_f64().unwrap();
     assert!(response > 0.0 && response < 10.0, "{response}");
     assert_eq!(s["task_completed"], true, "{s}");
