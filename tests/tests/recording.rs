@@ -158,6 +158,60 @@ fn one_stage_alone_replays_bit_for_bit() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// The regression use: the same recording replayed with one planner
+/// weight changed (`--config`) differs from the recording, from the first
+/// frame the weight matters on, and the replay exits 5 (`Differs`); a
+/// malformed replacement config is bad input (exit 2).
+#[test]
+fn a_changed_parameter_makes_the_replay_differ() {
+    let _one = heavy();
+    let dir = temp_dir("whatif");
+    let run = recorded_run(&dir, "nominal", "3");
+    let file = run.join("recording.mcap");
+    let config = std::fs::read_to_string(run.join("config.toml")).unwrap();
+    assert!(config.contains("q_risk = 20.0"), "{config}");
+    let changed = dir.join("changed.toml");
+    std::fs::write(&changed, config.replace("q_risk = 20.0", "q_risk = 60.0")).unwrap();
+    let o = replay(&[
+        file.to_str().unwrap(),
+        "--stage",
+        "planner",
+        "--config",
+        changed.to_str().unwrap(),
+    ]);
+    no_panic(&o);
+    assert_eq!(
+        o.status.code(),
+        Some(5),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let r = json(&run.join("replay-planner/replay.json"));
+    assert_eq!(r["identical"], false);
+    let cmd = r["channels"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["channel"] == "command")
+        .unwrap()
+        .clone();
+    assert!(cmd["differing"].as_u64().unwrap() > 0, "{cmd}");
+    assert_eq!(cmd["recorded"], cmd["replayed"]);
+
+    let broken = dir.join("broken.toml");
+    std::fs::write(&broken, "[planner\nq_risk = ").unwrap();
+    let o = replay(&[file.to_str().unwrap(), "--config", broken.to_str().unwrap()]);
+    no_panic(&o);
+    assert_eq!(
+        o.status.code(),
+        Some(2),
+        "{}",
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(String::from_utf8_lossy(&o.stderr).contains("broken.toml"));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn bad_recordings_are_refused_with_a_clear_error() {
     let _one = heavy();

@@ -52,6 +52,11 @@ pub struct ReplayArgs {
     /// Give up on a frame whose answer takes longer than this.
     #[arg(long, default_value_t = 5000)]
     frame_timeout_ms: u64,
+    /// Run the stages on this configuration instead of the recorded one:
+    /// a changed parameter shows where the outputs part from the recording
+    /// (exit 5).
+    #[arg(long)]
+    config: Option<PathBuf>,
     #[command(flatten)]
     json: JsonArgs,
 }
@@ -101,7 +106,14 @@ pub fn run(a: ReplayArgs) -> Result<ExitCode> {
             a.stage.as_deref().unwrap_or("pipeline")
         )),
     };
-    let report = replay(&rec, &a.file, a.stage.as_deref(), &out, a.frame_timeout_ms)?;
+    let report = replay(
+        &rec,
+        &a.file,
+        a.stage.as_deref(),
+        &out,
+        a.frame_timeout_ms,
+        a.config.as_deref(),
+    )?;
     std::fs::write(out.join("replay.json"), serde_json::to_vec_pretty(&report)?)?;
     a.json.emit(&report, || print_report(&report))?;
     if !report.identical {
@@ -250,6 +262,7 @@ pub fn replay(
     stage: Option<&str>,
     out: &Path,
     frame_timeout_ms: u64,
+    config: Option<&Path>,
 ) -> Result<ReplayReport> {
     let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
     let baseline = meta("baseline") == "true";
@@ -265,9 +278,14 @@ pub fn replay(
     std::fs::create_dir_all(out.join("logs"))
         .with_context(|| format!("creating {}", out.display()))?;
     let out = std::fs::canonicalize(out)?;
-    let files = write_run_files(rec, file, &out)?;
-    let config = tandem_stages::TandemConfig::from_file(&files["config.toml"])
-        .map_err(|e| bad_input(format!("{}: its config.toml: {e:#}", file.display())))?;
+    let files = write_run_files(rec, file, &out, config)?;
+    let config = tandem_stages::TandemConfig::from_file(&files["config.toml"]).map_err(|e| {
+        let source = config.map_or_else(
+            || format!("{}: its config.toml", file.display()),
+            |c| c.display().to_string(),
+        );
+        bad_input(format!("{source}: {e:#}"))
+    })?;
     let seed = Some(meta("seed"))
         .filter(|s| !s.is_empty())
         .unwrap_or_else(|| "1".to_string());
@@ -323,14 +341,26 @@ pub fn replay(
     })
 }
 
-/// Writes the recording's `config.toml` and `map.toml` into `out`.
+/// Writes the recording's `config.toml` (or the `config` given instead)
+/// and `map.toml` into `out`.
 fn write_run_files(
     rec: &Recording,
     file: &Path,
     out: &Path,
+    config: Option<&Path>,
 ) -> Result<BTreeMap<&'static str, PathBuf>> {
     let mut files = BTreeMap::new();
+    if let Some(c) = config {
+        let text =
+            std::fs::read_to_string(c).map_err(|e| bad_input(format!("{}: {e}", c.display())))?;
+        let p = out.join("config.toml");
+        std::fs::write(&p, text).with_context(|| format!("writing {}", p.display()))?;
+        files.insert("config.toml", p);
+    }
     for name in ["config.toml", "map.toml"] {
+        if files.contains_key(name) {
+            continue;
+        }
         let text = rec.attachment_text(name).ok_or_else(|| {
             bad_input(format!(
                 "{}: the recording has no {name} attachment",
