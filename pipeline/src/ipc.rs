@@ -126,15 +126,18 @@ struct Settings {
 fn settings_of<T: Message>() -> Settings {
     if T::SERVICE == crate::messages::Forecast::SERVICE {
         // A process that joins maps every chunk of the publisher's data
-        // segment: keep it small (planner, its swap shadow, one tap).
+        // segment: keep it small.
         Settings {
             max_publishers: 3,
-            max_subscribers: 3,
+            // The planner, a swap's replacement, the old planner still
+            // retiring while the next swap starts, and the recorder.
+            max_subscribers: 4,
             buffer: 1,
-            // The recorder rides out a few ms of not being scheduled while
-            // lockstep frames come every 3 ms; each slot costs 1.3 MB per
-            // subscriber and publisher.
-            tap_buffer: 3,
+            // The recorder's tap: in lockstep it is at most one frame
+            // behind (the sim-driver waits for its mark); in realtime two
+            // slots are 20 ms of slack at 50 Hz. Each slot costs 1.3 MB
+            // per subscriber and publisher.
+            tap_buffer: 2,
             history: 0,
             borrowed: 1,
         }

@@ -6,7 +6,7 @@
 //! Off the command path by construction: nobody waits for the recorder, and
 //! every service has safe overflow on, so when the recorder falls behind
 //! iceoryx2 overwrites the oldest sample in the recorder's own buffer (its
-//! `Forecast` buffer holds three). Those losses show as seq gaps per channel;
+//! `Forecast` buffer holds two). Those losses show as seq gaps per channel;
 //! a frame logged later than the stages' input deadline after its origin
 //! stamp is a deadline miss of the recorder. Both are in `recorder.json`
 //! and in the recorder's `Health` (`deadline_misses`, `detail` = gaps,
