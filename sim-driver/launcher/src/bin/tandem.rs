@@ -45,10 +45,15 @@ enum Cmd {
         #[arg(long)]
         run_id: Option<String>,
     },
-    /// The person's wearable in this terminal: alerts, choices, guide path.
+    /// The person's wearable: alerts, choices, guide path; in this
+    /// terminal, or as a web page for a phone with --web.
     Hmi {
         #[arg(long)]
         run_id: Option<String>,
+        /// Serve the wearable as a web page on http://127.0.0.1:PORT
+        /// (default 8080) instead of this terminal.
+        #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8080")]
+        web: Option<u16>,
     },
     /// Configuration helpers.
     Config {
@@ -88,7 +93,7 @@ fn main() {
         Cmd::Run(a) => cli::run::run(a),
         Cmd::Status { run_id, json } => done(cli::status::run(run_id, &json)),
         Cmd::Swap { stage, bin, run_id } => done(cli::swap::run(stage, bin, run_id)),
-        Cmd::Hmi { run_id } => done(cli::hmi::run(run_id)),
+        Cmd::Hmi { run_id, web } => done(cli::hmi::run(run_id, web)),
         Cmd::Config { what } => done(match what {
             ConfigCmd::PrintDefault => cli::config::print_default(),
             ConfigCmd::Check { file } => cli::config::check(&file).map_err(bad_input),

@@ -7,4 +7,3 @@ pub mod perception;
 pub mod planner;
 pub mod prediction;
 pub mod supervisor;
-pub mod wearable;
