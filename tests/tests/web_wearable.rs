@@ -104,7 +104,10 @@ fn silent_person(dir: &Path, scenario: &str) -> PathBuf {
         Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../scenarios/{scenario}.toml")),
     )
     .unwrap();
-    assert!(text.contains("\n[answers]\n"), "{scenario} has no [answers]");
+    assert!(
+        text.contains("\n[answers]\n"),
+        "{scenario} has no [answers]"
+    );
     let file = dir.join(format!("{scenario}-silent.toml"));
     std::fs::write(
         &file,
@@ -134,7 +137,13 @@ impl Run {
             Command::new(bin("tandem"))
                 .args(["run", "--scenario-file", file.to_str().unwrap()])
                 .args(["--config", config.to_str().unwrap()])
-                .args(["--duration", duration_s, "--quiet", "--no-plots", "--no-record"])
+                .args([
+                    "--duration",
+                    duration_s,
+                    "--quiet",
+                    "--no-plots",
+                    "--no-record",
+                ])
                 .args(["--out", out.to_str().unwrap(), "--run-id", &id])
                 .stdin(Stdio::null())
                 .stdout(Stdio::null())
@@ -143,7 +152,10 @@ impl Run {
         );
         let t0 = Instant::now();
         while registry::find(Some(&id)).is_err() {
-            assert!(t0.elapsed() < Duration::from_secs(30), "the run did not start");
+            assert!(
+                t0.elapsed() < Duration::from_secs(30),
+                "the run did not start"
+            );
             std::thread::sleep(Duration::from_millis(50));
         }
         Run { proc, id, out }
@@ -208,8 +220,14 @@ fn a_tap_on_wait_is_the_choice_the_supervisor_executes() {
     let hmi = run.web_hmi();
     page.navigate(&hmi.url);
     wait_for_alert(&mut page);
-    assert!(page.text("alert-text").contains("Warning: High-Effort Maneuver Ahead"));
-    assert_eq!(page.eval("window.wearable.cues"), json!(1), "one cue for the alert");
+    assert!(page
+        .text("alert-text")
+        .contains("Warning: High-Effort Maneuver Ahead"));
+    assert_eq!(
+        page.eval("window.wearable.cues"),
+        json!(1),
+        "one cue for the alert"
+    );
     if let Ok(d) = std::env::var("TANDEM_WEARABLE_SCREENSHOT") {
         page.screenshot(Path::new(&d));
     }
@@ -393,12 +411,22 @@ fn wearable_without_a_run(dir: &Path, run: &str) -> WebHmi {
     let map = test_map(dir);
     WebHmi::start(
         "tandem-hmi",
-        &["--run-id", run, "--web", "0", "--map", map.to_str().unwrap()],
+        &[
+            "--run-id",
+            run,
+            "--web",
+            "0",
+            "--map",
+            map.to_str().unwrap(),
+        ],
     )
 }
 
 fn error_of(reply: &(u16, Value)) -> (u16, &str) {
-    (reply.0, reply.1["error"].as_str().unwrap_or("(no error field)"))
+    (
+        reply.0,
+        reply.1["error"].as_str().unwrap_or("(no error field)"),
+    )
 }
 
 #[test]
@@ -420,7 +448,11 @@ fn bad_choices_get_a_4xx_and_never_reach_the_run() {
         (r#"{"alert_id": 1, "choice": "jump"}"#, 400, "malformed"),
         (r#"[1, "wait"]"#, 400, "malformed"),
         (r#"{"alert_id": 2, "choice": "wait"}"#, 409, "wrong_alert"),
-        (r#"{"alert_id": 1, "choice": "redirect"}"#, 422, "missing_goal"),
+        (
+            r#"{"alert_id": 1, "choice": "redirect"}"#,
+            422,
+            "missing_goal",
+        ),
         (
             r#"{"alert_id": 1, "choice": "redirect", "goal": [45.0, 8.0]}"#,
             422,
@@ -488,7 +520,10 @@ fn an_answer_from_another_wearable_closes_the_choice_on_this_one() {
         .unwrap();
     let s = hmi.wait_state("the other answer", |s| s["answer"].is_object());
     assert_eq!(s["answer"]["source"], "other_wearable");
-    assert_eq!(s["answer"]["text"], "Answered: wait (from another wearable).");
+    assert_eq!(
+        s["answer"]["text"],
+        "Answered: wait (from another wearable)."
+    );
     assert_eq!(s["can_answer"], false);
     let late = hmi.post_choice(r#"{"alert_id": 1, "choice": "role_reversal"}"#);
     assert_eq!(error_of(&late), (409, "already_answered"));
@@ -509,7 +544,17 @@ impl Terminal {
         let session = format!("tandem-{run}");
         let cmd = format!("{} --run-id {run}", bin("tandem-hmi").display());
         let ok = Command::new("tmux")
-            .args(["new-session", "-d", "-s", &session, "-x", "120", "-y", "40", &cmd])
+            .args([
+                "new-session",
+                "-d",
+                "-s",
+                &session,
+                "-x",
+                "120",
+                "-y",
+                "40",
+                &cmd,
+            ])
             .status()
             .expect("tmux is required for this test (apt-get install tmux)");
         assert!(ok.success(), "tmux new-session failed");

@@ -293,7 +293,10 @@ impl WearableState {
         let Some(choice) = choice_of(c) else {
             return false;
         };
-        if c.alert_id != alert.id || self.answer.is_some_and(|a| a.sent_ns <= c.header.t_origin_ns)
+        if c.alert_id != alert.id
+            || self
+                .answer
+                .is_some_and(|a| a.sent_ns <= c.header.t_origin_ns)
         {
             return false;
         }
@@ -317,8 +320,11 @@ impl WearableState {
     pub fn on_frame(&mut self, f: &wire::SensorFrame) {
         let n = (f.n_robots as usize).min(wire::MAX_ROBOTS);
         self.robots.clear();
-        self.robots
-            .extend(f.robots[..n].iter().map(|r| Vec2::new(r.position[0], r.position[1])));
+        self.robots.extend(
+            f.robots[..n]
+                .iter()
+                .map(|r| Vec2::new(r.position[0], r.position[1])),
+        );
         let n = (f.n_obstacles as usize).min(wire::MAX_OBSTACLES);
         self.sensed.clear();
         self.sensed.extend(f.obstacles[..n].iter().map(shape_of));
@@ -326,8 +332,7 @@ impl WearableState {
 
     /// Perception's estimate of the person.
     pub fn on_fix(&mut self, x: &wire::HumanFix) {
-        self.person =
-            (x.status != wire::FIX_LOST).then(|| Vec2::new(x.position[0], x.position[1]));
+        self.person = (x.status != wire::FIX_LOST).then(|| Vec2::new(x.position[0], x.position[1]));
     }
 
     /// May `choice` go out as the answer to alert `alert_id`?
@@ -623,7 +628,10 @@ mod tests {
         };
         assert_eq!(s.check(1, &redirect(26.0, 8.0)), Ok(()));
         let outside = s.check(1, &redirect(41.0, 8.0)).unwrap_err();
-        assert_eq!((outside.status(), outside.code()), (422, "goal_outside_map"));
+        assert_eq!(
+            (outside.status(), outside.code()),
+            (422, "goal_outside_map")
+        );
         assert!(matches!(
             s.check(1, &redirect(f64::NAN, 8.0)),
             Err(ChoiceError::GoalOutsideMap { .. })

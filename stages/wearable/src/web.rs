@@ -93,7 +93,10 @@ pub fn start(port: u16, map_json: String, view: String) -> std::io::Result<Serve
 
 fn router(app: App) -> Router {
     Router::new()
-        .route("/", get(|| async { page("text/html; charset=utf-8", INDEX) }))
+        .route(
+            "/",
+            get(|| async { page("text/html; charset=utf-8", INDEX) }),
+        )
         .route(
             "/wearable.js",
             get(|| async { page("text/javascript; charset=utf-8", SCRIPT) }),
@@ -102,7 +105,10 @@ fn router(app: App) -> Router {
             "/wearable.css",
             get(|| async { page("text/css; charset=utf-8", STYLE) }),
         )
-        .route("/map", get(|State(a): State<App>| async move { json(&a.map) }))
+        .route(
+            "/map",
+            get(|State(a): State<App>| async move { json(&a.map) }),
+        )
         .route(
             "/state",
             get(|State(a): State<App>| async move { json(&a.view.borrow()) }),
@@ -147,7 +153,7 @@ async fn events(State(a): State<App>) -> Sse<impl Stream<Item = Result<Event, In
             return None;
         }
         let data = rx.borrow_and_update().clone();
-        let event = Event::default().event("view").data(data.as_ref());
+        let event = Event::default().event("view").data(&*data);
         Some((Ok(event), (rx, false)))
     });
     Sse::new(stream).keep_alive(KeepAlive::default())

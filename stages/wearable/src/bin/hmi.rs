@@ -15,7 +15,10 @@ use tandem_pipeline::*;
 use tandem_wearable::{web, Wearable};
 
 #[derive(Parser, Debug)]
-#[command(version, about = "tandem hmi: the person's wearable, in a terminal or as a web page")]
+#[command(
+    version,
+    about = "tandem hmi: the person's wearable, in a terminal or as a web page"
+)]
 struct Args {
     /// Run to join.
     #[arg(long, default_value = "default")]
@@ -56,7 +59,12 @@ fn run(args: Args) -> Result<()> {
             let map = map.context(
                 "the web wearable draws the run's map: pass --map FILE (map.toml in the run's folder)",
             )?;
-            web(Wearable::open(&node, Some(map), true)?, port, &args.run_id, &stop)
+            web_page(
+                Wearable::open(&node, Some(map), true)?,
+                port,
+                &args.run_id,
+                &stop,
+            )
         }
     }
 }
@@ -101,7 +109,7 @@ fn terminal(mut wearable: Wearable, run_id: &str, stop: &Arc<AtomicBool>) -> Res
     Ok(())
 }
 
-fn web(mut wearable: Wearable, port: u16, run_id: &str, stop: &Arc<AtomicBool>) -> Result<()> {
+fn web_page(mut wearable: Wearable, port: u16, run_id: &str, stop: &Arc<AtomicBool>) -> Result<()> {
     let state = wearable.state();
     let map_json = serde_json::to_string(state.map().expect("the web wearable has a map"))?;
     let server = web::start(port, map_json, state.view_json())
@@ -122,7 +130,9 @@ fn web(mut wearable: Wearable, port: u16, run_id: &str, stop: &Arc<AtomicBool>) 
             let _ = job.reply.send(answer);
         }
         if changed || (moved && polls.is_multiple_of(MOTION_EVERY)) {
-            server.view.send_replace(wearable.state().view_json().into());
+            server
+                .view
+                .send_replace(wearable.state().view_json().into());
             moved = false;
         }
         polls += 1;
