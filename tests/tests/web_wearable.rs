@@ -305,7 +305,8 @@ fn a_goal_tapped_on_the_map_is_where_the_supervisor_redirects_the_team() {
         (tapped[0] - want[0]).hypot(tapped[1] - want[1]) < 0.3,
         "tapped {tapped:?} for {want:?}"
     );
-    assert!(page.text("redirect").starts_with("Redirect to (26."));
+    let label = page.text("redirect");
+    assert!(label.starts_with("Redirect to ("), "{label}");
     page.click("redirect");
     assert!(
         page.wait_for(

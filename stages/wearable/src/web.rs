@@ -160,9 +160,9 @@ async fn events(State(a): State<App>) -> Sse<impl Stream<Item = Result<Event, In
 }
 
 async fn choice(State(a): State<App>, body: Bytes) -> Response {
-    let request = match serde_json::from_slice::<ChoiceRequest>(&body) {
+    let request = match parse(&body) {
         Ok(r) => r,
-        Err(e) => return refused(&ChoiceError::Malformed(e.to_string())),
+        Err(e) => return refused(&e),
     };
     let (tx, rx) = oneshot::channel();
     let gone = || refused(&ChoiceError::NotSent("the wearable is stopping".into()));
@@ -181,6 +181,16 @@ async fn choice(State(a): State<App>, body: Bytes) -> Response {
         Ok(Err(e)) => refused(&e),
         Err(_) => gone(),
     }
+}
+
+/// A choice is a JSON object (serde would take `[1, "wait"]` too).
+fn parse(body: &[u8]) -> Result<ChoiceRequest, ChoiceError> {
+    let malformed = |e: serde_json::Error| ChoiceError::Malformed(e.to_string());
+    let value: serde_json::Value = serde_json::from_slice(body).map_err(malformed)?;
+    if !value.is_object() {
+        return Err(ChoiceError::Malformed("a choice is a JSON object".into()));
+    }
+    serde_json::from_value(value).map_err(malformed)
 }
 
 fn refused(e: &ChoiceError) -> Response {
