@@ -280,6 +280,15 @@ fn track_goals(run: &str, stop: Arc<AtomicBool>) -> Arc<Mutex<Vec<[f64; 2]>>> {
     goals
 }
 
+/// A tap on the map where the page draws the point `xy` (metres).
+fn tap_map(page: &mut Browser, xy: [f64; 2]) {
+    let p = page.eval(&format!(
+        "window.wearable.clientPoint({}, {})",
+        xy[0], xy[1]
+    ));
+    page.click_at(p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap());
+}
+
 #[test]
 fn a_goal_tapped_on_the_map_is_where_the_supervisor_redirects_the_team() {
     let _one = heavy();
@@ -293,12 +302,25 @@ fn a_goal_tapped_on_the_map_is_where_the_supervisor_redirects_the_team() {
     let hmi = run.web_hmi();
     page.navigate(&hmi.url);
     wait_for_alert(&mut page);
+    // A goal just outside the map (in the margin drawn around it): the
+    // wearable refuses it, the page says why, the alert stays open.
+    tap_map(&mut page, [-0.3, 8.0]);
+    page.click("redirect");
+    assert!(
+        page.wait_for(
+            "document.getElementById('error').textContent.includes('Not sent (422)')",
+            20
+        ),
+        "no refusal shown: {}",
+        page.text("error")
+    );
+    assert!(page.text("error").contains("outside the map"));
+    assert!(!page
+        .eval("document.getElementById('redirect').disabled")
+        .as_bool()
+        .unwrap());
     let want = [26.0, 8.0];
-    let p = page.eval(&format!(
-        "window.wearable.clientPoint({}, {})",
-        want[0], want[1]
-    ));
-    page.click_at(p["x"].as_f64().unwrap(), p["y"].as_f64().unwrap());
+    tap_map(&mut page, want);
     let tapped = page.eval("window.wearable.goal");
     let tapped = [tapped[0].as_f64().unwrap(), tapped[1].as_f64().unwrap()];
     assert!(

@@ -4,12 +4,11 @@
 
 use std::process::Command;
 
-const STAGES: [&str; 5] = [
+const STAGES: [&str; 4] = [
     env!("CARGO_BIN_EXE_tandem-perception"),
     env!("CARGO_BIN_EXE_tandem-prediction"),
     env!("CARGO_BIN_EXE_tandem-planner"),
     env!("CARGO_BIN_EXE_tandem-supervisor"),
-    env!("CARGO_BIN_EXE_tandem-hmi"),
 ];
 
 #[test]
@@ -26,7 +25,7 @@ fn every_stage_binary_prints_its_help() {
 
 #[test]
 fn a_missing_config_file_is_named() {
-    for bin in &STAGES[..4] {
+    for bin in STAGES {
         let out = Command::new(bin)
             .args([
                 "--run-id",

@@ -49,23 +49,18 @@ fn main() {
 }
 
 fn run(args: Args) -> Result<()> {
+    let map = find_map(&args)?;
+    if args.web.is_some() && map.is_none() {
+        anyhow::bail!(
+            "the web wearable draws the run's map: pass --map FILE (map.toml in the run's folder)"
+        );
+    }
     let ctx = RunContext::new(&args.run_id)?;
     let node = ctx.node(StageId::Hmi, &format!("{}", std::process::id()))?;
-    let map = find_map(&args)?;
     let stop = tandem_pipeline::runtime::stop_flag();
     match args.web {
         None => terminal(Wearable::open(&node, map, false)?, &args.run_id, &stop),
-        Some(port) => {
-            let map = map.context(
-                "the web wearable draws the run's map: pass --map FILE (map.toml in the run's folder)",
-            )?;
-            web_page(
-                Wearable::open(&node, Some(map), true)?,
-                port,
-                &args.run_id,
-                &stop,
-            )
-        }
+        Some(port) => web_page(Wearable::open(&node, map, true)?, port, &args.run_id, &stop),
     }
 }
 
