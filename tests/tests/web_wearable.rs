@@ -75,6 +75,30 @@ impl WebHmi {
         (status, serde_json::from_str(body).unwrap_or(Value::Null))
     }
 
+    /// Opens `/events` as a browser tab would and returns its first
+    /// `view` event's data.
+    fn first_event(&self) -> Value {
+        let mut s = std::net::TcpStream::connect(&self.addr).expect("connect");
+        s.set_read_timeout(Some(Duration::from_secs(10))).unwrap();
+        write!(
+            s,
+            "GET /events HTTP/1.1\r\nHost: {}\r\nAccept: text/event-stream\r\n\r\n",
+            self.addr
+        )
+        .unwrap();
+        let mut lines = BufReader::new(s).lines();
+        let mut event = String::new();
+        loop {
+            let line = lines.next().expect("the stream ended").expect("read");
+            if let Some(name) = line.strip_prefix("event: ") {
+                event = name.to_string();
+            }
+            if let (Some(data), "view") = (line.strip_prefix("data: "), event.as_str()) {
+                return serde_json::from_str(data).unwrap();
+            }
+        }
+    }
+
     fn post_choice(&self, body: &str) -> (u16, Value) {
         self.request("POST", "/choice", body)
     }
@@ -548,6 +572,10 @@ fn an_answer_from_another_wearable_closes_the_choice_on_this_one() {
         "Answered: wait (from another wearable)."
     );
     assert_eq!(s["can_answer"], false);
+    // Two tabs get the same view.
+    for tab in [hmi.first_event(), hmi.first_event()] {
+        assert_eq!(tab["answer"], s["answer"], "{tab}");
+    }
     let late = hmi.post_choice(r#"{"alert_id": 1, "choice": "role_reversal"}"#);
     assert_eq!(error_of(&late), (409, "already_answered"));
     // The next episode is open again.
