@@ -560,7 +560,7 @@ mod tests {
             since: 0.0,
             hold_since: f64::NEG_INFINITY,
             alert_triggers: 0,
-            _pad: 0,
+            answered: 0,
         }
     }
 
