@@ -54,6 +54,9 @@ impl ProtocolSnapshot {
     /// From what the stage publishes on each `Directive` sample (state,
     /// episode, directive id and kind, alert triggers, since, hold since):
     /// the directive's own episode follows from the state.
+    // One argument per published `Directive` field, on purpose: the stage
+    // decodes each from the sample.
+    #[allow(clippy::too_many_arguments)]
     pub fn from_published(
         state: State,
         episode: u32,

@@ -319,7 +319,12 @@ pub fn replay(
     drop(driver);
     drop(node);
     remove_run_leftovers(&run_id);
-    let (frames, timeouts, got) = result?;
+    Ok(report(rec, file, plan, result?))
+}
+
+/// The comparison of every compared channel of a finished replay.
+fn report(rec: &Recording, file: &Path, plan: Plan, played: Played) -> ReplayReport {
+    let (frames, timeouts, got) = played;
     let channels: Vec<ChannelDiff> = plan
         .compared
         .iter()
@@ -331,14 +336,14 @@ pub fn replay(
             )
         })
         .collect();
-    Ok(ReplayReport {
+    ReplayReport {
         file: file.to_path_buf(),
         stage: plan.name,
         frames,
         timeouts,
         identical: timeouts == 0 && channels.iter().all(ChannelDiff::identical),
         channels,
-    })
+    }
 }
 
 /// Writes the recording's `config.toml` (or the `config` given instead)
