@@ -274,6 +274,18 @@ fn a_tap_on_wait_is_the_choice_the_supervisor_executes() {
     );
     let summary = read_json(&out.join("summary.json"));
     assert_eq!(summary["alerts"][0]["id"], 1, "{}", summary["alerts"]);
+    // The run records the page's answer as the person's, from the wearable.
+    let c = &summary["choices"][0];
+    assert_eq!(
+        (
+            c["alert_id"].as_u64(),
+            c["choice"].as_str(),
+            c["source"].as_str()
+        ),
+        (Some(1), Some("wait"), Some("wearable")),
+        "{}",
+        summary["choices"]
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
