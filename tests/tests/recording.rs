@@ -47,6 +47,17 @@ fn replay(args: &[&str]) -> std::process::Output {
     tandem(&a)
 }
 
+/// One channel's comparison in a `replay.json`.
+fn channel(report: &serde_json::Value, name: &str) -> serde_json::Value {
+    report["channels"]
+        .as_array()
+        .expect("replay.json channels")
+        .iter()
+        .find(|c| c["channel"] == name)
+        .unwrap_or_else(|| panic!("no {name} channel in {report}"))
+        .clone()
+}
+
 fn no_panic(o: &std::process::Output) {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!err.contains("panicked"), "{err}");
@@ -112,13 +123,7 @@ fn a_lockstep_recording_has_every_channel_and_replays_bit_for_bit() {
     assert!(stdout.contains("identical"), "{stdout}");
     let r = json(&run.join("replay-pipeline/replay.json"));
     assert_eq!(r["identical"], true);
-    let cmd = r["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["channel"] == "command")
-        .unwrap()
-        .clone();
+    let cmd = channel(&r, "command");
     assert_eq!(cmd["replayed"].as_u64().unwrap() as usize, cycles);
 
     let _ = std::fs::remove_dir_all(&dir);
@@ -188,13 +193,7 @@ fn a_changed_parameter_makes_the_replay_differ() {
     );
     let r = json(&run.join("replay-planner/replay.json"));
     assert_eq!(r["identical"], false);
-    let cmd = r["channels"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|c| c["channel"] == "command")
-        .unwrap()
-        .clone();
+    let cmd = channel(&r, "command");
     assert!(cmd["differing"].as_u64().unwrap() > 0, "{cmd}");
     assert_eq!(cmd["recorded"], cmd["replayed"]);
 
