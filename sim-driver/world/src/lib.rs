@@ -12,6 +12,7 @@ pub mod metrics;
 pub mod person;
 pub mod route;
 pub mod scenario;
+pub mod steer;
 pub mod uwb;
 pub mod world;
 

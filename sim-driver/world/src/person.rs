@@ -5,8 +5,9 @@
 //! path behind the team on role reversal, and resumes when the supervisor
 //! returns to following.
 
-use crate::route::{Polyline, Roadmap};
+use crate::route::{self, Polyline, Roadmap};
 use crate::scenario::{check_track, read_track, RouteKind, Scenario, ScenarioError};
+use crate::steer;
 use crate::Vec2;
 
 /// While the team drives the route of a redirect, the person walks on to
@@ -39,6 +40,13 @@ pub enum Activity {
     Arrived,
 }
 
+/// Off the route (stepping round an obstacle), the walker heads for the
+/// route point this far ahead of their projection on it, metres.
+const REJOIN_AHEAD_M: f64 = 1.0;
+
+/// Back within this of the route, the walker is on it again, metres.
+const ON_ROUTE_M: f64 = 0.02;
+
 pub struct Person {
     pub position: Vec2,
     pub velocity: Vec2,
@@ -46,6 +54,8 @@ pub struct Person {
     pub activity: Activity,
     route: Polyline,
     s: f64,
+    /// Stepped off the route to let an obstacle pass (`steer`).
+    off_route: bool,
     /// Replayed walk and the replay clock.
     track: Option<Vec<(f64, Vec2)>>,
     track_t: f64,
@@ -94,14 +104,9 @@ impl Person {
             let mut pts = vec![p.start];
             let mut from = p.start;
             for &w in &p.waypoints {
-                // Straight where the way is free (as `plan`): a leg through
-                // a gap the person fits but the roadmap's grid does not
-                // resolve would otherwise turn back and walk around.
                 let leg = match (p.route, &roadmap) {
-                    (RouteKind::Roadmap, Some(r))
-                        if !line_free(&scenario.map, p.radius_m, from, w) =>
-                    {
-                        r.path(from, w).unwrap_or_else(|| vec![from, w])
+                    (RouteKind::Roadmap, Some(r)) => {
+                        route::leg(&scenario.map, r, p.radius_m, from, w)
                     }
                     _ => vec![from, w],
                 };
@@ -118,6 +123,7 @@ impl Person {
             activity: Activity::Standing,
             route,
             s: 0.0,
+            off_route: false,
             track,
             track_t: 0.0,
             goal,
@@ -153,6 +159,7 @@ impl Person {
         let path = self.plan(self.position, self.goal);
         self.route = Polyline::new(path);
         self.s = 0.0;
+        self.off_route = false;
         self.track = None;
         self.activity = Activity::Redirecting;
     }
@@ -190,33 +197,37 @@ impl Person {
         let path = self.plan(self.position, self.goal);
         self.route = Polyline::new(path);
         self.s = 0.0;
+        self.off_route = false;
         self.track = None;
         self.guide = None;
         self.activity = Activity::Walking;
     }
 
-    /// Straight there when nothing is in the way (people do not detour to
-    /// a clearance ridge in open space), else along the roadmap.
+    /// The way from `from` to `to` as a walker takes it (`route::leg`).
     fn plan(&self, from: Vec2, to: Vec2) -> Vec<Vec2> {
-        if self.line_free(from, to) {
-            return vec![from, to];
+        match &self.roadmap {
+            Some(r) => route::leg(&self.map, r, self.radius, from, to),
+            None => vec![from, to],
         }
-        self.roadmap
-            .as_ref()
-            .and_then(|r| r.path(from, to))
-            .unwrap_or_else(|| vec![from, to])
     }
 
-    fn line_free(&self, a: Vec2, b: Vec2) -> bool {
-        line_free(&self.map, self.radius, a, b)
-    }
-
-    /// Advances by `dt` at sim time `t`; `speed` is the profile's speed now
-    /// and `team_center` the formation centre (for following the guide).
-    pub fn step(&mut self, t: f64, dt: f64, speed: f64, start_delay: f64, team_center: Vec2) {
+    /// Advances by `dt` at sim time `t`; `speed` is the profile's speed now,
+    /// `team_center` the formation centre (for following the guide) and
+    /// `others` the obstacles not in the map (moving, appeared), which a
+    /// walker on their route steps round (`steer`).
+    pub fn step<'a>(
+        &mut self,
+        t: f64,
+        dt: f64,
+        speed: f64,
+        start_delay: f64,
+        team_center: Vec2,
+        others: impl Iterator<Item = steer::Other<'a>> + Clone,
+    ) {
         let before = self.position;
         match self.activity.clone() {
             Activity::Standing => {
+                self.dodge(dt, speed, others);
                 if t >= start_delay {
                     self.activity = Activity::Walking;
                 }
@@ -224,6 +235,7 @@ impl Person {
             Activity::Redirecting if (self.position - team_center).norm() > REDIRECT_MAX_LEAD_M => {
                 // The team is away on its own route: the person waits for it
                 // rather than walking out of sight (and out of UWB range).
+                self.dodge(dt, speed, others);
             }
             Activity::Walking | Activity::Redirecting => {
                 if let Some(track) = &self.track {
@@ -234,15 +246,15 @@ impl Person {
                         self.activity = Activity::Arrived;
                     }
                 } else {
-                    self.s += speed * dt;
-                    self.position = self.route.at(self.s).0;
-                    if self.s >= self.route.length() {
+                    self.walk_route(dt, speed, others);
+                    if !self.off_route && self.s >= self.route.length() {
                         // Redirecting ends at the person's own destination too.
                         self.activity = Activity::Arrived;
                     }
                 }
             }
             Activity::Waiting { since_s } => {
+                self.dodge(dt, speed, others);
                 if t - since_s > self.max_wait_s {
                     self.resume();
                 }
@@ -267,20 +279,82 @@ impl Person {
                     }
                 }
             }
-            Activity::Arrived => {}
+            Activity::Arrived => self.dodge(dt, speed, others),
         }
         self.velocity = (self.position - before) / dt.max(1e-9);
+    }
+
+    /// One step along the route at `speed`: exactly on it while nothing
+    /// is in the way; round an obstacle coming near at the velocity
+    /// `steer::choose` picks, then back to the route `REJOIN_AHEAD_M`
+    /// ahead.
+    fn walk_route<'a>(
+        &mut self,
+        dt: f64,
+        speed: f64,
+        others: impl Iterator<Item = steer::Other<'a>> + Clone,
+    ) {
+        let step = speed * dt;
+        let preferred = if self.off_route {
+            let s = self
+                .route
+                .project_between(self.position, self.s, self.s + REJOIN_AHEAD_M);
+            let towards = self.route.at(s + REJOIN_AHEAD_M).0 - self.position;
+            self.s = s;
+            towards * (speed / towards.norm().max(1e-9))
+        } else {
+            (self.route.at(self.s + step).0 - self.position) / dt.max(1e-9)
+        };
+        match steer::choose(
+            &self.map,
+            self.position,
+            preferred,
+            speed,
+            self.radius,
+            others,
+        ) {
+            None if !self.off_route => {
+                self.s += step;
+                self.position = self.route.at(self.s).0;
+            }
+            v => {
+                self.position += v.unwrap_or(preferred) * dt;
+                let s = self
+                    .route
+                    .project_between(self.position, self.s, self.s + REJOIN_AHEAD_M);
+                let (on, _) = self.route.at(s);
+                self.s = s;
+                self.off_route = (on - self.position).norm() > ON_ROUTE_M;
+                if !self.off_route {
+                    self.position = on;
+                }
+            }
+        }
+    }
+
+    /// A standing person steps out of the way of an obstacle coming at
+    /// them (at up to their walking speed `speed`) and is then off their
+    /// route until they walk on. A replayed walk is never changed.
+    fn dodge<'a>(
+        &mut self,
+        dt: f64,
+        speed: f64,
+        others: impl Iterator<Item = steer::Other<'a>> + Clone,
+    ) {
+        if self.track.is_some() {
+            return;
+        }
+        let still = Vec2::zeros();
+        if let Some(v) = steer::choose(&self.map, self.position, still, speed, self.radius, others)
+        {
+            self.position += v * dt;
+            self.off_route = true;
+        }
     }
 
     pub fn arrived(&self) -> bool {
         self.activity == Activity::Arrived
     }
-}
-
-/// The person's disc fits everywhere along the segment `a`-`b` (5 cm steps).
-fn line_free(map: &tandem_map::Map, radius: f64, a: Vec2, b: Vec2) -> bool {
-    let steps = ((b - a).norm() / 0.05).ceil().max(1.0) as usize;
-    (0..=steps).all(|i| map.distance(a + (b - a) * (i as f64 / steps as f64)) >= radius)
 }
 
 /// Linear interpolation in a `(t, position)` track, clamped at the ends.
@@ -309,7 +383,7 @@ mod tests {
         let dt = 0.02;
         let mut t = 0.0;
         while t < 10.0 {
-            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0));
+            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0), std::iter::empty());
             t += dt;
         }
         // 8 s of walking at 0.8 m/s from x = 3.5.
@@ -320,7 +394,7 @@ mod tests {
         );
         assert!((p.velocity.norm() - 0.8).abs() < 1e-6);
         while t < 60.0 {
-            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0));
+            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0), std::iter::empty());
             t += dt;
         }
         assert!(p.arrived());
@@ -335,13 +409,20 @@ mod tests {
         let mut t = 0.0;
         // Walk to x = 11.5 with the team close behind.
         while t < 12.0 {
-            p.step(t, dt, 0.8, 2.0, p.position - Vec2::new(2.0, 0.0));
+            p.step(
+                t,
+                dt,
+                0.8,
+                2.0,
+                p.position - Vec2::new(2.0, 0.0),
+                std::iter::empty(),
+            );
             t += dt;
         }
         p.redirect(Vec2::new(20.0, 3.0));
         let team = Vec2::new(p.position.x - 2.0, 8.0);
         while t < 40.0 {
-            p.step(t, dt, 0.8, 2.0, team);
+            p.step(t, dt, 0.8, 2.0, team, std::iter::empty());
             t += dt;
         }
         // The team stood still: the person stopped REDIRECT_MAX_LEAD_M ahead.
@@ -353,7 +434,14 @@ mod tests {
         assert_eq!(p.velocity.norm(), 0.0);
         // The team comes round: the person walks on to the destination.
         while t < 80.0 {
-            p.step(t, dt, 0.8, 2.0, p.position - Vec2::new(2.0, 0.0));
+            p.step(
+                t,
+                dt,
+                0.8,
+                2.0,
+                p.position - Vec2::new(2.0, 0.0),
+                std::iter::empty(),
+            );
             t += dt;
         }
         assert!(p.arrived());
@@ -367,12 +455,12 @@ mod tests {
         let route = p.route().to_vec();
         let mut t = 0.0;
         for _ in 0..1000 {
-            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros());
+            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros(), std::iter::empty());
             t += 0.02;
         }
         p.wait(t);
         for _ in 0..100 {
-            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros());
+            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros(), std::iter::empty());
             t += 0.02;
         }
         p.resume();
@@ -380,7 +468,7 @@ mod tests {
         // The second waypoint (16, 7) is still visited.
         let mut nearest = f64::INFINITY;
         while t < 200.0 && !p.arrived() {
-            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros());
+            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros(), std::iter::empty());
             nearest = nearest.min((p.position - Vec2::new(16.0, 7.0)).norm());
             t += 0.02;
         }
@@ -393,19 +481,19 @@ mod tests {
         let mut p = Person::new(&s).unwrap();
         let mut t = 0.0;
         for _ in 0..500 {
-            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros());
+            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros(), std::iter::empty());
             t += 0.02;
         }
         p.wait(t);
         let here = p.position;
         for _ in 0..100 {
-            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros());
+            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros(), std::iter::empty());
             t += 0.02;
         }
         assert_eq!(p.position, here);
         p.resume();
         for _ in 0..100 {
-            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros());
+            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros(), std::iter::empty());
             t += 0.02;
         }
         assert!(p.position.x > here.x + 1.0);
@@ -420,7 +508,7 @@ mod tests {
         let mut t = 0.0;
         // Team 3 m along the guide: the person goes up to 1.5 m behind it.
         for _ in 0..500 {
-            p.step(t, 0.02, 1.0, 0.0, Vec2::new(3.5, 11.0));
+            p.step(t, 0.02, 1.0, 0.0, Vec2::new(3.5, 11.0), std::iter::empty());
             t += 0.02;
         }
         assert!((p.position.y - 9.5).abs() < 0.05, "{:?}", p.position);
@@ -447,7 +535,7 @@ mod tests {
         let mut team_s: f64 = 1.5;
         for _ in 0..2000 {
             team_s = (team_s + 0.5 * 0.02).min(g.length());
-            p.step(t, 0.02, 0.7, 0.0, g.at(team_s).0);
+            p.step(t, 0.02, 0.7, 0.0, g.at(team_s).0, std::iter::empty());
             t += 0.02;
         }
         // The team at the end of the route (14.8 m along): the person 1.5 m

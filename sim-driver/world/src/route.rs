@@ -1,10 +1,86 @@
 //! The person's route: a roadmap from the Voronoi partition of the free
 //! space (cells equidistant from two different obstacles, i.e. the
-//! clearance-maximising ridges), A* on it between waypoints, smoothed.
+//! clearance-maximising ridges), A* on it between waypoints, smoothed, and
+//! string-pulled: a walker cuts the ridge's curves wherever the straight
+//! line still keeps their comfort clearance, as people do in open space.
 //! The robots never see this route.
 
 use crate::Vec2;
 use tandem_map::{neighbours8, Map};
+
+/// Clearance a walker keeps from obstacles and walls beyond their own
+/// radius where the map allows it, metres. Pedestrians keep about half a
+/// metre from walls and columns; where the roadmap's ridge itself has less
+/// (a gap), the route keeps the ridge's clearance.
+pub const PERSON_CLEARANCE_M: f64 = 0.5;
+
+/// A leg goes straight, though closer to an obstacle than
+/// `PERSON_CLEARANCE_M`, when the roadmap's way round is more than this
+/// many times as long and the person fits: people squeeze through a gap
+/// they fit rather than walk round a long wall.
+pub const MAX_DETOUR_FACTOR: f64 = 2.0;
+
+/// Sampling step of segment clearance checks, metres.
+const SEGMENT_STEP_M: f64 = 0.05;
+
+/// The smallest distance to an obstacle or wall along the segment `a`-`b`.
+pub fn segment_clearance(map: &Map, a: Vec2, b: Vec2) -> f64 {
+    let steps = ((b - a).norm() / SEGMENT_STEP_M).ceil().max(1.0) as usize;
+    (0..=steps)
+        .map(|i| map.distance(a + (b - a) * (i as f64 / steps as f64)))
+        .fold(f64::INFINITY, f64::min)
+}
+
+/// Length of a polyline, metres.
+fn length(pts: &[Vec2]) -> f64 {
+    pts.windows(2).map(|w| (w[1] - w[0]).norm()).sum()
+}
+
+/// The person's way from `from` to `to` (both included): straight when
+/// the line keeps `radius + PERSON_CLEARANCE_M` from everything; else the
+/// roadmap's A* path, string-pulled; straight after all when the person
+/// fits along the line and the roadmap's way is over `MAX_DETOUR_FACTOR`
+/// times as long (or there is none).
+pub fn leg(map: &Map, roadmap: &Roadmap, radius: f64, from: Vec2, to: Vec2) -> Vec<Vec2> {
+    let direct = segment_clearance(map, from, to);
+    if direct >= radius + PERSON_CLEARANCE_M {
+        return vec![from, to];
+    }
+    match roadmap.path(from, to) {
+        Some(p) if direct < radius || length(&p) <= MAX_DETOUR_FACTOR * (to - from).norm() => {
+            pull_string(map, &p, radius + PERSON_CLEARANCE_M)
+        }
+        _ => vec![from, to],
+    }
+}
+
+/// Shortcuts `pts`: from each kept point, straight to the farthest point
+/// the segment to which keeps `min(comfort, the clearance of the points it
+/// replaces)`, so a cut never comes closer to an obstacle than the ridge
+/// did, nor closer than `comfort` where the ridge was farther.
+pub fn pull_string(map: &Map, pts: &[Vec2], comfort: f64) -> Vec<Vec2> {
+    let Some(&first) = pts.first() else {
+        return Vec::new();
+    };
+    let clear: Vec<f64> = pts.iter().map(|p| map.distance(*p)).collect();
+    let mut out = vec![first];
+    let mut i = 0;
+    while i + 1 < pts.len() {
+        let mut j = i + 1;
+        let mut floor = clear[i].min(clear[j]);
+        while j + 1 < pts.len() {
+            let f = floor.min(clear[j + 1]);
+            if segment_clearance(map, pts[i], pts[j + 1]) < f.min(comfort) - 1e-3 {
+                break;
+            }
+            floor = f;
+            j += 1;
+        }
+        out.push(pts[j]);
+        i = j;
+    }
+    out
+}
 
 /// Grid-based generalised Voronoi roadmap of a map.
 pub struct Roadmap {

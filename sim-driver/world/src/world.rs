@@ -229,8 +229,22 @@ impl World {
         let (t, dt) = (self.t, self.dt);
         let speed = self.scenario.person_speed_at(t);
         let center = self.center();
-        self.person
-            .step(t, dt, speed, self.scenario.person.start_delay_s, center);
+        let others = self
+            .movers
+            .iter()
+            .map(|m| {
+                let moving = t >= m.from_s;
+                (&m.shape, if moving { m.velocity } else { Vec2::zeros() })
+            })
+            .chain(self.appeared.iter().map(|s| (s, Vec2::zeros())));
+        self.person.step(
+            t,
+            dt,
+            speed,
+            self.scenario.person.start_delay_s,
+            center,
+            others,
+        );
         for m in &mut self.movers {
             if t < m.from_s {
                 continue;
@@ -415,6 +429,51 @@ mod tests {
 
     fn world(name: &str) -> World {
         World::new(Scenario::built_in(name).unwrap(), 50.0, 7).unwrap()
+    }
+
+    /// Walking every built-in scenario's route alone (the team stands), the
+    /// person never touches an obstacle, keeps `PERSON_CLEARANCE_M` from
+    /// the static map wherever the map leaves that much room at their
+    /// place (everywhere but in a gap narrower than that), and passes
+    /// moving and appeared obstacles with room to spare.
+    #[test]
+    fn the_person_keeps_clear_of_every_obstacle() {
+        use crate::route::PERSON_CLEARANCE_M;
+        for name in Scenario::built_in_names() {
+            let mut w = world(name);
+            let r = w.person.radius;
+            let (mut static_min, mut other_min) = (f64::INFINITY, f64::INFINITY);
+            let steps = (w.scenario.duration_s * 50.0) as usize;
+            for _ in 0..steps {
+                w.drive(Drive::Brake);
+                w.advance();
+                let p = w.person.position;
+                let d = w.map().distance(p) - r;
+                // The room the map leaves across the person's place: the
+                // largest clearance within 1 m.
+                let room = (0..16)
+                    .map(|i| {
+                        let a = i as f64 * std::f64::consts::PI / 8.0;
+                        w.map().distance(p + Vec2::new(a.cos(), a.sin())) - r
+                    })
+                    .fold(d, f64::max);
+                if room >= PERSON_CLEARANCE_M + 1.0 {
+                    static_min = static_min.min(d);
+                }
+                assert!(d >= 0.0, "{name}: the person touches the map at {p:?}");
+                for (s, _) in w.sensed() {
+                    other_min = other_min.min(s.distance(p) - r);
+                }
+            }
+            assert!(
+                static_min >= PERSON_CLEARANCE_M - 0.05,
+                "{name}: {static_min} m from the map in open space"
+            );
+            assert!(
+                other_min >= 0.2,
+                "{name}: {other_min} m from a moving obstacle"
+            );
+        }
     }
 
     #[test]
