@@ -469,15 +469,19 @@ impl Alert {
     }
 }
 
-/// supervisor → hmi / scripted human: the route the team leads along.
+/// supervisor → hmi / scripted human: where the team leads, republished
+/// every second of a role reversal: the first `n_driven` points are the
+/// path the team has driven since it took the lead, the rest of the
+/// `n_path` the route still ahead.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::GuidePath::v2")]
+#[type_name("tandem::GuidePath::v3")]
 pub struct GuidePath {
     pub header: Header,
+    /// The directive id of the lead.
     pub id: u64,
     pub n_path: u32,
-    pub _pad: u32,
+    pub n_driven: u32,
     pub path: [[f64; 2]; MAX_PATH],
 }
 message!(GuidePath, "guide_path");

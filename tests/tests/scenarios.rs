@@ -232,18 +232,37 @@ fn narrow_gap_raises_d_cost_before_the_stop_and_role_reversal_completes() {
     assert_eq!(c[1], 0, "bar-obstacle contact: {c}");
 }
 
-/// Paper 4.3: the cluttered map with every kind of event completes with the
-/// protocol (both episodes) and without collision.
+/// Paper 4.3: the cluttered hall with every kind of event. The three
+/// episodes of paper 4.2 come in its order, each with its trigger and the
+/// scripted answer: the gap in the wall (`D_cost` → role reversal, before
+/// the box drops at 88 s), the dropped box (`D_prog` → redirect), and the
+/// person hurrying on in the open hall from 160 s (`D_gap` → wait). The
+/// task completes without contact.
 #[test]
-fn integrated_completes_with_the_protocol_and_no_collision() {
+fn integrated_raises_all_three_triggers_in_the_papers_order() {
     let s = run("integrated", 1, &[]);
-    // The gap in the wall ahead (D_cost, before the box drops at 88 s),
-    // then the dropped box (D_prog).
     let t = triggers(&s);
-    let first = |kind: &str| t.iter().find(|(k, _)| k == kind).map(|x| x.1);
-    assert!(first("D_cost").is_some_and(|t| t < 88.0), "triggers {t:?}");
-    assert!(first("D_prog").is_some_and(|t| t > 88.0), "triggers {t:?}");
-    assert!(!choices(&s).is_empty(), "no choice: {s}");
+    let kinds: Vec<&str> = t.iter().map(|(k, _)| k.as_str()).collect();
+    assert_eq!(kinds, ["D_cost", "D_prog", "D_gap"], "triggers {t:?}");
+    assert!(t[0].1 > 30.0 && t[0].1 < 88.0, "D_cost at {} s", t[0].1);
+    assert!(t[1].1 > 88.0 && t[1].1 < 108.0, "D_prog at {} s", t[1].1);
+    assert!(t[2].1 > 160.0 && t[2].1 < 175.0, "D_gap at {} s", t[2].1);
+    assert_eq!(choices(&s), ["role-reversal", "redirect", "wait"]);
     assert!(completed(&s), "not completed: {s}");
+    assert_no_contact(&s);
+}
+
+/// Paper 4.3, baseline: with no supervisor it stops at the wall's gap and
+/// never gets through, far behind the person.
+#[test]
+fn integrated_baseline_ends_stuck_at_the_wall() {
+    let (s, end) = run_with_end("integrated", 1, &["--baseline", "--duration", "90"]);
+    assert!(!completed(&s));
+    assert_eq!(s["stuck"], true, "{s}");
+    assert!(
+        end[0] < 30.0,
+        "the team got past the wall at x = 30: {end:?}"
+    );
+    assert!(f(&s, "max_separation_m") > 10.0, "{s}");
     assert_no_contact(&s);
 }

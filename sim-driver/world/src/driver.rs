@@ -128,6 +128,8 @@ struct Seen {
     accepting_answers: bool,
     pending: Vec<PendingAnswer>,
     lockstep_misses: u64,
+    /// The lead (directive id) whose guide path the person follows.
+    guide_id: Option<u64>,
 }
 
 pub struct Driver {
@@ -463,6 +465,13 @@ impl Driver {
         self.collect_wearable_choices(ports)?;
         while let Some(s) = ports.guide_in.receive()? {
             let g = s.payload();
+            // The person follows the route shown when the team took the
+            // lead, behind the team; the refreshes of the same lead (the
+            // path driven so far, for the wearable) do not move them.
+            if self.seen.guide_id == Some(g.id) {
+                continue;
+            }
+            self.seen.guide_id = Some(g.id);
             let n = (g.n_path as usize).min(MAX_PATH);
             let pts: Vec<String> = g.path[..n]
                 .iter()

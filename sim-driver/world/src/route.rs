@@ -310,7 +310,9 @@ impl Polyline {
             if s1 < lo || s0 > hi || len < 1e-12 {
                 continue;
             }
-            let (t_lo, t_hi) = (((lo - s0) / len).max(0.0), ((hi - s0) / len).min(1.0));
+            let t_hi = ((hi - s0) / len).min(1.0);
+            // Rounding can put `lo` a hair past this segment's end.
+            let t_lo = ((lo - s0) / len).max(0.0).min(t_hi);
             let t = ((p - a).dot(&e) / (len * len)).clamp(t_lo, t_hi);
             let d = (a + e * t - p).norm();
             if d < best.0 {
@@ -344,6 +346,24 @@ mod tests {
             min_clear > 1.0,
             "route passes {min_clear} m from an obstacle"
         );
+    }
+
+    #[test]
+    fn projection_between_bounds_at_a_segment_end_does_not_panic() {
+        // `lo` exactly at a segment's end: (lo − s0) / len rounds to just
+        // over 1 for some lengths. Sweep many.
+        let mut x = 0.37_f64;
+        for _ in 0..20_000 {
+            x = (x * 7.31 + 0.113).fract();
+            let (a, b) = (Vec2::new(10.0 * x, 3.0), Vec2::new(40.0 * x + 1.0, 5.0 * x));
+            let p = Polyline::new(vec![Vec2::zeros(), a, b, b + Vec2::new(0.0, 1.0)]);
+            let lo = p.cum[2];
+            let s = p.project_between(b + Vec2::new(1.0, 0.5), lo, lo + 0.75);
+            assert!(
+                s >= lo - 1e-9 && s <= lo + 0.75 + 1e-9,
+                "{s} outside [{lo}, +0.75]"
+            );
+        }
     }
 
     #[test]

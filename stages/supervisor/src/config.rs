@@ -253,11 +253,27 @@ pub struct RouteConfig {
     pub preferred_margin_m: f64,
     /// Role reversal leads to this far beyond the person along their heading, metres.
     pub lead_ahead_m: f64,
+    /// How the role reversal's lead path is made: `map` (clearance-weighted
+    /// A* on the inflated map, the S-MPC drives it with its risk term and
+    /// chance constraints) or `horizon` (a straight reference to the lead
+    /// target: the S-MPC alone finds the way within its horizon, paper
+    /// 3.3.3 read literally). README "Role reversal" has the measured
+    /// comparison that makes `map` the default.
+    pub lead_route: LeadRoute,
     /// The person's disc radius for the role-reversal route (the route keeps
     /// this plus the inflation from the person's centre when it can), metres.
     pub lead_person_radius_m: f64,
     /// A formation centre inside the inflated map starts from the nearest free cell within this.
     pub start_snap_m: f64,
+}
+
+/// `RouteConfig::lead_route`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LeadRoute {
+    #[default]
+    Map,
+    Horizon,
 }
 
 impl Default for RouteConfig {
@@ -271,6 +287,7 @@ impl Default for RouteConfig {
             lead_clearance_weight: 2.0,
             preferred_margin_m: 0.5,
             lead_ahead_m: 2.0,
+            lead_route: LeadRoute::Map,
             lead_person_radius_m: 0.25,
             start_snap_m: 2.5,
         }

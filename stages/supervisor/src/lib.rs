@@ -17,6 +17,7 @@
 //! (the A* search), which happens once per choice.
 
 pub mod config;
+pub mod guide;
 pub mod handover;
 pub mod hmi;
 mod passage;
@@ -35,6 +36,7 @@ pub use protocol::{
 pub use route::{RouteError, Router};
 pub use triggers::{TriggerKind, TriggerSet};
 
+use guide::Guide;
 use reference::{arc_length_on, PersonPath};
 use std::collections::VecDeque;
 use tandem_map::{GridError, Map, MapError, Shape};
@@ -179,8 +181,14 @@ pub struct Output<'a> {
     pub directive_changed: bool,
     /// The alert raised on this step (at most one per episode).
     pub new_alert: Option<Alert>,
-    /// The `GuidePath` for the wearable while leading (role reversal).
+    /// The `GuidePath` for the wearable while leading (role reversal):
+    /// the path driven since the lead began (`guide_driven` points), then
+    /// the route ahead (`guide::Guide`).
     pub guide_path: Option<&'a [Vec2]>,
+    pub guide_driven: usize,
+    /// True on the steps the guide path changed (the lead began, or its
+    /// `guide::REFRESH_S` refresh).
+    pub guide_changed: bool,
     /// Triggers that fired (rising edge) on this step.
     pub fired: TriggerSet,
     /// Triggers currently latched active.
@@ -248,6 +256,8 @@ pub struct Supervisor {
     /// Planner failures and fallbacks while giving way to the person (not
     /// `D_cost` evidence), counted.
     give_way_failures: u64,
+    /// The role reversal's guide path.
+    guide: Guide,
 }
 
 impl Supervisor {
@@ -290,6 +300,7 @@ impl Supervisor {
             person_came: false,
             approach_since: None,
             give_way_failures: 0,
+            guide: Guide::default(),
             cfg,
         })
     }
@@ -479,16 +490,23 @@ impl Supervisor {
         };
         let active = self.active();
         let new_alert = self.advance_protocol(o, active, cost, r.separation);
-        let guide_path = match &self.directive.kind {
-            DirectiveKind::Lead { path } => Some(path.as_slice()),
-            _ => None,
+        let leading = match &self.directive.kind {
+            DirectiveKind::Lead { path } => {
+                self.guide.update(t, o.formation_center, path.as_slice());
+                true
+            }
+            _ => false,
         };
+        let guide_changed = leading && self.guide.take_changed();
+        let guide_path = leading.then(|| self.guide.points());
         Ok(Output {
             state: self.state,
             directive: &self.directive,
             directive_changed: self.directive.id != id_before,
             new_alert,
             guide_path,
+            guide_driven: self.guide.n_driven(),
+            guide_changed,
             fired,
             active,
             diagnostics,
@@ -781,6 +799,9 @@ impl Supervisor {
             ),
         };
         self.set_directive(kind);
+        if let DirectiveKind::Lead { path } = &self.directive.kind {
+            self.guide.start(t, from, path.as_slice());
+        }
         self.exec_since = t;
         self.exec_progress.clear();
         self.resolve_since = None;

@@ -14,7 +14,7 @@
 //! would need the planner to turn the bar against its formation term; the
 //! route goes around instead.
 
-use crate::config::RouteConfig;
+use crate::config::{LeadRoute, RouteConfig};
 use crate::Vec2;
 use tandem_map::{GridError, Map, OccupancyGrid, Shape};
 
@@ -233,7 +233,10 @@ impl Router {
                     }
                 }
                 if reachable_at(target) {
-                    return self.plan(grid, from, target, w);
+                    return match self.cfg.lead_route {
+                        LeadRoute::Map => self.plan(grid, from, target, w),
+                        LeadRoute::Horizon => Ok(vec![from, target]),
+                    };
                 }
             }
         }

@@ -542,6 +542,7 @@ fn role_reversal_leads_beyond_the_person_and_publishes_the_guide_path() {
     w.cost = 5.0;
     let mut next = 0;
     let mut done = false;
+    let mut refreshes = 0;
     for _ in 0..3000 {
         w.center_v = w.along(&guide, &mut next, 0.8);
         w.advance();
@@ -553,8 +554,20 @@ fn role_reversal_leads_beyond_the_person_and_publishes_the_guide_path() {
             done = true;
             break;
         }
-        assert_eq!(out.guide_path, Some(guide.as_slice()));
+        // Refreshed every second: the path driven (here along the route,
+        // its corners cut where it turns 0.2 m early), then what is left
+        // of the route.
+        let g = out.guide_path.expect("guide path while leading");
+        let k = out.guide_driven;
+        assert!(guide.ends_with(&g[k..]), "t = {}: {g:?}", o.t_sim);
+        for p in &g[..k] {
+            let (_, d) = tandem_map::polyline_projection(&guide, *p);
+            assert!(d < 0.2, "driven point {p:?} {d} m off the route");
+        }
+        refreshes += out.guide_changed as u32;
     }
+    // The lead took over 10 s: a refresh each second.
+    assert!(refreshes >= 10, "{refreshes} refreshes");
     assert!(done);
     assert!((w.center - *guide.last().unwrap()).norm() <= 0.5 + 1e-9);
     assert_eq!(sup.drain_log().last().unwrap().cause, Cause::GoalReached);
@@ -1039,7 +1052,16 @@ fn in_lockstep_until(
         assert_eq!(*ob.directive, da, "directive at t = {}", o.t_sim);
         assert_eq!(ob.directive_changed, ca, "t = {}", o.t_sim);
         assert_eq!(ob.new_alert, aa, "alert at t = {}", o.t_sim);
-        assert_eq!(ob.guide_path.map(|g| g.to_vec()), ga, "t = {}", o.t_sim);
+        // A replacement's guide starts its driven path where it took over;
+        // the route ahead in both is the end of the same directive path.
+        assert_eq!(ob.guide_path.is_some(), ga.is_some(), "t = {}", o.t_sim);
+        if let (Some(g), DirectiveKind::Lead { path }) = (ob.guide_path, &da.kind) {
+            assert!(
+                path.as_slice().ends_with(&g[ob.guide_driven..]),
+                "t = {}",
+                o.t_sim
+            );
+        }
         alerts.extend(aa);
         la.extend(a.drain_log());
         lb.extend(b.drain_log());

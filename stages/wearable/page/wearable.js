@@ -78,9 +78,14 @@ function drawDynamic() {
   if (!dynamic || !view) return;
   dynamic.replaceChildren();
   for (const s of view.sensed) shape(s, "sensed", dynamic);
-  if (view.guide.length > 1) {
-    el("polyline", { points: view.guide.map((p) => p.join(",")).join(" "), class: "guide" }, dynamic);
-  }
+  // The guide: the path the team has driven (solid), then the route ahead
+  // (dashed), joined at the last driven point.
+  const line = (pts, cls) => {
+    if (pts.length > 1) el("polyline", { points: pts.map((p) => p.join(",")).join(" "), class: cls }, dynamic);
+  };
+  const k = Math.max(view.guide_driven, 1);
+  line(view.guide.slice(0, k), "driven");
+  line(view.guide.slice(k - 1), "guide");
   for (const r of view.robots) el("circle", { cx: r[0], cy: r[1], r: dot, class: "robot" }, dynamic);
   if (view.person) {
     el("circle", { cx: view.person[0], cy: view.person[1], r: dot * 1.2, class: "person" }, dynamic);

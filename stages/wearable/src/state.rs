@@ -185,6 +185,9 @@ pub struct WearableState {
     /// The first answer to the open alert.
     answer: Option<Answer>,
     guide: Vec<Vec2>,
+    /// How many of `guide`'s first points the team has driven (the rest is
+    /// the route ahead).
+    guide_driven: usize,
     /// `None` before the first directive.
     state: Option<SupervisorState>,
     /// The newest directive's frame and sim time (a choice is stamped with them).
@@ -221,6 +224,11 @@ impl WearableState {
         &self.guide
     }
 
+    /// How many of `guide`'s first points are the path already driven.
+    pub fn guide_driven(&self) -> usize {
+        self.guide_driven
+    }
+
     pub fn state(&self) -> Option<SupervisorState> {
         self.state
     }
@@ -255,6 +263,7 @@ impl WearableState {
     pub fn on_guide(&mut self, g: &wire::GuidePath) -> bool {
         let n = (g.n_path as usize).min(wire::MAX_PATH);
         self.guide = g.path[..n].iter().map(|p| Vec2::new(p[0], p[1])).collect();
+        self.guide_driven = (g.n_driven as usize).min(n);
         true
     }
 
@@ -278,6 +287,7 @@ impl WearableState {
             }
             if !self.guide.is_empty() {
                 self.guide.clear();
+                self.guide_driven = 0;
                 changed = true;
             }
         }
@@ -418,6 +428,15 @@ impl WearableState {
             self.state_name(),
             hmi::format_display(alert.as_ref(), g)
         );
+        if self.guide.len() > 1 {
+            let length = |p: &[Vec2]| -> f64 { p.windows(2).map(|w| (w[1] - w[0]).norm()).sum() };
+            let k = self.guide_driven.max(1);
+            s.push_str(&format!(
+                "Team has driven {:.1} m of its lead; {:.1} m ahead\n",
+                length(&self.guide[..k]),
+                length(&self.guide[k - 1..])
+            ));
+        }
         if let Some(a) = &self.answer {
             s.push_str(&a.text());
             s.push('\n');
@@ -454,6 +473,7 @@ impl WearableState {
             }),
             can_answer: self.can_answer(),
             guide: self.guide.iter().map(xy).collect(),
+            guide_driven: self.guide_driven,
             robots: self.robots.iter().map(xy).collect(),
             person: self.person.as_ref().map(xy),
             sensed: &self.sensed,
@@ -471,6 +491,8 @@ struct View<'a> {
     answer: Option<AnswerView>,
     can_answer: bool,
     guide: Vec<[f64; 2]>,
+    /// The first `guide_driven` points of `guide` are the path driven.
+    guide_driven: usize,
     robots: Vec<[f64; 2]>,
     person: Option<[f64; 2]>,
     sensed: &'a [Shape],
@@ -718,5 +740,30 @@ mod tests {
         let idle: serde_json::Value =
             serde_json::from_str(&WearableState::new(None).view_json()).unwrap();
         assert!(idle["state"].is_null() && idle["alert"].is_null());
+    }
+
+    #[test]
+    fn the_guide_shows_the_path_driven_and_the_route_ahead() {
+        let mut s = awaiting(None);
+        let mut g: wire::GuidePath = unsafe { std::mem::zeroed() };
+        let pts = [[0.0, 0.0], [3.0, 0.0], [3.0, 4.0], [6.0, 4.0]];
+        g.path[..4].copy_from_slice(&pts);
+        g.n_path = 4;
+        g.n_driven = 2;
+        assert!(s.on_guide(&g));
+        assert_eq!(s.guide_driven(), 2);
+        let v: serde_json::Value = serde_json::from_str(&s.view_json()).unwrap();
+        assert_eq!(v["guide_driven"], 2);
+        assert_eq!(v["guide"][3][1], 4.0);
+        assert!(
+            s.display()
+                .contains("Team has driven 3.0 m of its lead; 7.0 m ahead"),
+            "{}",
+            s.display()
+        );
+        // A count beyond the path is clamped.
+        g.n_driven = 9;
+        s.on_guide(&g);
+        assert_eq!(s.guide_driven(), 4);
     }
 }

@@ -204,7 +204,8 @@ pub struct Step {
     state: u32,
     d: DirectiveOut,
     alert: Option<AlertOut>,
-    guide: Option<([[f64; 2]; MAX_PATH], usize)>,
+    /// A guide path to publish: points, their count, how many are driven.
+    guide: Option<([[f64; 2]; MAX_PATH], usize, usize)>,
     snap: ProtocolSnapshot,
 }
 
@@ -344,12 +345,19 @@ impl SupervisorStage {
         }
     }
 
-    fn publish_guide(&mut self, header: Header, id: u32, path: &[[f64; 2]; MAX_PATH], n: usize) {
+    fn publish_guide(
+        &mut self,
+        header: Header,
+        id: u32,
+        path: &[[f64; 2]; MAX_PATH],
+        n: usize,
+        n_driven: usize,
+    ) {
         let r = self.guide_out.publish(|g| {
             g.header = header;
             g.id = id as u64;
             g.n_path = n as u32;
-            g._pad = 0;
+            g.n_driven = n_driven as u32;
             g.path = *path;
         });
         if let Err(e) = r {
@@ -466,13 +474,13 @@ impl Stage for SupervisorStage {
         let state = out.state.code();
         let d = *out.directive;
         let alert = out.new_alert;
-        let guide: Option<([[f64; 2]; MAX_PATH], usize)> = if out.directive_changed {
+        let guide: Option<([[f64; 2]; MAX_PATH], usize, usize)> = if out.guide_changed {
             out.guide_path.map(|g| {
                 let mut a = [[0.0; 2]; MAX_PATH];
                 for (i, p) in g.iter().take(MAX_PATH).enumerate() {
                     a[i] = [p.x, p.y];
                 }
-                (a, g.len().min(MAX_PATH))
+                (a, g.len().min(MAX_PATH), out.guide_driven.min(MAX_PATH))
             })
         } else {
             None
@@ -511,8 +519,8 @@ impl Stage for SupervisorStage {
         if let Some(a) = alert {
             self.publish_alert(header, &a);
         }
-        if let Some((path, n)) = guide {
-            self.publish_guide(header, d.id, &path, n);
+        if let Some((path, n, n_driven)) = guide {
+            self.publish_guide(header, d.id, &path, n, n_driven);
         }
         self.publish_directive(header, state, &d, &snap);
         Ok(())
