@@ -1317,3 +1317,59 @@ fn a_person_walking_through_the_team_is_stepped_aside_from() {
     let end = back_off(Vec2::new(0.0, 1.2), Vec2::new(0.0, -1.0)).unwrap();
     assert!(end.x.abs() < 1e-9 && end.y < -0.5, "{end:?}");
 }
+
+/// The planner's reported `cost.risk` is eq. (7) literally on its own plan:
+/// `Q_risk/M · Σ_k Σ_i φ_ε(R_total² − d_i(k)²)` over the horizon, with
+/// `d_i(k)` the distance from particle i to the footprint's axis at step
+/// k+1, recomputed here from the returned velocities without the
+/// planner's cost code.
+#[test]
+fn reported_risk_cost_is_q_risk_over_m_times_the_hinge_sum_on_the_plan() {
+    let cfg = Config::default();
+    let (q_risk, r_total, eps, dt) = (cfg.weights.q_risk, cfg.r_total_m, cfg.hinge_eps, cfg.dt_s);
+    let mut planner = Planner::new(cfg, 2, H).unwrap();
+    let mut scene = Scene::new(Vec2::zeros(), Vec2::new(1.0, 0.0), Vec2::zeros(), 3);
+    // M = 4 standing particles: ahead of the centre, ahead and to the side,
+    // beside a robot end (0.8 m from it, 1.4 m from the centre), far away.
+    let particles = [[0.95f32, 0.0], [0.9, 0.45], [0.0, 1.4], [4.0, 0.0]];
+    let m = particles.len();
+    scene.m = m;
+    scene.tube = (0..H).flat_map(|_| particles).collect();
+    scene.mean = vec![[1.0, 0.0]; H];
+    let start = scene.positions.clone();
+    let out = scene.step_planned(&mut planner);
+    assert!(out.status.failure.is_none(), "{:?}", out.status);
+    let phi = |z: f64| match z {
+        z if z <= 0.0 => 0.0,
+        z if z < eps => z * z / (2.0 * eps),
+        z => z - eps / 2.0,
+    };
+    let axis_distance_sq = |a: Vec2, b: Vec2, p: Vec2| {
+        let e = b - a;
+        let tau = ((p - a).dot(&e) / e.norm_squared()).clamp(0.0, 1.0);
+        (a + e * tau - p).norm_squared()
+    };
+    let mut pos = start;
+    let mut hinge_sum = 0.0;
+    let mut inside = [false; 4];
+    for k in 0..H {
+        for (i, p) in pos.iter_mut().enumerate() {
+            *p += out.u[k * 2 + i] * dt;
+        }
+        for (i, q) in particles.iter().enumerate() {
+            let q = Vec2::new(q[0] as f64, q[1] as f64);
+            let z = r_total * r_total - axis_distance_sq(pos[0], pos[1], q);
+            inside[i] |= z > 0.0;
+            hinge_sum += phi(z);
+        }
+    }
+    // Three particles within R_total of the footprint, the far one never.
+    assert_eq!(inside, [true, true, true, false]);
+    let expected = q_risk / m as f64 * hinge_sum;
+    let reported = out.status.cost.risk;
+    assert!(expected > 1.0, "risk {expected}");
+    assert!(
+        (reported - expected).abs() <= 1e-9 * expected,
+        "reported {reported} vs Q_risk/M · Σφ = {expected}"
+    );
+}
