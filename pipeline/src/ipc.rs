@@ -362,7 +362,7 @@ mod tests {
     /// at the current `LAYOUT_VERSION`), different size.
     #[repr(C)]
     #[derive(Clone, Copy, Debug, iceoryx2::prelude::ZeroCopySend)]
-    #[type_name("tandem::SensorFrame::v2")]
+    #[type_name("tandem::SensorFrame::v3")]
     struct OtherSensorFrame {
         header: Header,
         extra: [u64; 3],

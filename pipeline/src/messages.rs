@@ -10,7 +10,7 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 /// Bumped on every layout change; part of each type name below.
-pub const LAYOUT_VERSION: u32 = 2;
+pub const LAYOUT_VERSION: u32 = 3;
 
 /// Most robots a sample can describe.
 pub const MAX_ROBOTS: usize = 6;
@@ -204,7 +204,7 @@ pub struct ObstacleMsg {
 /// sim-driver (or robot driver) → perception, supervisor, planner.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::SensorFrame::v2")]
+#[type_name("tandem::SensorFrame::v3")]
 pub struct SensorFrame {
     pub header: Header,
     pub n_robots: u32,
@@ -226,7 +226,7 @@ pub const FIX_LOST: u32 = 2;
 /// perception → prediction, supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::HumanFix::v2")]
+#[type_name("tandem::HumanFix::v3")]
 pub struct HumanFix {
     pub header: Header,
     /// `FIX_OK`, `FIX_COASTING` or `FIX_LOST`.
@@ -252,7 +252,7 @@ message!(HumanFix, "human_fix");
 /// prediction → planner. 1.3 MB; only the first `m * h` particles are set.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Forecast::v2")]
+#[type_name("tandem::Forecast::v3")]
 pub struct Forecast {
     pub header: Header,
     pub m: u32,
@@ -281,7 +281,7 @@ pub const COMMAND_BRAKE: u32 = 1;
 /// planner → sim-driver (robot driver).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Command::v2")]
+#[type_name("tandem::Command::v3")]
 pub struct Command {
     pub header: Header,
     pub n_robots: u32,
@@ -364,7 +364,7 @@ impl SupervisorState {
 /// planner → supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::PlannerStatus::v2")]
+#[type_name("tandem::PlannerStatus::v3")]
 pub struct PlannerStatus {
     pub header: Header,
     pub cost_total: f64,
@@ -394,7 +394,7 @@ message!(PlannerStatus, "planner_status");
 /// supervisor → planner.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Directive::v2")]
+#[type_name("tandem::Directive::v3")]
 pub struct Directive {
     pub header: Header,
     /// Changes whenever the directive changes.
@@ -424,6 +424,22 @@ pub struct Directive {
     /// 1 once the person answered the episode's alert (the first answer
     /// wins; later ones are ignored), 0 before and after a timeout default.
     pub answered: u32,
+    /// The signals the triggers judged this cycle (DESIGN section 6), for
+    /// the run's trace; the planner does not read them. `d_cost`: this
+    /// cycle's judged cost, the planner's total less tracking
+    /// (`d_cost.exclude_tracking`) plus `j_passage`; `f64::MAX` for a
+    /// failed solve (a cycle giving way to the person enters the window
+    /// as 0).
+    pub d_cost: f64,
+    /// Median of the `D_cost` window (compared with `tau_severe`); NaN
+    /// while the window is empty.
+    pub d_cost_median: f64,
+    /// `J_passage = passage_weight · deficit²`: the free width across the
+    /// person's path ahead narrower than the formation; 0 when none is.
+    pub j_passage: f64,
+    /// `D_prog`'s progress along the person's path over its window
+    /// (compared with `tau_p`), metres; NaN while the window is empty.
+    pub d_prog_m: f64,
 }
 message!(Directive, "directive");
 
@@ -438,7 +454,7 @@ pub const CHOICE_ROLE_REVERSAL: u32 = 2;
 /// supervisor → hmi / scripted human.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::Alert::v2")]
+#[type_name("tandem::Alert::v3")]
 pub struct Alert {
     pub header: Header,
     pub id: u64,
@@ -472,7 +488,7 @@ impl Alert {
 /// supervisor → hmi / scripted human: the route the team leads along.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, ZeroCopySend)]
-#[type_name("tandem::GuidePath::v2")]
+#[type_name("tandem::GuidePath::v3")]
 pub struct GuidePath {
     pub header: Header,
     pub id: u64,
@@ -485,7 +501,7 @@ message!(GuidePath, "guide_path");
 /// hmi / scripted human → supervisor.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::HumanChoice::v2")]
+#[type_name("tandem::HumanChoice::v3")]
 pub struct HumanChoice {
     pub header: Header,
     /// The alert answered.
@@ -505,7 +521,7 @@ message!(HumanChoice, "human_choice");
 /// recording loses nothing; realtime never waits for it.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::RecorderMark::v2")]
+#[type_name("tandem::RecorderMark::v3")]
 pub struct RecorderMark {
     pub header: Header,
 }
@@ -525,7 +541,7 @@ pub struct Percentiles {
 /// every process → `tandem status`, launcher.
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::Health::v2")]
+#[type_name("tandem::Health::v3")]
 pub struct Health {
     pub header: Header,
     pub stage: u32,
@@ -551,7 +567,7 @@ message!(Health, "health");
 /// launcher → one process: control requests (swap handover, stop).
 #[repr(C)]
 #[derive(Clone, Copy, Debug, Default, ZeroCopySend)]
-#[type_name("tandem::Control::v2")]
+#[type_name("tandem::Control::v3")]
 pub struct Control {
     pub header: Header,
     pub stage: u32,

@@ -11,6 +11,8 @@
 pub mod child_logs;
 pub mod cli;
 pub mod contract;
+pub mod cost_plot;
+pub mod costs;
 pub mod eval;
 pub mod exit;
 pub mod launch;

@@ -1,6 +1,7 @@
 //! PNG plots of a run (plotters): the map with true, estimated and ghost
 //! paths and the team's path (paper Fig. 7), estimation error over time
-//! (Fig. 6), cost and triggers on one timeline, latency percentile curves.
+//! (Fig. 6), cost and triggers on one timeline, the cost by term with what
+//! the supervisor judged (`cost_plot`), latency percentile curves.
 
 use crate::launch::Summary;
 use anyhow::{Context, Result};
@@ -50,6 +51,9 @@ pub fn write_all(dir: &Path, summary: &Summary) -> Result<Vec<PathBuf>> {
     out.push(p);
     let p = dir.join("timeline.png");
     timeline_plot(&p, &trace, summary).context("timeline.png")?;
+    out.push(p);
+    let p = dir.join("cost_terms.png");
+    cost_terms_plot(&p, &trace, summary, dir).context("cost_terms.png")?;
     out.push(p);
     let p = dir.join("latency.png");
     latency_plot(&p, dir).context("latency.png")?;
@@ -325,6 +329,43 @@ fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
         .draw()?;
     root.present()?;
     Ok(())
+}
+
+/// The planner's cost by term, the judged `D_cost` signal and `J_passage`,
+/// and `D_cost`'s thresholds from the run's `config.toml` (none drawn when
+/// it does not load).
+fn cost_terms_plot(path: &Path, t: &Trace, s: &Summary, dir: &Path) -> Result<()> {
+    let levels = match tandem_stages::TandemConfig::from_file(&dir.join("config.toml")) {
+        Ok(c) if s.controller != "baseline" => d_cost_levels(&c),
+        _ => Vec::new(),
+    };
+    let panel = crate::cost_plot::CostPanel {
+        title: format!(
+            "{} ({}): MPC cost by term, D_cost judged, J_passage",
+            s.world.scenario, s.controller
+        ),
+        frames: &t.frames,
+        triggers: &s.world.triggers,
+        choices: &s.world.choices,
+        windows: &[],
+        levels: &levels,
+    };
+    crate::cost_plot::write_run(path, &panel)
+}
+
+/// `D_cost`'s thresholds as labelled levels for a cost plot.
+pub fn d_cost_levels(config: &tandem_stages::TandemConfig) -> Vec<(String, f64)> {
+    let c = &config.supervisor.d_cost;
+    vec![
+        (
+            format!("tau_severe {} (window median)", c.tau_severe),
+            c.tau_severe,
+        ),
+        (
+            format!("tau_sustained {} (fraction {})", c.tau_sustained, c.p_sus),
+            c.tau_sustained,
+        ),
+    ]
 }
 
 /// HdrHistogram-style percentile curves of every histogram in

@@ -153,7 +153,7 @@ pub fn comparable(service: &str, bytes: &[u8]) -> Vec<u8> {
 #[derive(Clone, Copy, Debug)]
 pub struct ServiceInfo {
     pub service: &'static str,
-    /// The iceoryx2 type name (`tandem::SensorFrame::v2`).
+    /// The iceoryx2 type name (`tandem::SensorFrame::v3`).
     pub type_name: &'static str,
     pub size: usize,
 }

@@ -479,6 +479,7 @@ impl Driver {
         }
         while let Some(s) = ports.directive_in.receive()? {
             let d = s.payload();
+            self.rec.directive(d);
             self.seen.directive_seq = Some(d.header.seq);
             self.seen.supervisor_state = d.state;
             if d.mode == MODE_FOLLOW && self.seen.directive_mode != MODE_FOLLOW {

@@ -8,7 +8,7 @@ use crate::world::{World, AT_FAULT_APPROACH_MPS};
 use crate::Vec2;
 use serde::{Deserialize, Serialize};
 use tandem_pipeline::latency::{Latency, PercentileTable};
-use tandem_pipeline::{Alert, HumanChoice, HumanFix, PlannerStatus, FIX_OK};
+use tandem_pipeline::{Alert, Directive, HumanChoice, HumanFix, PlannerStatus, FIX_OK};
 
 /// One frame of the trace.
 #[derive(Clone, Debug, Default, Serialize, Deserialize)]
@@ -31,6 +31,10 @@ pub struct FrameRecord {
     #[serde(default)]
     pub planner_flags: Option<u32>,
     pub solve_us: Option<f64>,
+    /// What the supervisor's triggers judged on this frame's planner
+    /// status (from its `Directive`); `None` without a supervisor.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub judged: Option<JudgedRecord>,
     /// Supervisor protocol state when the frame was published.
     pub state: u32,
     pub braking: bool,
@@ -48,6 +52,34 @@ pub struct FrameRecord {
     /// a quarter period long (see `command_late_in_machine_stall`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub machine_stall_ms: Option<f64>,
+}
+
+/// The supervisor's judged signals of one frame (DESIGN section 6), next
+/// to the planner's own cost terms in the trace.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, PartialEq)]
+pub struct JudgedRecord {
+    /// The cost `D_cost` judged: the planner's total less tracking plus
+    /// `J_passage`; `None` for a failed solve.
+    pub d_cost: Option<f64>,
+    /// Median of the `D_cost` window, compared with `tau_severe`
+    /// (`f64::MAX` when failures fill half the window).
+    pub d_cost_median: Option<f64>,
+    /// `J_passage`, the supervisor's passage term.
+    pub j_passage: f64,
+    /// `D_prog`'s progress over its window, metres (against `tau_p`).
+    pub d_prog_m: Option<f64>,
+}
+
+impl JudgedRecord {
+    pub fn of(d: &Directive) -> Self {
+        let finite = |v: f64| v.is_finite().then_some(v);
+        Self {
+            d_cost: (d.d_cost < f64::MAX).then_some(d.d_cost),
+            d_cost_median: finite(d.d_cost_median),
+            j_passage: d.j_passage,
+            d_prog_m: finite(d.d_prog_m),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -515,6 +547,13 @@ impl Recorder {
             ]);
             f.planner_flags = Some(st.failure + 4 * st.fallback);
             f.solve_us = Some(st.solve_us);
+        }
+    }
+
+    /// The supervisor's directive answering frame `d.header.seq`.
+    pub fn directive(&mut self, d: &Directive) {
+        if let Some(f) = self.frames.get_mut(d.header.seq as usize) {
+            f.judged = Some(JudgedRecord::of(d));
         }
     }
 

@@ -118,6 +118,12 @@ pub struct Diagnostics {
     pub v_towards_m_s: f64,
     /// Fraction of the `D_gap` window showing the gap.
     pub gap_fraction: Option<f64>,
+    /// This step's cost as `D_cost` took it: the planner's total, less
+    /// tracking with `d_cost.exclude_tracking`, plus `J_passage`
+    /// (`f64::MAX` for a failed solve).
+    pub judged_cost: f64,
+    /// `J_passage` of this step, `passage_weight · passage_deficit_m²`.
+    pub passage_cost: f64,
     /// Width deficit of the narrowest passage on the path ahead (formation
     /// width minus passage width), metres; 0 when none (`J_passage`).
     pub passage_deficit_m: f64,
@@ -469,6 +475,8 @@ impl Supervisor {
             c_task: self.d_prog.c_task,
             separation_m: r.separation,
             v_towards_m_s: r.v_towards,
+            judged_cost: cost,
+            passage_cost: self.cfg.d_cost.passage_weight * self.passage_deficit_m.powi(2),
             passage_deficit_m: self.passage_deficit_m,
             gap_fraction: self.d_gap.fraction,
             person_approach_m_s: r.v_approach,

@@ -561,6 +561,10 @@ mod tests {
             hold_since: f64::NEG_INFINITY,
             alert_triggers: 0,
             answered: 0,
+            d_cost: 0.0,
+            d_cost_median: f64::NAN,
+            j_passage: 0.0,
+            d_prog_m: f64::NAN,
         }
     }
 

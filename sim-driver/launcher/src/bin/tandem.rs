@@ -65,6 +65,10 @@ enum Cmd {
     /// Every scenario, ours against the baseline MPC, over K seeds
     /// (lockstep): a Markdown table, or JSON with --json / --json-out.
     Eval(cli::eval::EvalArgs),
+    /// The MPC's own cost terms around each scenario's gap or box, ours
+    /// against the baseline (lockstep, one seed), next to what D_cost and
+    /// D_prog judged: a Markdown table and costs_<scenario>.png.
+    Costs(cli::costs::CostsArgs),
     /// Play a recording's inputs into a fresh pipeline (or one stage) in
     /// lockstep and compare its outputs with the recording.
     Replay(cli::replay::ReplayArgs),
@@ -100,6 +104,7 @@ fn main() {
         }),
         Cmd::Scenarios => done(cli::scenarios::run()),
         Cmd::Eval(a) => cli::eval::run(a),
+        Cmd::Costs(a) => cli::costs::run(a),
         Cmd::Soak(a) => cli::soak::run(a),
         Cmd::Replay(a) => cli::replay::run(a),
     };

@@ -2,6 +2,7 @@
 //! parses the command line and hands each subcommand to its module's `run`.
 
 pub mod config;
+pub mod costs;
 pub mod eval;
 pub mod hmi;
 pub mod replay;

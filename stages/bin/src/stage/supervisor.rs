@@ -22,7 +22,7 @@ use std::path::Path;
 use tandem_map::{Map, Shape};
 use tandem_pipeline::*;
 use tandem_supervisor::{
-    Alert as AlertOut, Choice, Directive as DirectiveOut, DirectiveKind, Observation,
+    Alert as AlertOut, Choice, Diagnostics, Directive as DirectiveOut, DirectiveKind, Observation,
     ProtocolRecord, ProtocolSnapshot, State, Supervisor, TriggerSet, Vec2, Waypoints,
 };
 
@@ -206,6 +206,7 @@ pub struct Step {
     alert: Option<AlertOut>,
     guide: Option<([[f64; 2]; MAX_PATH], usize)>,
     snap: ProtocolSnapshot,
+    diagnostics: Diagnostics,
 }
 
 impl SupervisorStage {
@@ -358,24 +359,30 @@ impl SupervisorStage {
     }
 
     /// The directive with the protocol state a shadow or a restarted
-    /// process adopts; kept as `published` for `export_state`.
-    fn publish_directive(
-        &mut self,
-        header: Header,
-        state: u32,
-        d: &DirectiveOut,
-        snap: &ProtocolSnapshot,
-    ) {
+    /// process adopts, and the signals the triggers judged; kept as
+    /// `published` for `export_state`.
+    fn publish_directive(&mut self, header: Header, step: &Step) {
+        let Step {
+            state,
+            d,
+            snap,
+            diagnostics: g,
+            ..
+        } = step;
         let mut published: Option<Directive> = None;
         let r = self.directive_out.publish(|m| {
             m.header = header;
             m.id = d.id as u64;
-            m.state = state;
+            m.state = *state;
             m.episode = snap.episode;
             m.since = snap.since;
             m.hold_since = snap.hold_since.unwrap_or(f64::NEG_INFINITY);
             m.alert_triggers = snap.alert_triggers.bits() as u32;
             m.answered = snap.answered as u32;
+            m.d_cost = g.judged_cost;
+            m.d_cost_median = g.cost_median.unwrap_or(f64::NAN);
+            m.j_passage = g.passage_cost;
+            m.d_prog_m = g.progress_m.unwrap_or(f64::NAN);
             m.target = [0.0; 2];
             m.n_path = 0;
             let path: &[Vec2] = match &d.kind {
@@ -466,6 +473,7 @@ impl Stage for SupervisorStage {
         let state = out.state.code();
         let d = *out.directive;
         let alert = out.new_alert;
+        let diagnostics = out.diagnostics;
         let guide: Option<([[f64; 2]; MAX_PATH], usize)> = if out.directive_changed {
             out.guide_path.map(|g| {
                 let mut a = [[0.0; 2]; MAX_PATH];
@@ -491,6 +499,7 @@ impl Stage for SupervisorStage {
             alert,
             guide,
             snap,
+            diagnostics,
         })
     }
 
@@ -501,20 +510,13 @@ impl Stage for SupervisorStage {
         step: Step,
     ) -> Result<(), IpcError> {
         let header = cycle.stamp_out(&status.header);
-        let Step {
-            state,
-            d,
-            alert,
-            guide,
-            snap,
-        } = step;
-        if let Some(a) = alert {
-            self.publish_alert(header, &a);
+        if let Some(a) = &step.alert {
+            self.publish_alert(header, a);
         }
-        if let Some((path, n)) = guide {
-            self.publish_guide(header, d.id, &path, n);
+        if let Some((path, n)) = &step.guide {
+            self.publish_guide(header, step.d.id, path, *n);
         }
-        self.publish_directive(header, state, &d, &snap);
+        self.publish_directive(header, &step);
         Ok(())
     }
 
