@@ -200,7 +200,15 @@ fn draw_judged(
         .iter()
         .map(|f| (f.t, f.judged.map(|j| j.j_passage)));
     line(chart, passage, PASSAGE.stroke_width(2))?;
-    keys.push(("J_passage (supervisor)".into(), Key::Line(PASSAGE, 2)));
+    let zero = p
+        .frames
+        .iter()
+        .all(|f| f.judged.is_none_or(|j| j.j_passage == 0.0));
+    let note = if zero { " (0 throughout)" } else { "" };
+    keys.push((
+        format!("J_passage (supervisor){note}"),
+        Key::Line(PASSAGE, 2),
+    ));
     Ok(())
 }
 

@@ -246,6 +246,7 @@ fn print_outputs(out: &Path) {
         "map.png",
         "estimation_error.png",
         "timeline.png",
+        "cost_terms.png",
         "latency.png",
         "recording.mcap",
     ] {
