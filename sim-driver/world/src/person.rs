@@ -376,6 +376,12 @@ pub fn interpolate(track: &[(f64, Vec2)], t: f64) -> Vec2 {
 mod tests {
     use super::*;
 
+    /// One step with the walk starting at 2 s and nothing but the map
+    /// around.
+    fn alone(p: &mut Person, t: f64, dt: f64, speed: f64, team: Vec2) {
+        p.step(t, dt, speed, 2.0, team, std::iter::empty());
+    }
+
     #[test]
     fn walks_the_route_at_the_profile_speed_then_arrives() {
         let s = Scenario::built_in("dropped-obstacle").unwrap();
@@ -383,7 +389,7 @@ mod tests {
         let dt = 0.02;
         let mut t = 0.0;
         while t < 10.0 {
-            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0), std::iter::empty());
+            alone(&mut p, t, dt, 0.8, Vec2::new(0.0, 8.0));
             t += dt;
         }
         // 8 s of walking at 0.8 m/s from x = 3.5.
@@ -394,7 +400,7 @@ mod tests {
         );
         assert!((p.velocity.norm() - 0.8).abs() < 1e-6);
         while t < 60.0 {
-            p.step(t, dt, 0.8, 2.0, Vec2::new(0.0, 8.0), std::iter::empty());
+            alone(&mut p, t, dt, 0.8, Vec2::new(0.0, 8.0));
             t += dt;
         }
         assert!(p.arrived());
@@ -409,20 +415,14 @@ mod tests {
         let mut t = 0.0;
         // Walk to x = 11.5 with the team close behind.
         while t < 12.0 {
-            p.step(
-                t,
-                dt,
-                0.8,
-                2.0,
-                p.position - Vec2::new(2.0, 0.0),
-                std::iter::empty(),
-            );
+            let team = p.position - Vec2::new(2.0, 0.0);
+            alone(&mut p, t, dt, 0.8, team);
             t += dt;
         }
         p.redirect(Vec2::new(20.0, 3.0));
         let team = Vec2::new(p.position.x - 2.0, 8.0);
         while t < 40.0 {
-            p.step(t, dt, 0.8, 2.0, team, std::iter::empty());
+            alone(&mut p, t, dt, 0.8, team);
             t += dt;
         }
         // The team stood still: the person stopped REDIRECT_MAX_LEAD_M ahead.
@@ -434,14 +434,8 @@ mod tests {
         assert_eq!(p.velocity.norm(), 0.0);
         // The team comes round: the person walks on to the destination.
         while t < 80.0 {
-            p.step(
-                t,
-                dt,
-                0.8,
-                2.0,
-                p.position - Vec2::new(2.0, 0.0),
-                std::iter::empty(),
-            );
+            let team = p.position - Vec2::new(2.0, 0.0);
+            alone(&mut p, t, dt, 0.8, team);
             t += dt;
         }
         assert!(p.arrived());
@@ -455,12 +449,12 @@ mod tests {
         let route = p.route().to_vec();
         let mut t = 0.0;
         for _ in 0..1000 {
-            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros(), std::iter::empty());
+            alone(&mut p, t, 0.02, 0.7, Vec2::zeros());
             t += 0.02;
         }
         p.wait(t);
         for _ in 0..100 {
-            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros(), std::iter::empty());
+            alone(&mut p, t, 0.02, 0.7, Vec2::zeros());
             t += 0.02;
         }
         p.resume();
@@ -468,7 +462,7 @@ mod tests {
         // The second waypoint (16, 7) is still visited.
         let mut nearest = f64::INFINITY;
         while t < 200.0 && !p.arrived() {
-            p.step(t, 0.02, 0.7, 2.0, Vec2::zeros(), std::iter::empty());
+            alone(&mut p, t, 0.02, 0.7, Vec2::zeros());
             nearest = nearest.min((p.position - Vec2::new(16.0, 7.0)).norm());
             t += 0.02;
         }
@@ -481,19 +475,19 @@ mod tests {
         let mut p = Person::new(&s).unwrap();
         let mut t = 0.0;
         for _ in 0..500 {
-            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros(), std::iter::empty());
+            alone(&mut p, t, 0.02, 0.8, Vec2::zeros());
             t += 0.02;
         }
         p.wait(t);
         let here = p.position;
         for _ in 0..100 {
-            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros(), std::iter::empty());
+            alone(&mut p, t, 0.02, 0.8, Vec2::zeros());
             t += 0.02;
         }
         assert_eq!(p.position, here);
         p.resume();
         for _ in 0..100 {
-            p.step(t, 0.02, 0.8, 2.0, Vec2::zeros(), std::iter::empty());
+            alone(&mut p, t, 0.02, 0.8, Vec2::zeros());
             t += 0.02;
         }
         assert!(p.position.x > here.x + 1.0);
