@@ -3,7 +3,7 @@
 //! `tandem costs` (`costs_<scenario>.png`). Log y axis: values under its
 //! floor (a zero term, such as the baseline's risk) are not drawn.
 
-use crate::plots::register_font;
+use crate::plots::{register_font, trigger_color};
 use anyhow::Result;
 use plotters::coord::Shift;
 use plotters::prelude::*;
@@ -227,11 +227,7 @@ fn draw_marks(
         keys.push((label.clone(), Key::Dashed(level)));
     }
     for tr in p.triggers {
-        let color = match tr.kind.as_str() {
-            "D_cost" => RED,
-            "D_prog" => MAGENTA,
-            _ => GREEN,
-        };
+        let color = trigger_color(&tr.kind);
         chart.draw_series(std::iter::once(PathElement::new(
             vec![(tr.t_s, FLOOR), (tr.t_s, y_max)],
             color.stroke_width(2),

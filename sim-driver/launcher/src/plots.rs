@@ -294,11 +294,7 @@ fn timeline_plot(path: &Path, t: &Trace, s: &Summary) -> Result<()> {
         )
     }))?;
     for tr in &s.world.triggers {
-        let color = match tr.kind.as_str() {
-            "D_cost" => RED,
-            "D_prog" => MAGENTA,
-            _ => GREEN,
-        };
+        let color = trigger_color(&tr.kind);
         chart
             .draw_series(std::iter::once(PathElement::new(
                 vec![(tr.t_s, 1e-3), (tr.t_s, c_max)],
@@ -351,6 +347,15 @@ fn cost_terms_plot(path: &Path, t: &Trace, s: &Summary, dir: &Path) -> Result<()
         levels: &levels,
     };
     crate::cost_plot::write_run(path, &panel)
+}
+
+/// The colour a trigger's line has in every plot.
+pub fn trigger_color(kind: &str) -> RGBColor {
+    match kind {
+        "D_cost" => RED,
+        "D_prog" => MAGENTA,
+        _ => GREEN,
+    }
 }
 
 /// `D_cost`'s thresholds as labelled levels for a cost plot.

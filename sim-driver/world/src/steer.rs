@@ -146,34 +146,44 @@ mod tests {
         assert_eq!(v, None);
     }
 
-    #[test]
-    fn a_disc_crossing_ahead_is_passed_with_clearance() {
+    /// A walker at `p` wanting `preferred` (at `speed`) beside a disc
+    /// moving at `u`, 10 s in 0.02 s steps: where they end, the least
+    /// clearance they had, and whether they ever left `preferred`.
+    fn walk_past(
+        mut obstacle: Shape,
+        u: Vec2,
+        mut p: Vec2,
+        preferred: Vec2,
+        speed: f64,
+    ) -> (Vec2, f64, bool) {
         let map = Map::open([0.0, 0.0], [20.0, 10.0]);
-        // A disc coming down across the walker's line, meeting it at x = 5.
-        let mut obstacle = disc(5.0, 8.0, 1.0);
-        let u = Vec2::new(0.0, -1.0);
-        let (mut p, goal_dir, dt) = (Vec2::new(2.0, 5.0), Vec2::new(1.0, 0.0), 0.02);
-        let mut closest = f64::INFINITY;
-        let mut deflected = false;
+        let (mut closest, mut deflected, dt) = (f64::INFINITY, false, 0.02);
         for _ in 0..500 {
-            let v = match choose(
-                &map,
-                p,
-                goal_dir,
-                1.0,
-                0.25,
-                std::iter::once((&obstacle, u)),
-            ) {
+            let once = std::iter::once((&obstacle, u));
+            let v = match choose(&map, p, preferred, speed, 0.25, once) {
                 Some(v) => {
                     deflected = true;
                     v
                 }
-                None => goal_dir,
+                None => preferred,
             };
             p += v * dt;
             obstacle = obstacle.translated(u * dt);
             closest = closest.min(obstacle.distance(p) - 0.25);
         }
+        (p, closest, deflected)
+    }
+
+    #[test]
+    fn a_disc_crossing_ahead_is_passed_with_clearance() {
+        // A disc coming down across the walker's line, meeting it at x = 5.
+        let (p, closest, deflected) = walk_past(
+            disc(5.0, 8.0, 1.0),
+            Vec2::new(0.0, -1.0),
+            Vec2::new(2.0, 5.0),
+            Vec2::new(1.0, 0.0),
+            1.0,
+        );
         assert!(deflected, "walked straight on");
         // Walking straight the walker's centre would have met the disc's.
         assert!(closest > 0.3, "came within {closest} m of the disc");
@@ -182,26 +192,14 @@ mod tests {
 
     #[test]
     fn a_standing_walker_steps_out_of_the_way() {
-        let map = Map::open([0.0, 0.0], [20.0, 10.0]);
         // A disc coming down onto a person standing at (5, 5).
-        let mut obstacle = disc(5.0, 8.0, 1.0);
-        let u = Vec2::new(0.0, -0.5);
-        let mut p = Vec2::new(5.0, 5.0);
-        let mut closest = f64::INFINITY;
-        for _ in 0..500 {
-            let v = choose(
-                &map,
-                p,
-                Vec2::zeros(),
-                0.7,
-                0.25,
-                std::iter::once((&obstacle, u)),
-            )
-            .unwrap_or_else(Vec2::zeros);
-            p += v * 0.02;
-            obstacle = obstacle.translated(u * 0.02);
-            closest = closest.min(obstacle.distance(p) - 0.25);
-        }
+        let (_, closest, _) = walk_past(
+            disc(5.0, 8.0, 1.0),
+            Vec2::new(0.0, -0.5),
+            Vec2::new(5.0, 5.0),
+            Vec2::zeros(),
+            0.7,
+        );
         assert!(closest > 0.3, "came within {closest} m of the disc");
     }
 
