@@ -32,10 +32,15 @@ const SPEED_FRACTIONS: [f64; 3] = [1.0, 0.6, 0.3];
 /// An obstacle the route does not know: its shape now and its velocity.
 pub type Other<'a> = (&'a Shape, Vec2);
 
-/// Smallest clearance (centre to surface, minus `radius`) of a walker at
-/// `p` keeping velocity `v` against `others` keeping theirs, over the
-/// horizon.
-pub fn min_clearance<'a>(
+/// How far a walker at `p` keeping velocity `v` stays beyond what it owes
+/// each of `others` (keeping their velocities) over the horizon, metres;
+/// negative when it comes closer than that. It owes an obstacle
+/// `PASS_CLEARANCE_M`, or, when it is already closer (a box dropped beside
+/// them), the clearance it has now: walking away from something already
+/// near, or standing beside something still, is then safe, and only
+/// closing in further is not. Clearance is centre to surface minus
+/// `radius`, checked from one step ahead on.
+pub fn margin<'a>(
     p: Vec2,
     v: Vec2,
     radius: f64,
@@ -44,15 +49,20 @@ pub fn min_clearance<'a>(
     let steps = (HORIZON_S / STEP_S).round() as usize;
     let mut worst = f64::INFINITY;
     for (shape, u) in others {
-        for k in 0..=steps {
+        let owed = PASS_CLEARANCE_M.min(shape.distance(p) - radius);
+        for k in 1..=steps {
             let t = k as f64 * STEP_S;
             // The obstacle moved by u·t: the same as the walker by −u·t.
             let d = shape.distance(p + (v - u) * t) - radius;
-            worst = worst.min(d);
+            worst = worst.min(d - owed);
         }
     }
     worst
 }
+
+/// Rounding allowance of `margin`'s zero, metres: standing still beside a
+/// still box keeps exactly what is owed.
+const MARGIN_TOLERANCE_M: f64 = 1e-9;
 
 /// The walker stays in the free map for the first second at `v`.
 fn stays_in_map(map: &Map, p: Vec2, v: Vec2, radius: f64) -> bool {
@@ -65,12 +75,13 @@ fn stays_in_map(map: &Map, p: Vec2, v: Vec2, radius: f64) -> bool {
 /// aside.
 const LATERAL_WEIGHT: f64 = 4.0;
 
-/// The velocity to walk at: `None` when `preferred` keeps
-/// `PASS_CLEARANCE_M` from every obstacle over the horizon (walk on as
-/// planned, or stand); else, among headings round `preferred` (all round
-/// when it is zero) at fractions of `speed`, the one that keeps that
-/// clearance and is cheapest (`LATERAL_WEIGHT`), or, when none does
-/// (something is already close), the one that keeps the most.
+/// The velocity to walk at: `None` when `preferred` keeps the clearance
+/// `margin` asks of every obstacle over the horizon (walk on as planned,
+/// or stand); else, among headings round `preferred` (all round when it
+/// is zero) at fractions of `speed`, the one that keeps it and is
+/// cheapest (`LATERAL_WEIGHT`), or, when none does (something is closing
+/// in faster than the walker can step away), the one with the largest
+/// margin.
 pub fn choose<'a>(
     map: &Map,
     p: Vec2,
@@ -80,7 +91,7 @@ pub fn choose<'a>(
     others: impl Iterator<Item = Other<'a>> + Clone,
 ) -> Option<Vec2> {
     if others.clone().next().is_none()
-        || min_clearance(p, preferred, radius, others.clone()) >= PASS_CLEARANCE_M
+        || margin(p, preferred, radius, others.clone()) >= -MARGIN_TOLERANCE_M
     {
         return None;
     }
@@ -98,8 +109,8 @@ pub fn choose<'a>(
         if !stays_in_map(map, p, v, radius) {
             return;
         }
-        let c = min_clearance(p, v, radius, others.clone());
-        if c >= PASS_CLEARANCE_M {
+        let c = margin(p, v, radius, others.clone());
+        if c >= -MARGIN_TOLERANCE_M {
             let d = v - preferred;
             let cost = d.dot(&along).powi(2) + LATERAL_WEIGHT * d.dot(&across).powi(2);
             if best_safe.is_none_or(|(m, _)| cost < m) {
@@ -201,6 +212,41 @@ mod tests {
             0.7,
         );
         assert!(closest > 0.3, "came within {closest} m of the disc");
+    }
+
+    #[test]
+    fn a_box_dropped_within_the_pass_clearance_does_not_freeze_the_walker() {
+        // A still box appears 0.3 m behind a walker heading on in +x, and
+        // 0.3 m beside one standing: both are safe as they are.
+        let map = Map::open([0.0, 0.0], [20.0, 10.0]);
+        let behind = Shape::Box {
+            center: Vec2::new(0.975, 5.0),
+            half_extents: Vec2::new(0.475, 1.0),
+            angle: 0.0,
+        };
+        let still = Vec2::zeros();
+        let walker = Vec2::new(2.0, 5.0);
+        let on = |preferred: Vec2| {
+            choose(
+                &map,
+                walker,
+                preferred,
+                1.0,
+                0.25,
+                std::iter::once((&behind, still)),
+            )
+        };
+        assert_eq!(on(Vec2::new(1.0, 0.0)), None, "walking away is safe");
+        assert_eq!(
+            on(Vec2::zeros()),
+            None,
+            "standing beside a still box is safe"
+        );
+        // Walking into it is not: the walker turns away or stops.
+        let v = on(Vec2::new(-1.0, 0.0)).expect("must react");
+        assert!(v.x >= -1e-9, "walks into the box: {v:?}");
+        let (end, _, _) = walk_past(behind, still, walker, Vec2::new(1.0, 0.0), 1.0);
+        assert!(end.x > 10.0, "frozen at {end:?}");
     }
 
     #[test]
