@@ -136,6 +136,13 @@ pub struct E2eRun {
     pub restarts: BTreeMap<String, u32>,
     pub planner_solves: u64,
     pub cpu: Vec<ProcCpu>,
+    /// How late the sim-driver woke for its ticks (its tick timer).
+    #[serde(default)]
+    pub tick_lateness_ns: PercentileTable,
+    /// The sim-driver's tick loop thread alone, percent of one core (the
+    /// process's figure in `cpu` includes its machine stall probe).
+    #[serde(default)]
+    pub tick_loop_cpu_percent: f64,
     pub load_cpu_percent: Vec<f64>,
     pub wall_time_s: f64,
     pub hlog: PathBuf,
@@ -548,6 +555,15 @@ fn collect(
         .filter_map(|r| table(r, "e2e"))
         .max_by_key(|t| t.count)
         .context("no sim-driver report with an e2e histogram")?;
+    let tick_lateness_ns = reports
+        .iter()
+        .filter(|r| r.stage == "sim-driver")
+        .find_map(|r| table(r, "tick.lateness"))
+        .unwrap_or_default();
+    let tick_loop_cpu_percent = summary
+        .get("tick_loop_cpu_percent")
+        .and_then(|v| v.as_f64())
+        .unwrap_or(f64::NAN);
     let stages = stage_latencies(&reports, &deadline_misses);
     let set = merged_latencies(hlogs);
     let hlog = a.out.join(format!("e2e-{name}.hlog"));
@@ -583,6 +599,8 @@ fn collect(
         restarts,
         planner_solves: number(&["planner", "solves"])?,
         cpu,
+        tick_lateness_ns,
+        tick_loop_cpu_percent,
         load_cpu_percent: load.cpu_percent,
         wall_time_s,
         hlog,
@@ -720,6 +738,7 @@ pub fn markdown(r: &E2eReport) -> String {
     push_e2e_table(&mut o, &r.runs);
     push_stage_table(&mut o, &r.runs);
     push_cpu_table(&mut o, &r.runs);
+    push_clock_table(&mut o, &r.runs);
     push_failures(&mut o, &r.failures);
     o
 }
@@ -794,6 +813,30 @@ fn push_stage_table(o: &mut String, runs: &[E2eRun]) {
                 st.budget_overruns
             ));
         }
+    }
+}
+
+fn push_clock_table(o: &mut String, runs: &[E2eRun]) {
+    o.push_str(
+        "\n### The sim-driver's clock (tick timer wake-up after the scheduled tick; tick loop CPU)\n\n\
+         | controller | load | rate Hz | ticks | lateness p50 µs | p99 µs | p99.9 µs | max µs | tick loop CPU % |\n\
+         |---|---|---|---|---|---|---|---|---|\n",
+    );
+    for run in runs {
+        let t = &run.tick_lateness_ns;
+        let us = |ns: u64| format!("{:.0}", ns as f64 / 1000.0);
+        o.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {:.1} |\n",
+            run.controller.name(),
+            run.load.name(),
+            run.rate_hz,
+            t.count,
+            us(t.p50),
+            us(t.p99),
+            us(t.p999),
+            us(t.max),
+            run.tick_loop_cpu_percent
+        ));
     }
 }
 

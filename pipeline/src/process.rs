@@ -257,10 +257,19 @@ pub fn alive_nodes(ctx: &RunContext) -> Vec<(String, i32)> {
 
 /// This process's user+system CPU time (all its threads), nanoseconds.
 pub fn self_cpu_ns() -> u64 {
+    rusage_cpu_ns(libc::RUSAGE_SELF)
+}
+
+/// The calling thread's user+system CPU time, nanoseconds.
+pub fn thread_cpu_ns() -> u64 {
+    rusage_cpu_ns(libc::RUSAGE_THREAD)
+}
+
+fn rusage_cpu_ns(who: libc::c_int) -> u64 {
     // SAFETY: rusage is plain data that getrusage fills.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: RUSAGE_SELF with a struct we own.
-    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
+    // SAFETY: RUSAGE_SELF/RUSAGE_THREAD with a struct we own.
+    unsafe { libc::getrusage(who, &mut ru) };
     let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1000;
     ns(ru.ru_utime) + ns(ru.ru_stime)
 }

@@ -114,6 +114,16 @@ fn status_lists_every_running_stage() {
     let out = tandem(&["status", "--run-id", &run]);
     assert!(String::from_utf8_lossy(&out.stdout).contains("| planner |"));
     assert!(child.wait_secs(60.0).is_some_and(|s| ran_to_end(&s)));
+    // The realtime clock accounts for every tick it woke for, and for its
+    // CPU: the tick loop's thread is part of the whole process.
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(dir.join("summary.json")).unwrap()).unwrap();
+    let cycles = summary["cycles"].as_u64().unwrap();
+    assert!(cycles >= 8 * 50 - 1, "{cycles} cycles in 8 s at 50 Hz");
+    assert_eq!(summary["tick_lateness_us"]["count"].as_u64(), Some(cycles));
+    let process = summary["sim_driver_cpu_percent"].as_f64().unwrap();
+    let tick_loop = summary["tick_loop_cpu_percent"].as_f64().unwrap();
+    assert!(tick_loop > 0.0 && tick_loop <= process, "{tick_loop} of {process} %");
 }
 
 #[test]

@@ -251,7 +251,10 @@ pub fn markdown(runs: &[EvalRun]) -> String {
 
 /// A randomised, seeded variant of a scenario for soak tests: sensor
 /// noise, walking speed and the times of scripted events change; the
-/// expectations move with their events.
+/// expectations move with their events. Every scripted time (appearing
+/// boxes, speed changes, moving obstacles setting off) moves by the same
+/// shift, so the story keeps its order: a person who speeds up to pass a
+/// moving obstacle still meets it.
 pub fn randomise(base: &Scenario, seed: u64) -> Scenario {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let mut s = base.clone();
@@ -268,6 +271,9 @@ pub fn randomise(base: &Scenario, seed: u64) -> Scenario {
     }
     for c in &mut s.person.speed_profile {
         c.from_s = (c.from_s + shift).max(5.0);
+    }
+    for m in s.moving.iter_mut().filter(|m| m.from_s > 0.0) {
+        m.from_s = (m.from_s + shift).max(0.0);
     }
     for x in &mut s.expect {
         x.after_s = (x.after_s + shift).max(5.0);
@@ -405,6 +411,19 @@ mod tests {
             let a = randomise(&base, 5);
             assert_eq!(a, randomise(&base, 5));
             a.validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn a_variant_shifts_every_scripted_time_together() {
+        let base = Scenario::built_in("fast-human").unwrap();
+        for seed in 1..20 {
+            let a = randomise(&base, seed);
+            let speed_up = |s: &Scenario| s.person.speed_profile[0].from_s;
+            let sets_off = |s: &Scenario| s.moving[0].from_s;
+            let shift = speed_up(&a) - speed_up(&base);
+            assert!((sets_off(&a) - sets_off(&base) - shift).abs() < 1e-9);
+            assert!((a.expect[0].after_s - base.expect[0].after_s - shift).abs() < 1e-9);
         }
     }
 }

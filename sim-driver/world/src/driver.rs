@@ -13,11 +13,12 @@ use crate::world::{Drive, World};
 use crate::Vec2;
 use anyhow::{Context, Result};
 use std::time::Duration;
-use tandem_pipeline::clock::{monotonic_ns, sleep_until_ns};
+use tandem_pipeline::clock::{monotonic_ns, sleep_until_ns, TickTimer};
 use tandem_pipeline::iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use tandem_pipeline::iceoryx2::waitset::WaitSet;
 use tandem_pipeline::latency::LatencySet;
 use tandem_pipeline::machine::StallProbe;
+use tandem_pipeline::process::{self_cpu_ns, thread_cpu_ns};
 use tandem_pipeline::runtime::{write_stage_report, SeqGuard};
 use tandem_pipeline::*;
 
@@ -85,10 +86,12 @@ struct Ports {
     /// Answers from a wearable (and our own scripted ones, skipped).
     choice_in: In<HumanChoice>,
     mark_in: In<RecorderMark>,
+    /// Realtime: wakes the WaitSet at the next tick (see `await_command`).
+    timer: TickTimer,
 }
 
 impl Ports {
-    fn open(node: &StageNode) -> Result<Self, IpcError> {
+    fn open(node: &StageNode) -> Result<Self> {
         Ok(Self {
             frame_out: Out::new(node)?,
             choice_out: Out::new(node)?,
@@ -100,6 +103,7 @@ impl Ports {
             directive_in: In::new(node)?,
             choice_in: In::new(node)?,
             mark_in: In::new(node)?,
+            timer: TickTimer::new().context("creating the tick timer (timerfd)")?,
         })
     }
 }
@@ -145,6 +149,9 @@ pub struct Driver {
     duration: f64,
     completed_at: Option<f64>,
     braked: Option<BrakeToRest>,
+    /// This process's and the tick loop thread's CPU time when the first
+    /// tick was due, ns.
+    cpu_at_start_ns: (u64, u64),
 }
 
 /// The robots braked to rest after the run was stopped from outside.
@@ -192,6 +199,7 @@ impl Driver {
             period_ns: (1e9 / rate) as u64,
             start_ns: monotonic_ns() + 200_000_000, // let subscribers settle
             duration,
+            cpu_at_start_ns: (0, 0),
             completed_at: None,
             braked: None,
             opts,
@@ -214,6 +222,9 @@ impl Driver {
             .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
         let _mark_guard = waitset
             .attach_notification(ports.mark_in.listener())
+            .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
+        let _timer_guard = waitset
+            .attach_notification(&ports.timer)
             .map_err(|e| anyhow::anyhow!("waitset: {e:?}"))?;
         while self.tick(ports, &waitset)? {}
         if self.rt.stopping() {
@@ -269,6 +280,13 @@ impl Driver {
         let tick_ns = self.start_ns + k * self.period_ns;
         if clock == ClockMode::Realtime {
             sleep_until_ns(tick_ns);
+            let woke = monotonic_ns();
+            self.rec
+                .tick_lateness
+                .record_ns(woke.saturating_sub(tick_ns));
+        }
+        if k == 0 {
+            self.cpu_at_start_ns = (self_cpu_ns(), thread_cpu_ns());
         }
         let t_origin = if clock == ClockMode::Realtime {
             tick_ns
@@ -367,6 +385,12 @@ impl Driver {
         next_tick: u64,
     ) -> Result<()> {
         let lockstep_deadline = monotonic_ns() + self.opts.lockstep_timeout_ms * 1_000_000;
+        if self.opts.stage.clock == ClockMode::Realtime {
+            ports
+                .timer
+                .arm_at(next_tick.saturating_sub(WAKE_LEAD_NS))
+                .context("arming the tick timer")?;
+        }
         // Lockstep: when the stages had answered frame k.
         let mut answered_ns: Option<u64> = None;
         loop {
@@ -374,21 +398,20 @@ impl Driver {
             let now = monotonic_ns();
             let wait_ms = match self.opts.stage.clock {
                 ClockMode::Realtime => {
-                    // Wake on commands until just before the tick; the
-                    // listener's timeout is coarse, the final sleep is not.
-                    const GUARD_NS: u64 = 1_000_000;
                     if now >= next_tick || self.rt.stopping() {
                         return Ok(());
                     }
-                    // The last millisecond: poll, so the tick is on time
-                    // and a command's arrival time is exact. Whole
-                    // milliseconds only: the WaitSet rounds up.
-                    let ms = next_tick.saturating_sub(GUARD_NS + now) / 1_000_000;
-                    if now + GUARD_NS >= next_tick || ms == 0 {
+                    if now + WAKE_LEAD_NS >= next_tick {
+                        // The timer woke us early: poll the rest, so the
+                        // tick is on time.
                         std::hint::spin_loop();
                         continue;
                     }
-                    ms
+                    // Block until a stage's event or the tick timer: a
+                    // command's arrival time is exact, without polling.
+                    let _ = waitset.wait_and_process_once(|_| CallbackProgression::Continue);
+                    Self::drain_events(ports);
+                    continue;
                 }
                 ClockMode::Lockstep => {
                     let cmd_ok = self.seen.cmd_guard.last_seq().is_some_and(|s| s >= k);
@@ -426,10 +449,17 @@ impl Driver {
                 |_| CallbackProgression::Continue,
                 Duration::from_millis(wait_ms),
             );
-            ports.cmd_in.drain_events();
-            ports.directive_in.drain_events();
-            ports.mark_in.drain_events();
+            Self::drain_events(ports);
         }
+    }
+
+    /// Consumes the events (and the timer's expiry) that woke the WaitSet,
+    /// so that it blocks again until the next one.
+    fn drain_events(ports: &Ports) {
+        ports.cmd_in.drain_events();
+        ports.directive_in.drain_events();
+        ports.mark_in.drain_events();
+        ports.timer.consume();
     }
 
     /// Everything the stages have sent since the last look.
@@ -666,6 +696,11 @@ impl Driver {
     /// The run's outputs: `world.json`, `trace.json` and the report.
     fn finish(mut self) -> Result<()> {
         self.rec.finish(&self.world);
+        let wall_ns = monotonic_ns().saturating_sub(self.start_ns).max(1) as f64;
+        let (process0, thread0) = self.cpu_at_start_ns;
+        let s = &mut self.rec.summary;
+        s.sim_driver_cpu_percent = 100.0 * self_cpu_ns().saturating_sub(process0) as f64 / wall_ns;
+        s.tick_loop_cpu_percent = 100.0 * thread_cpu_ns().saturating_sub(thread0) as f64 / wall_ns;
         if let Some(p) = &self.probe {
             let st = p.log.stats();
             self.rec.summary.machine_stalls = Some(MachineStalls {
@@ -705,6 +740,10 @@ impl Driver {
             &mut rec.solve,
             tandem_pipeline::latency::Latency::new("x"),
         ));
+        lat.items.push(std::mem::replace(
+            &mut rec.tick_lateness,
+            tandem_pipeline::latency::Latency::new("x"),
+        ));
         write_stage_report(
             dir,
             "sim-driver",
@@ -717,6 +756,13 @@ impl Driver {
         Ok(())
     }
 }
+
+/// How long before a realtime tick the timer wakes the sim-driver, which
+/// then polls until the tick, ns. Waking a process from a halted vCPU
+/// takes 80 µs at p50 and 130 µs at p99 on this VM (a tick timer armed
+/// at the tick itself, nominal at 100 Hz); 150 µs puts nearly every tick
+/// on time for under 1 % of a core of polling at 100 Hz.
+const WAKE_LEAD_NS: u64 = 150_000;
 
 /// Starts the machine stall probe where it means something: a realtime run
 /// whose stages run under `SCHED_FIFO`.

@@ -217,6 +217,18 @@ pub struct WorldSummary {
     /// (m/s), to check that swaps do not make the trajectory jump.
     pub max_command_step_mps: f64,
     pub e2e_latency_us: LatencySummary,
+    /// Realtime: how late the sim-driver woke for its ticks (empty in
+    /// lockstep, which has no ticks).
+    #[serde(default)]
+    pub tick_lateness_us: LatencySummary,
+    /// The sim-driver's CPU time (user + system, all its threads) over
+    /// the ticks, as a percentage of one core.
+    #[serde(default)]
+    pub sim_driver_cpu_percent: f64,
+    /// Of that, the tick loop's thread (the world, its samples, waiting
+    /// for commands); the rest is the machine stall probe's threads.
+    #[serde(default)]
+    pub tick_loop_cpu_percent: f64,
     pub planner: PlannerSummary,
 }
 
@@ -272,6 +284,7 @@ pub struct Recorder {
     errors: Vec<f64>,
     pub e2e: Latency,
     pub solve: Latency,
+    pub tick_lateness: Latency,
     in_contact: bool,
     stuck_run_s: f64,
     /// Formation centres of the last `2 * STUCK_WINDOW_S`, newest last.
@@ -331,6 +344,7 @@ impl Recorder {
             errors: Vec::new(),
             e2e: Latency::new("e2e"),
             solve: Latency::new("planner.solve"),
+            tick_lateness: Latency::new("tick.lateness"),
             in_contact: false,
             stuck_run_s: 0.0,
             recent: std::collections::VecDeque::new(),
@@ -609,6 +623,7 @@ impl Recorder {
         }
         s.e2e_latency_us = LatencySummary::from_ns(&self.e2e.table());
         s.planner.solve_us = LatencySummary::from_ns(&self.solve.table());
+        s.tick_lateness_us = LatencySummary::from_ns(&self.tick_lateness.table());
         &self.summary
     }
 }

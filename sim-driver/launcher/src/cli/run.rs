@@ -211,6 +211,17 @@ fn print_timing_rows(s: &Summary) {
         "| e2e sensor→command p50 / p99 / p99.9 / max | {:.0} / {:.0} / {:.0} / {:.0} µs |",
         w.e2e_latency_us.p50, w.e2e_latency_us.p99, w.e2e_latency_us.p999, w.e2e_latency_us.max
     );
+    let t = &w.tick_lateness_us;
+    if t.count > 0 {
+        println!(
+            "| sim-driver tick lateness p50 / p99 / p99.9 / max | {:.0} / {:.0} / {:.0} / {:.0} µs |",
+            t.p50, t.p99, t.p999, t.max
+        );
+    }
+    println!(
+        "| sim-driver CPU (of it the tick loop) | {:.1} % ({:.1} %) of a core |",
+        w.sim_driver_cpu_percent, w.tick_loop_cpu_percent
+    );
     let misses: Vec<String> = s
         .deadline_misses
         .iter()
