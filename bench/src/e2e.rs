@@ -63,16 +63,16 @@ impl LoadCase {
 
 #[derive(clap::Args, Debug, Clone)]
 pub struct E2eArgs {
-    /// Pipeline rates, Hz.
-    #[arg(long, value_delimiter = ',', default_values = ["50", "100", "200"])]
+    /// Pipeline rates, Hz (`--rates 100 200` or `--rates 100,200`).
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values = ["50", "100", "200"])]
     pub rates: Vec<f64>,
     /// Seconds per run. A run also ends 2 s after the scenario's task is
     /// completed (`integrated`: about 108 s), whichever comes first.
     #[arg(long, default_value_t = 20.0)]
     pub duration: f64,
-    #[arg(long, value_enum, value_delimiter = ',', default_values = ["idle", "loaded"])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values = ["idle", "loaded"])]
     pub loads: Vec<LoadCase>,
-    #[arg(long, value_enum, value_delimiter = ',', default_values = ["smpc", "baseline"])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values = ["smpc", "baseline"])]
     pub controllers: Vec<Controller>,
     #[arg(long, default_value = "integrated")]
     pub scenario: String,

@@ -639,12 +639,12 @@ pub struct IpcArgs {
     /// Spin time of `spin-then-block`, microseconds (the runtime default).
     #[arg(long, default_value_t = 200)]
     pub spin_us: u64,
-    #[arg(long, value_enum, value_delimiter = ',', default_values = ["small", "page", "forecast"])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values = ["small", "page", "forecast"])]
     pub payloads: Vec<PayloadKind>,
-    #[arg(long, value_enum, value_delimiter = ',', default_values = ["block", "spin-then-block", "busy-poll"])]
+    #[arg(long, value_enum, num_args = 1.., value_delimiter = ',', default_values = ["block", "spin-then-block", "busy-poll"])]
     pub waits: Vec<WaitStrategy>,
     /// Chain lengths (1 to 4 hops).
-    #[arg(long, value_delimiter = ',', default_values = ["1", "4"])]
+    #[arg(long, num_args = 1.., value_delimiter = ',', default_values = ["1", "4"])]
     pub hops: Vec<usize>,
     #[command(flatten)]
     pub json: JsonArgs,

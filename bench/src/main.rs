@@ -11,6 +11,7 @@ mod load;
 mod machine;
 mod perception;
 mod prediction;
+mod recorded;
 mod report;
 mod solver;
 

@@ -31,6 +31,12 @@ pub struct SolverArgs {
     /// instead of generating them.
     #[arg(long)]
     pub instances: Option<PathBuf>,
+    /// Replay the planner's inputs of these lockstep recordings
+    /// (`recording.mcap` of `tandem run --clock lockstep`) through the
+    /// planner, pinned to one core, timing each solve on the CPU clock:
+    /// the product's own distribution (`recorded.rs`).
+    #[arg(long, num_args = 1.., conflicts_with = "instances")]
+    pub recordings: Vec<PathBuf>,
     /// Write the generated instances (with the dense solve's solution) here.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -317,6 +323,13 @@ fn setups(scaling: bool) -> Vec<Setup> {
 }
 
 pub fn run(args: &SolverArgs) -> Result<()> {
+    if !args.recordings.is_empty() {
+        crate::recorded::pin_to_one_core();
+        let report = crate::recorded::run(&args.recordings)?;
+        return args.json.emit(&report, || {
+            println!("{}", crate::recorded::markdown(&report))
+        });
+    }
     let count = if args.quick { 20 } else { args.count.max(1) };
     let mut rows = Vec::new();
     if let Some(dir) = &args.instances {

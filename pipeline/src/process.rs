@@ -257,21 +257,23 @@ pub fn alive_nodes(ctx: &RunContext) -> Vec<(String, i32)> {
 
 /// This process's user+system CPU time (all its threads), nanoseconds.
 pub fn self_cpu_ns() -> u64 {
-    rusage_cpu_ns(libc::RUSAGE_SELF)
-}
-
-/// The calling thread's user+system CPU time, nanoseconds.
-pub fn thread_cpu_ns() -> u64 {
-    rusage_cpu_ns(libc::RUSAGE_THREAD)
-}
-
-fn rusage_cpu_ns(who: libc::c_int) -> u64 {
     // SAFETY: rusage is plain data that getrusage fills.
     let mut ru: libc::rusage = unsafe { std::mem::zeroed() };
-    // SAFETY: RUSAGE_SELF/RUSAGE_THREAD with a struct we own.
-    unsafe { libc::getrusage(who, &mut ru) };
+    // SAFETY: RUSAGE_SELF with a struct we own.
+    unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut ru) };
     let ns = |t: libc::timeval| t.tv_sec as u64 * 1_000_000_000 + t.tv_usec as u64 * 1000;
     ns(ru.ru_utime) + ns(ru.ru_stime)
+}
+
+/// The calling thread's CPU time, nanoseconds (CLOCK_THREAD_CPUTIME_ID).
+pub fn thread_cpu_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
 /// True when a process with this pid exists.

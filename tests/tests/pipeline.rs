@@ -123,7 +123,10 @@ fn status_lists_every_running_stage() {
     assert_eq!(summary["tick_lateness_us"]["count"].as_u64(), Some(cycles));
     let process = summary["sim_driver_cpu_percent"].as_f64().unwrap();
     let tick_loop = summary["tick_loop_cpu_percent"].as_f64().unwrap();
-    assert!(tick_loop > 0.0 && tick_loop <= process, "{tick_loop} of {process} %");
+    assert!(
+        tick_loop > 0.0 && tick_loop <= process,
+        "{tick_loop} of {process} %"
+    );
 }
 
 #[test]

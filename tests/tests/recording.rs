@@ -160,6 +160,20 @@ fn one_stage_alone_replays_bit_for_bit() {
             assert_eq!(c["recorded"], c["replayed"], "{stage}: {c}");
         }
     }
+    // The solver bench replays the same inputs through the planner library
+    // and solves exactly what the planner stage solved: every recorded
+    // command comes out bit for bit.
+    let o = std::process::Command::new(bin("tandem-bench"))
+        .args(["solver", "--json", "--recordings", file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let commands = rec.raw(Command::SERVICE).len() as u64;
+    assert!(commands >= 2400, "{commands} commands in 50 s at 50 Hz");
+    assert_eq!(r["compared"].as_u64(), Some(commands), "{r}");
+    assert_eq!(r["identical"], r["compared"], "{r}");
+    assert_eq!(r["rows"][0]["solves"].as_u64(), Some(commands), "{r}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -17,6 +17,7 @@ pub struct CostsArgs {
     /// Scenarios to measure (each needs an `[[expect]]` to look at).
     #[arg(
         long,
+        num_args = 1..,
         value_delimiter = ',',
         default_value = "narrow-gap,dropped-obstacle,integrated"
     )]

@@ -20,7 +20,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 10)]
     seeds: u64,
     /// Only these scenarios (default: all built-in).
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, num_args = 1.., value_delimiter = ',')]
     scenarios: Vec<String>,
     #[arg(long)]
     config: Option<PathBuf>,

@@ -47,6 +47,92 @@ fn mode_of(d: &Directive) -> Mode {
     }
 }
 
+/// The planner's inputs from one frame's samples: the team's state and the
+/// sensed obstacles of the newest `SensorFrame`, and the mode of the newest
+/// `Directive`. The stage process and the solver bench's replay of
+/// recordings (`tandem-bench solver --recordings`) both build their
+/// `PlanInput` here, so the bench solves exactly what the product solved.
+pub struct PlanFrame {
+    mode: Mode,
+    mode_code: u32,
+    directive_id: u64,
+    positions: [Vec2; MAX_ROBOTS],
+    velocities: [Vec2; MAX_ROBOTS],
+    obstacles: Vec<Obstacle>,
+}
+
+impl Default for PlanFrame {
+    fn default() -> Self {
+        Self {
+            mode: Mode::Follow,
+            mode_code: MODE_FOLLOW,
+            directive_id: 0,
+            positions: [Vec2::zeros(); MAX_ROBOTS],
+            velocities: [Vec2::zeros(); MAX_ROBOTS],
+            obstacles: Vec::with_capacity(MAX_OBSTACLES),
+        }
+    }
+}
+
+impl PlanFrame {
+    /// Takes the mode of a directive (its path is copied only when the
+    /// directive or the mode changed).
+    pub fn directive(&mut self, d: &Directive) {
+        if d.id != self.directive_id || d.mode != self.mode_code {
+            self.directive_id = d.id;
+            self.mode_code = d.mode;
+            self.mode = mode_of(d);
+        }
+    }
+
+    /// The robots a frame carries (1 to `MAX_ROBOTS`).
+    pub fn n_robots(f: &SensorFrame) -> usize {
+        (f.n_robots as usize).clamp(1, MAX_ROBOTS)
+    }
+
+    /// This cycle's input from frame `f` and `forecast`; `None` while the
+    /// forecast has no particles yet (the team stands still).
+    pub fn input<'a>(
+        &'a mut self,
+        f: &SensorFrame,
+        forecast: &'a Forecast,
+        map: &'a Map,
+        deadline: Option<Deadline>,
+    ) -> Option<PlanInput<'a>> {
+        let n = Self::n_robots(f);
+        for i in 0..n {
+            self.positions[i] = Vec2::new(f.robots[i].position[0], f.robots[i].position[1]);
+            self.velocities[i] = Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
+        }
+        self.obstacles.clear();
+        self.obstacles.extend(
+            f.obstacles
+                .iter()
+                .take((f.n_obstacles as usize).min(MAX_OBSTACLES))
+                .map(obstacle_of),
+        );
+        let (m, h) = (forecast.m as usize, forecast.h as usize);
+        if m == 0 || h == 0 {
+            return None;
+        }
+        Some(PlanInput {
+            t_sim: forecast.header.t_sim,
+            positions: &self.positions[..n],
+            velocities: &self.velocities[..n],
+            u_prev: &self.velocities[..n],
+            tube: &forecast.particles[..m * h],
+            m,
+            mean: &forecast.mean[..h],
+            human_position: Vec2::new(forecast.human_position[0], forecast.human_position[1]),
+            human_velocity: Vec2::new(forecast.human_velocity[0], forecast.human_velocity[1]),
+            obstacles: &self.obstacles,
+            map,
+            mode: &self.mode,
+            deadline,
+        })
+    }
+}
+
 /// With `TANDEM_PLANNER_DUMP=DIR` in the environment, the first
 /// `DUMP_MAX` failed solves are written to `DIR/failed-<t_sim>.json` as
 /// planner instances (`tandem-bench solver --instances` and
@@ -130,13 +216,8 @@ pub struct PlannerStage {
     frame_guard: SeqGuard,
     directive_guard: SeqGuard,
     frame: Option<SensorFrame>,
-    mode: Mode,
-    mode_code: u32,
-    directive_id: u64,
+    plan_frame: PlanFrame,
     planner: Option<(usize, Planner)>,
-    positions: [Vec2; MAX_ROBOTS],
-    velocities: [Vec2; MAX_ROBOTS],
-    obstacles: Vec<Obstacle>,
     dump: FailureDump,
 }
 
@@ -168,13 +249,8 @@ impl PlannerStage {
             frame_guard: SeqGuard::default(),
             directive_guard: SeqGuard::default(),
             frame: None,
-            mode: Mode::Follow,
-            mode_code: MODE_FOLLOW,
-            directive_id: 0,
+            plan_frame: PlanFrame::default(),
             planner: None,
-            positions: [Vec2::zeros(); MAX_ROBOTS],
-            velocities: [Vec2::zeros(); MAX_ROBOTS],
-            obstacles: Vec::with_capacity(MAX_OBSTACLES),
             dump: FailureDump::from_env(),
         })
     }
@@ -185,12 +261,7 @@ impl PlannerStage {
             self.frame = Some(*f.payload());
         }
         if let Ok((Some(d), _)) = self.directives.newest(&mut self.directive_guard) {
-            let d = d.payload();
-            if d.id != self.directive_id || d.mode != self.mode_code {
-                self.directive_id = d.id;
-                self.mode_code = d.mode;
-                self.mode = mode_of(d);
-            }
+            self.plan_frame.directive(d.payload());
         }
     }
 
@@ -221,50 +292,24 @@ impl Stage for PlannerStage {
     fn process(&mut self, cycle: &mut Cycle<'_>, forecast: &Forecast) -> Option<Planned> {
         self.read_side_inputs();
         let f = self.frame.as_ref()?;
-        let n = (f.n_robots as usize).clamp(1, MAX_ROBOTS);
+        let n = PlanFrame::n_robots(f);
         if !self.ensure_planner(n) {
             return None;
         }
         let f = self.frame.as_ref()?;
-        for i in 0..n {
-            self.positions[i] = Vec2::new(f.robots[i].position[0], f.robots[i].position[1]);
-            self.velocities[i] = Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
-        }
-        self.obstacles.clear();
-        self.obstacles.extend(
-            f.obstacles
-                .iter()
-                .take((f.n_obstacles as usize).min(MAX_OBSTACLES))
-                .map(obstacle_of),
-        );
         let (m, h) = (forecast.m as usize, forecast.h as usize);
         let (_, planner) = self.planner.as_mut()?;
         let clock = planner.clock();
         let t0 = clock.now();
-        let planned = if m == 0 || h == 0 {
-            false // no forecast yet: stand still
-        } else {
-            let input = PlanInput {
-                t_sim: forecast.header.t_sim,
-                positions: &self.positions[..n],
-                velocities: &self.velocities[..n],
-                u_prev: &self.velocities[..n],
-                tube: &forecast.particles[..m * h],
-                m,
-                mean: &forecast.mean[..h],
-                human_position: Vec2::new(forecast.human_position[0], forecast.human_position[1]),
-                human_velocity: Vec2::new(forecast.human_velocity[0], forecast.human_velocity[1]),
-                obstacles: &self.obstacles,
-                map: &self.map,
-                mode: &self.mode,
-                deadline: self.timing.realtime.map(|rt| {
-                    let due_ns = forecast.header.t_origin_ns + rt.answer_after_tick_ns;
-                    let answer_by =
-                        t0 + Duration::from_nanos(due_ns.saturating_sub(monotonic_ns()));
-                    Deadline::new((t0 + rt.budget).min(answer_by), answer_by, clock)
-                }),
-            };
-            match planner.plan(&input) {
+        let deadline = self.timing.realtime.map(|rt| {
+            let due_ns = forecast.header.t_origin_ns + rt.answer_after_tick_ns;
+            let answer_by = t0 + Duration::from_nanos(due_ns.saturating_sub(monotonic_ns()));
+            Deadline::new((t0 + rt.budget).min(answer_by), answer_by, clock)
+        });
+        // No forecast yet: stand still.
+        let planned = match self.plan_frame.input(f, forecast, &self.map, deadline) {
+            None => false,
+            Some(input) => match planner.plan(&input) {
                 Ok(out) => {
                     if out.status.failed() {
                         self.dump.failed(
@@ -285,7 +330,7 @@ impl Stage for PlannerStage {
                     cycle.reject();
                     false
                 }
-            }
+            },
         };
         Some(Planned {
             n,
@@ -318,7 +363,7 @@ impl Stage for PlannerStage {
                 _ => c.kind = COMMAND_BRAKE,
             }
         });
-        let (mode_code, directive_id) = (self.mode_code, self.directive_id);
+        let (mode_code, directive_id) = (self.plan_frame.mode_code, self.plan_frame.directive_id);
         let r2 = self.status_out.publish(|s| {
             *s = PlannerStatus {
                 header,
