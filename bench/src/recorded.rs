@@ -29,6 +29,8 @@ use tandem_stages::TandemConfig;
 /// One replayed solve.
 #[derive(Clone, Debug)]
 pub struct Solve {
+    /// The frame's sim time, seconds.
+    pub t_sim: f64,
     pub cpu_ns: u64,
     pub wall_ns: u64,
     pub status: SolveStatus,
@@ -43,10 +45,14 @@ pub struct Replayed {
     /// recorded one, of the frames that have a recorded command.
     pub identical: usize,
     pub compared: usize,
+    /// Per solve with a recorded status: |cost − recorded cost| / recorded
+    /// cost (0 when the replay reproduces the run).
+    pub cost_rel_diff: Vec<f64>,
 }
 
-/// Replays the planner's inputs of a lockstep recording.
-pub fn replay(path: &Path) -> Result<Replayed> {
+/// Replays the planner's inputs of a lockstep recording, with the
+/// recorded planner configuration or `planner` instead.
+pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Result<Replayed> {
     let rec = Recording::open(path).with_context(|| format!("reading {}", path.display()))?;
     let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
     if meta("clock") != "lockstep" {
@@ -62,6 +68,9 @@ pub fn replay(path: &Path) -> Result<Replayed> {
             .with_context(|| format!("{}: no {name} attached", path.display()))
     };
     let mut cfg = TandemConfig::parse(&text("config.toml")?, "config.toml (recorded)")?.planner;
+    if let Some(c) = planner_cfg {
+        cfg = c.clone();
+    }
     if meta("baseline") == "true" {
         cfg.controller = Controller::Baseline;
     }
@@ -69,6 +78,7 @@ pub fn replay(path: &Path) -> Result<Replayed> {
     let frames = by_seq::<SensorFrame>(&rec)?;
     let directives = by_seq::<Directive>(&rec)?;
     let commands = by_seq::<Command>(&rec)?;
+    let statuses = by_seq::<PlannerStatus>(&rec)?;
     let mut plan_frame = PlanFrame::default();
     let mut planner: Option<(usize, Planner)> = None;
     let mut out = Replayed {
@@ -76,6 +86,7 @@ pub fn replay(path: &Path) -> Result<Replayed> {
         solves: Vec::with_capacity(frames.len()),
         identical: 0,
         compared: 0,
+        cost_rel_diff: Vec::new(),
     };
     let mut next_directive = directives.range(..).peekable();
     for m in rec.raw(Forecast::SERVICE) {
@@ -113,7 +124,12 @@ pub fn replay(path: &Path) -> Result<Replayed> {
                 });
             out.identical += (same_kind && same_u) as usize;
         }
+        if let Some(st) = statuses.get(&k) {
+            let d = (plan.status.cost.total - st.cost_total).abs() / st.cost_total.abs().max(1e-9);
+            out.cost_rel_diff.push(d);
+        }
         out.solves.push(Solve {
+            t_sim: forecast.header.t_sim,
             cpu_ns: cpu1 - cpu0,
             wall_ns: wall1 - wall0,
             status: plan.status,
@@ -219,6 +235,14 @@ pub fn stats(label: &str, solves: &[&Solve]) -> RecordedStats {
 #[derive(Clone, Debug, Serialize)]
 pub struct RecordedReport {
     pub files: Vec<PathBuf>,
+    /// The planner configuration given instead of the recorded one.
+    pub config: Option<PathBuf>,
+    /// Relative cost difference to the recorded solves: mean, p99, max,
+    /// and the share within 1 % (all 0 / 1.0 on the recorded config).
+    pub cost_rel_diff_mean: f64,
+    pub cost_rel_diff_p99: f64,
+    pub cost_rel_diff_max: f64,
+    pub cost_within_1_percent: f64,
     /// Commands reproduced bit for bit, of those compared.
     pub identical: usize,
     pub compared: usize,
@@ -229,10 +253,50 @@ pub struct RecordedReport {
 pub const TARGET: &str = "pinned, CPU time: p99 <= 1 ms, p99.9 <= 2 ms, max <= 5 ms, \
      >= 99 % converged, <= 0.5 % fallback, <= 0.1 % failures";
 
-pub fn run(files: &[PathBuf]) -> Result<RecordedReport> {
+/// Writes one CSV line per solve (`--solves-csv`), to look into the tail.
+fn write_csv(path: &Path, runs: &[Replayed]) -> Result<()> {
+    let mut out = String::from(
+        "recording,t_sim_s,cpu_us,wall_us,sqp_iterations,qp_iterations,active_rows,\
+         converged,fallback,failed,out_of_time,person_relaxed,cost,kkt_residual,max_violation\n",
+    );
+    for r in runs {
+        for x in &r.solves {
+            let st = &x.status;
+            out.push_str(&format!(
+                "{},{:.2},{:.1},{:.1},{},{},{},{},{},{},{},{},{:.6},{:.3e},{:.3e}\n",
+                r.label,
+                x.t_sim,
+                x.cpu_ns as f64 / 1000.0,
+                x.wall_ns as f64 / 1000.0,
+                st.sqp_iterations,
+                st.qp_iterations,
+                st.active_rows,
+                st.converged as u8,
+                st.fallback_used as u8,
+                st.failed() as u8,
+                st.out_of_time as u8,
+                st.person_relaxed as u8,
+                st.cost.total,
+                st.kkt_residual,
+                st.max_violation,
+            ));
+        }
+    }
+    std::fs::write(path, out).with_context(|| format!("writing {}", path.display()))
+}
+
+pub fn run(files: &[PathBuf], csv: Option<&Path>, config: Option<&Path>) -> Result<RecordedReport> {
+    let planner_cfg = match config {
+        Some(p) => Some(
+            TandemConfig::from_file(p)
+                .with_context(|| format!("reading {}", p.display()))?
+                .planner,
+        ),
+        None => None,
+    };
     let mut runs = Vec::new();
     for f in files {
-        let r = replay(f)?;
+        let r = replay(f, planner_cfg.as_ref())?;
         tracing::info!(
             "{}: {} solves, {} of {} commands reproduced",
             r.label,
@@ -241,6 +305,9 @@ pub fn run(files: &[PathBuf]) -> Result<RecordedReport> {
             r.compared
         );
         runs.push(r);
+    }
+    if let Some(p) = csv {
+        write_csv(p, &runs)?;
     }
     let mut rows: Vec<RecordedStats> = runs
         .iter()
@@ -258,8 +325,19 @@ pub fn run(files: &[PathBuf]) -> Result<RecordedReport> {
         let all: Vec<&Solve> = runs.iter().flat_map(|r| &r.solves).collect();
         rows.push(stats("all (pooled)", &all));
     }
+    let mut diffs: Vec<f64> = runs
+        .iter()
+        .flat_map(|r| r.cost_rel_diff.iter().copied())
+        .collect();
+    diffs.sort_by(f64::total_cmp);
+    let nd = diffs.len().max(1) as f64;
     Ok(RecordedReport {
         files: files.to_vec(),
+        config: config.map(Path::to_path_buf),
+        cost_rel_diff_mean: diffs.iter().sum::<f64>() / nd,
+        cost_rel_diff_p99: pct(&diffs, 0.99),
+        cost_rel_diff_max: diffs.last().copied().unwrap_or(0.0),
+        cost_within_1_percent: diffs.iter().filter(|d| **d <= 0.01).count() as f64 / nd,
         identical: runs.iter().map(|r| r.identical).sum(),
         compared: runs.iter().map(|r| r.compared).sum(),
         rows,
@@ -311,6 +389,17 @@ pub fn markdown(r: &RecordedReport) -> String {
             x.tail_mean_sqp_iterations,
             x.tail_mean_qp_iterations,
             x.tail_mean_active_rows,
+        ));
+    }
+    if let Some(c) = &r.config {
+        s.push_str(&format!(
+            "\nPlanner configuration of {} instead of the recorded one: cost against the recorded \
+             solves, relative difference mean {:.2e}, p99 {:.2e}, max {:.2e}; {:.1} % of solves within 1 %.\n",
+            c.display(),
+            r.cost_rel_diff_mean,
+            r.cost_rel_diff_p99,
+            r.cost_rel_diff_max,
+            100.0 * r.cost_within_1_percent
         ));
     }
     s.push_str(&format!("\nTarget: {}.\n", r.target));

@@ -37,6 +37,15 @@ pub struct SolverArgs {
     /// the product's own distribution (`recorded.rs`).
     #[arg(long, num_args = 1.., conflicts_with = "instances")]
     pub recordings: Vec<PathBuf>,
+    /// With `--recordings`: also write every solve (sim time, CPU time,
+    /// iterations, active rows, flags, cost) to this CSV file.
+    #[arg(long, requires = "recordings")]
+    pub solves_csv: Option<PathBuf>,
+    /// With `--recordings`: solve with this configuration's `[planner]`
+    /// instead of the recorded one, and report how far each solve's cost
+    /// is from the recorded solve's (e.g. fewer SQP iterations).
+    #[arg(long, requires = "recordings")]
+    pub config: Option<PathBuf>,
     /// Write the generated instances (with the dense solve's solution) here.
     #[arg(long)]
     pub export: Option<PathBuf>,
@@ -325,7 +334,11 @@ fn setups(scaling: bool) -> Vec<Setup> {
 pub fn run(args: &SolverArgs) -> Result<()> {
     if !args.recordings.is_empty() {
         crate::recorded::pin_to_one_core();
-        let report = crate::recorded::run(&args.recordings)?;
+        let report = crate::recorded::run(
+            &args.recordings,
+            args.solves_csv.as_deref(),
+            args.config.as_deref(),
+        )?;
         return args.json.emit(&report, || {
             println!("{}", crate::recorded::markdown(&report))
         });

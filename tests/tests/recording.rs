@@ -174,6 +174,24 @@ fn one_stage_alone_replays_bit_for_bit() {
     assert_eq!(r["compared"].as_u64(), Some(commands), "{r}");
     assert_eq!(r["identical"], r["compared"], "{r}");
     assert_eq!(r["rows"][0]["solves"].as_u64(), Some(commands), "{r}");
+    assert_eq!(r["cost_rel_diff_max"].as_f64(), Some(0.0), "{r}");
+    // Another planner configuration on the same inputs: the commands part
+    // from the recording, and the cost difference is measured.
+    let cfg = dir.join("fewer-iterations.toml");
+    let default = tandem(&["config", "print-default"]);
+    let text = String::from_utf8_lossy(&default.stdout)
+        .replace("sqp_max_iterations = 15", "sqp_max_iterations = 1");
+    assert!(text.contains("sqp_max_iterations = 1\n"), "{text}");
+    std::fs::write(&cfg, text).unwrap();
+    let o = std::process::Command::new(bin("tandem-bench"))
+        .args(["solver", "--json", "--recordings", file.to_str().unwrap()])
+        .args(["--config", cfg.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert!(r["identical"].as_u64() < r["compared"].as_u64(), "{r}");
+    assert!(r["cost_rel_diff_max"].as_f64().unwrap() > 0.0, "{r}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
