@@ -67,10 +67,10 @@ pub struct Tolerances {
 impl Default for Tolerances {
     fn default() -> Self {
         Self {
-            kkt: 1e-5,
+            kkt: 1e-4,
             feasibility: 1e-5,
-            step: 1e-6,
-            predicted_reduction: 1e-10,
+            step: 1e-3,
+            predicted_reduction: 1e-5,
             qp: 1e-8,
             accept_violation_m: 1e-3,
         }
