@@ -555,15 +555,7 @@ fn collect(
         .filter_map(|r| table(r, "e2e"))
         .max_by_key(|t| t.count)
         .context("no sim-driver report with an e2e histogram")?;
-    let tick_lateness_ns = reports
-        .iter()
-        .filter(|r| r.stage == "sim-driver")
-        .find_map(|r| table(r, "tick.lateness"))
-        .unwrap_or_default();
-    let tick_loop_cpu_percent = summary
-        .get("tick_loop_cpu_percent")
-        .and_then(|v| v.as_f64())
-        .unwrap_or(f64::NAN);
+    let (tick_lateness_ns, tick_loop_cpu_percent) = sim_driver_clock(&reports, &summary);
     let stages = stage_latencies(&reports, &deadline_misses);
     let set = merged_latencies(hlogs);
     let hlog = a.out.join(format!("e2e-{name}.hlog"));
@@ -606,6 +598,24 @@ fn collect(
         hlog,
         png,
     })
+}
+
+/// The sim-driver's tick lateness (from its report) and its tick loop's
+/// CPU share (from `summary.json`; NaN from a launcher without it).
+fn sim_driver_clock(
+    reports: &[StageReport],
+    summary: &serde_json::Value,
+) -> (PercentileTable, f64) {
+    let lateness = reports
+        .iter()
+        .filter(|r| r.stage == "sim-driver")
+        .find_map(|r| table(r, "tick.lateness"))
+        .unwrap_or_default();
+    let cpu = summary
+        .get("tick_loop_cpu_percent")
+        .and_then(|v| v.as_f64())
+        .unwrap_or(f64::NAN);
+    (lateness, cpu)
 }
 
 /// The value at `path` (object keys) in `summary.json`.

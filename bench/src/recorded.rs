@@ -20,7 +20,7 @@ use tandem_map::Map;
 use tandem_pipeline::clock::monotonic_ns;
 use tandem_pipeline::process::thread_cpu_ns;
 use tandem_pipeline::*;
-use tandem_planner::{Controller, Planner, SolveStatus};
+use tandem_planner::{Controller, PlanOutput, Planner, SolveStatus};
 use tandem_recorder::channels::decode;
 use tandem_recorder::Recording;
 use tandem_stages::stage::planner::PlanFrame;
@@ -50,9 +50,12 @@ pub struct Replayed {
     pub cost_rel_diff: Vec<f64>,
 }
 
-/// Replays the planner's inputs of a lockstep recording, with the
-/// recorded planner configuration or `planner` instead.
-pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Result<Replayed> {
+/// A lockstep recording with the planner configuration and map it ran
+/// on (`planner_cfg` replacing the recorded `[planner]`).
+fn open(
+    path: &Path,
+    planner_cfg: Option<&tandem_planner::Config>,
+) -> Result<(Recording, tandem_planner::Config, Map)> {
     let rec = Recording::open(path).with_context(|| format!("reading {}", path.display()))?;
     let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
     if meta("clock") != "lockstep" {
@@ -67,14 +70,34 @@ pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Resu
         rec.attachment_text(name)
             .with_context(|| format!("{}: no {name} attached", path.display()))
     };
-    let mut cfg = TandemConfig::parse(&text("config.toml")?, "config.toml (recorded)")?.planner;
-    if let Some(c) = planner_cfg {
-        cfg = c.clone();
-    }
+    let mut cfg = match planner_cfg {
+        Some(c) => c.clone(),
+        None => TandemConfig::parse(&text("config.toml")?, "config.toml (recorded)")?.planner,
+    };
     if meta("baseline") == "true" {
         cfg.controller = Controller::Baseline;
     }
     let map: Map = toml::from_str(&text("map.toml")?).context("map.toml (recorded)")?;
+    Ok((rec, cfg, map))
+}
+
+/// The plan's command equals the recorded one bit for bit.
+fn same_command(c: &Command, plan: &PlanOutput) -> bool {
+    let drive = plan.status.drivable();
+    let same_kind = c.kind == if drive { COMMAND_DRIVE } else { COMMAND_BRAKE };
+    same_kind
+        && (!drive
+            || plan.u0.iter().enumerate().all(|(i, u)| {
+                c.velocity[i][0].to_bits() == u.x.to_bits()
+                    && c.velocity[i][1].to_bits() == u.y.to_bits()
+            }))
+}
+
+/// Replays the planner's inputs of a lockstep recording, with the
+/// recorded planner configuration or `planner_cfg` instead.
+pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Result<Replayed> {
+    let (rec, cfg, map) = open(path, planner_cfg)?;
+    let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
     let frames = by_seq::<SensorFrame>(&rec)?;
     let directives = by_seq::<Directive>(&rec)?;
     let commands = by_seq::<Command>(&rec)?;
@@ -115,14 +138,7 @@ pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Resu
         };
         if let Some(c) = commands.get(&k) {
             out.compared += 1;
-            let drive = plan.status.drivable();
-            let same_kind = c.kind == if drive { COMMAND_DRIVE } else { COMMAND_BRAKE };
-            let same_u = !drive
-                || plan.u0.iter().enumerate().all(|(i, u)| {
-                    c.velocity[i][0].to_bits() == u.x.to_bits()
-                        && c.velocity[i][1].to_bits() == u.y.to_bits()
-                });
-            out.identical += (same_kind && same_u) as usize;
+            out.identical += same_command(c, plan) as usize;
         }
         if let Some(st) = statuses.get(&k) {
             let d = (plan.status.cost.total - st.cost_total).abs() / st.cost_total.abs().max(1e-9);
