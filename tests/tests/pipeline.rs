@@ -8,7 +8,15 @@ use tandem_tests::{heavy, json, ran_to_end, run_id, tandem, temp_dir, Proc};
 /// Everything but wall-clock figures.
 fn without_timing(mut v: serde_json::Value) -> serde_json::Value {
     if let Some(o) = v.as_object_mut() {
-        o.remove("e2e_latency_us");
+        // Wall-clock and CPU-time figures.
+        for k in [
+            "e2e_latency_us",
+            "tick_lateness_us",
+            "sim_driver_cpu_percent",
+            "tick_loop_cpu_percent",
+        ] {
+            o.remove(k);
+        }
         if let Some(p) = o.get_mut("planner").and_then(|p| p.as_object_mut()) {
             p.remove("solve_us");
         }
