@@ -219,7 +219,10 @@ impl Drop for LauncherPriority {
     }
 }
 
-pub fn run(opts: RunOptions) -> Result<Summary> {
+pub fn run(mut opts: RunOptions) -> Result<Summary> {
+    for note in crate::team::fit_to_team(&mut opts.config, &opts.scenario.team) {
+        tracing::info!("{note}");
+    }
     let out = &opts.out;
     std::fs::create_dir_all(out)
         .with_context(|| format!("creating output folder {}", out.display()))?;

@@ -21,5 +21,6 @@ pub mod output;
 pub mod plots;
 pub mod progress;
 pub mod recorded;
+pub mod team;
 
 pub use tandem_map::Vec2;
