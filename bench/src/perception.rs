@@ -77,11 +77,29 @@ struct Timing {
     p99_ns: u64,
 }
 
+/// Ours with a team of `robots` in `layout`, clean and with NLOS on one
+/// anchor (robot 0), σ = 0.05 m, over every route.
+#[derive(Serialize)]
+struct TeamRow {
+    layout: &'static str,
+    robots: usize,
+    clean_rmse_m: f64,
+    nlos_rmse_m: f64,
+    clean_ghost_picks: usize,
+    nlos_ghost_picks: usize,
+    nlos_failures: usize,
+}
+
+/// NLOS on one anchor in the team table: robot 0's range is biased by
+/// `NLOS_BIAS_M` in this share of the steps.
+const ONE_ANCHOR_NLOS_P: f64 = 0.3;
+
 #[derive(Serialize)]
 struct Report {
     routes: Vec<(&'static str, f64)>,
     nlos_bias_m: f64,
     rows: Vec<Row>,
+    teams: Vec<TeamRow>,
     per_route: Vec<RouteRow>,
     timing: Vec<Timing>,
     plots: Vec<PathBuf>,
@@ -100,6 +118,7 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
         .map(|((name, ..), f)| (*name, f.len() as f64 * walks::DT))
         .collect();
     let rows = sweep(sigmas, &walks_by_team, args.seed);
+    let teams = team_rows(args.seed);
     let per_route = per_route(&walks_by_team[0].1, args.seed);
     let timing = [2usize, 4]
         .iter()
@@ -122,6 +141,7 @@ pub fn run(args: &PerceptionArgs) -> Result<()> {
         routes,
         nlos_bias_m: NLOS_BIAS_M,
         rows,
+        teams,
         per_route,
         timing,
         plots,
@@ -142,6 +162,56 @@ fn walks_by_team() -> Vec<(usize, Vec<Vec<Frame>>)> {
             (n, frames)
         })
         .collect()
+}
+
+/// Ours for 2, 3 and 4 robots on one bar and spread off it (a triangle, a
+/// rectangle), clean and with NLOS on robot 0.
+fn team_rows(seed: u64) -> Vec<TeamRow> {
+    let layouts = [
+        ("bar", walks::Layout::Bar, &[2usize, 3, 4][..]),
+        ("spread", walks::Layout::Spread, &[3usize, 4][..]),
+    ];
+    let sigma = 0.05;
+    let cfg = Config {
+        sigma_m: sigma,
+        ..Config::default()
+    };
+    let nlos = RangeModel {
+        nlos_p: ONE_ANCHOR_NLOS_P,
+        nlos_bias_m: NLOS_BIAS_M,
+        nlos_robot: Some(0),
+        ..RangeModel::clean(sigma)
+    };
+    let mut rows = Vec::new();
+    for (name, layout, sizes) in layouts {
+        for &n in sizes {
+            let score = |model: &RangeModel| {
+                let mut total = Score {
+                    min_line_dist: f64::INFINITY,
+                    ..Score::default()
+                };
+                for (k, (_, start, wps)) in walks::routes().iter().enumerate() {
+                    let legs: Vec<walks::Leg> = wps.iter().map(|&w| walks::Leg::To(w)).collect();
+                    let frames = walks::walk_layout(*start, &legs, walks::SPEED, n, layout, 0.6);
+                    let s =
+                        walks::evaluate(&frames, cfg.clone(), model, seed * 100 + k as u64, None);
+                    total.absorb(&s);
+                }
+                total
+            };
+            let (clean, biased) = (score(&RangeModel::clean(sigma)), score(&nlos));
+            rows.push(TeamRow {
+                layout: name,
+                robots: n,
+                clean_rmse_m: clean.rmse(),
+                nlos_rmse_m: biased.rmse(),
+                clean_ghost_picks: clean.ghost_picks,
+                nlos_ghost_picks: biased.ghost_picks,
+                nlos_failures: biased.failures,
+            });
+        }
+    }
+    rows
 }
 
 /// One row per σ, NLOS probability, team size and method, each over every
@@ -316,6 +386,28 @@ fn print_markdown(r: &Report) {
             row.failures,
             row.ghost_picks,
             row.raw_rmse_over_crb
+        );
+    }
+    println!(
+        "\nOurs by team, σ = 0.05 m: robots on one bar (evenly, end to end) or spread off it \
+         (a third robot behind the bar's middle, a third and fourth behind its ends); NLOS: \
+         robot 0's range +{} m in {:.0} % of the steps (issue 17 goal: RMSE within 1.5x of clean).\n",
+        r.nlos_bias_m,
+        100.0 * ONE_ANCHOR_NLOS_P
+    );
+    println!("| layout | robots | RMSE clean (m) | RMSE NLOS on robot 0 (m) | NLOS / clean | ghost picks clean / NLOS | failures NLOS |");
+    println!("|---|---|---|---|---|---|---|");
+    for t in &r.teams {
+        println!(
+            "| {} | {} | {:.3} | {:.3} | {:.2} | {} / {} | {} |",
+            t.layout,
+            t.robots,
+            t.clean_rmse_m,
+            t.nlos_rmse_m,
+            t.nlos_rmse_m / t.clean_rmse_m,
+            t.clean_ghost_picks,
+            t.nlos_ghost_picks,
+            t.nlos_failures
         );
     }
     println!("\nPer walk, two robots, σ = 0.05 m, no NLOS (\"near line\": steps with the person within 20° of the robots' line):\n");

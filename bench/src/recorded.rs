@@ -82,15 +82,18 @@ fn open(
 }
 
 /// The plan's command equals the recorded one bit for bit.
-fn same_command(c: &Command, plan: &PlanOutput) -> bool {
+fn same_command(c: &Command, plan: &PlanOutput, frame: &PlanFrame) -> bool {
     let drive = plan.status.drivable();
     let same_kind = c.kind == if drive { COMMAND_DRIVE } else { COMMAND_BRAKE };
+    let mut velocity = [[0.0; 2]; MAX_ROBOTS];
+    frame.commands(&plan.u0, &mut velocity);
+    let n = (c.n_robots as usize).min(MAX_ROBOTS);
     same_kind
         && (!drive
-            || plan.u0.iter().enumerate().all(|(i, u)| {
-                c.velocity[i][0].to_bits() == u.x.to_bits()
-                    && c.velocity[i][1].to_bits() == u.y.to_bits()
-            }))
+            || velocity[..n]
+                .iter()
+                .zip(&c.velocity[..n])
+                .all(|(a, b)| a[0].to_bits() == b[0].to_bits() && a[1].to_bits() == b[1].to_bits()))
 }
 
 /// Replays the planner's inputs of a lockstep recording, with the
@@ -122,7 +125,7 @@ pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Resu
         while let Some((_, d)) = next_directive.next_if(|(s, _)| **s < k) {
             plan_frame.directive(d);
         }
-        let n = PlanFrame::n_robots(frame);
+        let n = PlanFrame::planned_robots(frame);
         if planner.as_ref().is_none_or(|(pn, _)| *pn != n) {
             planner = Some((n, Planner::new(cfg.clone(), n, cfg.horizon)?));
         }
@@ -138,7 +141,7 @@ pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Resu
         };
         if let Some(c) = commands.get(&k) {
             out.compared += 1;
-            out.identical += same_command(c, plan) as usize;
+            out.identical += same_command(c, plan, &plan_frame) as usize;
         }
         if let Some(st) = statuses.get(&k) {
             let d = (plan.status.cost.total - st.cost_total).abs() / st.cost_total.abs().max(1e-9);

@@ -33,6 +33,7 @@ pub const BUILT_IN: &[(&str, &str)] = &[
         "perception",
         include_str!("../../../scenarios/perception.toml"),
     ),
+    ("bar-3", include_str!("../../../scenarios/bar-3.toml")),
 ];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -365,6 +366,23 @@ impl Scenario {
         if !finite2(&t.center) || !t.heading_deg.is_finite() {
             return Err("team.center and team.heading_deg must be finite".into());
         }
+        if t.robots >= 2 {
+            // Evenly spaced on the bar: neighbours' discs must not overlap.
+            let spacing = t.bar_length_m / (t.robots - 1) as f64;
+            if spacing < 2.0 * t.robot_radius_m - 1e-9 {
+                return Err(format!(
+                    "team: {} robots of radius {} m on a {} m bar overlap (centres {:.3} m \
+                     apart, discs need {} m); make team.bar_length_m at least {} or use \
+                     fewer robots",
+                    t.robots,
+                    t.robot_radius_m,
+                    t.bar_length_m,
+                    spacing,
+                    2.0 * t.robot_radius_m,
+                    (2e3 * t.robot_radius_m * (t.robots - 1) as f64).ceil() / 1e3
+                ));
+            }
+        }
         let p = &self.person;
         if !finite2(&p.start) || !p.waypoints.iter().all(finite2) {
             return Err("person.start and person.waypoints must be finite".into());
@@ -632,6 +650,33 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("person.speed_mps"), "{e}");
+    }
+
+    #[test]
+    fn a_team_that_does_not_fit_its_bar_is_refused_by_key() {
+        let with_team = |team: &str| {
+            let text = BUILT_IN[0]
+                .1
+                .replacen("[team]", &format!("[team]\n{team}"), 1);
+            Scenario::parse(&text, "team.toml", None)
+        };
+        // Four robots of 0.3 m on the 1.2 m bar: 0.4 m apart, overlapping.
+        let e = with_team("robots = 4").unwrap_err().to_string();
+        assert!(e.contains("team.toml"), "{e}");
+        assert!(e.contains("overlap"), "{e}");
+        assert!(e.contains("team.bar_length_m at least 1.8"), "{e}");
+        // Three just touch (0.6 m apart); four fit a 1.8 m bar.
+        assert!(with_team("robots = 3").is_ok());
+        assert!(with_team("robots = 4\nbar_length_m = 1.8").is_ok());
+        for (team, key) in [
+            ("robots = 0", "team.robots"),
+            ("robots = 7", "team.robots"),
+            ("bar_length_m = -1.0", "team.bar_length_m"),
+            ("robot_radius_m = nan", "team.robot_radius_m"),
+        ] {
+            let e = with_team(team).unwrap_err().to_string();
+            assert!(e.contains(key), "{team}: {e}");
+        }
     }
 
     #[test]

@@ -345,8 +345,8 @@ impl Perception {
             c.merged = true;
             c.along = Some(e);
         }
-        c.used = 2;
-        c.used_mask = (1 << oi.robot_id) | (1 << oj.robot_id);
+        c.used_mask = (1 << oi.robot_id) | (1 << oj.robot_id) | self.fused_mask;
+        c.used = c.used_mask.count_ones();
         c.pair = Some((i, j));
         c.halves = [left.candidate, right.candidate];
         c.halves_cov = [r_left, mirror(&r_left)];

@@ -3,7 +3,8 @@
 //! (`input.rs`), predict, form candidates (`candidates.rs`), pick one
 //! (`pick.rs`), update the filter (`pair.rs` for a pair of ranges, with the
 //! side rules of `side.rs`), then the status and the estimate
-//! (`estimate.rs`).
+//! (`estimate.rs`). Three or more robots on one line are first fused into
+//! the two-robot case (`collinear.rs`).
 
 use crate::candidates::CandidateSet;
 use crate::kalman::ConstantVelocityKf;
@@ -61,6 +62,9 @@ pub struct Perception {
     /// not yet stayed clear for `SIDE_CLEAR_HOLD_S` (until then
     /// `side_clear` stays the state from before that doubt).
     pub(crate) side_clear_since: Option<f64>,
+    /// This step's robots whose ranges were fused into the end robots'
+    /// (`collinear.rs`; 0 when none were).
+    pub(crate) fused_mask: u32,
 }
 
 impl Perception {
@@ -102,6 +106,7 @@ impl Perception {
             side_in_doubt: false,
             side_clear: None,
             side_clear_since: None,
+            fused_mask: 0,
         })
     }
 
@@ -184,6 +189,7 @@ impl Perception {
 
         let tracking = self.predict(dt);
         let prior = tracking.then(|| (self.kf.position(), self.kf.position_covariance()));
+        self.fuse_collinear(prior, &mut rejected);
 
         let cands = self.candidates(prior, &mut rejected);
         let (chosen, pick, tracking) = self.pick(&cands, tracking, dt, v_front, p_mid);

@@ -127,7 +127,9 @@ impl Perception {
     /// counts each once above its median) took the bench's 3 and 4 robots
     /// at σ = 0.05 m, 10 % NLOS from 0.077 / 0.058 m RMSE to 0.092 / 0.075 m.
     pub(crate) fn choose_sigma(&mut self) {
-        let sigma = if self.base.sigma_from_ranges && self.obs.len() == 2 {
+        // A team on one line is the two-robot method too (`collinear.rs`).
+        let pair_method = self.obs.len() == 2 || self.common_line().is_some();
+        let sigma = if self.base.sigma_from_ranges && pair_method {
             // Never below the configured σ (a sensor's stated noise), never
             // absurd.
             self.noise

@@ -36,6 +36,7 @@ pub mod region;
 pub mod walks;
 
 mod candidates;
+mod collinear;
 mod estimate;
 mod filter;
 mod input;

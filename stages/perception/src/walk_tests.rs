@@ -449,3 +449,60 @@ fn a_person_who_turns_back_past_the_team_under_real_uwb_noise_is_never_mirrored(
         );
     }
 }
+
+#[test]
+fn robots_on_one_bar_keep_the_two_robot_method_and_shrug_off_an_nlos_anchor() {
+    // Three and four robots evenly on the bar: the ranges are on one line,
+    // so the mirror ambiguity is a pair's; fused into the two-robot method
+    // they give no ghost pick, and a biased end robot is dropped by its
+    // disagreement with the prediction. Seen (seed 7, σ = 0.05 m): RMSE 2 /
+    // 3 / 4 robots 0.046 / 0.045 / 0.042 m clean; with robot 0 +0.3 m on 30 %
+    // of the steps 0.051 / 0.045 m for 3 / 4 robots.
+    let sigma = 0.05;
+    let clean = RangeModel::clean(sigma);
+    let biased = RangeModel {
+        nlos_p: 0.3,
+        nlos_bias_m: 0.3,
+        nlos_robot: Some(0),
+        ..clean
+    };
+    let score = |n: usize, model: &RangeModel| {
+        let mut total = Score {
+            min_line_dist: f64::INFINITY,
+            ..Score::default()
+        };
+        for (k, (_, start, wps)) in routes().into_iter().enumerate() {
+            let legs: Vec<Leg> = wps.iter().map(|&w| Leg::To(w)).collect();
+            let frames = walk_layout(start, &legs, SPEED, n, Layout::Bar, 0.6);
+            total.absorb(&evaluate(
+                &frames,
+                cfg(Method::RegionTwoPhase),
+                model,
+                700 + k as u64,
+                None,
+            ));
+        }
+        total
+    };
+    let two = score(2, &clean);
+    for n in [3, 4] {
+        let (c, b) = (score(n, &clean), score(n, &biased));
+        assert_eq!(
+            (c.failures, c.ghost_picks, b.failures, b.ghost_picks),
+            (0, 0, 0, 0),
+            "{n}"
+        );
+        assert!(
+            c.rmse() <= two.rmse() * 1.02,
+            "{n}: {} vs {}",
+            c.rmse(),
+            two.rmse()
+        );
+        assert!(
+            b.rmse() < 1.5 * c.rmse(),
+            "{n}: {} vs {}",
+            b.rmse(),
+            c.rmse()
+        );
+    }
+}

@@ -94,6 +94,28 @@ pub fn walk_legs(
     n_robots: usize,
     turn_rate: f64,
 ) -> Vec<Frame> {
+    walk_layout(start, legs, speed, n_robots, Layout::Spread, turn_rate)
+}
+
+/// Where a walk's robots sit on the team.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Layout {
+    /// Two robots at the bar's ends; a third behind its middle, a third and
+    /// fourth behind its ends (a triangle, a rectangle: off one line).
+    Spread,
+    /// Every robot on the bar, evenly from one end to the other (one line).
+    Bar,
+}
+
+/// [`walk_legs`] with the robots placed by `layout`.
+pub fn walk_layout(
+    start: Vec2,
+    legs: &[Leg],
+    speed: f64,
+    n_robots: usize,
+    layout: Layout,
+    turn_rate: f64,
+) -> Vec<Frame> {
     let lag = (LAG_S / DT).round() as usize;
     let first = legs
         .iter()
@@ -123,9 +145,12 @@ pub fn walk_legs(
         let (p_then, h_then, s_then) = history[history.len().saturating_sub(lag + 1)];
         let (front, left) = team.step(p, p_then, h_then, s_then, turn_rate);
         let c = team.c;
-        let anchors = match n_robots {
-            2 => vec![c - left, c + left],
-            3 => vec![c - left, c + left, c - front * 0.6],
+        let anchors = match (layout, n_robots) {
+            (Layout::Bar, n) if n >= 2 => (0..n)
+                .map(|i| c + left * (2.0 * i as f64 / (n - 1) as f64 - 1.0))
+                .collect(),
+            (_, 2) => vec![c - left, c + left],
+            (_, 3) => vec![c - left, c + left, c - front * 0.6],
             _ => vec![
                 c - left,
                 c + left,

@@ -30,6 +30,7 @@ pub mod problem;
 pub mod qp;
 pub mod recovery;
 pub mod reference;
+pub mod rigid;
 pub mod smd;
 pub mod sqp;
 pub mod status;

@@ -8,7 +8,7 @@
 use std::time::{Duration, Instant};
 use tandem_map::Map;
 use tandem_pipeline::*;
-use tandem_planner::{Deadline, Mode, Obstacle, PlanInput, PlanOutput, Planner, Vec2};
+use tandem_planner::{rigid, Deadline, Mode, Obstacle, PlanInput, PlanOutput, Planner, Vec2};
 
 fn obstacle_of(o: &ObstacleMsg) -> Obstacle {
     let center = Vec2::new(o.center[0], o.center[1]);
@@ -49,15 +49,23 @@ fn mode_of(d: &Directive) -> Mode {
 
 /// The planner's inputs from one frame's samples: the team's state and the
 /// sensed obstacles of the newest `SensorFrame`, and the mode of the newest
-/// `Directive`. The stage process and the solver bench's replay of
-/// recordings (`tandem-bench solver --recordings`) both build their
-/// `PlanInput` here, so the bench solves exactly what the product solved.
+/// `Directive`; and the frame's commands from the plan. The planner plans
+/// the two control robots of the rigid team (the first and the last,
+/// `tandem_planner::rigid`); the robots between them get their body
+/// point's velocity. The stage process and the solver bench's replay of
+/// recordings (`tandem-bench solver --recordings`) both go through here, so
+/// the bench solves exactly what the product solved.
 pub struct PlanFrame {
     mode: Mode,
     mode_code: u32,
     directive_id: u64,
-    positions: [Vec2; MAX_ROBOTS],
-    velocities: [Vec2; MAX_ROBOTS],
+    /// The frame's robots.
+    n: usize,
+    /// The control robots' state.
+    positions: [Vec2; 2],
+    velocities: [Vec2; 2],
+    /// Each robot's body coordinates against the control robots.
+    coords: [[f64; 2]; MAX_ROBOTS],
     obstacles: Vec<Obstacle>,
 }
 
@@ -67,8 +75,10 @@ impl Default for PlanFrame {
             mode: Mode::Follow,
             mode_code: MODE_FOLLOW,
             directive_id: 0,
-            positions: [Vec2::zeros(); MAX_ROBOTS],
-            velocities: [Vec2::zeros(); MAX_ROBOTS],
+            n: 0,
+            positions: [Vec2::zeros(); 2],
+            velocities: [Vec2::zeros(); 2],
+            coords: [[0.0; 2]; MAX_ROBOTS],
             obstacles: Vec::with_capacity(MAX_OBSTACLES),
         }
     }
@@ -90,6 +100,29 @@ impl PlanFrame {
         (f.n_robots as usize).clamp(1, MAX_ROBOTS)
     }
 
+    /// The robots the planner plans for a frame: its control robots.
+    pub fn planned_robots(f: &SensorFrame) -> usize {
+        rigid::control_robots(Self::n_robots(f))
+    }
+
+    /// The last input's frame's commands from the plan's first step `u0`
+    /// (one velocity per control robot) into `velocity`.
+    pub fn commands(&self, u0: &[Vec2], velocity: &mut [[f64; 2]; MAX_ROBOTS]) {
+        let n = self.n.min(MAX_ROBOTS);
+        if n == 0 || u0.is_empty() {
+            return;
+        }
+        let (ua, ub) = (u0[0], u0[u0.len() - 1]);
+        for (i, v) in velocity.iter_mut().enumerate().take(n) {
+            let u = match i {
+                0 => ua,
+                i if i == n - 1 => ub,
+                _ => rigid::point_velocity(self.coords[i], ua, ub),
+            };
+            *v = [u.x, u.y];
+        }
+    }
+
     /// This cycle's input from frame `f` and `forecast`; `None` while the
     /// forecast has no particles yet (the team stands still).
     pub fn input<'a>(
@@ -100,9 +133,17 @@ impl PlanFrame {
         deadline: Option<Deadline>,
     ) -> Option<PlanInput<'a>> {
         let n = Self::n_robots(f);
-        for i in 0..n {
-            self.positions[i] = Vec2::new(f.robots[i].position[0], f.robots[i].position[1]);
-            self.velocities[i] = Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
+        let position = |i: usize| Vec2::new(f.robots[i].position[0], f.robots[i].position[1]);
+        let velocity = |i: usize| Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
+        self.n = n;
+        let planned = rigid::control_robots(n);
+        for (c, i) in [0, n - 1].into_iter().take(planned).enumerate() {
+            self.positions[c] = position(i);
+            self.velocities[c] = velocity(i);
+        }
+        let (a, b) = (position(0), position(n - 1));
+        for (i, c) in self.coords.iter_mut().enumerate().take(n) {
+            *c = rigid::body_coordinates(a, b, position(i));
         }
         self.obstacles.clear();
         self.obstacles.extend(
@@ -117,9 +158,9 @@ impl PlanFrame {
         }
         Some(PlanInput {
             t_sim: forecast.header.t_sim,
-            positions: &self.positions[..n],
-            velocities: &self.velocities[..n],
-            u_prev: &self.velocities[..n],
+            positions: &self.positions[..planned],
+            velocities: &self.velocities[..planned],
+            u_prev: &self.velocities[..planned],
             tube: &forecast.particles[..m * h],
             m,
             mean: &forecast.mean[..h],
@@ -293,7 +334,7 @@ impl Stage for PlannerStage {
         self.read_side_inputs();
         let f = self.frame.as_ref()?;
         let n = PlanFrame::n_robots(f);
-        if !self.ensure_planner(n) {
+        if !self.ensure_planner(PlanFrame::planned_robots(f)) {
             return None;
         }
         let f = self.frame.as_ref()?;
@@ -349,6 +390,7 @@ impl Stage for PlannerStage {
         let header = cycle.stamp_out(&forecast.header);
         let n = p.n;
         let planned = if p.planned { self.output() } else { None };
+        let plan_frame = &self.plan_frame;
         let r1 = self.cmd_out.publish(|c| {
             c.header = header;
             c.n_robots = n as u32;
@@ -356,9 +398,7 @@ impl Stage for PlannerStage {
             match planned {
                 Some(out) if out.status.drivable() => {
                     c.kind = COMMAND_DRIVE;
-                    for (i, u) in out.u0.iter().enumerate().take(n) {
-                        c.velocity[i] = [u.x, u.y];
-                    }
+                    plan_frame.commands(&out.u0, &mut c.velocity);
                 }
                 _ => c.kind = COMMAND_BRAKE,
             }

@@ -1,0 +1,84 @@
+//! The carried object is rigid, so the whole team moves as one body, and a
+//! rigid body in the plane is fixed by two of its points: every robot's
+//! position and velocity is an affine function of the two control robots'
+//! (the first and the last, the ends of the bar). The planner plans the two
+//! control robots (the formation term holds their distance, the footprint
+//! capsule runs between them); the robots between them are given the
+//! velocity of their point of the body. For a rigid motion of the control
+//! points this is exact: with `e = p_b − p_a`, a robot at body coordinates
+//! `(s, t)` (`p = p_a + s e + t e⊥`) moves at
+//! `v = v_a + s (v_b − v_a) + t (v_b − v_a)⊥`. Being a convex combination
+//! for a robot on the bar (`t = 0`, `0 ≤ s ≤ 1`), its speed and acceleration
+//! are within the limits the control robots keep.
+
+use tandem_map::Vec2;
+
+/// The robots the planner plans for a team of `n` (1 or 2: the control
+/// robots).
+pub fn control_robots(n: usize) -> usize {
+    n.min(2)
+}
+
+/// Body coordinates `(s, t)` of `p` in the frame of the control points
+/// `a`, `b` (`p = a + s e + t e⊥`, `e = b − a`, `e⊥` = `e` turned by +90°).
+/// `(0, 0)` when `a` and `b` coincide.
+pub fn body_coordinates(a: Vec2, b: Vec2, p: Vec2) -> [f64; 2] {
+    let e = b - a;
+    let l2 = e.norm_squared();
+    if l2.is_nan() || l2 <= 1e-12 {
+        return [0.0, 0.0];
+    }
+    let d = p - a;
+    [d.dot(&e) / l2, e.perp(&d) / l2]
+}
+
+/// The velocity of the body point at `coords` when the control points move
+/// at `v_a` and `v_b`.
+pub fn point_velocity(coords: [f64; 2], v_a: Vec2, v_b: Vec2) -> Vec2 {
+    let dv = v_b - v_a;
+    v_a + dv * coords[0] + Vec2::new(-dv.y, dv.x) * coords[1]
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn close(a: Vec2, b: Vec2) -> bool {
+        (a - b).norm() < 1e-12
+    }
+
+    #[test]
+    fn coordinates_rebuild_the_point() {
+        let (a, b) = (Vec2::new(1.0, 2.0), Vec2::new(2.5, 1.0));
+        let p = Vec2::new(-0.3, 4.0);
+        let [s, t] = body_coordinates(a, b, p);
+        let e = b - a;
+        assert!(close(a + e * s + Vec2::new(-e.y, e.x) * t, p));
+        assert_eq!(body_coordinates(a, a, p), [0.0, 0.0]);
+    }
+
+    #[test]
+    fn a_point_of_the_body_gets_the_rigid_velocity() {
+        // A rigid motion: centre velocity c, yaw rate w about the origin.
+        let (c, w) = (Vec2::new(0.3, -0.2), 0.7);
+        let rigid = |p: Vec2| c + Vec2::new(-p.y, p.x) * w;
+        let (a, b) = (Vec2::new(-0.6, 0.1), Vec2::new(0.6, -0.1));
+        for p in [Vec2::zeros(), Vec2::new(0.2, 0.0), Vec2::new(0.3, 0.5)] {
+            let v = point_velocity(body_coordinates(a, b, p), rigid(a), rigid(b));
+            assert!(close(v, rigid(p)), "{p:?}: {v:?} vs {:?}", rigid(p));
+        }
+    }
+
+    #[test]
+    fn robots_between_the_ends_stay_within_the_ends_speed() {
+        let (a, b) = (Vec2::new(0.0, -0.9), Vec2::new(0.0, 0.9));
+        let (va, vb) = (Vec2::new(0.8, 0.0), Vec2::new(-0.8, 0.0));
+        for s in [0.0, 0.25, 0.5, 1.0] {
+            let p = a + (b - a) * s;
+            let v = point_velocity(body_coordinates(a, b, p), va, vb);
+            assert!(v.norm() <= 0.8 + 1e-12);
+        }
+        assert_eq!(control_robots(1), 1);
+        assert_eq!(control_robots(4), 2);
+    }
+}
