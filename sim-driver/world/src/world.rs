@@ -315,8 +315,8 @@ impl World {
         d
     }
 
-    /// Collision state now: robot discs and the bar capsule against every
-    /// obstacle and wall, the team against the person, robots with each other.
+    /// Collision state now: robot discs and the bar capsule (exact, the
+    /// axis's distance) against every obstacle and wall, the team against the person, robots with each other.
     pub fn contact(&self) -> Contact {
         let rr = self.scenario.team.robot_radius_m;
         let mut c = Contact::default();
@@ -333,16 +333,17 @@ impl World {
             }
         }
         if self.robots.len() >= 2 {
+            // The bar's capsule, exactly: its axis against every shape.
             let (a, b) = (
                 self.robots[0].position,
                 self.robots[self.robots.len() - 1].position,
             );
-            let steps = (((b - a).norm() / 0.05).ceil() as usize).max(1);
-            for s in 0..=steps {
-                let p = a + (b - a) * (s as f64 / steps as f64);
-                if self.clearance(p) < rr {
-                    c.bar_obstacle = true;
-                }
+            let mut d = self.map().segment_distance(a, b);
+            for (s, _) in self.sensed() {
+                d = d.min(s.segment_distance(a, b));
+            }
+            if d < rr {
+                c.bar_obstacle = true;
             }
         }
         if self.team_person_distance() < 0.0 {
@@ -525,6 +526,26 @@ mod tests {
         }
         assert!(w.center().x - c0.x > 1.0);
         assert!((bar(&w) - w0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_bar_touches_what_comes_within_a_robot_radius_of_its_axis() {
+        // nominal: robots at (2, 7.4) and (2, 8.6), radius 0.3 m. A 1 mm
+        // disc 0.3005 m from the axis, between two of the 5 cm samples a
+        // sampled bar would take: its edge is inside the capsule (0.2995 m),
+        // the nearest sample's distance is not (0.3005 m).
+        let mut w = world("nominal");
+        let (a, b) = (w.robots[0].position, w.robots[1].position);
+        let at = a + (b - a) * (0.625 / 1.2);
+        let shape = |x: f64| Shape::Disc {
+            center: at + Vec2::new(x, 0.0),
+            radius: 0.001,
+        };
+        w.appeared.push(shape(0.3005));
+        assert!(w.contact().bar_obstacle);
+        assert!(!w.contact().robot_obstacle);
+        w.appeared[0] = shape(0.302);
+        assert!(!w.contact().bar_obstacle);
     }
 
     #[test]

@@ -148,6 +148,21 @@ impl Map {
         best
     }
 
+    /// Distance from the segment `a`–`b` to the nearest obstacle or wall,
+    /// metres (0 when it touches or overlaps one; negative only when an
+    /// end is outside the walls). The walls bound a convex region, so the
+    /// segment is nearest them at an end.
+    pub fn segment_distance(&self, a: Vec2, b: Vec2) -> f64 {
+        let mut best = self
+            .wall_clearance(a)
+            .distance
+            .min(self.wall_clearance(b).distance);
+        for s in &self.obstacles {
+            best = best.min(s.segment_distance(a, b));
+        }
+        best
+    }
+
     /// True when a disc of `radius` at `p` touches nothing.
     pub fn is_free(&self, p: Vec2, radius: f64) -> bool {
         self.distance(p) >= radius

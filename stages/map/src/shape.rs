@@ -1,4 +1,5 @@
-//! Obstacle shapes with closed-form signed distances.
+//! Obstacle shapes with closed-form signed distances of a point, and the
+//! exact distance of a segment (parry's shape queries).
 
 use crate::{Clearance, Vec2};
 use serde::{Deserialize, Serialize};
@@ -76,6 +77,48 @@ impl Shape {
         match self {
             Shape::Disc { center, radius } => (p - center).norm() - radius,
             _ => self.clearance(p).distance,
+        }
+    }
+
+    /// Distance from the segment `a`–`b` to the shape, 0 when they touch or
+    /// overlap (exact: closed form for a disc, parry's distance query for a
+    /// box and for a polygon's boundary, an endpoint inside the polygon
+    /// being overlap).
+    pub fn segment_distance(&self, a: Vec2, b: Vec2) -> f64 {
+        use parry2d_f64::math::{Pose, Rotation, Vector};
+        use parry2d_f64::shape::{Cuboid, Polyline, Segment};
+        let segment = Segment::new(Vector::new(a.x, a.y), Vector::new(b.x, b.y));
+        let query = |pose: &Pose, shape: &dyn parry2d_f64::shape::Shape| {
+            // Every pair here is supported; were one not, count it as touching.
+            parry2d_f64::query::distance(&Pose::IDENTITY, &segment, pose, shape)
+                .map_or(0.0, |d| d.distance.max(0.0))
+        };
+        match self {
+            Shape::Disc { center, radius } => {
+                let e = b - a;
+                let t = ((center - a).dot(&e) / e.norm_squared().max(1e-300)).clamp(0.0, 1.0);
+                ((a + e * t - center).norm() - radius).max(0.0)
+            }
+            Shape::Box {
+                center,
+                half_extents,
+                angle,
+            } => {
+                let pose = Pose::from_parts(Vector::new(center.x, center.y), Rotation::new(*angle));
+                query(
+                    &pose,
+                    &Cuboid::new(Vector::new(half_extents.x, half_extents.y)),
+                )
+            }
+            Shape::Polygon { vertices } => {
+                if self.distance(a) <= 0.0 {
+                    return 0.0;
+                }
+                let n = vertices.len() as u32;
+                let points: Vec<Vector> = vertices.iter().map(|v| Vector::new(v.x, v.y)).collect();
+                let edges: Vec<[u32; 2]> = (0..n).map(|i| [i, (i + 1) % n]).collect();
+                query(&Pose::IDENTITY, &Polyline::new(points, Some(edges)))
+            }
         }
     }
 
@@ -239,6 +282,51 @@ mod tests {
         let dy =
             (s.distance(p + Vec2::new(0.0, h)) - s.distance(p - Vec2::new(0.0, h))) / (2.0 * h);
         Vec2::new(dx, dy)
+    }
+
+    #[test]
+    fn a_segment_distance_is_the_least_point_distance_along_it() {
+        let shapes = [
+            Shape::Disc {
+                center: Vec2::new(1.0, 2.0),
+                radius: 0.5,
+            },
+            Shape::Box {
+                center: Vec2::new(0.0, 0.0),
+                half_extents: Vec2::new(1.0, 0.4),
+                angle: 0.6,
+            },
+            // Not convex: an L.
+            Shape::Polygon {
+                vertices: vec![
+                    Vec2::new(0.0, 0.0),
+                    Vec2::new(3.0, 0.0),
+                    Vec2::new(3.0, 1.0),
+                    Vec2::new(1.0, 1.0),
+                    Vec2::new(1.0, 3.0),
+                    Vec2::new(0.0, 3.0),
+                ],
+            },
+        ];
+        let segments = [
+            (Vec2::new(-3.0, 3.0), Vec2::new(3.0, 3.5)),
+            (Vec2::new(2.0, 2.0), Vec2::new(2.5, 1.5)),
+            (Vec2::new(-2.0, -1.0), Vec2::new(2.5, 4.0)),
+            (Vec2::new(0.2, 0.2), Vec2::new(0.5, 0.5)),
+        ];
+        for s in &shapes {
+            for &(a, b) in &segments {
+                // Sampled every 0.1 mm: the least point distance, 0 inside.
+                let sampled = (0..=100_000)
+                    .map(|i| s.distance(a + (b - a) * (i as f64 / 1e5)).max(0.0))
+                    .fold(f64::INFINITY, f64::min);
+                let exact = s.segment_distance(a, b);
+                assert!(
+                    (exact - sampled).abs() < 1e-4,
+                    "{s:?} {a:?}-{b:?}: {exact} vs {sampled}"
+                );
+            }
+        }
     }
 
     #[test]
