@@ -388,28 +388,7 @@ fn print_markdown(r: &Report) {
             row.raw_rmse_over_crb
         );
     }
-    println!(
-        "\nOurs by team, σ = 0.05 m: robots on one bar (evenly, end to end) or spread off it \
-         (a third robot behind the bar's middle, a third and fourth behind its ends); NLOS: \
-         robot 0's range +{} m in {:.0} % of the steps (issue 17 goal: RMSE within 1.5x of clean).\n",
-        r.nlos_bias_m,
-        100.0 * ONE_ANCHOR_NLOS_P
-    );
-    println!("| layout | robots | RMSE clean (m) | RMSE NLOS on robot 0 (m) | NLOS / clean | ghost picks clean / NLOS | failures NLOS |");
-    println!("|---|---|---|---|---|---|---|");
-    for t in &r.teams {
-        println!(
-            "| {} | {} | {:.3} | {:.3} | {:.2} | {} / {} | {} |",
-            t.layout,
-            t.robots,
-            t.clean_rmse_m,
-            t.nlos_rmse_m,
-            t.nlos_rmse_m / t.clean_rmse_m,
-            t.clean_ghost_picks,
-            t.nlos_ghost_picks,
-            t.nlos_failures
-        );
-    }
+    print_teams(r);
     println!("\nPer walk, two robots, σ = 0.05 m, no NLOS (\"near line\": steps with the person within 20° of the robots' line):\n");
     println!("| walk | method | steps | near line | RMSE (m) | p95 (m) | max (m) | failures | ghost picks |");
     println!("|---|---|---|---|---|---|---|---|---|");
@@ -437,6 +416,32 @@ fn print_markdown(r: &Report) {
     println!();
     for p in &r.plots {
         println!("plot: {}", p.display());
+    }
+}
+
+/// The table of ours by team layout and size.
+fn print_teams(r: &Report) {
+    println!(
+        "\nOurs by team, σ = 0.05 m: robots on one bar (evenly, end to end) or spread off it \
+         (a third robot behind the bar's middle, a third and fourth behind its ends); NLOS: \
+         robot 0's range +{} m in {:.0} % of the steps (issue 17 goal: RMSE within 1.5x of clean).\n",
+        r.nlos_bias_m,
+        100.0 * ONE_ANCHOR_NLOS_P
+    );
+    println!("| layout | robots | RMSE clean (m) | RMSE NLOS on robot 0 (m) | NLOS / clean | ghost picks clean / NLOS | failures NLOS |");
+    println!("|---|---|---|---|---|---|---|");
+    for t in &r.teams {
+        println!(
+            "| {} | {} | {:.3} | {:.3} | {:.2} | {} / {} | {} |",
+            t.layout,
+            t.robots,
+            t.clean_rmse_m,
+            t.nlos_rmse_m,
+            t.nlos_rmse_m / t.clean_rmse_m,
+            t.clean_ghost_picks,
+            t.nlos_ghost_picks,
+            t.nlos_failures
+        );
     }
 }
 

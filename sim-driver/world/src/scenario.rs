@@ -275,7 +275,7 @@ impl Default for Task {
 
 #[derive(Debug, thiserror::Error)]
 pub enum ScenarioError {
-    #[error("scenario '{name}' is not built in; choose one of: {known}")]
+    #[error("scenario '{name}' is not built in; choose one of: {known} (a file of your own: tandem run --scenario-file FILE)")]
     Unknown { name: String, known: String },
     #[error("reading scenario file {path}: {source}")]
     Read {

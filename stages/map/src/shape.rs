@@ -284,9 +284,9 @@ mod tests {
         Vec2::new(dx, dy)
     }
 
-    #[test]
-    fn a_segment_distance_is_the_least_point_distance_along_it() {
-        let shapes = [
+    /// A disc, a rotated box and a polygon that is not convex.
+    fn test_shapes() -> [Shape; 3] {
+        [
             Shape::Disc {
                 center: Vec2::new(1.0, 2.0),
                 radius: 0.5,
@@ -296,18 +296,21 @@ mod tests {
                 half_extents: Vec2::new(1.0, 0.4),
                 angle: 0.6,
             },
-            // Not convex: an L.
             Shape::Polygon {
                 vertices: vec![
                     Vec2::new(0.0, 0.0),
-                    Vec2::new(3.0, 0.0),
-                    Vec2::new(3.0, 1.0),
-                    Vec2::new(1.0, 1.0),
-                    Vec2::new(1.0, 3.0),
-                    Vec2::new(0.0, 3.0),
+                    Vec2::new(2.0, 0.0),
+                    Vec2::new(2.0, 2.0),
+                    Vec2::new(1.0, 0.8),
+                    Vec2::new(0.0, 2.0),
                 ],
             },
-        ];
+        ]
+    }
+
+    #[test]
+    fn a_segment_distance_is_the_least_point_distance_along_it() {
+        let shapes = test_shapes();
         let segments = [
             (Vec2::new(-3.0, 3.0), Vec2::new(3.0, 3.5)),
             (Vec2::new(2.0, 2.0), Vec2::new(2.5, 1.5)),
@@ -331,26 +334,7 @@ mod tests {
 
     #[test]
     fn normals_are_distance_gradients() {
-        let shapes = [
-            Shape::Disc {
-                center: Vec2::new(1.0, 2.0),
-                radius: 0.5,
-            },
-            Shape::Box {
-                center: Vec2::new(0.0, 0.0),
-                half_extents: Vec2::new(1.0, 0.4),
-                angle: 0.6,
-            },
-            Shape::Polygon {
-                vertices: vec![
-                    Vec2::new(0.0, 0.0),
-                    Vec2::new(2.0, 0.0),
-                    Vec2::new(2.0, 2.0),
-                    Vec2::new(1.0, 0.8),
-                    Vec2::new(0.0, 2.0),
-                ],
-            },
-        ];
+        let shapes = test_shapes();
         let points = [
             Vec2::new(2.3, -0.7),
             Vec2::new(0.1, 0.05),

@@ -180,19 +180,11 @@ impl Perception {
                 return;
             }
         }
-        let sigma = self.cfg.sigma_m;
-        let excess = |o: &RangeObs| {
-            let d = p - o.anchor;
-            let rho = d.norm().max(1e-9);
-            let g = d / rho;
-            let s2 = (g.transpose() * pc * g)[(0, 0)] + sigma * sigma;
-            (o.annulus.r_m - rho) / s2.sqrt()
-        };
         while self.obs.len() > keep {
             let (k, z) = self
                 .obs
                 .iter()
-                .map(excess)
+                .map(|o| self.innovation((p, pc), o))
                 .enumerate()
                 .max_by(|x, y| x.1.total_cmp(&y.1))
                 .unwrap_or((0, 0.0));
@@ -206,18 +198,21 @@ impl Perception {
 
     /// The range (index in `obs`) the prediction `(p, P)` disagrees with
     /// most, in σ of its innovation.
-    fn least_consistent(&self, (p, pc): (Vec2, Mat2)) -> usize {
-        let sigma = self.cfg.sigma_m;
-        let score = |o: &RangeObs| {
-            let d = p - o.anchor;
-            let rho = d.norm().max(1e-9);
-            let g = d / rho;
-            let s2 = (g.transpose() * pc * g)[(0, 0)] + sigma * sigma;
-            (o.annulus.r_m - rho).abs() / s2.sqrt()
-        };
+    fn least_consistent(&self, prior: (Vec2, Mat2)) -> usize {
+        let score = |i: usize| self.innovation(prior, &self.obs[i]).abs();
         (0..self.obs.len())
-            .max_by(|&i, &j| score(&self.obs[i]).total_cmp(&score(&self.obs[j])))
+            .max_by(|&i, &j| score(i).total_cmp(&score(j)))
             .unwrap_or(0)
+    }
+
+    /// How much longer `o`'s range is than the prediction `(p, P)` says,
+    /// in σ of the innovation (negative: shorter).
+    fn innovation(&self, (p, pc): (Vec2, Mat2), o: &RangeObs) -> f64 {
+        let d = p - o.anchor;
+        let rho = d.norm().max(1e-9);
+        let g = d / rho;
+        let s2 = (g.transpose() * pc * g)[(0, 0)] + self.cfg.sigma_m.powi(2);
+        (o.annulus.r_m - rho) / s2.sqrt()
     }
 
     /// The end robot `o` (at `s` along the line) with the range that has
