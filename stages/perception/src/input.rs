@@ -5,7 +5,9 @@
 //! travel.
 
 use crate::multilateration::RangeObs;
-use crate::{projection, Annulus, Perception, RangeReject, RangeRejectCounts, UpdateReject, Vec2};
+use crate::{
+    projection, Annulus, Method, Perception, RangeReject, RangeRejectCounts, UpdateReject, Vec2,
+};
 
 /// Largest |coordinate| accepted for an anchor, `p_mid` or `v_front`:
 /// beyond it the geometry would overflow, so such input is refused.
@@ -119,16 +121,18 @@ impl Perception {
         }
     }
 
-    /// The σ of this step: with exactly two ranges (the two-robot method,
-    /// which has no redundancy to expose a wrong σ) the one the ranges
-    /// show when it is larger than the configured one, else the configured
-    /// one; the annuli follow. With three or more ranges the residual test
-    /// rejects biased ranges, and a σ raised by their share (the estimate
+    /// The σ of this step: with exactly two ranges, or three or more from
+    /// one line (the two-robot method, `collinear.rs`, where the residual
+    /// test sees little), the one the ranges show when it is larger than
+    /// the configured one, else the configured one; the annuli follow. With
+    /// three or more ranges off one line the residual test rejects biased
+    /// ranges, and a σ raised by their share (the estimate
     /// counts each once above its median) took the bench's 3 and 4 robots
     /// at σ = 0.05 m, 10 % NLOS from 0.077 / 0.058 m RMSE to 0.092 / 0.075 m.
     pub(crate) fn choose_sigma(&mut self) {
         // A team on one line is the two-robot method too (`collinear.rs`).
-        let pair_method = self.obs.len() == 2 || self.common_line().is_some();
+        let pair_method = self.obs.len() == 2
+            || (self.cfg.method == Method::RegionTwoPhase && self.common_line().is_some());
         let sigma = if self.base.sigma_from_ranges && pair_method {
             // Never below the configured σ (a sensor's stated noise), never
             // absurd.
