@@ -75,10 +75,10 @@ section "End to end, realtime, idle and loaded" \
     "$bench" e2e --rates 50 100 200 --duration "$e2e_s" --loads idle loaded \
     --controllers smpc --out "$out/e2e" --json-out "$out/e2e.json"
 
-# The planner on the product's own instances: lockstep recordings of the
-# six scenarios (seed 1), replayed through the planner.
+# The planner on the product's own instances: lockstep recordings of every
+# built-in scenario (seed 1), replayed through the planner.
 rm -rf "$out/recordings"
-for s in nominal narrow-gap dropped-obstacle fast-human integrated perception; do
+for s in $("$tandem" scenarios | awk '{ print $1 }'); do
     run_to_end --scenario "$s" --clock lockstep --seed 1 $record_s --quiet --no-plots \
         --out "$out/recordings/$s"
 done

@@ -82,11 +82,11 @@ impl Shape {
 
     /// Distance from the segment `a`–`b` to the shape, 0 when they touch or
     /// overlap (exact: closed form for a disc, parry's distance query for a
-    /// box and for a polygon's boundary, an endpoint inside the polygon
-    /// being overlap).
+    /// box and for each edge of a polygon, an endpoint inside the polygon
+    /// being overlap). Allocates nothing.
     pub fn segment_distance(&self, a: Vec2, b: Vec2) -> f64 {
         use parry2d_f64::math::{Pose, Rotation, Vector};
-        use parry2d_f64::shape::{Cuboid, Polyline, Segment};
+        use parry2d_f64::shape::{Cuboid, Segment};
         let segment = Segment::new(Vector::new(a.x, a.y), Vector::new(b.x, b.y));
         let query = |pose: &Pose, shape: &dyn parry2d_f64::shape::Shape| {
             // Every pair here is supported; were one not, count it as touching.
@@ -114,10 +114,15 @@ impl Shape {
                 if self.distance(a) <= 0.0 {
                     return 0.0;
                 }
-                let n = vertices.len() as u32;
-                let points: Vec<Vector> = vertices.iter().map(|v| Vector::new(v.x, v.y)).collect();
-                let edges: Vec<[u32; 2]> = (0..n).map(|i| [i, (i + 1) % n]).collect();
-                query(&Pose::IDENTITY, &Polyline::new(points, Some(edges)))
+                // The boundary edge by edge (no allocation: the sim-driver
+                // asks every frame).
+                let v = |i: usize| Vector::new(vertices[i].x, vertices[i].y);
+                (0..vertices.len())
+                    .map(|i| {
+                        let edge = Segment::new(v(i), v((i + 1) % vertices.len()));
+                        query(&Pose::IDENTITY, &edge)
+                    })
+                    .fold(f64::INFINITY, f64::min)
             }
         }
     }

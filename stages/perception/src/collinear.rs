@@ -12,7 +12,7 @@
 //! have exactly this `(x, w)`; the pair's formulas recover it.
 
 use crate::multilateration::RangeObs;
-use crate::{projection, Annulus, Mat2, Method, Perception, RangeReject, RangeRejectCounts, Vec2};
+use crate::{Mat2, Method, Perception, RangeReject, RangeRejectCounts, Vec2};
 
 /// A fit of `(x, w)` over the collinear ranges.
 #[derive(Clone, Copy, Debug)]
@@ -78,13 +78,11 @@ impl Perception {
             }
         }
         self.fused_mask = self.obs.iter().fold(0, |m, o| m | (1 << o.robot_id));
-        let (ends, order) = ([self.obs[lo], self.obs[hi]], lo < hi);
+        // The ends in their order in the input, as a two-robot team's.
+        let ends = [self.obs[lo.min(hi)], self.obs[lo.max(hi)]];
         let fused = ends.map(|o| self.fused_obs(&o, s(&o), &fit));
         self.obs.clear();
-        // The ends in their order in the input, as a two-robot team's.
-        let [first, last] = if order { fused } else { [fused[1], fused[0]] };
-        self.obs.push(first);
-        self.obs.push(last);
+        self.obs.extend(fused);
     }
 
     /// The line through the two farthest-apart anchors, `(point, unit
@@ -163,9 +161,9 @@ impl Perception {
     /// innovation σ is biased (NLOS only lengthens a range) and dropped, the
     /// longest first, while more than `keep` remain. On a `line`: not for a
     /// prediction hugging it (closer to it than half its spread across),
-    /// which predicts every range short. A biased end robot's range is what the residual
-    /// test cannot see: the fit's leverage there passes most of the bias
-    /// into the solution.
+    /// which predicts every range short. A biased end robot's range is what
+    /// the residual test cannot see: the fit's leverage there passes most
+    /// of the bias into the solution.
     fn drop_long_ranges(
         &mut self,
         (p, pc): (Vec2, Mat2),
@@ -221,18 +219,7 @@ impl Perception {
         let dz = self.cfg.dz_m;
         let rho2 = (fit.w - 2.0 * s * fit.x + s * s).max(0.0);
         let range_3d_m = (rho2 + dz * dz).sqrt();
-        let (r_in, r_out) = projection::project_shell(range_3d_m, dz, self.cfg.buffer_m());
-        RangeObs {
-            robot_id: o.robot_id,
-            anchor: o.anchor,
-            range_3d_m,
-            annulus: Annulus {
-                center: o.anchor,
-                r_m: projection::project_range(range_3d_m, dz),
-                r_in,
-                r_out,
-            },
-        }
+        RangeObs::of(o.robot_id, o.anchor, range_3d_m, dz, self.cfg.buffer_m())
     }
 }
 

@@ -24,6 +24,25 @@ pub struct RangeMeasurement {
     pub range_3d_m: f64,
 }
 
+impl RangeObs {
+    /// A valid range with its projected annulus `d ± buffer` (see
+    /// [`projection`]); `dz`: the tag's height above the anchors, metres.
+    pub(crate) fn of(robot_id: u32, anchor: Vec2, range_3d_m: f64, dz: f64, buffer: f64) -> Self {
+        let (r_in, r_out) = projection::project_shell(range_3d_m, dz, buffer);
+        Self {
+            robot_id,
+            anchor,
+            range_3d_m,
+            annulus: Annulus {
+                center: anchor,
+                r_m: projection::project_range(range_3d_m, dz),
+                r_in,
+                r_out,
+            },
+        }
+    }
+}
+
 /// Largest σ of one range taken from the ranges (`sigma_from_ranges`),
 /// metres: beyond it the ranges are not UWB ranges of a walking person.
 const MAX_SIGMA_M: f64 = 1.0;
@@ -106,18 +125,13 @@ impl Perception {
             }
             self.seen[m.robot_id as usize] = true;
             self.noise.observe(m.robot_id as usize, t_sim, m.range_3d_m);
-            let (r_in, r_out) = projection::project_shell(m.range_3d_m, self.cfg.dz_m, buffer);
-            self.obs.push(RangeObs {
-                robot_id: m.robot_id,
-                anchor: m.anchor,
-                range_3d_m: m.range_3d_m,
-                annulus: Annulus {
-                    center: m.anchor,
-                    r_m: projection::project_range(m.range_3d_m, self.cfg.dz_m),
-                    r_in,
-                    r_out,
-                },
-            });
+            self.obs.push(RangeObs::of(
+                m.robot_id,
+                m.anchor,
+                m.range_3d_m,
+                self.cfg.dz_m,
+                buffer,
+            ));
         }
     }
 
