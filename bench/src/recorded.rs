@@ -105,7 +105,7 @@ pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Resu
     let directives = by_seq::<Directive>(&rec)?;
     let commands = by_seq::<Command>(&rec)?;
     let statuses = by_seq::<PlannerStatus>(&rec)?;
-    let mut plan_frame = PlanFrame::default();
+    let mut plan_frame = PlanFrame::new(&cfg);
     let mut planner: Option<(usize, Planner)> = None;
     let mut out = Replayed {
         label: format!("{} seed {}", meta("scenario"), meta("seed")),

@@ -1,8 +1,10 @@
-//! Issue 17, teams of more than two robots on a bar, through the whole
-//! pipeline in lockstep: the shipped `bar-3` scenario (the integrated
-//! course with three robots) and a team of `MAX_ROBOTS` robots, asserting
-//! on `summary.json` and the trace: completion, collisions, triggers,
-//! perception, and that every robot is commanded and stays on the bar.
+//! Issue 17, teams of more than two robots on a bar or a table, through
+//! the whole pipeline in lockstep: the shipped `bar-3` and `table-4`
+//! scenarios (the integrated course with three robots on a bar, four at a
+//! table's corners) and teams of `MAX_ROBOTS` robots, asserting on
+//! `summary.json` and the trace: completion, collisions, triggers,
+//! perception against the two-robot run of the same seed, and that every
+//! robot is commanded and the object stays rigid.
 
 use tandem_tests::{run_lockstep, temp_dir};
 
@@ -57,6 +59,78 @@ fn three_robots_on_a_bar_complete_the_integrated_course() {
     assert!(worst_off_bar(&frames) < 1e-6, "{}", worst_off_bar(&frames));
     // Three ranges on one line: the two-robot method on their fusion.
     assert!(rmse(&s3) < 0.35, "{s3}");
+}
+
+/// The largest change of any distance between two robots over the trace
+/// (the object is rigid), metres.
+fn worst_shape_change(frames: &[serde_json::Value]) -> f64 {
+    let at = |f: &serde_json::Value, i: usize| {
+        let p = &f["robots"][i];
+        [p[0].as_f64().unwrap(), p[1].as_f64().unwrap()]
+    };
+    let n = frames[0]["robots"].as_array().unwrap().len();
+    let d = |f: &serde_json::Value, i: usize, j: usize| {
+        let (p, q) = (at(f, i), at(f, j));
+        (p[0] - q[0]).hypot(p[1] - q[1])
+    };
+    let mut worst = 0.0f64;
+    for f in frames {
+        for i in 0..n {
+            for j in i + 1..n {
+                worst = worst.max((d(f, i, j) - d(&frames[0], i, j)).abs());
+            }
+        }
+    }
+    worst
+}
+
+#[test]
+fn four_robots_at_a_tables_corners_complete_the_integrated_course() {
+    let (s4, frames) = run_lockstep("table-4", &["--scenario", "table-4"], 7, &[]);
+    assert_eq!(s4["task_completed"], true, "{s4}");
+    assert_eq!(s4["collisions"], 0, "{s4}");
+    assert_eq!(s4["person_contact_frames"]["at_fault"], 0, "{s4}");
+    assert_eq!(kinds(&s4), ["D_cost", "D_prog", "D_gap"], "{s4}");
+    assert_eq!(s4["perception"]["ghost_picks"], 0, "{s4}");
+    assert!(frames
+        .iter()
+        .all(|f| f["command"].as_array().unwrap().len() == 4));
+    assert!(worst_shape_change(&frames) < 1e-6);
+    // Four ranges not on one line: no mirror image, and at least 30 %
+    // better than the two-robot run of the same seed.
+    let (s2, _) = run_lockstep("integrated-2", &["--scenario", "integrated"], 7, &[]);
+    assert!(rmse(&s4) < 0.7 * rmse(&s2), "{} vs {}", rmse(&s4), rmse(&s2));
+}
+
+#[test]
+fn a_table_of_max_robots_runs_the_whole_pipeline() {
+    let n = tandem_pipeline::MAX_ROBOTS;
+    let dir = temp_dir("max-table");
+    let file = dir.join("max-table.toml");
+    let nominal = include_str!("../../scenarios/nominal.toml");
+    let team = format!(
+        "[team]\nobject = \"table\"\nrobots = {n}\ntable_size_m = [1.4, 0.8]\ncenter = [1.6, 8.0]"
+    );
+    let text = nominal.replacen("[team]", &team, 1);
+    // nominal's own centre gives way to the table's (further back).
+    let text = text.replacen("center = [2.0, 8.0]\n", "", 1);
+    std::fs::write(&file, text).unwrap();
+    let (s, frames) = run_lockstep(
+        "max-table",
+        &["--scenario-file", file.to_str().unwrap()],
+        3,
+        &[],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    assert_eq!(s["task_completed"], true, "{s}");
+    assert_eq!(s["collisions"], 0, "{s}");
+    assert!(kinds(&s).is_empty(), "nominal: {s}");
+    assert_eq!(s["command_stale"], 0, "{s}");
+    assert!(frames
+        .iter()
+        .all(|f| f["command"].as_array().unwrap().len() == n));
+    assert!(worst_shape_change(&frames) < 1e-6);
+    assert!(rmse(&s) < 0.15, "{s}");
 }
 
 #[test]

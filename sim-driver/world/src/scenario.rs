@@ -34,6 +34,7 @@ pub const BUILT_IN: &[(&str, &str)] = &[
         include_str!("../../../scenarios/perception.toml"),
     ),
     ("bar-3", include_str!("../../../scenarios/bar-3.toml")),
+    ("table-4", include_str!("../../../scenarios/table-4.toml")),
 ];
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -77,15 +78,38 @@ fn default_within() -> f64 {
     30.0
 }
 
+/// What the team carries (`[team] object`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum ObjectKind {
+    /// A bar across the direction of travel, the robots on it
+    /// (`bar_length_m`).
+    #[default]
+    Bar,
+    /// A rectangular table, its long side across the direction of travel
+    /// (`table_size_m`), the robots at its corners or along its edges.
+    Table,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct Team {
     pub robots: usize,
     /// Formation centre at start, metres.
     pub center: Vec2,
-    /// Direction the formation faces (and the bar is across), degrees.
+    /// Direction the formation faces (the object's long side is across
+    /// it), degrees.
     pub heading_deg: f64,
+    pub object: ObjectKind,
     pub bar_length_m: f64,
+    /// A table's length (across the direction of travel) and depth (along
+    /// it), metres.
+    pub table_size_m: [f64; 2],
+    /// Robot centres in the object's frame (`[x, y]`, metres: `x` across
+    /// travel towards the left, `y` forward, the object's centre at the
+    /// origin), one per robot, on the object: a bar's robots on its axis,
+    /// a table's on its edges. Empty: derived (see [`Team::layout`]).
+    pub positions_m: Vec<[f64; 2]>,
     pub robot_radius_m: f64,
     pub v_max_mps: f64,
     pub a_max_mps2: f64,
@@ -97,11 +121,178 @@ impl Default for Team {
             robots: 2,
             center: Vec2::new(2.0, 5.0),
             heading_deg: 0.0,
+            object: ObjectKind::Bar,
             bar_length_m: 1.2,
+            table_size_m: [1.2, 0.8],
+            positions_m: Vec::new(),
             robot_radius_m: 0.3,
             v_max_mps: 0.8,
             a_max_mps2: 1.0,
         }
+    }
+}
+
+impl Team {
+    /// The object's length across the direction of travel, metres.
+    pub fn length_m(&self) -> f64 {
+        match self.object {
+            ObjectKind::Bar => self.bar_length_m,
+            ObjectKind::Table => self.table_size_m[0],
+        }
+    }
+
+    /// The object's depth along the direction of travel, metres (0 for a
+    /// bar).
+    pub fn depth_m(&self) -> f64 {
+        match self.object {
+            ObjectKind::Bar => 0.0,
+            ObjectKind::Table => self.table_size_m[1],
+        }
+    }
+
+    /// The robots' centres in the object's frame: `positions_m`, or
+    /// derived. A bar's robots are evenly spaced from its right end
+    /// (robot 0) to its left end. A table's go round its edges from the
+    /// front right corner: two robots at the front corners; three add the
+    /// middle of the back edge; four take the four corners (front right,
+    /// front left, back left, back right); five and six add the middles of
+    /// the front and then the back edge.
+    pub fn layout(&self) -> Vec<[f64; 2]> {
+        if !self.positions_m.is_empty() {
+            return self.positions_m.clone();
+        }
+        let n = self.robots;
+        let (hx, hy) = (self.length_m() / 2.0, self.depth_m() / 2.0);
+        match self.object {
+            ObjectKind::Bar if n == 1 => vec![[0.0, 0.0]],
+            ObjectKind::Bar => (0..n)
+                .map(|i| [self.bar_length_m * (i as f64 / (n - 1) as f64 - 0.5), 0.0])
+                .collect(),
+            ObjectKind::Table => {
+                let (fr, fm, fl) = ([-hx, hy], [0.0, hy], [hx, hy]);
+                let (bl, bm, br) = ([hx, -hy], [0.0, -hy], [-hx, -hy]);
+                match n {
+                    0 => vec![],
+                    1 => vec![[0.0, 0.0]],
+                    2 => vec![fr, fl],
+                    3 => vec![fr, fl, bm],
+                    4 => vec![fr, fl, bl, br],
+                    5 => vec![fr, fm, fl, bl, br],
+                    _ => vec![fr, fm, fl, bl, bm, br],
+                }
+            }
+        }
+    }
+
+    /// The team's footprint (`tandem_map::footprint`).
+    pub fn footprint(&self) -> tandem_map::Footprint {
+        tandem_map::Footprint::of_layout(
+            &self.layout(),
+            self.length_m(),
+            self.depth_m(),
+            self.robot_radius_m,
+        )
+    }
+
+    /// One check after another: the object's sizes, the robots on it and
+    /// apart from each other.
+    fn validate(&self) -> Result<(), String> {
+        let t = self;
+        if !(1..=tandem_pipeline::MAX_ROBOTS).contains(&t.robots) {
+            return Err(format!(
+                "team.robots must be 1..={}, got {}",
+                tandem_pipeline::MAX_ROBOTS,
+                t.robots
+            ));
+        }
+        let positive = [
+            ("team.bar_length_m", t.bar_length_m),
+            ("team.robot_radius_m", t.robot_radius_m),
+            ("team.v_max_mps", t.v_max_mps),
+            ("team.a_max_mps2", t.a_max_mps2),
+            ("team.table_size_m", t.table_size_m[0]),
+            ("team.table_size_m", t.table_size_m[1]),
+        ];
+        for (k, v) in positive {
+            if !(v.is_finite() && v > 0.0) {
+                return Err(format!("{k} must be > 0, got {v}"));
+            }
+        }
+        if t.object == ObjectKind::Table && t.robots < 2 {
+            return Err(format!(
+                "team: a table needs at least 2 robots, team.robots is {}",
+                t.robots
+            ));
+        }
+        if !t.positions_m.is_empty() && t.positions_m.len() != t.robots {
+            return Err(format!(
+                "team.positions_m has {} positions for team.robots = {}",
+                t.positions_m.len(),
+                t.robots
+            ));
+        }
+        let (hx, hy) = (t.length_m() / 2.0, t.depth_m() / 2.0);
+        let eps = 1e-6;
+        for (i, &[x, y]) in t.positions_m.iter().enumerate() {
+            let within = x.abs() <= hx + eps && y.abs() <= hy + eps;
+            let on_edge = (x.abs() - hx).abs() <= eps || (y.abs() - hy).abs() <= eps;
+            let on = match t.object {
+                ObjectKind::Bar => within,
+                ObjectKind::Table => within && on_edge,
+            };
+            if !(x.is_finite() && y.is_finite() && on) {
+                let object = match t.object {
+                    ObjectKind::Bar => format!("the {} m bar (|x| <= {hx}, y = 0)", t.bar_length_m),
+                    ObjectKind::Table => format!(
+                        "the edges of the {} x {} m table (|x| = {hx} or |y| = {hy}, within it)",
+                        t.table_size_m[0], t.table_size_m[1]
+                    ),
+                };
+                return Err(format!(
+                    "team.positions_m[{i}] = [{x}, {y}] is off the object: robots sit on {object}"
+                ));
+            }
+        }
+        if t.robots >= 2 && t.object == ObjectKind::Bar && t.positions_m.is_empty() {
+            // Evenly spaced on the bar: neighbours' discs must not overlap.
+            let spacing = t.bar_length_m / (t.robots - 1) as f64;
+            if spacing < 2.0 * t.robot_radius_m - 1e-9 {
+                return Err(format!(
+                    "team: {} robots of radius {} m on a {} m bar overlap (centres {:.3} m \
+                     apart, discs need {} m); make team.bar_length_m at least {} or use \
+                     fewer robots",
+                    t.robots,
+                    t.robot_radius_m,
+                    t.bar_length_m,
+                    spacing,
+                    2.0 * t.robot_radius_m,
+                    (2e3 * t.robot_radius_m * (t.robots - 1) as f64).ceil() / 1e3
+                ));
+            }
+        }
+        let layout = t.layout();
+        for i in 0..layout.len() {
+            for j in i + 1..layout.len() {
+                let d = (layout[i][0] - layout[j][0]).hypot(layout[i][1] - layout[j][1]);
+                if d < 2.0 * t.robot_radius_m - 1e-9 {
+                    let key = match (t.positions_m.is_empty(), t.object) {
+                        (false, _) => "team.positions_m",
+                        (true, ObjectKind::Bar) => "team.bar_length_m",
+                        (true, ObjectKind::Table) => "team.table_size_m",
+                    };
+                    return Err(format!(
+                        "team: robots {i} and {j} of radius {} m overlap (centres {d:.3} m \
+                         apart, discs need {} m); change {key} or use fewer robots",
+                        t.robot_radius_m,
+                        2.0 * t.robot_radius_m
+                    ));
+                }
+            }
+        }
+        if !(t.center.x.is_finite() && t.center.y.is_finite() && t.heading_deg.is_finite()) {
+            return Err("team.center and team.heading_deg must be finite".into());
+        }
+        Ok(())
     }
 }
 
@@ -188,7 +379,9 @@ pub enum Event {
     /// A static obstacle appears at `at_s`.
     Appear { at_s: f64, obstacle: Shape },
     /// At `at_s` a box appears across the line from the team to the
-    /// person, `fraction` of the way to the person (paper 4.2.2).
+    /// person, `fraction` of the way to the person (paper 4.2.2), measured
+    /// from the object's front: the bar's axis, or half a table's depth
+    /// ahead of its centre towards the person.
     AppearBetween {
         at_s: f64,
         #[serde(default = "half")]
@@ -345,44 +538,7 @@ impl Scenario {
             return Err(format!("duration_s must be > 0, got {}", self.duration_s));
         }
         self.map.validate().map_err(|e| format!("map: {e}"))?;
-        let t = &self.team;
-        if !(1..=tandem_pipeline::MAX_ROBOTS).contains(&t.robots) {
-            return Err(format!(
-                "team.robots must be 1..={}, got {}",
-                tandem_pipeline::MAX_ROBOTS,
-                t.robots
-            ));
-        }
-        for (k, v) in [
-            ("team.bar_length_m", t.bar_length_m),
-            ("team.robot_radius_m", t.robot_radius_m),
-            ("team.v_max_mps", t.v_max_mps),
-            ("team.a_max_mps2", t.a_max_mps2),
-        ] {
-            if !(v.is_finite() && v > 0.0) {
-                return Err(format!("{k} must be > 0, got {v}"));
-            }
-        }
-        if !finite2(&t.center) || !t.heading_deg.is_finite() {
-            return Err("team.center and team.heading_deg must be finite".into());
-        }
-        if t.robots >= 2 {
-            // Evenly spaced on the bar: neighbours' discs must not overlap.
-            let spacing = t.bar_length_m / (t.robots - 1) as f64;
-            if spacing < 2.0 * t.robot_radius_m - 1e-9 {
-                return Err(format!(
-                    "team: {} robots of radius {} m on a {} m bar overlap (centres {:.3} m \
-                     apart, discs need {} m); make team.bar_length_m at least {} or use \
-                     fewer robots",
-                    t.robots,
-                    t.robot_radius_m,
-                    t.bar_length_m,
-                    spacing,
-                    2.0 * t.robot_radius_m,
-                    (2e3 * t.robot_radius_m * (t.robots - 1) as f64).ceil() / 1e3
-                ));
-            }
-        }
+        self.team.validate()?;
         let p = &self.person;
         if !finite2(&p.start) || !p.waypoints.iter().all(finite2) {
             return Err("person.start and person.waypoints must be finite".into());
@@ -494,24 +650,15 @@ impl Scenario {
         BUILT_IN.iter().map(|(n, _)| *n).collect()
     }
 
-    /// The formation's initial robot positions: the bar across the heading.
+    /// The formation's initial robot positions: the object's layout
+    /// placed at the team's centre, its long side across the heading.
     pub fn initial_robots(&self) -> Vec<Vec2> {
         let t = &self.team;
         let h = t.heading_deg.to_radians();
-        let across = Vec2::new(-h.sin(), h.cos());
-        let n = t.robots;
-        if n == 1 {
-            return vec![t.center];
-        }
-        if n == 2 {
-            return vec![
-                t.center - across * (t.bar_length_m / 2.0),
-                t.center + across * (t.bar_length_m / 2.0),
-            ];
-        }
-        // More robots: evenly spaced on the bar line.
-        (0..n)
-            .map(|i| t.center + across * (t.bar_length_m * (i as f64 / (n - 1) as f64 - 0.5)))
+        let (forward, left) = (Vec2::new(h.cos(), h.sin()), Vec2::new(-h.sin(), h.cos()));
+        t.layout()
+            .into_iter()
+            .map(|[x, y]| t.center + left * x + forward * y)
             .collect()
     }
 
@@ -677,6 +824,52 @@ mod tests {
             let e = with_team(team).unwrap_err().to_string();
             assert!(e.contains(key), "{team}: {e}");
         }
+    }
+
+    #[test]
+    fn a_table_that_its_robots_do_not_fit_is_refused_by_key() {
+        let with_team = |team: &str| {
+            let text =
+                BUILT_IN[0]
+                    .1
+                    .replacen("[team]", &format!("[team]\nobject = \"table\"\n{team}"), 1);
+            Scenario::parse(&text, "table.toml", None)
+        };
+        let ok = with_team("robots = 4").unwrap();
+        assert_eq!(ok.team.layout().len(), 4);
+        for (team, needle) in [
+            // Smaller than its robots: corners 0.4 m apart.
+            ("robots = 4\ntable_size_m = [0.4, 0.4]", "team.table_size_m"),
+            ("robots = 1", "at least 2 robots"),
+            ("robots = 7", "team.robots"),
+            ("robots = 0", "team.robots"),
+            (
+                "robots = 2\ntable_size_m = [1.2, -0.8]",
+                "team.table_size_m",
+            ),
+            // A robot in the middle of the table, not on its edges.
+            (
+                "robots = 2\npositions_m = [[-0.6, 0.4], [0.0, 0.0]]",
+                "team.positions_m[1]",
+            ),
+            (
+                "robots = 3\npositions_m = [[-0.6, 0.4], [0.6, 0.4]]",
+                "team.positions_m",
+            ),
+            (
+                "robots = 2\npositions_m = [[-0.6, 0.4], [-0.4, 0.4]]",
+                "overlap",
+            ),
+        ] {
+            let e = with_team(team).unwrap_err().to_string();
+            assert!(
+                e.contains(needle) && e.contains("table.toml"),
+                "{team}: {e}"
+            );
+        }
+        // Given positions on the edges are taken as given.
+        let given = with_team("robots = 2\npositions_m = [[-0.6, 0.0], [0.6, -0.1]]").unwrap();
+        assert_eq!(given.team.layout(), vec![[-0.6, 0.0], [0.6, -0.1]]);
     }
 
     #[test]

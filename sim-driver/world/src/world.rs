@@ -1,5 +1,5 @@
-//! The world the sim-driver owns: holonomic robots carrying a rigid bar,
-//! the person, static/moving/appearing obstacles, the UWB sensor, and
+//! The world the sim-driver owns: holonomic robots carrying a rigid bar or
+//! table, the person, static/moving/appearing obstacles, the UWB sensor, and
 //! collision bookkeeping. Pure and deterministic for a seed: the process
 //! wrapper (`bin/sim-driver.rs`) only moves samples.
 
@@ -9,7 +9,8 @@ use crate::uwb::{UwbConfigError, UwbModel};
 use crate::Vec2;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use tandem_map::{Map, Shape};
+use tandem_map::footprint::{closest_on_core, core_rectangle, inside_core, point_velocity};
+use tandem_map::{Footprint, Map, Shape};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Robot {
@@ -75,6 +76,10 @@ pub struct World {
     pub rng: ChaCha8Rng,
     /// Ranges of the last frame: `(robot id, range, nlos)`; `None` = dropout.
     pub last_ranges: Vec<Option<(f64, bool)>>,
+    /// Robot N−1 less robot 0 at start.
+    start_span: Vec2,
+    /// The carried object grown by the robot radius.
+    pub footprint: Footprint,
 }
 
 impl World {
@@ -112,7 +117,9 @@ impl World {
         pending.sort_by(|a, b| a.at_s().total_cmp(&b.at_s()));
         pending.reverse();
         let n = robots.len();
+        let start_span = robots[n - 1].position - robots[0].position;
         Ok(Self {
+            start_span,
             dt: 1.0 / rate_hz,
             k: 0,
             t: 0.0,
@@ -124,6 +131,7 @@ impl World {
             uwb,
             rng: ChaCha8Rng::seed_from_u64(seed),
             last_ranges: vec![None; n],
+            footprint: scenario.team.footprint(),
             scenario,
         })
     }
@@ -141,39 +149,62 @@ impl World {
         self.robots.iter().map(|r| r.velocity).sum::<Vec2>() / self.robots.len() as f64
     }
 
-    /// The formation's front vector: across the bar, towards the person at
-    /// start; it keeps the side it faced before when the bar turns.
+    /// The formation's front vector: the heading at start, turned as the
+    /// object has turned since (from robot 0 to robot N−1); it keeps the
+    /// side it faced when the object turns round.
     pub fn front(&self) -> Vec2 {
         let h = self.scenario.team.heading_deg.to_radians();
         let initial = Vec2::new(h.cos(), h.sin());
-        if self.robots.len() < 2 {
+        let (Some(first), Some(last)) = (self.robots.first(), self.robots.last()) else {
+            return initial;
+        };
+        let now = last.position - first.position;
+        let start = self.start_span;
+        if now.norm() < 1e-9 || start.norm() < 1e-9 {
             return initial;
         }
-        let bar = self.robots[self.robots.len() - 1].position - self.robots[0].position;
-        let n = bar.norm();
-        if n < 1e-9 {
-            return initial;
-        }
-        // Robot 0 on the right of the travel direction at start: front is
-        // the bar rotated by -90 degrees.
-        Vec2::new(bar.y, -bar.x) / n
+        // The rotation taking the span at start to the span now.
+        let (cos, sin) = (now.dot(&start), start.perp(&now));
+        let n = cos.hypot(sin);
+        let (cos, sin) = (cos / n, sin / n);
+        Vec2::new(
+            cos * initial.x - sin * initial.y,
+            sin * initial.x + cos * initial.y,
+        )
+    }
+
+    /// The ends of the footprint core's axis now (`tandem_map::footprint`).
+    pub fn axis(&self) -> (Vec2, Vec2) {
+        let (first, last) = (self.robots[0], self.robots[self.robots.len() - 1]);
+        self.footprint.axis(first.position, last.position)
     }
 
     /// Applies the drive for one step with the speed and acceleration limits.
+    ///
+    /// Two robots (or one): each robot ramps towards its own set-point
+    /// within its limits, and the bar moves as the rigid motion nearest
+    /// theirs (`move_rigidly`). With two robots there is one relative
+    /// degree of freedom and this tracks a rigid command. Three or more
+    /// robots: the team tracks the rigid motion (twist) its set-points
+    /// describe, the twist scaled so that no robot exceeds the speed
+    /// limit and its change so that none exceeds the acceleration limit
+    /// (a coordinated team controller). Limiting each of them on its own
+    /// and then projecting does not track a rigid command once robots sit
+    /// off the line: each robot's limited step points its own way and the
+    /// projection averages them, so a table's corner robot can keep its
+    /// speed for many frames while commanded slower.
     pub fn drive(&mut self, drive: Drive<'_>) {
+        if self.robots.len() >= 3 {
+            self.drive_twist(drive);
+            return;
+        }
         let (v_max, a_max, dt) = (
             self.scenario.team.v_max_mps,
             self.scenario.team.a_max_mps2,
             self.dt,
         );
         for (i, r) in self.robots.iter_mut().enumerate() {
-            let mut target = match drive {
-                Drive::Velocities(v) => v.get(i).copied().unwrap_or_else(Vec2::zeros),
-                Drive::Brake => Vec2::zeros(),
-            };
-            if !(target.x.is_finite() && target.y.is_finite()) {
-                target = Vec2::zeros();
-            }
+            let mut target = set_point(drive, i);
             if target.norm() > v_max {
                 target *= v_max / target.norm();
             }
@@ -185,6 +216,53 @@ impl World {
                 dv
             };
             r.velocity += dv;
+        }
+        self.move_rigidly(dt);
+    }
+
+    /// [`World::drive`] for three or more robots: the set-points' rigid
+    /// twist (least squares about the centre), within every robot's limits.
+    fn drive_twist(&mut self, drive: Drive<'_>) {
+        let (v_max, a_max, dt) = (
+            self.scenario.team.v_max_mps,
+            self.scenario.team.a_max_mps2,
+            self.dt,
+        );
+        let n = self.robots.len();
+        let c = self.center();
+        let twist_of = |v: &dyn Fn(usize) -> Vec2| {
+            let mean = (0..n).map(v).sum::<Vec2>() / n as f64;
+            let (mut num, mut den) = (0.0, 0.0);
+            for (i, r) in self.robots.iter().enumerate() {
+                let o = r.position - c;
+                num += o.perp(&(v(i) - mean));
+                den += o.norm_squared();
+            }
+            (mean, if den > 1e-12 { num / den } else { 0.0 })
+        };
+        let at = |(v, w): (Vec2, f64), o: Vec2| v + Vec2::new(-w * o.y, w * o.x);
+        let fastest = |(v, w): (Vec2, f64)| {
+            self.robots
+                .iter()
+                .map(|r| at((v, w), r.position - c).norm())
+                .fold(0.0, f64::max)
+        };
+        let (v_now, w_now) = twist_of(&|i| self.robots[i].velocity);
+        let (mut v_to, mut w_to) = twist_of(&|i| set_point(drive, i));
+        let top = fastest((v_to, w_to));
+        if top > v_max {
+            (v_to, w_to) = (v_to * (v_max / top), w_to * (v_max / top));
+        }
+        let change = (v_to - v_now, w_to - w_now);
+        let most = fastest(change);
+        let scale = if most > a_max * dt {
+            a_max * dt / most
+        } else {
+            1.0
+        };
+        let twist = (v_now + change.0 * scale, w_now + change.1 * scale);
+        for r in &mut self.robots {
+            r.velocity = at(twist, r.position - c);
         }
         self.move_rigidly(dt);
     }
@@ -273,8 +351,10 @@ impl World {
                     half_extents,
                     ..
                 } => {
-                    let a = self.center();
                     let b = self.person.position;
+                    let c = self.center();
+                    let towards = (b - c) / (b - c).norm().max(1e-9);
+                    let a = c + towards * (self.scenario.team.depth_m() / 2.0);
                     let d = b - a;
                     let angle = d.y.atan2(d.x);
                     Shape::Box {
@@ -333,15 +413,24 @@ impl World {
             }
         }
         if self.robots.len() >= 2 {
-            // The bar's capsule, exactly: its axis against every shape.
-            let (a, b) = (
-                self.robots[0].position,
-                self.robots[self.robots.len() - 1].position,
-            );
-            let mut d = self.map().segment_distance(a, b);
-            for (s, _) in self.sensed() {
-                d = d.min(s.segment_distance(a, b));
-            }
+            // The object's footprint, exactly: its core (the bar's axis or
+            // the table's rectangle) within a robot radius of a shape.
+            let (a, b) = self.axis();
+            let half_depth = self.footprint.half_depth;
+            let d = if half_depth == 0.0 {
+                let mut d = self.map().segment_distance(a, b);
+                for (s, _) in self.sensed() {
+                    d = d.min(s.segment_distance(a, b));
+                }
+                d
+            } else {
+                let (center, half, angle) = core_rectangle(a, b, half_depth);
+                let mut d = self.map().rect_distance(center, half, angle);
+                for (s, _) in self.sensed() {
+                    d = d.min(s.rect_distance(center, half, angle));
+                }
+                d
+            };
             if d < rr {
                 c.bar_obstacle = true;
             }
@@ -355,33 +444,38 @@ impl World {
     /// How fast the footprint moves towards the person, m/s: see
     /// [`footprint_approach_mps`].
     pub fn team_approach_mps(&self) -> f64 {
-        footprint_approach_mps(&self.robots, self.person.position)
+        footprint_approach_mps(&self.footprint, &self.robots, self.person.position)
     }
 
     /// How fast the person moves towards the footprint point nearest them,
     /// m/s (positive: towards the team).
     pub fn person_approach_mps(&self) -> f64 {
-        let (_, _, u) = nearest_footprint_point(&self.robots, self.person.position);
-        -self.person.velocity.dot(&u.unwrap_or_else(Vec2::zeros))
+        let near = nearest_footprint_point(&self.footprint, &self.robots, self.person.position);
+        -self
+            .person
+            .velocity
+            .dot(&near.towards.unwrap_or_else(Vec2::zeros))
     }
 
     /// Distance between the person's disc and the formation footprint
-    /// (capsule along the bar), metres; negative when they overlap.
+    /// (the object's core grown by the robot radius), metres; negative
+    /// when they overlap.
     pub fn team_person_distance(&self) -> f64 {
-        let h = self.person.position;
-        let rr = self.scenario.team.robot_radius_m;
-        let d = if self.robots.len() >= 2 {
-            let (a, b) = (
-                self.robots[0].position,
-                self.robots[self.robots.len() - 1].position,
-            );
-            let e = b - a;
-            let t = ((h - a).dot(&e) / e.norm_squared().max(1e-12)).clamp(0.0, 1.0);
-            (a + e * t - h).norm()
-        } else {
-            (self.robots[0].position - h).norm()
-        };
-        d - rr - self.person.radius
+        let near = nearest_footprint_point(&self.footprint, &self.robots, self.person.position);
+        near.distance - self.scenario.team.robot_radius_m - self.person.radius
+    }
+}
+
+/// Robot `i`'s set-point under `drive` (a missing or non-finite one is 0).
+fn set_point(drive: Drive<'_>, i: usize) -> Vec2 {
+    let target = match drive {
+        Drive::Velocities(v) => v.get(i).copied().unwrap_or_else(Vec2::zeros),
+        Drive::Brake => Vec2::zeros(),
+    };
+    if target.x.is_finite() && target.y.is_finite() {
+        target
+    } else {
+        Vec2::zeros()
     }
 }
 
@@ -392,36 +486,55 @@ pub const AT_FAULT_APPROACH_MPS: f64 = 0.05;
 
 /// The velocity of the footprint point nearest the person, projected on
 /// the unit vector from that point to the person's centre, m/s (positive:
-/// towards the person). The footprint is the capsule between the first
-/// and the last robot; the point's velocity is interpolated between the
-/// two robots' velocities along the bar (exact for the rigid bar). With the
-/// person's centre on the bar itself the direction is undefined and the
-/// point's whole speed counts.
-pub fn footprint_approach_mps(robots: &[Robot], person: Vec2) -> f64 {
-    match nearest_footprint_point(robots, person) {
-        (_, velocity, Some(u)) => velocity.dot(&u),
-        (_, velocity, None) => velocity.norm(),
+/// towards the person). The point's velocity is its rigid-body velocity
+/// (from robot 0's and robot N−1's). With the person's centre on the
+/// object's core the direction is undefined and the point's whole speed
+/// counts.
+pub fn footprint_approach_mps(footprint: &Footprint, robots: &[Robot], person: Vec2) -> f64 {
+    let near = nearest_footprint_point(footprint, robots, person);
+    match near.towards {
+        Some(u) => near.velocity.dot(&u),
+        None => near.velocity.norm(),
     }
 }
 
-/// The footprint point nearest `person`, its velocity (interpolated along
-/// the bar) and the unit vector from it to the person (`None` when the
-/// person's centre is on the bar or there are no robots).
-fn nearest_footprint_point(robots: &[Robot], person: Vec2) -> (Vec2, Vec2, Option<Vec2>) {
+/// The core point nearest the person.
+struct Nearest {
+    /// Distance from the core to the person's centre, m (negative inside).
+    distance: f64,
+    velocity: Vec2,
+    /// Unit vector from the point to the person (`None` on the core).
+    towards: Option<Vec2>,
+}
+
+/// The footprint core's point nearest `person`, its velocity and the unit
+/// vector from it to the person.
+fn nearest_footprint_point(footprint: &Footprint, robots: &[Robot], person: Vec2) -> Nearest {
     let (Some(first), Some(last)) = (robots.first(), robots.last()) else {
-        return (person, Vec2::zeros(), None);
+        return Nearest {
+            distance: f64::INFINITY,
+            velocity: Vec2::zeros(),
+            towards: None,
+        };
     };
-    let e = last.position - first.position;
-    let f = if e.norm_squared() > 1e-12 {
-        ((person - first.position).dot(&e) / e.norm_squared()).clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let point = first.position + e * f;
-    let velocity = first.velocity * (1.0 - f) + last.velocity * f;
+    let (a, b) = footprint.axis(first.position, last.position);
+    let (va, vb) = footprint.axis_velocity(first.velocity, last.velocity);
+    let (coords, point) = closest_on_core(a, b, footprint.half_depth, person);
+    let velocity = point_velocity(coords, va, vb);
+    if let Some((_, depth)) = inside_core(a, b, footprint.half_depth, person) {
+        return Nearest {
+            distance: -depth,
+            velocity,
+            towards: None,
+        };
+    }
     let to_person = person - point;
     let d = to_person.norm();
-    (point, velocity, (d >= 1e-9).then(|| to_person / d))
+    Nearest {
+        distance: d,
+        velocity,
+        towards: (d >= 1e-9).then(|| to_person / d),
+    }
 }
 
 #[cfg(test)]
@@ -548,6 +661,133 @@ mod tests {
         assert!(!w.contact().bar_obstacle);
     }
 
+    /// `nominal` with four robots at the corners of a 1.2 x 0.8 m table.
+    fn table_world() -> World {
+        let text = crate::scenario::BUILT_IN[0].1.replacen(
+            "[team]",
+            "[team]\nobject = \"table\"\nrobots = 4",
+            1,
+        );
+        World::new(Scenario::parse(&text, "table.toml", None).unwrap(), 50.0, 7).unwrap()
+    }
+
+    #[test]
+    fn a_table_touches_what_comes_within_a_robot_radius_of_its_rectangle() {
+        let mut w = table_world();
+        // Heading +x, centre (2, 8): corners at x 1.6 and 2.4, y 7.4 and 8.6.
+        let c = w.center();
+        let corners = w.robots.iter().map(|r| r.position - c).collect::<Vec<_>>();
+        for (p, q) in corners
+            .iter()
+            .zip([(0.4, -0.6), (0.4, 0.6), (-0.4, 0.6), (-0.4, -0.6)])
+        {
+            assert!((p - Vec2::new(q.0, q.1)).norm() < 1e-12, "{p:?}");
+        }
+        let disc = |p: Vec2, radius: f64| Shape::Disc { center: p, radius };
+        // A small disc under the middle of the table, far from every robot:
+        // under the object, a contact; a bar would pass over it.
+        w.appeared.push(disc(c, 0.05));
+        assert!(w.contact().bar_obstacle && !w.contact().robot_obstacle);
+        // Beside the back edge: within the robot radius of the rectangle,
+        // then just beyond it.
+        w.appeared[0] = disc(c + Vec2::new(-0.4 - 0.2995 - 0.001, 0.0), 0.001);
+        assert!(w.contact().bar_obstacle);
+        w.appeared[0] = disc(c + Vec2::new(-0.4 - 0.302 - 0.001, 0.0), 0.001);
+        assert!(!w.contact().bar_obstacle);
+        // The person 1 m in front of the front edge: 1 m less both radii.
+        w.appeared.clear();
+        w.person.position = c + Vec2::new(0.4 + 1.0, 0.1);
+        let expected = 1.0 - 0.3 - w.person.radius;
+        assert!((w.team_person_distance() - expected).abs() < 1e-12);
+        // Standing under the table: overlap, by how deep they stand.
+        w.person.position = c + Vec2::new(0.3, 0.0);
+        assert!(w.team_person_distance() < -0.3 && w.contact().team_person);
+    }
+
+    #[test]
+    fn a_table_turns_as_one_body_and_its_front_turns_with_it() {
+        let mut w = table_world();
+        let shape = |w: &World| {
+            let c = w.center();
+            w.robots
+                .iter()
+                .map(|r| (r.position - c).norm())
+                .collect::<Vec<_>>()
+        };
+        let before = shape(&w);
+        // Front robots pushed left, back robots right: the table yaws left.
+        let v = [
+            Vec2::new(0.0, 0.3),
+            Vec2::new(0.0, 0.3),
+            Vec2::new(0.0, -0.3),
+            Vec2::new(0.0, -0.3),
+        ];
+        for _ in 0..100 {
+            w.drive(Drive::Velocities(&v));
+        }
+        for (x, y) in before.iter().zip(shape(&w)) {
+            assert!((x - y).abs() < 1e-9);
+        }
+        let f = w.front();
+        assert!(f.y > 0.3 && (f.norm() - 1.0).abs() < 1e-12, "{f:?}");
+        // The front is the direction from the back edge to the front edge.
+        let back = (w.robots[2].position + w.robots[3].position) / 2.0;
+        let front = (w.robots[0].position + w.robots[1].position) / 2.0;
+        assert!(((front - back).normalize() - f).norm() < 1e-9);
+    }
+
+    #[test]
+    fn a_table_tracks_a_rigid_command_within_every_robots_limits() {
+        let mut w = table_world();
+        // A rigid command: 0.5 m/s forward while turning at 0.8 rad/s (the
+        // far corners would need more than 0.8 m/s).
+        let command = |w: &World| {
+            let c = w.center();
+            w.robots
+                .iter()
+                .map(|r| {
+                    let o = r.position - c;
+                    Vec2::new(0.5, 0.0) + Vec2::new(-o.y, o.x) * 0.8
+                })
+                .collect::<Vec<_>>()
+        };
+        // The team's twist: centre velocity and yaw rate.
+        let twist = |w: &World| {
+            let (r0, r2) = (w.robots[0], w.robots[2]);
+            let (d, dv) = (r2.position - r0.position, r2.velocity - r0.velocity);
+            (w.center_velocity(), d.perp(&dv) / d.norm_squared())
+        };
+        let mut before = twist(&w);
+        for step in 0..200 {
+            let cmd = command(&w);
+            let c = w.center();
+            let offsets = w.robots.iter().map(|r| r.position - c).collect::<Vec<_>>();
+            w.drive(Drive::Velocities(&cmd));
+            let now = twist(&w);
+            for (r, o) in w.robots.iter().zip(offsets) {
+                assert!(r.velocity.norm() <= 0.8 + 1e-9, "step {step}: {r:?}");
+                // The twist's change at each robot (where it was): within
+                // a_max · dt.
+                let change = now.0 - before.0 + Vec2::new(-o.y, o.x) * (now.1 - before.1);
+                assert!(
+                    change.norm() <= 1.0 * 0.02 + 1e-9,
+                    "step {step}: {change:?}"
+                );
+            }
+            before = now;
+        }
+        // At the limit: the fastest robot near 0.8 m/s, the team turning
+        // and driving in the commanded proportion (the twist scaled down).
+        let fastest = w
+            .robots
+            .iter()
+            .map(|r| r.velocity.norm())
+            .fold(0.0, f64::max);
+        assert!(fastest > 0.75 && fastest <= 0.8 + 1e-9, "{fastest}");
+        let (v, yaw) = twist(&w);
+        assert!((yaw / v.norm() - 0.8 / 0.5).abs() < 0.03, "{v:?} {yaw}");
+    }
+
     #[test]
     fn nan_commands_are_treated_as_zero() {
         let mut w = world("nominal");
@@ -592,30 +832,31 @@ mod tests {
             position: Vec2::new(x, y),
             velocity: Vec2::new(vx, vy),
         };
+        let bar = Footprint::bar(0.3);
         // Bar along y from (0, -0.6) to (0, 0.6), translating at 0.5 m/s
         // along +x: a person ahead is approached at 0.5 m/s, one behind is
         // left at 0.5 m/s, one beside the bar's end is not approached.
         let team = [robot(0.0, -0.6, 0.5, 0.0), robot(0.0, 0.6, 0.5, 0.0)];
-        assert!((footprint_approach_mps(&team, Vec2::new(0.5, 0.2)) - 0.5).abs() < 1e-12);
-        assert!((footprint_approach_mps(&team, Vec2::new(-0.5, 0.0)) + 0.5).abs() < 1e-12);
-        assert!(footprint_approach_mps(&team, Vec2::new(0.0, 1.2)).abs() < 1e-12);
+        assert!((footprint_approach_mps(&bar, &team, Vec2::new(0.5, 0.2)) - 0.5).abs() < 1e-12);
+        assert!((footprint_approach_mps(&bar, &team, Vec2::new(-0.5, 0.0)) + 0.5).abs() < 1e-12);
+        assert!(footprint_approach_mps(&bar, &team, Vec2::new(0.0, 1.2)).abs() < 1e-12);
         // Driving along the bar axis towards a person on its extension (the
         // issue's case): the near robot end approaches at the full speed.
         let along = [robot(0.0, -0.6, 0.0, 0.6), robot(0.0, 0.6, 0.0, 0.6)];
-        assert!((footprint_approach_mps(&along, Vec2::new(0.0, 1.3)) - 0.6).abs() < 1e-12);
+        assert!((footprint_approach_mps(&bar, &along, Vec2::new(0.0, 1.3)) - 0.6).abs() < 1e-12);
         // Turning about the centre: robot 1 moves at -0.3 m/s in x, robot 0
         // at +0.3; a person in front of robot 1's end is left behind, one in
         // front of robot 0's end is approached, one in front of the centre
         // sees no motion.
         let turn = [robot(0.0, -0.6, 0.3, 0.0), robot(0.0, 0.6, -0.3, 0.0)];
-        assert!((footprint_approach_mps(&turn, Vec2::new(0.5, 0.6)) + 0.3).abs() < 1e-12);
-        assert!((footprint_approach_mps(&turn, Vec2::new(0.5, -0.6)) - 0.3).abs() < 1e-12);
-        assert!(footprint_approach_mps(&turn, Vec2::new(0.5, 0.0)).abs() < 1e-12);
+        assert!((footprint_approach_mps(&bar, &turn, Vec2::new(0.5, 0.6)) + 0.3).abs() < 1e-12);
+        assert!((footprint_approach_mps(&bar, &turn, Vec2::new(0.5, -0.6)) - 0.3).abs() < 1e-12);
+        assert!(footprint_approach_mps(&bar, &turn, Vec2::new(0.5, 0.0)).abs() < 1e-12);
         // Half way to the end: the interpolated 0.15 m/s.
-        assert!((footprint_approach_mps(&turn, Vec2::new(0.5, -0.3)) - 0.15).abs() < 1e-12);
+        assert!((footprint_approach_mps(&bar, &turn, Vec2::new(0.5, -0.3)) - 0.15).abs() < 1e-12);
         // A person centred on the bar: the point's whole speed.
-        assert!((footprint_approach_mps(&team, Vec2::new(0.0, 0.0)) - 0.5).abs() < 1e-12);
-        assert_eq!(footprint_approach_mps(&[], Vec2::zeros()), 0.0);
+        assert!((footprint_approach_mps(&bar, &team, Vec2::new(0.0, 0.0)) - 0.5).abs() < 1e-12);
+        assert_eq!(footprint_approach_mps(&bar, &[], Vec2::zeros()), 0.0);
     }
 
     #[test]

@@ -12,11 +12,13 @@
 
 pub mod clock;
 pub mod config;
+pub mod footprint;
 pub mod grid;
 pub mod shape;
 pub mod stats;
 
 pub use clock::Clock;
+pub use footprint::{Footprint, Object};
 pub use grid::{neighbours8, Cell, GridError, OccupancyGrid, Step};
 pub use shape::{Shape, ShapeError};
 
@@ -159,6 +161,25 @@ impl Map {
             .min(self.wall_clearance(b).distance);
         for s in &self.obstacles {
             best = best.min(s.segment_distance(a, b));
+        }
+        best
+    }
+
+    /// Distance from the oriented rectangle (`center`, `half_extents`,
+    /// `angle`) to the nearest obstacle or wall, metres (0 when it touches
+    /// or overlaps one; negative only when a corner is outside the walls):
+    /// the walls bound a convex region, so the rectangle is nearest them at
+    /// a corner.
+    pub fn rect_distance(&self, center: Vec2, half_extents: Vec2, angle: f64) -> f64 {
+        let (sn, cs) = angle.sin_cos();
+        let mut best = f64::INFINITY;
+        for (sx, sy) in [(1.0, 1.0), (-1.0, 1.0), (1.0, -1.0), (-1.0, -1.0)] {
+            let (x, y) = (sx * half_extents.x, sy * half_extents.y);
+            let corner = center + Vec2::new(cs * x - sn * y, sn * x + cs * y);
+            best = best.min(self.wall_clearance(corner).distance);
+        }
+        for s in &self.obstacles {
+            best = best.min(s.rect_distance(center, half_extents, angle));
         }
         best
     }

@@ -127,6 +127,54 @@ impl Shape {
         }
     }
 
+    /// Distance from the oriented rectangle (`center`, `half_extents`,
+    /// `angle`) to the shape, 0 when they touch or overlap: parry's
+    /// distance query for a disc and a box; for a polygon each edge against
+    /// the rectangle, with a vertex inside the rectangle or the rectangle's
+    /// centre inside the polygon being overlap. Allocates nothing.
+    pub fn rect_distance(&self, center: Vec2, half_extents: Vec2, angle: f64) -> f64 {
+        use parry2d_f64::math::{Pose, Rotation, Vector};
+        use parry2d_f64::shape::{Ball, Cuboid, Segment};
+        let rect = Cuboid::new(Vector::new(half_extents.x, half_extents.y));
+        let pose = Pose::from_parts(Vector::new(center.x, center.y), Rotation::new(angle));
+        let query = |other_pose: &Pose, other: &dyn parry2d_f64::shape::Shape| {
+            // Every pair here is supported; were one not, count it as touching.
+            parry2d_f64::query::distance(&pose, &rect, other_pose, other)
+                .map_or(0.0, |d| d.distance.max(0.0))
+        };
+        match self {
+            Shape::Disc { center: c, radius } => query(
+                &Pose::from_parts(Vector::new(c.x, c.y), Rotation::IDENTITY),
+                &Ball::new(*radius),
+            ),
+            Shape::Box {
+                center: c,
+                half_extents: h,
+                angle: a,
+            } => query(
+                &Pose::from_parts(Vector::new(c.x, c.y), Rotation::new(*a)),
+                &Cuboid::new(Vector::new(h.x, h.y)),
+            ),
+            Shape::Polygon { vertices } => {
+                let (sn, cs) = angle.sin_cos();
+                let d = vertices[0] - center;
+                let local = Vec2::new(cs * d.x + sn * d.y, -sn * d.x + cs * d.y);
+                if self.distance(center) <= 0.0
+                    || (local.x.abs() <= half_extents.x && local.y.abs() <= half_extents.y)
+                {
+                    return 0.0;
+                }
+                let v = |i: usize| Vector::new(vertices[i].x, vertices[i].y);
+                (0..vertices.len())
+                    .map(|i| {
+                        let edge = Segment::new(v(i), v((i + 1) % vertices.len()));
+                        query(&Pose::IDENTITY, &edge)
+                    })
+                    .fold(f64::INFINITY, f64::min)
+            }
+        }
+    }
+
     /// Signed distance and its unit gradient (outward normal).
     pub fn clearance(&self, p: Vec2) -> Clearance {
         match self {
@@ -332,6 +380,40 @@ mod tests {
                 assert!(
                     (exact - sampled).abs() < 1e-4,
                     "{s:?} {a:?}-{b:?}: {exact} vs {sampled}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn a_rectangle_distance_is_the_least_point_distance_over_it() {
+        let shapes = test_shapes();
+        // (centre, half extents, angle): apart, touching, around a shape,
+        // inside a polygon's notch, and a small shape under a large one.
+        let rects = [
+            (Vec2::new(3.5, 3.0), Vec2::new(0.6, 0.4), 0.3),
+            (Vec2::new(1.0, 1.4), Vec2::new(0.2, 0.1), -0.7),
+            (Vec2::new(0.5, 0.5), Vec2::new(3.0, 3.0), 0.0),
+            (Vec2::new(-2.0, -1.5), Vec2::new(0.5, 0.25), 1.1),
+        ];
+        for s in &shapes {
+            for &(c, h, angle) in &rects {
+                let (sn, cs) = f64::sin_cos(angle);
+                let n = 400;
+                let mut sampled = f64::INFINITY;
+                for i in 0..=n {
+                    for j in 0..=n {
+                        let x = h.x * (2.0 * i as f64 / n as f64 - 1.0);
+                        let y = h.y * (2.0 * j as f64 / n as f64 - 1.0);
+                        let p = c + Vec2::new(cs * x - sn * y, sn * x + cs * y);
+                        sampled = sampled.min(s.distance(p).max(0.0));
+                    }
+                }
+                let exact = s.rect_distance(c, h, angle);
+                // The grid's spacing bounds the sampled figure's error.
+                assert!(
+                    exact <= sampled + 1e-9 && sampled - exact < 0.02,
+                    "{s:?} {c:?} {h:?}: {exact} vs {sampled}"
                 );
             }
         }

@@ -99,8 +99,19 @@ pub struct Config {
     pub a_max_mps2: f64,
     /// Robot disc radius = formation capsule radius, m.
     pub robot_radius_m: f64,
-    /// Bar length `w` between the two end robots' centres, m.
+    /// Bar length `w` between the two end robots' centres, m; for a table
+    /// its length across the direction of travel.
     pub bar_length_m: f64,
+    /// A table's depth along the direction of travel, m; 0 for a bar. The
+    /// footprint is the object (the bar's axis or the table's rectangle)
+    /// grown by the robot radius.
+    pub object_depth_m: f64,
+    /// The robots' centres on the object (`[x, y]`, m; `x` across travel
+    /// towards the left, `y` forward, the object's centre at the origin),
+    /// as the scenario's `team.positions_m` or its derived layout. Empty:
+    /// the robots are evenly spaced on the bar, robot 0 and robot N−1 at
+    /// its ends. The launcher sets both from the scenario's team.
+    pub team_layout_m: Vec<[f64; 2]>,
     /// Extra clearance demanded by `smd ≥ margin`, m.
     pub obstacle_margin_m: f64,
     /// An (obstacle, step) pair enters the QP once its smd is below this, m.
@@ -135,6 +146,46 @@ pub struct Config {
     pub controller: Controller,
 }
 
+impl Config {
+    /// The footprint core's half depth as a fraction of `bar_length_m`
+    /// (`Problem::half_depth`).
+    pub fn half_depth(&self) -> f64 {
+        if self.bar_length_m > 0.0 {
+            self.object_depth_m / 2.0 / self.bar_length_m
+        } else {
+            0.0
+        }
+    }
+
+    /// The fraction of `a_max_mps2` the planned points (a table's axis
+    /// ends) may use so that every point of the table within its core
+    /// stays within `a_max_mps2`: a point at body coordinates `(s, t)`
+    /// accelerates at `(1 − s) a_a + s a_b + t (a_b − a_a)⊥`, at most
+    /// `(√(1 + τ²) + τ) · a_max` for `|a_a|, |a_b| ≤ a_max` (`τ` the half
+    /// depth, `t = ±τ` at a corner). 1 for a bar, whose robots accelerate
+    /// at convex combinations of its ends'. For the 1.2 × 0.8 m table
+    /// (τ = 1/3) it is 0.72.
+    pub fn corner_acceleration_factor(&self) -> f64 {
+        let tau = self.half_depth();
+        1.0 / ((1.0 + tau * tau).sqrt() + tau)
+    }
+
+    /// The team's footprint (`tandem_map::footprint`): from
+    /// `team_layout_m`, or a bar whose ends are robot 0 and robot N−1.
+    pub fn footprint(&self) -> tandem_map::Footprint {
+        if self.team_layout_m.is_empty() {
+            tandem_map::Footprint::bar(self.robot_radius_m)
+        } else {
+            tandem_map::Footprint::of_layout(
+                &self.team_layout_m,
+                self.bar_length_m,
+                self.object_depth_m,
+                self.robot_radius_m,
+            )
+        }
+    }
+}
+
 impl Default for Config {
     fn default() -> Self {
         Self {
@@ -148,6 +199,8 @@ impl Default for Config {
             a_max_mps2: 1.0,
             robot_radius_m: 0.3,
             bar_length_m: 1.2,
+            object_depth_m: 0.0,
+            team_layout_m: Vec::new(),
             obstacle_margin_m: 0.02,
             obstacle_activation_m: 1.0,
             polygon_sides: 8,
@@ -212,6 +265,23 @@ impl Config {
             self.bar_length_m >= 0.0,
             ">= 0",
         )?;
+        check(
+            "object_depth_m",
+            self.object_depth_m,
+            self.object_depth_m >= 0.0,
+            ">= 0",
+        )?;
+        for q in &self.team_layout_m {
+            // Each robot on the object: |x| ≤ w/2, |y| ≤ depth/2.
+            let off =
+                (q[0].abs() - self.bar_length_m / 2.0).max(q[1].abs() - self.object_depth_m / 2.0);
+            check(
+                "team_layout_m",
+                off,
+                off <= 1e-6,
+                "each robot on the object (|x| <= bar_length_m / 2, |y| <= object_depth_m / 2); the value is how far off",
+            )?;
+        }
         check(
             "obstacle_margin_m",
             self.obstacle_margin_m,

@@ -37,6 +37,10 @@ pub struct Instance {
     pub dt: f64,
     pub horizon: usize,
     pub robot_radius: f64,
+    /// Half depth of the footprint's core as a fraction of the distance
+    /// between the planned points (0: a bar's capsule).
+    #[serde(default)]
+    pub half_depth: f64,
     pub v_max: f64,
     pub a_max: f64,
     /// N × 2, now.
@@ -125,9 +129,13 @@ impl Instance {
             && pos(self.v_max)
             && pos(self.a_max)
             && self.robot_radius.is_finite()
-            && self.robot_radius >= 0.0)
+            && self.robot_radius >= 0.0
+            && self.half_depth.is_finite()
+            && self.half_depth >= 0.0)
         {
-            return Err(InstanceError::BadValue("dt, v_max, a_max or robot_radius"));
+            return Err(InstanceError::BadValue(
+                "dt, v_max, a_max, robot_radius or half_depth",
+            ));
         }
         if h == 0 {
             return Err(InstanceError::BadValue("horizon"));

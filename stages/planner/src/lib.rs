@@ -4,7 +4,8 @@
 //! Files, split like Clarabel's solver:
 //! - `config`: the [`Config`] (README table);
 //! - `problem`: OCP data, obstacles, the borrowed particle [`Tube`];
-//! - `smd`: signed minimum distance capsule–obstacle (eq. 8) with gradients;
+//! - `smd`: signed minimum distance footprint–obstacle (eq. 8) with
+//!   gradients (a bar's capsule, a table's rounded rectangle);
 //! - `linearisation`: cost terms, gradient and Gauss–Newton Hessian,
 //!   constraint rows, constraint curvature, condensing (`linearisation/`);
 //! - `qp`: the project's primal-dual interior-point QP solver, its loop
@@ -49,6 +50,7 @@ use reference::{fill_reference, unit_or, ReferenceInput};
 use serde::{Deserialize, Serialize};
 pub use sqp::Deadline;
 use sqp::{Sqp, SqpSettings};
+use tandem_map::footprint::{closest_on_core, point_velocity};
 pub use tandem_map::{Clock, Map, Vec2};
 
 /// Obstacles (input + map shapes + 4 walls) the planner holds without
@@ -286,17 +288,23 @@ impl PersonNearby {
         if cfg.person_keepout_m <= 0.0 || n == 0 || u_prev.len() != n {
             return None;
         }
-        let (tau, q) = smd::closest_on_segment(positions[0], positions[n - 1], person);
+        let (a, b) = (positions[0], positions[n - 1]);
+        let half_depth = cfg.half_depth();
+        let (coords, q, v_q) = if half_depth == 0.0 {
+            let (tau, q) = smd::closest_on_segment(a, b, person);
+            ([tau, 0.0], q, u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau)
+        } else {
+            let (coords, q) = closest_on_core(a, b, half_depth, person);
+            (coords, q, point_velocity(coords, u_prev[0], u_prev[n - 1]))
+        };
+        let tau = coords[0];
         let d_now = (person - q).norm();
         if d_now < 1e-9 {
             return None;
         }
         let towards = (person - q) / d_now;
-        let axis = unit_or(
-            positions[n - 1] - positions[0],
-            Vec2::new(-towards.y, towards.x),
-        );
-        let v_towards = (u_prev[0] * (1.0 - tau) + u_prev[n - 1] * tau).dot(&towards);
+        let axis = unit_or(b - a, Vec2::new(-towards.y, towards.x));
+        let v_towards = v_q.dot(&towards);
         let inscribed = (std::f64::consts::PI / cfg.polygon_sides.max(3) as f64).cos();
         let approach = (-person_velocity.dot(&towards)).max(0.0);
         let approach_cap = APPROACH_CAP * cfg.v_max_mps * inscribed;
@@ -384,11 +392,14 @@ const GIVE_WAY_RANGE_M: f64 = 0.3;
 const GIVE_WAY_SLACK_M: f64 = 0.005;
 
 impl Planner {
-    /// `horizon` overrides `cfg.horizon`.
+    /// `horizon` overrides `cfg.horizon`. For a table the planned points'
+    /// acceleration limit becomes `a_max · corner_acceleration_factor()`
+    /// (see there), so that its corner robots stay within `a_max`.
     pub fn new(cfg: Config, n_robots: usize, horizon: usize) -> Result<Self, PlanError> {
         let mut cfg = cfg;
         cfg.horizon = horizon;
         cfg.validate()?;
+        cfg.a_max_mps2 *= cfg.corner_acceleration_factor();
         if !(1..=16).contains(&n_robots) {
             return Err(PlanError::Dimension {
                 what: "n_robots (1..=16)",
@@ -619,6 +630,7 @@ impl Planner {
         prob.v_max = self.cfg.v_max_mps;
         prob.a_max = self.cfg.a_max_mps2;
         prob.robot_radius = self.cfg.robot_radius_m;
+        prob.half_depth = self.cfg.half_depth();
         prob.margin = self.cfg.obstacle_margin_m;
         prob.obstacles.clear();
         prob.obstacles.extend_from_slice(input.obstacles);
@@ -981,6 +993,7 @@ impl Planner {
             dt: p.dt,
             horizon: h,
             robot_radius: p.robot_radius,
+            half_depth: p.half_depth,
             v_max: p.v_max,
             a_max: p.a_max,
             positions: p.p0.iter().map(a).collect(),
@@ -1102,6 +1115,7 @@ impl Planner {
         prob.v_max = inst.v_max;
         prob.a_max = inst.a_max;
         prob.robot_radius = inst.robot_radius;
+        prob.half_depth = inst.half_depth;
         prob.margin = self.cfg.obstacle_margin_m;
         for i in 0..n {
             prob.p0[i] = v(&inst.positions[i]);

@@ -176,8 +176,12 @@ pub struct Problem {
     pub weights: CostWeights,
     pub v_max: f64,
     pub a_max: f64,
-    /// Formation capsule radius (= robot radius).
+    /// Footprint radius (= robot radius): the core grown by it.
     pub robot_radius: f64,
+    /// Half depth of the footprint's core as a fraction of the distance
+    /// between the two planned points (`tandem_map::footprint`): 0 for a
+    /// bar (a capsule), > 0 for a table (a rounded rectangle).
+    pub half_depth: f64,
     pub margin: f64,
     pub obstacles: Vec<Obstacle>,
     /// Baseline only: constant-velocity human prediction at step k+1 for
@@ -211,6 +215,7 @@ impl Problem {
             v_max: 1.0,
             a_max: 1.0,
             robot_radius: 0.3,
+            half_depth: 0.0,
             margin: 0.0,
             obstacles: Vec::with_capacity(obstacle_capacity),
             human_cv: vec![z; horizon],

@@ -150,10 +150,10 @@ pub fn fill_reference(
             cfg.weights.w_e
         }
         Mode::Wait { target } => {
-            // Rendezvous: stand D_safe short of the person's last position,
-            // bar held as it is.
+            // Rendezvous: stand D_safe short of the person's last position
+            // (a table's front edge), bar held as it is.
             let dir = unit_or(*target - input.com, Vec2::new(-bar_dir.y, bar_dir.x));
-            let stand = *target - dir * cfg.d_safe_m;
+            let stand = *target - dir * (cfg.d_safe_m + cfg.object_depth_m / 2.0);
             for k in 0..h {
                 reference[k] = stand;
                 offset[k] = bar_dir * w;
@@ -237,6 +237,7 @@ fn fill_follow(
     );
     let heading = unit_or(input.human_velocity, seen);
     let d_follow = follow_distance(cfg, speed);
+    let half_depth_m = cfg.object_depth_m / 2.0;
     let turn_rate = bar_turn_rate(cfg);
     for k in 0..h {
         let m = input.prediction[k];
@@ -252,7 +253,9 @@ fn fill_follow(
         // extra room to give way along the line from the team, so
         // that a person turning a corner does not pull the
         // reference round it (behind a wall the team just passed).
-        reference[k] = m - dir * cfg.d_safe_m - standing * (d_follow - cfg.d_safe_m);
+        // A table's centre sits half its depth behind its front edge.
+        reference[k] =
+            m - dir * (cfg.d_safe_m + half_depth_m) - standing * (d_follow - cfg.d_safe_m);
         offset[k] = turn_at_most(
             across(dir, input.bar, w),
             bar_dir,

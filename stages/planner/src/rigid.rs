@@ -11,37 +11,19 @@
 //! for a robot on the bar (`t = 0`, `0 ≤ s ≤ 1`), its speed and acceleration
 //! are within the limits the control robots keep.
 
-use tandem_map::Vec2;
+pub use tandem_map::footprint::{body_coordinates, point_velocity};
 
-/// The robots the planner plans for a team of `n` (1 or 2: the control
-/// robots).
+/// The points the planner plans for a team of `n` robots (1 or 2: the
+/// ends of the footprint core's axis, `tandem_map::Footprint::axis`; for
+/// a bar the end robots themselves).
 pub fn control_robots(n: usize) -> usize {
     n.min(2)
-}
-
-/// Body coordinates `(s, t)` of `p` in the frame of the control points
-/// `a`, `b` (`p = a + s e + t e⊥`, `e = b − a`, `e⊥` = `e` turned by +90°).
-/// `(0, 0)` when `a` and `b` coincide.
-pub fn body_coordinates(a: Vec2, b: Vec2, p: Vec2) -> [f64; 2] {
-    let e = b - a;
-    let l2 = e.norm_squared();
-    if l2.is_nan() || l2 <= 1e-12 {
-        return [0.0, 0.0];
-    }
-    let d = p - a;
-    [d.dot(&e) / l2, e.perp(&d) / l2]
-}
-
-/// The velocity of the body point at `coords` when the control points move
-/// at `v_a` and `v_b`.
-pub fn point_velocity(coords: [f64; 2], v_a: Vec2, v_b: Vec2) -> Vec2 {
-    let dv = v_b - v_a;
-    v_a + dv * coords[0] + Vec2::new(-dv.y, dv.x) * coords[1]
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use tandem_map::Vec2;
 
     fn close(a: Vec2, b: Vec2) -> bool {
         (a - b).norm() < 1e-12

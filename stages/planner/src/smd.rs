@@ -1,6 +1,8 @@
 //! Signed minimum distance (eq. 8) between the formation footprint, a
-//! capsule of radius r between the end robots' centres `a` and `b`, and an
-//! obstacle, with its gradient with respect to `a` and `b`.
+//! capsule of radius r between the end robots' centres `a` and `b` (a bar)
+//! or the rectangle of half depth `τ |b − a|` about that axis grown by r (a
+//! table, `tandem_map::footprint`), and an obstacle, with its gradient with
+//! respect to `a` and `b`.
 //!
 //! The gradient with respect to a rigid shift of the capsule is the contact
 //! normal (parry: `−normal1`); the closest point sits at `a + τ (b − a)` on
@@ -11,6 +13,9 @@
 use crate::problem::Obstacle;
 use parry2d_f64::math::{Pose, Rotation, Vector};
 use parry2d_f64::shape::{Capsule, Cuboid};
+use tandem_map::footprint::{
+    body_coordinates, closest_on_core, core_corner, core_rectangle, inside_core, split_gradient,
+};
 use tandem_map::Vec2;
 
 /// Distance (m, negative when overlapping) and gradients.
@@ -107,6 +112,105 @@ pub fn capsule_smd(a: Vec2, b: Vec2, radius: f64, obstacle: &Obstacle, center: V
     }
 }
 
+/// Signed distance between the footprint (the core of half depth
+/// `half_depth` between `a` and `b`, grown by `radius`) and `obstacle`
+/// centred at `center`: [`capsule_smd`] for a bar. For a table the closest
+/// core point `q = a + s e + t e⊥` carries the contact normal to `a` and
+/// `b` through the chain rule (`tandem_map::footprint::split_gradient`;
+/// envelope theorem, as for the capsule).
+pub fn footprint_smd(
+    a: Vec2,
+    b: Vec2,
+    half_depth: f64,
+    radius: f64,
+    obstacle: &Obstacle,
+    center: Vec2,
+) -> Smd {
+    if half_depth == 0.0 {
+        return capsule_smd(a, b, radius, obstacle, center);
+    }
+    let of = |coords: [f64; 2], distance: f64, g: Vec2| {
+        let (grad_a, grad_b) = split_gradient(coords, g);
+        Smd {
+            distance,
+            grad_a,
+            grad_b,
+        }
+    };
+    match obstacle {
+        Obstacle::Disc { radius: ro, .. } => {
+            let (coords, q) = closest_on_core(a, b, half_depth, center);
+            if let Some((normal, depth)) = inside_core(a, b, half_depth, center) {
+                // Centre under the table: out through the nearest side.
+                return of(coords, -depth - radius - ro, -normal);
+            }
+            let v = q - center;
+            let n = v.norm().max(1e-12);
+            of(coords, n - radius - ro, v / n)
+        }
+        Obstacle::Box {
+            half_extents,
+            angle,
+            ..
+        } => {
+            let (c1, h1, a1) = core_rectangle(a, b, half_depth);
+            let core = Cuboid::new(Vector::new(h1.x, h1.y));
+            let pose1 = Pose::from_parts(Vector::new(c1.x, c1.y), Rotation::new(a1));
+            let cuboid = Cuboid::new(Vector::new(half_extents.x, half_extents.y));
+            let pose2 = Pose::from_parts(Vector::new(center.x, center.y), Rotation::new(*angle));
+            match parry2d_f64::query::contact(&pose1, &core, &pose2, &cuboid, PREDICTION_M) {
+                Ok(Some(c)) => {
+                    let n1 = Vec2::new(c.normal1.x, c.normal1.y);
+                    let [s, t] = body_coordinates(a, b, Vec2::new(c.point1.x, c.point1.y));
+                    let coords = [s.clamp(0.0, 1.0), t.clamp(-half_depth, half_depth)];
+                    of(coords, c.dist - radius, -n1)
+                }
+                _ => {
+                    let (coords, q) = closest_on_core(a, b, half_depth, center);
+                    let v = q - center;
+                    let n = v.norm().max(1e-12);
+                    of(coords, n - radius - half_extents.norm(), v / n)
+                }
+            }
+        }
+    }
+}
+
+/// Corner `j` (0..4) of the footprint's core as a disc of `radius` against
+/// a box obstacle (`end_disc_smd`), with the gradients carried to `a` and
+/// `b`; corners 0 and 1 of a bar are its end robots, corners 2 and 3 a bar
+/// lacks (`None`), as a disc obstacle does.
+pub fn core_corner_smd(
+    a: Vec2,
+    b: Vec2,
+    half_depth: f64,
+    radius: f64,
+    obstacle: &Obstacle,
+    center: Vec2,
+    j: usize,
+) -> Option<Smd> {
+    if half_depth == 0.0 && j >= 2 {
+        return None;
+    }
+    let (coords, p) = core_corner(a, b, half_depth, j);
+    let (distance, nrm) = end_disc_smd(p, radius, obstacle, center)?;
+    let (grad_a, grad_b) = if half_depth == 0.0 {
+        // A bar's ends: the whole gradient on one end.
+        if j == 0 {
+            (nrm, Vec2::zeros())
+        } else {
+            (Vec2::zeros(), nrm)
+        }
+    } else {
+        split_gradient(coords, nrm)
+    };
+    Some(Smd {
+        distance,
+        grad_a,
+        grad_b,
+    })
+}
+
 /// Signed distance between the disc of `radius` at `p` (one end of the
 /// capsule) and a box obstacle centred at `center`: the end robots' own
 /// rows for boxes. When the bar lies parallel to a box face the capsule's
@@ -148,9 +252,15 @@ pub fn end_disc_smd(
 /// gave a capsule row whose linearisation the QP step violated at once,
 /// and the line search failed (832 failed line searches in 5000
 /// closed-loop solves of `tandem-bench solver --stride 25`).
+///
+/// With a table's core (`half_depth > 0`) the same holds for two convex
+/// polygons: the distance is attained at a corner of one of them, so the
+/// core's corners (`core_corner_smd`) and the box's corners against the
+/// footprint are the rows.
 pub fn corner_smd(
     a: Vec2,
     b: Vec2,
+    half_depth: f64,
     radius: f64,
     obstacle: &Obstacle,
     center: Vec2,
@@ -163,7 +273,12 @@ pub fn corner_smd(
             ..
         } => {
             let (sn, cs) = angle.sin_cos();
-            if segment_crosses_box(a, b, center, *half_extents, sn, cs) {
+            let overlap = if half_depth == 0.0 {
+                segment_crosses_box(a, b, center, *half_extents, sn, cs)
+            } else {
+                core_meets_box(a, b, half_depth, center, *half_extents, *angle)
+            };
+            if overlap {
                 // Overlap: the corner rows do not bound it; the capsule
                 // row (negative smd) does. Inactive here.
                 return Some(Smd {
@@ -181,10 +296,27 @@ pub fn corner_smd(
                 radius: 0.0,
                 velocity: Vec2::zeros(),
             };
-            Some(capsule_smd(a, b, radius, &point, corner))
+            Some(footprint_smd(a, b, half_depth, radius, &point, corner))
         }
         Obstacle::Disc { .. } => None,
     }
+}
+
+/// Whether the table's core (half depth `half_depth` about `a`–`b`) and
+/// the box meet: separating axes of two rectangles.
+fn core_meets_box(a: Vec2, b: Vec2, half_depth: f64, center: Vec2, half: Vec2, angle: f64) -> bool {
+    let (c1, h1, a1) = core_rectangle(a, b, half_depth);
+    let axes = |angle: f64| {
+        let (sn, cs) = angle.sin_cos();
+        [Vec2::new(cs, sn), Vec2::new(-sn, cs)]
+    };
+    let (u1, u2) = (axes(a1), axes(angle));
+    let d = center - c1;
+    u1.iter().chain(u2.iter()).all(|axis| {
+        let reach =
+            |u: &[Vec2; 2], h: Vec2| h.x * u[0].dot(axis).abs() + h.y * u[1].dot(axis).abs();
+        d.dot(axis).abs() <= reach(&u1, h1) + reach(&u2, half)
+    })
 }
 
 /// Distance a corner row reports while the segment overlaps the box: past
@@ -315,15 +447,15 @@ mod tests {
                     .0
                     .min(end_disc_smd(b, r, o, c).unwrap().0);
                 let corners = (0..4)
-                    .map(|v| corner_smd(a, b, r, o, c, v).unwrap().distance)
+                    .map(|v| corner_smd(a, b, 0.0, r, o, c, v).unwrap().distance)
                     .fold(f64::INFINITY, f64::min);
                 assert!(
                     (full - ends.min(corners)).abs() < 1e-6,
                     "{a:?} {b:?}: {full} vs {ends} / {corners}"
                 );
                 for v in 0..4 {
-                    let s = corner_smd(a, b, r, o, c, v).unwrap();
-                    let d = |a: Vec2, b: Vec2| corner_smd(a, b, r, o, c, v).unwrap().distance;
+                    let s = corner_smd(a, b, 0.0, r, o, c, v).unwrap();
+                    let d = |a: Vec2, b: Vec2| corner_smd(a, b, 0.0, r, o, c, v).unwrap().distance;
                     let ex = Vec2::new(h, 0.0);
                     let ey = Vec2::new(0.0, h);
                     let ga = Vec2::new(
@@ -344,8 +476,104 @@ mod tests {
         let (a, b) = (Vec2::new(0.0, 1.6), Vec2::new(1.4, 1.6));
         assert!(capsule_smd(a, b, r, o, c).distance < 0.0);
         for v in 0..4 {
-            let s = corner_smd(a, b, r, o, c, v).unwrap();
+            let s = corner_smd(a, b, 0.0, r, o, c, v).unwrap();
             assert!(s.distance > 1.0 && s.grad_a == Vec2::zeros());
+        }
+    }
+
+    #[test]
+    fn a_tables_footprint_distance_is_exact_with_chain_rule_gradients() {
+        let obstacles = [
+            Obstacle::Disc {
+                center: Vec2::new(1.0, 1.5),
+                radius: 0.4,
+                velocity: Vec2::zeros(),
+            },
+            Obstacle::Box {
+                center: Vec2::new(0.7, 1.9),
+                half_extents: Vec2::new(0.5, 0.3),
+                angle: 0.4,
+                velocity: Vec2::zeros(),
+            },
+            Obstacle::Box {
+                center: Vec2::new(2.6, 0.2),
+                half_extents: Vec2::new(0.3, 3.0),
+                angle: 0.0,
+                velocity: Vec2::zeros(),
+            },
+        ];
+        let axes = [
+            (Vec2::new(0.0, 0.0), Vec2::new(1.2, 0.1)),
+            (Vec2::new(-0.5, 0.8), Vec2::new(0.4, 0.2)),
+            (Vec2::new(1.5, -0.6), Vec2::new(1.6, 0.6)),
+        ];
+        let (tau, r) = (1.0 / 3.0, 0.3);
+        let shape = |o: &Obstacle| match *o {
+            Obstacle::Disc { center, radius, .. } => tandem_map::Shape::Disc { center, radius },
+            Obstacle::Box {
+                center,
+                half_extents,
+                angle,
+                ..
+            } => tandem_map::Shape::Box {
+                center,
+                half_extents,
+                angle,
+            },
+        };
+        for o in &obstacles {
+            let c = o.center_at(0.0);
+            for &(a, b) in &axes {
+                // Sampled over the core: the least distance less r.
+                let n = 300;
+                let mut sampled = f64::INFINITY;
+                for i in 0..=n {
+                    for j in 0..=n {
+                        let coords = [i as f64 / n as f64, tau * (2.0 * j as f64 / n as f64 - 1.0)];
+                        let p = tandem_map::footprint::body_point(a, b, coords);
+                        sampled = sampled.min(shape(o).distance(p));
+                    }
+                }
+                let s = footprint_smd(a, b, tau, r, o, c);
+                if sampled > 0.0 {
+                    assert!(
+                        (s.distance - (sampled - r)).abs() < 0.01,
+                        "{o:?} {a:?}-{b:?}: {} vs {}",
+                        s.distance,
+                        sampled - r
+                    );
+                } else {
+                    assert!(s.distance < -r + 1e-9, "{o:?} {a:?}-{b:?}: {}", s.distance);
+                }
+                let h = 1e-6;
+                let d = |a: Vec2, b: Vec2| footprint_smd(a, b, tau, r, o, c).distance;
+                for unit in [Vec2::new(h, 0.0), Vec2::new(0.0, h)] {
+                    let ga = (d(a + unit, b) - d(a - unit, b)) / (2.0 * h);
+                    let gb = (d(a, b + unit) - d(a, b - unit)) / (2.0 * h);
+                    let k = if unit.x != 0.0 { 0 } else { 1 };
+                    assert!(
+                        (ga - s.grad_a[k]).abs() < 1e-4 && (gb - s.grad_b[k]).abs() < 1e-4,
+                        "{o:?} {a:?}-{b:?}: {ga} {gb} vs {:?} {:?}",
+                        s.grad_a,
+                        s.grad_b
+                    );
+                }
+                // The corner rows bound the footprint row from above, and
+                // their least is it for a box the core does not overlap.
+                if let Obstacle::Box { .. } = o {
+                    let corners = (0..4)
+                        .map(|j| core_corner_smd(a, b, tau, r, o, c, j).unwrap().distance)
+                        .chain((0..4).map(|v| corner_smd(a, b, tau, r, o, c, v).unwrap().distance))
+                        .fold(f64::INFINITY, f64::min);
+                    if s.distance > -r {
+                        assert!(
+                            (corners - s.distance).abs() < 1e-6,
+                            "{corners} vs {}",
+                            s.distance
+                        );
+                    }
+                }
+            }
         }
     }
 

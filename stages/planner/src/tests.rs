@@ -187,6 +187,7 @@ fn fixed_instance(seed: u64, m: usize) -> Instance {
         dt: 0.1,
         horizon: H,
         robot_radius: 0.3,
+        half_depth: 0.0,
         v_max: 0.8,
         a_max: 1.0,
         positions: vec![[0.0, -0.6], [0.0, 0.6]],
@@ -1269,7 +1270,7 @@ fn risk_is_eq_7_and_is_measured_from_the_footprint() {
             linearisation::hinge(1.0 - d2, eps).0
         })
         .sum();
-    let v = linearisation::risk_value(c, c, &particles, 1.0, eps);
+    let v = linearisation::risk_value(c, c, 0.0, &particles, 1.0, eps);
     assert!((v - expected).abs() < 1e-12, "{v} vs {expected}");
     // 0.75 (z = 1 − 0.25), 0.19 (z = 1 − 0.81), 0, and 0.27 (z = 1 − 0.73):
     // the hinge is linear beyond eps, so φ(z) = z − eps/2 each.
@@ -1279,13 +1280,13 @@ fn risk_is_eq_7_and_is_measured_from_the_footprint() {
     let (a, b) = (Vec2::new(0.0, -0.6), Vec2::new(0.0, 0.6));
     let in_front = [[0.7f32, 0.0]];
     let beside_end = [[0.0f32, 1.3]];
-    let f = linearisation::risk_value(a, b, &in_front, 1.0, eps);
-    let e = linearisation::risk_value(a, b, &beside_end, 1.0, eps);
+    let f = linearisation::risk_value(a, b, 0.0, &in_front, 1.0, eps);
+    let e = linearisation::risk_value(a, b, 0.0, &beside_end, 1.0, eps);
     assert!(f > 0.4 && (f - e).abs() < 1e-6, "front {f}, end {e}");
     // From the centre alone the end's person would be 1.3 m away: no risk.
     let com = Vec2::zeros();
     assert_eq!(
-        linearisation::risk_value(com, com, &beside_end, 1.0, eps),
+        linearisation::risk_value(com, com, 0.0, &beside_end, 1.0, eps),
         0.0
     );
 }

@@ -82,6 +82,12 @@ pub struct ProgressTriggerConfig {
     pub breadcrumb_spacing_m: f64,
     /// Number of breadcrumbs kept (path length = spacing x capacity).
     pub breadcrumb_capacity: usize,
+    /// Progress is asked for only while the formation centre is farther
+    /// behind the person along their path than this, metres: the team
+    /// follows `D_safe` behind (the planner's `d_safe_m`, plus half a
+    /// table's depth; the launcher sets it so), and one nearer than that,
+    /// or ahead of them after leading, waits for them by design.
+    pub follow_m: f64,
 }
 
 impl Default for ProgressTriggerConfig {
@@ -95,6 +101,7 @@ impl Default for ProgressTriggerConfig {
             release_s: 1.0,
             breadcrumb_spacing_m: 0.25,
             breadcrumb_capacity: 512,
+            follow_m: 1.5,
         }
     }
 }
@@ -396,6 +403,12 @@ impl Config {
         check("d_prog.tau_p", p.tau_p, p.tau_p > 0.0, POSITIVE)?;
         check("d_prog.v_task", p.v_task, p.v_task > 0.0, POSITIVE)?;
         check("d_prog.e_task", p.e_task, p.e_task > 0.0, POSITIVE)?;
+        check(
+            "d_prog.follow_m",
+            p.follow_m,
+            p.follow_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
         check("d_prog.hold_s", p.hold_s, p.hold_s >= 0.0, NON_NEGATIVE)?;
         check(
             "d_prog.release_s",

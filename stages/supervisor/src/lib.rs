@@ -648,12 +648,13 @@ impl Supervisor {
             fired.insert(TriggerKind::DCost);
         }
         // Progress along the person's path is asked for only while the
-        // team is behind the person on it: after leading (role
-        // reversal) it stands ahead of them, waiting, which is no
-        // stagnation (it fired D_prog seconds after a lead ended). The
-        // window starts afresh once the person has passed the team.
+        // team is farther behind the person on it than it follows
+        // (`d_prog.follow_m`): after leading (role reversal) it stands
+        // ahead of them or beside them, waiting for them to get ahead,
+        // which is no stagnation. The window starts afresh once the
+        // person is that far ahead.
         let ahead = match (arc, self.person.last()) {
-            (Some(a), Some((_, s_person))) => a > s_person,
+            (Some(a), Some((_, s_person))) => a > s_person - self.cfg.d_prog.follow_m,
             _ => false,
         };
         if ahead {

@@ -6,7 +6,7 @@
 //! jump.
 
 use std::time::{Duration, Instant};
-use tandem_map::Map;
+use tandem_map::{Footprint, Map};
 use tandem_pipeline::*;
 use tandem_planner::{rigid, Deadline, Mode, Obstacle, PlanInput, PlanOutput, Planner, Vec2};
 
@@ -50,31 +50,39 @@ fn mode_of(d: &Directive) -> Mode {
 /// The planner's inputs from one frame's samples: the team's state and the
 /// sensed obstacles of the newest `SensorFrame`, and the mode of the newest
 /// `Directive`; and the frame's commands from the plan. The planner plans
-/// the two control robots of the rigid team (the first and the last,
-/// `tandem_planner::rigid`); the robots between them get their body
-/// point's velocity. The stage process and the solver bench's replay of
-/// recordings (`tandem-bench solver --recordings`) both go through here, so
-/// the bench solves exactly what the product solved.
+/// the two ends of the footprint core's axis (`tandem_map::Footprint`): a
+/// bar's first and last robot, a table's long axis (the points are found
+/// from robot 0 and robot N−1 and the team's layout,
+/// `planner.team_layout_m`); every robot gets its body point's velocity
+/// (`tandem_planner::rigid`). The stage process and the solver bench's
+/// replay of recordings (`tandem-bench solver --recordings`) both go
+/// through here, so the bench solves exactly what the product solved.
 pub struct PlanFrame {
     mode: Mode,
     mode_code: u32,
     directive_id: u64,
+    footprint: Footprint,
+    v_max: f64,
     /// The frame's robots.
     n: usize,
-    /// The control robots' state.
+    /// The planned points' state.
     positions: [Vec2; 2],
     velocities: [Vec2; 2],
-    /// Each robot's body coordinates against the control robots.
+    /// Each robot's body coordinates against the planned points.
     coords: [[f64; 2]; MAX_ROBOTS],
     obstacles: Vec<Obstacle>,
 }
 
-impl Default for PlanFrame {
-    fn default() -> Self {
+impl PlanFrame {
+    /// For the team of the planner configuration `cfg` (its footprint and
+    /// speed limit).
+    pub fn new(cfg: &tandem_planner::Config) -> Self {
         Self {
             mode: Mode::Follow,
             mode_code: MODE_FOLLOW,
             directive_id: 0,
+            footprint: cfg.footprint(),
+            v_max: cfg.v_max_mps,
             n: 0,
             positions: [Vec2::zeros(); 2],
             velocities: [Vec2::zeros(); 2],
@@ -82,9 +90,7 @@ impl Default for PlanFrame {
             obstacles: Vec::with_capacity(MAX_OBSTACLES),
         }
     }
-}
 
-impl PlanFrame {
     /// Takes the mode of a directive (its path is copied only when the
     /// directive or the mode changed).
     pub fn directive(&mut self, d: &Directive) {
@@ -106,20 +112,33 @@ impl PlanFrame {
     }
 
     /// The last input's frame's commands from the plan's first step `u0`
-    /// (one velocity per control robot) into `velocity`.
+    /// (one velocity per planned point) into `velocity`. A table's corner
+    /// robots move faster than its axis ends while it turns: when one
+    /// would exceed the speed limit the whole rigid motion is scaled down
+    /// to it (still rigid, the same path, slower). A bar's robots move at
+    /// convex combinations of its ends' velocities and never need this.
     pub fn commands(&self, u0: &[Vec2], velocity: &mut [[f64; 2]; MAX_ROBOTS]) {
         let n = self.n.min(MAX_ROBOTS);
         if n == 0 || u0.is_empty() {
             return;
         }
         let (ua, ub) = (u0[0], u0[u0.len() - 1]);
+        let ends = self.footprint.ends_are_robots();
+        let mut fastest: f64 = 0.0;
         for (i, v) in velocity.iter_mut().enumerate().take(n) {
             let u = match i {
-                0 => ua,
-                i if i == n - 1 => ub,
+                0 if ends => ua,
+                i if ends && i == n - 1 => ub,
                 _ => rigid::point_velocity(self.coords[i], ua, ub),
             };
+            fastest = fastest.max(u.norm());
             *v = [u.x, u.y];
+        }
+        if !ends && fastest > self.v_max {
+            let scale = self.v_max / fastest;
+            for v in velocity.iter_mut().take(n) {
+                *v = [v[0] * scale, v[1] * scale];
+            }
         }
     }
 
@@ -137,11 +156,10 @@ impl PlanFrame {
         let velocity = |i: usize| Vec2::new(f.robots[i].velocity[0], f.robots[i].velocity[1]);
         self.n = n;
         let planned = rigid::control_robots(n);
-        for (c, i) in [0, n - 1].into_iter().take(planned).enumerate() {
-            self.positions[c] = position(i);
-            self.velocities[c] = velocity(i);
-        }
-        let (a, b) = (position(0), position(n - 1));
+        let (a, b) = self.footprint.axis(position(0), position(n - 1));
+        let (va, vb) = self.footprint.axis_velocity(velocity(0), velocity(n - 1));
+        self.positions = [a, b];
+        self.velocities = [va, vb];
         for (i, c) in self.coords.iter_mut().enumerate().take(n) {
             *c = rigid::body_coordinates(a, b, position(i));
         }
@@ -279,6 +297,7 @@ impl PlannerStage {
         timing: Timing,
         node: &StageNode,
     ) -> anyhow::Result<Self> {
+        let plan_frame = PlanFrame::new(&cfg);
         Ok(Self {
             cfg,
             map,
@@ -290,7 +309,7 @@ impl PlannerStage {
             frame_guard: SeqGuard::default(),
             directive_guard: SeqGuard::default(),
             frame: None,
-            plan_frame: PlanFrame::default(),
+            plan_frame,
             planner: None,
             dump: FailureDump::from_env(),
         })

@@ -7,6 +7,7 @@ use super::curvature::project_psd;
 use super::Linearisation;
 use crate::problem::{integrate, var, Problem, Tube};
 use crate::status::CostTerms;
+use tandem_map::footprint::{closest_on_core, split_gradient};
 use tandem_map::Vec2;
 
 /// The C¹ smoothed hinge `φ_ε` and its first two derivatives.
@@ -80,6 +81,7 @@ impl Linearisation {
                 t.risk += risk_value(
                     p[0],
                     p[n - 1],
+                    prob.half_depth,
                     &tube.data[k * tube.m..(k + 1) * tube.m],
                     w.r_total,
                     w.hinge_eps,
@@ -145,6 +147,7 @@ impl Linearisation {
                 let r = risk_derivatives(
                     p[0],
                     p[n - 1],
+                    prob.half_depth,
                     &tube.data[k * tube.m..(k + 1) * tube.m],
                     w.r_total,
                     w.hinge_eps,
@@ -186,16 +189,19 @@ fn segment_tau(a: Vec2, e: Vec2, inv_l2: f64, px: f64, py: f64) -> f64 {
     (((px - a.x) * e.x + (py - a.y) * e.y) * inv_l2).clamp(0.0, 1.0)
 }
 
-/// The segment's bounding box grown by `r`: a particle outside it is
-/// farther than `r` from the segment (the cheap test that lets most of a
-/// cloud ahead of the team skip the distance).
+/// The core's bounding box grown by `r`: a particle outside it is farther
+/// than `r` from the core (the cheap test that lets most of a cloud ahead
+/// of the team skip the distance).
 #[inline]
-fn grown_box(a: Vec2, b: Vec2, r: f64) -> (f64, f64, f64, f64) {
+fn grown_box(a: Vec2, b: Vec2, half_depth: f64, r: f64) -> (f64, f64, f64, f64) {
+    let e = b - a;
+    let side = Vec2::new(-e.y, e.x) * half_depth;
+    let (sx, sy) = (side.x.abs(), side.y.abs());
     (
-        a.x.min(b.x) - r,
-        a.x.max(b.x) + r,
-        a.y.min(b.y) - r,
-        a.y.max(b.y) + r,
+        a.x.min(b.x) - sx - r,
+        a.x.max(b.x) + sx + r,
+        a.y.min(b.y) - sy - r,
+        a.y.max(b.y) + sy + r,
     )
 }
 
@@ -210,26 +216,39 @@ fn inv_len2(e: Vec2) -> f64 {
 }
 
 /// eq. (7) without the `Q_risk/M` factor: `Σ_i φ_ε(R² − d_i²)`, with `d_i`
-/// the distance from particle i to the footprint's axis, the segment
-/// between the end robots `a` and `b` (DESIGN section 5). The paper's
-/// `d_i = |p_com − p_h^(i)|` leaves a person beside a robot end ~0.9 m from
-/// the centre and barely inside `R_total`; measured to the segment, a robot
-/// end approaching the person costs what the centre approaching costs.
-/// `a == b` is the paper's centre form.
-pub fn risk_value(a: Vec2, b: Vec2, particles: &[[f32; 2]], r_total: f64, eps: f64) -> f64 {
+/// the distance from particle i to the footprint's core: the segment
+/// between the end robots `a` and `b` for a bar, the rectangle of half
+/// depth `half_depth` (a fraction of `|b − a|`, `tandem_map::footprint`)
+/// for a table (DESIGN section 5). The paper's `d_i = |p_com − p_h^(i)|`
+/// leaves a person beside a robot end ~0.9 m from the centre and barely
+/// inside `R_total`; measured to the core, a robot end approaching the
+/// person costs what the centre approaching costs. `a == b` is the paper's
+/// centre form.
+pub fn risk_value(
+    a: Vec2,
+    b: Vec2,
+    half_depth: f64,
+    particles: &[[f32; 2]],
+    r_total: f64,
+    eps: f64,
+) -> f64 {
     let r2 = r_total * r_total;
     let e = b - a;
     let inv_l2 = inv_len2(e);
-    let (x0, x1, y0, y1) = grown_box(a, b, r_total);
+    let (x0, x1, y0, y1) = grown_box(a, b, half_depth, r_total);
     let mut v = 0.0;
     for p in particles {
         let (px, py) = (p[0] as f64, p[1] as f64);
         if px < x0 || px > x1 || py < y0 || py > y1 {
             continue;
         }
-        let tau = segment_tau(a, e, inv_l2, px, py);
-        let dx = a.x + tau * e.x - px;
-        let dy = a.y + tau * e.y - py;
+        let (dx, dy) = if half_depth == 0.0 {
+            let tau = segment_tau(a, e, inv_l2, px, py);
+            (a.x + tau * e.x - px, a.y + tau * e.y - py)
+        } else {
+            let ([_, _], q) = closest_on_core(a, b, half_depth, Vec2::new(px, py));
+            (q.x - px, q.y - py)
+        };
         v += hinge(r2 - dx * dx - dy * dy, eps).0;
     }
     v
@@ -254,13 +273,21 @@ pub struct RiskDerivatives {
 /// `H_i = 4 φ'' d dᵀ − 2 φ' I` in `q` maps to `[a; b]` as
 /// `[(1−τ)² H, τ(1−τ) H; τ(1−τ) H, τ² H]`. The exact Hessian (τ moving with
 /// the robots) cost more per solve at M = 256 and converged no faster.
+/// With a table's core the closest point `q_i = a + s e + t e⊥` holds both
+/// body coordinates, and the Jacobians `J_a = (1 − s) I − t R`,
+/// `J_b = s I + t R` (`R` the +90° turn) carry the gradient and the
+/// Hessian blocks `J_xᵀ H_i J_y` over.
 pub fn risk_derivatives(
     a: Vec2,
     b: Vec2,
+    half_depth: f64,
     particles: &[[f32; 2]],
     r_total: f64,
     eps: f64,
 ) -> RiskDerivatives {
+    if half_depth != 0.0 {
+        return core_risk_derivatives(a, b, half_depth, particles, r_total, eps);
+    }
     let r2 = r_total * r_total;
     let e = b - a;
     let inv_l2 = inv_len2(e);
@@ -268,7 +295,7 @@ pub fn risk_derivatives(
     let (mut ga, mut gb) = (Vec2::zeros(), Vec2::zeros());
     // [xx, xy, yy] sums weighted by (1−τ)², τ(1−τ), τ².
     let mut s = [[0.0f64; 3]; 3];
-    let (x0, x1, y0, y1) = grown_box(a, b, r_total);
+    let (x0, x1, y0, y1) = grown_box(a, b, 0.0, r_total);
     for p in particles {
         let (px, py) = (p[0] as f64, p[1] as f64);
         if px < x0 || px > x1 || py < y0 || py > y1 {
@@ -306,6 +333,68 @@ pub fn risk_derivatives(
         hessian[r * 4 + c + 1] = m[1];
         hessian[(r + 1) * 4 + c] = m[1];
         hessian[(r + 1) * 4 + c + 1] = m[2];
+    }
+    RiskDerivatives {
+        value: v,
+        grad_a: ga,
+        grad_b: gb,
+        hessian,
+    }
+}
+
+/// [`risk_derivatives`] for a core with depth (a table).
+fn core_risk_derivatives(
+    a: Vec2,
+    b: Vec2,
+    half_depth: f64,
+    particles: &[[f32; 2]],
+    r_total: f64,
+    eps: f64,
+) -> RiskDerivatives {
+    let r2 = r_total * r_total;
+    let mut v = 0.0;
+    let (mut ga, mut gb) = (Vec2::zeros(), Vec2::zeros());
+    let mut hessian = [0.0; 16];
+    let (x0, x1, y0, y1) = grown_box(a, b, half_depth, r_total);
+    for p in particles {
+        let (px, py) = (p[0] as f64, p[1] as f64);
+        if px < x0 || px > x1 || py < y0 || py > y1 {
+            continue;
+        }
+        let (coords, q) = closest_on_core(a, b, half_depth, Vec2::new(px, py));
+        let (dx, dy) = (q.x - px, q.y - py);
+        let z = r2 - dx * dx - dy * dy;
+        if z <= 0.0 {
+            continue;
+        }
+        let (f, f1, f2) = hinge(z, eps);
+        v += f;
+        let (g_a, g_b) = split_gradient(coords, Vec2::new(-2.0 * f1 * dx, -2.0 * f1 * dy));
+        ga += g_a;
+        gb += g_b;
+        let h = [
+            [4.0 * f2 * dx * dx - 2.0 * f1, 4.0 * f2 * dx * dy],
+            [4.0 * f2 * dx * dy, 4.0 * f2 * dy * dy - 2.0 * f1],
+        ];
+        let [s, t] = coords;
+        // J_a, J_b as row-major 2 × 2.
+        let jac = [[[1.0 - s, t], [-t, 1.0 - s]], [[s, -t], [t, s]]];
+        for (bi, ji) in jac.iter().enumerate() {
+            for (bj, jj) in jac.iter().enumerate() {
+                // (J_iᵀ H J_j)[r][c] = Σ_k Σ_l J_i[k][r] H[k][l] J_j[l][c].
+                for r in 0..2 {
+                    for c in 0..2 {
+                        let mut m = 0.0;
+                        for k in 0..2 {
+                            for l in 0..2 {
+                                m += ji[k][r] * h[k][l] * jj[l][c];
+                            }
+                        }
+                        hessian[(2 * bi + r) * 4 + 2 * bj + c] += m;
+                    }
+                }
+            }
+        }
     }
     RiskDerivatives {
         value: v,

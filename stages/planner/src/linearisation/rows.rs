@@ -8,12 +8,13 @@ use super::cost::com_of;
 use super::{Linearisation, NO_ROW};
 use crate::problem::{var, Problem};
 use crate::qp::{RowId, URow};
-use crate::smd::{capsule_smd, corner_smd, end_disc_smd};
+use crate::smd::{core_corner_smd, corner_smd, footprint_smd};
 use tandem_map::Vec2;
 
-/// Constraint parts per (obstacle, step): capsule, end a, end b, four box
-/// corners.
-pub const PARTS: usize = 7;
+/// Constraint parts per (obstacle, step): the footprint, core corners 0
+/// and 1 (a bar's end robots), the four box corners, core corners 2 and 3
+/// (a table's other side).
+pub const PARTS: usize = 9;
 
 /// `margin − smd` of one row and its gradient with respect to the positions
 /// of robot 0 and robot N−1 at step k+1; `None` for a part a shape lacks.
@@ -39,18 +40,14 @@ pub(super) fn part_value_at(
 ) -> Option<(f64, Vec2, Vec2)> {
     let obs = &prob.obstacles[o];
     let center = obs.center_at(prob.dt * (k + 1) as f64);
-    match part {
-        0 => {
-            let s = capsule_smd(a, b, prob.robot_radius, obs, center);
-            Some((prob.margin - s.distance, -s.grad_a, -s.grad_b))
-        }
-        1 => end_disc_smd(a, prob.robot_radius, obs, center)
-            .map(|(d, nrm)| (prob.margin - d, -nrm, Vec2::zeros())),
-        2 => end_disc_smd(b, prob.robot_radius, obs, center)
-            .map(|(d, nrm)| (prob.margin - d, Vec2::zeros(), -nrm)),
-        _ => corner_smd(a, b, prob.robot_radius, obs, center, (part - 3) as usize)
-            .map(|s| (prob.margin - s.distance, -s.grad_a, -s.grad_b)),
-    }
+    let (tau, r) = (prob.half_depth, prob.robot_radius);
+    let s = match part {
+        0 => Some(footprint_smd(a, b, tau, r, obs, center)),
+        1 | 2 => core_corner_smd(a, b, tau, r, obs, center, (part - 1) as usize),
+        7 | 8 => core_corner_smd(a, b, tau, r, obs, center, (part - 5) as usize),
+        _ => corner_smd(a, b, tau, r, obs, center, (part - 3) as usize),
+    }?;
+    Some((prob.margin - s.distance, -s.grad_a, -s.grad_b))
 }
 
 /// `RowId::o` of the baseline's human-distance rows.
@@ -128,7 +125,15 @@ impl Linearisation {
             // smd is 1-Lipschitz in each end robot's and the obstacle's
             // position, so it cannot shrink faster than (v_max + |v_o|):
             // an exact prune, also for long wall boxes.
-            let gap = capsule_smd(a, b, prob.robot_radius, obs, obs.center_at(0.0)).distance;
+            let gap = footprint_smd(
+                a,
+                b,
+                prob.half_depth,
+                prob.robot_radius,
+                obs,
+                obs.center_at(0.0),
+            )
+            .distance;
             let reach = (prob.v_max + obs.velocity().norm()) * t;
             if gap - reach <= activation {
                 self.candidates.push(o);

@@ -205,80 +205,90 @@ fn hessian_parts_add_up_to_the_condensed_hessian() {
 #[test]
 fn footprint_risk_derivatives_match_finite_differences() {
     // Particles in front of the bar, beside both ends and behind it:
-    // the gradient is exact everywhere. The Hessian holds τ, so it is
-    // exact for particles beside the ends (τ clamped), checked on a
-    // second cloud beyond the ends.
-    let mut rng = ChaCha8Rng::seed_from_u64(7);
-    let particles: Vec<[f32; 2]> = (0..200)
-        .map(|_| {
-            [
-                rng.random_range(-1.2..1.2f32),
-                rng.random_range(-1.6..1.6f32),
-            ]
-        })
-        .collect();
-    let a = Vec2::new(0.05, -0.6);
-    let b = Vec2::new(-0.1, 0.62);
-    let x0 = [a.x, a.y, b.x, b.y];
-    let eval = |x: &[f64; 4]| {
-        risk_derivatives(
-            Vec2::new(x[0], x[1]),
-            Vec2::new(x[2], x[3]),
-            &particles,
-            1.0,
-            0.05,
-        )
-    };
-    let r = eval(&x0);
-    let h = 1e-6;
-    for j in 0..4 {
-        let (mut xp, mut xm) = (x0, x0);
-        xp[j] += h;
-        xm[j] -= h;
-        let (rp, rm) = (eval(&xp), eval(&xm));
-        let fd = (rp.value - rm.value) / (2.0 * h);
-        let g = [r.grad_a.x, r.grad_a.y, r.grad_b.x, r.grad_b.y][j];
-        assert!(
-            (fd - g).abs() < 1e-5 * (1.0 + g.abs()),
-            "grad {j}: {g} vs {fd}"
-        );
-    }
-    let ends: Vec<[f32; 2]> = particles
-        .iter()
-        .map(|p| [p[0] * 0.5, p[1].signum() * (1.5 + p[1].abs() * 0.3)])
-        .collect();
-    let eval_ends = |x: &[f64; 4]| {
-        risk_derivatives(
-            Vec2::new(x[0], x[1]),
-            Vec2::new(x[2], x[3]),
-            &ends,
-            1.0,
-            0.05,
-        )
-    };
-    let r = eval_ends(&x0);
-    assert!(r.value > 0.0);
-    for j in 0..4 {
-        let (mut xp, mut xm) = (x0, x0);
-        xp[j] += h;
-        xm[j] -= h;
-        let (rp, rm) = (eval_ends(&xp), eval_ends(&xm));
-        let gp = [rp.grad_a.x, rp.grad_a.y, rp.grad_b.x, rp.grad_b.y];
-        let gm = [rm.grad_a.x, rm.grad_a.y, rm.grad_b.x, rm.grad_b.y];
-        for i in 0..4 {
-            let fd = (gp[i] - gm[i]) / (2.0 * h);
-            let an = r.hessian[i * 4 + j];
+    // the gradient is exact everywhere. The Hessian holds the closest
+    // point's body coordinates, so it is exact where they are clamped:
+    // beside a bar's ends, beside a table's corners (second cloud). The
+    // same for the bar (half depth 0) and a table of its length.
+    for half_depth in [0.0, 1.0 / 3.0] {
+        let mut rng = ChaCha8Rng::seed_from_u64(7);
+        let particles: Vec<[f32; 2]> = (0..200)
+            .map(|_| {
+                [
+                    rng.random_range(-1.2..1.2f32),
+                    rng.random_range(-1.6..1.6f32),
+                ]
+            })
+            .collect();
+        let a = Vec2::new(0.05, -0.6);
+        let b = Vec2::new(-0.1, 0.62);
+        let x0 = [a.x, a.y, b.x, b.y];
+        let eval = |x: &[f64; 4], particles: &[[f32; 2]]| {
+            risk_derivatives(
+                Vec2::new(x[0], x[1]),
+                Vec2::new(x[2], x[3]),
+                half_depth,
+                particles,
+                1.0,
+                0.05,
+            )
+        };
+        let r = eval(&x0, &particles);
+        assert!(r.value > 0.0);
+        let h = 1e-6;
+        for j in 0..4 {
+            let (mut xp, mut xm) = (x0, x0);
+            xp[j] += h;
+            xm[j] -= h;
+            let (rp, rm) = (eval(&xp, &particles), eval(&xm, &particles));
+            let fd = (rp.value - rm.value) / (2.0 * h);
+            let g = [r.grad_a.x, r.grad_a.y, r.grad_b.x, r.grad_b.y][j];
             assert!(
-                (fd - an).abs() < 1e-3 * (1.0 + an.abs()),
-                "hessian ({i}, {j}): {an} vs {fd}"
+                (fd - g).abs() < 1e-5 * (1.0 + g.abs()),
+                "half depth {half_depth}, grad {j}: {g} vs {fd}"
             );
         }
+        // Beyond the ends (and, for the table, beyond its sides too).
+        let side = if half_depth > 0.0 { 0.8 } else { 0.0 };
+        let ends: Vec<[f32; 2]> = particles
+            .iter()
+            .map(|p| {
+                [
+                    if side > 0.0 {
+                        p[0].signum() * (side + p[0].abs() * 0.1)
+                    } else {
+                        p[0] * 0.5
+                    },
+                    p[1].signum() * (1.5 + p[1].abs() * 0.3),
+                ]
+            })
+            .collect();
+        let r = eval(&x0, &ends);
+        assert!(r.value > 0.0, "half depth {half_depth}");
+        for j in 0..4 {
+            let (mut xp, mut xm) = (x0, x0);
+            xp[j] += h;
+            xm[j] -= h;
+            let (rp, rm) = (eval(&xp, &ends), eval(&xm, &ends));
+            let gp = [rp.grad_a.x, rp.grad_a.y, rp.grad_b.x, rp.grad_b.y];
+            let gm = [rm.grad_a.x, rm.grad_a.y, rm.grad_b.x, rm.grad_b.y];
+            for i in 0..4 {
+                let fd = (gp[i] - gm[i]) / (2.0 * h);
+                let an = r.hessian[i * 4 + j];
+                assert!(
+                    (fd - an).abs() < 1e-3 * (1.0 + an.abs()),
+                    "half depth {half_depth}, hessian ({i}, {j}): {an} vs {fd}"
+                );
+            }
+        }
+        // The value is the derivatives' value.
+        let v = risk_value(a, b, half_depth, &particles, 1.0, 0.05);
+        assert!((v - eval(&x0, &particles).value).abs() < 1e-9);
     }
     // a == b is the centre form of the paper.
     let c = Vec2::new(0.1, 0.2);
-    assert!(
-        (risk_value(c, c, &particles, 1.0, 0.05) - eval(&[c.x, c.y, c.x, c.y]).value).abs() < 1e-9
-    );
+    let particles = [[0.3f32, 0.1], [0.9, -0.2]];
+    let at_c = risk_derivatives(c, c, 0.0, &particles, 1.0, 0.05).value;
+    assert!((risk_value(c, c, 0.0, &particles, 1.0, 0.05) - at_c).abs() < 1e-9);
 }
 
 #[test]
