@@ -164,12 +164,12 @@ fn walks_by_team() -> Vec<(usize, Vec<Vec<Frame>>)> {
         .collect()
 }
 
-/// Ours for 2, 3 and 4 robots on one bar and spread off it (a triangle, a
-/// rectangle), clean and with NLOS on robot 0.
+/// Ours for 2, 3 and 4 robots on one bar and 3 and 4 at a 1.2 × 0.8 m
+/// table (`walks::Layout::Table`), clean and with NLOS on robot 0.
 fn team_rows(seed: u64) -> Vec<TeamRow> {
     let layouts = [
         ("bar", walks::Layout::Bar, &[2usize, 3, 4][..]),
-        ("spread", walks::Layout::Spread, &[3usize, 4][..]),
+        ("table", walks::Layout::Table, &[3usize, 4][..]),
     ];
     let sigma = 0.05;
     let cfg = Config {
@@ -422,8 +422,8 @@ fn print_markdown(r: &Report) {
 /// The table of ours by team layout and size.
 fn print_teams(r: &Report) {
     println!(
-        "\nOurs by team, σ = 0.05 m: robots on one bar (evenly, end to end) or spread off it \
-         (a third robot behind the bar's middle, a third and fourth behind its ends); NLOS: \
+        "\nOurs by team, σ = 0.05 m: robots on one 1.2 m bar (evenly, end to end) or at a \
+         1.2 x 0.8 m table (front corners, then the back edge's middle or its corners); NLOS: \
          robot 0's range +{} m in {:.0} % of the steps (issue 17 goal: RMSE within 1.5x of clean).\n",
         r.nlos_bias_m,
         100.0 * ONE_ANCHOR_NLOS_P

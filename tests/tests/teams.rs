@@ -99,7 +99,12 @@ fn four_robots_at_a_tables_corners_complete_the_integrated_course() {
     // Four ranges not on one line: no mirror image, and at least 30 %
     // better than the two-robot run of the same seed.
     let (s2, _) = run_lockstep("integrated-2", &["--scenario", "integrated"], 7, &[]);
-    assert!(rmse(&s4) < 0.7 * rmse(&s2), "{} vs {}", rmse(&s4), rmse(&s2));
+    assert!(
+        rmse(&s4) < 0.7 * rmse(&s2),
+        "{} vs {}",
+        rmse(&s4),
+        rmse(&s2)
+    );
 }
 
 #[test]

@@ -57,6 +57,12 @@ pub fn fit_to_team(config: &mut TandemConfig, team: &Team) -> Vec<String> {
             geometry,
         );
         set(
+            "supervisor.route.object_depth_m",
+            &mut r.object_depth_m,
+            team.depth_m(),
+            geometry,
+        );
+        set(
             "supervisor.route.robot_radius_m",
             &mut r.robot_radius_m,
             team.robot_radius_m,
@@ -139,6 +145,7 @@ mod tests {
         assert_eq!(c.planner.bar_length_m, 1.4);
         assert_eq!(c.planner.object_depth_m, 0.8);
         assert_eq!(c.supervisor.route.bar_length_m, 1.4);
+        assert_eq!(c.supervisor.route.object_depth_m, 0.8);
         assert_eq!(c.planner.team_layout_m, team.layout());
         assert_eq!(c.supervisor.d_prog.follow_m, 1.5 + 0.4);
         let fp = c.planner.footprint();

@@ -105,6 +105,10 @@ pub enum Layout {
     Spread,
     /// Every robot on the bar, evenly from one end to the other (one line).
     Bar,
+    /// A 1.2 × 0.8 m table, robots as a scenario's `[team] object =
+    /// "table"` derives them: two at the front corners, a third at the
+    /// middle of the back edge, four at the four corners.
+    Table,
 }
 
 /// [`walk_legs`] with the robots placed by `layout`.
@@ -149,6 +153,7 @@ pub fn walk_layout(
             (Layout::Bar, n) if n >= 2 => (0..n)
                 .map(|i| c + left * (2.0 * i as f64 / (n - 1) as f64 - 1.0))
                 .collect(),
+            (Layout::Table, 3) => vec![c - left, c + left, c - front * 0.8],
             (_, 2) => vec![c - left, c + left],
             (_, 3) => vec![c - left, c + left, c - front * 0.6],
             _ => vec![

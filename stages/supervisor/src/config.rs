@@ -246,8 +246,11 @@ impl Default for ProtocolConfig {
 pub struct RouteConfig {
     /// Occupancy grid cell size, metres.
     pub grid_resolution_m: f64,
-    /// Bar length `w` between the robot centres, metres.
+    /// Bar length `w` between the robot centres, metres; a table's length
+    /// across the direction of travel.
     pub bar_length_m: f64,
+    /// A table's depth along the direction of travel, metres (0: a bar).
+    pub object_depth_m: f64,
     /// Robot (capsule) radius, metres.
     pub robot_radius_m: f64,
     /// Extra inflation; must cover the grid's discretisation (resolution x sqrt(2)/2).
@@ -288,6 +291,7 @@ impl Default for RouteConfig {
         Self {
             grid_resolution_m: 0.1,
             bar_length_m: 1.2,
+            object_depth_m: 0.0,
             robot_radius_m: 0.3,
             route_margin_m: 0.1,
             redirect_clearance_weight: 0.5,
@@ -303,12 +307,16 @@ impl Default for RouteConfig {
 
 impl RouteConfig {
     /// Inflation of the map for route planning: the circumscribed radius of
-    /// the formation's capsule (`w/2 + r`) plus the margin. Every point of a
-    /// route on free cells then admits the capsule in every orientation, so
-    /// the formation can pass with its bar held across the direction of
-    /// travel (as the planner's formation term wants) and can rotate anywhere.
+    /// the formation's footprint (`w/2 + r` for the bar's capsule,
+    /// `√((w/2)² + (depth/2)²) + r` for a table's rounded rectangle) plus
+    /// the margin. Every point of a route on free cells then admits the
+    /// footprint in every orientation, so the formation can pass with its
+    /// object held across the direction of travel (as the planner's
+    /// formation term wants) and can rotate anywhere.
     pub fn inflation_m(&self) -> f64 {
-        0.5 * self.bar_length_m + self.robot_radius_m + self.route_margin_m
+        (0.5 * self.bar_length_m).hypot(0.5 * self.object_depth_m)
+            + self.robot_radius_m
+            + self.route_margin_m
     }
 }
 
@@ -553,6 +561,12 @@ impl Config {
             "route.bar_length_m",
             r.bar_length_m,
             r.bar_length_m >= 0.0,
+            NON_NEGATIVE,
+        )?;
+        check(
+            "route.object_depth_m",
+            r.object_depth_m,
+            r.object_depth_m >= 0.0,
             NON_NEGATIVE,
         )?;
         check(
