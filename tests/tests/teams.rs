@@ -42,20 +42,32 @@ fn worst_off_bar(frames: &[serde_json::Value]) -> f64 {
     worst
 }
 
+/// The integrated course done as the paper's episodes want it by a team of
+/// `n`: completed without collision or contact of the team's making, the
+/// three triggers in order, no ghost pick, every robot in every frame and
+/// commanded.
+fn assert_completes_the_integrated_course(
+    s: &serde_json::Value,
+    frames: &[serde_json::Value],
+    n: usize,
+) {
+    assert_eq!(s["task_completed"], true, "{s}");
+    assert_eq!(s["collisions"], 0, "{s}");
+    assert_eq!(s["person_contact_frames"]["at_fault"], 0, "{s}");
+    assert_eq!(kinds(s), ["D_cost", "D_prog", "D_gap"], "{s}");
+    assert_eq!(s["perception"]["ghost_picks"], 0, "{s}");
+    assert!(frames
+        .iter()
+        .all(|f| f["robots"].as_array().unwrap().len() == n));
+    assert!(frames
+        .iter()
+        .all(|f| f["command"].as_array().unwrap().len() == n));
+}
+
 #[test]
 fn three_robots_on_a_bar_complete_the_integrated_course() {
     let (s3, frames) = run_lockstep("bar-3", &["--scenario", "bar-3"], 7, &[]);
-    assert_eq!(s3["task_completed"], true, "{s3}");
-    assert_eq!(s3["collisions"], 0, "{s3}");
-    assert_eq!(s3["person_contact_frames"]["at_fault"], 0, "{s3}");
-    assert_eq!(kinds(&s3), ["D_cost", "D_prog", "D_gap"], "{s3}");
-    assert_eq!(s3["perception"]["ghost_picks"], 0, "{s3}");
-    assert!(frames
-        .iter()
-        .all(|f| f["robots"].as_array().unwrap().len() == 3));
-    assert!(frames
-        .iter()
-        .all(|f| f["command"].as_array().unwrap().len() == 3));
+    assert_completes_the_integrated_course(&s3, &frames, 3);
     assert!(worst_off_bar(&frames) < 1e-6, "{}", worst_off_bar(&frames));
     // Three ranges on one line: the two-robot method on their fusion.
     assert!(rmse(&s3) < 0.35, "{s3}");
@@ -87,14 +99,7 @@ fn worst_shape_change(frames: &[serde_json::Value]) -> f64 {
 #[test]
 fn four_robots_at_a_tables_corners_complete_the_integrated_course() {
     let (s4, frames) = run_lockstep("table-4", &["--scenario", "table-4"], 7, &[]);
-    assert_eq!(s4["task_completed"], true, "{s4}");
-    assert_eq!(s4["collisions"], 0, "{s4}");
-    assert_eq!(s4["person_contact_frames"]["at_fault"], 0, "{s4}");
-    assert_eq!(kinds(&s4), ["D_cost", "D_prog", "D_gap"], "{s4}");
-    assert_eq!(s4["perception"]["ghost_picks"], 0, "{s4}");
-    assert!(frames
-        .iter()
-        .all(|f| f["command"].as_array().unwrap().len() == 4));
+    assert_completes_the_integrated_course(&s4, &frames, 4);
     assert!(worst_shape_change(&frames) < 1e-6);
     // Four ranges not on one line: no mirror image, and at least 30 %
     // better than the two-robot run of the same seed.
@@ -107,25 +112,26 @@ fn four_robots_at_a_tables_corners_complete_the_integrated_course() {
     );
 }
 
-#[test]
-fn a_table_of_max_robots_runs_the_whole_pipeline() {
-    let n = tandem_pipeline::MAX_ROBOTS;
-    let dir = temp_dir("max-table");
-    let file = dir.join("max-table.toml");
-    let nominal = include_str!("../../scenarios/nominal.toml");
-    let team = format!(
-        "[team]\nobject = \"table\"\nrobots = {n}\ntable_size_m = [1.4, 0.8]\ncenter = [1.6, 8.0]"
-    );
-    let text = nominal.replacen("[team]", &team, 1);
-    // nominal's own centre gives way to the table's (further back).
-    let text = text.replacen("center = [2.0, 8.0]\n", "", 1);
-    std::fs::write(&file, text).unwrap();
-    let (s, frames) = run_lockstep(
-        "max-table",
-        &["--scenario-file", file.to_str().unwrap()],
-        3,
-        &[],
-    );
+/// `nominal` with the team `[team]` table `team` (replacing nominal's
+/// centre when it names one), in lockstep: completed without collision,
+/// trigger or stale command, every robot commanded. The summary and frames.
+fn nominal_with_team(
+    tag: &str,
+    team: &str,
+    n: usize,
+) -> (serde_json::Value, Vec<serde_json::Value>) {
+    let dir = temp_dir(tag);
+    let file = dir.join(format!("{tag}.toml"));
+    let mut text = include_str!("../../scenarios/nominal.toml").to_string();
+    if team.contains("center") {
+        text = text.replacen("center = [2.0, 8.0]\n", "", 1);
+    }
+    std::fs::write(
+        &file,
+        text.replacen("[team]", &format!("[team]\n{team}"), 1),
+    )
+    .unwrap();
+    let (s, frames) = run_lockstep(tag, &["--scenario-file", file.to_str().unwrap()], 3, &[]);
     let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(s["task_completed"], true, "{s}");
     assert_eq!(s["collisions"], 0, "{s}");
@@ -134,6 +140,17 @@ fn a_table_of_max_robots_runs_the_whole_pipeline() {
     assert!(frames
         .iter()
         .all(|f| f["command"].as_array().unwrap().len() == n));
+    (s, frames)
+}
+
+#[test]
+fn a_table_of_max_robots_runs_the_whole_pipeline() {
+    let n = tandem_pipeline::MAX_ROBOTS;
+    // Further back than nominal's bar: the table's front edge where the
+    // bar was.
+    let team =
+        format!("object = \"table\"\nrobots = {n}\ntable_size_m = [1.4, 0.8]\ncenter = [1.6, 8.0]");
+    let (s, frames) = nominal_with_team("max-table", &team, n);
     assert!(worst_shape_change(&frames) < 1e-6);
     assert!(rmse(&s) < 0.15, "{s}");
 }
@@ -141,25 +158,8 @@ fn a_table_of_max_robots_runs_the_whole_pipeline() {
 #[test]
 fn a_team_of_max_robots_runs_the_whole_pipeline() {
     let n = tandem_pipeline::MAX_ROBOTS;
-    let dir = temp_dir("max-robots");
-    let file = dir.join("max.toml");
-    let nominal = include_str!("../../scenarios/nominal.toml");
-    let team = format!("[team]\nrobots = {n}\nbar_length_m = 3.0\nrobot_radius_m = 0.25");
-    std::fs::write(&file, nominal.replacen("[team]", &team, 1)).unwrap();
-    let (s, frames) = run_lockstep(
-        "max-robots",
-        &["--scenario-file", file.to_str().unwrap()],
-        3,
-        &[],
-    );
-    let _ = std::fs::remove_dir_all(&dir);
-    assert_eq!(s["task_completed"], true, "{s}");
-    assert_eq!(s["collisions"], 0, "{s}");
-    assert!(kinds(&s).is_empty(), "nominal: {s}");
-    assert_eq!(s["command_stale"], 0, "{s}");
-    assert!(frames
-        .iter()
-        .all(|f| f["command"].as_array().unwrap().len() == n));
+    let team = format!("robots = {n}\nbar_length_m = 3.0\nrobot_radius_m = 0.25");
+    let (s, frames) = nominal_with_team("max-robots", &team, n);
     // Every robot is driven (not only the planner's two end robots).
     let moved = |i: usize| {
         let p = |f: &serde_json::Value| f["robots"][i][0].as_f64().unwrap();

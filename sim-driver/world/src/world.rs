@@ -181,20 +181,22 @@ impl World {
 
     /// Applies the drive for one step with the speed and acceleration limits.
     ///
-    /// Two robots (or one): each robot ramps towards its own set-point
-    /// within its limits, and the bar moves as the rigid motion nearest
-    /// theirs (`move_rigidly`). With two robots there is one relative
-    /// degree of freedom and this tracks a rigid command. Three or more
-    /// robots: the team tracks the rigid motion (twist) its set-points
-    /// describe, the twist scaled so that no robot exceeds the speed
-    /// limit and its change so that none exceeds the acceleration limit
-    /// (a coordinated team controller). Limiting each of them on its own
-    /// and then projecting does not track a rigid command once robots sit
-    /// off the line: each robot's limited step points its own way and the
-    /// projection averages them, so a table's corner robot can keep its
-    /// speed for many frames while commanded slower.
+    /// Robots on a bar: each robot ramps towards its own set-point within
+    /// its limits, and the bar moves as the rigid motion nearest theirs
+    /// (`move_rigidly`); the end robots' limits are the planner's, and
+    /// the robots between them follow. Robots at a table (off one line):
+    /// the team tracks the rigid motion (twist) its set-points describe,
+    /// the twist scaled so that no robot exceeds the speed limit and its
+    /// change so that none exceeds the acceleration limit (a coordinated
+    /// team controller). Limiting each robot on its own and then
+    /// projecting does not track a rigid command once robots sit off the
+    /// line: each robot's limited step points its own way and the
+    /// projection averages them, so a corner robot can keep its speed for
+    /// many frames while commanded slower. On a bar the twist's uniform
+    /// scaling is the slower of the two: it holds both ends to the rate
+    /// of the one with more to change.
     pub fn drive(&mut self, drive: Drive<'_>) {
-        if self.robots.len() >= 3 {
+        if self.footprint.half_depth > 0.0 && self.robots.len() >= 3 {
             self.drive_twist(drive);
             return;
         }
@@ -220,7 +222,7 @@ impl World {
         self.move_rigidly(dt);
     }
 
-    /// [`World::drive`] for three or more robots: the set-points' rigid
+    /// [`World::drive`] for a table: the set-points' rigid
     /// twist (least squares about the centre), within every robot's limits.
     fn drive_twist(&mut self, drive: Drive<'_>) {
         let (v_max, a_max, dt) = (

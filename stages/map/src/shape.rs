@@ -116,13 +116,7 @@ impl Shape {
                 }
                 // The boundary edge by edge (no allocation: the sim-driver
                 // asks every frame).
-                let v = |i: usize| Vector::new(vertices[i].x, vertices[i].y);
-                (0..vertices.len())
-                    .map(|i| {
-                        let edge = Segment::new(v(i), v((i + 1) % vertices.len()));
-                        query(&Pose::IDENTITY, &edge)
-                    })
-                    .fold(f64::INFINITY, f64::min)
+                least_over_edges(vertices, |edge| query(&Pose::IDENTITY, edge))
             }
         }
     }
@@ -134,7 +128,7 @@ impl Shape {
     /// centre inside the polygon being overlap. Allocates nothing.
     pub fn rect_distance(&self, center: Vec2, half_extents: Vec2, angle: f64) -> f64 {
         use parry2d_f64::math::{Pose, Rotation, Vector};
-        use parry2d_f64::shape::{Ball, Cuboid, Segment};
+        use parry2d_f64::shape::{Ball, Cuboid};
         let rect = Cuboid::new(Vector::new(half_extents.x, half_extents.y));
         let pose = Pose::from_parts(Vector::new(center.x, center.y), Rotation::new(angle));
         let query = |other_pose: &Pose, other: &dyn parry2d_f64::shape::Shape| {
@@ -164,13 +158,7 @@ impl Shape {
                 {
                     return 0.0;
                 }
-                let v = |i: usize| Vector::new(vertices[i].x, vertices[i].y);
-                (0..vertices.len())
-                    .map(|i| {
-                        let edge = Segment::new(v(i), v((i + 1) % vertices.len()));
-                        query(&Pose::IDENTITY, &edge)
-                    })
-                    .fold(f64::INFINITY, f64::min)
+                least_over_edges(vertices, |edge| query(&Pose::IDENTITY, edge))
             }
         }
     }
@@ -322,6 +310,20 @@ fn polygon_clearance(p: Vec2, vertices: &[Vec2]) -> Clearance {
             normal: dir,
         }
     }
+}
+
+/// The least of `f` over a polygon's edges (as parry segments).
+fn least_over_edges(vertices: &[Vec2], f: impl Fn(&parry2d_f64::shape::Segment) -> f64) -> f64 {
+    use parry2d_f64::math::Vector;
+    let v = |i: usize| Vector::new(vertices[i].x, vertices[i].y);
+    (0..vertices.len())
+        .map(|i| {
+            f(&parry2d_f64::shape::Segment::new(
+                v(i),
+                v((i + 1) % vertices.len()),
+            ))
+        })
+        .fold(f64::INFINITY, f64::min)
 }
 
 #[cfg(test)]

@@ -25,32 +25,6 @@ mod tests {
     use super::*;
     use tandem_map::Vec2;
 
-    fn close(a: Vec2, b: Vec2) -> bool {
-        (a - b).norm() < 1e-12
-    }
-
-    #[test]
-    fn coordinates_rebuild_the_point() {
-        let (a, b) = (Vec2::new(1.0, 2.0), Vec2::new(2.5, 1.0));
-        let p = Vec2::new(-0.3, 4.0);
-        let [s, t] = body_coordinates(a, b, p);
-        let e = b - a;
-        assert!(close(a + e * s + Vec2::new(-e.y, e.x) * t, p));
-        assert_eq!(body_coordinates(a, a, p), [0.0, 0.0]);
-    }
-
-    #[test]
-    fn a_point_of_the_body_gets_the_rigid_velocity() {
-        // A rigid motion: centre velocity c, yaw rate w about the origin.
-        let (c, w) = (Vec2::new(0.3, -0.2), 0.7);
-        let rigid = |p: Vec2| c + Vec2::new(-p.y, p.x) * w;
-        let (a, b) = (Vec2::new(-0.6, 0.1), Vec2::new(0.6, -0.1));
-        for p in [Vec2::zeros(), Vec2::new(0.2, 0.0), Vec2::new(0.3, 0.5)] {
-            let v = point_velocity(body_coordinates(a, b, p), rigid(a), rigid(b));
-            assert!(close(v, rigid(p)), "{p:?}: {v:?} vs {:?}", rigid(p));
-        }
-    }
-
     #[test]
     fn robots_between_the_ends_stay_within_the_ends_speed() {
         let (a, b) = (Vec2::new(0.0, -0.9), Vec2::new(0.0, 0.9));

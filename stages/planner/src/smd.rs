@@ -376,26 +376,33 @@ mod tests {
         (ga, gb)
     }
 
+    /// A disc and a rotated box near three footprint axes.
+    fn disc_box_and_axes() -> ([Obstacle; 2], [(Vec2, Vec2); 3]) {
+        (
+            [
+                Obstacle::Disc {
+                    center: Vec2::new(1.0, 1.5),
+                    radius: 0.4,
+                    velocity: Vec2::zeros(),
+                },
+                Obstacle::Box {
+                    center: Vec2::new(0.7, 1.6),
+                    half_extents: Vec2::new(0.5, 0.3),
+                    angle: 0.4,
+                    velocity: Vec2::zeros(),
+                },
+            ],
+            [
+                (Vec2::new(0.0, 0.0), Vec2::new(1.2, 0.1)),
+                (Vec2::new(-0.5, 0.8), Vec2::new(0.4, 0.2)),
+                (Vec2::new(1.9, 1.0), Vec2::new(2.2, 2.1)),
+            ],
+        )
+    }
+
     #[test]
     fn gradients_match_finite_differences_for_discs_and_boxes() {
-        let obstacles = [
-            Obstacle::Disc {
-                center: Vec2::new(1.0, 1.5),
-                radius: 0.4,
-                velocity: Vec2::zeros(),
-            },
-            Obstacle::Box {
-                center: Vec2::new(0.7, 1.6),
-                half_extents: Vec2::new(0.5, 0.3),
-                angle: 0.4,
-                velocity: Vec2::zeros(),
-            },
-        ];
-        let caps = [
-            (Vec2::new(0.0, 0.0), Vec2::new(1.2, 0.1)),
-            (Vec2::new(-0.5, 0.8), Vec2::new(0.4, 0.2)),
-            (Vec2::new(1.9, 1.0), Vec2::new(2.2, 2.1)),
-        ];
+        let (obstacles, caps) = disc_box_and_axes();
         for o in &obstacles {
             for &(a, b) in &caps {
                 let s = capsule_smd(a, b, 0.3, o, o.center_at(0.0));
@@ -483,28 +490,19 @@ mod tests {
 
     #[test]
     fn a_tables_footprint_distance_is_exact_with_chain_rule_gradients() {
-        let obstacles = [
-            Obstacle::Disc {
-                center: Vec2::new(1.0, 1.5),
-                radius: 0.4,
-                velocity: Vec2::zeros(),
-            },
-            Obstacle::Box {
-                center: Vec2::new(0.7, 1.9),
-                half_extents: Vec2::new(0.5, 0.3),
-                angle: 0.4,
-                velocity: Vec2::zeros(),
-            },
-            Obstacle::Box {
-                center: Vec2::new(2.6, 0.2),
-                half_extents: Vec2::new(0.3, 3.0),
-                angle: 0.0,
-                velocity: Vec2::zeros(),
-            },
-        ];
+        // The shared disc and box, and a long thin box (a dropped
+        // obstacle) beside a table standing across the x axis.
+        let (shared, shared_axes) = disc_box_and_axes();
+        let long_box = Obstacle::Box {
+            center: Vec2::new(2.6, 0.2),
+            half_extents: Vec2::new(0.3, 3.0),
+            angle: 0.0,
+            velocity: Vec2::zeros(),
+        };
+        let obstacles = [shared[0].clone(), shared[1].clone(), long_box];
         let axes = [
-            (Vec2::new(0.0, 0.0), Vec2::new(1.2, 0.1)),
-            (Vec2::new(-0.5, 0.8), Vec2::new(0.4, 0.2)),
+            shared_axes[0],
+            shared_axes[1],
             (Vec2::new(1.5, -0.6), Vec2::new(1.6, 0.6)),
         ];
         let (tau, r) = (1.0 / 3.0, 0.3);
