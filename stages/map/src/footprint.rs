@@ -125,13 +125,6 @@ pub fn core_corner(a: Vec2, b: Vec2, half_depth: f64, j: usize) -> ([f64; 2], Ve
     ([s, t], body_point(a, b, [s, t]))
 }
 
-/// The carried object's kind.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Object {
-    Bar,
-    Table,
-}
-
 /// The team's footprint: where the core's axis ends lie against robots 0
 /// and N−1, the core's half depth and the robot radius.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -18,7 +18,7 @@ pub mod shape;
 pub mod stats;
 
 pub use clock::Clock;
-pub use footprint::{Footprint, Object};
+pub use footprint::Footprint;
 pub use grid::{neighbours8, Cell, GridError, OccupancyGrid, Step};
 pub use shape::{Shape, ShapeError};
 

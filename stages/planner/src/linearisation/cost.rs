@@ -304,20 +304,12 @@ pub fn risk_derivatives(
         let tau = segment_tau(a, e, inv_l2, px, py);
         let dx = a.x + tau * e.x - px;
         let dy = a.y + tau * e.y - py;
-        let z = r2 - dx * dx - dy * dy;
-        if z <= 0.0 {
+        let Some((f, g, h)) = particle_term(dx, dy, r2, eps) else {
             continue;
-        }
-        let (f, f1, f2) = hinge(z, eps);
+        };
         v += f;
-        let g = Vec2::new(-2.0 * f1 * dx, -2.0 * f1 * dy);
         ga += g * (1.0 - tau);
         gb += g * tau;
-        let h = [
-            4.0 * f2 * dx * dx - 2.0 * f1,
-            4.0 * f2 * dx * dy,
-            4.0 * f2 * dy * dy - 2.0 * f1,
-        ];
         let w = [(1.0 - tau) * (1.0 - tau), tau * (1.0 - tau), tau * tau];
         for (sj, wj) in s.iter_mut().zip(w) {
             sj[0] += wj * h[0];
@@ -342,6 +334,26 @@ pub fn risk_derivatives(
     }
 }
 
+/// One particle's term of eq. (7) at `d = q − p` (`q` its closest core
+/// point): `φ_ε(R² − |d|²)`, its gradient with respect to `q` and its
+/// Gauss–Newton Hessian in `q` (`[xx, xy, yy]` of `4 φ'' d dᵀ − 2 φ' I`);
+/// `None` beyond `R_total`.
+#[inline]
+fn particle_term(dx: f64, dy: f64, r2: f64, eps: f64) -> Option<(f64, Vec2, [f64; 3])> {
+    let z = r2 - dx * dx - dy * dy;
+    if z <= 0.0 {
+        return None;
+    }
+    let (f, f1, f2) = hinge(z, eps);
+    let g = Vec2::new(-2.0 * f1 * dx, -2.0 * f1 * dy);
+    let h = [
+        4.0 * f2 * dx * dx - 2.0 * f1,
+        4.0 * f2 * dx * dy,
+        4.0 * f2 * dy * dy - 2.0 * f1,
+    ];
+    Some((f, g, h))
+}
+
 /// [`risk_derivatives`] for a core with depth (a table).
 fn core_risk_derivatives(
     a: Vec2,
@@ -362,20 +374,14 @@ fn core_risk_derivatives(
             continue;
         }
         let (coords, q) = closest_on_core(a, b, half_depth, Vec2::new(px, py));
-        let (dx, dy) = (q.x - px, q.y - py);
-        let z = r2 - dx * dx - dy * dy;
-        if z <= 0.0 {
+        let Some((f, g, h)) = particle_term(q.x - px, q.y - py, r2, eps) else {
             continue;
-        }
-        let (f, f1, f2) = hinge(z, eps);
+        };
         v += f;
-        let (g_a, g_b) = split_gradient(coords, Vec2::new(-2.0 * f1 * dx, -2.0 * f1 * dy));
+        let (g_a, g_b) = split_gradient(coords, g);
         ga += g_a;
         gb += g_b;
-        let h = [
-            [4.0 * f2 * dx * dx - 2.0 * f1, 4.0 * f2 * dx * dy],
-            [4.0 * f2 * dx * dy, 4.0 * f2 * dy * dy - 2.0 * f1],
-        ];
+        let h = [[h[0], h[1]], [h[1], h[2]]];
         let [s, t] = coords;
         // J_a, J_b as row-major 2 × 2.
         let jac = [[[1.0 - s, t], [-t, 1.0 - s]], [[s, -t], [t, s]]];
