@@ -79,7 +79,26 @@ fn outputs(dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
 fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>) {
     p.signal(libc::SIGINT);
     let st = p.wait_secs(60.0).expect("launcher did not stop");
-    assert!(interrupted(&st), "launcher exited with {st:?}");
+    if !interrupted(&st) {
+        // Say why: a collision (exit 4) names its kind and time here.
+        let why = std::fs::read(dir.join("summary.json"))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())
+            .map(|s| {
+                format!(
+                    "collisions {}, contact frames (robot-obstacle, object-obstacle, team-person, \
+                     robot-robot) {}, team-person split {}, min footprint clearance {} m, \
+                     planner {}",
+                    s["collisions"],
+                    s["contact_frames"],
+                    s["person_contact_frames"],
+                    s["min_footprint_clearance_m"],
+                    s["planner"]
+                )
+            })
+            .unwrap_or_else(|| "no summary".into());
+        panic!("launcher exited with {st:?}: {why}");
+    }
     outputs(dir)
 }
 

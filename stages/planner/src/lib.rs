@@ -387,6 +387,10 @@ impl PersonNearby {
 /// no rows for it.
 const GIVE_WAY_RANGE_M: f64 = 0.3;
 
+/// A disc of radius minus this, metres, is never within reach: how
+/// `violation_without_person` leaves the person's discs out.
+const OBSTACLE_OFF_M: f64 = 1e3;
+
 /// The give-way disc sits this much inside the footprint's current
 /// distance, so the plan that holds still is strictly feasible, m.
 const GIVE_WAY_SLACK_M: f64 = 0.005;
@@ -900,19 +904,26 @@ impl Planner {
     /// The solvers failed: weighs braking against the recovery plans (the
     /// rejected iterate when infeasible, last cycle's plan, the escape
     /// manoeuvre) by total violation and leaves the chosen one in the
-    /// iterate (and output when it is not braking). A person walking
-    /// through the team is stepped aside from instead (`walk_through`).
+    /// iterate (and output when it is not braking). With a person walking
+    /// at the team within give-way range the stopping plan is the back-off
+    /// from them (`back_off`; stepping aside when they walk through), and
+    /// it is driven unless braking keeps the other constraints clearly
+    /// better (`back_off_beats_braking`): the person's discs move through
+    /// the team, so a plan that crosses their path sooner shows less total
+    /// violation of them while it drives into the person.
     fn recover(&mut self, infeasible: bool, status: &mut SolveStatus) {
         self.braking.copy_from_slice(&self.sqp.u);
+        if self.back_off.is_some() {
+            if self.walk_through || self.back_off_beats_braking() {
+                self.iterate_to_output();
+                status.recovery = true;
+            }
+            return;
+        }
         let v_brake = self.sqp.total_violation(&self.problem);
         let mut chosen = Recovery::Brake;
         let mut v_best = v_brake;
-        let candidates = if self.walk_through && self.back_off.is_some() {
-            &[][..]
-        } else {
-            &[Recovery::Rejected, Recovery::Tail, Recovery::Escape][..]
-        };
-        for &cand in candidates {
+        for &cand in &[Recovery::Rejected, Recovery::Tail, Recovery::Escape] {
             match cand {
                 Recovery::Rejected if infeasible => self.sqp.u.copy_from_slice(&self.rejected),
                 Recovery::Tail if self.have_tail => self.sqp.u.copy_from_slice(&self.tail),
@@ -942,13 +953,48 @@ impl Planner {
             Recovery::Escape => &self.escape,
         };
         self.sqp.u.copy_from_slice(plan);
-        let step_aside = self.walk_through && self.back_off.is_some();
-        if step_aside || chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
+        if chosen != Recovery::Brake && v_brake.0 > RECOVERY_MIN_VIOLATION {
             self.iterate_to_output();
             status.recovery = true;
         } else {
             self.sqp.u.copy_from_slice(&self.braking);
         }
+    }
+
+    /// The back-off in `self.braking` is to be driven rather than braking
+    /// at `a_max`: braking does not keep the constraints other than the
+    /// person's discs (walls, obstacles) clearly better (`better_recovery`).
+    /// Backing off into a wall behind the team is worse than braking;
+    /// braking in open space lets the person walk into the team. Leaves
+    /// the iterate and the output holding the back-off.
+    fn back_off_beats_braking(&mut self) -> bool {
+        let v_back_off = self.violation_without_person();
+        let p = &self.problem;
+        braking_plan(&p.u_prev, p.a_max, p.dt, self.horizon, &mut self.output.u);
+        self.output_to_iterate();
+        let v_braking = self.violation_without_person();
+        self.sqp.u.copy_from_slice(&self.braking);
+        self.iterate_to_output();
+        !better_recovery(v_braking, v_back_off)
+    }
+
+    /// The iterate's total violation (`Sqp::total_violation`) with this
+    /// cycle's person discs left out.
+    fn violation_without_person(&mut self) -> (f64, f64) {
+        let mut radii = [0.0; 2];
+        for (r, &o) in radii.iter_mut().zip(&self.person_obstacles) {
+            if let Obstacle::Disc { radius, .. } = &mut self.problem.obstacles[o] {
+                *r = *radius;
+                *radius = -OBSTACLE_OFF_M;
+            }
+        }
+        let v = self.sqp.total_violation(&self.problem);
+        for (r, &o) in radii.iter().zip(&self.person_obstacles) {
+            if let Obstacle::Disc { radius, .. } = &mut self.problem.obstacles[o] {
+                *radius = *r;
+            }
+        }
+        v
     }
 
     /// The current warm start, for a replacement process.

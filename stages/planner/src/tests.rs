@@ -1033,6 +1033,59 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     );
 }
 
+/// A person who turns round and walks back at the team while the solve is
+/// out of time: the failure path drives the back-off from them (a
+/// recovery, drivable), not braking, which would leave the team standing
+/// in their way.
+#[test]
+fn a_failed_solve_backs_off_from_a_person_walking_at_the_team() {
+    let cfg = Config::default();
+    let a_step = cfg.a_max_mps2 * 0.1 + 1e-9;
+    let mut planner = Planner::new(cfg.clone(), 2, H).unwrap();
+    let mut scene = Scene::new(
+        Vec2::new(0.0, 0.0),
+        Vec2::new(2.6, 0.0),
+        Vec2::new(0.7, 0.0),
+        5,
+    );
+    for _ in 0..15 {
+        scene.step(&mut planner);
+    }
+    let moving = scene.u_prev.clone();
+    assert!(moving.iter().all(|u| u.x > 0.3), "{moving:?}");
+    // The person turns round 1.0 m ahead of the bar.
+    scene.human = Vec2::new(scene.positions[0].x + 1.0, scene.com().y);
+    scene.human_vel = Vec2::new(-0.7, 0.0);
+    scene.forecast();
+    let mut input = scene.input();
+    let in_an_hour = Instant::now() + std::time::Duration::from_secs(3600);
+    input.deadline = Some(Deadline::new(
+        in_an_hour,
+        in_an_hour,
+        Clock::from_fn(|| Instant::now() + std::time::Duration::from_secs(7200)),
+    ));
+    let out = planner.plan(&input).unwrap().clone();
+    let st = &out.status;
+    assert!(
+        st.out_of_time && st.failed() && st.recovery && st.drivable(),
+        "{st:?}"
+    );
+    for (u, v) in out.u0.iter().zip(&moving) {
+        assert!(
+            u.x < v.x,
+            "not slowing down towards the person: {u:?} after {v:?}"
+        );
+        assert!(
+            (u - v).norm() <= a_step,
+            "harder than a_max: {u:?} after {v:?}"
+        );
+    }
+    // By the end of the horizon the team backs off (braking would stand).
+    for u in &out.u[(H - 1) * 2..] {
+        assert!(u.x < -0.3, "not backing off: {u:?}");
+    }
+}
+
 /// Footprint distance from the segment `a`–`b` (axis) to `p`, and the
 /// closest point's parameter.
 fn axis_distance(a: Vec2, b: Vec2, p: Vec2) -> (f64, f64) {
