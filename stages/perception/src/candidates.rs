@@ -76,9 +76,28 @@ impl Perception {
         if self.cfg.method == Method::CircleIntersection {
             return self.circle_candidates();
         }
+        // Three ranges of a spread team, none dropped as long already (a
+        // larger team's NLOS test leaves three): the NLOS test, ours only
+        // (as `fuse_collinear`'s; the pick ablations are about two robots).
+        let ours = self.cfg.method == Method::RegionTwoPhase;
+        let mut long = prior
+            .filter(|_| ours && n == 3 && rejected.residual == 0)
+            .and_then(|prior| self.drop_long_active_range(prior));
         loop {
             if self.active.len() == 2 {
-                return self.pair_candidates(self.active[0], self.active[1], prior.map(|p| p.0));
+                let c = self.pair_candidates(self.active[0], self.active[1], prior.map(|p| p.0));
+                match long.take() {
+                    // The two left do not meet (their shells are narrow at
+                    // a small σ): solve with all three after all.
+                    Some(i) if c.n == 0 => {
+                        self.active.push(i);
+                        self.active.sort_unstable();
+                        continue;
+                    }
+                    Some(_) => rejected.add(RangeReject::Residual),
+                    None => {}
+                }
+                return c;
             }
             let mut sols = [None; 3];
             let n_sols = self.solve_from_seeds(&self.active, prior, &mut sols);
@@ -104,6 +123,29 @@ impl Perception {
             }
             return self.solutions_to_candidates(&sols[..n_sols], &best);
         }
+    }
+
+    /// Three ranges off one line (a spread team: a table's front corners
+    /// and the middle of its back edge): the NLOS test of the collinear
+    /// and larger teams (`drop_long_ranges`, a range longer than the
+    /// prediction allows by `nlos_sigmas` of its innovation σ), leaving
+    /// the range out of this step's solve (`active`) rather than `obs`, so
+    /// that the pair left is solved as any leave-one-out subset is (its
+    /// mirror image told apart by the prediction, not by a bar's side
+    /// rules). The residual test alone cannot see it: with the person
+    /// ahead of such a team a front corner's range has a redundancy of
+    /// about 0.2, and a 0.3 m bias moves the fix ~0.5 m sideways while
+    /// its residual stays under 3σ.
+    /// Returns the range left out (its index in `obs`).
+    fn drop_long_active_range(&mut self, prior: (Vec2, Mat2)) -> Option<usize> {
+        let (k, z) = self
+            .active
+            .iter()
+            .map(|&i| self.innovation(prior, &self.obs[i]))
+            .enumerate()
+            .max_by(|x, y| x.1.total_cmp(&y.1))
+            .unwrap_or((0, 0.0));
+        (z > self.cfg.nlos_sigmas).then(|| self.active.remove(k))
     }
 
     /// Gauss–Newton from the region candidates of the widest usable pair

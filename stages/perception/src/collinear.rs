@@ -205,7 +205,7 @@ impl Perception {
 
     /// How much longer `o`'s range is than the prediction `(p, P)` says,
     /// in σ of the innovation (negative: shorter).
-    fn innovation(&self, (p, pc): (Vec2, Mat2), o: &RangeObs) -> f64 {
+    pub(crate) fn innovation(&self, (p, pc): (Vec2, Mat2), o: &RangeObs) -> f64 {
         let d = p - o.anchor;
         let rho = d.norm().max(1e-9);
         let g = d / rho;

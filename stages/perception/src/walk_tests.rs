@@ -458,32 +458,8 @@ fn robots_on_one_bar_keep_the_two_robot_method_and_shrug_off_an_nlos_anchor() {
     // disagreement with the prediction. Seen (seed 7, σ = 0.05 m): RMSE 2 /
     // 3 / 4 robots 0.046 / 0.045 / 0.042 m clean; with robot 0 +0.3 m on 30 %
     // of the steps 0.051 / 0.045 m for 3 / 4 robots.
-    let sigma = 0.05;
-    let clean = RangeModel::clean(sigma);
-    let biased = RangeModel {
-        nlos_p: 0.3,
-        nlos_bias_m: 0.3,
-        nlos_robot: Some(0),
-        ..clean
-    };
-    let score = |n: usize, model: &RangeModel| {
-        let mut total = Score {
-            min_line_dist: f64::INFINITY,
-            ..Score::default()
-        };
-        for (k, (_, start, wps)) in routes().into_iter().enumerate() {
-            let legs: Vec<Leg> = wps.iter().map(|&w| Leg::To(w)).collect();
-            let frames = walk_layout(start, &legs, SPEED, n, Layout::Bar, 0.6);
-            total.absorb(&evaluate(
-                &frames,
-                cfg(Method::RegionTwoPhase),
-                model,
-                700 + k as u64,
-                None,
-            ));
-        }
-        total
-    };
+    let (clean, biased) = clean_and_robot_0_nlos(0.05);
+    let score = |n: usize, model: &RangeModel| team_score(Layout::Bar, n, model);
     let two = score(2, &clean);
     for n in [3, 4] {
         let (c, b) = (score(n, &clean), score(n, &biased));
@@ -498,6 +474,66 @@ fn robots_on_one_bar_keep_the_two_robot_method_and_shrug_off_an_nlos_anchor() {
             c.rmse(),
             two.rmse()
         );
+        assert!(
+            b.rmse() < 1.5 * c.rmse(),
+            "{n}: {} vs {}",
+            b.rmse(),
+            c.rmse()
+        );
+    }
+}
+
+/// Clean ranges at `sigma`, and the same with robot 0's range +0.3 m on
+/// 30 % of the steps (the bench's team table).
+fn clean_and_robot_0_nlos(sigma: f64) -> (RangeModel, RangeModel) {
+    let clean = RangeModel::clean(sigma);
+    let biased = RangeModel {
+        nlos_p: 0.3,
+        nlos_bias_m: 0.3,
+        nlos_robot: Some(0),
+        ..clean
+    };
+    (clean, biased)
+}
+
+/// Ours over the three routes with `n` robots placed by `layout` (seeds
+/// 700 + route).
+fn team_score(layout: Layout, n: usize, model: &RangeModel) -> Score {
+    let mut total = Score {
+        min_line_dist: f64::INFINITY,
+        ..Score::default()
+    };
+    for (k, (_, start, wps)) in routes().into_iter().enumerate() {
+        let legs: Vec<Leg> = wps.iter().map(|&w| Leg::To(w)).collect();
+        let frames = walk_layout(start, &legs, SPEED, n, layout, 0.6);
+        total.absorb(&evaluate(
+            &frames,
+            cfg(Method::RegionTwoPhase),
+            model,
+            700 + k as u64,
+            None,
+        ));
+    }
+    total
+}
+
+#[test]
+fn a_table_team_shrugs_off_an_nlos_front_corner() {
+    // Three robots at a table (front corners, middle of the back edge) and
+    // four (its corners). With the person ahead a front corner's range has
+    // a redundancy of about 0.2 among three: the residual test misses most
+    // of a 0.3 m bias, which moves the fix ~0.5 m sideways; the per-range
+    // NLOS test against the prediction drops it. Seen (σ = 0.05 m, robot 0
+    // +0.3 m on 30 % of the steps): three robots 0.045 m clean, 0.051 m
+    // biased (0.142 m without the test); four 0.038 / 0.040 m.
+    let (clean, biased) = clean_and_robot_0_nlos(0.05);
+    for n in [3, 4] {
+        let (c, b) = (
+            team_score(Layout::Table, n, &clean),
+            team_score(Layout::Table, n, &biased),
+        );
+        eprintln!("{n} robots: clean {:.4} biased {:.4}", c.rmse(), b.rmse());
+        assert_eq!((c.failures, b.failures, b.ghost_picks), (0, 0, 0), "{n}");
         assert!(
             b.rmse() < 1.5 * c.rmse(),
             "{n}: {} vs {}",
