@@ -3,7 +3,9 @@
 //! mirrored candidates merged where the noise cannot tell them apart; with
 //! three or more ranges Gauss–Newton multilateration with the residual
 //! test and a leave-one-out search for the bad range
-//! ([`crate::multilateration`]); the circle baseline's plain crossings.
+//! ([`crate::multilateration`]), three off one line first through the
+//! one-sided NLOS test against the prediction (README step 2b); the circle
+//! baseline's plain crossings.
 //! `CandidateSet` carries them, with their measurement covariances, to the
 //! pick and the update.
 
