@@ -962,6 +962,18 @@ fn a_person_walking_at_a_robot_end_is_never_touched() {
     );
 }
 
+/// A deadline an hour ahead on the machine's clock, read against an
+/// injected clock two hours ahead: the solve is out of time from its start
+/// however fast the machine is.
+fn past_deadline() -> Option<Deadline> {
+    let in_an_hour = Instant::now() + std::time::Duration::from_secs(3600);
+    Some(Deadline::new(
+        in_an_hour,
+        in_an_hour,
+        Clock::from_fn(|| Instant::now() + std::time::Duration::from_secs(7200)),
+    ))
+}
+
 #[test]
 fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     // Realtime deadline passed before the first QP: the planner returns its
@@ -976,20 +988,9 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
     }
     let moving = scene.u_prev.clone();
     assert!(moving.iter().all(|u| u.x > 0.2), "{moving:?}");
-    // Deadlines an hour ahead on the machine's clock, read against an
-    // injected clock two hours ahead: the solve is out of time from its
-    // start however fast the machine is.
-    let due = || {
-        let in_an_hour = Instant::now() + std::time::Duration::from_secs(3600);
-        Some(Deadline::new(
-            in_an_hour,
-            in_an_hour,
-            Clock::from_fn(|| Instant::now() + std::time::Duration::from_secs(7200)),
-        ))
-    };
     scene.forecast();
     let mut input = scene.input();
-    input.deadline = due();
+    input.deadline = past_deadline();
     let out = planner.plan(&input).unwrap().clone();
     let st = &out.status;
     assert!(st.out_of_time && st.failure.is_none(), "{st:?}");
@@ -1009,7 +1010,7 @@ fn a_solve_out_of_time_keeps_a_feasible_plan_and_else_brakes() {
         velocity: Vec2::zeros(),
     });
     let mut input = scene.input();
-    input.deadline = due();
+    input.deadline = past_deadline();
     let out = planner.plan(&input).unwrap().clone();
     let st = &out.status;
     assert!(st.out_of_time && st.failed() && !st.recovery, "{st:?}");
@@ -1058,12 +1059,7 @@ fn a_failed_solve_backs_off_from_a_person_walking_at_the_team() {
     scene.human_vel = Vec2::new(-0.7, 0.0);
     scene.forecast();
     let mut input = scene.input();
-    let in_an_hour = Instant::now() + std::time::Duration::from_secs(3600);
-    input.deadline = Some(Deadline::new(
-        in_an_hour,
-        in_an_hour,
-        Clock::from_fn(|| Instant::now() + std::time::Duration::from_secs(7200)),
-    ));
+    input.deadline = past_deadline();
     let out = planner.plan(&input).unwrap().clone();
     let st = &out.status;
     assert!(
