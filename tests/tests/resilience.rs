@@ -80,7 +80,7 @@ fn finish(mut p: Proc, dir: &Path) -> (serde_json::Value, Vec<serde_json::Value>
     p.signal(libc::SIGINT);
     let st = p.wait_secs(60.0).expect("launcher did not stop");
     if !interrupted(&st) {
-        // Say why: a collision (exit 4) names its kind and time here.
+        // Say why: a collision (exit 4) names its kinds and counts here.
         let why = std::fs::read(dir.join("summary.json"))
             .ok()
             .and_then(|b| serde_json::from_slice::<serde_json::Value>(&b).ok())

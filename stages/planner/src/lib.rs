@@ -387,10 +387,6 @@ impl PersonNearby {
 /// no rows for it.
 const GIVE_WAY_RANGE_M: f64 = 0.3;
 
-/// A disc of radius minus this, metres, is never within reach: how
-/// `violation_without_person` leaves the person's discs out.
-const OBSTACLE_OFF_M: f64 = 1e3;
-
 /// The give-way disc sits this much inside the footprint's current
 /// distance, so the plan that holds still is strictly feasible, m.
 const GIVE_WAY_SLACK_M: f64 = 0.005;
@@ -920,7 +916,7 @@ impl Planner {
             }
             return;
         }
-        let v_brake = self.sqp.total_violation(&self.problem);
+        let v_brake = self.sqp.total_violation(&self.problem, &[]);
         let mut chosen = Recovery::Brake;
         let mut v_best = v_brake;
         for &cand in &[Recovery::Rejected, Recovery::Tail, Recovery::Escape] {
@@ -940,7 +936,7 @@ impl Planner {
                 }
                 _ => continue,
             }
-            let v = self.sqp.total_violation(&self.problem);
+            let v = self.sqp.total_violation(&self.problem, &[]);
             if better_recovery(v, v_best) {
                 chosen = cand;
                 v_best = v;
@@ -981,20 +977,8 @@ impl Planner {
     /// The iterate's total violation (`Sqp::total_violation`) with this
     /// cycle's person discs left out.
     fn violation_without_person(&mut self) -> (f64, f64) {
-        let mut radii = [0.0; 2];
-        for (r, &o) in radii.iter_mut().zip(&self.person_obstacles) {
-            if let Obstacle::Disc { radius, .. } = &mut self.problem.obstacles[o] {
-                *r = *radius;
-                *radius = -OBSTACLE_OFF_M;
-            }
-        }
-        let v = self.sqp.total_violation(&self.problem);
-        for (r, &o) in radii.iter().zip(&self.person_obstacles) {
-            if let Obstacle::Disc { radius, .. } = &mut self.problem.obstacles[o] {
-                *radius = *r;
-            }
-        }
-        v
+        self.sqp
+            .total_violation(&self.problem, &self.person_obstacles)
     }
 
     /// The current warm start, for a replacement process.

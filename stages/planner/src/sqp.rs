@@ -144,12 +144,13 @@ impl Sqp {
     }
 
     /// Total violation of the plan in `self.u` over the candidate obstacle
-    /// pairs of the last solve (`Linearisation::total_violation_all`);
-    /// leaves its positions in `self.lin.pos`. Sum and largest violation.
-    pub fn total_violation(&mut self, prob: &Problem) -> (f64, f64) {
+    /// pairs of the last solve (`Linearisation::total_violation_all`), the
+    /// obstacles in `skip` left out; leaves its positions in
+    /// `self.lin.pos`. Sum and largest violation.
+    pub fn total_violation(&mut self, prob: &Problem, skip: &[usize]) -> (f64, f64) {
         integrate(prob, &self.u, &mut self.lin.pos);
         self.lin.constraint_values_u(prob, &self.u, &self.polygon);
-        self.lin.total_violation_all(prob)
+        self.lin.total_violation_all(prob, skip)
     }
 
     /// The QP subproblem of the linearisation `lin` (Hessian as parts).

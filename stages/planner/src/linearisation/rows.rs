@@ -443,12 +443,13 @@ impl Linearisation {
     /// the human constraint and the speed/acceleration facets (`c_u`), at
     /// the positions in `pos`: how badly a rejected plan breaks the
     /// constraints, to compare it with braking.
-    /// Returns the sum and the largest single violation.
-    pub fn total_violation_all(&self, prob: &Problem) -> (f64, f64) {
+    /// Returns the sum and the largest single violation. Obstacles whose
+    /// index is in `skip` are left out.
+    pub fn total_violation_all(&self, prob: &Problem, skip: &[usize]) -> (f64, f64) {
         let n = prob.n_robots;
         let mut total: f64 = self.c_u.iter().map(|&c| c.max(0.0)).sum();
         let mut worst = self.c_u.iter().fold(0.0f64, |m, &c| m.max(c));
-        for &o in &self.candidates {
+        for &o in self.candidates.iter().filter(|o| !skip.contains(o)) {
             for k in 0..prob.horizon {
                 if let Some((c, _, _)) = part_value(prob, &self.pos, o, k, 0) {
                     total += c.max(0.0);
