@@ -84,6 +84,8 @@ for s in $("$tandem" scenarios | awk '{ print $1 }'); do
 done
 section "Planner on recorded product instances" \
     "$bench" solver --recordings "$out"/recordings/*/recording.mcap --json-out "$out/solver-recorded.json"
+section "KKT factorisation: the band Cholesky against faer's" \
+    "$bench" kkt --recordings "$out"/recordings/*/recording.mcap --json-out "$out/kkt.json"
 rm -rf "$out/recordings"
 section "Planner on the synthetic closed loop" \
     "$bench" solver --no-scaling $quick_flag --json-out "$out/solver-synthetic.json"

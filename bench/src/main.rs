@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod child;
 mod e2e;
 mod ipc;
+mod kkt;
 mod load;
 mod machine;
 mod perception;
@@ -51,6 +52,10 @@ enum Command {
     /// SQP on recorded or loaded instances, plus scaling in M, H, robots
     /// and obstacles.
     Solver(solver::SolverArgs),
+    /// The interior point's KKT factorisation: the hand-written band
+    /// Cholesky against faer's dense and sparse Cholesky, as a kernel and
+    /// in the planner on recorded runs (`[planner] kkt_factor`).
+    Kkt(kkt::KktArgs),
     /// How often and how long the CPUs themselves are unavailable (the
     /// sim-driver's machine stall probe, alone): can this machine meet a
     /// realtime pipeline's deadlines at all?
@@ -80,6 +85,7 @@ fn main() {
         Command::Child(args) => child::run(args),
         Command::Prediction(args) => prediction::run(&args),
         Command::Solver(args) => solver::run(&args),
+        Command::Kkt(args) => kkt::run(&args),
         Command::Machine(args) => machine::run(&args),
     };
     if let Err(e) = result {

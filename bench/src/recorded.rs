@@ -51,10 +51,12 @@ pub struct Replayed {
 }
 
 /// A lockstep recording with the planner configuration and map it ran
-/// on (`planner_cfg` replacing the recorded `[planner]`).
+/// on (`planner_cfg` replacing the recorded `[planner]`), the
+/// configuration then passed through `edit`.
 fn open(
     path: &Path,
     planner_cfg: Option<&tandem_planner::Config>,
+    edit: &dyn Fn(&mut tandem_planner::Config),
 ) -> Result<(Recording, tandem_planner::Config, Map)> {
     let rec = Recording::open(path).with_context(|| format!("reading {}", path.display()))?;
     let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
@@ -77,6 +79,7 @@ fn open(
     if meta("baseline") == "true" {
         cfg.controller = Controller::Baseline;
     }
+    edit(&mut cfg);
     let map: Map = toml::from_str(&text("map.toml")?).context("map.toml (recorded)")?;
     Ok((rec, cfg, map))
 }
@@ -97,9 +100,14 @@ fn same_command(c: &Command, plan: &PlanOutput, frame: &PlanFrame) -> bool {
 }
 
 /// Replays the planner's inputs of a lockstep recording, with the
-/// recorded planner configuration or `planner_cfg` instead.
-pub fn replay(path: &Path, planner_cfg: Option<&tandem_planner::Config>) -> Result<Replayed> {
-    let (rec, cfg, map) = open(path, planner_cfg)?;
+/// recorded planner configuration or `planner_cfg` instead, passed
+/// through `edit`.
+pub fn replay(
+    path: &Path,
+    planner_cfg: Option<&tandem_planner::Config>,
+    edit: &dyn Fn(&mut tandem_planner::Config),
+) -> Result<Replayed> {
+    let (rec, cfg, map) = open(path, planner_cfg, edit)?;
     let meta = |k: &str| rec.metadata.get(k).cloned().unwrap_or_default();
     let frames = by_seq::<SensorFrame>(&rec)?;
     let directives = by_seq::<Directive>(&rec)?;
@@ -196,7 +204,7 @@ pub struct RecordedStats {
 }
 
 /// Nearest-rank percentile of sorted values.
-fn pct<T: Copy + Default>(sorted: &[T], q: f64) -> T {
+pub fn pct<T: Copy + Default>(sorted: &[T], q: f64) -> T {
     if sorted.is_empty() {
         return T::default();
     }
@@ -315,7 +323,7 @@ pub fn run(files: &[PathBuf], csv: Option<&Path>, config: Option<&Path>) -> Resu
     };
     let mut runs = Vec::new();
     for f in files {
-        let r = replay(f, planner_cfg.as_ref())?;
+        let r = replay(f, planner_cfg.as_ref(), &|_| {})?;
         tracing::info!(
             "{}: {} solves, {} of {} commands reproduced",
             r.label,

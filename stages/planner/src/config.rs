@@ -125,6 +125,10 @@ pub struct Config {
     pub sqp_max_iterations: usize,
     /// Interior-point iteration cap per QP.
     pub qp_max_iterations: usize,
+    /// Which Cholesky factors the interior point's banded `K_y`: `band`
+    /// (hand-written), `faer-dense`, `faer-simplicial` or
+    /// `faer-supernodal` (the README has the measured table).
+    pub kkt_factor: crate::qp::KktFactor,
     /// Solver tolerances.
     pub tolerances: Tolerances,
     /// Reference speed along a path in track (redirect) mode, m/s.
@@ -207,6 +211,7 @@ impl Default for Config {
             facet_activation: 0.5,
             sqp_max_iterations: 15,
             qp_max_iterations: 50,
+            kkt_factor: crate::qp::KktFactor::Band,
             tolerances: Tolerances::default(),
             track_speed_mps: 0.6,
             lead_speed_mps: 0.6,

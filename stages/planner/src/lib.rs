@@ -1,5 +1,7 @@
 //! The planner: stochastic MPC of DESIGN section 5 (paper 2.3) and the
-//! deterministic baseline, solved by a custom SQP on faer.
+//! deterministic baseline, solved by a custom SQP: a banded interior point
+//! (faer's dense and sparse Cholesky are measured alternatives, README),
+//! with Clarabel as the fallback.
 //!
 //! Files, split like Clarabel's solver:
 //! - `config`: the [`Config`] (README table);
@@ -71,6 +73,8 @@ pub enum PlanError {
     NotFinite(&'static str),
     #[error(transparent)]
     Instance(#[from] InstanceError),
+    #[error("kkt_factor {0:?}: faer's symbolic analysis of the KKT band failed")]
+    KktFactor(crate::qp::KktFactor),
 }
 
 /// One planning cycle's input; everything is borrowed.
@@ -408,9 +412,12 @@ impl Planner {
             });
         }
         let z = Vec2::zeros();
+        let mut sqp = Sqp::new(n_robots, horizon, OBSTACLE_CAPACITY, cfg.polygon_sides);
+        sqp.set_kkt_factor(cfg.kkt_factor)
+            .map_err(|_| PlanError::KktFactor(cfg.kkt_factor))?;
         Ok(Self {
             problem: Problem::new(n_robots, horizon, OBSTACLE_CAPACITY),
-            sqp: Sqp::new(n_robots, horizon, OBSTACLE_CAPACITY, cfg.polygon_sides),
+            sqp,
             output: PlanOutput {
                 u0: vec![z; n_robots],
                 u: vec![z; n_robots * horizon],
@@ -454,6 +461,11 @@ impl Planner {
     }
 
     /// The last output (also returned by `plan`).
+    /// What factors the interior point's KKT matrix (`[planner] kkt_factor`).
+    pub fn kkt_factor_name(&self) -> &'static str {
+        self.sqp.kkt_factor_name()
+    }
+
     pub fn output(&self) -> &PlanOutput {
         &self.output
     }

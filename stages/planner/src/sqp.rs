@@ -6,7 +6,7 @@ use crate::fallback::solve_with_clarabel;
 use crate::line_search::{backtrack, directional_derivative, update_penalty};
 use crate::linearisation::{Linearisation, Polygon, PARTS};
 use crate::problem::{integrate, Problem, Tube};
-use crate::qp::{at_mul, hess_mul, inf_norm, DenseQp, Hessian, HessianParts, QpData};
+use crate::qp::{at_mul, hess_mul, inf_norm, DenseQp, Hessian, HessianParts, QpData, QpError};
 use crate::status::{Failure, QpBackend, SolveStatus};
 use std::time::Instant;
 use tandem_map::{Clock, Vec2};
@@ -111,6 +111,16 @@ pub struct Sqp {
 }
 
 impl Sqp {
+    /// Factors the interior point's `K_y` with `kind` from now on.
+    pub fn set_kkt_factor(&mut self, kind: crate::qp::KktFactor) -> Result<(), QpError> {
+        self.qp.set_kkt_factor(kind)
+    }
+
+    /// What factors `K_y` (`DenseQp::kkt_factor_name`).
+    pub fn kkt_factor_name(&self) -> &'static str {
+        self.qp.kkt_factor_name()
+    }
+
     pub fn new(n_robots: usize, horizon: usize, obstacle_capacity: usize, sides: usize) -> Self {
         let n = 2 * n_robots * horizon;
         // The banded QP and the Clarabel subproblem read the Hessian's

@@ -324,6 +324,62 @@ fn all_constraints_hold_at_the_solution_to_a_millimetre() {
 }
 
 #[test]
+fn every_kkt_factor_plans_the_same_pass_of_a_disc() {
+    // A closed loop past a disc, once per factorisation of K_y: faer's
+    // factorisations solve the same QPs as the band, so the plans agree to
+    // rounding (the loop feeds each plan back as the next warm start).
+    let run = |kind: crate::qp::KktFactor| {
+        let cfg = Config {
+            kkt_factor: kind,
+            ..Config::default()
+        };
+        let mut planner = Planner::new(cfg, 2, H).unwrap();
+        let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(40.0, 0.0), Vec2::zeros(), 3);
+        scene.m = 16;
+        scene.mode = Mode::Track {
+            path: vec![Vec2::new(0.0, 0.0), Vec2::new(10.0, 0.0)],
+        };
+        scene.obstacles.push(Obstacle::Disc {
+            center: Vec2::new(4.0, 0.8),
+            radius: 0.4,
+            velocity: Vec2::zeros(),
+        });
+        let mut qp_iterations = 0;
+        for _ in 0..80 {
+            let out = scene.step(&mut planner);
+            assert!(out.status.failure.is_none(), "{kind:?}: {:?}", out.status);
+            qp_iterations += out.status.qp_iterations;
+        }
+        (
+            planner.kkt_factor_name(),
+            scene.positions.clone(),
+            qp_iterations,
+        )
+    };
+    let (name, band, band_its) = run(crate::qp::KktFactor::Band);
+    assert_eq!(name, "band");
+    assert!(
+        band[0].x > 4.0,
+        "the band's team did not pass the disc: {band:?}"
+    );
+    for kind in [
+        crate::qp::KktFactor::FaerDense,
+        crate::qp::KktFactor::FaerSimplicial,
+        crate::qp::KktFactor::FaerSupernodal,
+    ] {
+        let (name, faer, its) = run(kind);
+        assert!(name.starts_with("faer"), "{kind:?} is factored by {name}");
+        let gap = band
+            .iter()
+            .zip(&faer)
+            .map(|(a, b)| (a - b).norm())
+            .fold(0.0, f64::max);
+        assert!(gap < 1e-6, "{name}: {gap} m from the band's team after 8 s");
+        assert_eq!(its, band_its, "{name}: interior-point iterations");
+    }
+}
+
+#[test]
 fn formation_slows_and_passes_a_disc_obstacle_without_touching_it() {
     let cfg = Config::default();
     let mut planner = Planner::new(cfg.clone(), 2, H).unwrap();

@@ -59,6 +59,18 @@ impl Band {
         self.bw + 1
     }
 
+    /// Lower bandwidth.
+    #[inline]
+    pub fn bw(&self) -> usize {
+        self.bw
+    }
+
+    /// The storage (the matrix, or after [`Band::factor`] its factor).
+    #[inline]
+    pub fn data(&self) -> &[f64] {
+        &self.data
+    }
+
     /// Sets the matrix to zero (the padding to identity).
     pub fn clear(&mut self) {
         self.data.iter_mut().for_each(|v| *v = 0.0);

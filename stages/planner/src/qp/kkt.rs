@@ -4,8 +4,9 @@
 //! ([`Hessian::Parts`]) or the dense K and faer's ([`Hessian::Dense`]).
 //! [`CondensedKkt`] is the [`KktOperator`] the interior point runs on.
 
-use super::band::{add_band_block, Band, REG_DELTA, REG_EPS};
+use super::band::{add_band_block, REG_DELTA, REG_EPS};
 use super::data::{Hessian, HessianParts, QpData};
+use super::faer_factor::{BandSystem, KktFactor};
 use super::operator::KktOperator;
 use super::structured::{a_mul, a_mul_at, at_mul, at_mul_y, hess_mul, scatter_suffix_lower};
 use super::QpError;
@@ -30,8 +31,8 @@ pub struct KktWorkspace {
     blocks: Vec<f64>,
     suffix: Vec<f64>,
     mem: MemBuffer,
-    /// K_y, then its Cholesky factor.
-    band: Band,
+    /// K_y and its Cholesky factor (`[planner] kkt_factor`).
+    band: BandSystem,
     /// Whether the last factorisation was the banded one.
     pub(super) banded: bool,
     /// Right-hand side, then solution, of the banded system.
@@ -57,10 +58,25 @@ impl KktWorkspace {
             blocks: vec![0.0; horizon * q * q],
             suffix: vec![0.0; horizon * q * q],
             mem: MemBuffer::new(req),
-            band: Band::new(n, bw),
+            band: BandSystem::hand_written(n, bw),
             banded: false,
             ty: vec![0.0; n],
         }
+    }
+}
+
+impl KktWorkspace {
+    /// Factors `K_y` with `kind` from now on (allocates its storage here,
+    /// once).
+    pub fn set_kkt_factor(&mut self, kind: KktFactor) -> Result<(), QpError> {
+        self.band = BandSystem::new(kind, self.n, self.band.bw())?;
+        Ok(())
+    }
+
+    /// What factors `K_y`: `band`, `faer dense`, `faer sparse simplicial`
+    /// or `faer sparse supernodal`.
+    pub fn kkt_factor_name(&self) -> &'static str {
+        self.band.name()
     }
 }
 

@@ -33,10 +33,13 @@
 //!   runs ([`CondensedKkt`]);
 //! - `structured`: products with H, A, Aᵀ and the suffix-sum scatter;
 //! - `band`: the banded Cholesky;
+//! - `faer_factor`: faer's dense and sparse Cholesky of the same band, the
+//!   `[planner] kkt_factor` alternatives measured against it;
 //! - `vector`: norms and dot products.
 
 mod band;
 mod data;
+mod faer_factor;
 mod interior_point;
 mod kkt;
 mod operator;
@@ -45,6 +48,7 @@ mod vector;
 
 pub use band::Band;
 pub use data::{Hessian, HessianParts, QpData, RowId, URow};
+pub use faer_factor::{BandSystem, KktFactor};
 pub use interior_point::InteriorPoint;
 pub use kkt::{CondensedKkt, KktWorkspace};
 pub use operator::KktOperator;
@@ -76,6 +80,16 @@ impl DenseQp {
             ipm: InteriorPoint::new(2 * n_robots * horizon, m_capacity),
             kkt: KktWorkspace::new(n_robots, horizon),
         }
+    }
+
+    /// Factors `K_y` with `kind` from now on.
+    pub fn set_kkt_factor(&mut self, kind: KktFactor) -> Result<(), QpError> {
+        self.kkt.set_kkt_factor(kind)
+    }
+
+    /// What factors `K_y` (`KktWorkspace::kkt_factor_name`).
+    pub fn kkt_factor_name(&self) -> &'static str {
+        self.kkt.kkt_factor_name()
     }
 
     /// Solves the QP; on success `ipm.x` holds δ and `ipm.z` the
