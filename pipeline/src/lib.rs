@@ -15,6 +15,7 @@
 //! - [`process`]: child processes for the launcher (spawn, watch, restart).
 //! - [`registry`]: which runs are alive, for `tandem status` / `swap`.
 
+pub mod affinity;
 pub mod clock;
 pub mod ipc;
 pub mod latency;

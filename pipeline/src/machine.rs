@@ -234,35 +234,12 @@ fn probe_loop(cpu: u32, period_ns: u64, det: Detector, log: &StallLog, stop: &At
 }
 
 fn allowed_cpus() -> Result<Vec<u32>, String> {
-    // SAFETY: `set` is a plain bitmask we own; sched_getaffinity fills it.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Err(format!(
-                "sched_getaffinity: {}",
-                std::io::Error::last_os_error()
-            ));
-        }
-        Ok((0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .map(|c| c as u32)
-            .collect())
-    }
+    crate::affinity::allowed_cpus().map_err(|e| format!("sched_getaffinity: {e}"))
 }
 
 fn pin_to(cpu: u32) -> Result<(), String> {
-    // SAFETY: as above; the set names one CPU, applied to the calling thread.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu as usize, &mut set);
-        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(format!(
-                "pinning the stall probe to CPU {cpu}: {}",
-                std::io::Error::last_os_error()
-            ));
-        }
-    }
-    Ok(())
+    crate::affinity::pin_thread(&[cpu])
+        .map_err(|e| format!("pinning the stall probe to CPU {cpu}: {e}"))
 }
 
 #[cfg(test)]

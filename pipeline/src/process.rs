@@ -105,6 +105,8 @@ pub struct Supervised {
     /// Set while a restart is scheduled.
     pub restart_at: Option<Instant>,
     pub log: Option<PathBuf>,
+    /// CPUs the process runs on (`affinity::pin_child`); empty: any.
+    pub cpus: Vec<u32>,
 }
 
 impl Supervised {
@@ -119,6 +121,7 @@ impl Supervised {
             epoch: 0,
             restart_at: None,
             log,
+            cpus: Vec::new(),
         }
     }
 
@@ -126,6 +129,9 @@ impl Supervised {
         let mut cmd = Command::new(&self.path);
         cmd.args(&self.args).args(extra).stdin(Stdio::null());
         die_with_parent(&mut cmd);
+        if !self.cpus.is_empty() {
+            crate::affinity::pin_child(&mut cmd, &self.cpus);
+        }
         if let Some(log) = &self.log {
             if let Ok(f) = std::fs::OpenOptions::new()
                 .create(true)

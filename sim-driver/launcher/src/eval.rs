@@ -377,6 +377,7 @@ mod tests {
             realtime_factor: 1.0,
             interrupted: false,
             recording: None,
+            lockstep_cpu: None,
         }
     }
 

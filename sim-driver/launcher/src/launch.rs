@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
+use tandem_pipeline::affinity::{self, CpuClaim};
 use tandem_pipeline::ipc::RunContext;
 use tandem_pipeline::process::{
     alive_nodes, check_shm, clean_dead_nodes, describe_exit, find_binary, remove_run_leftovers,
@@ -72,6 +73,10 @@ pub struct Summary {
     /// `--no-record` or when the recorder was lost.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub recording: Option<RecordingSummary>,
+    /// Lockstep: the CPU the sim-driver and the stages ran on
+    /// (`[pipeline] lockstep_pin`); absent when they ran unpinned.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub lockstep_cpu: Option<u32>,
 }
 
 /// The recording of a run, from the recorder's `recorder.json`.
@@ -137,6 +142,8 @@ pub struct Launcher {
     sim_k: u64,
     supervisor_state: u64,
     policy: RestartPolicy,
+    /// Lockstep: the CPU the chain runs on, claimed for the run.
+    cpu_claim: Option<CpuClaim>,
 }
 
 impl Launcher {
@@ -235,9 +242,10 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
     let ctx = RunContext::new(&opts.run_id)?;
     let files = RunFiles::write(&opts, &out)?;
     let common = common_args(&opts, &out);
-    let stages = stage_processes(&opts, &common, &files)?;
-    let sim = sim_process(&opts, &common, &files)?;
-    let recorder = recorder_process(&opts, &common, &files, &out)?;
+    let mut stages = stage_processes(&opts, &common, &files)?;
+    let mut sim = sim_process(&opts, &common, &files)?;
+    let mut recorder = recorder_process(&opts, &common, &files, &out)?;
+    let cpu_claim = pin_lockstep_chain(&opts, &mut stages, &mut sim, recorder.as_mut());
 
     registry::register(&RunRecord {
         run_id: opts.run_id.clone(),
@@ -268,6 +276,7 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
         sim_k: 0,
         supervisor_state: 0,
         policy,
+        cpu_claim,
         opts,
     };
     let result = l.supervise(&listener, &out);
@@ -287,6 +296,66 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
     remove_run_leftovers(&l.opts.run_id);
     let summary = result?;
     Ok(summary)
+}
+
+/// Where lockstep runs claim their CPU (`affinity::CpuClaim`): one
+/// folder for the machine, whatever `TANDEM_RUN_DIR` says, since the CPUs
+/// are the machine's.
+const CPU_CLAIMS_DIR: &str = "/tmp/tandem/cpus";
+
+/// Lockstep: the chain (sim-driver and stages, and later their
+/// replacements) on one claimed CPU, the recorder on the others
+/// (`tandem_pipeline::affinity` says why). `None`: the run is realtime,
+/// `[pipeline] lockstep_pin` is off, the machine has one CPU, or every CPU
+/// is claimed by another lockstep run; the processes then run unpinned.
+fn pin_lockstep_chain(
+    opts: &RunOptions,
+    stages: &mut [StageState],
+    sim: &mut Supervised,
+    recorder: Option<&mut Supervised>,
+) -> Option<CpuClaim> {
+    if opts.clock != ClockMode::Lockstep || !opts.config.pipeline.lockstep_pin {
+        return None;
+    }
+    let allowed = match affinity::allowed_cpus() {
+        Ok(c) if c.len() >= 2 => c,
+        Ok(_) => return None,
+        Err(e) => {
+            tracing::warn!("sched_getaffinity: {e}; the lockstep chain runs unpinned");
+            return None;
+        }
+    };
+    // The last CPU first: CPU 0 takes more of the machine's interrupts.
+    let candidates: Vec<u32> = allowed.iter().rev().copied().collect();
+    let claim = match CpuClaim::take(Path::new(CPU_CLAIMS_DIR), &candidates) {
+        Ok(Some(c)) => c,
+        Ok(None) => {
+            tracing::info!("every CPU runs another lockstep run's chain: this one runs unpinned");
+            return None;
+        }
+        Err(e) => {
+            tracing::warn!(
+                "claiming a CPU in {CPU_CLAIMS_DIR}: {e}; the lockstep chain runs unpinned"
+            );
+            return None;
+        }
+    };
+    for s in stages.iter_mut() {
+        s.proc.cpus = vec![claim.cpu];
+    }
+    sim.cpus = vec![claim.cpu];
+    if let Some(r) = recorder {
+        r.cpus = allowed
+            .iter()
+            .copied()
+            .filter(|&c| c != claim.cpu)
+            .collect();
+    }
+    tracing::info!(
+        "lockstep: sim-driver and stages on CPU {}, the recorder on the others",
+        claim.cpu
+    );
+    Some(claim)
 }
 
 /// Before a run: stale runs cleaned, shared memory checked, the live port
@@ -987,6 +1056,14 @@ impl Launcher {
         if idle_warm_up {
             set_idle_class(new_pid, false);
         }
+        // A lockstep chain's CPU is busy all the time: the shadow warms up
+        // on any CPU and joins the chain's at the takeover.
+        if let Some(claim) = &self.cpu_claim {
+            repl.cpus = vec![claim.cpu];
+            if let Err(e) = affinity::pin_process(new_pid, &repl.cpus) {
+                tracing::warn!("pinning the new {stage} to CPU {}: {e}", claim.cpu);
+            }
+        }
         control.publish(|c| {
             c.header = Header::default();
             c.stage = sid as u32;
@@ -1172,6 +1249,7 @@ impl Launcher {
             wall_time_s: wall,
             interrupted: false,
             recording: None,
+            lockstep_cpu: self.cpu_claim.as_ref().map(|c| c.cpu),
         })
     }
 }

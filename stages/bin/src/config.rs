@@ -37,6 +37,11 @@ pub struct PipelineConfig {
     /// the machine's (summary `command_late_in_machine_stall`); 0 turns it
     /// off.
     pub machine_probe_ms: f64,
+    /// Lockstep runs: the sim-driver and the stages on one CPU, claimed
+    /// for the run, and the recorder on the others (a hand-off then wakes
+    /// a process on the CPU that just went idle); false leaves them to the
+    /// scheduler. Realtime runs ignore it.
+    pub lockstep_pin: bool,
 }
 
 impl Default for PipelineConfig {
@@ -52,6 +57,7 @@ impl Default for PipelineConfig {
             max_restarts: 20,
             rt_priority: 40,
             machine_probe_ms: 2.0,
+            lockstep_pin: true,
         }
     }
 }
