@@ -51,15 +51,21 @@ enum RtLevel {
 /// Applies the scheduling an (active or shadow) process of this run gets.
 /// Busy-polling processes stay normal: at `SCHED_FIFO` they would hold a
 /// whole core.
+/// A process that stays normal also drops the `SCHED_FIFO` it may have
+/// inherited from a realtime launcher: a busy-polling process left at the
+/// launcher's priority holds its core against every other stage (a run
+/// with `wait = "busy-poll"` then never got its first frame out).
 fn rt_level(args: &StageArgs, stage: StageId, active: bool) -> RtLevel {
     if args.rt_priority == 0 || args.clock != ClockMode::Realtime {
+        normal_scheduler();
         return RtLevel::Normal;
     }
     if args.wait == WaitStrategy::BusyPoll {
         tracing::info!(
             stage = stage.name(),
-            "busy-poll: keeping the normal scheduler (rt_priority ignored)"
+            "busy-poll: the normal scheduler (rt_priority ignored)"
         );
+        normal_scheduler();
         return RtLevel::Normal;
     }
     let (priority, level) = if active {

@@ -138,6 +138,75 @@ fn status_lists_every_running_stage() {
 }
 
 #[test]
+fn a_busy_polling_realtime_run_runs_its_stages_under_the_normal_scheduler() {
+    // The launcher of a realtime run is SCHED_FIFO and its children inherit
+    // that; busy-polling stages keep spinning, so each must drop to the
+    // normal scheduler or two of them hold both cores and the sim-driver
+    // never gets a frame out.
+    let _serial = heavy();
+    let dir = temp_dir("busy-poll");
+    let cfg = dir.join("busy-poll.toml");
+    std::fs::write(&cfg, "[pipeline]\nwait = \"busy-poll\"\n").unwrap();
+    let run = run_id("busy-poll");
+    let mut child = Proc::spawn(
+        "tandem",
+        &[
+            "run",
+            "--scenario",
+            "nominal",
+            "--clock",
+            "realtime",
+            "--duration",
+            "4",
+            "--quiet",
+            "--no-plots",
+            "--no-record",
+            "--config",
+            cfg.to_str().unwrap(),
+            "--out",
+            dir.to_str().unwrap(),
+            "--run-id",
+            &run,
+        ],
+    );
+    let t0 = Instant::now();
+    let policies = loop {
+        std::thread::sleep(Duration::from_millis(200));
+        let out = tandem(&["status", "--run-id", &run, "--json"]);
+        if out.status.success() {
+            let v: RunStatus = serde_json::from_slice(&out.stdout).unwrap();
+            if v.stages.iter().all(|s| s.cycles > 10) {
+                break v
+                    .stages
+                    .iter()
+                    .map(|s| {
+                        // SAFETY: a plain query of a running child's policy.
+                        let p = unsafe { libc::sched_getscheduler(s.pid.unwrap() as i32) };
+                        (s.stage.clone(), p)
+                    })
+                    .collect::<Vec<_>>();
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(20),
+            "the busy-polling stages never all cycled"
+        );
+    };
+    for (stage, policy) in &policies {
+        assert_eq!(
+            *policy,
+            libc::SCHED_OTHER,
+            "{stage} runs under policy {policy}"
+        );
+    }
+    let st = child.wait_secs(60.0).expect("the run ends");
+    assert!(ran_to_end(&st), "{st:?}");
+    let summary = json(&dir.join("summary.json"));
+    let cycles = summary["cycles"].as_u64().unwrap();
+    assert!(cycles >= 4 * 50 - 1, "{cycles} cycles in 4 s at 50 Hz");
+}
+
+#[test]
 fn malformed_config_and_scenario_files_name_file_line_and_key() {
     let _serial = heavy();
     let dir = temp_dir("badfiles");
