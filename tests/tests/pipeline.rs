@@ -74,44 +74,54 @@ fn two_lockstep_runs_of_one_seed_are_identical() {
     assert!(c1 - c0 > 2.0, "the team moved only {} m", c1 - c0);
 }
 
-#[test]
-fn status_lists_every_running_stage() {
-    let _serial = heavy();
-    let run = run_id("status");
-    let dir = temp_dir("status");
-    let mut child = Proc::spawn(
-        "tandem",
-        &[
-            "run",
-            "--scenario",
-            "nominal",
-            "--clock",
-            "realtime",
-            "--duration",
-            "8",
-            "--quiet",
-            "--no-plots",
-            "--out",
-            dir.to_str().unwrap(),
-            "--run-id",
-            &run,
-        ],
-    );
+/// A realtime `nominal` run of `duration` seconds into `dir`.
+fn realtime_nominal(run: &str, dir: &std::path::Path, duration: &str, extra: &[&str]) -> Proc {
+    let mut args = vec![
+        "run",
+        "--scenario",
+        "nominal",
+        "--clock",
+        "realtime",
+        "--duration",
+        duration,
+        "--quiet",
+        "--no-plots",
+        "--out",
+        dir.to_str().unwrap(),
+        "--run-id",
+        run,
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn("tandem", &args)
+}
+
+/// `tandem status` of `run` once every stage cycled more than 10 times
+/// (at most 30 s).
+fn wait_until_every_stage_cycles(run: &str) -> RunStatus {
     let t0 = Instant::now();
-    let reply = loop {
+    loop {
         std::thread::sleep(Duration::from_millis(200));
-        let out = tandem(&["status", "--run-id", &run, "--json"]);
+        let out = tandem(&["status", "--run-id", run, "--json"]);
         if out.status.success() {
             let v: RunStatus = serde_json::from_slice(&out.stdout).unwrap();
             if v.stages.iter().all(|s| s.cycles > 10) {
-                break v;
+                return v;
             }
         }
         assert!(
             t0.elapsed() < Duration::from_secs(30),
             "status never showed all stages cycling"
         );
-    };
+    }
+}
+
+#[test]
+fn status_lists_every_running_stage() {
+    let _serial = heavy();
+    let run = run_id("status");
+    let dir = temp_dir("status");
+    let mut child = realtime_nominal(&run, &dir, "8", &[]);
+    let reply = wait_until_every_stage_cycles(&run);
     let names: Vec<&str> = reply.stages.iter().map(|s| s.stage.as_str()).collect();
     assert_eq!(names, ["perception", "prediction", "planner", "supervisor"]);
     for s in &reply.stages {
@@ -148,50 +158,21 @@ fn a_busy_polling_realtime_run_runs_its_stages_under_the_normal_scheduler() {
     let cfg = dir.join("busy-poll.toml");
     std::fs::write(&cfg, "[pipeline]\nwait = \"busy-poll\"\n").unwrap();
     let run = run_id("busy-poll");
-    let mut child = Proc::spawn(
-        "tandem",
-        &[
-            "run",
-            "--scenario",
-            "nominal",
-            "--clock",
-            "realtime",
-            "--duration",
-            "4",
-            "--quiet",
-            "--no-plots",
-            "--no-record",
-            "--config",
-            cfg.to_str().unwrap(),
-            "--out",
-            dir.to_str().unwrap(),
-            "--run-id",
-            &run,
-        ],
+    let mut child = realtime_nominal(
+        &run,
+        &dir,
+        "4",
+        &["--no-record", "--config", cfg.to_str().unwrap()],
     );
-    let t0 = Instant::now();
-    let policies = loop {
-        std::thread::sleep(Duration::from_millis(200));
-        let out = tandem(&["status", "--run-id", &run, "--json"]);
-        if out.status.success() {
-            let v: RunStatus = serde_json::from_slice(&out.stdout).unwrap();
-            if v.stages.iter().all(|s| s.cycles > 10) {
-                break v
-                    .stages
-                    .iter()
-                    .map(|s| {
-                        // SAFETY: a plain query of a running child's policy.
-                        let p = unsafe { libc::sched_getscheduler(s.pid.unwrap() as i32) };
-                        (s.stage.clone(), p)
-                    })
-                    .collect::<Vec<_>>();
-            }
-        }
-        assert!(
-            t0.elapsed() < Duration::from_secs(20),
-            "the busy-polling stages never all cycled"
-        );
-    };
+    let policies: Vec<(String, i32)> = wait_until_every_stage_cycles(&run)
+        .stages
+        .iter()
+        .map(|s| {
+            // SAFETY: a plain query of a running child's policy.
+            let p = unsafe { libc::sched_getscheduler(s.pid.unwrap() as i32) };
+            (s.stage.clone(), p)
+        })
+        .collect();
     for (stage, policy) in &policies {
         assert_eq!(
             *policy,
