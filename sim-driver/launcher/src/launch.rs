@@ -325,7 +325,7 @@ fn pin_lockstep_chain(
             return None;
         }
     };
-    // The last CPU first: CPU 0 takes more of the machine's interrupts.
+    // From the last CPU down; any order works, a run needs only one.
     let candidates: Vec<u32> = allowed.iter().rev().copied().collect();
     let claim = match CpuClaim::take(Path::new(CPU_CLAIMS_DIR), &candidates) {
         Ok(Some(c)) => c,
