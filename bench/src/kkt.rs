@@ -168,11 +168,10 @@ fn product(factors: &[KktFactor], names: &[String], files: &[PathBuf]) -> Result
             tracing::info!("{kind:?}: {}: {} solves", r.label, r.solves.len());
             solves.extend(r.solves);
         }
-        let cfg = tandem_planner::Config {
-            kkt_factor: *kind,
-            ..Default::default()
-        };
-        let method = tandem_planner::Planner::new(cfg, 2, 20)?.kkt_factor_name();
+        // What factors it does not depend on the band's shape.
+        let method = BandSystem::new(*kind, 80, 9)
+            .context("faer's symbolic analysis")?
+            .name();
         runs.push((solves, method));
     }
     let first = &runs[0].0;
