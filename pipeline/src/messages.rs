@@ -131,6 +131,13 @@ pub unsafe trait Message: ZeroCopySend + Copy + core::fmt::Debug + 'static {
     const SERVICE: &'static str;
     fn header(&self) -> &Header;
     fn header_mut(&mut self) -> &mut Header;
+
+    /// How many bytes from the start of the sample carry its data: all of
+    /// them, but for a `Forecast`, whose tube is used up to `m · h`
+    /// particles. What crosses a link between hosts (`tandem-bridge`).
+    fn used_len(&self) -> usize {
+        core::mem::size_of::<Self>()
+    }
 }
 
 /// An all-zero `T` on the heap (a `Forecast` is 1.3 MB, too big for the
@@ -272,7 +279,20 @@ pub struct Forecast {
     /// The tube: particle i at step k+1 is `particles[k * m + i]`.
     pub particles: [[f32; 2]; MAX_PARTICLES * MAX_HORIZON],
 }
-message!(Forecast, "forecast");
+unsafe impl Message for Forecast {
+    const SERVICE: &'static str = "forecast";
+    fn header(&self) -> &Header {
+        &self.header
+    }
+    fn header_mut(&mut self) -> &mut Header {
+        &mut self.header
+    }
+    fn used_len(&self) -> usize {
+        let used = (self.m as usize).saturating_mul(self.h as usize);
+        core::mem::offset_of!(Forecast, particles)
+            + used.min(MAX_PARTICLES * MAX_HORIZON) * core::mem::size_of::<[f32; 2]>()
+    }
+}
 
 pub const COMMAND_DRIVE: u32 = 0;
 /// The planner could not solve: ramp to a stop.
@@ -627,6 +647,24 @@ mod tests {
             serde_json::to_string(&SupervisorState::ExecutingWait).unwrap(),
             "\"executing_wait\""
         );
+    }
+
+    #[test]
+    fn a_forecast_uses_the_bytes_up_to_its_last_particle() {
+        let mut f = zeroed_box::<Forecast>();
+        let tube = core::mem::offset_of!(Forecast, particles);
+        assert_eq!(f.used_len(), tube);
+        (f.m, f.h) = (256, 20);
+        assert_eq!(f.used_len(), tube + 256 * 20 * 8);
+        (f.m, f.h) = (u32::MAX, u32::MAX);
+        assert_eq!(f.used_len(), core::mem::size_of::<Forecast>());
+        let c = Command {
+            header: Header::default(),
+            n_robots: 2,
+            kind: 0,
+            velocity: [[0.0; 2]; MAX_ROBOTS],
+        };
+        assert_eq!(c.used_len(), core::mem::size_of::<Command>());
     }
 
     #[test]

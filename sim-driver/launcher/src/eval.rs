@@ -126,6 +126,7 @@ pub(crate) fn run_one(
         record: false,
         live: None,
         binaries: BTreeMap::new(),
+        split: None,
     };
     let s = launch::run(opts)?;
     // Ctrl-C stops the whole evaluation, not just this run.
@@ -378,6 +379,7 @@ mod tests {
             interrupted: false,
             recording: None,
             lockstep_cpu: None,
+            bridge: None,
         }
     }
 

@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use std::process::ExitStatus;
 use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
+use tandem_bridge::{BridgeReport, Hosts};
 use tandem_pipeline::affinity::{self, CpuClaim};
 use tandem_pipeline::ipc::RunContext;
 use tandem_pipeline::process::{
@@ -49,6 +50,57 @@ pub struct RunOptions {
     pub live: Option<u16>,
     /// Overrides of stage binaries (for swaps and tests).
     pub binaries: BTreeMap<String, PathBuf>,
+    /// A split run (`--hosts FILE --host NAME`): this host's part only.
+    pub split: Option<SplitHost>,
+}
+
+/// This host's part of a split run.
+#[derive(Clone, Debug)]
+pub struct SplitHost {
+    pub hosts: Hosts,
+    /// The hosts file, for the bridge.
+    pub file: PathBuf,
+    /// This host's name in it.
+    pub host: String,
+}
+
+impl SplitHost {
+    /// This host runs the sim-driver (and the recorder): it ends the run
+    /// and writes `summary.json`.
+    pub fn primary(&self) -> bool {
+        self.hosts.primary().name == self.host
+    }
+
+    fn runs(&self, stage: StageId) -> bool {
+        self.hosts.host_of(stage).name == self.host
+    }
+}
+
+/// How long the sim-driver's host waits for the other hosts' bridges.
+const PEER_WAIT: Duration = Duration::from_secs(30);
+
+/// What a run returns: the whole run's summary on the sim-driver's host,
+/// this host's part on another host of a split run.
+#[derive(Clone, Debug)]
+pub enum Outcome {
+    Run(Box<Summary>),
+    Host(Box<HostSummary>),
+}
+
+/// `host-<name>.json`: a host of a split run without the sim-driver.
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+pub struct HostSummary {
+    pub run: String,
+    pub host: String,
+    pub run_id: String,
+    pub stages: Vec<String>,
+    pub deadline_misses: BTreeMap<String, u64>,
+    pub latency_us: BTreeMap<String, LatencySummary>,
+    pub restarts: BTreeMap<String, u32>,
+    pub events: Vec<LaunchEvent>,
+    pub bridge: Option<BridgeReport>,
+    pub wall_time_s: f64,
+    pub interrupted: bool,
 }
 
 /// The complete `summary.json`.
@@ -77,6 +129,10 @@ pub struct Summary {
     /// (`[pipeline] lockstep_pin`); absent when they ran unpinned.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub lockstep_cpu: Option<u32>,
+    /// A split run: this host's bridge (peers, clock offset, traffic and
+    /// the hop's latency per forwarded service).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub bridge: Option<BridgeReport>,
 }
 
 /// The recording of a run, from the recorder's `recorder.json`.
@@ -132,7 +188,12 @@ pub struct Launcher {
     opts: RunOptions,
     ctx: RunContext,
     stages: Vec<StageState>,
-    sim: Supervised,
+    /// The process whose exit ends this host's part of the run: the
+    /// sim-driver, or on a host of a split run without it, its bridge
+    /// (which exits when the sim-driver's host ends the run).
+    lead: Supervised,
+    /// A split run's bridge on the sim-driver's host.
+    bridge: Option<Supervised>,
     /// The recorder, while it runs; never restarted (it is off the command
     /// path, and a restarted one would miss what happened meanwhile).
     recorder: Option<Supervised>,
@@ -226,7 +287,26 @@ impl Drop for LauncherPriority {
     }
 }
 
-pub fn run(mut opts: RunOptions) -> Result<Summary> {
+/// A run on this host alone (`opts.split` is `None`), or the sim-driver's
+/// host's part of a split run: the run's summary.
+pub fn run(opts: RunOptions) -> Result<Summary> {
+    match run_part(opts)? {
+        Outcome::Run(s) => Ok(*s),
+        Outcome::Host(h) => bail!(
+            "host '{}' has no sim-driver: its part of run '{}' has no run summary",
+            h.host,
+            h.run
+        ),
+    }
+}
+
+/// This host's part of a run: the whole run, or in a split run, the
+/// stages (and bridge) the hosts file puts here.
+pub fn run_part(mut opts: RunOptions) -> Result<Outcome> {
+    if let Some(split) = &opts.split {
+        split.hosts.host(&split.host)?;
+        opts.run_id = split.hosts.local_run_id(&split.host);
+    }
     for note in crate::team::fit_to_team(&mut opts.config, &opts.scenario.team) {
         tracing::info!("{note}");
     }
@@ -243,9 +323,24 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
     let files = RunFiles::write(&opts, &out)?;
     let common = common_args(&opts, &out);
     let mut stages = stage_processes(&opts, &common, &files)?;
-    let mut sim = sim_process(&opts, &common, &files)?;
-    let mut recorder = recorder_process(&opts, &common, &files, &out)?;
-    let cpu_claim = pin_lockstep_chain(&opts, &mut stages, &mut sim, recorder.as_mut());
+    let mut bridge = bridge_process(&opts, &out, &files)?;
+    let primary = opts.split.as_ref().is_none_or(SplitHost::primary);
+    let (mut lead, mut recorder) = if primary {
+        (
+            sim_process(&opts, &common, &files)?,
+            recorder_process(&opts, &common, &files, &out)?,
+        )
+    } else {
+        // This host ends its part when its bridge hears the end of the run.
+        (bridge.take().expect("a split run has a bridge"), None)
+    };
+    let cpu_claim = pin_lockstep_chain(
+        &opts,
+        &mut stages,
+        &mut lead,
+        bridge.as_mut(),
+        recorder.as_mut(),
+    );
 
     registry::register(&RunRecord {
         run_id: opts.run_id.clone(),
@@ -268,7 +363,8 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
     let mut l = Launcher {
         ctx,
         stages,
-        sim,
+        lead,
+        bridge,
         recorder,
         events: Vec::new(),
         started: Instant::now(),
@@ -282,7 +378,10 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
     let result = l.supervise(&listener, &out);
     if result.is_err() {
         // Never leave a failed run's processes behind.
-        l.sim.stop(Duration::from_secs(2));
+        l.lead.stop(Duration::from_secs(2));
+        if let Some(b) = &mut l.bridge {
+            b.stop(Duration::from_secs(2));
+        }
         for s in &mut l.stages {
             s.proc.stop(Duration::from_secs(2));
         }
@@ -294,8 +393,7 @@ pub fn run(mut opts: RunOptions) -> Result<Summary> {
     // Every process of the run has exited: whatever a killed stage left in
     // shared memory goes now.
     remove_run_leftovers(&l.opts.run_id);
-    let summary = result?;
-    Ok(summary)
+    result
 }
 
 /// Where lockstep runs claim their CPU (`affinity::CpuClaim`): one
@@ -311,7 +409,8 @@ const CPU_CLAIMS_DIR: &str = "/tmp/tandem/cpus";
 fn pin_lockstep_chain(
     opts: &RunOptions,
     stages: &mut [StageState],
-    sim: &mut Supervised,
+    lead: &mut Supervised,
+    bridge: Option<&mut Supervised>,
     recorder: Option<&mut Supervised>,
 ) -> Option<CpuClaim> {
     if opts.clock != ClockMode::Lockstep || !opts.config.pipeline.lockstep_pin {
@@ -343,7 +442,12 @@ fn pin_lockstep_chain(
     for s in stages.iter_mut() {
         s.proc.cpus = vec![claim.cpu];
     }
-    sim.cpus = vec![claim.cpu];
+    lead.cpus = vec![claim.cpu];
+    // A split run's bridge is part of the chain: frames go out and
+    // commands come in through it.
+    if let Some(b) = bridge {
+        b.cpus = vec![claim.cpu];
+    }
     if let Some(r) = recorder {
         r.cpus = allowed
             .iter()
@@ -352,7 +456,8 @@ fn pin_lockstep_chain(
             .collect();
     }
     tracing::info!(
-        "lockstep: sim-driver and stages on CPU {}, the recorder on the others",
+        "lockstep: {} and stages on CPU {}, the recorder on the others",
+        lead.name,
         claim.cpu
     );
     Some(claim)
@@ -491,6 +596,9 @@ fn stage_processes(
         if s == StageId::Supervisor && opts.baseline {
             continue;
         }
+        if opts.split.as_ref().is_some_and(|sp| !sp.runs(s)) {
+            continue;
+        }
         let path = resolve(opts, &binary_name(s))?;
         let mut args = common.to_vec();
         args.extend(files.stage_args(opts.seed));
@@ -551,6 +659,33 @@ fn recorder_process(
     )))
 }
 
+/// A split run's bridge process (not started yet); `None` otherwise.
+fn bridge_process(opts: &RunOptions, out: &Path, files: &RunFiles) -> Result<Option<Supervised>> {
+    let Some(split) = &opts.split else {
+        return Ok(None);
+    };
+    let p = &opts.config.pipeline;
+    // The link is lost when the peer is silent for as long as a command
+    // may be old before the robots brake.
+    let link_timeout_ms = (p.command_timeout_periods as f64 * 1e3 / p.rate_hz).ceil() as u64;
+    let args = vec![
+        "--hosts".into(),
+        split.file.display().to_string(),
+        "--host".into(),
+        split.host.clone(),
+        "--out".into(),
+        out.display().to_string(),
+        "--link-timeout-ms".into(),
+        link_timeout_ms.to_string(),
+    ];
+    Ok(Some(Supervised::new(
+        "bridge",
+        resolve(opts, "tandem-bridge")?,
+        args,
+        Some(files.logs.join("bridge.log")),
+    )))
+}
+
 /// The sim-driver process of the run, not started yet.
 fn sim_process(opts: &RunOptions, common: &[String], files: &RunFiles) -> Result<Supervised> {
     let p = &opts.config.pipeline;
@@ -583,7 +718,7 @@ fn sim_process(opts: &RunOptions, common: &[String], files: &RunFiles) -> Result
 }
 
 impl Launcher {
-    fn supervise(&mut self, listener: &UnixListener, out: &Path) -> Result<Summary> {
+    fn supervise(&mut self, listener: &UnixListener, out: &Path) -> Result<Outcome> {
         let node = self
             .ctx
             .node(StageId::Aux, &format!("launcher-{}", std::process::id()))?;
@@ -597,8 +732,12 @@ impl Launcher {
         self.start_stages(out)?;
         // Wait a moment for every subscriber to connect before the first frame.
         std::thread::sleep(Duration::from_millis(100));
-        let pid = self.sim.spawn(&[])?;
-        self.log("sim-driver", EventKind::Started { pid });
+        if self.bridge.is_some() {
+            self.start_bridge(out)?;
+        }
+        let pid = self.lead.spawn(&[])?;
+        let lead = self.lead.name.clone();
+        self.log(&lead, EventKind::Started { pid });
         for s in &mut self.stages {
             s.last_health = Instant::now();
         }
@@ -608,13 +747,13 @@ impl Launcher {
         let mut logs_read = Instant::now();
         let stall = Duration::from_secs_f64(self.opts.config.pipeline.stall_timeout_s);
         let mut interrupted = false;
-        let sim_status = loop {
+        let lead_status = loop {
             if stop.load(Ordering::Relaxed) && !interrupted {
                 interrupted = true;
                 self.log("launcher", EventKind::Interrupted);
-                self.sim.signal(libc::SIGTERM);
+                self.lead.signal(libc::SIGTERM);
             }
-            if let Some(st) = self.sim.poll_exit() {
+            if let Some(st) = self.lead.poll_exit() {
                 break st;
             }
             while let Ok(Some(h)) = health_in.receive() {
@@ -640,19 +779,144 @@ impl Launcher {
             std::thread::sleep(Duration::from_millis(5));
         };
         drop(progress);
-        if !sim_status.success() {
+        if !lead_status.success() {
             self.log(
-                "sim-driver",
+                &lead,
                 EventKind::Exited {
-                    exit: describe_exit(&sim_status),
+                    exit: describe_exit(&lead_status),
                 },
             );
         }
         self.stop_stages();
+        // Stopping the sim-driver's host's bridge ends the other hosts'
+        // parts of the run.
+        if let Some(b) = &mut self.bridge {
+            b.stop(Duration::from_secs(5));
+        }
         self.stop_recorder();
         // What the children logged up to their exit.
         child_logs.forward();
-        self.write_summary(out, interrupted)
+        if self.opts.split.as_ref().is_some_and(|s| !s.primary()) {
+            let summary = self.write_host_summary(out, interrupted)?;
+            if !lead_status.success() && !interrupted {
+                let log = out.join("logs").join("bridge.log");
+                let tail = std::fs::read_to_string(&log).unwrap_or_default();
+                bail!(
+                    "the bridge exited ({}):\n{}",
+                    describe_exit(&lead_status),
+                    tail.trim()
+                );
+            }
+            return Ok(Outcome::Host(Box::new(summary)));
+        }
+        Ok(Outcome::Run(Box::new(
+            self.write_summary(out, interrupted)?,
+        )))
+    }
+
+    /// The sim-driver's host of a split run: starts its bridge and waits
+    /// until every other host's bridge said hello with this host's message
+    /// layout (so no host misses the first frames), at most [`PEER_WAIT`].
+    fn start_bridge(&mut self, out: &Path) -> Result<()> {
+        let Some(split) = self.opts.split.clone() else {
+            return Ok(());
+        };
+        let Some(b) = &mut self.bridge else {
+            return Ok(());
+        };
+        let pid = b.spawn(&[])?;
+        self.log("bridge", EventKind::Started { pid });
+        let report_path = BridgeReport::path(out, &split.host);
+        let t0 = Instant::now();
+        loop {
+            let report: Option<BridgeReport> = std::fs::read(&report_path)
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
+            if let Some(r) = &report {
+                if let Some(e) = r.incompatible_peer() {
+                    bail!("{e}");
+                }
+                if r.peers_ready() {
+                    return Ok(());
+                }
+            }
+            if let Some(st) = self.bridge.as_mut().and_then(|b| b.poll_exit()) {
+                let log = out.join("logs").join("bridge.log");
+                let tail = std::fs::read_to_string(&log).unwrap_or_default();
+                bail!(
+                    "the bridge exited during start-up ({}):\n{}",
+                    describe_exit(&st),
+                    tail.trim()
+                );
+            }
+            if t0.elapsed() > PEER_WAIT {
+                let waiting: Vec<String> = split
+                    .hosts
+                    .hosts
+                    .iter()
+                    .filter(|h| h.name != split.host)
+                    .filter(|h| {
+                        !report
+                            .as_ref()
+                            .and_then(|r| r.peers.get(&h.name))
+                            .is_some_and(|p| p.seen)
+                    })
+                    .map(|h| format!("'{}'", h.name))
+                    .collect();
+                bail!(
+                    "host {} did not answer within {} s (endpoints {}): start `tandem run --hosts {} \
+                     --host NAME` with the same scenario and config there",
+                    waiting.join(", "),
+                    PEER_WAIT.as_secs(),
+                    split
+                        .hosts
+                        .hosts
+                        .iter()
+                        .flat_map(|h| h.listen.iter())
+                        .cloned()
+                        .collect::<Vec<_>>()
+                        .join(", "),
+                    split.file.display()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    }
+
+    /// `host-<name>.json` of a host without the sim-driver: its stages'
+    /// figures, restarts and events, and its bridge's report.
+    fn write_host_summary(&self, out: &Path, interrupted: bool) -> Result<HostSummary> {
+        let split = self.opts.split.as_ref().expect("a split run");
+        let (deadline_misses, latency_us) = stage_reports(out);
+        let bridge = std::fs::read(BridgeReport::path(out, &split.host))
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        let summary = HostSummary {
+            run: split.hosts.run.clone(),
+            host: split.host.clone(),
+            run_id: self.opts.run_id.clone(),
+            stages: self
+                .stages
+                .iter()
+                .map(|s| s.stage.name().to_string())
+                .collect(),
+            deadline_misses,
+            latency_us,
+            restarts: self
+                .stages
+                .iter()
+                .map(|s| (s.stage.name().to_string(), s.proc.restarts))
+                .collect(),
+            events: self.events.clone(),
+            bridge,
+            wall_time_s: self.started.elapsed().as_secs_f64(),
+            interrupted,
+        };
+        std::fs::write(
+            out.join(format!("host-{}.json", split.host)),
+            serde_json::to_vec_pretty(&summary)?,
+        )?;
+        Ok(summary)
     }
 
     /// Starts every stage process and waits until each one's node is up
@@ -915,7 +1179,7 @@ impl Launcher {
                     ),
                     None => {
                         self.log(&name, EventKind::RestartBudgetExhausted);
-                        self.sim.signal(libc::SIGTERM);
+                        self.lead.signal(libc::SIGTERM);
                     }
                 }
                 continue;
@@ -1192,35 +1456,9 @@ impl Launcher {
     }
 
     fn merge(&self, world: WorldSummary, out: &Path) -> Result<Summary> {
-        let mut deadline_misses = BTreeMap::new();
-        let mut latency_us = BTreeMap::new();
+        let (mut deadline_misses, mut latency_us) = stage_reports(out);
         latency_us.insert("e2e".to_string(), world.e2e_latency_us.clone());
         deadline_misses.insert("sim-driver".to_string(), world.command_late);
-        let dir = out.join("stages");
-        if let Ok(entries) = std::fs::read_dir(&dir) {
-            let mut reports: Vec<StageReport> = entries
-                .flatten()
-                .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
-                .filter_map(|e| serde_json::from_slice(&std::fs::read(e.path()).ok()?).ok())
-                .collect();
-            reports.sort_by_key(|r| (r.stage.clone(), r.epoch));
-            for r in reports {
-                if r.stage == "sim-driver" {
-                    continue;
-                }
-                *deadline_misses.entry(r.stage.clone()).or_insert(0) += r.stats.deadline_misses;
-                for (name, t) in &r.latency_ns {
-                    // Keep the report of the process that ran longest.
-                    let s = LatencySummary::from_ns(t);
-                    let e = latency_us
-                        .entry(name.clone())
-                        .or_insert_with(LatencySummary::default);
-                    if s.count >= e.count {
-                        *e = s;
-                    }
-                }
-            }
-        }
         let wall = self.started.elapsed().as_secs_f64();
         Ok(Summary {
             controller: if self.opts.baseline {
@@ -1250,8 +1488,43 @@ impl Launcher {
             interrupted: false,
             recording: None,
             lockstep_cpu: self.cpu_claim.as_ref().map(|c| c.cpu),
+            bridge: self.opts.split.as_ref().and_then(|sp| {
+                serde_json::from_slice(&std::fs::read(BridgeReport::path(out, &sp.host)).ok()?).ok()
+            }),
         })
     }
+}
+
+/// The stages' deadline misses and latency tables from their reports in
+/// `out/stages` (of each stage, the process that ran longest).
+fn stage_reports(out: &Path) -> (BTreeMap<String, u64>, BTreeMap<String, LatencySummary>) {
+    let mut deadline_misses = BTreeMap::new();
+    let mut latency_us = BTreeMap::new();
+    let Ok(entries) = std::fs::read_dir(out.join("stages")) else {
+        return (deadline_misses, latency_us);
+    };
+    let mut reports: Vec<StageReport> = entries
+        .flatten()
+        .filter(|e| e.path().extension().is_some_and(|x| x == "json"))
+        .filter_map(|e| serde_json::from_slice(&std::fs::read(e.path()).ok()?).ok())
+        .collect();
+    reports.sort_by_key(|r| (r.stage.clone(), r.epoch));
+    for r in reports {
+        if r.stage == "sim-driver" {
+            continue;
+        }
+        *deadline_misses.entry(r.stage.clone()).or_insert(0) += r.stats.deadline_misses;
+        for (name, t) in &r.latency_ns {
+            let s = LatencySummary::from_ns(t);
+            let e = latency_us
+                .entry(name.clone())
+                .or_insert_with(LatencySummary::default);
+            if s.count >= e.count {
+                *e = s;
+            }
+        }
+    }
+    (deadline_misses, latency_us)
 }
 
 /// Moves a process into (or out of) the SCHED_IDLE class, which only runs

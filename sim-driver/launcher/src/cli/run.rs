@@ -59,14 +59,48 @@ pub struct RunArgs {
     /// from the recorder process.
     #[arg(long, value_name = "PORT", num_args = 0..=1, default_missing_value = "8765")]
     live: Option<u16>,
+    /// A split run: the hosts file saying which stages run on which host
+    /// (README, "Several hosts"). Run the same command on every host, each
+    /// with its own --host.
+    #[arg(long, requires = "host", conflicts_with = "run_id")]
+    hosts: Option<PathBuf>,
+    /// This host's name in the hosts file.
+    #[arg(long, requires = "hosts")]
+    host: Option<String>,
 }
 
 pub fn run(a: RunArgs) -> Result<ExitCode> {
     let opts = options_from(&a)?;
     let out = opts.out.clone();
-    let summary = launch::run(opts)?;
-    a.json.emit(&summary, || print_summary(&summary, &out))?;
-    Ok(ExitCode::of_summary(&summary))
+    match launch::run_part(opts)? {
+        launch::Outcome::Run(summary) => {
+            a.json.emit(&summary, || print_summary(&summary, &out))?;
+            Ok(ExitCode::of_summary(&summary))
+        }
+        launch::Outcome::Host(h) => {
+            a.json.emit(&h, || print_host_summary(&h, &out))?;
+            Ok(if h.interrupted {
+                ExitCode::Interrupted
+            } else {
+                ExitCode::Success
+            })
+        }
+    }
+}
+
+/// The split run's parts, from `--hosts` and `--host`.
+fn split_from(a: &RunArgs) -> Result<Option<launch::SplitHost>> {
+    let (Some(file), Some(host)) = (&a.hosts, &a.host) else {
+        return Ok(None);
+    };
+    let hosts = tandem_bridge::Hosts::from_file(file).map_err(bad_input)?;
+    hosts.host(host).map_err(bad_input)?;
+    let file = std::fs::canonicalize(file).map_err(bad_input)?;
+    Ok(Some(launch::SplitHost {
+        hosts,
+        file,
+        host: host.clone(),
+    }))
 }
 
 fn options_from(a: &RunArgs) -> Result<RunOptions> {
@@ -89,7 +123,11 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
             return Err(bad_input(format!("--duration {d}: must be positive")));
         }
     }
-    let run_id = a.run_id.clone().unwrap_or_else(registry::new_run_id);
+    let split = split_from(a)?;
+    let run_id = match &split {
+        Some(sp) => sp.hosts.local_run_id(&sp.host),
+        None => a.run_id.clone().unwrap_or_else(registry::new_run_id),
+    };
     tandem_pipeline::RunContext::new(&run_id).map_err(bad_input)?;
     let out = match &a.out {
         Some(o) => o.clone(),
@@ -98,8 +136,11 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_secs())
                 .unwrap_or(0);
+            let host = split
+                .as_ref()
+                .map_or(String::new(), |sp| format!("-{}", sp.host));
             PathBuf::from("runs").join(format!(
-                "{}-{}-{stamp}",
+                "{}-{}{host}-{stamp}",
                 scenario.name,
                 if a.baseline { "baseline" } else { "smpc" }
             ))
@@ -119,7 +160,66 @@ fn options_from(a: &RunArgs) -> Result<RunOptions> {
         record: !a.no_record,
         live: a.live,
         binaries: BTreeMap::new(),
+        split,
     })
+}
+
+/// A host of a split run without the sim-driver: its stages, its bridge's
+/// link and traffic.
+fn print_host_summary(h: &launch::HostSummary, out: &Path) {
+    println!(
+        "\n## tandem run: host '{}' of run '{}' ({})\n",
+        h.host,
+        h.run,
+        h.stages.join(", ")
+    );
+    println!("| metric | value |\n|---|---|");
+    println!("| wall time | {:.1} s |", h.wall_time_s);
+    let restarts: Vec<String> = h.restarts.iter().map(|(k, v)| format!("{k} {v}")).collect();
+    println!("| restarts | {} |", restarts.join(", "));
+    let misses: Vec<String> = h
+        .deadline_misses
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect();
+    println!("| deadline misses | {} |", joined_or_none(misses));
+    if let Some(b) = &h.bridge {
+        print_bridge_rows(b);
+    }
+    println!(
+        "\nOutputs in {}: host-{}.json, logs/",
+        out.display(),
+        h.host
+    );
+}
+
+/// The bridge's peers and traffic.
+fn print_bridge_rows(b: &tandem_bridge::BridgeReport) {
+    for (name, p) in &b.peers {
+        println!(
+            "| link to '{name}' | clock offset {:.3} ms, round trip {:.0} µs, {} losses, longest silence {:.2} s |",
+            p.clock_offset_ns as f64 / 1e6,
+            p.rtt_min_us,
+            p.link_losses,
+            p.longest_silence_s
+        );
+    }
+    for (service, r) in &b.services {
+        let hop = r.hop_us.as_ref().map_or(String::new(), |h| {
+            format!(", hop p50 / p99 {:.0} / {:.0} µs", h.p50, h.p99)
+        });
+        println!(
+            "| bridge {} {service} | {} samples, {:.1} kB/s{hop}{} |",
+            r.direction,
+            r.samples,
+            r.bytes_per_s / 1e3,
+            if r.refused > 0 {
+                format!(", {} refused", r.refused)
+            } else {
+                String::new()
+            }
+        );
+    }
 }
 
 /// The summary table, then the output files that exist.
@@ -237,6 +337,9 @@ fn print_timing_rows(s: &Summary) {
             "| machine stalls ≥ 2 ms (probe) / late commands in them | {} (max {:.1} ms) / {} |",
             m.count, m.max_ms, w.command_late_in_machine_stall
         );
+    }
+    if let Some(b) = &s.bridge {
+        print_bridge_rows(b);
     }
     if let Some(r) = &s.recording {
         println!(
