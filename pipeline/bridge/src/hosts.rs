@@ -3,6 +3,7 @@
 //!
 //! ```toml
 //! run = "split"                       # tandem/<run>/<service> on Zenoh
+//! peer_wait_s = 30                    # the sim-driver's host waits this long
 //! [[host]]
 //! name = "robots"
 //! stages = ["sim-driver", "perception"]
@@ -48,7 +49,13 @@ pub struct HostsError {
 #[serde(deny_unknown_fields)]
 struct File {
     run: String,
+    #[serde(default = "default_peer_wait_s")]
+    peer_wait_s: f64,
     host: Vec<HostEntry>,
+}
+
+fn default_peer_wait_s() -> f64 {
+    30.0
 }
 
 #[derive(Debug, Deserialize)]
@@ -80,6 +87,9 @@ pub struct Host {
 #[derive(Clone, Debug, PartialEq)]
 pub struct Hosts {
     pub run: String,
+    /// How long the sim-driver's host waits for the others' bridges
+    /// before it gives up, seconds (`peer_wait_s`, default 30).
+    pub peer_wait_s: f64,
     pub hosts: Vec<Host>,
 }
 
@@ -111,6 +121,12 @@ impl Hosts {
             return Err(err(format!(
                 "run = '{}': use 1-{MAX_RUN_NAME} characters of [a-z0-9-]",
                 file.run
+            )));
+        }
+        if !(file.peer_wait_s.is_finite() && file.peer_wait_s > 0.0) {
+            return Err(err(format!(
+                "peer_wait_s = {}: must be a positive number of seconds",
+                file.peer_wait_s
             )));
         }
         if file.host.len() < 2 {
@@ -195,6 +211,7 @@ impl Hosts {
         }
         Ok(Self {
             run: file.run,
+            peer_wait_s: file.peer_wait_s,
             hosts,
         })
     }
@@ -300,6 +317,10 @@ connect = ["tcp/10.77.0.1:7447"]
             (
                 SPLIT.replace("run = \"split\"", "run = \"split\"\nport = 1"),
                 "unknown field",
+            ),
+            (
+                SPLIT.replace("run = \"split\"", "run = \"split\"\npeer_wait_s = -1"),
+                "peer_wait_s = -1",
             ),
             (
                 SPLIT

@@ -31,8 +31,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use tandem_pipeline::iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use tandem_pipeline::ipc::Svc;
-use tandem_pipeline::messages::{StageId, LAYOUT_VERSION};
-use tandem_pipeline::{monotonic_ns, RunContext};
+use tandem_pipeline::messages::{
+    Alert, Header, Message, SensorFrame, StageId, LAYOUT_VERSION, TRIGGER_LINK,
+};
+use tandem_pipeline::{monotonic_ns, Out, RunContext};
 use zenoh::sample::Locality;
 use zenoh::Wait;
 
@@ -219,6 +221,9 @@ struct Shared {
     in_stats: Mutex<Vec<InStats>>,
     /// Samples on one of this host's own services from another host.
     foreign: AtomicU64,
+    /// The newest local `SensorFrame`'s header (the sim-driver's host):
+    /// the frame a link alert belongs to.
+    newest_frame: Mutex<Option<Header>>,
     ended_by_peer: AtomicBool,
     stop: Arc<AtomicBool>,
 }
@@ -294,6 +299,7 @@ pub fn run(opts: &BridgeOptions, stop: Arc<AtomicBool>) -> Result<BridgeReport> 
         incoming,
         peers: Mutex::new(peers),
         foreign: AtomicU64::new(0),
+        newest_frame: Mutex::new(None),
         ended_by_peer: AtomicBool::new(false),
         stop,
     });
@@ -319,10 +325,15 @@ pub fn run(opts: &BridgeOptions, stop: Arc<AtomicBool>) -> Result<BridgeReport> 
             .allowed_origin(Locality::Remote)
             .wait()
             .map_err(|e| anyhow!("Zenoh subscriber: {e}"))?;
-        let (session, shared, run) = (session.clone(), Arc::clone(&shared), run.clone());
+        let (session, shared, run, ctx) = (
+            session.clone(),
+            Arc::clone(&shared),
+            run.clone(),
+            ctx.clone(),
+        );
         std::thread::Builder::new()
             .name("bridge-peers".into())
-            .spawn(move || peers_loop(&session, &run, &shared, control))
+            .spawn(move || peers_loop(&ctx, &session, &run, &shared, control))
             .context("starting the peers thread")?
     };
 
@@ -394,8 +405,12 @@ fn outbound_loop(
         for (i, tap) in taps.iter().enumerate() {
             let publisher = &publishers[i];
             let mut bytes_sent = 0u64;
-            let sent = tap.drain(&mut buf, &mut |bytes, _| {
+            let frames = tap.service() == SensorFrame::SERVICE;
+            let sent = tap.drain(&mut buf, &mut |bytes, header| {
                 bytes_sent += bytes.len() as u64;
+                if frames {
+                    *shared.newest_frame.lock().expect("frame lock") = Some(*header);
+                }
                 if let Err(e) = publisher.put(bytes.to_vec()).wait() {
                     tracing::warn!("bridge: sending {}: {e}", tap.service());
                 }
@@ -425,12 +440,14 @@ fn outbound_loop(
 /// Hellos out, the peers' hellos and pongs in (link state, clock offset),
 /// the end of the run, and the report file, until stopped.
 fn peers_loop(
+    ctx: &RunContext,
     session: &zenoh::Session,
     run: &str,
     shared: &Shared,
     control: ZenohSubscriber,
 ) -> Result<()> {
     let me = &shared.me;
+    let mut alerts = LinkAlerts::open(ctx, shared)?;
     let hello_key = key(run, &format!("_bridge/hello/{me}"));
     let pong_key = key(run, &format!("_bridge/pong/{me}"));
     let end_key = key(run, "_bridge/end");
@@ -486,7 +503,9 @@ fn peers_loop(
             }
         }
         for (name, p) in shared.peers.lock().expect("peers lock").iter_mut() {
-            watch_link(name, p, shared.link_timeout);
+            if watch_link(name, p, shared.link_timeout) {
+                alerts.link_lost(name, shared);
+            }
         }
         if last_report.elapsed() >= REPORT_PERIOD {
             last_report = Instant::now();
@@ -539,7 +558,9 @@ fn on_pong(p: &Pong, peer: &mut PeerState) {
     }
 }
 
-fn watch_link(name: &str, p: &mut PeerState, link_timeout: Duration) {
+/// Marks a peer silent for `link_timeout` as lost; returns whether it
+/// was lost just now.
+fn watch_link(name: &str, p: &mut PeerState, link_timeout: Duration) -> bool {
     if let (true, Some(t)) = (p.report.connected, p.last_seen) {
         if t.elapsed() > link_timeout {
             p.report.connected = false;
@@ -548,6 +569,65 @@ fn watch_link(name: &str, p: &mut PeerState, link_timeout: Duration) {
                 "bridge: the link to host '{name}' is lost (silent for {:.2} s)",
                 t.elapsed().as_secs_f64()
             );
+            return true;
+        }
+    }
+    false
+}
+
+/// The person's side of a lost link. On the sim-driver's host (where the
+/// person's wearable is) the bridge tells the person on `alert` that the
+/// link to a host of the pipeline is lost: the robots brake on their own
+/// (no fresh commands), and the person hears why the team stopped, which
+/// a supervisor on the other side of the link could not tell them. The
+/// alert offers no choice. Its id is `LINK_ALERT_IDS` + n, apart from
+/// the supervisor's episode ids.
+struct LinkAlerts {
+    out: Option<Out<Alert>>,
+    sent: u64,
+    _node: Option<tandem_pipeline::StageNode>,
+}
+
+/// Link alerts are numbered from here.
+pub const LINK_ALERT_IDS: u64 = 1 << 32;
+
+impl LinkAlerts {
+    fn open(ctx: &RunContext, shared: &Shared) -> Result<Self> {
+        if !shared.primary {
+            return Ok(Self {
+                out: None,
+                sent: 0,
+                _node: None,
+            });
+        }
+        let node = ctx.node(StageId::Aux, &format!("bridge-{}-alerts", shared.me))?;
+        Ok(Self {
+            out: Some(Out::<Alert>::new(&node)?),
+            sent: 0,
+            _node: Some(node),
+        })
+    }
+
+    fn link_lost(&mut self, peer: &str, shared: &Shared) {
+        let Some(out) = &self.out else { return };
+        let Some(frame) = *shared.newest_frame.lock().expect("frame lock") else {
+            return;
+        };
+        self.sent += 1;
+        let id = LINK_ALERT_IDS + self.sent;
+        let published = out.publish(|a| {
+            a.header = Header::derived(&frame, StageId::Aux, 0);
+            a.id = id;
+            a.trigger = TRIGGER_LINK;
+            a.choices = 0;
+            a.set_text(&format!("link to host '{peer}' lost: the team brakes"));
+        });
+        match published {
+            Ok(()) => tracing::warn!(
+                "bridge: told the person (alert {id}, sim {:.2} s) that the link to '{peer}' is lost",
+                frame.t_sim
+            ),
+            Err(e) => tracing::warn!("bridge: the link alert: {e}"),
         }
     }
 }

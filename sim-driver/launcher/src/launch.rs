@@ -76,9 +76,6 @@ impl SplitHost {
     }
 }
 
-/// How long the sim-driver's host waits for the other hosts' bridges.
-const PEER_WAIT: Duration = Duration::from_secs(30);
-
 /// What a run returns: the whole run's summary on the sim-driver's host,
 /// this host's part on another host of a split run.
 #[derive(Clone, Debug)]
@@ -816,7 +813,8 @@ impl Launcher {
 
     /// The sim-driver's host of a split run: starts its bridge and waits
     /// until every other host's bridge said hello with this host's message
-    /// layout (so no host misses the first frames), at most [`PEER_WAIT`].
+    /// layout (so no host misses the first frames), at most the hosts
+    /// file's `peer_wait_s`.
     fn start_bridge(&mut self, out: &Path) -> Result<()> {
         let Some(split) = self.opts.split.clone() else {
             return Ok(());
@@ -828,6 +826,7 @@ impl Launcher {
         self.log("bridge", EventKind::Started { pid });
         let report_path = BridgeReport::path(out, &split.host);
         let t0 = Instant::now();
+        let peer_wait = Duration::from_secs_f64(split.hosts.peer_wait_s);
         loop {
             let report: Option<BridgeReport> = std::fs::read(&report_path)
                 .ok()
@@ -849,7 +848,7 @@ impl Launcher {
                     tail.trim()
                 );
             }
-            if t0.elapsed() > PEER_WAIT {
+            if t0.elapsed() > peer_wait {
                 let waiting: Vec<String> = split
                     .hosts
                     .hosts
@@ -867,7 +866,7 @@ impl Launcher {
                     "host {} did not answer within {} s (endpoints {}): start `tandem run --hosts {} \
                      --host NAME` with the same scenario and config there",
                     waiting.join(", "),
-                    PEER_WAIT.as_secs(),
+                    split.hosts.peer_wait_s,
                     split
                         .hosts
                         .hosts

@@ -484,7 +484,8 @@ impl Driver {
             self.seen.answered.push(a.id);
             self.rec.alert(&a);
             let answers = &self.world.scenario.answers;
-            if answers.respond {
+            // An alert without choices (a lost link) asks for no answer.
+            if answers.respond && a.choices != 0 {
                 self.seen.pending.push(PendingAnswer {
                     due_s: self.world.t + answers.reaction_s,
                     alert_id: a.id,

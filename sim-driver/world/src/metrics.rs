@@ -265,6 +265,7 @@ pub fn trigger_name(kind: u32) -> &'static str {
         tandem_pipeline::TRIGGER_D_COST => "D_cost",
         tandem_pipeline::TRIGGER_D_PROG => "D_prog",
         tandem_pipeline::TRIGGER_D_GAP => "D_gap",
+        tandem_pipeline::TRIGGER_LINK => "link",
         _ => "unknown",
     }
 }
@@ -573,10 +574,13 @@ impl Recorder {
 
     pub fn alert(&mut self, a: &Alert) {
         let kind = trigger_name(a.trigger).to_string();
-        self.summary.triggers.push(TriggerRecord {
-            kind: kind.clone(),
-            t_s: a.header.t_sim,
-        });
+        // A lost link is an alert of the bridge, not a supervisor trigger.
+        if a.trigger != tandem_pipeline::TRIGGER_LINK {
+            self.summary.triggers.push(TriggerRecord {
+                kind: kind.clone(),
+                t_s: a.header.t_sim,
+            });
+        }
         self.summary.alerts.push(AlertRecord {
             id: a.id,
             kind,
