@@ -304,19 +304,9 @@ fn a_cut_link_brakes_the_robots_and_the_split_run_recovers_in_realtime() {
         .iter()
         .position(|f| t(f) >= t_brake + v0 / 1.0 + 0.1)
         .unwrap();
-    for i in rest..rest + 25 {
-        assert_eq!(
-            frames[i]["command_age"],
-            serde_json::Value::Null,
-            "{}",
-            t(&frames[i])
-        );
-        assert!(
-            speed(i) < 0.02,
-            "moving at {} m/s at {} s",
-            speed(i),
-            t(&frames[i])
-        );
+    for (i, f) in frames.iter().enumerate().skip(rest).take(25) {
+        assert_eq!(f["command_age"], serde_json::Value::Null, "{}", t(f));
+        assert!(speed(i) < 0.02, "moving at {} m/s at {} s", speed(i), t(f));
     }
     // While the link was down no command older than the timeout was applied.
     for f in frames.iter().filter(|f| t(f) > t_cut && t(f) < t_cut + 3.0) {
