@@ -466,10 +466,11 @@ message!(Directive, "directive");
 pub const TRIGGER_D_COST: u32 = 0;
 pub const TRIGGER_D_PROG: u32 = 1;
 pub const TRIGGER_D_GAP: u32 = 2;
-/// Not a supervisor trigger: in a split run, the bridge on the person's
-/// host tells them that the link to a host of the pipeline was lost and
-/// the team brakes (`choices` = 0: nothing to answer).
-pub const TRIGGER_LINK: u32 = 3;
+/// Not supervisor triggers: in a split run, the bridge on the person's
+/// host tells them that the link to a host of the pipeline was lost (the
+/// team brakes), and that it is back (`choices` = 0: nothing to answer).
+pub const TRIGGER_LINK_LOST: u32 = 3;
+pub const TRIGGER_LINK_BACK: u32 = 4;
 
 pub const CHOICE_WAIT: u32 = 0;
 pub const CHOICE_REDIRECT: u32 = 1;

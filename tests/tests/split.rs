@@ -312,19 +312,23 @@ fn a_cut_link_brakes_the_robots_and_the_split_run_recovers_in_realtime() {
     for f in frames.iter().filter(|f| t(f) > t_cut && t(f) < t_cut + 3.0) {
         assert!(f["command_age"].as_u64().is_none_or(|a| a < 2), "{f}");
     }
-    // The person was told, at once, with nothing to answer.
-    let alerts: Vec<&serde_json::Value> = summary["alerts"]
+    // The person was told, at once, with nothing to answer, and again
+    // when the link was back.
+    let link: Vec<(&str, f64)> = summary["alerts"]
         .as_array()
         .unwrap()
         .iter()
-        .filter(|a| a["kind"] == "link")
+        .filter(|a| a["kind"].as_str().unwrap().starts_with("link"))
+        .map(|a| (a["kind"].as_str().unwrap(), a["t_s"].as_f64().unwrap()))
         .collect();
-    assert_eq!(alerts.len(), 1, "{}", summary["alerts"]);
-    let t_alert = alerts[0]["t_s"].as_f64().unwrap();
+    assert_eq!(link.len(), 2, "{}", summary["alerts"]);
+    assert_eq!((link[0].0, link[1].0), ("link_lost", "link_back"));
+    assert!(link[0].1 >= t_cut && link[0].1 < t_cut + 1.0, "{link:?}");
     assert!(
-        t_alert >= t_cut && t_alert < t_cut + 1.0,
-        "link alert at {t_alert} s"
+        link[1].1 > t_cut + 1.5 && link[1].1 < t_cut + 6.0,
+        "{link:?}"
     );
+    assert_eq!(summary["choices"].as_array().unwrap().len(), 3);
     assert_eq!(trigger_kinds(&summary), ["D_cost", "D_prog", "D_gap"]);
     // And the commands came back.
     assert!(frames

@@ -32,7 +32,8 @@ use std::time::{Duration, Instant};
 use tandem_pipeline::iceoryx2::prelude::{CallbackProgression, SignalHandlingMode, WaitSetBuilder};
 use tandem_pipeline::ipc::Svc;
 use tandem_pipeline::messages::{
-    Alert, Header, Message, SensorFrame, StageId, LAYOUT_VERSION, TRIGGER_LINK,
+    Alert, Header, Message, SensorFrame, StageId, LAYOUT_VERSION, TRIGGER_LINK_BACK,
+    TRIGGER_LINK_LOST,
 };
 use tandem_pipeline::{monotonic_ns, Out, RunContext};
 use zenoh::sample::Locality;
@@ -479,8 +480,11 @@ fn peers_loop(
                         );
                         continue;
                     };
-                    on_hello(me, &h, p, shared.link_timeout);
+                    let back = on_hello(me, &h, p, shared.link_timeout);
                     drop(peers);
+                    if let Some(silence_s) = back {
+                        alerts.link_back(&h.host, silence_s, shared);
+                    }
                     let pong = Pong {
                         host: me.clone(),
                         to: h.host.clone(),
@@ -515,16 +519,20 @@ fn peers_loop(
     Ok(())
 }
 
-fn on_hello(me: &str, h: &Hello, p: &mut PeerState, link_timeout: Duration) {
+/// A peer's hello; returns how long it was silent when this hello ends
+/// a lost link.
+fn on_hello(me: &str, h: &Hello, p: &mut PeerState, link_timeout: Duration) -> Option<f64> {
     let now = Instant::now();
+    let mut back = None;
     if !p.report.seen {
         tracing::info!("bridge of '{me}': host '{}' is up", h.host);
-    } else if p.last_seen.is_some_and(|t| now - t > link_timeout) {
+    } else if let Some(silence) = p.last_seen.map(|t| now - t).filter(|s| *s > link_timeout) {
         tracing::info!(
             "bridge of '{me}': the link to host '{}' is back after {:.2} s",
             h.host,
-            (now - p.last_seen.expect("checked")).as_secs_f64()
+            silence.as_secs_f64()
         );
+        back = Some(silence.as_secs_f64());
     }
     if h.layout_version != LAYOUT_VERSION && (!p.report.seen || p.report.compatible) {
         tracing::error!(
@@ -542,6 +550,7 @@ fn on_hello(me: &str, h: &Hello, p: &mut PeerState, link_timeout: Duration) {
     p.report.layout_version = h.layout_version;
     p.report.compatible = h.layout_version == LAYOUT_VERSION;
     p.last_seen = Some(now);
+    back
 }
 
 /// NTP's estimate from one exchange: the peer's clock at the midpoint of
@@ -559,7 +568,7 @@ fn on_pong(p: &Pong, peer: &mut PeerState) {
 }
 
 /// Marks a peer silent for `link_timeout` as lost; returns whether it
-/// was lost just now.
+/// was lost just now. (`on_hello` marks it back.)
 fn watch_link(name: &str, p: &mut PeerState, link_timeout: Duration) -> bool {
     if let (true, Some(t)) = (p.report.connected, p.last_seen) {
         if t.elapsed() > link_timeout {
@@ -579,9 +588,9 @@ fn watch_link(name: &str, p: &mut PeerState, link_timeout: Duration) -> bool {
 /// person's wearable is) the bridge tells the person on `alert` that the
 /// link to a host of the pipeline is lost: the robots brake on their own
 /// (no fresh commands), and the person hears why the team stopped, which
-/// a supervisor on the other side of the link could not tell them. The
-/// alert offers no choice. Its id is `LINK_ALERT_IDS` + n, apart from
-/// the supervisor's episode ids.
+/// a supervisor on the other side of the link could not tell them; and
+/// again when it is back. These alerts offer no choice. Their ids are
+/// `LINK_ALERT_IDS` + n, apart from the supervisor's episode ids.
 struct LinkAlerts {
     out: Option<Out<Alert>>,
     sent: u64,
@@ -609,6 +618,16 @@ impl LinkAlerts {
     }
 
     fn link_lost(&mut self, peer: &str, shared: &Shared) {
+        let text = format!("link to host '{peer}' lost: the team brakes");
+        self.send(TRIGGER_LINK_LOST, &text, shared);
+    }
+
+    fn link_back(&mut self, peer: &str, silence_s: f64, shared: &Shared) {
+        let text = format!("link to host '{peer}' back after {silence_s:.1} s");
+        self.send(TRIGGER_LINK_BACK, &text, shared);
+    }
+
+    fn send(&mut self, trigger: u32, text: &str, shared: &Shared) {
         let Some(out) = &self.out else { return };
         let Some(frame) = *shared.newest_frame.lock().expect("frame lock") else {
             return;
@@ -618,13 +637,13 @@ impl LinkAlerts {
         let published = out.publish(|a| {
             a.header = Header::derived(&frame, StageId::Aux, 0);
             a.id = id;
-            a.trigger = TRIGGER_LINK;
+            a.trigger = trigger;
             a.choices = 0;
-            a.set_text(&format!("link to host '{peer}' lost: the team brakes"));
+            a.set_text(text);
         });
         match published {
             Ok(()) => tracing::warn!(
-                "bridge: told the person (alert {id}, sim {:.2} s) that the link to '{peer}' is lost",
+                "bridge: told the person (alert {id}, sim {:.2} s): {text}",
                 frame.t_sim
             ),
             Err(e) => tracing::warn!("bridge: the link alert: {e}"),

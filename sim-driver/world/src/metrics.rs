@@ -265,7 +265,8 @@ pub fn trigger_name(kind: u32) -> &'static str {
         tandem_pipeline::TRIGGER_D_COST => "D_cost",
         tandem_pipeline::TRIGGER_D_PROG => "D_prog",
         tandem_pipeline::TRIGGER_D_GAP => "D_gap",
-        tandem_pipeline::TRIGGER_LINK => "link",
+        tandem_pipeline::TRIGGER_LINK_LOST => "link_lost",
+        tandem_pipeline::TRIGGER_LINK_BACK => "link_back",
         _ => "unknown",
     }
 }
@@ -574,8 +575,13 @@ impl Recorder {
 
     pub fn alert(&mut self, a: &Alert) {
         let kind = trigger_name(a.trigger).to_string();
-        // A lost link is an alert of the bridge, not a supervisor trigger.
-        if a.trigger != tandem_pipeline::TRIGGER_LINK {
+        // A link's loss and return are the bridge's alerts, not
+        // supervisor triggers.
+        let link = [
+            tandem_pipeline::TRIGGER_LINK_LOST,
+            tandem_pipeline::TRIGGER_LINK_BACK,
+        ];
+        if !link.contains(&a.trigger) {
             self.summary.triggers.push(TriggerRecord {
                 kind: kind.clone(),
                 t_s: a.header.t_sim,

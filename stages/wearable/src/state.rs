@@ -76,7 +76,12 @@ pub struct OpenAlert {
     /// The episode (`Alert::id`, the `HumanChoice::alert_id` to answer with).
     pub id: u64,
     pub t_sim: f64,
-    pub kind: TriggerKind,
+    /// The supervisor's trigger; `None` for a split run's link notices
+    /// (the bridge's `TRIGGER_LINK_LOST` and `TRIGGER_LINK_BACK`), which
+    /// offer no choice.
+    pub kind: Option<TriggerKind>,
+    /// A "link back" notice: the next directive after it ends it.
+    pub link_back: bool,
     pub text: String,
     pub offered: Vec<ChoiceKind>,
 }
@@ -250,7 +255,8 @@ impl WearableState {
         self.alert = Some(OpenAlert {
             id: a.id,
             t_sim: a.header.t_sim,
-            kind: TriggerKind::from_code(a.trigger).unwrap_or(TriggerKind::DCost),
+            kind: TriggerKind::from_code(a.trigger),
+            link_back: a.trigger == tandem_pipeline::TRIGGER_LINK_BACK,
             text: a.text().to_string(),
             offered,
         });
@@ -275,6 +281,14 @@ impl WearableState {
         let state = SupervisorState::from_code(u64::from(d.state));
         let mut changed = self.state != Some(state);
         self.state = Some(state);
+        if self
+            .alert
+            .as_ref()
+            .is_some_and(|a| a.link_back && d.header.t_sim > a.t_sim)
+        {
+            self.alert = None;
+            changed = true;
+        }
         if state == SupervisorState::Following {
             let ended = self
                 .alert
@@ -406,7 +420,7 @@ impl WearableState {
     /// May the person choose now? (An alert is open and nobody answered it;
     /// after the answer timeout the supervisor still takes a first answer.)
     pub fn can_answer(&self) -> bool {
-        self.alert.is_some() && self.answer.is_none()
+        self.alert.as_ref().is_some_and(|a| !a.offered.is_empty()) && self.answer.is_none()
     }
 
     fn state_name(&self) -> &'static str {
@@ -416,10 +430,16 @@ impl WearableState {
     /// The terminal's screen: sim time, the team's state, the alert and its
     /// choices, the guide path, and the answer once there is one.
     pub fn display(&self) -> String {
-        let alert = self.alert.as_ref().map(|a| {
+        let alert = self.alert.as_ref().and_then(|a| {
+            let kind = a.kind?;
             let mut set = TriggerSet::EMPTY;
-            set.insert(a.kind);
-            tandem_supervisor::Alert::new(a.id as u32, a.t_sim, a.kind, set)
+            set.insert(kind);
+            Some(tandem_supervisor::Alert::new(
+                a.id as u32,
+                a.t_sim,
+                kind,
+                set,
+            ))
         });
         let g = (!self.guide.is_empty()).then_some(self.guide.as_slice());
         let mut s = format!(
@@ -428,6 +448,9 @@ impl WearableState {
             self.state_name(),
             hmi::format_display(alert.as_ref(), g)
         );
+        if let Some(a) = self.alert.as_ref().filter(|a| a.kind.is_none()) {
+            s.push_str(&format!("!! {} (t = {:.1} s)\n", a.text, a.t_sim));
+        }
         if self.guide.len() > 1 {
             let length = |p: &[Vec2]| -> f64 { p.windows(2).map(|w| (w[1] - w[0]).norm()).sum() };
             let k = self.guide_driven.max(1);
@@ -457,7 +480,14 @@ impl WearableState {
             alert: self.alert.as_ref().map(|a| AlertView {
                 id: a.id,
                 text: &a.text,
-                trigger: a.kind.name(),
+                trigger: a.kind.map_or(
+                    if a.link_back {
+                        "link_back"
+                    } else {
+                        "link_lost"
+                    },
+                    |k| k.name(),
+                ),
                 t_s: a.t_sim,
                 choices: a.offered.iter().map(|c| c.name()).collect(),
             }),
@@ -620,6 +650,50 @@ mod tests {
         assert!(s.on_alert(&alert(1)));
         s.on_directive(&directive(STATE_AWAITING_CHOICE, 1));
         s
+    }
+
+    #[test]
+    fn a_link_notice_offers_nothing_and_the_link_back_ends_with_the_next_directive() {
+        let mut s = WearableState::new(None);
+        s.on_directive(&directive(STATE_FOLLOWING, 0));
+        let notice = |id: u64, trigger: u32, text: &str, t_sim: f64| {
+            let mut a = alert(id);
+            (a.trigger, a.choices, a.header.t_sim) = (trigger, 0, t_sim);
+            a.set_text(text);
+            a
+        };
+        assert!(s.on_alert(&notice(
+            1 << 32 | 1,
+            TRIGGER_LINK_LOST,
+            "link to host 'b' lost: the team brakes",
+            30.0
+        )));
+        assert!(!s.can_answer());
+        assert!(
+            s.display().contains("link to host 'b' lost"),
+            "{}",
+            s.display()
+        );
+        assert!(
+            s.view_json().contains("\"trigger\":\"link_lost\""),
+            "{}",
+            s.view_json()
+        );
+        // Directives from before the loss, or the supervisor's while the
+        // link is down, do not end it.
+        s.on_directive(&directive(STATE_FOLLOWING, 0));
+        assert!(s.alert().is_some());
+        assert!(s.on_alert(&notice(
+            1 << 32 | 2,
+            TRIGGER_LINK_BACK,
+            "link to host 'b' back after 2.1 s",
+            32.1
+        )));
+        assert!(s.display().contains("back after 2.1 s"));
+        let mut d = directive(STATE_FOLLOWING, 0);
+        d.header.t_sim = 32.2;
+        assert!(s.on_directive(&d));
+        assert!(s.alert().is_none());
     }
 
     #[test]
