@@ -175,7 +175,7 @@ fn trigger_kinds(summary: &serde_json::Value) -> Vec<String> {
 }
 
 #[test]
-fn the_integrated_scenario_completes_split_over_a_veth_link_in_lockstep() {
+fn the_integrated_scenario_completes_split_over_a_veth_link_in_lockstep_as_on_one_host() {
     let _serial = heavy();
     let s = Split::new("ls");
     let (a, b) = s.start(&["--clock", "lockstep"]);
@@ -191,6 +191,29 @@ fn the_integrated_scenario_completes_split_over_a_veth_link_in_lockstep() {
     assert_eq!(summary["task_completed"], true);
     assert_eq!(summary["collisions"], 0);
     assert_eq!(trigger_kinds(&summary), ["D_cost", "D_prog", "D_gap"]);
+    // The same run on one host, frame for frame: a sample never overtakes
+    // one its producer sent before it, so the lockstep chain sees what it
+    // sees on one host.
+    let one = s.dir.join("one");
+    let out = Command::new(bin("tandem"))
+        .args([
+            "run",
+            "--clock",
+            "lockstep",
+            "--quiet",
+            "--no-plots",
+            "--no-record",
+        ])
+        .args(["--out", one.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(0));
+    let one = json(&one.join("summary.json"));
+    for key in ["triggers", "choices", "cycles", "completion_time_s"] {
+        assert_eq!(summary[key], one[key], "{key}");
+    }
+    assert_eq!(summary["perception"]["rmse_m"], one["perception"]["rmse_m"]);
+    assert_eq!(summary["planner"]["fallbacks"], one["planner"]["fallbacks"]);
     let cycles = summary["cycles"].as_u64().unwrap();
     let bridge = &summary["bridge"];
     assert_eq!(bridge["peers"]["b"]["compatible"], true);

@@ -20,16 +20,20 @@ pub struct Forwarded {
     pub producer: StageId,
 }
 
-/// In pipeline order, which is the order a bridge drains them in. The
-/// person's answers (`human_choice`) come from the sim-driver's scripted
-/// person or the wearable, both on the sim-driver's host.
+/// Each producer's services in the order it publishes them, which is the
+/// order a bridge drains them in on a wake-up: a sample never overtakes
+/// one its producer sent before it (the scripted person's answer comes
+/// before the next frame, the supervisor's alert before its directive, as
+/// on one host). The person's answers (`human_choice`) come from the
+/// sim-driver's scripted person or the wearable, both on the sim-driver's
+/// host.
 pub const FORWARDED: [Forwarded; 9] = [
     Forwarded {
-        service: SensorFrame::SERVICE,
+        service: HumanChoice::SERVICE,
         producer: StageId::SimDriver,
     },
     Forwarded {
-        service: HumanChoice::SERVICE,
+        service: SensorFrame::SERVICE,
         producer: StageId::SimDriver,
     },
     Forwarded {
@@ -49,15 +53,15 @@ pub const FORWARDED: [Forwarded; 9] = [
         producer: StageId::Planner,
     },
     Forwarded {
-        service: Directive::SERVICE,
-        producer: StageId::Supervisor,
-    },
-    Forwarded {
         service: Alert::SERVICE,
         producer: StageId::Supervisor,
     },
     Forwarded {
         service: GuidePath::SERVICE,
+        producer: StageId::Supervisor,
+    },
+    Forwarded {
+        service: Directive::SERVICE,
         producer: StageId::Supervisor,
     },
 ];
