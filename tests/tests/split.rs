@@ -98,28 +98,32 @@ impl Drop for Link {
     }
 }
 
-/// The hosts file of these tests: run `run`, host a listens on the link.
-fn hosts_file(dir: &Path, run: &str) -> PathBuf {
+/// The hosts file of these tests: run `run`, host a (sim-driver and
+/// perception) listens on `endpoint`, host b (the rest) connects.
+fn hosts_file(dir: &Path, run: &str, endpoint: &str, peer_wait_s: f64) -> PathBuf {
     let path = dir.join("hosts.toml");
     std::fs::write(
         &path,
         format!(
             r#"run = "{run}"
-peer_wait_s = 60
+peer_wait_s = {peer_wait_s}
 [[host]]
 name = "a"
 stages = ["sim-driver", "perception"]
-listen = ["tcp/10.77.0.1:7447"]
+listen = ["{endpoint}"]
 [[host]]
 name = "b"
 stages = ["prediction", "planner", "supervisor"]
-connect = ["tcp/10.77.0.1:7447"]
+connect = ["{endpoint}"]
 "#
         ),
     )
     .unwrap();
     path
 }
+
+/// The link's endpoint on host a.
+const ON_THE_LINK: &str = "tcp/10.77.0.1:7447";
 
 /// Starts host b, then host a, and waits for both to end.
 struct Split {
@@ -133,7 +137,7 @@ impl Split {
     fn new(tag: &str) -> Split {
         let dir = temp_dir(tag);
         let run = format!("s{}{tag}", std::process::id() % 100_000);
-        let hosts = hosts_file(&dir, &run);
+        let hosts = hosts_file(&dir, &run, ON_THE_LINK, 60.0);
         Split {
             link: Link::new(tag),
             dir,
@@ -364,24 +368,8 @@ fn a_host_whose_peer_never_answers_fails_with_the_peer_named() {
     let _serial = heavy();
     let dir = temp_dir("nopeer");
     let run = format!("np{}", std::process::id() % 100_000);
-    let hosts = dir.join("hosts.toml");
-    std::fs::write(
-        &hosts,
-        format!(
-            r#"run = "{run}"
-peer_wait_s = 3
-[[host]]
-name = "a"
-stages = ["sim-driver", "perception"]
-listen = ["tcp/127.0.0.1:17449"]
-[[host]]
-name = "b"
-stages = ["prediction", "planner", "supervisor"]
-connect = ["tcp/127.0.0.1:17449"]
-"#
-        ),
-    )
-    .unwrap();
+    // Nobody listens there, and nobody runs host b.
+    let hosts = hosts_file(&dir, &run, "tcp/127.0.0.1:17449", 3.0);
     let out = Command::new(bin("tandem"))
         .args([
             "run",
@@ -418,7 +406,9 @@ connect = ["tcp/127.0.0.1:17449"]
 #[test]
 fn a_hosts_file_with_a_stage_on_two_hosts_is_refused() {
     let dir = temp_dir("dup");
-    let hosts = hosts_file(&dir, "dup").display().to_string();
+    let hosts = hosts_file(&dir, "dup", ON_THE_LINK, 60.0)
+        .display()
+        .to_string();
     let text = std::fs::read_to_string(&hosts)
         .unwrap()
         .replace("[\"prediction\",", "[\"perception\", \"prediction\",");

@@ -882,6 +882,14 @@ impl Launcher {
         }
     }
 
+    /// Each stage's restarts so far.
+    fn restarts(&self) -> BTreeMap<String, u32> {
+        self.stages
+            .iter()
+            .map(|s| (s.stage.name().to_string(), s.proc.restarts))
+            .collect()
+    }
+
     /// `host-<name>.json` of a host without the sim-driver: its stages'
     /// figures, restarts and events, and its bridge's report.
     fn write_host_summary(&self, out: &Path, interrupted: bool) -> Result<HostSummary> {
@@ -901,11 +909,7 @@ impl Launcher {
                 .collect(),
             deadline_misses,
             latency_us,
-            restarts: self
-                .stages
-                .iter()
-                .map(|s| (s.stage.name().to_string(), s.proc.restarts))
-                .collect(),
+            restarts: self.restarts(),
             events: self.events.clone(),
             bridge,
             wall_time_s: self.started.elapsed().as_secs_f64(),
@@ -1477,11 +1481,7 @@ impl Launcher {
             world,
             deadline_misses,
             latency_us,
-            restarts: self
-                .stages
-                .iter()
-                .map(|s| (s.stage.name().to_string(), s.proc.restarts))
-                .collect(),
+            restarts: self.restarts(),
             events: self.events.clone(),
             wall_time_s: wall,
             interrupted: false,
