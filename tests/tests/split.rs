@@ -316,8 +316,10 @@ fn a_cut_link_brakes_the_robots_and_the_split_run_recovers_in_realtime() {
         .position(|f| t(f) >= t_cut && f["command_age"].is_null())
         .expect("the robots braked during the cut");
     let t_brake = t(&frames[braked]);
+    // Seen: the last fresh command at the cut, braking 2 frames later.
+    // The bound adds what `tandem status` and `ip` take to the timeout.
     assert!(
-        t_brake < t_cut + 1.0,
+        t_brake < t_cut + 0.3,
         "braked at {t_brake} s, cut at {t_cut} s"
     );
     let speed = |i: usize| {
@@ -350,7 +352,8 @@ fn a_cut_link_brakes_the_robots_and_the_split_run_recovers_in_realtime() {
         .collect();
     assert_eq!(link.len(), 2, "{}", summary["alerts"]);
     assert_eq!((link[0].0, link[1].0), ("link_lost", "link_back"));
-    assert!(link[0].1 >= t_cut && link[0].1 < t_cut + 1.0, "{link:?}");
+    // The link timeout is 250 ms, the hellos come every 50 ms.
+    assert!(link[0].1 >= t_cut && link[0].1 < t_cut + 0.6, "{link:?}");
     assert!(
         link[1].1 > t_cut + 1.5 && link[1].1 < t_cut + 6.0,
         "{link:?}"
