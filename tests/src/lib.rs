@@ -197,6 +197,16 @@ pub fn compare_runs(
     (fa.len() != fb.len()).then(|| format!("{} frames vs {}", fa.len(), fb.len()))
 }
 
+/// The kinds of a summary's triggers, in order (`["D_cost", "D_prog", ...]`).
+pub fn trigger_kinds(summary: &serde_json::Value) -> Vec<String> {
+    summary["triggers"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["kind"].as_str().unwrap().to_string())
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -6,7 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
-use tandem_tests::{bin, heavy, json, temp_dir, Proc};
+use tandem_tests::{bin, heavy, json, temp_dir, trigger_kinds, Proc};
 
 /// Two network namespaces `a` (10.77.0.1) and `b` (10.77.0.2) joined by
 /// a veth pair; removed on drop. Each namespace has its own routing, so
@@ -167,15 +167,6 @@ fn wait(mut p: Proc, secs: f64, what: &str) -> std::process::ExitStatus {
         .unwrap_or_else(|| panic!("{what} did not end"));
     drop(p);
     st
-}
-
-fn trigger_kinds(summary: &serde_json::Value) -> Vec<String> {
-    summary["triggers"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["kind"].as_str().unwrap().to_string())
-        .collect()
 }
 
 #[test]

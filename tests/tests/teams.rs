@@ -6,16 +6,7 @@
 //! perception against the two-robot run of the same seed, and that every
 //! robot is commanded and the object stays rigid.
 
-use tandem_tests::{run_lockstep, temp_dir};
-
-fn kinds(summary: &serde_json::Value) -> Vec<String> {
-    summary["triggers"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|t| t["kind"].as_str().unwrap().to_string())
-        .collect()
-}
+use tandem_tests::{run_lockstep, temp_dir, trigger_kinds as kinds};
 
 fn rmse(summary: &serde_json::Value) -> f64 {
     summary["perception"]["rmse_m"].as_f64().unwrap()

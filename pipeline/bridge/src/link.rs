@@ -396,7 +396,6 @@ fn outbound_loop(
         shared.outgoing.join(", "),
         shared.incoming.join(", ")
     );
-    let mut buf = Vec::new();
     while !shared.stop.load(Ordering::Relaxed) {
         // The timeout bounds how late a stop is seen.
         let _ = waitset.wait_and_process_once_with_timeout(
@@ -407,12 +406,12 @@ fn outbound_loop(
             let publisher = &publishers[i];
             let mut bytes_sent = 0u64;
             let frames = tap.service() == SensorFrame::SERVICE;
-            let sent = tap.drain(&mut buf, &mut |bytes, header| {
+            let sent = tap.drain(&mut |bytes, header| {
                 bytes_sent += bytes.len() as u64;
                 if frames {
                     *shared.newest_frame.lock().expect("frame lock") = Some(*header);
                 }
-                if let Err(e) = publisher.put(bytes.to_vec()).wait() {
+                if let Err(e) = publisher.put(bytes).wait() {
                     tracing::warn!("bridge: sending {}: {e}", tap.service());
                 }
             });

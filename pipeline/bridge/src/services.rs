@@ -84,13 +84,9 @@ fn used_bytes<T: Message>(t: &T) -> &[u8] {
 pub trait Tap {
     fn service(&self) -> &'static str;
     fn listener(&self) -> &Listener<Svc>;
-    /// Encodes every waiting sample into `buf` and hands it to `send`;
-    /// returns how many.
-    fn drain(
-        &self,
-        buf: &mut Vec<u8>,
-        send: &mut dyn FnMut(&[u8], &Header),
-    ) -> Result<usize, IpcError>;
+    /// Encodes every waiting sample into a buffer of its own (the link
+    /// takes it over) and hands it to `send`; returns how many.
+    fn drain(&self, send: &mut dyn FnMut(Vec<u8>, &Header)) -> Result<usize, IpcError>;
 }
 
 impl<T: Message> Tap for In<T> {
@@ -102,11 +98,7 @@ impl<T: Message> Tap for In<T> {
         In::listener(self)
     }
 
-    fn drain(
-        &self,
-        buf: &mut Vec<u8>,
-        send: &mut dyn FnMut(&[u8], &Header),
-    ) -> Result<usize, IpcError> {
+    fn drain(&self, send: &mut dyn FnMut(Vec<u8>, &Header)) -> Result<usize, IpcError> {
         self.drain_events();
         let mut n = 0;
         while let Some(s) = self.receive()? {
@@ -118,7 +110,8 @@ impl<T: Message> Tap for In<T> {
                 payload_len: bytes.len() as u32,
                 sent_ns: tandem_pipeline::monotonic_ns(),
             };
-            wire::encode(&h, bytes, buf);
+            let mut buf = Vec::with_capacity(wire::HEADER_LEN + bytes.len());
+            wire::encode(&h, bytes, &mut buf);
             send(buf, t.header());
             n += 1;
         }
@@ -244,10 +237,9 @@ mod tests {
             })
             .unwrap();
         let mut sent = Vec::new();
-        let mut buf = Vec::new();
-        tap.drain(&mut buf, &mut |bytes, h| {
+        tap.drain(&mut |bytes, h| {
             assert_eq!(h.seq, 42);
-            sent.push(bytes.to_vec());
+            sent.push(bytes);
         })
         .unwrap();
         assert_eq!(sent.len(), 1);
