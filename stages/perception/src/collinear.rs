@@ -161,9 +161,11 @@ impl Perception {
     /// innovation σ is biased (NLOS only lengthens a range) and dropped, the
     /// longest first, while more than `keep` remain. On a `line`: not for a
     /// prediction hugging it (closer to it than half its spread across),
-    /// which predicts every range short. A biased end robot's range is what
-    /// the residual test cannot see: the fit's leverage there passes most
-    /// of the bias into the solution.
+    /// which predicts every range short, nor while two or more ranges are
+    /// long: a prediction short of several ranges is the track's error,
+    /// not several biases at once (the two-robot rule, `pair.rs`). A biased
+    /// end robot's range is what the residual test cannot see: the fit's
+    /// leverage there passes most of the bias into the solution.
     fn drop_long_ranges(
         &mut self,
         (p, pc): (Vec2, Mat2),
@@ -175,6 +177,16 @@ impl Perception {
             let n = Vec2::new(-e.y, e.x);
             let p_yy = (n.transpose() * pc * n)[(0, 0)].max(0.0);
             if n.dot(&(p - a)).abs() < 0.5 * p_yy.sqrt() {
+                return;
+            }
+            // Several long ranges: the track's error (README, "An anchor
+            // with NLOS": dropping an end here put the track 3-5 m off).
+            let long = self
+                .obs
+                .iter()
+                .filter(|o| self.innovation((p, pc), o) > self.cfg.nlos_sigmas)
+                .count();
+            if long >= 2 {
                 return;
             }
         }
@@ -265,6 +277,30 @@ mod tests {
                 o.range_3d_m
             );
         }
+    }
+
+    #[test]
+    fn a_prediction_short_of_several_ranges_drops_none_but_one_long_range_goes() {
+        // The person 3 m ahead of a 1.8 m bar; the prediction 0.3 m nearer
+        // the bar, spread 5 cm: every range looks long against it, which is
+        // the track's error, and all three are fused. With the prediction
+        // at the person, robot 0's range 0.4 m long is dropped.
+        let cfg = Config::default();
+        let mut p = Perception::new(cfg.clone(), 4).unwrap();
+        let person = Vec2::new(3.0, 0.2);
+        let spread = Mat2::identity() * 0.05f64.powi(2);
+        let mut rejected = RangeRejectCounts::default();
+        let clean = ranges(&bar(3), person, cfg.dz_m, &[]);
+        p.validate_ranges(0.0, &clean, &mut rejected);
+        let short = (person - Vec2::new(0.3, 0.0), spread);
+        p.fuse_collinear(Some(short), &mut rejected);
+        assert_eq!((p.fused_mask, rejected.residual), (0b111, 0));
+        let biased = ranges(&bar(3), person, cfg.dz_m, &[0.4, 0.0, 0.0]);
+        p.validate_ranges(0.1, &biased, &mut rejected);
+        p.fuse_collinear(Some((person, spread)), &mut rejected);
+        assert_eq!(rejected.residual, 1);
+        assert_eq!(p.obs.len(), 2);
+        assert!(p.obs.iter().all(|o| o.robot_id != 0));
     }
 
     #[test]

@@ -61,6 +61,10 @@ pub struct Config {
     /// step uses the other range alone. One-sided: NLOS only lengthens a
     /// range. README step 7.
     pub nlos_sigmas: f64,
+    /// Two robots: the cut instead of `nlos_sigmas` for a robot seen to
+    /// have NLOS (more than 5 % of its ranges found long over the last
+    /// ~5 s). README step 7.
+    pub nlos_seen_sigmas: f64,
     /// With three or more ranges, a solution whose squared Mahalanobis
     /// distance from the prediction exceeds this triggers the search for a
     /// bad range (χ², 2 degrees of freedom: 16 ≈ 99.97%).
@@ -118,6 +122,7 @@ impl Default for Config {
             init_velocity_std_mps: 1.5,
             residual_threshold: 4.0,
             nlos_sigmas: 2.5,
+            nlos_seen_sigmas: 2.0,
             ghost_chi2_margin: 16.0,
             innovation_gate_chi2: 16.0,
             front_side_sigmas: 0.0,
@@ -138,8 +143,9 @@ pub const ROBOT_COUNT_RULE: &str = "must be in 1..=32 (MAX_ROBOTS)";
 
 impl Config {
     pub fn validate(&self) -> Result<(), ConfigError> {
-        let positive_keys: [(&'static str, f64); 11] = [
+        let positive_keys: [(&'static str, f64); 12] = [
             ("nlos_sigmas", self.nlos_sigmas),
+            ("nlos_seen_sigmas", self.nlos_seen_sigmas),
             ("across_noise_factor", self.across_noise_factor),
             ("innovation_gate_chi2", self.innovation_gate_chi2),
             ("sigma_m", self.sigma_m),

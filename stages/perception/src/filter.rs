@@ -65,6 +65,11 @@ pub struct Perception {
     /// This step's robots whose ranges were fused into the end robots'
     /// (`collinear.rs`; 0 when none were).
     pub(crate) fused_mask: u32,
+    /// Per robot: the share of its recent two-range steps whose range the
+    /// NLOS test found long, an exponential average over
+    /// `NLOS_SHARE_TAU_S` (`pair.rs`); above `NLOS_SHARE_SEEN` the
+    /// robot's ranges are judged at `nlos_seen_sigmas`.
+    pub(crate) nlos_share: Vec<f64>,
 }
 
 impl Perception {
@@ -107,6 +112,7 @@ impl Perception {
             side_clear: None,
             side_clear_since: None,
             fused_mask: 0,
+            nlos_share: vec![0.0; n_robots_max],
         })
     }
 

@@ -26,11 +26,23 @@ impl Perception {
             return false;
         };
         // Only for a two-robot team: with more, the residual test has had
-        // its say and the pair left need not share a bias.
-        let nlos_test = self.obs.len() == 2;
+        // its say and the pair left need not share a bias. Not for a bar's
+        // two fused ends either: they come from one fit, whose long ranges
+        // `fuse_collinear` has already dropped (README, "An anchor with
+        // NLOS").
+        let shares = &self.nlos_share;
+        let seen = |o: &RangeObs| {
+            shares
+                .get(o.robot_id as usize)
+                .is_some_and(|&s| s > NLOS_SHARE_SEEN)
+        };
+        let nlos = NlosRule {
+            test: self.obs.len() == 2 && self.fused_mask == 0,
+            seen: [seen(oa), seen(ob)],
+        };
         let before = self.kf.clone();
         let (anchors, (sigma, dz)) = ([oa.anchor, ob.anchor], (self.cfg.sigma_m, self.cfg.dz_m));
-        let ok = self.pair_or_candidate_update(i, j, &line, c, dt, nlos_test);
+        let ok = self.pair_or_candidate_update(i, j, &line, c, dt, nlos);
         if ok {
             self.no_step_across(&line, &before);
         }
@@ -50,11 +62,22 @@ impl Perception {
         line: &PairLine,
         c: &CandidateSet,
         dt: f64,
-        nlos_test: bool,
+        nlos: NlosRule,
     ) -> bool {
         let (oa, ob) = (&self.obs[i], &self.obs[j]);
+        let ids = [oa.robot_id as usize, ob.robot_id as usize];
         let line = *line;
-        let step = pair_update(&mut self.kf, &line, oa, ob, &self.cfg, nlos_test);
+        let mut long = None;
+        let step = pair_update(&mut self.kf, &line, (oa, ob), &self.cfg, nlos, &mut long);
+        if let Some(long) = long {
+            // 1 − e^(−dt/τ): the same time constant at any rate.
+            let k = -(-dt.max(0.0) / NLOS_SHARE_TAU_S).exp_m1();
+            for (id, l) in ids.into_iter().zip(long) {
+                if let Some(s) = self.nlos_share.get_mut(id) {
+                    *s += k * (f64::from(u8::from(l)) - *s);
+                }
+            }
+        }
         if step != PairStep::SideUnknown {
             self.side_unknown_s = 0.0;
         }
@@ -178,6 +201,21 @@ fn single_range_update(
     true
 }
 
+/// The NLOS test of a pair update ([`nlos_update`]): whether to run it,
+/// and whether each robot has been seen to have NLOS (its lower cut).
+#[derive(Clone, Copy, Debug)]
+struct NlosRule {
+    test: bool,
+    seen: [bool; 2],
+}
+
+/// Time constant of a robot's NLOS share (`Perception::nlos_share`), s.
+const NLOS_SHARE_TAU_S: f64 = 5.0;
+
+/// A robot whose NLOS share is above this has its ranges judged at
+/// `nlos_seen_sigmas`.
+const NLOS_SHARE_SEEN: f64 = 0.05;
+
 /// What [`pair_update`] did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum PairStep {
@@ -204,10 +242,10 @@ enum PairStep {
 fn pair_update(
     kf: &mut ConstantVelocityKf,
     line: &PairLine,
-    oa: &RangeObs,
-    ob: &RangeObs,
+    (oa, ob): (&RangeObs, &RangeObs),
     cfg: &Config,
-    nlos_test: bool,
+    nlos: NlosRule,
+    long: &mut Option<[bool; 2]>,
 ) -> PairStep {
     let PairLine { mid, e, n, a } = *line;
     let (ra, rb) = (oa.annulus.r_m, ob.annulus.r_m);
@@ -215,7 +253,7 @@ fn pair_update(
     let floor = 0.1 * cfg.sigma_m.max(cfg.dz_m);
     let sa = cfg.sigma_m * oa.range_3d_m / ra.max(floor);
     let sb = cfg.sigma_m * ob.range_3d_m / rb.max(floor);
-    if nlos_test && nlos_update(kf, line, oa, ob, sa, sb, cfg) {
+    if nlos.test && nlos_update(kf, line, (oa, ob), (sa, sb), cfg, nlos.seen, long) {
         return PairStep::Updated;
     }
     let rel = kf.position() - mid;
@@ -283,28 +321,41 @@ fn pair_update(
 /// the prediction allows by `nlos_sigmas` of its innovation σ is a
 /// biased (NLOS) one; with two ranges the geometry cannot tell, the
 /// track can. One: update with the other range alone (a circle:
-/// sign-free too). Returns whether `kf` was updated so.
+/// sign-free too). Returns whether `kf` was updated so; `long_out` gets
+/// which ranges are long at the plain cut, when the test judged them.
+///
+/// The cut is `nlos_seen_sigmas` for a robot `seen` to have NLOS (more
+/// than [`NLOS_SHARE_SEEN`] of its recent ranges long at the plain cut):
+/// where a range is often biased, a smaller excess already makes the bias
+/// the likelier cause. At the plain cut, biases short of it got through
+/// one after another, pulled the track away from the anchor, and so made
+/// the next biased range look less long. Isolated bench, σ = 0.05 m,
+/// robot 0 +0.3 m on 30 % of the steps, two robots, 8 seeds: 1.53-1.69x
+/// the clean RMSE and one lock-in onto the mirror (15x) at one cut for
+/// every robot; 1.14-1.21x and none so. The cost is where both robots
+/// have NLOS and the noise is small: σ = 0.02 m, 10 % NLOS, 0.049 →
+/// 0.059 m and 2 → 6 ghost picks (perception README, step 7).
 fn nlos_update(
     kf: &mut ConstantVelocityKf,
     line: &PairLine,
-    oa: &RangeObs,
-    ob: &RangeObs,
-    sa: f64,
-    sb: f64,
+    (oa, ob): (&RangeObs, &RangeObs),
+    (sa, sb): (f64, f64),
     cfg: &Config,
+    seen: [bool; 2],
+    long_out: &mut Option<[bool; 2]>,
 ) -> bool {
     let PairLine { mid, n, .. } = *line;
-    let nlos_k = cfg.nlos_sigmas;
     let pc = kf.position_covariance();
-    let long = |o: &RangeObs, s_r: f64| {
+    // How many innovation σ the range is longer than the prediction.
+    let excess = |o: &RangeObs, s_r: f64| {
         let d = kf.position() - o.anchor;
         let rho = d.norm();
         if !(rho > 1e-9) {
-            return false;
+            return 0.0;
         }
         let g = d / rho;
         let s2 = (g.transpose() * pc * g)[(0, 0)] + s_r * s_r;
-        o.annulus.r_m - rho > nlos_k * s2.sqrt()
+        (o.annulus.r_m - rho) / s2.sqrt()
     };
     // Not for a track hugging the line (closer to it than half its spread
     // across: step 7's ambiguous case): it predicts the ranges short. At
@@ -312,7 +363,19 @@ fn nlos_update(
     let y0 = n.dot(&(kf.position() - mid));
     let p_yy0 = (n.transpose() * pc * n)[(0, 0)].max(0.0);
     if y0.abs() >= 0.5 * p_yy0.sqrt() {
-        match (long(oa, sa), long(ob, sb)) {
+        let (ta, tb) = (excess(oa, sa), excess(ob, sb));
+        // The share counts ranges long at the plain cut, whatever the cut
+        // in use: a lowered cut does not keep itself lowered.
+        *long_out = Some([ta > cfg.nlos_sigmas, tb > cfg.nlos_sigmas]);
+        let cut = |seen: bool| {
+            if seen {
+                cfg.nlos_seen_sigmas
+            } else {
+                cfg.nlos_sigmas
+            }
+        };
+        let (long_a, long_b) = (ta > cut(seen[0]), tb > cut(seen[1]));
+        match (long_a, long_b) {
             // Both long: the prediction is short of both (a track hugging
             // the line, step 7), not two biases at once; update as usual.
             (true, false) if single_range_update(kf, ob, sb, oa, cfg) => return true,

@@ -452,22 +452,25 @@ fn a_person_who_turns_back_past_the_team_under_real_uwb_noise_is_never_mirrored(
 
 #[test]
 fn robots_on_one_bar_keep_the_two_robot_method_and_shrug_off_an_nlos_anchor() {
-    // Three and four robots evenly on the bar: the ranges are on one line,
+    // Two, three and four robots evenly on the bar: the ranges are on one line,
     // so the mirror ambiguity is a pair's; fused into the two-robot method
     // they give no ghost pick, and a biased end robot is dropped by its
-    // disagreement with the prediction. Seen (seed 7, σ = 0.05 m): RMSE 2 /
-    // 3 / 4 robots 0.046 / 0.045 / 0.042 m clean; with robot 0 +0.3 m on 30 %
-    // of the steps 0.051 / 0.045 m for 3 / 4 robots.
+    // disagreement with the prediction. Two robots have no spare range: a
+    // biased one is dropped by the same test, at a lower cut once its robot
+    // has been seen to have NLOS (`pair::nlos_update`). Seen (seeds
+    // 700-702, σ = 0.05 m): RMSE 2 / 3 / 4 robots 0.046 / 0.045 / 0.042 m
+    // clean; with robot 0 +0.3 m on 30 % of the steps 0.054 / 0.051 /
+    // 0.045 m (two robots 0.078 m, 1.69x, at one cut for every robot).
     let (clean, biased) = clean_and_robot_0_nlos(0.05);
     let score = |n: usize, model: &RangeModel| team_score(Layout::Bar, n, model);
     let two = score(2, &clean);
-    for n in [3, 4] {
+    for n in [2, 3, 4] {
         let (c, b) = (score(n, &clean), score(n, &biased));
-        assert_eq!(
-            (c.failures, c.ghost_picks, b.failures, b.ghost_picks),
-            (0, 0, 0, 0),
-            "{n}"
-        );
+        assert_eq!((c.failures, c.ghost_picks, b.ghost_picks), (0, 0, 0), "{n}");
+        // Two robots' biased walks have one step whose circles do not
+        // meet, with or without the weight.
+        assert!(b.failures <= usize::from(n == 2), "{n}: {}", b.failures);
+        eprintln!("{n} robots: clean {:.4} biased {:.4}", c.rmse(), b.rmse());
         assert!(
             c.rmse() <= two.rmse() * 1.02,
             "{n}: {} vs {}",
@@ -541,4 +544,41 @@ fn a_table_team_shrugs_off_an_nlos_front_corner() {
             c.rmse()
         );
     }
+}
+
+#[test]
+fn only_a_robot_with_nlos_has_its_ranges_judged_at_the_lower_cut() {
+    // The NLOS share per robot (`pair.rs`): robot 0 +0.3 m on 30 % of the
+    // steps is found long on about a quarter of them; robot 1 and a clean
+    // robot 0 stay under the 5 % that lowers the cut. Seen (the perception
+    // route, seed 700, after 10 s): with NLOS robot 0 0.23-0.36, robot 1 at
+    // most 0.003; clean at most 0.009 / 0.010.
+    let (clean, biased) = clean_and_robot_0_nlos(0.05);
+    let (_, start, wps) = routes().into_iter().next().unwrap();
+    let legs: Vec<Leg> = wps.iter().map(|&w| Leg::To(w)).collect();
+    let frames = walk_layout(start, &legs, SPEED, 2, Layout::Bar, 0.6);
+    let max_shares = |model: &RangeModel| {
+        use rand::SeedableRng;
+        let mut per = Perception::new(cfg(Method::RegionTwoPhase), 2).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(700);
+        let noise = rand_distr::Normal::new(0.0, 0.05).unwrap();
+        let (mut ranges, mut max, mut min0) = (Vec::new(), [0.0f64; 2], f64::INFINITY);
+        for (k, f) in frames.iter().enumerate() {
+            model.draw(f, &mut rng, noise, &mut ranges);
+            per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
+            if f.t > 10.0 {
+                for (m, s) in max.iter_mut().zip(&per.nlos_share) {
+                    *m = m.max(*s);
+                }
+                min0 = min0.min(per.nlos_share[0]);
+            }
+        }
+        eprintln!("max shares {max:?}, robot 0 at least {min0:.3}");
+        (max, min0)
+    };
+    let (clean_max, _) = max_shares(&clean);
+    assert!(clean_max.iter().all(|&s| s < 0.05), "{clean_max:?}");
+    let (biased_max, biased_min0) = max_shares(&biased);
+    assert!(biased_max[1] < 0.05, "{biased_max:?}");
+    assert!(biased_min0 > 0.05, "{biased_min0}");
 }
