@@ -8,8 +8,11 @@
 //!   direction from the start to where the person is after their first
 //!   [`HEADING_WINDOW_S`] of motion, is +x (a person who never moves
 //!   0.3 m stands: the recording's own axes are kept);
-//! - the team: centre [`TEAM_BEHIND_M`] behind the start along the
-//!   heading, the bar across it (the default team);
+//! - the team: the default team (two robots on a 1.2 m bar) or the
+//!   `[team]` of a given scenario (`eval --tracks --team`: its object,
+//!   robots, sizes and limits), facing the walk's heading, its centre
+//!   [`TEAM_BEHIND_M`] plus half the object's depth behind the start (a
+//!   table's front robots where a bar's would be);
 //! - the map: open, the bounding box of the walk and the team's start
 //!   footprint plus [`MAP_MARGIN_M`] on each side, shifted so its lower
 //!   corner is (0, 0);
@@ -122,15 +125,16 @@ fn heading(track: &Track) -> Vec2 {
     (end - p0) / dist(&end)
 }
 
-/// The scenario of one recorded walk (placement: see the module docs).
-pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusable> {
+/// The scenario of one recorded walk with the team `team` (its centre and
+/// heading are set here; placement: see the module docs).
+pub fn scenario_from_track(track: &Track, name: &str, team: &Team) -> Result<Scenario, Unusable> {
     if track.points.len() < 2 {
         return Err(Unusable::Invalid(format!(
             "{} point(s), a walk needs two",
             track.points.len()
         )));
     }
-    let (walk, team, mut map) = frame_and_map(track);
+    let (walk, team, mut map) = frame_and_map(track, team);
     map.obstacles = obstacles(&map, &walk, &team)?;
     let scenario = replay(track, name, walk, team, map);
     scenario.validate().map_err(Unusable::Invalid)?;
@@ -140,7 +144,7 @@ pub fn scenario_from_track(track: &Track, name: &str) -> Result<Scenario, Unusab
 /// The walk in the map's frame (heading along +x, shifted so the map's
 /// lower corner is the origin), the team behind its start, and the open
 /// map around both.
-fn frame_and_map(track: &Track) -> (Vec<Vec2>, Team, Map) {
+fn frame_and_map(track: &Track, team: &Team) -> (Vec<Vec2>, Team, Map) {
     let h = heading(track);
     let p0 = track.points[0];
     // Rotate by -heading about the start: the walk heads along +x.
@@ -149,15 +153,16 @@ fn frame_and_map(track: &Track) -> (Vec<Vec2>, Team, Map) {
         Vec2::new(d.x * h.x + d.y * h.y, -d.x * h.y + d.y * h.x)
     };
     let walk: Vec<Vec2> = track.points.iter().map(|&p| local(p)).collect();
+    let behind = TEAM_BEHIND_M + team.depth_m() / 2.0;
     let team = Team {
-        center: Vec2::new(-TEAM_BEHIND_M, 0.0),
+        center: Vec2::new(-behind, 0.0),
         heading_deg: 0.0,
-        ..Team::default()
+        ..team.clone()
     };
-    let half_bar = team.bar_length_m / 2.0;
+    let (half_len, half_depth) = (team.length_m() / 2.0, team.depth_m() / 2.0);
     let rr = team.robot_radius_m;
-    let mut lo = Vec2::new(-TEAM_BEHIND_M - rr, -half_bar - rr);
-    let mut hi = Vec2::new(-TEAM_BEHIND_M + rr, half_bar + rr);
+    let mut lo = Vec2::new(-behind - half_depth - rr, -half_len - rr);
+    let mut hi = Vec2::new(-behind + half_depth + rr, half_len + rr);
     for p in &walk {
         lo = lo.inf(p);
         hi = hi.sup(p);
@@ -176,11 +181,26 @@ fn frame_and_map(track: &Track) -> (Vec<Vec2>, Team, Map) {
 /// The disc near a third and the box near two thirds of the walk, clear of
 /// the walk and of the team's start footprint.
 fn obstacles(map: &Map, walk: &[Vec2], team: &Team) -> Result<Vec<Shape>, Unusable> {
-    let half_bar = team.bar_length_m / 2.0;
+    let (half_len, half_depth) = (team.length_m() / 2.0, team.depth_m() / 2.0);
     let rr = team.robot_radius_m;
-    // The team's start footprint, sampled along the bar.
-    let bar: Vec<Vec2> = (0..=12)
-        .map(|i| team.center + Vec2::new(0.0, -half_bar + 2.0 * half_bar * i as f64 / 12.0))
+    // The team's start footprint, the object sampled every 0.1 m or finer
+    // (heading +x: its length along y, its depth along x).
+    let (n_len, n_depth) = (12, (2.0 * half_depth / 0.1).ceil() as usize);
+    let bar: Vec<Vec2> = (0..=n_len)
+        .flat_map(|i| {
+            (0..=n_depth).map(move |j| {
+                let along = if n_depth == 0 {
+                    0.0
+                } else {
+                    j as f64 / n_depth as f64
+                };
+                Vec2::new(
+                    -half_depth + 2.0 * half_depth * along,
+                    -half_len + 2.0 * half_len * i as f64 / n_len as f64,
+                )
+            })
+        })
+        .map(|d| team.center + d)
         .collect();
     let disc = place(
         map,
@@ -235,10 +255,11 @@ fn replay(track: &Track, name: &str, walk: Vec<Vec2>, team: Team, map: Map) -> S
         name: name.to_string(),
         description: format!(
             "recorded walk of pedestrian {} from frame {} ({duration:.1} s, {:.1} m), \
-             replayed; team {TEAM_BEHIND_M} m behind its start",
+             replayed; team centre {:.2} m behind its start",
             track.id,
             track.first_frame,
-            length(&walk)
+            length(&walk),
+            (walk[0] - team.center).norm()
         ),
         duration_s: START_DELAY_S + duration.max(catch_up) + FINISH_MARGIN_S,
         map,
@@ -312,7 +333,7 @@ pub type Walks = (Vec<(WalkInfo, Scenario)>, Vec<(String, Unusable)>);
 /// The walks of an obsmat file: those at least `min_s` long as scenarios,
 /// the others with the reason they are skipped. Errors when the file
 /// cannot be read or holds no walk at all.
-pub fn walks_of(file: &Path, min_s: f64) -> Result<Walks> {
+pub fn walks_of(file: &Path, min_s: f64, team: &Team) -> Result<Walks> {
     let text =
         std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
     let tracks = walks::tracks_from_obsmat(&text, walks::OBSMAT_DT_S, REPLAY_DT_S, 0.0)
@@ -337,7 +358,7 @@ pub fn walks_of(file: &Path, min_s: f64) -> Result<Walks> {
             skipped.push((name, Unusable::TooShort { duration_s, min_s }));
             continue;
         }
-        match scenario_from_track(t, &name) {
+        match scenario_from_track(t, &name, team) {
             Ok(s) => usable.push((info, s)),
             Err(e) => skipped.push((name, e)),
         }
@@ -437,23 +458,29 @@ fn velocity(
     })
 }
 
-/// The gap between the person at `h` and the team's footprint (the bar
-/// between the outer robots, robot and person radii off); the centre
-/// separation `sep` without robots.
+/// The gap between the person at `h` and the team's footprint, robot and
+/// person radii off: the nearest of the segments between consecutive
+/// robots and from the last to the first (a bar's robots lie along it, a
+/// table's go round its edges: `Team::layout`); the centre separation
+/// `sep` without robots.
 fn footprint_clearance(f: &FrameRecord, h: Vec2, sep: f64) -> f64 {
-    match (f.robots.first(), f.robots.last()) {
-        (Some(&a), Some(&b)) => {
-            let (a, b) = (v2(a), v2(b));
+    let n = f.robots.len();
+    if n == 0 {
+        return sep;
+    }
+    let nearest = (0..n)
+        .map(|i| {
+            let (a, b) = (v2(f.robots[i]), v2(f.robots[(i + 1) % n]));
             let e = b - a;
             let u = if e.norm_squared() > 1e-12 {
                 ((h - a).dot(&e) / e.norm_squared()).clamp(0.0, 1.0)
             } else {
                 0.0
             };
-            (a + e * u - h).norm() - Team::default().robot_radius_m - Person::default().radius_m
-        }
-        _ => sep,
-    }
+            (a + e * u - h).norm()
+        })
+        .fold(f64::INFINITY, f64::min);
+    nearest - Team::default().robot_radius_m - Person::default().radius_m
 }
 
 /// `TriggerCause::situation`: the other fields in words.
@@ -735,7 +762,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let file = dir.join("synthetic_obsmat.txt");
         std::fs::write(&file, synthetic()).unwrap();
-        let (walks, skipped) = walks_of(&file, 12.0).unwrap();
+        let (walks, skipped) = walks_of(&file, 12.0, &Team::default()).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(skipped.len(), 1, "{skipped:?}");
         assert!(matches!(skipped[0].1, Unusable::TooShort { .. }));
@@ -835,7 +862,7 @@ mod tests {
                 .map(|i| Vec2::new(1.0 + 0.02 * (i % 3) as f64, 1.0))
                 .collect(),
         };
-        let s = scenario_from_track(&t, "x").unwrap();
+        let s = scenario_from_track(&t, "x", &Team::default()).unwrap();
         assert!((s.team.center - (s.person.start - Vec2::new(TEAM_BEHIND_M, 0.0))).norm() < 1e-9);
         // Walking off along -y after 1 s of standing: heading -y.
         let t = Track {
@@ -845,6 +872,40 @@ mod tests {
             ..t
         };
         assert!((heading(&t) - Vec2::new(0.0, -1.0)).norm() < 1e-12);
+    }
+
+    #[test]
+    fn a_given_team_keeps_its_object_and_its_front_robots_where_the_bar_would_be() {
+        // A straight walk along +x; the team of table-4: four robots at
+        // the corners of a 1.2 x 0.8 m table.
+        let t = Track {
+            id: 1,
+            first_frame: 0.0,
+            dt_s: 0.1,
+            points: (0..200).map(|i| Vec2::new(0.1 * i as f64, 0.0)).collect(),
+        };
+        let table = Scenario::built_in("table-4").unwrap().team;
+        let s = scenario_from_track(&t, "x", &table).unwrap();
+        assert_eq!((s.team.robots, s.team.object), (4, table.object));
+        assert_eq!(s.team.table_size_m, table.table_size_m);
+        assert_eq!(s.team.heading_deg, 0.0);
+        let behind = TEAM_BEHIND_M + 0.4;
+        assert!((s.team.center - (s.person.start - Vec2::new(behind, 0.0))).norm() < 1e-9);
+        // The front corners are TEAM_BEHIND_M behind the start, where a
+        // bar's robots would be.
+        let robots = s.initial_robots();
+        let front = robots.iter().map(|r| r.x).fold(f64::NEG_INFINITY, f64::max);
+        assert!((s.person.start.x - front - TEAM_BEHIND_M).abs() < 1e-9);
+        // The obstacles keep their clearance from the whole table: its
+        // corners and the middle of its back edge.
+        let back_middle = s.team.center - Vec2::new(0.4, 0.0);
+        for o in &s.map.obstacles {
+            for p in robots.iter().chain(std::iter::once(&back_middle)) {
+                let gap = o.distance(*p) - s.team.robot_radius_m;
+                assert!(gap >= OBSTACLE_CLEARANCE_M - 1e-9, "{o:?} {p:?} {gap}");
+            }
+        }
+        s.validate().unwrap();
     }
 
     #[test]

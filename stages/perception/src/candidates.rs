@@ -15,6 +15,12 @@ use crate::{
     RangeReject, RangeRejectCounts, Vec2,
 };
 
+/// Three or more robots off one line: a track that the fix of all ranges
+/// contradicts while that fix is consistent in itself is restarted at the
+/// fix once the disagreement has lasted this long, seconds (steps where
+/// the fix is not decisive count neither way).
+pub(crate) const REACQUIRE_S: f64 = 0.5;
+
 /// Up to two candidates with their measurement covariances.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct CandidateSet {
@@ -34,6 +40,8 @@ pub(crate) struct CandidateSet {
     pub(crate) halves_cov: [Mat2; 2],
     pub(crate) used_mask: u32,
     pub(crate) used: u32,
+    /// The track is restarted at the one candidate (`reacquisition`).
+    pub(crate) reacquire: bool,
 }
 
 impl CandidateSet {
@@ -49,6 +57,7 @@ impl CandidateSet {
             halves_cov: [Mat2::zeros(); 2],
             used_mask: 0,
             used: 0,
+            reacquire: false,
         }
     }
 
@@ -125,6 +134,66 @@ impl Perception {
             }
             return self.solutions_to_candidates(&sols[..n_sols], &best);
         }
+    }
+
+    /// Three or more ranges off one line, a track (`prior`): restarts a
+    /// track that the ranges have contradicted for [`REACQUIRE_S`]. The
+    /// fix of all ranges is solved without the prediction (Gauss–Newton
+    /// from both candidates of the widest pair); it is decisive when it
+    /// passes the residual test and no distinct solution does. A decisive
+    /// fix outside the prediction's gate (`innovation_gate_chi2`) adds the
+    /// step's `dt` to the disagreement, one inside it clears it. The
+    /// steps below cannot leave a wrong track on their own: the NLOS test
+    /// and the gate judge the ranges by the prediction, so against a
+    /// track started from a biased range (one NLOS range at the first
+    /// fix) the consistent ranges look long or implausible, are dropped,
+    /// and the pair left has a mirror image that agrees with the track
+    /// (bench walks, four robots at a table, σ = 0.05 m, 10 % NLOS: 3.5 m
+    /// off for the whole walk). A biased range that moves the fix
+    /// without failing the residual test (three ranges, shallow angle)
+    /// lasts as long as its bias; the restart then costs that bias.
+    pub(crate) fn reacquisition(
+        &mut self,
+        prior: Option<(Vec2, Mat2)>,
+        dt: f64,
+    ) -> Option<CandidateSet> {
+        let n = self.obs.len();
+        let prior = prior.filter(|_| self.cfg.method == Method::RegionTwoPhase && n >= 3)?;
+        if self.common_line().is_some() {
+            return None;
+        }
+        self.active.clear();
+        self.active.extend(0..n);
+        let idx = std::mem::take(&mut self.active);
+        let mut sols = [None; 3];
+        let n_sols = self.solve_from_seeds(&idx, None, &mut sols);
+        self.active = idx;
+        let best = best_solution(&sols[..n_sols])?;
+        let passes = |s: &Solution| s.max_w <= self.cfg.residual_threshold;
+        let merge_m = self.cfg.merge_separation_sigmas * self.cfg.sigma_m;
+        let rival = sols[..n_sols]
+            .iter()
+            .flatten()
+            .any(|s| passes(s) && (s.position - best.position).norm() >= merge_m);
+        if !passes(&best) || rival {
+            return None;
+        }
+        let d = best.position - prior.0;
+        let m = crb::inverse_floored(&(prior.1 + best.covariance), 1e-12);
+        if (d.transpose() * m * d)[(0, 0)] <= self.cfg.innovation_gate_chi2 {
+            self.fix_disagree_s = 0.0;
+            return None;
+        }
+        self.fix_disagree_s += dt;
+        if self.fix_disagree_s < REACQUIRE_S {
+            return None;
+        }
+        self.fix_disagree_s = 0.0;
+        let mut c = CandidateSet::empty();
+        c.push(best.position, best.covariance);
+        c.reacquire = true;
+        self.mark_used(&mut c);
+        Some(c)
     }
 
     /// Three ranges off one line (a spread team: a table's front corners
@@ -242,8 +311,9 @@ impl Perception {
     /// Index (into `self.active`) of the range to drop: leave each out,
     /// solve with the rest, and score the result by its χ² plus its
     /// Mahalanobis distance to the filter's prediction (temporal
-    /// consistency, paper 2.1.2); without a prediction, by χ² minus the
-    /// left-out range's squared normalised residual.
+    /// consistency, paper 2.1.2); without a prediction, by χ² plus the
+    /// left-out range's squared normalised residual when that range is
+    /// short (NLOS only lengthens a range).
     fn identify_outlier(&mut self, prior: Option<(Vec2, Mat2)>) -> usize {
         let (dz, sigma) = (self.cfg.dz_m, self.cfg.sigma_m);
         let mut best = (f64::INFINITY, 0usize);
@@ -288,9 +358,18 @@ impl Perception {
                         s.chi2 + (d.transpose() * m * d)[(0, 0)]
                     }
                     None => {
-                        s.chi2
-                            - normalised_residual(&self.obs[left_out], s.position, dz, sigma)
-                                .powi(2)
+                        // The subset's own fit, and the left-out range
+                        // where it cannot be NLOS (shorter than the
+                        // solution says); a long one costs next to nothing,
+                        // which breaks ties towards the solution that
+                        // agrees best with all ranges. Rewarding a large
+                        // left-out residual instead favoured a subset's
+                        // wrong local minimum, far from every range (4
+                        // robots at a table, one range +0.35 m: χ² 244
+                        // beat the right subset's 1.9, and the track
+                        // started 2.7 m off).
+                        let r = normalised_residual(&self.obs[left_out], s.position, dz, sigma);
+                        s.chi2 + if r < 0.0 { r * r } else { 1e-3 * r * r }
                     }
                 };
                 if score < best.0 {

@@ -70,6 +70,18 @@ pub struct Perception {
     /// `NLOS_SHARE_TAU_S` (`pair.rs`); above `NLOS_SHARE_SEEN` the
     /// robot's ranges are judged at `nlos_seen_sigmas`.
     pub(crate) nlos_share: Vec<f64>,
+    /// Three or more robots off one line: the time the fix of all ranges,
+    /// consistent in itself, has contradicted the track since it last
+    /// agreed (`candidates.rs`, `reacquisition`).
+    pub(crate) fix_disagree_s: f64,
+    /// Ranges on one line (two robots, or a bar's fused ends): the track
+    /// was started from a candidate on the robots' line (mirrored
+    /// candidates merged, or a single one), so it has no side yet; the
+    /// first step with two distinct candidates picks one as a start does
+    /// (`pick.rs`) and restarts the track there. `Some(None)`: a first
+    /// start (eq. 1 picks); `Some(Some(p))`: a start after `Lost`, the
+    /// candidate nearest the position `p` held before it.
+    pub(crate) side_pending: Option<Option<Vec2>>,
 }
 
 impl Perception {
@@ -113,6 +125,8 @@ impl Perception {
             side_clear_since: None,
             fused_mask: 0,
             nlos_share: vec![0.0; n_robots_max],
+            fix_disagree_s: 0.0,
+            side_pending: None,
         })
     }
 
@@ -158,6 +172,8 @@ impl Perception {
     /// counters and the seq/time order are kept.
     pub fn reset_track(&mut self) {
         self.forget_side();
+        self.side_pending = None;
+        self.fix_disagree_s = 0.0;
         self.initialised = false;
         self.status = Status::Lost;
         self.coast_s = 0.0;
@@ -195,9 +211,13 @@ impl Perception {
 
         let tracking = self.predict(dt);
         let prior = tracking.then(|| (self.kf.position(), self.kf.position_covariance()));
-        self.fuse_collinear(prior, &mut rejected);
-
-        let cands = self.candidates(prior, &mut rejected);
+        let cands = match self.reacquisition(prior, dt) {
+            Some(c) => c,
+            None => {
+                self.fuse_collinear(prior, &mut rejected);
+                self.candidates(prior, &mut rejected)
+            }
+        };
         let (chosen, pick, tracking) = self.pick(&cands, tracking, dt, v_front, p_mid);
 
         let measured = self.measure(&cands, chosen, tracking, dt, v_front);
@@ -258,7 +278,7 @@ impl Perception {
         let mut measured = false;
         if let Some(i) = chosen {
             let (z, r) = (cands.pos[i], cands.cov[i]);
-            if tracking {
+            if tracking && !cands.reacquire {
                 let pair = cands
                     .pair
                     .filter(|_| self.cfg.method == Method::RegionTwoPhase);
@@ -272,6 +292,11 @@ impl Perception {
                     (None, None) => self.kf.update(z, &r),
                 };
             } else {
+                let held = self.initialised.then(|| self.kf.position());
+                let on_line = self.cfg.method == Method::RegionTwoPhase
+                    && self.obs.len() == 2
+                    && (cands.n < 2 || cands.merged);
+                self.side_pending = on_line.then_some(held);
                 self.kf.reset(z, &r, self.cfg.init_velocity_std_mps);
                 self.initialised = true;
                 measured = true;
@@ -641,5 +666,98 @@ mod tests {
             Perception::new(bad, 2),
             Err(PerceptionError::Config(_))
         ));
+    }
+
+    /// The corners of a 1.2 x 0.8 m table facing +y, robots 0-3 as
+    /// `Team::layout` puts them (front right, front left, back left, back
+    /// right), and their ranges to `p`, robot `biased` `bias` m long.
+    fn table_ranges(p: Vec2, biased: usize, bias: f64) -> [RangeMeasurement; 4] {
+        let corners = [(-0.6, 0.4), (0.6, 0.4), (0.6, -0.4), (-0.6, -0.4)];
+        std::array::from_fn(|i| {
+            let a = Vec2::new(corners[i].0, corners[i].1);
+            RangeMeasurement {
+                robot_id: i as u32,
+                anchor: a,
+                range_3d_m: ((p - a).norm_squared() + 0.36).sqrt()
+                    + if i == biased { bias } else { 0.0 },
+            }
+        })
+    }
+
+    #[test]
+    fn a_start_with_one_long_range_at_a_table_drops_that_range() {
+        // The bench's walk that started 2.7 m off: robot 1's first range
+        // +0.35 m, the person 1.9 m ahead of the table's centre.
+        let truth = Vec2::new(0.0, 1.9);
+        let mut per = Perception::new(Config::default(), 4).unwrap();
+        let e = per.update(0.0, 0, &table_ranges(truth, 1, 0.35), FRONT, Vec2::zeros());
+        assert!(e.initialised);
+        assert!((e.position - truth).norm() < 0.05, "{:?}", e.position);
+        assert_eq!(e.used_mask, 0b1101);
+    }
+
+    #[test]
+    fn a_table_track_that_all_ranges_contradict_restarts_at_their_fix() {
+        // Started (and held for 1 s) where every range put the person then:
+        // 3 m to the left of where the ranges put them from t = 1 s on.
+        let (wrong, truth) = (Vec2::new(-3.0, 1.5), Vec2::new(0.0, 1.9));
+        let mut per = Perception::new(Config::default(), 4).unwrap();
+        for k in 0..50 {
+            let e = per.update(
+                0.02 * k as f64,
+                k,
+                &table_ranges(wrong, 9, 0.0),
+                FRONT,
+                Vec2::zeros(),
+            );
+            assert!((e.position - wrong).norm() < 0.05);
+        }
+        let mut restarted_at = None;
+        for k in 50..150 {
+            let e = per.update(
+                0.02 * k as f64,
+                k,
+                &table_ranges(truth, 9, 0.0),
+                FRONT,
+                Vec2::zeros(),
+            );
+            let err = (e.position - truth).norm();
+            if restarted_at.is_none() && err < 0.05 {
+                restarted_at = Some(k);
+            }
+            if let Some(r) = restarted_at {
+                assert!(err < 0.05, "step {k} (restarted at {r}): {err} m off");
+            }
+        }
+        // Disagreeing for REACQUIRE_S = 0.5 s of 50 Hz steps: the 25th.
+        let r = restarted_at.expect("the track never reached the ranges' fix");
+        assert!((70..=80).contains(&r), "restarted at step {r}");
+    }
+
+    #[test]
+    fn a_track_started_on_the_robots_line_takes_its_side_from_the_front_vector() {
+        // The first step's ranges put the person on the line between the
+        // robots (one merged candidate); then the person stands 1.5 m in
+        // front, and the track must go there, not to the mirror behind.
+        let truth = Vec2::new(0.3, 1.5);
+        let mut per = Perception::new(Config::default(), 2).unwrap();
+        let e = per.update(
+            0.0,
+            0,
+            &ranges_to(Vec2::new(0.3, 0.0)),
+            FRONT,
+            Vec2::zeros(),
+        );
+        assert!(e.initialised && e.n_candidates == 1 && e.position.y.abs() < 0.05);
+        let mut e = e;
+        for k in 1..100 {
+            e = per.update(0.02 * k as f64, k, &ranges_to(truth), FRONT, Vec2::zeros());
+            assert!(
+                e.position.y > -0.05,
+                "step {k}: behind the line at {:?}",
+                e.position
+            );
+        }
+        assert!((e.position - truth).norm() < 0.05, "{:?}", e.position);
     }
 }

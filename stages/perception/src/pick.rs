@@ -19,8 +19,36 @@ impl Perception {
         v_front: Vec2,
         p_mid: Vec2,
     ) -> (Option<usize>, Pick, bool) {
-        let (mut chosen, mut pick) = self.choose(cands, tracking, v_front, p_mid);
+        // A track started on the robots' line has no side yet: the first
+        // two distinct candidates are picked as at a start (eq. 1, or the
+        // held position after `Lost`) and the track restarts there. Taken
+        // from the track instead, the side was a coin toss: a start whose
+        // ranges put the person on the line (one range +0.36 m, bar of
+        // three) left the track there, and the two-range steps never move
+        // a track across the line (README step 8), so it stayed at the
+        // line until the side rules put it on the mirror (3.4 m off).
+        let start_side = self.side_pending.filter(|_| {
+            tracking
+                && cands.n == 2
+                && !cands.merged
+                && self.obs.len() == 2
+                && self.cfg.method == Method::RegionTwoPhase
+        });
+        if let Some(held) = start_side {
+            let pos = &cands.pos[..2];
+            let start = match held {
+                Some(p) => {
+                    ambiguity::min_displacement_pick(pos, p).map(|i| (i, Pick::MinDisplacement))
+                }
+                None => ambiguity::front_vector_pick(pos, p_mid, v_front)
+                    .map(|i| (i, Pick::FrontVector)),
+            };
+            if let Some((i, pick)) = start {
+                return (Some(i), pick, false);
+            }
+        }
         let mut tracking = tracking;
+        let (mut chosen, mut pick) = self.choose(cands, tracking, v_front, p_mid);
         if self.cfg.method == Method::RegionTwoPhase && cands.n == 2 && self.obs.len() == 2 {
             // The person is on the `v_front` side of the team (the contract
             // eq. 1 relies on too). A track that stays on the other side

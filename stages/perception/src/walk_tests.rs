@@ -582,3 +582,61 @@ fn only_a_robot_with_nlos_has_its_ranges_judged_at_the_lower_cut() {
     assert!(biased_max[1] < 0.05, "{biased_max:?}");
     assert!(biased_min0 > 0.05, "{biased_min0}");
 }
+
+#[test]
+fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_anchor() {
+    // Every anchor NLOS (+0.2-0.5 m) at random, over seeds 1-4 of the three
+    // routes: σ = 0.05 m with 10 % NLOS, and σ = 0.1 m with 5 % told
+    // σ = 0.05 m (real tags). A start on a biased range used to hold a
+    // track metres off for a whole walk: four robots at a table (a wrong
+    // subset fix, then every consistent range judged by that track) and
+    // three on a bar (a start on the robots' line whose side was then a
+    // coin toss), 1.3 m RMSE and ~1380 ghost picks on one walk each.
+    // Seen after: RMSE bar 3 / bar 4 / table 3 / table 4 0.061 / 0.060 /
+    // 0.055 / 0.043 m (σ 0.05) and 0.090 / 0.082 / 0.113 / 0.089 m
+    // (σ 0.1), at most 9 ghost picks.
+    for (sigma, nlos_p, max_rmse) in [(0.05, 0.1, 0.075), (0.1, 0.05, 0.13)] {
+        let model = RangeModel {
+            nlos_p,
+            nlos_bias_m: 0.2,
+            nlos_bias_max_m: 0.5,
+            ..RangeModel::clean(sigma)
+        };
+        for (layout, n) in [
+            (Layout::Bar, 3),
+            (Layout::Bar, 4),
+            (Layout::Table, 3),
+            (Layout::Table, 4),
+        ] {
+            let mut total = Score {
+                min_line_dist: f64::INFINITY,
+                ..Score::default()
+            };
+            for seed in 1..=4u64 {
+                for (k, (_, start, wps)) in routes().into_iter().enumerate() {
+                    let legs: Vec<Leg> = wps.iter().map(|&w| Leg::To(w)).collect();
+                    let frames = walk_layout(start, &legs, SPEED, n, layout, 0.6);
+                    total.absorb(&evaluate(
+                        &frames,
+                        cfg(Method::RegionTwoPhase),
+                        &model,
+                        seed * 100 + k as u64,
+                        None,
+                    ));
+                }
+            }
+            let what = format!("{layout:?} {n}, σ {sigma}, NLOS {nlos_p}");
+            eprintln!(
+                "{what}: rmse {:.4} ghosts {}",
+                total.rmse(),
+                total.ghost_picks
+            );
+            assert!(total.rmse() < max_rmse, "{what}: RMSE {}", total.rmse());
+            assert!(
+                total.ghost_picks <= 12,
+                "{what}: {} ghost picks",
+                total.ghost_picks
+            );
+        }
+    }
+}

@@ -12,7 +12,7 @@ use crate::progress::Progress;
 use crate::recorded::{self, TrackRun};
 use anyhow::Result;
 use std::path::{Path, PathBuf};
-use tandem_sim::scenario::Scenario;
+use tandem_sim::scenario::{Scenario, Team};
 
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
@@ -43,6 +43,12 @@ pub struct EvalArgs {
     /// With --tracks: probability of an NLOS range (bias +0.2-0.5 m).
     #[arg(long, requires = "tracks")]
     nlos: Option<f64>,
+    /// With --tracks: the team of this scenario (a built-in name such as
+    /// `bar-3` or `table-4`, or a scenario file) instead of two robots on
+    /// a 1.2 m bar: its object, robots, sizes and limits; the walk sets
+    /// its start.
+    #[arg(long, requires = "tracks", value_name = "SCENARIO")]
+    team: Option<String>,
 }
 
 pub fn run(a: EvalArgs) -> Result<ExitCode> {
@@ -180,7 +186,18 @@ fn tracks(file: &Path, a: &EvalArgs) -> Result<ExitCode> {
 /// applied, and the skipped ones (each reported on stderr); an error when
 /// none is left.
 fn usable_walks(file: &Path, a: &EvalArgs) -> Result<recorded::Walks> {
-    let (mut walks, skipped) = recorded::walks_of(file, a.min_s).map_err(bad_input)?;
+    let team = match &a.team {
+        None => Team::default(),
+        Some(t) => {
+            let s = if Path::new(t).is_file() {
+                Scenario::from_file(Path::new(t))
+            } else {
+                Scenario::built_in(t)
+            };
+            s.map_err(|e| bad_input(format!("--team: {e}")))?.team
+        }
+    };
+    let (mut walks, skipped) = recorded::walks_of(file, a.min_s, &team).map_err(bad_input)?;
     for (_, scenario) in &mut walks {
         if let Some(sigma) = a.uwb_sigma {
             scenario.uwb.sigma_m = sigma;
