@@ -5,9 +5,7 @@
 //! travel.
 
 use crate::multilateration::RangeObs;
-use crate::{
-    projection, Annulus, Method, Perception, RangeReject, RangeRejectCounts, UpdateReject, Vec2,
-};
+use crate::{projection, Annulus, Perception, RangeReject, RangeRejectCounts, UpdateReject, Vec2};
 
 /// Largest |coordinate| accepted for an anchor, `p_mid` or `v_front`:
 /// beyond it the geometry would overflow, so such input is refused.
@@ -135,19 +133,18 @@ impl Perception {
         }
     }
 
-    /// The σ of this step: with exactly two ranges, or three or more from
-    /// one line (the two-robot method, `collinear.rs`, where the residual
-    /// test sees little), the one the ranges show when it is larger than
-    /// the configured one, else the configured one; the annuli follow. With
-    /// three or more ranges off one line the residual test rejects biased
-    /// ranges, and a σ raised by their share (the estimate
-    /// counts each once above its median) took the bench's 3 and 4 robots
-    /// at σ = 0.05 m, 10 % NLOS from 0.077 / 0.058 m RMSE to 0.092 / 0.075 m.
+    /// The σ of this step: the one the ranges show when it is larger than
+    /// the configured one, else the configured one; the annuli follow. For
+    /// every team: with three or more robots off one line the configured
+    /// σ made the residual test and the update trust ranges noisier than
+    /// stated (bench walks, seeds 1-4, σ = 0.1 m told 0.05 m: four robots
+    /// at a table 0.087 m RMSE clean, 0.089 m with 5 % NLOS, against
+    /// 0.065 / 0.071 m with the measured σ; three 0.111 / 0.113 against
+    /// 0.080 / 0.089 m). Its cost where the stated σ is right and NLOS
+    /// raises the estimate (σ = 0.05 m, 10 % NLOS on every anchor): four
+    /// at a table 0.0425 → 0.0443 m, three 0.0552 → 0.0531 m.
     pub(crate) fn choose_sigma(&mut self) {
-        // A team on one line is the two-robot method too (`collinear.rs`).
-        let pair_method = self.obs.len() == 2
-            || (self.cfg.method == Method::RegionTwoPhase && self.common_line().is_some());
-        let sigma = if self.base.sigma_from_ranges && pair_method {
+        let sigma = if self.base.sigma_from_ranges {
             // Never below the configured σ (a sensor's stated noise), never
             // absurd.
             self.noise

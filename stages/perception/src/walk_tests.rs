@@ -592,9 +592,9 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_ancho
     // subset fix, then every consistent range judged by that track) and
     // three on a bar (a start on the robots' line whose side was then a
     // coin toss), 1.3 m RMSE and ~1380 ghost picks on one walk each.
-    // Seen after: RMSE bar 3 / bar 4 / table 3 / table 4 0.061 / 0.060 /
-    // 0.055 / 0.043 m (σ 0.05) and 0.090 / 0.082 / 0.113 / 0.089 m
-    // (σ 0.1), at most 9 ghost picks.
+    // Seen after: RMSE bar 2 / bar 3 / bar 4 / table 3 / table 4 0.054 /
+    // 0.061 / 0.060 / 0.053 / 0.044 m (σ 0.05) and 0.089 / 0.090 / 0.082 /
+    // 0.089 / 0.071 m (σ 0.1), at most 9 ghost picks.
     for (sigma, nlos_p, max_rmse) in [(0.05, 0.1, 0.075), (0.1, 0.05, 0.13)] {
         let model = RangeModel {
             nlos_p,
@@ -602,7 +602,9 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_ancho
             nlos_bias_max_m: 0.5,
             ..RangeModel::clean(sigma)
         };
+        let mut rmse: Vec<f64> = Vec::new();
         for (layout, n) in [
+            (Layout::Bar, 2),
             (Layout::Bar, 3),
             (Layout::Bar, 4),
             (Layout::Table, 3),
@@ -636,6 +638,17 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_ancho
                 total.ghost_picks <= 12,
                 "{what}: {} ghost picks",
                 total.ghost_picks
+            );
+            rmse.push(total.rmse());
+        }
+        // Four robots at a table against two on a bar, where the stated σ
+        // is too small: the σ the ranges show, not the stated one.
+        if sigma > 0.05 {
+            assert!(
+                rmse[4] < 0.85 * rmse[0],
+                "table 4 {} vs bar 2 {}",
+                rmse[4],
+                rmse[0]
             );
         }
     }
