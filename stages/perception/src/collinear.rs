@@ -14,6 +14,18 @@
 use crate::multilateration::RangeObs;
 use crate::{Mat2, Method, Perception, RangeReject, RangeRejectCounts, Vec2};
 
+/// A range longer than the fit by more than this many of its normalised
+/// residual's σ is dropped even when the two-sided test
+/// (`residual_threshold`) passes: NLOS only lengthens a range, and at a
+/// bar's end the fit's leverage leaves a bias only √(1 − h) of itself in
+/// the residual (three robots: h = 5/6 at the ends, so a +0.3 m bias at
+/// σ = 0.05 m has w ≈ 2.4, under the two-sided 4). Three robots, robot 0
+/// +0.2–0.5 m on 30 % of the steps (`examples/teams_under_nlos.rs`):
+/// 0.258 m RMSE and 751 ghost picks (a person crossing the line beyond
+/// that end, followed onto the mirror) → 0.056 m and 8. At 2.5 the clean
+/// σ = 0.1 m walks lost (0.080 → 0.085 m, 5 → 13 ghost picks).
+const LONG_RANGE_W: f64 = 3.0;
+
 /// A fit of `(x, w)` over the collinear ranges.
 #[derive(Clone, Copy, Debug)]
 struct LineFit {
@@ -22,6 +34,10 @@ struct LineFit {
     /// Largest normalised residual and its index in `obs`.
     max_w: f64,
     worst: usize,
+    /// Largest normalised residual of a range longer than the fit, and
+    /// its index in `obs`.
+    long_w: f64,
+    longest: usize,
 }
 
 impl Perception {
@@ -57,10 +73,15 @@ impl Perception {
             let Some(fit) = self.fit_line(a, e) else {
                 return;
             };
-            if fit.max_w <= self.cfg.residual_threshold {
+            let long = fit.long_w > LONG_RANGE_W;
+            if fit.max_w <= self.cfg.residual_threshold && !long {
                 break fit;
             }
-            let k = prior.map_or(fit.worst, |p| self.least_consistent(p));
+            let k = if fit.max_w <= self.cfg.residual_threshold {
+                fit.longest
+            } else {
+                prior.map_or(fit.worst, |p| self.least_consistent(p))
+            };
             self.obs.remove(k);
             rejected.add(RangeReject::Residual);
             if self.obs.len() < 3 {
@@ -138,6 +159,8 @@ impl Perception {
             w,
             max_w: 0.0,
             worst: 0,
+            long_w: 0.0,
+            longest: 0,
         };
         for (i, o) in self.obs.iter().enumerate() {
             let (s, b, wt) = row(o);
@@ -151,6 +174,10 @@ impl Perception {
             if z.abs() > fit.max_w {
                 fit.max_w = z.abs();
                 fit.worst = i;
+            }
+            if z > fit.long_w {
+                fit.long_w = z;
+                fit.longest = i;
             }
         }
         Some(fit)

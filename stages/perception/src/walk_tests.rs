@@ -584,7 +584,7 @@ fn only_a_robot_with_nlos_has_its_ranges_judged_at_the_lower_cut() {
 }
 
 #[test]
-fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_anchor() {
+fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos() {
     // Every anchor NLOS (+0.2-0.5 m) at random, over seeds 1-4 of the three
     // routes: σ = 0.05 m with 10 % NLOS, and σ = 0.1 m with 5 % told
     // σ = 0.05 m (real tags). A start on a biased range used to hold a
@@ -593,13 +593,23 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_ancho
     // three on a bar (a start on the robots' line whose side was then a
     // coin toss), 1.3 m RMSE and ~1380 ghost picks on one walk each.
     // Seen after: RMSE bar 2 / bar 3 / bar 4 / table 3 / table 4 0.054 /
-    // 0.061 / 0.060 / 0.053 / 0.044 m (σ 0.05) and 0.089 / 0.090 / 0.082 /
-    // 0.089 / 0.071 m (σ 0.1), at most 9 ghost picks.
-    for (sigma, nlos_p, max_rmse) in [(0.05, 0.1, 0.075), (0.1, 0.05, 0.13)] {
+    // 0.061 / 0.058 / 0.053 / 0.044 m (σ 0.05) and 0.089 / 0.091 / 0.080 /
+    // 0.089 / 0.071 m (σ 0.1); at most 18 ghost picks per team and model,
+    // 9 on one walk.
+    // Last, NLOS on robot 0 only (30 %): with three on a bar the fit's
+    // leverage at that end hid its biases, and a person crossing the line
+    // beyond it was followed onto the mirror (748 ghost picks on one walk;
+    // `collinear.rs`, `LONG_RANGE_W`).
+    for (sigma, nlos_p, robot, max_rmse) in [
+        (0.05, 0.1, None, 0.075),
+        (0.1, 0.05, None, 0.13),
+        (0.05, 0.3, Some(0), 0.075),
+    ] {
         let model = RangeModel {
             nlos_p,
             nlos_bias_m: 0.2,
             nlos_bias_max_m: 0.5,
+            nlos_robot: robot,
             ..RangeModel::clean(sigma)
         };
         let mut rmse: Vec<f64> = Vec::new();
@@ -618,13 +628,22 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_ancho
                 for (k, (_, start, wps)) in routes().into_iter().enumerate() {
                     let legs: Vec<Leg> = wps.iter().map(|&w| Leg::To(w)).collect();
                     let frames = walk_layout(start, &legs, SPEED, n, layout, 0.6);
-                    total.absorb(&evaluate(
+                    let walk = evaluate(
                         &frames,
                         cfg(Method::RegionTwoPhase),
                         &model,
                         seed * 100 + k as u64,
                         None,
-                    ));
+                    );
+                    // A lock-in is a walk on the mirror for seconds; a
+                    // few ghost picks where the person crosses the line
+                    // are a bar's (two robots have them too).
+                    assert!(
+                        walk.ghost_picks <= 10,
+                        "{layout:?} {n}, σ {sigma}, route {k} seed {seed}: {} ghost picks",
+                        walk.ghost_picks
+                    );
+                    total.absorb(&walk);
                 }
             }
             let what = format!("{layout:?} {n}, σ {sigma}, NLOS {nlos_p}");
@@ -635,7 +654,7 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos_on_every_ancho
             );
             assert!(total.rmse() < max_rmse, "{what}: RMSE {}", total.rmse());
             assert!(
-                total.ghost_picks <= 12,
+                total.ghost_picks <= 25,
                 "{what}: {} ghost picks",
                 total.ghost_picks
             );
