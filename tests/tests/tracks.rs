@@ -97,3 +97,64 @@ fn eval_tracks_runs_a_recorded_walk_and_splits_person_contacts() {
     assert_eq!(controllers, ["baseline", "smpc"]);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn eval_tracks_with_a_table_team_replays_the_walk_behind_four_robots() {
+    let _one_at_a_time = heavy();
+    let dir = temp_dir("tracks-team");
+    let file = dir.join("synthetic_obsmat.txt");
+    std::fs::write(&file, obsmat()).unwrap();
+    // A team that is not a scenario is refused before anything runs.
+    let out = Command::new(bin("tandem"))
+        .args(["eval", "--seeds", "1", "--team", "no-such-team", "--tracks"])
+        .arg(&file)
+        .output()
+        .expect("running tandem");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("--team") && stderr.contains("no-such-team"),
+        "{stderr}"
+    );
+    let json = dir.join("runs.json");
+    let out = Command::new(bin("tandem"))
+        .args(["eval", "--seeds", "1", "--team", "table-4", "--tracks"])
+        .arg(&file)
+        .arg("--out")
+        .arg(dir.join("runs"))
+        .arg("--json-out")
+        .arg(&json)
+        .output()
+        .expect("running tandem");
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(ran_to_end(&out.status), "{stdout}\n{stderr}");
+    let runs: Vec<serde_json::Value> =
+        serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
+    assert_eq!(runs.len(), 2);
+    for r in &runs {
+        let run = std::path::Path::new(r["out"].as_str().unwrap());
+        let trace: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(run.join("trace.json")).unwrap()).unwrap();
+        let frames = trace["frames"].as_array().unwrap();
+        // Four robots at the corners of the 1.2 x 0.8 m table, its front
+        // robots 1.5 m behind the walk's start.
+        let robots = frames[0]["robots"].as_array().unwrap();
+        assert_eq!(robots.len(), 4, "{}", r["controller"]);
+        let front_x = robots
+            .iter()
+            .map(|p| p[0].as_f64().unwrap())
+            .fold(f64::NEG_INFINITY, f64::max);
+        let person_x = frames[0]["human"][0].as_f64().unwrap();
+        assert!(
+            (person_x - front_x - 1.5).abs() < 0.05,
+            "{person_x} {front_x}"
+        );
+        if r["controller"] == "smpc" {
+            // The person walks back through where the team started: ours
+            // never drives into them.
+            assert_eq!(r["person_contact_frames"]["at_fault"], 0, "{r}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

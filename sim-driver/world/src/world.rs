@@ -489,9 +489,10 @@ pub const AT_FAULT_APPROACH_MPS: f64 = 0.05;
 /// The velocity of the footprint point nearest the person, projected on
 /// the unit vector from that point to the person's centre, m/s (positive:
 /// towards the person). The point's velocity is its rigid-body velocity
-/// (from robot 0's and robot N−1's). With the person's centre on the
-/// object's core the direction is undefined and the point's whole speed
-/// counts.
+/// (from robot 0's and robot N−1's). With the person's centre inside a
+/// table's core the direction is the nearest side's outward normal (motion
+/// along it takes the person deeper); exactly on a bar's axis it is
+/// undefined and the point's whole speed counts.
 pub fn footprint_approach_mps(footprint: &Footprint, robots: &[Robot], person: Vec2) -> f64 {
     let near = nearest_footprint_point(footprint, robots, person);
     match near.towards {
@@ -505,7 +506,10 @@ struct Nearest {
     /// Distance from the core to the person's centre, m (negative inside).
     distance: f64,
     velocity: Vec2,
-    /// Unit vector from the point to the person (`None` on the core).
+    /// Unit vector from the point to the person; with the person's centre
+    /// inside the core, the nearest side's outward normal (the direction
+    /// in which the core's motion takes the person deeper); `None` exactly
+    /// on a bar's axis.
     towards: Option<Vec2>,
 }
 
@@ -523,11 +527,16 @@ fn nearest_footprint_point(footprint: &Footprint, robots: &[Robot], person: Vec2
     let (va, vb) = footprint.axis_velocity(first.velocity, last.velocity);
     let (coords, point) = closest_on_core(a, b, footprint.half_depth, person);
     let velocity = point_velocity(coords, va, vb);
-    if let Some((_, depth)) = inside_core(a, b, footprint.half_depth, person) {
+    if let Some((normal, depth)) = inside_core(a, b, footprint.half_depth, person) {
+        // The person's centre inside a table's core (they walked through
+        // its edge): moving along the nearest side's outward normal takes
+        // that side farther past them, deeper. Counting any motion as
+        // approach made a table that backed away or dodged a person who
+        // walked into it at fault in every such frame.
         return Nearest {
             distance: -depth,
             velocity,
-            towards: None,
+            towards: Some(normal),
         };
     }
     let to_person = person - point;
@@ -859,6 +868,31 @@ mod tests {
         // A person centred on the bar: the point's whole speed.
         assert!((footprint_approach_mps(&bar, &team, Vec2::new(0.0, 0.0)) - 0.5).abs() < 1e-12);
         assert_eq!(footprint_approach_mps(&bar, &[], Vec2::zeros()), 0.0);
+    }
+
+    #[test]
+    fn a_person_inside_a_tables_core_is_approached_only_by_motion_that_takes_them_deeper() {
+        // table-4: 1.2 x 0.8 m facing +x, centre (1.6, 10): the core spans
+        // x 1.2-2.0. The person's centre 0.1 m behind the front edge.
+        let mut w = world("table-4");
+        let person = Vec2::new(1.9, 10.1);
+        let drive = |w: &mut World, vx: f64, vy: f64| {
+            for r in &mut w.robots {
+                r.velocity = Vec2::new(vx, vy);
+            }
+        };
+        // Backing away: the front edge passes back over them, out.
+        drive(&mut w, -0.5, 0.0);
+        let a = footprint_approach_mps(&w.footprint, &w.robots, person);
+        assert!((a + 0.5).abs() < 1e-9, "{a}");
+        // Driving on: deeper.
+        drive(&mut w, 0.5, 0.0);
+        let a = footprint_approach_mps(&w.footprint, &w.robots, person);
+        assert!((a - 0.5).abs() < 1e-9, "{a}");
+        // Sliding sideways along the front edge: neither.
+        drive(&mut w, 0.0, 0.5);
+        let a = footprint_approach_mps(&w.footprint, &w.robots, person);
+        assert!(a.abs() < 1e-9, "{a}");
     }
 
     #[test]
