@@ -2,6 +2,7 @@
 //! recorded data set is not part of the repository): one walk long enough,
 //! one too short; both controllers in lockstep, the contact split reported.
 
+use std::path::Path;
 use std::process::Command;
 use tandem_tests::{bin, heavy, ran_to_end, temp_dir};
 
@@ -22,6 +23,22 @@ fn obsmat() -> String {
     text
 }
 
+/// `tandem eval --seeds 1 ARGS --tracks FILE` into `dir/runs`, the runs'
+/// JSON in `dir/runs.json`.
+fn eval_tracks(file: &Path, dir: &Path, args: &[&str]) -> std::process::Output {
+    Command::new(bin("tandem"))
+        .args(["eval", "--seeds", "1"])
+        .args(args)
+        .arg("--tracks")
+        .arg(file)
+        .arg("--out")
+        .arg(dir.join("runs"))
+        .arg("--json-out")
+        .arg(dir.join("runs.json"))
+        .output()
+        .expect("running tandem")
+}
+
 #[test]
 fn eval_tracks_runs_a_recorded_walk_and_splits_person_contacts() {
     let _one_at_a_time = heavy();
@@ -29,15 +46,7 @@ fn eval_tracks_runs_a_recorded_walk_and_splits_person_contacts() {
     let file = dir.join("synthetic_obsmat.txt");
     std::fs::write(&file, obsmat()).unwrap();
     let json = dir.join("runs.json");
-    let out = Command::new(bin("tandem"))
-        .args(["eval", "--seeds", "1", "--min-s", "12", "--tracks"])
-        .arg(&file)
-        .arg("--out")
-        .arg(dir.join("runs"))
-        .arg("--json-out")
-        .arg(&json)
-        .output()
-        .expect("running tandem");
+    let out = eval_tracks(&file, &dir, &["--min-s", "12"]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(ran_to_end(&out.status), "{stdout}\n{stderr}");
@@ -117,15 +126,7 @@ fn eval_tracks_with_a_table_team_replays_the_walk_behind_four_robots() {
         "{stderr}"
     );
     let json = dir.join("runs.json");
-    let out = Command::new(bin("tandem"))
-        .args(["eval", "--seeds", "1", "--team", "table-4", "--tracks"])
-        .arg(&file)
-        .arg("--out")
-        .arg(dir.join("runs"))
-        .arg("--json-out")
-        .arg(&json)
-        .output()
-        .expect("running tandem");
+    let out = eval_tracks(&file, &dir, &["--team", "table-4"]);
     let stdout = String::from_utf8_lossy(&out.stdout);
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert!(ran_to_end(&out.status), "{stdout}\n{stderr}");
@@ -133,7 +134,7 @@ fn eval_tracks_with_a_table_team_replays_the_walk_behind_four_robots() {
         serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
     assert_eq!(runs.len(), 2);
     for r in &runs {
-        let run = std::path::Path::new(r["out"].as_str().unwrap());
+        let run = Path::new(r["out"].as_str().unwrap());
         let trace: serde_json::Value =
             serde_json::from_slice(&std::fs::read(run.join("trace.json")).unwrap()).unwrap();
         let frames = trace["frames"].as_array().unwrap();

@@ -702,25 +702,21 @@ mod tests {
         // 3 m to the left of where the ranges put them from t = 1 s on.
         let (wrong, truth) = (Vec2::new(-3.0, 1.5), Vec2::new(0.0, 1.9));
         let mut per = Perception::new(Config::default(), 4).unwrap();
-        for k in 0..50 {
-            let e = per.update(
+        let mut step = |k: u64, p: Vec2| {
+            per.update(
                 0.02 * k as f64,
                 k,
-                &table_ranges(wrong, 9, 0.0),
+                &table_ranges(p, 9, 0.0),
                 FRONT,
                 Vec2::zeros(),
-            );
-            assert!((e.position - wrong).norm() < 0.05);
+            )
+        };
+        for k in 0..50 {
+            assert!((step(k, wrong).position - wrong).norm() < 0.05);
         }
         let mut restarted_at = None;
         for k in 50..150 {
-            let e = per.update(
-                0.02 * k as f64,
-                k,
-                &table_ranges(truth, 9, 0.0),
-                FRONT,
-                Vec2::zeros(),
-            );
+            let e = step(k, truth);
             let err = (e.position - truth).norm();
             if restarted_at.is_none() && err < 0.05 {
                 restarted_at = Some(k);
