@@ -82,6 +82,9 @@ pub struct Perception {
     /// start (eq. 1 picks); `Some(Some(p))`: a start after `Lost`, the
     /// candidate nearest the position `p` held before it.
     pub(crate) side_pending: Option<Option<Vec2>>,
+    /// Time since the start that set `side_pending`, seconds; it lapses
+    /// after `pick::SIDE_PENDING_MAX_S`.
+    pub(crate) side_pending_s: f64,
 }
 
 impl Perception {
@@ -127,6 +130,7 @@ impl Perception {
             nlos_share: vec![0.0; n_robots_max],
             fix_disagree_s: 0.0,
             side_pending: None,
+            side_pending_s: 0.0,
         })
     }
 
@@ -297,6 +301,7 @@ impl Perception {
                     && self.obs.len() == 2
                     && (cands.n < 2 || cands.merged);
                 self.side_pending = on_line.then_some(held);
+                self.side_pending_s = 0.0;
                 self.kf.reset(z, &r, self.cfg.init_velocity_std_mps);
                 self.initialised = true;
                 measured = true;

@@ -6,6 +6,15 @@
 use crate::candidates::CandidateSet;
 use crate::{ambiguity, Method, Perception, Pick, Vec2};
 
+/// A start's side rule (eq. 1, or the held position) decides a track
+/// started on the robots' line only this long after that start, seconds:
+/// its premise, the person on the `v_front` side, holds at the start. A
+/// person standing on the bar's extension stays on the line for seconds
+/// and then steps off to either side; eq. 1 there put the track in front
+/// of a person who was behind, and the team closed on them
+/// (`tests/tests/person_safety.rs`, the bar's extension).
+pub(crate) const SIDE_PENDING_MAX_S: f64 = 0.5;
+
 impl Perception {
     /// This step's candidate (`choose`) and whether the filter
     /// keeps tracking: a two-robot track behind the robots' line while its
@@ -27,6 +36,12 @@ impl Perception {
         // three) left the track there, and the two-range steps never move
         // a track across the line (README step 8), so it stayed at the
         // line until the side rules put it on the mirror (3.4 m off).
+        if self.side_pending.is_some() {
+            self.side_pending_s += dt;
+            if self.side_pending_s > SIDE_PENDING_MAX_S {
+                self.side_pending = None;
+            }
+        }
         let start_side = self.side_pending.filter(|_| {
             tracking
                 && cands.n == 2
