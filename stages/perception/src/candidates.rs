@@ -122,9 +122,8 @@ impl Perception {
             // one redundant degree of freedom, and a biased range at a
             // shallow angle moves the solution instead of the residual).
             let inconsistent = prior.is_some_and(|(p, cov)| {
-                let d = best.position - p;
-                let m = crb::inverse_floored(&(cov + best.covariance), 1e-12);
-                (d.transpose() * m * d)[(0, 0)] > self.cfg.innovation_gate_chi2
+                innovation_chi2(best.position - p, &(cov + best.covariance))
+                    > self.cfg.innovation_gate_chi2
             });
             if best.max_w > self.cfg.residual_threshold || inconsistent {
                 let k = self.identify_outlier(prior);
@@ -178,9 +177,8 @@ impl Perception {
         if !passes(&best) || rival {
             return None;
         }
-        let d = best.position - prior.0;
-        let m = crb::inverse_floored(&(prior.1 + best.covariance), 1e-12);
-        if (d.transpose() * m * d)[(0, 0)] <= self.cfg.innovation_gate_chi2 {
+        let chi2 = innovation_chi2(best.position - prior.0, &(prior.1 + best.covariance));
+        if chi2 <= self.cfg.innovation_gate_chi2 {
             self.fix_disagree_s = 0.0;
             return None;
         }
@@ -353,9 +351,7 @@ impl Perception {
             for s in sols[..n].iter().flatten() {
                 let score = match prior {
                     Some((p, cov)) => {
-                        let d = s.position - p;
-                        let m = crb::inverse_floored(&(cov + s.covariance), 1e-12);
-                        s.chi2 + (d.transpose() * m * d)[(0, 0)]
+                        s.chi2 + innovation_chi2(s.position - p, &(cov + s.covariance))
                     }
                     None => {
                         // The subset's own fit, and the left-out range
@@ -530,6 +526,12 @@ impl Perception {
             .iter()
             .fold(0, |m, &i| m | (1 << self.obs[i].robot_id));
     }
+}
+
+/// The squared Mahalanobis distance of `d` under the covariance `s` (a
+/// prediction's plus a solution's).
+fn innovation_chi2(d: Vec2, s: &Mat2) -> f64 {
+    (d.transpose() * crb::inverse_floored(s, 1e-12) * d)[(0, 0)]
 }
 
 fn best_solution(sols: &[Option<Solution>]) -> Option<Solution> {
