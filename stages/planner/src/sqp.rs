@@ -546,6 +546,11 @@ impl Sqp {
             self.lambda.clear();
             self.lambda.extend_from_slice(&self.lambda_u);
             self.lambda.extend_from_slice(&self.lambda_p);
+            // Every velocity of a feasible step is within v_max (the speed
+            // polygon), so the step is within v_max + ‖u‖∞ of the iterate:
+            // the interior point's infeasibility certificate holds for the
+            // full subproblem, the facets screening left out included.
+            self.qp.ipm.step_bound = prob.v_max + inf_norm(&self.u);
             match self.qp.solve_warm(&qp, &self.lambda) {
                 Ok(iters) => {
                     st.qp_iterations += iters;
@@ -559,8 +564,14 @@ impl Sqp {
                     );
                     return true;
                 }
-                Err((_, iters)) => {
+                Err((e, iters)) => {
                     st.qp_iterations += iters;
+                    if e == QpError::Infeasible {
+                        // Proven infeasible: Clarabel on the same QP would
+                        // only prove it again (`PrimalInfeasible` after
+                        // 20-35 of its iterations, 3-4 ms here).
+                        return false;
+                    }
                     st.fallback_used = true;
                 }
             }

@@ -498,7 +498,7 @@ fn gap_narrower_than_the_formation_is_not_driven_through() {
 }
 
 #[test]
-fn boxed_in_formation_falls_back_then_brakes_without_nan() {
+fn boxed_in_formation_is_proven_infeasible_then_brakes_without_nan() {
     let mut planner = Planner::new(Config::default(), 2, H).unwrap();
     let mut scene = Scene::new(Vec2::new(0.0, 0.0), Vec2::new(3.0, 0.0), Vec2::zeros(), 3);
     scene.u_prev = vec![Vec2::new(0.8, 0.0); 2];
@@ -519,8 +519,15 @@ fn boxed_in_formation_falls_back_then_brakes_without_nan() {
     scene.forecast();
     let out = planner.plan(&scene.input()).unwrap();
     let st = out.status;
-    assert!(st.fallback_used, "{st:?}");
-    assert!(st.failure.is_some(), "{st:?}");
+    // The interior point's certificate proves the subproblem infeasible
+    // (11 interior-point iterations over both attempts on this build),
+    // so no attempt reaches the iteration cap or the Clarabel fallback.
+    assert_eq!(st.failure, Some(Failure::QpFailed), "{st:?}");
+    assert!(!st.fallback_used, "{st:?}");
+    assert!(
+        (st.qp_iterations as usize) < Config::default().qp_max_iterations,
+        "{st:?}"
+    );
     for (u0, up) in out.u0.iter().zip(&scene.u_prev) {
         assert!(u0.x.is_finite() && u0.y.is_finite());
         assert!(

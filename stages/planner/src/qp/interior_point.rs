@@ -49,6 +49,13 @@ pub struct InteriorPoint {
     tn: Vec<f64>,
     pub max_iterations: usize,
     pub tolerance: f64,
+    /// A bound on ‖x‖∞ that every feasible point of the QP obeys (the
+    /// SQP's: the speed rows keep each velocity within `v_max`, so a step
+    /// is within `v_max + ‖u‖∞`), or infinity. With a finite bound each
+    /// iteration tests the multipliers as a Farkas certificate
+    /// ([`InteriorPoint::certifies_infeasible`]) and stops with
+    /// [`QpError::Infeasible`] as soon as they are one.
+    pub step_bound: f64,
 }
 
 impl InteriorPoint {
@@ -73,6 +80,7 @@ impl InteriorPoint {
             tn: vec![0.0; n],
             max_iterations: 50,
             tolerance: 1e-9,
+            step_bound: f64::INFINITY,
         }
     }
 
@@ -116,6 +124,9 @@ impl InteriorPoint {
                 fresh = true;
                 continue;
             }
+            if !primal_ok && self.certifies_infeasible(kkt) {
+                return Err((QpError::Infeasible, it));
+            }
             if it as usize >= self.max_iterations {
                 return Err((QpError::MaxIterations, it));
             }
@@ -127,6 +138,29 @@ impl InteriorPoint {
             self.predictor_corrector(kkt, mu).map_err(|e| (e, it))?;
             fresh = false;
         }
+    }
+
+    /// Whether the multipliers z ≥ 0 prove that no x with ‖x‖∞ ≤
+    /// `step_bound` satisfies `A x ≤ b`: any such x gives
+    /// `zᵀb ≥ zᵀA x ≥ −‖Aᵀz‖₁ ‖x‖∞`, so `‖Aᵀz‖₁ · step_bound < −zᵀb`
+    /// rules every one out (Farkas' lemma on the box). Asked for half of
+    /// that, a margin for rounding. On an infeasible QP the interior point
+    /// stalls with the primal residual stuck and z growing along such a
+    /// certificate; it is one well before the iteration cap (after 13-19
+    /// iterations against the cap of 50 on the product's infeasible
+    /// subproblems, `stages/planner/TUNING.md`).
+    fn certifies_infeasible<K: KktOperator>(&mut self, kkt: &mut K) -> bool {
+        if !self.step_bound.is_finite() {
+            return false;
+        }
+        let zb = dot(&self.z, &self.b);
+        if zb >= 0.0 {
+            return false;
+        }
+        // `tn` is scratch here: `residuals` overwrites it before reading.
+        kkt.at_mul(&self.z, &mut self.tn);
+        let atz_l1: f64 = self.tn.iter().map(|v| v.abs()).sum();
+        atz_l1 * self.step_bound < -0.5 * zb
     }
 
     /// Sizes the row vectors for `kkt`'s m rows and sets the starting

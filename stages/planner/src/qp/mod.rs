@@ -59,6 +59,8 @@ pub use vector::inf_norm;
 pub enum QpError {
     #[error("no convergence within the iteration cap (likely infeasible)")]
     MaxIterations,
+    #[error("primal infeasible: the multipliers certify that no step within the step bound keeps every row")]
+    Infeasible,
     #[error("iterates diverged (primal or dual infeasible)")]
     Diverged,
     #[error("a non-finite number appeared")]

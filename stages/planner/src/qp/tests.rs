@@ -674,3 +674,95 @@ fn infeasible_qp_is_reported_not_returned() {
     let mut solver = DenseQp::new(nr, h, qp.m());
     assert!(solver.solve(&qp).is_err());
 }
+
+/// A random QP of `random_qp`'s shape whose rows all hold at a random
+/// `x0` (‖x0‖∞ ≤ 0.3) with slack up to 0.2, many of them violated at
+/// x = 0: feasible, with the solution away from the start.
+fn feasible_qp_away_from_zero(rng: &mut ChaCha8Rng, nr: usize, h: usize, poly: &[Vec2]) -> Owned {
+    let n = 2 * nr * h;
+    let mut o = random_qp(rng, nr, h, poly, 3 * h);
+    let x0: Vec<f64> = (0..n).map(|_| rng.random_range(-0.3..0.3)).collect();
+    let m = o.urows.len() + o.rows.len();
+    let (mut ax, mut pos) = (vec![0.0; m], vec![0.0; n]);
+    a_mul(&data(&o, nr, h), &x0, &mut ax, &mut pos);
+    let mu = o.urows.len();
+    for (r, a) in ax.iter().enumerate() {
+        // A x0 ≤ −c with slack: c = −A x0 − slack.
+        let c = -a - rng.random_range(0.0..0.2);
+        if r < mu {
+            o.urow_c[r] = c;
+        } else {
+            o.row_c[r - mu] = c;
+        }
+    }
+    o
+}
+
+#[test]
+fn infeasible_qps_are_certified_before_the_iteration_cap() {
+    let poly = polygon(8);
+    let (nr, h) = (2, 6);
+    for seed in 0..20 {
+        let mut rng = ChaCha8Rng::seed_from_u64(100 + seed);
+        let mut o = feasible_qp_away_from_zero(&mut rng, nr, h, &poly);
+        // Two position rows that cannot both hold: a·p ≤ −c and
+        // −a·p ≤ −c' with c + c' > 0 (a gap of 0.05 between them).
+        let q = 2 * nr;
+        o.rows.push(RowId {
+            o: 90,
+            k: 2,
+            part: 0,
+        });
+        o.rows.push(RowId {
+            o: 91,
+            k: 2,
+            part: 0,
+        });
+        let coef: Vec<f64> = (0..q).map(|_| rng.random_range(-1.0..1.0)).collect();
+        o.row_coef.extend_from_slice(&coef);
+        o.row_coef.extend(coef.iter().map(|c| -c));
+        o.row_c.push(0.1);
+        o.row_c.push(-0.05);
+        let qp = data(&o, nr, h);
+        let mut solver = DenseQp::new(nr, h, qp.m());
+        solver.ipm.step_bound = 10.0;
+        match solver.solve(&qp) {
+            Err((QpError::Infeasible, it)) => {
+                assert!(
+                    (it as usize) < solver.ipm.max_iterations,
+                    "seed {seed}: {it} iterations"
+                )
+            }
+            other => panic!("seed {seed}: {other:?}"),
+        }
+        // Without a bound there is no certificate: the cap or divergence.
+        let mut plain = DenseQp::new(nr, h, qp.m());
+        assert!(matches!(
+            plain.solve(&qp),
+            Err((QpError::MaxIterations | QpError::Diverged, _))
+        ));
+    }
+}
+
+#[test]
+fn feasible_qps_are_never_certified_infeasible() {
+    let poly = polygon(8);
+    for seed in 0..100 {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let (nr, h) = (1 + (seed as usize % 3), 4 + (seed as usize % 5));
+        let o = feasible_qp_away_from_zero(&mut rng, nr, h, &poly);
+        let qp = data(&o, nr, h);
+        let mut free = DenseQp::new(nr, h, qp.m());
+        let it_free = free
+            .solve(&qp)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e:?}"));
+        // The tightest bound that is still true: the solution's own norm.
+        let mut bounded = DenseQp::new(nr, h, qp.m());
+        bounded.ipm.step_bound = inf_norm(&free.ipm.x);
+        let it = bounded
+            .solve(&qp)
+            .unwrap_or_else(|e| panic!("seed {seed}: {e:?}"));
+        assert_eq!(it, it_free, "seed {seed}");
+        assert_eq!(bounded.ipm.x, free.ipm.x, "seed {seed}");
+    }
+}
