@@ -230,16 +230,21 @@ impl InteriorPoint {
         for j in 0..n {
             self.x[j] += alpha * self.dx[j];
         }
+        // The first two KKT blocks are linear, so a Newton step of
+        // length α scales their residuals by (1 − α) exactly (up to
+        // rounding); re-evaluating them is only needed to confirm. A row
+        // at the cap moves its residual by α (A dx + ds + r_p) instead.
+        let keep = 1.0 - alpha;
+        self.rd.iter_mut().for_each(|v| *v *= keep);
         for r in 0..m {
+            self.rp[r] = if self.d[r] >= MAX_SCALING {
+                self.rp[r] + alpha * (self.a_dx[r] + self.ds[r])
+            } else {
+                self.rp[r] * keep
+            };
             self.s[r] = (self.s[r] + alpha * self.ds[r]).max(1e-300);
             self.z[r] = (self.z[r] + alpha * self.dz[r]).max(1e-300);
         }
-        // The first two KKT blocks are linear, so a Newton step of
-        // length α scales their residuals by (1 − α) exactly (up to
-        // rounding); re-evaluating them is only needed to confirm.
-        let keep = 1.0 - alpha;
-        self.rd.iter_mut().for_each(|v| *v *= keep);
-        self.rp.iter_mut().for_each(|v| *v *= keep);
         Ok(())
     }
 
@@ -263,12 +268,25 @@ impl InteriorPoint {
     fn direction<K: KktOperator>(&mut self, kkt: &mut K) {
         let m = self.s.len();
         for r in 0..m {
-            self.tm[r] = (self.rc[r] + self.z[r] * self.rp[r]) * self.inv_s[r];
+            self.tm[r] = if self.d[r] >= MAX_SCALING {
+                self.rc[r] * self.inv_s[r] + self.d[r] * self.rp[r]
+            } else {
+                (self.rc[r] + self.z[r] * self.rp[r]) * self.inv_s[r]
+            };
         }
         kkt.solve(&self.rd, &self.tm, &mut self.dx, &mut self.a_dx);
         for r in 0..m {
-            self.ds[r] = -self.rp[r] - self.a_dx[r];
-            self.dz[r] = (self.rc[r] - self.z[r] * self.ds[r]) * self.inv_s[r];
+            if self.d[r] >= MAX_SCALING {
+                // K holds this row at the cap, not at z/s: dz from the cap
+                // keeps H dx + Aᵀ dz = −r_d exact, ds then keeps the
+                // complementarity target, and the row's primal residual
+                // is carried exactly in `step` (A dx + ds ≠ −r_p here).
+                self.dz[r] = self.tm[r] + self.d[r] * self.a_dx[r];
+                self.ds[r] = (self.rc[r] - self.s[r] * self.dz[r]) / self.z[r];
+            } else {
+                self.ds[r] = -self.rp[r] - self.a_dx[r];
+                self.dz[r] = (self.rc[r] - self.z[r] * self.ds[r]) * self.inv_s[r];
+            }
         }
     }
 

@@ -766,3 +766,29 @@ fn feasible_qps_are_never_certified_infeasible() {
         assert_eq!(bounded.ipm.x, free.ipm.x, "seed {seed}");
     }
 }
+
+#[test]
+fn rows_held_at_the_scaling_cap_still_converge() {
+    // A strong pull into the rows (the gradient ×100): multipliers in
+    // the thousands, so the active rows' z/s passes MAX_SCALING before the
+    // gap closes, as the person's rows do in the product's subproblems.
+    let poly = polygon(8);
+    let mut iterations = Vec::new();
+    for seed in 0..100 {
+        let mut rng = ChaCha8Rng::seed_from_u64(700 + seed);
+        let (nr, h) = (2, 6);
+        let mut o = feasible_qp_away_from_zero(&mut rng, nr, h, &poly);
+        o.gradient.iter_mut().for_each(|g| *g *= 100.0);
+        let qp = data(&o, nr, h);
+        let mut solver = DenseQp::new(nr, h, qp.m());
+        match solver.solve(&qp) {
+            Ok(it) => iterations.push(it),
+            Err(e) => eprintln!("seed {seed}: {e:?}"),
+        }
+    }
+    // 100 of 100 within 24 iterations on this build. With the capped
+    // rows' direction taken from z/s while K held them at the cap, the
+    // residuals drifted unseen and 18 of the 100 ran into the cap of 50.
+    assert_eq!(iterations.len(), 100, "{} of 100 solved", iterations.len());
+    assert!(iterations.iter().all(|&it| it <= 30), "{iterations:?}");
+}
