@@ -15,7 +15,7 @@
 //! across the line, status, pick) instead of the table.
 
 use tandem_perception::walks::{evaluate, frames_from_text, Frame, RangeModel, StepRecord};
-use tandem_perception::{Config, Perception, RangeMeasurement, Vec2};
+use tandem_perception::{Config, Perception, Vec2};
 
 /// The command line: `FILE... [--seeds N]`.
 fn parse_args() -> (Vec<String>, u64) {
@@ -124,28 +124,23 @@ fn write_dump(out: &str, recs: &[StepRecord], frames: &[Frame]) {
 /// `walks::evaluate` with a clean σ = 0.05 m model), in the robots' line's
 /// frame.
 fn trace(path: &str, seed: u64, t0: f64, t1: f64) {
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     let frames = frames_from_text(&std::fs::read_to_string(path).unwrap_or_default());
     let Some(f0) = frames.first() else { return };
     let n_robots = f0.anchors.len();
     let Ok(mut per) = Perception::new(Config::default(), n_robots) else {
         return;
     };
+    // The ranges of `evaluate` for this seed (the same draws), so a trace
+    // shows a run of the table.
+    let model = RangeModel::nlos(env_f64("REPLAY_SIGMA", 0.05), env_f64("REPLAY_NLOS", 0.0));
     let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-    let Ok(noise) = rand_distr::Normal::new(0.0, 0.05) else {
+    let Ok(noise) = rand_distr::Normal::new(0.0, model.sigma_m) else {
         return;
     };
     let mut ranges = Vec::new();
     for (k, f) in frames.iter().enumerate() {
-        ranges.clear();
-        for (i, a) in f.anchors.iter().enumerate() {
-            let d = ((f.truth - a).norm_squared() + 0.36).sqrt() + rng.sample(noise);
-            ranges.push(RangeMeasurement {
-                robot_id: i as u32,
-                anchor: *a,
-                range_3d_m: d,
-            });
-        }
+        model.draw(f, &mut rng, noise, &mut ranges);
         let e = per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
         if f.t < t0 || f.t > t1 {
             continue;

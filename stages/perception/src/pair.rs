@@ -36,9 +36,15 @@ impl Perception {
                 .get(o.robot_id as usize)
                 .is_some_and(|&s| s > NLOS_SHARE_SEEN)
         };
+        let believed = |o: &RangeObs| {
+            shares
+                .get(o.robot_id as usize)
+                .is_none_or(|&s| s <= NLOS_SHARE_MAX)
+        };
         let nlos = NlosRule {
             test: self.obs.len() == 2 && self.fused_mask == 0,
             seen: [seen(oa), seen(ob)],
+            believed: [believed(oa), believed(ob)],
         };
         let before = self.kf.clone();
         let (anchors, (sigma, dz)) = ([oa.anchor, ob.anchor], (self.cfg.sigma_m, self.cfg.dz_m));
@@ -207,6 +213,7 @@ fn single_range_update(
 struct NlosRule {
     test: bool,
     seen: [bool; 2],
+    believed: [bool; 2],
 }
 
 /// Time constant of a robot's NLOS share (`Perception::nlos_share`), s.
@@ -215,6 +222,23 @@ const NLOS_SHARE_TAU_S: f64 = 5.0;
 /// A robot whose NLOS share is above this has its ranges judged at
 /// `nlos_seen_sigmas`.
 const NLOS_SHARE_SEEN: f64 = 0.05;
+
+/// A robot whose ranges are long more often than this (its NLOS share) is
+/// no longer believed to have NLOS: its ranges are used as they are until
+/// the share has fallen back. NLOS comes and goes with the path between
+/// tag and robot; a range long at most steps for seconds while the other
+/// fits is the track off along the other's circle, and the test, judging
+/// each range by that track, would keep it there. Seen: a track 5-12 m
+/// off for 27 s (`integrated`, the realtime default run, after the team's
+/// turn at the dropped box put it on the mirror), robot 1 long at 1120 of
+/// 1400 steps by 0.3-1.8 m, no NLOS in the ranges. A robot with NLOS on
+/// 30 % of its ranges reaches 0.31-0.36 (test
+/// `only_a_robot_with_nlos_has_its_ranges_judged_at_the_lower_cut`).
+/// Replays (perception README, "A track held off by the NLOS test"):
+/// 0.3, 0.4, 0.5, 0.7 → 4, 6, 8, 11 runs over 1 m RMSE of 80 at
+/// σ = 0.1 m with 5 % NLOS (11 without the bound); 0.5 adds a mirror
+/// lock-in there, 0.3 is under the share of a robot with 30 % NLOS.
+const NLOS_SHARE_MAX: f64 = 0.4;
 
 /// What [`pair_update`] did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -253,7 +277,7 @@ fn pair_update(
     let floor = 0.1 * cfg.sigma_m.max(cfg.dz_m);
     let sa = cfg.sigma_m * oa.range_3d_m / ra.max(floor);
     let sb = cfg.sigma_m * ob.range_3d_m / rb.max(floor);
-    if nlos.test && nlos_update(kf, line, (oa, ob), (sa, sb), cfg, nlos.seen, long) {
+    if nlos.test && nlos_update(kf, line, (oa, ob), (sa, sb), cfg, nlos, long) {
         return PairStep::Updated;
     }
     let rel = kf.position() - mid;
@@ -341,7 +365,7 @@ fn nlos_update(
     (oa, ob): (&RangeObs, &RangeObs),
     (sa, sb): (f64, f64),
     cfg: &Config,
-    seen: [bool; 2],
+    NlosRule { seen, believed, .. }: NlosRule,
     long_out: &mut Option<[bool; 2]>,
 ) -> bool {
     let PairLine { mid, n, .. } = *line;
@@ -374,7 +398,10 @@ fn nlos_update(
                 cfg.nlos_sigmas
             }
         };
-        let (long_a, long_b) = (ta > cut(seen[0]), tb > cut(seen[1]));
+        let (long_a, long_b) = (
+            believed[0] && ta > cut(seen[0]),
+            believed[1] && tb > cut(seen[1]),
+        );
         match (long_a, long_b) {
             // Both long: the prediction is short of both (a track hugging
             // the line, step 7), not two biases at once; update as usual.

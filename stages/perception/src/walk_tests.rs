@@ -672,3 +672,69 @@ fn teams_of_three_and_four_never_lock_onto_a_wrong_fix_under_nlos() {
         }
     }
 }
+
+#[test]
+fn a_track_off_along_one_robots_circle_is_not_held_there_by_the_nlos_test() {
+    // The realtime default run's lock (`integrated`, 104-129 s): a track
+    // that a turn had left 5 m off, on robot 0's circle, so that robot 1's
+    // clean range was longer than the track predicted at every step. The
+    // NLOS test (README step 7) judged robot 1 by that track, dropped its
+    // range as biased and updated with robot 0's alone, which kept the
+    // track on that circle for 25 s. A standing person, 8 m out in front
+    // of a stationary team and 4 m along its bar; after 2 s the track is
+    // moved along robot 0's circle until robot 1 is 1 m nearer to it than
+    // to the person.
+    let (a, b) = (Vec2::new(0.0, -0.6), Vec2::new(0.0, 0.6));
+    let truth = Vec2::new(6.8, -4.2);
+    let frames: Vec<Frame> = (0..(32.0 / DT) as usize)
+        .map(|k| Frame {
+            t: k as f64 * DT,
+            truth,
+            anchors: vec![a, b],
+            v_front: Vec2::new(1.0, 0.0),
+            p_mid: Vec2::zeros(),
+        })
+        .collect();
+    // Along robot 0's circle towards robot 1 until robot 1's range is
+    // 1 m shorter than the truth's.
+    let off = (0..2000)
+        .map(|i| a + rot(truth - a, i as f64 * 1e-3))
+        .find(|w| (truth - b).norm() - (w - b).norm() > 1.0)
+        .unwrap();
+    assert!((off - truth).norm() > 3.0, "{off:?}");
+    let model = RangeModel::clean(0.05);
+    let noise = rand_distr::Normal::new(0.0, model.sigma_m).unwrap();
+    let mut ranges = Vec::new();
+    for seed in 1..=8 {
+        let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(seed);
+        let mut per = Perception::new(cfg(Method::RegionTwoPhase), 2).unwrap();
+        let (mut far_s, mut sq_last, mut n_last) = (0.0, 0.0, 0.0);
+        for (k, f) in frames.iter().enumerate() {
+            if k == (2.0 / DT) as usize {
+                per.kf.reset(off, &(Mat2::identity() * 0.01), 0.1);
+            }
+            model.draw(f, &mut rng, noise, &mut ranges);
+            let e = per.update(f.t, k as u64, &ranges, f.v_front, f.p_mid);
+            let err = (e.position - truth).norm();
+            if f.t > 2.0 && err > 1.0 {
+                far_s += DT;
+            }
+            if f.t > 22.0 {
+                sq_last += err * err;
+                n_last += 1.0;
+            }
+        }
+        let rmse_last = (sq_last / n_last).sqrt();
+        eprintln!(
+            "seed {seed}: {far_s:.2} s more than 1 m off, RMSE over the last 10 s {rmse_last:.3} m"
+        );
+        // Seen: 1.4-3.0 s off (robot 1's NLOS share reaching 0.4), RMSE
+        // 0.12-0.17 m at the end. Without the share's bound seed 4 stayed
+        // off for 13.7 s.
+        assert!(far_s < 8.0, "seed {seed}: {far_s} s off");
+        assert!(
+            rmse_last < 0.3,
+            "seed {seed}: RMSE over the last 10 s {rmse_last}"
+        );
+    }
+}
