@@ -120,9 +120,9 @@ fn write_dump(out: &str, recs: &[StepRecord], frames: &[Frame]) {
     }
 }
 
-/// Steps `t0..=t1` of `path` under `seed` (the same noise as
-/// `walks::evaluate` with a clean σ = 0.05 m model), in the robots' line's
-/// frame.
+/// Steps `t0..=t1` of `path` under `seed` (the same ranges as
+/// `walks::evaluate` with the table's `REPLAY_SIGMA` / `REPLAY_NLOS`
+/// model), in the robots' line's frame.
 fn trace(path: &str, seed: u64, t0: f64, t1: f64) {
     use rand::SeedableRng;
     let frames = frames_from_text(&std::fs::read_to_string(path).unwrap_or_default());

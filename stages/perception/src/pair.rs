@@ -30,21 +30,15 @@ impl Perception {
         // two fused ends either: they come from one fit, whose long ranges
         // `fuse_collinear` has already dropped (README, "An anchor with
         // NLOS").
-        let shares = &self.nlos_share;
-        let seen = |o: &RangeObs| {
-            shares
+        let share = |o: &RangeObs| {
+            self.nlos_share
                 .get(o.robot_id as usize)
-                .is_some_and(|&s| s > NLOS_SHARE_SEEN)
-        };
-        let believed = |o: &RangeObs| {
-            shares
-                .get(o.robot_id as usize)
-                .is_none_or(|&s| s <= NLOS_SHARE_MAX)
+                .copied()
+                .unwrap_or(0.0)
         };
         let nlos = NlosRule {
             test: self.obs.len() == 2 && self.fused_mask == 0,
-            seen: [seen(oa), seen(ob)],
-            believed: [believed(oa), believed(ob)],
+            share: [share(oa), share(ob)],
         };
         let before = self.kf.clone();
         let (anchors, (sigma, dz)) = ([oa.anchor, ob.anchor], (self.cfg.sigma_m, self.cfg.dz_m));
@@ -208,12 +202,12 @@ fn single_range_update(
 }
 
 /// The NLOS test of a pair update ([`nlos_update`]): whether to run it,
-/// and whether each robot has been seen to have NLOS (its lower cut).
+/// and each robot's NLOS share (above [`NLOS_SHARE_SEEN`] its lower cut,
+/// above [`NLOS_SHARE_MAX`] no NLOS believed).
 #[derive(Clone, Copy, Debug)]
 struct NlosRule {
     test: bool,
-    seen: [bool; 2],
-    believed: [bool; 2],
+    share: [f64; 2],
 }
 
 /// Time constant of a robot's NLOS share (`Perception::nlos_share`), s.
@@ -348,7 +342,7 @@ fn pair_update(
 /// sign-free too). Returns whether `kf` was updated so; `long_out` gets
 /// which ranges are long at the plain cut, when the test judged them.
 ///
-/// The cut is `nlos_seen_sigmas` for a robot `seen` to have NLOS (more
+/// The cut is `nlos_seen_sigmas` for a robot seen to have NLOS (more
 /// than [`NLOS_SHARE_SEEN`] of its recent ranges long at the plain cut):
 /// where a range is often biased, a smaller excess already makes the bias
 /// the likelier cause. At the plain cut, biases short of it got through
@@ -365,7 +359,7 @@ fn nlos_update(
     (oa, ob): (&RangeObs, &RangeObs),
     (sa, sb): (f64, f64),
     cfg: &Config,
-    NlosRule { seen, believed, .. }: NlosRule,
+    NlosRule { share, .. }: NlosRule,
     long_out: &mut Option<[bool; 2]>,
 ) -> bool {
     let PairLine { mid, n, .. } = *line;
@@ -391,17 +385,15 @@ fn nlos_update(
         // The share counts ranges long at the plain cut, whatever the cut
         // in use: a lowered cut does not keep itself lowered.
         *long_out = Some([ta > cfg.nlos_sigmas, tb > cfg.nlos_sigmas]);
-        let cut = |seen: bool| {
-            if seen {
+        let long = |t: f64, share: f64| {
+            let cut = if share > NLOS_SHARE_SEEN {
                 cfg.nlos_seen_sigmas
             } else {
                 cfg.nlos_sigmas
-            }
+            };
+            share <= NLOS_SHARE_MAX && t > cut
         };
-        let (long_a, long_b) = (
-            believed[0] && ta > cut(seen[0]),
-            believed[1] && tb > cut(seen[1]),
-        );
+        let (long_a, long_b) = (long(ta, share[0]), long(tb, share[1]));
         match (long_a, long_b) {
             // Both long: the prediction is short of both (a track hugging
             // the line, step 7), not two biases at once; update as usual.
